@@ -1,0 +1,78 @@
+use crate::ControlAffine;
+
+/// The planar rotation about z, `R(theta)`, as a row-major 3x3 matrix (last row and column identity).
+pub fn rotation(theta: f64) -> [[f64; 3]; 3] {
+    let (s, c) = theta.sin_cos();
+    [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+}
+
+/// `dR/dtheta`, row-major.
+pub fn rotation_derivative(theta: f64) -> [[f64; 3]; 3] {
+    let (s, c) = theta.sin_cos();
+    [[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]]
+}
+
+/// First-order Dubins car (paper eq. 10): `x = (p_x, p_y, theta)`, `u = (v_x, v_y, omega)` in the
+/// car's frame; `f = 0`, `g = R(theta)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DubinsFirstOrder;
+
+impl ControlAffine for DubinsFirstOrder {
+    fn state_dim(&self) -> usize {
+        3
+    }
+    fn control_dim(&self) -> usize {
+        3
+    }
+    fn drift(&self, _x: &[f64], f: &mut [f64]) {
+        f[..3].fill(0.0);
+    }
+    fn input_matrix(&self, x: &[f64], g: &mut [f64]) {
+        let r = rotation(x[2]);
+        for i in 0..3 {
+            g[i * 3..i * 3 + 3].copy_from_slice(&r[i]);
+        }
+    }
+    fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]) {
+        jac[..9].fill(0.0);
+        let dr = rotation_derivative(x[2]);
+        for i in 0..3 {
+            jac[i * 3 + 2] = dr[i][0] * u[0] + dr[i][1] * u[1] + dr[i][2] * u[2];
+        }
+    }
+}
+
+/// Second-order Dubins car (paper eq. 12): `x = (p_x, p_y, theta, pdot_x, pdot_y, thetadot)`,
+/// `u = (u_x, u_y, tau)`; `f = (pdot_x, pdot_y, thetadot, 0, 0, 0)`, `g = [0; R(theta)]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DubinsSecondOrder;
+
+impl ControlAffine for DubinsSecondOrder {
+    fn state_dim(&self) -> usize {
+        6
+    }
+    fn control_dim(&self) -> usize {
+        3
+    }
+    fn drift(&self, x: &[f64], f: &mut [f64]) {
+        f[..3].copy_from_slice(&x[3..6]);
+        f[3..6].fill(0.0);
+    }
+    fn input_matrix(&self, x: &[f64], g: &mut [f64]) {
+        g[..18].fill(0.0);
+        let r = rotation(x[2]);
+        for i in 0..3 {
+            g[(i + 3) * 3..(i + 3) * 3 + 3].copy_from_slice(&r[i]);
+        }
+    }
+    fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]) {
+        jac[..36].fill(0.0);
+        for i in 0..3 {
+            jac[i * 6 + i + 3] = 1.0;
+        }
+        let dr = rotation_derivative(x[2]);
+        for i in 0..3 {
+            jac[(i + 3) * 6 + 2] = dr[i][0] * u[0] + dr[i][1] * u[1] + dr[i][2] * u[2];
+        }
+    }
+}

@@ -1,0 +1,68 @@
+use faer::{Mat, MatRef};
+
+use crate::ops::Op;
+use crate::tape::{accumulate, Tape, Var};
+
+/// An operation that brings its own forward and vector-Jacobian product, such as a QP layer or
+/// a dynamics step. The struct carries whatever state its backward needs (solutions, Jacobians),
+/// filled in by `forward`.
+pub trait CustomOp: Send {
+    /// A short name for messages.
+    fn name(&self) -> &str;
+
+    /// Computes the output from the input values, keeping what backward will need.
+    fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64>;
+
+    /// Given `grad_output = dL/d(output)`, returns `dL/d(input)` for each input in order (same
+    /// shapes as the inputs), or `None` for an input the output does not depend on.
+    fn backward(
+        &self,
+        inputs: &[MatRef<'_, f64>],
+        output: MatRef<'_, f64>,
+        grad_output: MatRef<'_, f64>,
+    ) -> Vec<Option<Mat<f64>>>;
+}
+
+impl Tape {
+    /// Applies a custom operation to `inputs` and records it.
+    #[track_caller]
+    pub fn custom(&mut self, mut op: Box<dyn CustomOp>, inputs: &[Var]) -> Var {
+        let values: Vec<MatRef<'_, f64>> = inputs.iter().map(|v| self.value(*v)).collect();
+        let out = op.forward(&values);
+        self.push(out, Op::Custom(op, inputs.to_vec()))
+    }
+}
+
+#[track_caller]
+pub(crate) fn backward(
+    tape: &Tape,
+    op: &dyn CustomOp,
+    inputs: &[Var],
+    out: &Mat<f64>,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
+    let values: Vec<MatRef<'_, f64>> = inputs.iter().map(|v| tape.value(*v)).collect();
+    let input_grads = op.backward(&values, out.as_ref(), grad.as_ref());
+    assert!(
+        input_grads.len() == inputs.len(),
+        "custom op {}: backward returned {} gradients for {} inputs",
+        op.name(),
+        input_grads.len(),
+        inputs.len()
+    );
+    for (k, (var, g)) in inputs.iter().zip(input_grads).enumerate() {
+        let Some(g) = g else { continue };
+        let (r, c) = tape.shape(*var);
+        assert!(
+            g.nrows() == r && g.ncols() == c,
+            "custom op {}: gradient of input {k} is {}x{} but the input is {r}x{c}",
+            op.name(),
+            g.nrows(),
+            g.ncols()
+        );
+        if tape.requires_grad(*var) {
+            accumulate(grads, *var, g);
+        }
+    }
+}

@@ -1,0 +1,39 @@
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, Par};
+
+use crate::tape::{accumulate, Tape, Var};
+use crate::ops::Op;
+
+impl Tape {
+    /// Matrix product `a b`.
+    #[track_caller]
+    pub fn matmul(&mut self, a: Var, b: Var) -> Var {
+        let (va, vb) = (&self.nodes[a.0].value, &self.nodes[b.0].value);
+        assert!(
+            va.ncols() == vb.nrows(),
+            "matmul: lhs is {}x{} and rhs is {}x{}",
+            va.nrows(),
+            va.ncols(),
+            vb.nrows(),
+            vb.ncols()
+        );
+        let mut out = Mat::zeros(va.nrows(), vb.ncols());
+        matmul(&mut out, Accum::Replace, va, vb, 1.0, Par::Seq);
+        self.push(out, Op::MatMul(a, b))
+    }
+}
+
+/// `dA = dC B^T`, `dB = A^T dC`.
+pub(crate) fn backward(tape: &Tape, a: Var, b: Var, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+    let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
+    if tape.requires_grad(a) {
+        let mut ga = Mat::zeros(va.nrows(), va.ncols());
+        matmul(&mut ga, Accum::Replace, grad, vb.transpose(), 1.0, Par::Seq);
+        accumulate(grads, a, ga);
+    }
+    if tape.requires_grad(b) {
+        let mut gb = Mat::zeros(vb.nrows(), vb.ncols());
+        matmul(&mut gb, Accum::Replace, va.transpose(), grad, 1.0, Par::Seq);
+        accumulate(grads, b, gb);
+    }
+}

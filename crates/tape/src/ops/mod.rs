@@ -1,0 +1,75 @@
+//! The recorded operations. Each module holds one family: its `Tape` methods (forward), its
+//! backward, and its gradient tests.
+
+pub(crate) mod binary;
+pub(crate) mod broadcast;
+pub(crate) mod custom;
+pub(crate) mod matmul;
+pub(crate) mod reduce;
+pub(crate) mod shape;
+pub(crate) mod unary;
+
+use faer::Mat;
+
+use crate::tape::{Tape, Var};
+
+/// A recorded operation: which inputs it read and which rule sends the gradient back.
+pub(crate) enum Op {
+    Leaf,
+    MatMul(Var, Var),
+    Binary(binary::Binary, Var, Var),
+    Broadcast(broadcast::Broadcast, Var, Var),
+    Unary(unary::Unary, Var),
+    Reduce(reduce::Reduce, Var),
+    Shape(shape::Shape),
+    Custom(Box<dyn custom::CustomOp>, Vec<Var>),
+}
+
+impl Op {
+    pub(crate) fn inputs(&self) -> Vec<Var> {
+        match self {
+            Op::Leaf => Vec::new(),
+            Op::MatMul(a, b) | Op::Binary(_, a, b) | Op::Broadcast(_, a, b) => vec![*a, *b],
+            Op::Unary(_, a) | Op::Reduce(_, a) => vec![*a],
+            Op::Shape(s) => s.inputs(),
+            Op::Custom(_, inputs) => inputs.clone(),
+        }
+    }
+
+    /// Sends `grad` (the gradient of this node's output) back to its inputs.
+    pub(crate) fn backward(&self, tape: &Tape, out: &Mat<f64>, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+        match self {
+            Op::Leaf => {}
+            Op::MatMul(a, b) => matmul::backward(tape, *a, *b, grad, grads),
+            Op::Binary(kind, a, b) => binary::backward(tape, *kind, *a, *b, grad, grads),
+            Op::Broadcast(kind, a, b) => broadcast::backward(tape, *kind, *a, *b, grad, grads),
+            Op::Unary(kind, a) => unary::backward(tape, *kind, *a, out, grad, grads),
+            Op::Reduce(kind, a) => reduce::backward(tape, *kind, *a, grad, grads),
+            Op::Shape(s) => s.backward(tape, grad, grads),
+            Op::Custom(op, inputs) => custom::backward(tape, op.as_ref(), inputs, out, grad, grads),
+        }
+    }
+}
+
+/// Elementwise map into a new matrix of the same shape.
+pub(crate) fn map(x: &Mat<f64>, f: impl Fn(f64) -> f64) -> Mat<f64> {
+    let mut out = Mat::zeros(x.nrows(), x.ncols());
+    for j in 0..x.ncols() {
+        for (o, v) in out.col_as_slice_mut(j).iter_mut().zip(x.col_as_slice(j)) {
+            *o = f(*v);
+        }
+    }
+    out
+}
+
+/// Elementwise combination of two matrices of the same shape.
+pub(crate) fn zip_map(a: &Mat<f64>, b: &Mat<f64>, f: impl Fn(f64, f64) -> f64) -> Mat<f64> {
+    let mut out = Mat::zeros(a.nrows(), a.ncols());
+    for j in 0..a.ncols() {
+        let (ca, cb) = (a.col_as_slice(j), b.col_as_slice(j));
+        for ((o, x), y) in out.col_as_slice_mut(j).iter_mut().zip(ca).zip(cb) {
+            *o = f(*x, *y);
+        }
+    }
+    out
+}

@@ -1,0 +1,142 @@
+use faer::Mat;
+
+use crate::ops::Op;
+use crate::tape::{accumulate, Tape, Var};
+
+/// Slices, concatenations and gathers: operations that move entries without arithmetic.
+pub(crate) enum Shape {
+    SliceRows { x: Var, start: usize, len: usize },
+    SliceCols { x: Var, start: usize, len: usize },
+    ConcatRows(Vec<Var>),
+    ConcatCols(Vec<Var>),
+    GatherCols { x: Var, index: Vec<usize> },
+}
+
+impl Shape {
+    pub(crate) fn inputs(&self) -> Vec<Var> {
+        match self {
+            Shape::SliceRows { x, .. } | Shape::SliceCols { x, .. } | Shape::GatherCols { x, .. } => vec![*x],
+            Shape::ConcatRows(parts) | Shape::ConcatCols(parts) => parts.clone(),
+        }
+    }
+
+    pub(crate) fn backward(&self, tape: &Tape, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+        let shape = |v: &Var| tape.shape(*v);
+        match self {
+            Shape::SliceRows { x, start, len } => {
+                let (r, c) = shape(x);
+                let g = Mat::from_fn(r, c, |i, j| if i >= *start && i < start + len { grad[(i - start, j)] } else { 0.0 });
+                accumulate(grads, *x, g);
+            }
+            Shape::SliceCols { x, start, len } => {
+                let (r, c) = shape(x);
+                let g = Mat::from_fn(r, c, |i, j| if j >= *start && j < start + len { grad[(i, j - start)] } else { 0.0 });
+                accumulate(grads, *x, g);
+            }
+            Shape::ConcatRows(parts) => {
+                let mut at = 0;
+                for p in parts {
+                    let (r, c) = shape(p);
+                    if tape.requires_grad(*p) {
+                        accumulate(grads, *p, grad.subrows(at, r).to_owned());
+                    }
+                    debug_assert_eq!(c, grad.ncols());
+                    at += r;
+                }
+            }
+            Shape::ConcatCols(parts) => {
+                let mut at = 0;
+                for p in parts {
+                    let (_, c) = shape(p);
+                    if tape.requires_grad(*p) {
+                        accumulate(grads, *p, grad.subcols(at, c).to_owned());
+                    }
+                    at += c;
+                }
+            }
+            Shape::GatherCols { x, index } => {
+                let (r, c) = shape(x);
+                let mut g = Mat::zeros(r, c);
+                for (k, &j) in index.iter().enumerate() {
+                    for i in 0..r {
+                        g[(i, j)] += grad[(i, k)];
+                    }
+                }
+                accumulate(grads, *x, g);
+            }
+        }
+    }
+}
+
+impl Tape {
+    /// Rows `start .. start + len` of `x`.
+    #[track_caller]
+    pub fn slice_rows(&mut self, x: Var, start: usize, len: usize) -> Var {
+        let v = &self.nodes[x.0].value;
+        assert!(start + len <= v.nrows(), "slice_rows: rows {start}..{} of a {}x{} matrix", start + len, v.nrows(), v.ncols());
+        let out = v.subrows(start, len).to_owned();
+        self.push(out, Op::Shape(Shape::SliceRows { x, start, len }))
+    }
+
+    /// Columns `start .. start + len` of `x`.
+    #[track_caller]
+    pub fn slice_cols(&mut self, x: Var, start: usize, len: usize) -> Var {
+        let v = &self.nodes[x.0].value;
+        assert!(start + len <= v.ncols(), "slice_cols: columns {start}..{} of a {}x{} matrix", start + len, v.nrows(), v.ncols());
+        let out = v.subcols(start, len).to_owned();
+        self.push(out, Op::Shape(Shape::SliceCols { x, start, len }))
+    }
+
+    /// The parts stacked on top of each other (all with the same number of columns).
+    #[track_caller]
+    pub fn concat_rows(&mut self, parts: &[Var]) -> Var {
+        assert!(!parts.is_empty(), "concat_rows: no parts");
+        let c = self.shape(parts[0]).1;
+        let mut rows = 0;
+        for p in parts {
+            let (pr, pc) = self.shape(*p);
+            assert!(pc == c, "concat_rows: a part is {pr}x{pc} but the first has {c} columns");
+            rows += pr;
+        }
+        let mut out = Mat::zeros(rows, c);
+        let mut at = 0;
+        for p in parts {
+            let v = &self.nodes[p.0].value;
+            out.as_mut().subrows_mut(at, v.nrows()).copy_from(v);
+            at += v.nrows();
+        }
+        self.push(out, Op::Shape(Shape::ConcatRows(parts.to_vec())))
+    }
+
+    /// The parts side by side (all with the same number of rows).
+    #[track_caller]
+    pub fn concat_cols(&mut self, parts: &[Var]) -> Var {
+        assert!(!parts.is_empty(), "concat_cols: no parts");
+        let r = self.shape(parts[0]).0;
+        let mut cols = 0;
+        for p in parts {
+            let (pr, pc) = self.shape(*p);
+            assert!(pr == r, "concat_cols: a part is {pr}x{pc} but the first has {r} rows");
+            cols += pc;
+        }
+        let mut out = Mat::zeros(r, cols);
+        let mut at = 0;
+        for p in parts {
+            let v = &self.nodes[p.0].value;
+            out.as_mut().subcols_mut(at, v.ncols()).copy_from(v);
+            at += v.ncols();
+        }
+        self.push(out, Op::Shape(Shape::ConcatCols(parts.to_vec())))
+    }
+
+    /// Columns `index[0], index[1], ...` of `x` (repeats allowed; their gradients add up).
+    #[track_caller]
+    pub fn gather_cols(&mut self, x: Var, index: &[usize]) -> Var {
+        let v = &self.nodes[x.0].value;
+        if let Some(bad) = index.iter().find(|&&j| j >= v.ncols()) {
+            panic!("gather_cols: column {bad} of a {}x{} matrix", v.nrows(), v.ncols());
+        }
+        let out = Mat::from_fn(v.nrows(), index.len(), |i, k| v[(i, index[k])]);
+        self.push(out, Op::Shape(Shape::GatherCols { x, index: index.to_vec() }))
+    }
+}

@@ -1,0 +1,138 @@
+use faer::Mat;
+
+use crate::ops::{map, zip_map, Op};
+use crate::tape::{accumulate, Tape, Var};
+
+/// Elementwise functions of one matrix.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Unary {
+    Scale(f64),
+    Offset(f64),
+    Neg,
+    Relu,
+    Tanh,
+    Softplus,
+    Sigmoid,
+    Abs,
+    Exp,
+    Square,
+    Sin,
+    Cos,
+}
+
+fn sigmoid(x: f64) -> f64 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+impl Unary {
+    fn forward(self, x: f64) -> f64 {
+        match self {
+            Unary::Scale(s) => s * x,
+            Unary::Offset(c) => x + c,
+            Unary::Neg => -x,
+            Unary::Relu => x.max(0.0),
+            Unary::Tanh => x.tanh(),
+            // log(1 + e^x) without overflow.
+            Unary::Softplus => x.max(0.0) + (-x.abs()).exp().ln_1p(),
+            Unary::Sigmoid => sigmoid(x),
+            Unary::Abs => x.abs(),
+            Unary::Exp => x.exp(),
+            Unary::Square => x * x,
+            Unary::Sin => x.sin(),
+            Unary::Cos => x.cos(),
+        }
+    }
+
+    /// `dy/dx` from the input `x` and the output `y`.
+    fn derivative(self, x: f64, y: f64) -> f64 {
+        match self {
+            Unary::Scale(s) => s,
+            Unary::Offset(_) => 1.0,
+            Unary::Neg => -1.0,
+            Unary::Relu => f64::from(x > 0.0),
+            Unary::Tanh => 1.0 - y * y,
+            Unary::Softplus => sigmoid(x),
+            Unary::Sigmoid => y * (1.0 - y),
+            Unary::Abs => {
+                if x > 0.0 {
+                    1.0
+                } else if x < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                }
+            }
+            Unary::Exp => y,
+            Unary::Square => 2.0 * x,
+            Unary::Sin => x.cos(),
+            Unary::Cos => -x.sin(),
+        }
+    }
+}
+
+impl Tape {
+    fn unary(&mut self, kind: Unary, a: Var) -> Var {
+        let out = map(&self.nodes[a.0].value, |x| kind.forward(x));
+        self.push(out, Op::Unary(kind, a))
+    }
+
+    /// `s * a`.
+    pub fn scale(&mut self, a: Var, s: f64) -> Var {
+        self.unary(Unary::Scale(s), a)
+    }
+    /// `a + c` for a constant `c` in every entry.
+    pub fn offset(&mut self, a: Var, c: f64) -> Var {
+        self.unary(Unary::Offset(c), a)
+    }
+    /// `-a`.
+    pub fn neg(&mut self, a: Var) -> Var {
+        self.unary(Unary::Neg, a)
+    }
+    /// `max(a, 0)`; its derivative at 0 is taken as 0.
+    pub fn relu(&mut self, a: Var) -> Var {
+        self.unary(Unary::Relu, a)
+    }
+    /// `tanh(a)`.
+    pub fn tanh(&mut self, a: Var) -> Var {
+        self.unary(Unary::Tanh, a)
+    }
+    /// `log(1 + exp(a))`, computed without overflow.
+    pub fn softplus(&mut self, a: Var) -> Var {
+        self.unary(Unary::Softplus, a)
+    }
+    /// `1 / (1 + exp(-a))`.
+    pub fn sigmoid(&mut self, a: Var) -> Var {
+        self.unary(Unary::Sigmoid, a)
+    }
+    /// `|a|`; its derivative at 0 is taken as 0.
+    pub fn abs(&mut self, a: Var) -> Var {
+        self.unary(Unary::Abs, a)
+    }
+    /// `exp(a)`.
+    pub fn exp(&mut self, a: Var) -> Var {
+        self.unary(Unary::Exp, a)
+    }
+    /// `a^2`.
+    pub fn square(&mut self, a: Var) -> Var {
+        self.unary(Unary::Square, a)
+    }
+    /// `sin(a)`.
+    pub fn sin(&mut self, a: Var) -> Var {
+        self.unary(Unary::Sin, a)
+    }
+    /// `cos(a)`.
+    pub fn cos(&mut self, a: Var) -> Var {
+        self.unary(Unary::Cos, a)
+    }
+}
+
+pub(crate) fn backward(tape: &Tape, kind: Unary, a: Var, out: &Mat<f64>, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+    let x = &tape.nodes[a.0].value;
+    let dydx = zip_map(x, out, |x, y| kind.derivative(x, y));
+    accumulate(grads, a, zip_map(grad, &dydx, |g, d| g * d));
+}

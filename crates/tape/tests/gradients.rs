@@ -1,0 +1,218 @@
+//! Every tape operation against central finite differences, on random shapes and values.
+
+use amcbf_tape::{check_gradients, CustomOp, Mat, MatRef, Tape, Var};
+use proptest::prelude::*;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+const EPS: f64 = 1e-6;
+const TOL: f64 = 1e-6;
+
+/// A random `r x c` matrix with entries in `[-2, 2]`, kept at least 0.05 away from zero so that
+/// kinks (relu, abs) are not straddled by the finite difference.
+fn random(rng: &mut StdRng, r: usize, c: usize) -> Mat<f64> {
+    Mat::from_fn(r, c, |_, _| {
+        let v: f64 = rng.random_range(0.05..2.0);
+        if rng.random_bool(0.5) {
+            v
+        } else {
+            -v
+        }
+    })
+}
+
+/// A scalar loss that weights every entry differently, so that no gradient is hidden by symmetry.
+fn weighted_sum(tape: &mut Tape, x: Var) -> Var {
+    let (r, c) = tape.shape(x);
+    let w = tape.constant(Mat::from_fn(r, c, |i, j| 0.3 + 0.7 * ((i * 7 + j * 3) % 5) as f64));
+    let p = tape.mul(x, w);
+    tape.sum(p)
+}
+
+fn assert_close(name: &str, inputs: &[Mat<f64>], build: impl Fn(&mut Tape, &[Var]) -> Var) {
+    let check = check_gradients(inputs, EPS, build);
+    assert!(check.max_rel_error < TOL, "{name}: {check:?}");
+}
+
+type UnaryFn = fn(&mut Tape, Var) -> Var;
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn unary_ops(seed in any::<u64>(), r in 1usize..5, c in 1usize..5) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let x = random(&mut rng, r, c);
+        let ops: [(&str, UnaryFn); 13] = [
+            ("scale", |t, x| t.scale(x, -1.7)),
+            ("offset", |t, x| t.offset(x, 0.4)),
+            ("neg", Tape::neg),
+            ("relu", Tape::relu),
+            ("tanh", Tape::tanh),
+            ("softplus", Tape::softplus),
+            ("sigmoid", Tape::sigmoid),
+            ("abs", Tape::abs),
+            ("exp", Tape::exp),
+            ("square", Tape::square),
+            ("sin", Tape::sin),
+            ("cos", Tape::cos),
+            ("sum_then_square", |t, x| { let s = t.sum(x); t.square(s) }),
+        ];
+        for (name, op) in ops {
+            assert_close(name, &[x.clone()], |t, v| { let y = op(t, v[0]); weighted_sum(t, y) });
+        }
+    }
+
+    #[test]
+    fn binary_ops(seed in any::<u64>(), r in 1usize..5, c in 1usize..5) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let (a, b) = (random(&mut rng, r, c), random(&mut rng, r, c));
+        assert_close("add", &[a.clone(), b.clone()], |t, v| { let y = t.add(v[0], v[1]); weighted_sum(t, y) });
+        assert_close("sub", &[a.clone(), b.clone()], |t, v| { let y = t.sub(v[0], v[1]); weighted_sum(t, y) });
+        assert_close("mul", &[a, b], |t, v| { let y = t.mul(v[0], v[1]); weighted_sum(t, y) });
+    }
+
+    #[test]
+    fn matmul(seed in any::<u64>(), r in 1usize..5, k in 1usize..5, c in 1usize..5) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let (a, b) = (random(&mut rng, r, k), random(&mut rng, k, c));
+        assert_close("matmul", &[a, b], |t, v| { let y = t.matmul(v[0], v[1]); weighted_sum(t, y) });
+    }
+
+    #[test]
+    fn broadcasts(seed in any::<u64>(), r in 1usize..5, c in 1usize..5) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let a = random(&mut rng, r, c);
+        let (col, row) = (random(&mut rng, r, 1), random(&mut rng, 1, c));
+        assert_close("add_col", &[a.clone(), col.clone()], |t, v| { let y = t.add_col(v[0], v[1]); weighted_sum(t, y) });
+        assert_close("mul_col", &[a.clone(), col], |t, v| { let y = t.mul_col(v[0], v[1]); weighted_sum(t, y) });
+        assert_close("add_row", &[a.clone(), row.clone()], |t, v| { let y = t.add_row(v[0], v[1]); weighted_sum(t, y) });
+        assert_close("mul_row", &[a, row], |t, v| { let y = t.mul_row(v[0], v[1]); weighted_sum(t, y) });
+    }
+
+    #[test]
+    fn reductions(seed in any::<u64>(), r in 1usize..5, c in 1usize..5) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let a = random(&mut rng, r, c);
+        let ops: [(&str, UnaryFn); 6] = [
+            ("sum", Tape::sum), ("mean", Tape::mean),
+            ("sum_rows", Tape::sum_rows), ("mean_rows", Tape::mean_rows),
+            ("sum_cols", Tape::sum_cols), ("mean_cols", Tape::mean_cols),
+        ];
+        for (name, op) in ops {
+            assert_close(name, &[a.clone()], |t, v| { let y = op(t, v[0]); let y = t.square(y); weighted_sum(t, y) });
+        }
+    }
+
+    #[test]
+    fn shapes(seed in any::<u64>(), r in 2usize..6, c in 2usize..6) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let a = random(&mut rng, r, c);
+        let b = random(&mut rng, r, c);
+        assert_close("slice_rows", &[a.clone()], |t, v| { let y = t.slice_rows(v[0], 1, r - 1); weighted_sum(t, y) });
+        assert_close("slice_cols", &[a.clone()], |t, v| { let y = t.slice_cols(v[0], 1, c - 1); weighted_sum(t, y) });
+        assert_close("concat_rows", &[a.clone(), b.clone()], |t, v| { let y = t.concat_rows(&[v[0], v[1], v[0]]); weighted_sum(t, y) });
+        assert_close("concat_cols", &[a.clone(), b], |t, v| { let y = t.concat_cols(&[v[1], v[0]]); weighted_sum(t, y) });
+        let index: Vec<usize> = (0..c + 2).map(|k| (k * 3 + seed as usize) % c).collect();
+        assert_close("gather_cols", &[a], |t, v| { let y = t.gather_cols(v[0], &index); let y = t.square(y); weighted_sum(t, y) });
+    }
+
+    #[test]
+    fn mlp_loss(seed in any::<u64>(), batch in 1usize..6) {
+        // 3 -> 5 (tanh) -> 4 (softplus) -> 2, squared error against a target.
+        let mut rng = StdRng::seed_from_u64(seed);
+        let inputs = vec![
+            random(&mut rng, 3, batch),
+            random(&mut rng, 5, 3), random(&mut rng, 5, 1),
+            random(&mut rng, 4, 5), random(&mut rng, 4, 1),
+            random(&mut rng, 2, 4), random(&mut rng, 2, 1),
+            random(&mut rng, 2, batch),
+        ];
+        assert_close("mlp", &inputs, |t, v| {
+            let h = t.matmul(v[1], v[0]);
+            let h = t.add_col(h, v[2]);
+            let h = t.tanh(h);
+            let h = t.matmul(v[3], h);
+            let h = t.add_col(h, v[4]);
+            let h = t.softplus(h);
+            let y = t.matmul(v[5], h);
+            let y = t.add_col(y, v[6]);
+            let e = t.sub(y, v[7]);
+            let e = t.square(e);
+            t.mean(e)
+        });
+    }
+}
+
+#[test]
+fn reused_node_accumulates_its_gradient() {
+    // L = sum(x * x + 3 x) uses x three times: dL/dx = 2 x + 3.
+    let mut tape = Tape::new();
+    let x = tape.leaf(Mat::from_fn(2, 3, |i, j| i as f64 - j as f64 * 0.5));
+    let xx = tape.mul(x, x);
+    let x3 = tape.scale(x, 3.0);
+    let s = tape.add(xx, x3);
+    let loss = tape.sum(s);
+    let g = tape.backward(loss).wrt(x);
+    for i in 0..2 {
+        for j in 0..3 {
+            let xv = i as f64 - j as f64 * 0.5;
+            assert_eq!(g[(i, j)], 2.0 * xv + 3.0);
+        }
+    }
+}
+
+#[test]
+fn constants_receive_no_gradient_and_inference_records_nothing() {
+    let mut tape = Tape::new();
+    let x = tape.leaf(Mat::from_fn(1, 1, |_, _| 2.0));
+    let c = tape.constant(Mat::from_fn(1, 1, |_, _| 5.0));
+    let y = tape.mul(x, c);
+    let grads = tape.backward(y);
+    assert_eq!(grads.wrt(x)[(0, 0)], 5.0);
+    assert!(grads.get(c).is_none());
+
+    let mut inference = Tape::inference();
+    let x = inference.leaf(Mat::from_fn(1, 1, |_, _| 2.0));
+    let y = inference.square(x);
+    assert_eq!(inference.scalar(y), 4.0);
+    assert_eq!(inference.mode(), amcbf_tape::Mode::Inference);
+}
+
+/// `y = A x` per column with a fixed matrix `A`, differentiated by its own vector-Jacobian product.
+struct FixedLinear {
+    a: Mat<f64>,
+}
+
+impl CustomOp for FixedLinear {
+    fn name(&self) -> &str {
+        "fixed_linear"
+    }
+    fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        &self.a * inputs[0]
+    }
+    fn backward(&self, _inputs: &[MatRef<'_, f64>], _output: MatRef<'_, f64>, grad: MatRef<'_, f64>) -> Vec<Option<Mat<f64>>> {
+        vec![Some(self.a.transpose() * grad)]
+    }
+}
+
+#[test]
+fn custom_operation_brings_its_own_vjp() {
+    let mut rng = StdRng::seed_from_u64(7);
+    let a = random(&mut rng, 3, 2);
+    let x = random(&mut rng, 2, 4);
+    assert_close("custom", &[x], |t, v| {
+        let y = t.custom(Box::new(FixedLinear { a: a.clone() }), &[v[0]]);
+        let y = t.tanh(y);
+        weighted_sum(t, y)
+    });
+}
+
+#[test]
+#[should_panic(expected = "matmul: lhs is 2x3 and rhs is 2x3")]
+fn shape_mismatch_names_both_shapes() {
+    let mut tape = Tape::new();
+    let a = tape.leaf(Mat::zeros(2, 3));
+    let b = tape.leaf(Mat::zeros(2, 3));
+    tape.matmul(a, b);
+}
