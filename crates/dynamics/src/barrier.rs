@@ -102,7 +102,14 @@ impl CircularBarrier {
                         .sum::<f64>();
             }
         }
-        Rd1Terms { h: self.h(x), dh_dx, lf_h, dlf_h_dx, lg_h, dlg_h_dx }
+        Rd1Terms {
+            h: self.h(x),
+            dh_dx,
+            lf_h,
+            dlf_h_dx,
+            lg_h,
+            dlg_h_dx,
+        }
     }
 
     /// Terms of the HOCBF row for the second-order Dubins car (state

@@ -83,7 +83,13 @@ fn rk4_combine(x: &[f64], k: &[[f64; MAX_STATE_DIM]; 4], h: f64, out: &mut [f64]
 
 impl Stepper {
     /// Writes `x_{k+1}` into `x_next`.
-    pub fn step<S: ControlAffine + ?Sized>(&self, system: &S, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+    pub fn step<S: ControlAffine + ?Sized>(
+        &self,
+        system: &S,
+        x: &[f64],
+        u: &[f64],
+        x_next: &mut [f64],
+    ) {
         let n = system.state_dim();
         let h = self.dt;
         match self.integrator {

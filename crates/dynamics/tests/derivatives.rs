@@ -7,9 +7,17 @@ use proptest::prelude::*;
 
 const EPS: f64 = 1e-6;
 
-fn step_jacobians_match_fd<S: ControlAffine>(sys: &S, x: &[f64], u: &[f64], integrator: Integrator) {
+fn step_jacobians_match_fd<S: ControlAffine>(
+    sys: &S,
+    x: &[f64],
+    u: &[f64],
+    integrator: Integrator,
+) {
     let (n, m) = (sys.state_dim(), sys.control_dim());
-    let stepper = Stepper { dt: 0.1, integrator };
+    let stepper = Stepper {
+        dt: 0.1,
+        integrator,
+    };
     let mut next = vec![0.0; n];
     let mut jx = vec![0.0; n * n];
     let mut ju = vec![0.0; n * m];
@@ -26,7 +34,11 @@ fn step_jacobians_match_fd<S: ControlAffine>(sys: &S, x: &[f64], u: &[f64], inte
         stepper.step(sys, &xm, u, &mut down);
         for i in 0..n {
             let fd = (up[i] - down[i]) / (2.0 * EPS);
-            assert!((fd - jx[i * n + k]).abs() < 1e-7, "dx[{i}]/dx[{k}]: fd {fd} vs {}", jx[i * n + k]);
+            assert!(
+                (fd - jx[i * n + k]).abs() < 1e-7,
+                "dx[{i}]/dx[{k}]: fd {fd} vs {}",
+                jx[i * n + k]
+            );
         }
     }
     for k in 0..m {
@@ -37,7 +49,11 @@ fn step_jacobians_match_fd<S: ControlAffine>(sys: &S, x: &[f64], u: &[f64], inte
         stepper.step(sys, x, &umi, &mut down);
         for i in 0..n {
             let fd = (up[i] - down[i]) / (2.0 * EPS);
-            assert!((fd - ju[i * m + k]).abs() < 1e-7, "dx[{i}]/du[{k}]: fd {fd} vs {}", ju[i * m + k]);
+            assert!(
+                (fd - ju[i * m + k]).abs() < 1e-7,
+                "dx[{i}]/du[{k}]: fd {fd} vs {}",
+                ju[i * m + k]
+            );
         }
     }
 }
@@ -135,7 +151,10 @@ fn rk4_error(dt: f64) -> f64 {
     let x0 = [0.1, -0.2, 0.3, 0.5, -0.4, 1.5];
     let u = [0.7, -0.3, 2.0];
     let integrate = |dt: f64| {
-        let stepper = Stepper { dt, integrator: Integrator::Rk4 };
+        let stepper = Stepper {
+            dt,
+            integrator: Integrator::Rk4,
+        };
         let steps = (1.0 / dt).round() as usize;
         let mut x = x0;
         let mut next = [0.0; 6];
@@ -146,21 +165,30 @@ fn rk4_error(dt: f64) -> f64 {
         x
     };
     let (coarse, fine) = (integrate(dt), integrate(1.0 / 4096.0));
-    (0..6).map(|i| (coarse[i] - fine[i]).powi(2)).sum::<f64>().sqrt()
+    (0..6)
+        .map(|i| (coarse[i] - fine[i]).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 #[test]
 fn rk4_error_falls_sixteenfold_when_dt_halves() {
     for dt in [0.1, 0.05] {
         let ratio = rk4_error(dt) / rk4_error(dt / 2.0);
-        assert!((12.0..20.0).contains(&ratio), "dt {dt}: error ratio {ratio}");
+        assert!(
+            (12.0..20.0).contains(&ratio),
+            "dt {dt}: error ratio {ratio}"
+        );
     }
 }
 
 #[test]
 fn euler_is_first_order() {
     let sys = DubinsFirstOrder;
-    let stepper = Stepper { dt: 0.5, integrator: Integrator::Euler };
+    let stepper = Stepper {
+        dt: 0.5,
+        integrator: Integrator::Euler,
+    };
     let mut next = [0.0; 3];
     stepper.step(&sys, &[1.0, 2.0, 0.0], &[1.0, 0.0, 0.2], &mut next);
     assert_eq!(next, [1.5, 2.0, 0.1]);

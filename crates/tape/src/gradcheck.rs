@@ -30,7 +30,10 @@ pub fn check_gradients(
     let vars: Vec<Var> = inputs.iter().map(|v| tape.leaf(v.clone())).collect();
     let out = build(&mut tape, &vars);
     let grads = tape.backward(out);
-    let mut check = GradCheck { max_abs_error: 0.0, max_rel_error: 0.0 };
+    let mut check = GradCheck {
+        max_abs_error: 0.0,
+        max_rel_error: 0.0,
+    };
     let mut values = inputs.to_vec();
     for (k, var) in vars.iter().enumerate() {
         let analytic = grads.wrt(*var);

@@ -37,12 +37,18 @@ impl Default for Tape {
 impl Tape {
     /// A recording tape.
     pub fn new() -> Self {
-        Self { nodes: Vec::new(), mode: Mode::Record }
+        Self {
+            nodes: Vec::new(),
+            mode: Mode::Record,
+        }
     }
 
     /// A tape that only computes values (for acting and evaluation).
     pub fn inference() -> Self {
-        Self { nodes: Vec::new(), mode: Mode::Inference }
+        Self {
+            nodes: Vec::new(),
+            mode: Mode::Inference,
+        }
     }
 
     /// This tape's mode.
@@ -93,19 +99,32 @@ impl Tape {
     #[track_caller]
     pub fn scalar(&self, var: Var) -> f64 {
         let v = &self.node(var).value;
-        assert!(v.nrows() == 1 && v.ncols() == 1, "scalar(): expected a 1x1 value, got {}x{}", v.nrows(), v.ncols());
+        assert!(
+            v.nrows() == 1 && v.ncols() == 1,
+            "scalar(): expected a 1x1 value, got {}x{}",
+            v.nrows(),
+            v.ncols()
+        );
         v[(0, 0)]
     }
 
     #[track_caller]
     fn node(&self, var: Var) -> &Node {
-        self.nodes
-            .get(var.0)
-            .unwrap_or_else(|| panic!("Var({}) is not on this tape ({} nodes)", var.0, self.nodes.len()))
+        self.nodes.get(var.0).unwrap_or_else(|| {
+            panic!(
+                "Var({}) is not on this tape ({} nodes)",
+                var.0,
+                self.nodes.len()
+            )
+        })
     }
 
     fn push_node(&mut self, value: Mat<f64>, op: Op, requires_grad: bool) -> Var {
-        self.nodes.push(Node { value, op, requires_grad });
+        self.nodes.push(Node {
+            value,
+            op,
+            requires_grad,
+        });
         Var(self.nodes.len() - 1)
     }
 
@@ -121,14 +140,20 @@ impl Tape {
     #[track_caller]
     pub fn backward(&self, loss: Var) -> Gradients {
         let (r, c) = self.shape(loss);
-        assert!(r == 1 && c == 1, "backward(): the loss must be 1x1, got {r}x{c}; use backward_with for a seed");
+        assert!(
+            r == 1 && c == 1,
+            "backward(): the loss must be 1x1, got {r}x{c}; use backward_with for a seed"
+        );
         self.backward_with(loss, Mat::from_fn(1, 1, |_, _| 1.0))
     }
 
     /// Vector-Jacobian product: gradients of `<seed, output>` with respect to every recorded variable.
     #[track_caller]
     pub fn backward_with(&self, output: Var, seed: Mat<f64>) -> Gradients {
-        assert!(self.mode == Mode::Record, "backward(): this tape was made with Tape::inference()");
+        assert!(
+            self.mode == Mode::Record,
+            "backward(): this tape was made with Tape::inference()"
+        );
         let (r, c) = self.shape(output);
         assert!(
             seed.nrows() == r && seed.ncols() == c,
@@ -143,11 +168,17 @@ impl Tape {
             if !node.requires_grad || matches!(node.op, Op::Leaf) {
                 continue;
             }
-            let Some(grad) = grads[i].take() else { continue };
+            let Some(grad) = grads[i].take() else {
+                continue;
+            };
             node.op.backward(self, &node.value, &grad, &mut grads);
             grads[i] = Some(grad);
         }
-        let shapes = self.nodes.iter().map(|n| (n.value.nrows(), n.value.ncols())).collect();
+        let shapes = self
+            .nodes
+            .iter()
+            .map(|n| (n.value.nrows(), n.value.ncols()))
+            .collect();
         Gradients { grads, shapes }
     }
 
@@ -165,7 +196,10 @@ pub struct Gradients {
 impl Gradients {
     /// `dL/dvar`, or `None` when the loss does not depend on `var`.
     pub fn get(&self, var: Var) -> Option<MatRef<'_, f64>> {
-        self.grads.get(var.0).and_then(|g| g.as_ref()).map(|g| g.as_ref())
+        self.grads
+            .get(var.0)
+            .and_then(|g| g.as_ref())
+            .map(|g| g.as_ref())
     }
 
     /// `dL/dvar`, zeros of `var`'s shape when the loss does not depend on it.

@@ -24,7 +24,9 @@ fn random(rng: &mut StdRng, r: usize, c: usize) -> Mat<f64> {
 /// A scalar loss that weights every entry differently, so that no gradient is hidden by symmetry.
 fn weighted_sum(tape: &mut Tape, x: Var) -> Var {
     let (r, c) = tape.shape(x);
-    let w = tape.constant(Mat::from_fn(r, c, |i, j| 0.3 + 0.7 * ((i * 7 + j * 3) % 5) as f64));
+    let w = tape.constant(Mat::from_fn(r, c, |i, j| {
+        0.3 + 0.7 * ((i * 7 + j * 3) % 5) as f64
+    }));
     let p = tape.mul(x, w);
     tape.sum(p)
 }
@@ -59,7 +61,7 @@ proptest! {
             ("sum_then_square", |t, x| { let s = t.sum(x); t.square(s) }),
         ];
         for (name, op) in ops {
-            assert_close(name, &[x.clone()], |t, v| { let y = op(t, v[0]); weighted_sum(t, y) });
+            assert_close(name, std::slice::from_ref(&x), |t, v| { let y = op(t, v[0]); weighted_sum(t, y) });
         }
     }
 
@@ -100,7 +102,7 @@ proptest! {
             ("sum_cols", Tape::sum_cols), ("mean_cols", Tape::mean_cols),
         ];
         for (name, op) in ops {
-            assert_close(name, &[a.clone()], |t, v| { let y = op(t, v[0]); let y = t.square(y); weighted_sum(t, y) });
+            assert_close(name, std::slice::from_ref(&a), |t, v| { let y = op(t, v[0]); let y = t.square(y); weighted_sum(t, y) });
         }
     }
 
@@ -109,8 +111,8 @@ proptest! {
         let mut rng = StdRng::seed_from_u64(seed);
         let a = random(&mut rng, r, c);
         let b = random(&mut rng, r, c);
-        assert_close("slice_rows", &[a.clone()], |t, v| { let y = t.slice_rows(v[0], 1, r - 1); weighted_sum(t, y) });
-        assert_close("slice_cols", &[a.clone()], |t, v| { let y = t.slice_cols(v[0], 1, c - 1); weighted_sum(t, y) });
+        assert_close("slice_rows", std::slice::from_ref(&a), |t, v| { let y = t.slice_rows(v[0], 1, r - 1); weighted_sum(t, y) });
+        assert_close("slice_cols", std::slice::from_ref(&a), |t, v| { let y = t.slice_cols(v[0], 1, c - 1); weighted_sum(t, y) });
         assert_close("concat_rows", &[a.clone(), b.clone()], |t, v| { let y = t.concat_rows(&[v[0], v[1], v[0]]); weighted_sum(t, y) });
         assert_close("concat_cols", &[a.clone(), b], |t, v| { let y = t.concat_cols(&[v[1], v[0]]); weighted_sum(t, y) });
         let index: Vec<usize> = (0..c + 2).map(|k| (k * 3 + seed as usize) % c).collect();
@@ -191,7 +193,12 @@ impl CustomOp for FixedLinear {
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
         &self.a * inputs[0]
     }
-    fn backward(&self, _inputs: &[MatRef<'_, f64>], _output: MatRef<'_, f64>, grad: MatRef<'_, f64>) -> Vec<Option<Mat<f64>>> {
+    fn backward(
+        &self,
+        _inputs: &[MatRef<'_, f64>],
+        _output: MatRef<'_, f64>,
+        grad: MatRef<'_, f64>,
+    ) -> Vec<Option<Mat<f64>>> {
         vec![Some(self.a.transpose() * grad)]
     }
 }

@@ -50,12 +50,22 @@ impl Tape {
     }
 }
 
-pub(crate) fn backward(tape: &Tape, kind: Binary, a: Var, b: Var, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+pub(crate) fn backward(
+    tape: &Tape,
+    kind: Binary,
+    a: Var,
+    b: Var,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     let (ga, gb) = match kind {
         Binary::Add => (grad.clone(), grad.clone()),
         Binary::Sub => (grad.clone(), -grad),
-        Binary::Mul => (zip_map(grad, vb, |g, y| g * y), zip_map(grad, va, |g, x| g * x)),
+        Binary::Mul => (
+            zip_map(grad, vb, |g, y| g * y),
+            zip_map(grad, va, |g, x| g * x),
+        ),
     };
     if tape.requires_grad(a) {
         accumulate(grads, a, ga);

@@ -31,10 +31,25 @@ impl Tape {
         } else {
             vb.nrows() == 1 && vb.ncols() == va.ncols()
         };
-        let want = if kind.is_col() { format!("{}x1", va.nrows()) } else { format!("1x{}", va.ncols()) };
-        assert!(ok, "{kind:?}: matrix is {}x{}, so the vector must be {want}, got {}x{}", va.nrows(), va.ncols(), vb.nrows(), vb.ncols());
+        let want = if kind.is_col() {
+            format!("{}x1", va.nrows())
+        } else {
+            format!("1x{}", va.ncols())
+        };
+        assert!(
+            ok,
+            "{kind:?}: matrix is {}x{}, so the vector must be {want}, got {}x{}",
+            va.nrows(),
+            va.ncols(),
+            vb.nrows(),
+            vb.ncols()
+        );
         let out = Mat::from_fn(va.nrows(), va.ncols(), |i, j| {
-            let v = if kind.is_col() { vb[(i, 0)] } else { vb[(0, j)] };
+            let v = if kind.is_col() {
+                vb[(i, 0)]
+            } else {
+                vb[(0, j)]
+            };
             match kind {
                 Broadcast::AddCol | Broadcast::AddRow => va[(i, j)] + v,
                 Broadcast::MulCol | Broadcast::MulRow => va[(i, j)] * v,
@@ -68,14 +83,29 @@ impl Tape {
     }
 }
 
-pub(crate) fn backward(tape: &Tape, kind: Broadcast, a: Var, b: Var, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+pub(crate) fn backward(
+    tape: &Tape,
+    kind: Broadcast,
+    a: Var,
+    b: Var,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     let (r, c) = (va.nrows(), va.ncols());
-    let vec_at = |i: usize, j: usize| if kind.is_col() { vb[(i, 0)] } else { vb[(0, j)] };
+    let vec_at = |i: usize, j: usize| {
+        if kind.is_col() {
+            vb[(i, 0)]
+        } else {
+            vb[(0, j)]
+        }
+    };
     if tape.requires_grad(a) {
         let ga = match kind {
             Broadcast::AddCol | Broadcast::AddRow => grad.clone(),
-            Broadcast::MulCol | Broadcast::MulRow => Mat::from_fn(r, c, |i, j| grad[(i, j)] * vec_at(i, j)),
+            Broadcast::MulCol | Broadcast::MulRow => {
+                Mat::from_fn(r, c, |i, j| grad[(i, j)] * vec_at(i, j))
+            }
         };
         accumulate(grads, a, ga);
     }

@@ -1,8 +1,8 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
 
-use crate::tape::{accumulate, Tape, Var};
 use crate::ops::Op;
+use crate::tape::{accumulate, Tape, Var};
 
 impl Tape {
     /// Matrix product `a b`.
@@ -24,7 +24,13 @@ impl Tape {
 }
 
 /// `dA = dC B^T`, `dB = A^T dC`.
-pub(crate) fn backward(tape: &Tape, a: Var, b: Var, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+pub(crate) fn backward(
+    tape: &Tape,
+    a: Var,
+    b: Var,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     if tape.requires_grad(a) {
         let mut ga = Mat::zeros(va.nrows(), va.ncols());

@@ -37,7 +37,13 @@ impl Op {
     }
 
     /// Sends `grad` (the gradient of this node's output) back to its inputs.
-    pub(crate) fn backward(&self, tape: &Tape, out: &Mat<f64>, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+    pub(crate) fn backward(
+        &self,
+        tape: &Tape,
+        out: &Mat<f64>,
+        grad: &Mat<f64>,
+        grads: &mut [Option<Mat<f64>>],
+    ) {
         match self {
             Op::Leaf => {}
             Op::MatMul(a, b) => matmul::backward(tape, *a, *b, grad, grads),

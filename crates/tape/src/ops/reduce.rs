@@ -26,9 +26,13 @@ impl Tape {
             Reduce::Sum => Mat::from_fn(1, 1, |_, _| x.sum()),
             Reduce::Mean => Mat::from_fn(1, 1, |_, _| x.sum() / (r * c) as f64),
             Reduce::SumRows => Mat::from_fn(r, 1, |i, _| (0..c).map(|j| x[(i, j)]).sum()),
-            Reduce::MeanRows => Mat::from_fn(r, 1, |i, _| (0..c).map(|j| x[(i, j)]).sum::<f64>() / c as f64),
+            Reduce::MeanRows => Mat::from_fn(r, 1, |i, _| {
+                (0..c).map(|j| x[(i, j)]).sum::<f64>() / c as f64
+            }),
             Reduce::SumCols => Mat::from_fn(1, c, |_, j| x.col_as_slice(j).iter().sum()),
-            Reduce::MeanCols => Mat::from_fn(1, c, |_, j| x.col_as_slice(j).iter().sum::<f64>() / r as f64),
+            Reduce::MeanCols => Mat::from_fn(1, c, |_, j| {
+                x.col_as_slice(j).iter().sum::<f64>() / r as f64
+            }),
         };
         self.push(out, Op::Reduce(kind, a))
     }
@@ -59,7 +63,13 @@ impl Tape {
     }
 }
 
-pub(crate) fn backward(tape: &Tape, kind: Reduce, a: Var, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+pub(crate) fn backward(
+    tape: &Tape,
+    kind: Reduce,
+    a: Var,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
     let x = &tape.nodes[a.0].value;
     let (r, c) = (x.nrows(), x.ncols());
     let g = match kind {

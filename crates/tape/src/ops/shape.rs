@@ -15,7 +15,9 @@ pub(crate) enum Shape {
 impl Shape {
     pub(crate) fn inputs(&self) -> Vec<Var> {
         match self {
-            Shape::SliceRows { x, .. } | Shape::SliceCols { x, .. } | Shape::GatherCols { x, .. } => vec![*x],
+            Shape::SliceRows { x, .. }
+            | Shape::SliceCols { x, .. }
+            | Shape::GatherCols { x, .. } => vec![*x],
             Shape::ConcatRows(parts) | Shape::ConcatCols(parts) => parts.clone(),
         }
     }
@@ -25,12 +27,24 @@ impl Shape {
         match self {
             Shape::SliceRows { x, start, len } => {
                 let (r, c) = shape(x);
-                let g = Mat::from_fn(r, c, |i, j| if i >= *start && i < start + len { grad[(i - start, j)] } else { 0.0 });
+                let g = Mat::from_fn(r, c, |i, j| {
+                    if i >= *start && i < start + len {
+                        grad[(i - start, j)]
+                    } else {
+                        0.0
+                    }
+                });
                 accumulate(grads, *x, g);
             }
             Shape::SliceCols { x, start, len } => {
                 let (r, c) = shape(x);
-                let g = Mat::from_fn(r, c, |i, j| if j >= *start && j < start + len { grad[(i, j - start)] } else { 0.0 });
+                let g = Mat::from_fn(r, c, |i, j| {
+                    if j >= *start && j < start + len {
+                        grad[(i, j - start)]
+                    } else {
+                        0.0
+                    }
+                });
                 accumulate(grads, *x, g);
             }
             Shape::ConcatRows(parts) => {
@@ -73,7 +87,13 @@ impl Tape {
     #[track_caller]
     pub fn slice_rows(&mut self, x: Var, start: usize, len: usize) -> Var {
         let v = &self.nodes[x.0].value;
-        assert!(start + len <= v.nrows(), "slice_rows: rows {start}..{} of a {}x{} matrix", start + len, v.nrows(), v.ncols());
+        assert!(
+            start + len <= v.nrows(),
+            "slice_rows: rows {start}..{} of a {}x{} matrix",
+            start + len,
+            v.nrows(),
+            v.ncols()
+        );
         let out = v.subrows(start, len).to_owned();
         self.push(out, Op::Shape(Shape::SliceRows { x, start, len }))
     }
@@ -82,7 +102,13 @@ impl Tape {
     #[track_caller]
     pub fn slice_cols(&mut self, x: Var, start: usize, len: usize) -> Var {
         let v = &self.nodes[x.0].value;
-        assert!(start + len <= v.ncols(), "slice_cols: columns {start}..{} of a {}x{} matrix", start + len, v.nrows(), v.ncols());
+        assert!(
+            start + len <= v.ncols(),
+            "slice_cols: columns {start}..{} of a {}x{} matrix",
+            start + len,
+            v.nrows(),
+            v.ncols()
+        );
         let out = v.subcols(start, len).to_owned();
         self.push(out, Op::Shape(Shape::SliceCols { x, start, len }))
     }
@@ -95,7 +121,10 @@ impl Tape {
         let mut rows = 0;
         for p in parts {
             let (pr, pc) = self.shape(*p);
-            assert!(pc == c, "concat_rows: a part is {pr}x{pc} but the first has {c} columns");
+            assert!(
+                pc == c,
+                "concat_rows: a part is {pr}x{pc} but the first has {c} columns"
+            );
             rows += pr;
         }
         let mut out = Mat::zeros(rows, c);
@@ -116,7 +145,10 @@ impl Tape {
         let mut cols = 0;
         for p in parts {
             let (pr, pc) = self.shape(*p);
-            assert!(pr == r, "concat_cols: a part is {pr}x{pc} but the first has {r} rows");
+            assert!(
+                pr == r,
+                "concat_cols: a part is {pr}x{pc} but the first has {r} rows"
+            );
             cols += pc;
         }
         let mut out = Mat::zeros(r, cols);
@@ -134,9 +166,19 @@ impl Tape {
     pub fn gather_cols(&mut self, x: Var, index: &[usize]) -> Var {
         let v = &self.nodes[x.0].value;
         if let Some(bad) = index.iter().find(|&&j| j >= v.ncols()) {
-            panic!("gather_cols: column {bad} of a {}x{} matrix", v.nrows(), v.ncols());
+            panic!(
+                "gather_cols: column {bad} of a {}x{} matrix",
+                v.nrows(),
+                v.ncols()
+            );
         }
         let out = Mat::from_fn(v.nrows(), index.len(), |i, k| v[(i, index[k])]);
-        self.push(out, Op::Shape(Shape::GatherCols { x, index: index.to_vec() }))
+        self.push(
+            out,
+            Op::Shape(Shape::GatherCols {
+                x,
+                index: index.to_vec(),
+            }),
+        )
     }
 }

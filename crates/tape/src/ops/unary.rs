@@ -131,7 +131,14 @@ impl Tape {
     }
 }
 
-pub(crate) fn backward(tape: &Tape, kind: Unary, a: Var, out: &Mat<f64>, grad: &Mat<f64>, grads: &mut [Option<Mat<f64>>]) {
+pub(crate) fn backward(
+    tape: &Tape,
+    kind: Unary,
+    a: Var,
+    out: &Mat<f64>,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
     let x = &tape.nodes[a.0].value;
     let dydx = zip_map(x, out, |x, y| kind.derivative(x, y));
     accumulate(grads, a, zip_map(grad, &dydx, |g, d| g * d));

@@ -1,0 +1,99 @@
+use std::sync::Mutex;
+
+use rayon::prelude::*;
+
+use crate::adjoint::{self, QpGradient};
+use crate::layer::QpLayer;
+use crate::problem::{QpError, QpProblem};
+use crate::relax::Relaxation;
+use crate::settings::QpSettings;
+use crate::solution::QpSolution;
+
+/// Solves and differentiates many instances in parallel on a fixed number of threads.
+///
+/// Instance `k` of a batch goes to thread `k / ceil(B / threads)`, each thread with its own
+/// [`QpLayer`]; a layer's result depends only on the instance (its Clarabel solvers are built
+/// from the shape alone), so results are identical for any thread count.
+pub struct BatchLayer {
+    settings: QpSettings,
+    layers: Vec<Mutex<QpLayer>>,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl BatchLayer {
+    /// A batch layer on `threads` threads (`1` runs on the caller's thread).
+    pub fn new(settings: QpSettings, threads: usize) -> Result<Self, QpError> {
+        let threads = threads.max(1);
+        let pool = if threads > 1 {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .map_err(|e| QpError::ThreadPool { threads, reason: e.to_string() })?;
+            Some(pool)
+        } else {
+            None
+        };
+        let layers = (0..threads).map(|_| Mutex::new(QpLayer::new(settings.clone()))).collect();
+        Ok(Self { settings, layers, pool })
+    }
+
+    /// Number of threads.
+    pub fn threads(&self) -> usize {
+        self.layers.len()
+    }
+
+    /// The settings every thread's layer uses.
+    pub fn settings(&self) -> &QpSettings {
+        &self.settings
+    }
+
+    /// Solves every instance; with `relax`, an infeasible instance is solved relaxed
+    /// ([`QpLayer::solve_or_relax`]).
+    pub fn solve(&self, problems: &[QpProblem], relax: Option<&Relaxation>) -> Result<Vec<QpSolution>, QpError> {
+        if let Some(r) = relax {
+            r.validate()?;
+        }
+        let chunk = problems.len().div_ceil(self.threads()).max(1);
+        let run = |t: usize| -> Vec<QpSolution> {
+            let start = (t * chunk).min(problems.len());
+            let end = ((t + 1) * chunk).min(problems.len());
+            let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
+            problems[start..end]
+                .iter()
+                .map(|p| match relax {
+                    Some(r) => layer.solve_or_relax(p, r).expect("relaxation validated above"),
+                    None => layer.solve(p),
+                })
+                .collect()
+        };
+        let parts: Vec<Vec<QpSolution>> = match &self.pool {
+            None => vec![run(0)],
+            Some(pool) => pool.install(|| (0..self.threads()).into_par_iter().map(run).collect()),
+        };
+        Ok(parts.into_iter().flatten().collect())
+    }
+
+    /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).
+    ///
+    /// # Panics
+    /// When the three slices differ in length or a `grad_u` has the wrong length.
+    #[track_caller]
+    pub fn backward(&self, problems: &[QpProblem], solutions: &[QpSolution], grads_u: &[Vec<f64>]) -> Vec<QpGradient> {
+        assert!(
+            problems.len() == solutions.len() && problems.len() == grads_u.len(),
+            "backward: {} problems, {} solutions, {} gradients",
+            problems.len(),
+            solutions.len(),
+            grads_u.len()
+        );
+        let tol = self.settings.active_tol;
+        let one = |k: usize| {
+            assert_eq!(grads_u[k].len(), problems[k].n(), "backward: grad_u[{k}] has the wrong length");
+            adjoint::backward(&problems[k], &solutions[k], &grads_u[k], tol)
+        };
+        match &self.pool {
+            None => (0..problems.len()).map(one).collect(),
+            Some(pool) => pool.install(|| (0..problems.len()).into_par_iter().map(one).collect()),
+        }
+    }
+}

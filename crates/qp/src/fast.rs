@@ -1,0 +1,267 @@
+//! The exact fast path for the filter's own instances: `Q = c I`, at most
+//! [`FAST_MAX_VARS`] variables and [`FAST_MAX_ROWS`] rows of `G`, with a box and/or a norm bound.
+//!
+//! Without the norm bound the problem is the Euclidean projection of `u0 = -q / c` onto a
+//! polyhedron, solved exactly by the dual active-set method of Goldfarb and Idnani (with the
+//! identity Hessian): start at the unconstrained minimiser, add the most violated row, step in
+//! primal and dual space, drop a row whose multiplier would turn negative. Finite, and it detects
+//! infeasibility.
+//!
+//! With the norm bound active the solution is the projection for `Q = (c + mu) I` at the `mu > 0`
+//! where `||u(mu)|| = r`. On a fixed active set `u(mu) = w + P q_perp / (c + mu)` with `w` the
+//! least-norm point of the active rows, so `||u||^2 = ||w||^2 + ||P q||^2 / (c + mu)^2` and `mu`
+//! has a closed form; iterating "solve the projection, update `mu` from its active set" (kept
+//! inside a bisection bracket) stops when the active set repeats, at the exact solution.
+
+use faer::linalg::solvers::Solve;
+use faer::{Mat, Side};
+
+use crate::problem::QpProblem;
+use crate::settings::{FAST_MAX_ROWS, FAST_MAX_VARS};
+use crate::solution::{QpSolution, QpStatus, SolvedBy};
+
+const MAX_ROWS: usize = FAST_MAX_ROWS + 2 * FAST_MAX_VARS;
+type Row = [f64; FAST_MAX_VARS];
+
+/// The stacked rows `a_i^T u <= b_i` of an instance, on the stack.
+struct Rows {
+    n: usize,
+    count: usize,
+    a: [Row; MAX_ROWS],
+    b: [f64; MAX_ROWS],
+}
+
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    x.iter().zip(y).map(|(a, b)| a * b).sum()
+}
+
+/// Whether an instance is in the fast path's scope; its scale `c` when it is.
+pub(crate) fn in_scope(p: &QpProblem) -> Option<f64> {
+    let norm_ok = p.norm_bound.is_none() || p.bounded == p.n();
+    if p.n() > FAST_MAX_VARS || p.m() > FAST_MAX_ROWS || !norm_ok {
+        return None;
+    }
+    p.scaled_identity()
+}
+
+/// Solves `(N^T N) y = rhs` for the active rows `N`; `None` when the Gram matrix is singular.
+fn gram_solve(rows: &Rows, active: &[usize], rhs: &[f64]) -> Option<Vec<f64>> {
+    let k = active.len();
+    let n = rows.n;
+    let g = Mat::from_fn(k, k, |i, j| dot(&rows.a[active[i]][..n], &rows.a[active[j]][..n]));
+    let llt = g.llt(Side::Lower).ok()?;
+    let mut y = Mat::from_fn(k, 1, |i, _| rhs[i]);
+    llt.solve_in_place(y.as_mut());
+    let y: Vec<f64> = (0..k).map(|i| y[(i, 0)]).collect();
+    y.iter().all(|v| v.is_finite()).then_some(y)
+}
+
+enum Projection {
+    Done,
+    Infeasible,
+    Failed,
+}
+
+/// Goldfarb-Idnani for `min 1/2 ||u - u0||^2 s.t. rows`: writes `u`, the multipliers `lam`
+/// (indexed by row) and the active rows.
+fn project(rows: &Rows, u0: &[f64], u: &mut Row, lam: &mut [f64; MAX_ROWS], active: &mut Vec<usize>) -> Projection {
+    let n = rows.n;
+    u[..n].copy_from_slice(&u0[..n]);
+    lam.fill(0.0);
+    active.clear();
+    let scale = 1.0 + u0[..n].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    for _ in 0..4 * (rows.count + n) + 8 {
+        // The most violated row.
+        let mut worst = None;
+        let mut worst_v = 0.0;
+        for i in 0..rows.count {
+            if active.contains(&i) {
+                continue;
+            }
+            let v = dot(&rows.a[i][..n], &u[..n]) - rows.b[i];
+            let norm_a = dot(&rows.a[i][..n], &rows.a[i][..n]).sqrt();
+            if v > 1e-13 * (scale * (1.0 + norm_a) + rows.b[i].abs()) && v / norm_a.max(1e-300) > worst_v {
+                worst_v = v / norm_a.max(1e-300);
+                worst = Some(i);
+            }
+        }
+        let Some(p) = worst else { return Projection::Done };
+        let ap = rows.a[p];
+        // Add p, dropping rows on the way while the step is partial.
+        loop {
+            let nta: Vec<f64> = active.iter().map(|&j| dot(&rows.a[j][..n], &ap[..n])).collect();
+            let Some(r) = gram_solve(rows, active, &nta) else { return Projection::Failed };
+            let mut z = ap;
+            for (idx, &j) in active.iter().enumerate() {
+                for k in 0..n {
+                    z[k] -= r[idx] * rows.a[j][k];
+                }
+            }
+            let zz = dot(&z[..n], &z[..n]);
+            let viol = dot(&ap[..n], &u[..n]) - rows.b[p];
+            let t1 = if zz > 1e-20 * dot(&ap[..n], &ap[..n]) { viol / zz } else { f64::INFINITY };
+            let mut t2 = f64::INFINITY;
+            let mut drop = None;
+            for (idx, &j) in active.iter().enumerate() {
+                if r[idx] > 1e-14 {
+                    let t = lam[j] / r[idx];
+                    if t < t2 {
+                        t2 = t;
+                        drop = Some(idx);
+                    }
+                }
+            }
+            if !t1.is_finite() && !t2.is_finite() {
+                return Projection::Infeasible;
+            }
+            let t = t1.min(t2);
+            if t1.is_finite() {
+                for k in 0..n {
+                    u[k] -= t * z[k];
+                }
+            }
+            for (idx, &j) in active.iter().enumerate() {
+                lam[j] -= t * r[idx];
+            }
+            lam[p] += t;
+            if t1 <= t2 {
+                active.push(p);
+                break;
+            }
+            let idx = drop.expect("a partial step drops a row");
+            lam[active[idx]] = 0.0;
+            active.remove(idx);
+        }
+    }
+    Projection::Failed
+}
+
+/// Solves `p` (in scope, scale `c`) exactly into `sol`. Returns `false` when the method could not
+/// finish (the caller falls back to Clarabel).
+pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
+    let n = p.n();
+    let mut rows = Rows { n, count: p.rows(), a: [[0.0; FAST_MAX_VARS]; MAX_ROWS], b: [0.0; MAX_ROWS] };
+    for i in 0..rows.count {
+        for j in 0..n {
+            rows.a[i][j] = p.row_coef(i, j);
+        }
+        rows.b[i] = p.row_rhs(i);
+    }
+    let mut u = [0.0; FAST_MAX_VARS];
+    let mut lam = [0.0; MAX_ROWS];
+    let mut active = Vec::with_capacity(n + 1);
+    let mut u0 = [0.0; FAST_MAX_VARS];
+    let at_scale = |s: f64, u0: &mut Row| {
+        for j in 0..n {
+            u0[j] = -p.q[j] / s;
+        }
+    };
+    at_scale(c, &mut u0);
+    match project(&rows, &u0, &mut u, &mut lam, &mut active) {
+        Projection::Done => {}
+        Projection::Infeasible => {
+            sol.status = QpStatus::Infeasible;
+            sol.solved_by = SolvedBy::Fast;
+            return true;
+        }
+        Projection::Failed => return false,
+    }
+    let mut mu = 0.0;
+    if let Some(r) = p.norm_bound {
+        if dot(&u[..n], &u[..n]).sqrt() > r {
+            // Is the ball reachable at all? The least-norm point of the polyhedron decides.
+            let mut w = [0.0; FAST_MAX_VARS];
+            let mut lw = [0.0; MAX_ROWS];
+            let mut aw = Vec::with_capacity(n + 1);
+            match project(&rows, &[0.0; FAST_MAX_VARS], &mut w, &mut lw, &mut aw) {
+                Projection::Done => {}
+                _ => return false,
+            }
+            if dot(&w[..n], &w[..n]).sqrt() > r * (1.0 + 1e-9) {
+                sol.status = QpStatus::Infeasible;
+                sol.solved_by = SolvedBy::Fast;
+                return true;
+            }
+            let Some(found) = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active) else { return false };
+            mu = found;
+        }
+    }
+    // Multipliers of the original problem: the projection's scaled by c + mu.
+    let s = c + mu;
+    for i in 0..rows.count {
+        sol.lambda[i] = if active.contains(&i) { s * lam[i].max(0.0) } else { 0.0 };
+        sol.active[i] = active.contains(&i);
+        sol.slack[i] = if sol.active[i] { 0.0 } else { rows.b[i] - dot(&rows.a[i][..n], &u[..n]) };
+    }
+    sol.u.copy_from_slice(&u[..n]);
+    sol.mu = mu;
+    sol.norm_active = mu > 0.0;
+    sol.status = QpStatus::Solved;
+    sol.solved_by = SolvedBy::Fast;
+    sol.iterations = 0;
+    sol.polished = true;
+    true
+}
+
+/// The norm multiplier: iterate the closed form of the current active set inside a bracket.
+fn find_mu(
+    p: &QpProblem,
+    rows: &Rows,
+    c: f64,
+    r: f64,
+    u: &mut Row,
+    lam: &mut [f64; MAX_ROWS],
+    active: &mut Vec<usize>,
+) -> Option<f64> {
+    let n = rows.n;
+    let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
+    let mut u0 = [0.0; FAST_MAX_VARS];
+    for _ in 0..100 {
+        // Closed form on the current active set.
+        let b_a: Vec<f64> = active.iter().map(|&i| rows.b[i]).collect();
+        let q_a: Vec<f64> = active.iter().map(|&i| dot(&rows.a[i][..n], &p.q[..n])).collect();
+        let y = gram_solve(rows, active, &b_a)?;
+        let t = gram_solve(rows, active, &q_a)?;
+        let (mut w, mut pq) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);
+        pq[..n].copy_from_slice(&p.q[..n]);
+        for (idx, &i) in active.iter().enumerate() {
+            for k in 0..n {
+                w[k] += y[idx] * rows.a[i][k];
+                pq[k] -= t[idx] * rows.a[i][k];
+            }
+        }
+        let room = r * r - dot(&w[..n], &w[..n]);
+        let pqn = dot(&pq[..n], &pq[..n]).sqrt();
+        let mut mu = if room > 0.0 && pqn > 0.0 { pqn / room.sqrt() - c } else { f64::NAN };
+        if !(mu > lo && mu < hi) {
+            mu = if hi.is_finite() { 0.5 * (lo + hi) } else { 4.0 * (c + lo) - c };
+        }
+        for j in 0..n {
+            u0[j] = -p.q[j] / (c + mu);
+        }
+        let before = active.clone();
+        if !matches!(project(rows, &u0, u, lam, active), Projection::Done) {
+            return None;
+        }
+        let nu = dot(&u[..n], &u[..n]).sqrt();
+        let same = {
+            let mut a = active.clone();
+            let mut b = before;
+            a.sort_unstable();
+            b.sort_unstable();
+            a == b
+        };
+        if (nu - r).abs() <= 1e-13 * r || (same && (nu - r).abs() <= 1e-10 * r) {
+            return Some(mu);
+        }
+        if nu > r {
+            lo = mu;
+        } else {
+            hi = mu;
+        }
+        if hi - lo <= 1e-15 * (c + hi) {
+            return Some(mu);
+        }
+    }
+    None
+}

@@ -1,0 +1,321 @@
+use faer::Mat;
+use thiserror::Error;
+
+/// Why a QP's data was refused at construction.
+#[derive(Clone, Debug, PartialEq, Error)]
+#[non_exhaustive]
+pub enum QpError {
+    /// The problem has no variables.
+    #[error("the problem has no variables (Q is 0x0)")]
+    Empty,
+    /// A part has the wrong shape.
+    #[error("{part} has shape {got}, expected {expected}")]
+    Shape {
+        /// Which part (`Q`, `q`, `G`, `h`, `lower`, `upper`).
+        part: &'static str,
+        /// The shape given.
+        got: String,
+        /// The shape required.
+        expected: String,
+    },
+    /// A part holds a NaN or an infinity.
+    #[error("{part} holds a non-finite value {value} at {index}")]
+    NonFinite {
+        /// Which part.
+        part: &'static str,
+        /// Where (row, column) or (index).
+        index: String,
+        /// The offending value.
+        value: f64,
+    },
+    /// `Q` is not symmetric.
+    #[error("Q is not symmetric: Q[{i}][{j}] = {a} but Q[{j}][{i}] = {b}")]
+    NotSymmetric {
+        /// Row.
+        i: usize,
+        /// Column.
+        j: usize,
+        /// `Q[i][j]`.
+        a: f64,
+        /// `Q[j][i]`.
+        b: f64,
+    },
+    /// `Q` is not positive definite.
+    #[error("Q is not positive definite (its Cholesky factorisation fails)")]
+    NotPositiveDefinite,
+    /// A lower bound exceeds its upper bound.
+    #[error("lower[{index}] = {lower} exceeds upper[{index}] = {upper}")]
+    BoundsCrossed {
+        /// Which coordinate.
+        index: usize,
+        /// Its lower bound.
+        lower: f64,
+        /// Its upper bound.
+        upper: f64,
+    },
+    /// Only one of `lower` and `upper` was given.
+    #[error("a box needs both lower and upper; only {given} was given")]
+    HalfBox {
+        /// The part that was given.
+        given: &'static str,
+    },
+    /// A relaxation penalty is out of range (the quadratic one must be positive, the linear one
+    /// non-negative, both finite).
+    #[error("relaxation {name} must be {need}, got {value}")]
+    Penalty {
+        /// `linear_penalty` or `quadratic_penalty`.
+        name: &'static str,
+        /// What it must be.
+        need: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// The batch layer's thread pool could not be built.
+    #[error("cannot build a thread pool of {threads} threads: {reason}")]
+    ThreadPool {
+        /// Threads asked for.
+        threads: usize,
+        /// Why it failed.
+        reason: String,
+    },
+    /// The norm bound is not positive.
+    #[error("norm_bound must be positive and finite, got {0}")]
+    NormBound(f64),
+}
+
+/// One QP in the standard form of the layer:
+///
+/// ```text
+/// minimize    1/2 u^T Q u + q^T u
+/// subject to  G u <= h,   lower <= u <= upper (optional),   ||u||_2 <= norm_bound (optional)
+/// ```
+///
+/// Validated at construction; the fields are read-only afterwards.
+#[derive(Clone, Debug)]
+#[allow(non_snake_case)]
+pub struct QpProblem {
+    pub(crate) Q: Mat<f64>,
+    pub(crate) q: Vec<f64>,
+    pub(crate) G: Mat<f64>,
+    pub(crate) h: Vec<f64>,
+    pub(crate) bounds: Option<(Vec<f64>, Vec<f64>)>,
+    pub(crate) norm_bound: Option<f64>,
+    /// The box and the norm bound apply to the first `bounded` variables (all of them for a
+    /// user's problem; the relaxed problem appends unbounded slack variables).
+    pub(crate) bounded: usize,
+}
+
+fn check_finite(part: &'static str, values: impl IntoIterator<Item = (String, f64)>) -> Result<(), QpError> {
+    for (index, value) in values {
+        if !value.is_finite() {
+            return Err(QpError::NonFinite { part, index, value });
+        }
+    }
+    Ok(())
+}
+
+fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) -> QpError {
+    QpError::Shape { part, got: format!("{}x{}", got.0, got.1), expected: format!("{}x{}", expected.0, expected.1) }
+}
+
+fn mat_entries(m: &Mat<f64>) -> impl Iterator<Item = (String, f64)> + '_ {
+    (0..m.nrows()).flat_map(move |i| (0..m.ncols()).map(move |j| (format!("[{i}][{j}]"), m[(i, j)])))
+}
+
+fn vec_entries(v: &[f64]) -> impl Iterator<Item = (String, f64)> + '_ {
+    v.iter().enumerate().map(|(i, x)| (format!("[{i}]"), *x))
+}
+
+#[allow(non_snake_case)]
+impl QpProblem {
+    /// Validates and builds a problem. `G` is `m x n` (`m = 0` allowed), `h` has length `m`.
+    pub fn new(Q: Mat<f64>, q: Vec<f64>, G: Mat<f64>, h: Vec<f64>) -> Result<Self, QpError> {
+        let n = Q.nrows();
+        if n == 0 {
+            return Err(QpError::Empty);
+        }
+        if Q.ncols() != n {
+            return Err(shape_err("Q", (Q.nrows(), Q.ncols()), (n, n)));
+        }
+        if q.len() != n {
+            return Err(shape_err("q", (q.len(), 1), (n, 1)));
+        }
+        if G.ncols() != n && !(G.nrows() == 0) {
+            return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
+        }
+        if h.len() != G.nrows() {
+            return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
+        }
+        check_finite("Q", mat_entries(&Q))?;
+        check_finite("q", vec_entries(&q))?;
+        check_finite("G", mat_entries(&G))?;
+        check_finite("h", vec_entries(&h))?;
+        for i in 0..n {
+            for j in i + 1..n {
+                let (a, b) = (Q[(i, j)], Q[(j, i)]);
+                if (a - b).abs() > 1e-12 * (1.0 + a.abs().max(b.abs())) {
+                    return Err(QpError::NotSymmetric { i, j, a, b });
+                }
+            }
+        }
+        if Q.llt(faer::Side::Lower).is_err() {
+            return Err(QpError::NotPositiveDefinite);
+        }
+        let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
+        Ok(Self { Q, q, G, h, bounds: None, norm_bound: None, bounded: n })
+    }
+
+    /// Adds the box `lower <= u <= upper`.
+    pub fn with_box(mut self, lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, QpError> {
+        let n = self.n();
+        for (part, v) in [("lower", &lower), ("upper", &upper)] {
+            if v.len() != n {
+                return Err(shape_err(part, (v.len(), 1), (n, 1)));
+            }
+            check_finite(part, vec_entries(v))?;
+        }
+        if let Some(index) = (0..n).find(|&i| lower[i] > upper[i]) {
+            return Err(QpError::BoundsCrossed { index, lower: lower[index], upper: upper[index] });
+        }
+        self.bounds = Some((lower, upper));
+        Ok(self)
+    }
+
+    /// Adds the norm bound `||u||_2 <= r`.
+    pub fn with_norm_bound(mut self, r: f64) -> Result<Self, QpError> {
+        if !(r.is_finite() && r > 0.0) {
+            return Err(QpError::NormBound(r));
+        }
+        self.norm_bound = Some(r);
+        Ok(self)
+    }
+
+    /// Builds a problem from optional parts, as in the reference JSON (`null` for absent parts).
+    pub fn from_parts(
+        Q: Mat<f64>,
+        q: Vec<f64>,
+        G: Mat<f64>,
+        h: Vec<f64>,
+        lower: Option<Vec<f64>>,
+        upper: Option<Vec<f64>>,
+        norm_bound: Option<f64>,
+    ) -> Result<Self, QpError> {
+        let mut p = Self::new(Q, q, G, h)?;
+        p = match (lower, upper) {
+            (Some(l), Some(u)) => p.with_box(l, u)?,
+            (None, None) => p,
+            (Some(_), None) => return Err(QpError::HalfBox { given: "lower" }),
+            (None, Some(_)) => return Err(QpError::HalfBox { given: "upper" }),
+        };
+        match norm_bound {
+            Some(r) => p.with_norm_bound(r),
+            None => Ok(p),
+        }
+    }
+
+    /// The CBF filter instance `min ||u - u_rl||^2 s.t. G u <= h` (`Q = 2 I`, `q = -2 u_rl`).
+    pub fn filter(u_rl: &[f64], G: Mat<f64>, h: Vec<f64>) -> Result<Self, QpError> {
+        let n = u_rl.len();
+        let Q = Mat::from_fn(n, n, |i, j| if i == j { 2.0 } else { 0.0 });
+        Self::new(Q, u_rl.iter().map(|v| -2.0 * v).collect(), G, h)
+    }
+
+    /// Number of variables `n`.
+    pub fn n(&self) -> usize {
+        self.Q.nrows()
+    }
+    /// Number of rows `m` of `G`.
+    pub fn m(&self) -> usize {
+        self.G.nrows()
+    }
+    /// `Q`.
+    pub fn Q(&self) -> &Mat<f64> {
+        &self.Q
+    }
+    /// `q`.
+    pub fn q(&self) -> &[f64] {
+        &self.q
+    }
+    /// `G`.
+    pub fn G(&self) -> &Mat<f64> {
+        &self.G
+    }
+    /// `h`.
+    pub fn h(&self) -> &[f64] {
+        &self.h
+    }
+    /// `(lower, upper)` when a box is set.
+    pub fn bounds(&self) -> Option<(&[f64], &[f64])> {
+        self.bounds.as_ref().map(|(l, u)| (l.as_slice(), u.as_slice()))
+    }
+    /// The norm bound when set.
+    pub fn norm_bound(&self) -> Option<f64> {
+        self.norm_bound
+    }
+
+    /// Replaces the linear data in place (same shapes), for reuse in a loop without reallocation.
+    /// Values are checked for finiteness.
+    pub fn set_linear(&mut self, q: &[f64], G: &Mat<f64>, h: &[f64]) -> Result<(), QpError> {
+        if q.len() != self.n() {
+            return Err(shape_err("q", (q.len(), 1), (self.n(), 1)));
+        }
+        if G.nrows() != self.m() || (G.ncols() != self.n() && self.m() > 0) {
+            return Err(shape_err("G", (G.nrows(), G.ncols()), (self.m(), self.n())));
+        }
+        if h.len() != self.m() {
+            return Err(shape_err("h", (h.len(), 1), (self.m(), 1)));
+        }
+        check_finite("q", vec_entries(q))?;
+        check_finite("G", mat_entries(G))?;
+        check_finite("h", vec_entries(h))?;
+        self.q.copy_from_slice(q);
+        if self.m() > 0 {
+            self.G.copy_from(G);
+        }
+        self.h.copy_from_slice(h);
+        Ok(())
+    }
+
+    /// Number of linear rows the solver sees: `G`, then the upper bounds, then the lower bounds.
+    pub(crate) fn rows(&self) -> usize {
+        self.m() + if self.bounds.is_some() { 2 * self.bounded } else { 0 }
+    }
+
+    /// Linear row `i` of the stacked system `A u <= b` (G rows, `e_j` upper rows, `-e_j` lower rows):
+    /// its coefficient of `u_j`.
+    #[inline]
+    pub(crate) fn row_coef(&self, i: usize, j: usize) -> f64 {
+        let m = self.m();
+        if i < m {
+            self.G[(i, j)]
+        } else if i < m + self.bounded {
+            f64::from(i - m == j)
+        } else {
+            -f64::from(i - m - self.bounded == j)
+        }
+    }
+
+    /// Right-hand side of stacked linear row `i`.
+    #[inline]
+    pub(crate) fn row_rhs(&self, i: usize) -> f64 {
+        let m = self.m();
+        if i < m {
+            self.h[i]
+        } else {
+            let (l, u) = self.bounds.as_ref().expect("box rows exist only with a box");
+            if i < m + self.bounded {
+                u[i - m]
+            } else {
+                -l[i - m - self.bounded]
+            }
+        }
+    }
+
+    /// `Q = c I` for some `c > 0`: the scale `c`.
+    pub(crate) fn scaled_identity(&self) -> Option<f64> {
+        let n = self.n();
+        let c = self.Q[(0, 0)];
+        let ok = (0..n).all(|i| (0..n).all(|j| self.Q[(i, j)] == if i == j { c } else { 0.0 }));
+        (ok && c > 0.0).then_some(c)
+    }
+}

@@ -1,0 +1,57 @@
+use serde::{Deserialize, Serialize};
+
+/// Which forward solver runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// The fast exact path where the instance is in its scope (`Q = c I`, `n <= 8`, at most
+    /// [`FAST_MAX_ROWS`] rows of `G`), Clarabel otherwise or when the fast path fails.
+    #[default]
+    Auto,
+    /// Always Clarabel.
+    Clarabel,
+    /// The fast path; outside its scope or on failure it still falls back to Clarabel.
+    Fast,
+}
+
+/// Whether the interior-point solution is polished on its active set.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Polish {
+    /// Solve the equality-constrained KKT system of the detected active set and keep that point
+    /// when it is primal and dual feasible (the default).
+    #[default]
+    On,
+    /// Return the interior-point iterate as it is.
+    Off,
+}
+
+/// Largest number of `G` rows the fast path takes.
+pub const FAST_MAX_ROWS: usize = 8;
+/// Largest number of variables the fast path takes.
+pub const FAST_MAX_VARS: usize = 8;
+
+/// Settings of a [`crate::QpLayer`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QpSettings {
+    /// Forward solver.
+    pub backend: Backend,
+    /// Polishing of Clarabel's solution.
+    pub polish: Polish,
+    /// Clarabel's iteration limit.
+    pub max_iter: u32,
+    /// Clarabel's gap and feasibility tolerances.
+    pub tolerance: f64,
+    /// The weakly-active rule of the adjoint: a row (or the norm bound) enters the adjoint's
+    /// active set only when its multiplier exceeds `active_tol * (1 + max multiplier)`. A row
+    /// whose multiplier and slack are both below it is weakly active and treated as inactive:
+    /// the gradient is then the one-sided derivative in which the row stays slack.
+    pub active_tol: f64,
+}
+
+impl Default for QpSettings {
+    fn default() -> Self {
+        Self { backend: Backend::Auto, polish: Polish::On, max_iter: 100, tolerance: 1e-9, active_tol: 1e-9 }
+    }
+}

@@ -1,0 +1,182 @@
+use std::sync::{Arc, Mutex};
+
+use amcbf_tape::{CustomOp, Tape, Var};
+use faer::{Mat, MatRef};
+
+use crate::batch::BatchLayer;
+use crate::problem::QpProblem;
+use crate::relax::Relaxation;
+use crate::solution::{QpSolution, QpStatus};
+
+/// The fixed parts of a batch of QPs on the tape: `Q`, the norm bound, and what to do when an
+/// instance is infeasible.
+#[derive(Clone, Debug)]
+#[allow(non_snake_case)]
+pub struct QpSpec {
+    /// The shared `Q` (`n x n`).
+    pub Q: Mat<f64>,
+    /// The shared norm bound.
+    pub norm_bound: Option<f64>,
+    /// With `Some`, an infeasible instance is solved relaxed (and differentiated so).
+    pub relax: Option<Relaxation>,
+}
+
+/// The variable inputs of a batch of `B` QPs on the tape, one instance per column.
+#[derive(Clone, Copy, Debug)]
+#[allow(non_snake_case)]
+pub struct QpInputs {
+    /// `q`, `n x B`.
+    pub q: Var,
+    /// `G`, `(m n) x B`: column `b` holds `G_b` row-major (`G_b[i][j]` at row `i n + j`).
+    pub G: Var,
+    /// `h`, `m x B`.
+    pub h: Var,
+    /// Optional `(lower, upper)`, each `n x B`.
+    pub bounds: Option<(Var, Var)>,
+}
+
+/// How one instance of a tape batch was solved.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Outcome {
+    /// Status of the problem solved last (the relaxed one when `relaxed`).
+    pub status: QpStatus,
+    /// Whether the hard problem was infeasible and the relaxed one was solved.
+    pub relaxed: bool,
+    /// Largest slack of the relaxed solve (0 when not relaxed).
+    pub max_slack: f64,
+}
+
+struct QpOp {
+    batch: Arc<BatchLayer>,
+    spec: QpSpec,
+    n: usize,
+    m: usize,
+    problems: Vec<QpProblem>,
+    solutions: Vec<QpSolution>,
+    outcomes: Arc<Mutex<Vec<Outcome>>>,
+}
+
+/// Records the batched QP layer on the tape: returns `u*` (`n x B`) and how each instance was
+/// solved. A loss then differentiates through `u*` to whatever produced `q`, `G`, `h` and the
+/// bounds. An instance whose data is not a valid problem (non-finite values, crossed bounds) or
+/// that has no solution yields `NaN` in its column and a zero gradient.
+#[track_caller]
+pub fn qp_layer(tape: &mut Tape, batch: &Arc<BatchLayer>, spec: &QpSpec, inputs: QpInputs) -> (Var, Vec<Outcome>) {
+    let n = spec.Q.nrows();
+    let (qr, qc) = tape.shape(inputs.q);
+    assert!(qr == n, "qp_layer: q is {qr}x{qc} but Q is {n}x{n}");
+    let (gr, gc) = tape.shape(inputs.G);
+    assert!(gr % n == 0 && gc == qc, "qp_layer: G is {gr}x{gc}, expected (m*{n})x{qc}");
+    let m = gr / n;
+    let (hr, hc) = tape.shape(inputs.h);
+    assert!(hr == m && hc == qc, "qp_layer: h is {hr}x{hc}, expected {m}x{qc}");
+    let mut vars = vec![inputs.q, inputs.G, inputs.h];
+    if let Some((l, u)) = inputs.bounds {
+        for (name, v) in [("lower", l), ("upper", u)] {
+            let (r, c) = tape.shape(v);
+            assert!(r == n && c == qc, "qp_layer: {name} is {r}x{c}, expected {n}x{qc}");
+        }
+        vars.extend([l, u]);
+    }
+    let outcomes = Arc::new(Mutex::new(Vec::new()));
+    let op = QpOp {
+        batch: Arc::clone(batch),
+        spec: spec.clone(),
+        n,
+        m,
+        problems: Vec::new(),
+        solutions: Vec::new(),
+        outcomes: Arc::clone(&outcomes),
+    };
+    let u = tape.custom(Box::new(op), &vars);
+    let outcomes = outcomes.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    (u, outcomes)
+}
+
+impl QpOp {
+    #[allow(non_snake_case)]
+    fn problem(&self, inputs: &[MatRef<'_, f64>], b: usize) -> Option<QpProblem> {
+        let (n, m) = (self.n, self.m);
+        let q = (0..n).map(|j| inputs[0][(j, b)]).collect();
+        let G = Mat::from_fn(m, n, |i, j| inputs[1][(i * n + j, b)]);
+        let h = (0..m).map(|i| inputs[2][(i, b)]).collect();
+        let bounds = (inputs.len() == 5).then(|| {
+            ((0..n).map(|j| inputs[3][(j, b)]).collect::<Vec<_>>(), (0..n).map(|j| inputs[4][(j, b)]).collect())
+        });
+        let (lower, upper) = bounds.map_or((None, None), |(l, u)| (Some(l), Some(u)));
+        QpProblem::from_parts(self.spec.Q.clone(), q, G, h, lower, upper, self.spec.norm_bound).ok()
+    }
+}
+
+impl CustomOp for QpOp {
+    fn name(&self) -> &str {
+        "qp_layer"
+    }
+
+    fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        let batch = inputs[0].ncols();
+        let built: Vec<Option<QpProblem>> = (0..batch).map(|b| self.problem(inputs, b)).collect();
+        // Invalid instances are replaced by a trivially valid one and masked out below.
+        let identity = Mat::from_fn(self.n, self.n, |i, j| f64::from(i == j));
+        let placeholder = QpProblem::new(identity, vec![0.0; self.n], Mat::zeros(0, self.n), Vec::new())
+            .expect("the identity QP without constraints is valid");
+        let valid: Vec<bool> = built.iter().map(Option::is_some).collect();
+        self.problems = built.into_iter().map(|p| p.unwrap_or_else(|| placeholder.clone())).collect();
+        self.solutions = self
+            .batch
+            .solve(&self.problems, self.spec.relax.as_ref())
+            .expect("the spec's relaxation is validated by the caller");
+        let mut out = Mat::zeros(self.n, batch);
+        let mut outcomes = Vec::with_capacity(batch);
+        for (b, sol) in self.solutions.iter_mut().enumerate() {
+            if !valid[b] {
+                sol.status = QpStatus::NumericalError;
+            }
+            let usable = sol.status.has_solution();
+            for j in 0..self.n {
+                out[(j, b)] = if usable { sol.u[j] } else { f64::NAN };
+            }
+            outcomes.push(Outcome {
+                status: sol.status,
+                relaxed: sol.is_relaxed(),
+                max_slack: sol.relax_slack.iter().fold(0.0, |a: f64, s| a.max(*s)),
+            });
+        }
+        *self.outcomes.lock().unwrap_or_else(|e| e.into_inner()) = outcomes;
+        out
+    }
+
+    fn backward(&self, inputs: &[MatRef<'_, f64>], _output: MatRef<'_, f64>, grad: MatRef<'_, f64>) -> Vec<Option<Mat<f64>>> {
+        let (n, m, batch) = (self.n, self.m, grad.ncols());
+        let grads_u: Vec<Vec<f64>> = (0..batch).map(|b| (0..n).map(|j| grad[(j, b)]).collect()).collect();
+        let g = self.batch.backward(&self.problems, &self.solutions, &grads_u);
+        let mut dq = Mat::zeros(n, batch);
+        let mut dg = Mat::zeros(m * n, batch);
+        let mut dh = Mat::zeros(m, batch);
+        let (mut dl, mut du) = (Mat::zeros(n, batch), Mat::zeros(n, batch));
+        for (b, gb) in g.iter().enumerate() {
+            for j in 0..n {
+                dq[(j, b)] = gb.q[j];
+            }
+            if gb.G.nrows() == m {
+                for i in 0..m {
+                    dh[(i, b)] = gb.h[i];
+                    for j in 0..n {
+                        dg[(i * n + j, b)] = gb.G[(i, j)];
+                    }
+                }
+            }
+            if let (Some(l), Some(u)) = (&gb.lower, &gb.upper) {
+                for j in 0..n {
+                    dl[(j, b)] = l[j];
+                    du[(j, b)] = u[j];
+                }
+            }
+        }
+        let mut out = vec![Some(dq), Some(dg), Some(dh)];
+        if inputs.len() == 5 {
+            out.extend([Some(dl), Some(du)]);
+        }
+        out
+    }
+}
