@@ -38,30 +38,43 @@ struct File {
 
 fn matrix(rows: &[Vec<f64>], cols: usize, what: &str) -> Result<Mat<f64>, String> {
     if let Some((i, r)) = rows.iter().enumerate().find(|(_, r)| r.len() != cols) {
-        return Err(format!("{what} row {i} has {} entries, expected {cols}", r.len()));
+        return Err(format!(
+            "{what} row {i} has {} entries, expected {cols}",
+            r.len()
+        ));
     }
     Ok(Mat::from_fn(rows.len(), cols, |i, j| rows[i][j]))
 }
 
 fn to_rows(m: &Mat<f64>) -> Value {
-    json!((0..m.nrows()).map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<_>>()).collect::<Vec<_>>())
+    json!((0..m.nrows())
+        .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect::<Vec<_>>())
+        .collect::<Vec<_>>())
 }
 
 fn run(path: &str, backend: Backend) -> Result<Value, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
     let file: File = serde_json::from_str(&text).map_err(|e| format!("{path}: {e}"))?;
-    let mut layer = QpLayer::new(QpSettings { backend, ..QpSettings::default() });
+    let mut layer = QpLayer::new(QpSettings {
+        backend,
+        ..QpSettings::default()
+    });
     let mut results = Vec::new();
     for (k, inst) in file.instances.into_iter().enumerate() {
         let at = format!("{path}: instance {k} ({})", inst.name);
         let n = inst.q.len();
         let q_mat = matrix(&inst.Q, n, "Q").map_err(|e| format!("{at}: {e}"))?;
-        let g = matrix(inst.G.as_deref().unwrap_or(&[]), n, "G").map_err(|e| format!("{at}: {e}"))?;
+        let g =
+            matrix(inst.G.as_deref().unwrap_or(&[]), n, "G").map_err(|e| format!("{at}: {e}"))?;
         let h = inst.h.unwrap_or_default();
-        let problem = QpProblem::from_parts(q_mat, inst.q, g, h, inst.lower, inst.upper, inst.norm_bound)
-            .map_err(|e| format!("{at}: {e}"))?;
+        let problem =
+            QpProblem::from_parts(q_mat, inst.q, g, h, inst.lower, inst.upper, inst.norm_bound)
+                .map_err(|e| format!("{at}: {e}"))?;
         if inst.grad_u.len() != n {
-            return Err(format!("{at}: grad_u has {} entries, expected {n}", inst.grad_u.len()));
+            return Err(format!(
+                "{at}: grad_u has {} entries, expected {n}",
+                inst.grad_u.len()
+            ));
         }
         let sol = layer.solve(&problem);
         let grad = layer.backward(&problem, &sol, &inst.grad_u);
@@ -108,7 +121,10 @@ fn main() -> ExitCode {
     };
     match run(path, backend) {
         Ok(v) => {
-            println!("{}", serde_json::to_string_pretty(&v).expect("JSON values serialise"));
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&v).expect("JSON values serialise")
+            );
             ExitCode::SUCCESS
         }
         Err(e) => {

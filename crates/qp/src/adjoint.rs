@@ -60,7 +60,12 @@ impl QpGradient {
 
 /// `dL/d(parameters)` given `grad_u = dL/du*`. A solution without a usable point (infeasible,
 /// failed) has a zero gradient.
-pub(crate) fn backward(p: &QpProblem, sol: &QpSolution, grad_u: &[f64], active_tol: f64) -> QpGradient {
+pub(crate) fn backward(
+    p: &QpProblem,
+    sol: &QpSolution,
+    grad_u: &[f64],
+    active_tol: f64,
+) -> QpGradient {
     if let Some(relaxed) = &sol.relaxed {
         let (ext_p, ext_sol) = relaxed.as_ref();
         let mut ext_grad = vec![0.0; ext_p.n()];

@@ -28,13 +28,22 @@ impl BatchLayer {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
-                .map_err(|e| QpError::ThreadPool { threads, reason: e.to_string() })?;
+                .map_err(|e| QpError::ThreadPool {
+                    threads,
+                    reason: e.to_string(),
+                })?;
             Some(pool)
         } else {
             None
         };
-        let layers = (0..threads).map(|_| Mutex::new(QpLayer::new(settings.clone()))).collect();
-        Ok(Self { settings, layers, pool })
+        let layers = (0..threads)
+            .map(|_| Mutex::new(QpLayer::new(settings.clone())))
+            .collect();
+        Ok(Self {
+            settings,
+            layers,
+            pool,
+        })
     }
 
     /// Number of threads.
@@ -49,7 +58,11 @@ impl BatchLayer {
 
     /// Solves every instance; with `relax`, an infeasible instance is solved relaxed
     /// ([`QpLayer::solve_or_relax`]).
-    pub fn solve(&self, problems: &[QpProblem], relax: Option<&Relaxation>) -> Result<Vec<QpSolution>, QpError> {
+    pub fn solve(
+        &self,
+        problems: &[QpProblem],
+        relax: Option<&Relaxation>,
+    ) -> Result<Vec<QpSolution>, QpError> {
         if let Some(r) = relax {
             r.validate()?;
         }
@@ -61,7 +74,9 @@ impl BatchLayer {
             problems[start..end]
                 .iter()
                 .map(|p| match relax {
-                    Some(r) => layer.solve_or_relax(p, r).expect("relaxation validated above"),
+                    Some(r) => layer
+                        .solve_or_relax(p, r)
+                        .expect("relaxation validated above"),
                     None => layer.solve(p),
                 })
                 .collect()
@@ -78,7 +93,12 @@ impl BatchLayer {
     /// # Panics
     /// When the three slices differ in length or a `grad_u` has the wrong length.
     #[track_caller]
-    pub fn backward(&self, problems: &[QpProblem], solutions: &[QpSolution], grads_u: &[Vec<f64>]) -> Vec<QpGradient> {
+    pub fn backward(
+        &self,
+        problems: &[QpProblem],
+        solutions: &[QpSolution],
+        grads_u: &[Vec<f64>],
+    ) -> Vec<QpGradient> {
         assert!(
             problems.len() == solutions.len() && problems.len() == grads_u.len(),
             "backward: {} problems, {} solutions, {} gradients",
@@ -88,7 +108,11 @@ impl BatchLayer {
         );
         let tol = self.settings.active_tol;
         let one = |k: usize| {
-            assert_eq!(grads_u[k].len(), problems[k].n(), "backward: grad_u[{k}] has the wrong length");
+            assert_eq!(
+                grads_u[k].len(),
+                problems[k].n(),
+                "backward: grad_u[{k}] has the wrong length"
+            );
             adjoint::backward(&problems[k], &solutions[k], &grads_u[k], tol)
         };
         match &self.pool {

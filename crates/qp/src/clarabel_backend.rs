@@ -23,7 +23,13 @@ pub(crate) struct ShapeKey {
 
 impl ShapeKey {
     pub(crate) fn of(p: &QpProblem) -> Self {
-        Self { n: p.n(), m: p.m(), bounded: p.bounded, has_box: p.bounds.is_some(), has_norm: p.norm_bound.is_some() }
+        Self {
+            n: p.n(),
+            m: p.m(),
+            bounded: p.bounded,
+            has_box: p.bounds.is_some(),
+            has_norm: p.norm_bound.is_some(),
+        }
     }
 }
 
@@ -52,7 +58,13 @@ fn clarabel_settings(s: &QpSettings) -> DefaultSettings<f64> {
 /// The conic form: `P` (upper triangle of `Q`), `A`, `b` and the cones. `A`'s rows are `G`, the
 /// upper bounds `u_j`, the lower bounds `-u_j`, then the second-order cone `(r, u)` as `[0; -I]`.
 fn pattern(key: ShapeKey) -> (CscMatrix<f64>, CscMatrix<f64>, Vec<SupportedConeT<f64>>) {
-    let ShapeKey { n, m, bounded, has_box, has_norm } = key;
+    let ShapeKey {
+        n,
+        m,
+        bounded,
+        has_box,
+        has_norm,
+    } = key;
     let nb = if has_box { bounded } else { 0 };
     let lin = m + 2 * nb;
     let rows = lin + if has_norm { bounded + 1 } else { 0 };
@@ -91,12 +103,32 @@ impl ClarabelSolver {
         let (pm, am, cones) = pattern(key);
         let (p_vals, a_vals) = (vec![0.0; pm.nzval.len()], vec![0.0; am.nzval.len()]);
         let b = vec![0.0; am.m];
-        let solver = DefaultSolver::new(&pm, &vec![0.0; key.n], &am, &b, &cones, clarabel_settings(settings)).ok()?;
-        Some(Self { key, solver, p_vals, a_vals, b })
+        let solver = DefaultSolver::new(
+            &pm,
+            &vec![0.0; key.n],
+            &am,
+            &b,
+            &cones,
+            clarabel_settings(settings),
+        )
+        .ok()?;
+        Some(Self {
+            key,
+            solver,
+            p_vals,
+            a_vals,
+            b,
+        })
     }
 
     fn load(&mut self, p: &QpProblem) -> bool {
-        let ShapeKey { n, m, bounded, has_box, has_norm } = self.key;
+        let ShapeKey {
+            n,
+            m,
+            bounded,
+            has_box,
+            has_norm,
+        } = self.key;
         let mut k = 0;
         for j in 0..n {
             for i in 0..=j {
@@ -146,7 +178,9 @@ impl ClarabelSolver {
         sol.status = match s.status {
             SolverStatus::Solved => QpStatus::Solved,
             SolverStatus::AlmostSolved => QpStatus::Inaccurate,
-            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => QpStatus::Infeasible,
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                QpStatus::Infeasible
+            }
             SolverStatus::MaxIterations | SolverStatus::MaxTime => QpStatus::MaxIterations,
             _ => QpStatus::NumericalError,
         };
@@ -161,6 +195,8 @@ impl ClarabelSolver {
         for i in 0..rows {
             sol.active[i] = sol.lambda[i] > sol.slack[i];
         }
-        sol.norm_active = p.norm_bound.is_some_and(|r| s.z[rows] > s.s[rows].max(0.0) && sol.mu * r > 0.0);
+        sol.norm_active = p
+            .norm_bound
+            .is_some_and(|r| s.z[rows] > s.s[rows].max(0.0) && sol.mu * r > 0.0);
     }
 }

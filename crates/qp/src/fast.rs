@@ -48,7 +48,9 @@ pub(crate) fn in_scope(p: &QpProblem) -> Option<f64> {
 fn gram_solve(rows: &Rows, active: &[usize], rhs: &[f64]) -> Option<Vec<f64>> {
     let k = active.len();
     let n = rows.n;
-    let g = Mat::from_fn(k, k, |i, j| dot(&rows.a[active[i]][..n], &rows.a[active[j]][..n]));
+    let g = Mat::from_fn(k, k, |i, j| {
+        dot(&rows.a[active[i]][..n], &rows.a[active[j]][..n])
+    });
     let llt = g.llt(Side::Lower).ok()?;
     let mut y = Mat::from_fn(k, 1, |i, _| rhs[i]);
     llt.solve_in_place(y.as_mut());
@@ -64,7 +66,13 @@ enum Projection {
 
 /// Goldfarb-Idnani for `min 1/2 ||u - u0||^2 s.t. rows`: writes `u`, the multipliers `lam`
 /// (indexed by row) and the active rows.
-fn project(rows: &Rows, u0: &[f64], u: &mut Row, lam: &mut [f64; MAX_ROWS], active: &mut Vec<usize>) -> Projection {
+fn project(
+    rows: &Rows,
+    u0: &[f64],
+    u: &mut Row,
+    lam: &mut [f64; MAX_ROWS],
+    active: &mut Vec<usize>,
+) -> Projection {
     let n = rows.n;
     u[..n].copy_from_slice(&u0[..n]);
     lam.fill(0.0);
@@ -80,17 +88,26 @@ fn project(rows: &Rows, u0: &[f64], u: &mut Row, lam: &mut [f64; MAX_ROWS], acti
             }
             let v = dot(&rows.a[i][..n], &u[..n]) - rows.b[i];
             let norm_a = dot(&rows.a[i][..n], &rows.a[i][..n]).sqrt();
-            if v > 1e-13 * (scale * (1.0 + norm_a) + rows.b[i].abs()) && v / norm_a.max(1e-300) > worst_v {
+            if v > 1e-13 * (scale * (1.0 + norm_a) + rows.b[i].abs())
+                && v / norm_a.max(1e-300) > worst_v
+            {
                 worst_v = v / norm_a.max(1e-300);
                 worst = Some(i);
             }
         }
-        let Some(p) = worst else { return Projection::Done };
+        let Some(p) = worst else {
+            return Projection::Done;
+        };
         let ap = rows.a[p];
         // Add p, dropping rows on the way while the step is partial.
         loop {
-            let nta: Vec<f64> = active.iter().map(|&j| dot(&rows.a[j][..n], &ap[..n])).collect();
-            let Some(r) = gram_solve(rows, active, &nta) else { return Projection::Failed };
+            let nta: Vec<f64> = active
+                .iter()
+                .map(|&j| dot(&rows.a[j][..n], &ap[..n]))
+                .collect();
+            let Some(r) = gram_solve(rows, active, &nta) else {
+                return Projection::Failed;
+            };
             let mut z = ap;
             for (idx, &j) in active.iter().enumerate() {
                 for k in 0..n {
@@ -99,7 +116,11 @@ fn project(rows: &Rows, u0: &[f64], u: &mut Row, lam: &mut [f64; MAX_ROWS], acti
             }
             let zz = dot(&z[..n], &z[..n]);
             let viol = dot(&ap[..n], &u[..n]) - rows.b[p];
-            let t1 = if zz > 1e-20 * dot(&ap[..n], &ap[..n]) { viol / zz } else { f64::INFINITY };
+            let t1 = if zz > 1e-20 * dot(&ap[..n], &ap[..n]) {
+                viol / zz
+            } else {
+                f64::INFINITY
+            };
             let mut t2 = f64::INFINITY;
             let mut drop = None;
             for (idx, &j) in active.iter().enumerate() {
@@ -140,7 +161,12 @@ fn project(rows: &Rows, u0: &[f64], u: &mut Row, lam: &mut [f64; MAX_ROWS], acti
 /// finish (the caller falls back to Clarabel).
 pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
     let n = p.n();
-    let mut rows = Rows { n, count: p.rows(), a: [[0.0; FAST_MAX_VARS]; MAX_ROWS], b: [0.0; MAX_ROWS] };
+    let mut rows = Rows {
+        n,
+        count: p.rows(),
+        a: [[0.0; FAST_MAX_VARS]; MAX_ROWS],
+        b: [0.0; MAX_ROWS],
+    };
     for i in 0..rows.count {
         for j in 0..n {
             rows.a[i][j] = p.row_coef(i, j);
@@ -182,16 +208,26 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
                 sol.solved_by = SolvedBy::Fast;
                 return true;
             }
-            let Some(found) = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active) else { return false };
+            let Some(found) = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active) else {
+                return false;
+            };
             mu = found;
         }
     }
     // Multipliers of the original problem: the projection's scaled by c + mu.
     let s = c + mu;
     for i in 0..rows.count {
-        sol.lambda[i] = if active.contains(&i) { s * lam[i].max(0.0) } else { 0.0 };
+        sol.lambda[i] = if active.contains(&i) {
+            s * lam[i].max(0.0)
+        } else {
+            0.0
+        };
         sol.active[i] = active.contains(&i);
-        sol.slack[i] = if sol.active[i] { 0.0 } else { rows.b[i] - dot(&rows.a[i][..n], &u[..n]) };
+        sol.slack[i] = if sol.active[i] {
+            0.0
+        } else {
+            rows.b[i] - dot(&rows.a[i][..n], &u[..n])
+        };
     }
     sol.u.copy_from_slice(&u[..n]);
     sol.mu = mu;
@@ -219,7 +255,10 @@ fn find_mu(
     for _ in 0..100 {
         // Closed form on the current active set.
         let b_a: Vec<f64> = active.iter().map(|&i| rows.b[i]).collect();
-        let q_a: Vec<f64> = active.iter().map(|&i| dot(&rows.a[i][..n], &p.q[..n])).collect();
+        let q_a: Vec<f64> = active
+            .iter()
+            .map(|&i| dot(&rows.a[i][..n], &p.q[..n]))
+            .collect();
         let y = gram_solve(rows, active, &b_a)?;
         let t = gram_solve(rows, active, &q_a)?;
         let (mut w, mut pq) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);
@@ -232,9 +271,17 @@ fn find_mu(
         }
         let room = r * r - dot(&w[..n], &w[..n]);
         let pqn = dot(&pq[..n], &pq[..n]).sqrt();
-        let mut mu = if room > 0.0 && pqn > 0.0 { pqn / room.sqrt() - c } else { f64::NAN };
+        let mut mu = if room > 0.0 && pqn > 0.0 {
+            pqn / room.sqrt() - c
+        } else {
+            f64::NAN
+        };
         if !(mu > lo && mu < hi) {
-            mu = if hi.is_finite() { 0.5 * (lo + hi) } else { 4.0 * (c + lo) - c };
+            mu = if hi.is_finite() {
+                0.5 * (lo + hi)
+            } else {
+                4.0 * (c + lo) - c
+            };
         }
         for j in 0..n {
             u0[j] = -p.q[j] / (c + mu);
@@ -259,7 +306,7 @@ fn find_mu(
         } else {
             hi = mu;
         }
-        if hi - lo <= 1e-15 * (c + hi) {
+        if hi.is_finite() && hi - lo <= 1e-15 * (c + hi) {
             return Some(mu);
         }
     }

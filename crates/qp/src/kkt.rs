@@ -71,7 +71,10 @@ pub(crate) fn solve(k: &Mat<f64>, rhs: &[f64]) -> Option<Vec<f64>> {
         return None;
     }
     let scale = 1.0 + rhs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    let kscale = 1.0 + (0..d).flat_map(|i| (0..d).map(move |j| (i, j))).fold(0.0f64, |a, (i, j)| a.max(k[(i, j)].abs()));
+    let kscale = 1.0
+        + (0..d)
+            .flat_map(|i| (0..d).map(move |j| (i, j)))
+            .fold(0.0f64, |a, (i, j)| a.max(k[(i, j)].abs()));
     let xscale = 1.0 + out.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     for i in 0..d {
         let r: f64 = (0..d).map(|j| k[(i, j)] * out[j]).sum::<f64>() - rhs[i];
@@ -84,7 +87,13 @@ pub(crate) fn solve(k: &Mat<f64>, rhs: &[f64]) -> Option<Vec<f64>> {
 
 /// The KKT residual of `(u, lambda, mu)` for `set`: stationarity, then the active rows'
 /// equalities, then the norm equality.
-pub(crate) fn residual(p: &QpProblem, set: &ActiveSet, u: &[f64], lambda: &[f64], mu: f64) -> Vec<f64> {
+pub(crate) fn residual(
+    p: &QpProblem,
+    set: &ActiveSet,
+    u: &[f64],
+    lambda: &[f64],
+    mu: f64,
+) -> Vec<f64> {
     let n = p.n();
     let mut r = vec![0.0; set.dim(n)];
     for i in 0..n {

@@ -4,7 +4,7 @@ use faer::{Mat, Side};
 use crate::adjoint::{self, QpGradient};
 use crate::clarabel_backend::{ClarabelSolver, ShapeKey};
 use crate::fast;
-use crate::polish::{detect_active, polish_on};
+use crate::polish::polish;
 use crate::problem::{QpError, QpProblem};
 use crate::relax::Relaxation;
 use crate::settings::{Backend, Polish, QpSettings};
@@ -24,7 +24,10 @@ pub struct QpLayer {
 impl QpLayer {
     /// A layer with these settings.
     pub fn new(settings: QpSettings) -> Self {
-        Self { settings, solvers: Vec::new() }
+        Self {
+            settings,
+            solvers: Vec::new(),
+        }
     }
 
     /// The layer's settings.
@@ -70,18 +73,20 @@ impl QpLayer {
             }
         };
         self.solvers[at].solve(p, sol);
-        if self.settings.polish == Polish::On && sol.status.has_solution() {
-            let set = detect_active(p, sol);
-            if polish_on(p, &set, sol) && sol.status == QpStatus::Inaccurate {
-                sol.status = QpStatus::Solved;
-            }
+        let polish_wanted = self.settings.polish == Polish::On && sol.status.has_solution();
+        if polish_wanted && polish(p, sol) && sol.status == QpStatus::Inaccurate {
+            sol.status = QpStatus::Solved;
         }
     }
 
     /// Solves the relaxed problem of `relax` (slack on chosen rows of `G`, everything else hard).
     /// `u`, the multipliers of the original rows and `relax_slack` are reported; the solution
     /// differentiates like any other through [`QpLayer::backward`].
-    pub fn solve_relaxed(&mut self, p: &QpProblem, relax: &Relaxation) -> Result<QpSolution, QpError> {
+    pub fn solve_relaxed(
+        &mut self,
+        p: &QpProblem,
+        relax: &Relaxation,
+    ) -> Result<QpSolution, QpError> {
         relax.validate()?;
         let ext = relax.extend(p);
         let ext_sol = self.solve(&ext);
@@ -114,7 +119,11 @@ impl QpLayer {
 
     /// Solves the hard problem and, when it is infeasible, the relaxed one. The returned
     /// solution's `is_relaxed()` tells which; its `status` is that of the problem solved last.
-    pub fn solve_or_relax(&mut self, p: &QpProblem, relax: &Relaxation) -> Result<QpSolution, QpError> {
+    pub fn solve_or_relax(
+        &mut self,
+        p: &QpProblem,
+        relax: &Relaxation,
+    ) -> Result<QpSolution, QpError> {
         let sol = self.solve(p);
         if sol.status == QpStatus::Infeasible {
             self.solve_relaxed(p, relax)
@@ -130,14 +139,22 @@ impl QpLayer {
     /// When `grad_u` does not have `n` entries (a programming error).
     #[track_caller]
     pub fn backward(&self, p: &QpProblem, sol: &QpSolution, grad_u: &[f64]) -> QpGradient {
-        assert_eq!(grad_u.len(), p.n(), "backward: grad_u has {} entries for n = {}", grad_u.len(), p.n());
+        assert_eq!(
+            grad_u.len(),
+            p.n(),
+            "backward: grad_u has {} entries for n = {}",
+            grad_u.len(),
+            p.n()
+        );
         adjoint::backward(p, sol, grad_u, self.settings.active_tol)
     }
 }
 
 fn solve_unconstrained(p: &QpProblem, sol: &mut QpSolution) {
     let n = p.n();
-    let Ok(llt) = p.Q.llt(Side::Lower) else { return };
+    let Ok(llt) = p.Q.llt(Side::Lower) else {
+        return;
+    };
     let mut x = Mat::from_fn(n, 1, |i, _| -p.q[i]);
     llt.solve_in_place(x.as_mut());
     for i in 0..n {

@@ -29,15 +29,16 @@
 //! ```
 //! use amcbf_qp::{QpLayer, QpProblem, QpSettings, QpStatus};
 //! # use faer::Mat;
-//! // Filter u_rl = (1, 0.5) against the half-plane u_0 + u_1 >= 1.2 in the box [-1, 1]^2.
+//! // Filter u_rl = (0.5, 0.2) against the half-plane u_0 + u_1 >= 1.2 in the box [-1, 1]^2.
 //! let g = Mat::from_fn(1, 2, |_, _| -1.0);
-//! let problem = QpProblem::filter(&[1.0, 0.5], g, vec![-1.2])
+//! let problem = QpProblem::filter(&[0.5, 0.2], g, vec![-1.2])
 //!     .unwrap()
 //!     .with_box(vec![-1.0; 2], vec![1.0; 2])
 //!     .unwrap();
 //! let mut layer = QpLayer::new(QpSettings::default());
 //! let sol = layer.solve(&problem);
 //! assert_eq!(sol.status, QpStatus::Solved);
+//! assert!((sol.u[0] - 0.75).abs() < 1e-12 && (sol.u[1] - 0.45).abs() < 1e-12);
 //! // d(u_0 + u_1)/dh: tightening the CBF row moves the action one-for-one.
 //! let grad = layer.backward(&problem, &sol, &[1.0, 1.0]);
 //! assert!((grad.h[0] - (-1.0)).abs() < 1e-12);

@@ -15,7 +15,9 @@ fn max_abs(v: &[f64]) -> f64 {
 /// Detects the active set of an interior-point solution: a row is active when its multiplier
 /// exceeds its slack (complementarity decides which one is the zero).
 pub(crate) fn detect_active(p: &QpProblem, sol: &QpSolution) -> ActiveSet {
-    let rows = (0..p.rows()).filter(|&i| sol.lambda[i] > sol.slack[i].max(0.0)).collect();
+    let rows = (0..p.rows())
+        .filter(|&i| sol.lambda[i] > sol.slack[i].max(0.0))
+        .collect();
     let norm = p.norm_bound.is_some_and(|r| {
         let nu = sol.u[..p.bounded].iter().map(|x| x * x).sum::<f64>().sqrt();
         sol.mu * r > r - nu
@@ -23,12 +25,44 @@ pub(crate) fn detect_active(p: &QpProblem, sol: &QpSolution) -> ActiveSet {
     ActiveSet { rows, norm }
 }
 
-/// Refines `(u, lambda, mu)` on `set` and, when the result is feasible, writes it into `sol`.
-/// Returns whether the polished point was kept.
-pub(crate) fn polish_on(p: &QpProblem, set: &ActiveSet, sol: &mut QpSolution) -> bool {
+/// Polishes `sol`: first on the detected active set; when that point is rejected, the set is
+/// corrected (rows with a negative multiplier leave, violated rows join) and tried again, a few
+/// primal-dual active-set steps at most. Returns whether a polished point was kept.
+pub(crate) fn polish(p: &QpProblem, sol: &mut QpSolution) -> bool {
+    let mut set = detect_active(p, sol);
+    for _ in 0..4 {
+        match polish_on(p, &set, sol) {
+            Ok(()) => return true,
+            Err(None) => return false,
+            Err(Some(fix)) => {
+                set.rows.retain(|r| !fix.leave.contains(r));
+                set.rows.extend(fix.join);
+                set.rows.sort_unstable();
+                set.norm = (set.norm && !fix.norm_leave) || fix.norm_join;
+            }
+        }
+    }
+    false
+}
+
+/// How to correct a rejected active set.
+pub(crate) struct Fix {
+    leave: Vec<usize>,
+    join: Vec<usize>,
+    norm_leave: bool,
+    norm_join: bool,
+}
+
+/// Refines `(u, lambda, mu)` on `set` and, when the result is primal and dual feasible, writes it
+/// into `sol`. A rejected point reports how to correct the set (`None` when it cannot tell).
+pub(crate) fn polish_on(
+    p: &QpProblem,
+    set: &ActiveSet,
+    sol: &mut QpSolution,
+) -> Result<(), Option<Fix>> {
     let n = p.n();
     if set.rows.len() + usize::from(set.norm) > n {
-        return false;
+        return Err(None);
     }
     let mut u = sol.u.clone();
     let mut lam: Vec<f64> = set.rows.iter().map(|&i| sol.lambda[i]).collect();
@@ -43,7 +77,9 @@ pub(crate) fn polish_on(p: &QpProblem, set: &ActiveSet, sol: &mut QpSolution) ->
         }
         let k = assemble(p, set, &u, mu, 0.0);
         let neg: Vec<f64> = f.iter().map(|v| -v).collect();
-        let Some(step) = solve(&k, &neg) else { return false };
+        let Some(step) = solve(&k, &neg) else {
+            return Err(None);
+        };
         for j in 0..n {
             u[j] += step[j];
         }
@@ -55,23 +91,35 @@ pub(crate) fn polish_on(p: &QpProblem, set: &ActiveSet, sol: &mut QpSolution) ->
         }
     }
     if !converged && max_abs(&residual(p, set, &u, &lam, mu)) > 1e-11 * scale {
-        return false;
+        return Err(None);
     }
     // Primal feasibility of every row, dual feasibility of the active ones.
-    let slack: Vec<f64> =
-        (0..p.rows()).map(|i| p.row_rhs(i) - (0..n).map(|j| p.row_coef(i, j) * u[j]).sum::<f64>()).collect();
-    if (0..p.rows()).any(|i| slack[i] < -FEAS_TOL * (1.0 + p.row_rhs(i).abs())) {
-        return false;
-    }
-    if let Some(r) = p.norm_bound {
+    let slack: Vec<f64> = (0..p.rows())
+        .map(|i| p.row_rhs(i) - (0..n).map(|j| p.row_coef(i, j) * u[j]).sum::<f64>())
+        .collect();
+    let join: Vec<usize> = (0..p.rows())
+        .filter(|&i| !set.rows.contains(&i) && slack[i] < -FEAS_TOL * (1.0 + p.row_rhs(i).abs()))
+        .collect();
+    let norm_join = p.norm_bound.is_some_and(|r| {
         let nu = u[..p.bounded].iter().map(|x| x * x).sum::<f64>().sqrt();
-        if nu > r * (1.0 + FEAS_TOL) {
-            return false;
-        }
-    }
+        !set.norm && nu > r * (1.0 + FEAS_TOL)
+    });
     let dual_tol = FEAS_TOL * (1.0 + max_abs(&lam).max(mu.abs()));
-    if lam.iter().any(|&l| l < -dual_tol) || mu < -dual_tol {
-        return false;
+    let leave: Vec<usize> = set
+        .rows
+        .iter()
+        .zip(&lam)
+        .filter(|(_, &l)| l < -dual_tol)
+        .map(|(&r, _)| r)
+        .collect();
+    let norm_leave = set.norm && mu < -dual_tol;
+    if !join.is_empty() || norm_join || !leave.is_empty() || norm_leave {
+        return Err(Some(Fix {
+            leave,
+            join,
+            norm_leave,
+            norm_join,
+        }));
     }
     sol.u = u;
     sol.lambda.iter_mut().for_each(|l| *l = 0.0);
@@ -89,5 +137,5 @@ pub(crate) fn polish_on(p: &QpProblem, set: &ActiveSet, sol: &mut QpSolution) ->
     sol.mu = if set.norm { mu.max(0.0) } else { 0.0 };
     sol.norm_active = set.norm;
     sol.polished = true;
-    true
+    Ok(())
 }

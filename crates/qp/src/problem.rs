@@ -105,7 +105,10 @@ pub struct QpProblem {
     pub(crate) bounded: usize,
 }
 
-fn check_finite(part: &'static str, values: impl IntoIterator<Item = (String, f64)>) -> Result<(), QpError> {
+fn check_finite(
+    part: &'static str,
+    values: impl IntoIterator<Item = (String, f64)>,
+) -> Result<(), QpError> {
     for (index, value) in values {
         if !value.is_finite() {
             return Err(QpError::NonFinite { part, index, value });
@@ -115,11 +118,16 @@ fn check_finite(part: &'static str, values: impl IntoIterator<Item = (String, f6
 }
 
 fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) -> QpError {
-    QpError::Shape { part, got: format!("{}x{}", got.0, got.1), expected: format!("{}x{}", expected.0, expected.1) }
+    QpError::Shape {
+        part,
+        got: format!("{}x{}", got.0, got.1),
+        expected: format!("{}x{}", expected.0, expected.1),
+    }
 }
 
 fn mat_entries(m: &Mat<f64>) -> impl Iterator<Item = (String, f64)> + '_ {
-    (0..m.nrows()).flat_map(move |i| (0..m.ncols()).map(move |j| (format!("[{i}][{j}]"), m[(i, j)])))
+    (0..m.nrows())
+        .flat_map(move |i| (0..m.ncols()).map(move |j| (format!("[{i}][{j}]"), m[(i, j)])))
 }
 
 fn vec_entries(v: &[f64]) -> impl Iterator<Item = (String, f64)> + '_ {
@@ -140,7 +148,7 @@ impl QpProblem {
         if q.len() != n {
             return Err(shape_err("q", (q.len(), 1), (n, 1)));
         }
-        if G.ncols() != n && !(G.nrows() == 0) {
+        if G.ncols() != n && G.nrows() != 0 {
             return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
         }
         if h.len() != G.nrows() {
@@ -162,7 +170,15 @@ impl QpProblem {
             return Err(QpError::NotPositiveDefinite);
         }
         let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
-        Ok(Self { Q, q, G, h, bounds: None, norm_bound: None, bounded: n })
+        Ok(Self {
+            Q,
+            q,
+            G,
+            h,
+            bounds: None,
+            norm_bound: None,
+            bounded: n,
+        })
     }
 
     /// Adds the box `lower <= u <= upper`.
@@ -175,7 +191,11 @@ impl QpProblem {
             check_finite(part, vec_entries(v))?;
         }
         if let Some(index) = (0..n).find(|&i| lower[i] > upper[i]) {
-            return Err(QpError::BoundsCrossed { index, lower: lower[index], upper: upper[index] });
+            return Err(QpError::BoundsCrossed {
+                index,
+                lower: lower[index],
+                upper: upper[index],
+            });
         }
         self.bounds = Some((lower, upper));
         Ok(self)
@@ -246,7 +266,9 @@ impl QpProblem {
     }
     /// `(lower, upper)` when a box is set.
     pub fn bounds(&self) -> Option<(&[f64], &[f64])> {
-        self.bounds.as_ref().map(|(l, u)| (l.as_slice(), u.as_slice()))
+        self.bounds
+            .as_ref()
+            .map(|(l, u)| (l.as_slice(), u.as_slice()))
     }
     /// The norm bound when set.
     pub fn norm_bound(&self) -> Option<f64> {
@@ -278,7 +300,12 @@ impl QpProblem {
 
     /// Number of linear rows the solver sees: `G`, then the upper bounds, then the lower bounds.
     pub(crate) fn rows(&self) -> usize {
-        self.m() + if self.bounds.is_some() { 2 * self.bounded } else { 0 }
+        self.m()
+            + if self.bounds.is_some() {
+                2 * self.bounded
+            } else {
+                0
+            }
     }
 
     /// Linear row `i` of the stacked system `A u <= b` (G rows, `e_j` upper rows, `-e_j` lower rows):
@@ -302,7 +329,10 @@ impl QpProblem {
         if i < m {
             self.h[i]
         } else {
-            let (l, u) = self.bounds.as_ref().expect("box rows exist only with a box");
+            let (l, u) = self
+                .bounds
+                .as_ref()
+                .expect("box rows exist only with a box");
             if i < m + self.bounded {
                 u[i - m]
             } else {

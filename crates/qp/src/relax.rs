@@ -41,7 +41,11 @@ pub struct Relaxation {
 
 impl Default for Relaxation {
     fn default() -> Self {
-        Self { rows: RelaxRows::All, linear_penalty: 1e3, quadratic_penalty: 2.0 }
+        Self {
+            rows: RelaxRows::All,
+            linear_penalty: 1e3,
+            quadratic_penalty: 2.0,
+        }
     }
 }
 
@@ -50,11 +54,19 @@ impl Relaxation {
     pub fn validate(&self) -> Result<(), QpError> {
         if !(self.quadratic_penalty.is_finite() && self.quadratic_penalty > 0.0) {
             let value = self.quadratic_penalty;
-            return Err(QpError::Penalty { name: "quadratic_penalty", need: "positive and finite", value });
+            return Err(QpError::Penalty {
+                name: "quadratic_penalty",
+                need: "positive and finite",
+                value,
+            });
         }
         if !(self.linear_penalty.is_finite() && self.linear_penalty >= 0.0) {
             let value = self.linear_penalty;
-            return Err(QpError::Penalty { name: "linear_penalty", need: "non-negative and finite", value });
+            return Err(QpError::Penalty {
+                name: "linear_penalty",
+                need: "non-negative and finite",
+                value,
+            });
         }
         Ok(())
     }
@@ -96,6 +108,14 @@ impl Relaxation {
         });
         let mut h = p.h.clone();
         h.extend(std::iter::repeat_n(0.0, k));
-        QpProblem { Q, q, G, h, bounds: p.bounds.clone(), norm_bound: p.norm_bound, bounded: p.n() }
+        QpProblem {
+            Q,
+            q,
+            G,
+            h,
+            bounds: p.bounds.clone(),
+            norm_bound: p.norm_bound,
+            bounded: p.n(),
+        }
     }
 }

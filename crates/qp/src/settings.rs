@@ -52,6 +52,12 @@ pub struct QpSettings {
 
 impl Default for QpSettings {
     fn default() -> Self {
-        Self { backend: Backend::Auto, polish: Polish::On, max_iter: 100, tolerance: 1e-9, active_tol: 1e-9 }
+        Self {
+            backend: Backend::Auto,
+            polish: Polish::On,
+            max_iter: 100,
+            tolerance: 1e-9,
+            active_tol: 1e-9,
+        }
     }
 }

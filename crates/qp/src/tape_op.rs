@@ -61,20 +61,34 @@ struct QpOp {
 /// bounds. An instance whose data is not a valid problem (non-finite values, crossed bounds) or
 /// that has no solution yields `NaN` in its column and a zero gradient.
 #[track_caller]
-pub fn qp_layer(tape: &mut Tape, batch: &Arc<BatchLayer>, spec: &QpSpec, inputs: QpInputs) -> (Var, Vec<Outcome>) {
+pub fn qp_layer(
+    tape: &mut Tape,
+    batch: &Arc<BatchLayer>,
+    spec: &QpSpec,
+    inputs: QpInputs,
+) -> (Var, Vec<Outcome>) {
     let n = spec.Q.nrows();
     let (qr, qc) = tape.shape(inputs.q);
     assert!(qr == n, "qp_layer: q is {qr}x{qc} but Q is {n}x{n}");
     let (gr, gc) = tape.shape(inputs.G);
-    assert!(gr % n == 0 && gc == qc, "qp_layer: G is {gr}x{gc}, expected (m*{n})x{qc}");
+    assert!(
+        gr % n == 0 && gc == qc,
+        "qp_layer: G is {gr}x{gc}, expected (m*{n})x{qc}"
+    );
     let m = gr / n;
     let (hr, hc) = tape.shape(inputs.h);
-    assert!(hr == m && hc == qc, "qp_layer: h is {hr}x{hc}, expected {m}x{qc}");
+    assert!(
+        hr == m && hc == qc,
+        "qp_layer: h is {hr}x{hc}, expected {m}x{qc}"
+    );
     let mut vars = vec![inputs.q, inputs.G, inputs.h];
     if let Some((l, u)) = inputs.bounds {
         for (name, v) in [("lower", l), ("upper", u)] {
             let (r, c) = tape.shape(v);
-            assert!(r == n && c == qc, "qp_layer: {name} is {r}x{c}, expected {n}x{qc}");
+            assert!(
+                r == n && c == qc,
+                "qp_layer: {name} is {r}x{c}, expected {n}x{qc}"
+            );
         }
         vars.extend([l, u]);
     }
@@ -101,10 +115,22 @@ impl QpOp {
         let G = Mat::from_fn(m, n, |i, j| inputs[1][(i * n + j, b)]);
         let h = (0..m).map(|i| inputs[2][(i, b)]).collect();
         let bounds = (inputs.len() == 5).then(|| {
-            ((0..n).map(|j| inputs[3][(j, b)]).collect::<Vec<_>>(), (0..n).map(|j| inputs[4][(j, b)]).collect())
+            (
+                (0..n).map(|j| inputs[3][(j, b)]).collect::<Vec<_>>(),
+                (0..n).map(|j| inputs[4][(j, b)]).collect(),
+            )
         });
         let (lower, upper) = bounds.map_or((None, None), |(l, u)| (Some(l), Some(u)));
-        QpProblem::from_parts(self.spec.Q.clone(), q, G, h, lower, upper, self.spec.norm_bound).ok()
+        QpProblem::from_parts(
+            self.spec.Q.clone(),
+            q,
+            G,
+            h,
+            lower,
+            upper,
+            self.spec.norm_bound,
+        )
+        .ok()
     }
 }
 
@@ -118,10 +144,18 @@ impl CustomOp for QpOp {
         let built: Vec<Option<QpProblem>> = (0..batch).map(|b| self.problem(inputs, b)).collect();
         // Invalid instances are replaced by a trivially valid one and masked out below.
         let identity = Mat::from_fn(self.n, self.n, |i, j| f64::from(i == j));
-        let placeholder = QpProblem::new(identity, vec![0.0; self.n], Mat::zeros(0, self.n), Vec::new())
-            .expect("the identity QP without constraints is valid");
+        let placeholder = QpProblem::new(
+            identity,
+            vec![0.0; self.n],
+            Mat::zeros(0, self.n),
+            Vec::new(),
+        )
+        .expect("the identity QP without constraints is valid");
         let valid: Vec<bool> = built.iter().map(Option::is_some).collect();
-        self.problems = built.into_iter().map(|p| p.unwrap_or_else(|| placeholder.clone())).collect();
+        self.problems = built
+            .into_iter()
+            .map(|p| p.unwrap_or_else(|| placeholder.clone()))
+            .collect();
         self.solutions = self
             .batch
             .solve(&self.problems, self.spec.relax.as_ref())
@@ -146,10 +180,19 @@ impl CustomOp for QpOp {
         out
     }
 
-    fn backward(&self, inputs: &[MatRef<'_, f64>], _output: MatRef<'_, f64>, grad: MatRef<'_, f64>) -> Vec<Option<Mat<f64>>> {
+    fn backward(
+        &self,
+        inputs: &[MatRef<'_, f64>],
+        _output: MatRef<'_, f64>,
+        grad: MatRef<'_, f64>,
+    ) -> Vec<Option<Mat<f64>>> {
         let (n, m, batch) = (self.n, self.m, grad.ncols());
-        let grads_u: Vec<Vec<f64>> = (0..batch).map(|b| (0..n).map(|j| grad[(j, b)]).collect()).collect();
-        let g = self.batch.backward(&self.problems, &self.solutions, &grads_u);
+        let grads_u: Vec<Vec<f64>> = (0..batch)
+            .map(|b| (0..n).map(|j| grad[(j, b)]).collect())
+            .collect();
+        let g = self
+            .batch
+            .backward(&self.problems, &self.solutions, &grads_u);
         let mut dq = Mat::zeros(n, batch);
         let mut dg = Mat::zeros(m * n, batch);
         let mut dh = Mat::zeros(m, batch);

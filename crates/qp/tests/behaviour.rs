@@ -1,0 +1,295 @@
+//! Infeasibility and relaxation, input validation, batches and the tape operation.
+
+mod common;
+
+use std::sync::Arc;
+
+use amcbf_qp::{
+    qp_layer, Backend, BatchLayer, QpError, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec,
+    QpStatus, RelaxRows, Relaxation,
+};
+use amcbf_tape::{check_gradients, Tape};
+use common::random_feasible;
+use faer::Mat;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+fn eye(n: usize, c: f64) -> Mat<f64> {
+    Mat::from_fn(n, n, |i, j| if i == j { c } else { 0.0 })
+}
+
+/// `u_0 >= 2` inside the box `[-1, 1]^2`: infeasible.
+fn infeasible() -> QpProblem {
+    QpProblem::filter(
+        &[0.5, 0.2],
+        Mat::from_fn(1, 2, |_, j| if j == 0 { -1.0 } else { 0.0 }),
+        vec![-2.0],
+    )
+    .unwrap()
+    .with_box(vec![-1.0; 2], vec![1.0; 2])
+    .unwrap()
+}
+
+#[test]
+fn infeasible_is_a_status_and_the_relaxed_solve_has_positive_slack() {
+    for backend in [Backend::Auto, Backend::Clarabel, Backend::Fast] {
+        let mut layer = QpLayer::new(QpSettings {
+            backend,
+            ..QpSettings::default()
+        });
+        let p = infeasible();
+        assert_eq!(layer.solve(&p).status, QpStatus::Infeasible, "{backend:?}");
+        let r = layer.solve_relaxed(&p, &Relaxation::default()).unwrap();
+        assert_eq!(r.status, QpStatus::Solved);
+        assert!(r.relax_slack[0] > 0.9, "slack {:?}", r.relax_slack);
+        assert!((r.u[0] - 1.0).abs() < 1e-9, "the box stays hard: {:?}", r.u);
+        let o = layer.solve_or_relax(&p, &Relaxation::default()).unwrap();
+        assert!(o.is_relaxed());
+    }
+    // Infeasible through the norm bound as well.
+    let p = QpProblem::filter(
+        &[0.0, 0.0],
+        Mat::from_fn(1, 2, |_, j| if j == 0 { -1.0 } else { 0.0 }),
+        vec![-2.0],
+    )
+    .unwrap()
+    .with_norm_bound(1.0)
+    .unwrap();
+    let mut layer = QpLayer::new(QpSettings::default());
+    assert_eq!(layer.solve(&p).status, QpStatus::Infeasible);
+    let r = layer.solve_relaxed(&p, &Relaxation::default()).unwrap();
+    assert!(r.relax_slack[0] > 0.9);
+}
+
+#[test]
+fn relaxed_solve_is_differentiable() {
+    // Gradient of w^T u* of the relaxed problem with respect to h and u_rl, by finite differences.
+    let relax = Relaxation {
+        rows: RelaxRows::All,
+        linear_penalty: 1.0,
+        quadratic_penalty: 2.0,
+    };
+    let build = |u_rl: &[f64], h: f64| {
+        QpProblem::filter(
+            u_rl,
+            Mat::from_fn(1, 2, |_, j| if j == 0 { -1.0 } else { -0.5 }),
+            vec![h],
+        )
+        .unwrap()
+        .with_box(vec![-1.0; 2], vec![1.0; 2])
+        .unwrap()
+    };
+    let mut layer = QpLayer::new(QpSettings::default());
+    let w = [0.7, -0.4];
+    let value = |layer: &mut QpLayer, u_rl: &[f64], h: f64| {
+        let s = layer.solve_relaxed(&build(u_rl, h), &relax).unwrap();
+        s.u[0] * w[0] + s.u[1] * w[1]
+    };
+    let (u_rl, h) = ([0.3, 0.9], -2.0);
+    let p = build(&u_rl, h);
+    let sol = layer.solve_relaxed(&p, &relax).unwrap();
+    assert!(sol.relax_slack[0] > 0.0);
+    let g = layer.backward(&p, &sol, &w);
+    let e = 1e-6;
+    let fd_h = (value(&mut layer, &u_rl, h + e) - value(&mut layer, &u_rl, h - e)) / (2.0 * e);
+    assert!((g.h[0] - fd_h).abs() < 1e-6, "dh {} vs {}", g.h[0], fd_h);
+    for j in 0..2 {
+        let (mut up, mut dn) = (u_rl, u_rl);
+        up[j] += e;
+        dn[j] -= e;
+        // q = -2 u_rl, so dL/du_rl = -2 dL/dq.
+        let fd = (value(&mut layer, &up, h) - value(&mut layer, &dn, h)) / (2.0 * e);
+        assert!(
+            (-2.0 * g.q[j] - fd).abs() < 1e-6,
+            "du_rl[{j}] {} vs {fd}",
+            -2.0 * g.q[j]
+        );
+    }
+}
+
+#[test]
+fn each_invalid_input_has_its_typed_error() {
+    let q = vec![0.0; 2];
+    let g = Mat::zeros(0, 2);
+    assert_eq!(
+        QpProblem::new(Mat::zeros(0, 0), vec![], Mat::zeros(0, 0), vec![]).unwrap_err(),
+        QpError::Empty
+    );
+    assert!(matches!(
+        QpProblem::new(Mat::zeros(2, 3), q.clone(), g.clone(), vec![]),
+        Err(QpError::Shape { part: "Q", .. })
+    ));
+    assert!(matches!(
+        QpProblem::new(eye(2, 1.0), vec![0.0; 3], g.clone(), vec![]),
+        Err(QpError::Shape { part: "q", .. })
+    ));
+    assert!(matches!(
+        QpProblem::new(eye(2, 1.0), q.clone(), Mat::zeros(1, 3), vec![0.0]),
+        Err(QpError::Shape { part: "G", .. })
+    ));
+    assert!(matches!(
+        QpProblem::new(eye(2, 1.0), q.clone(), Mat::zeros(1, 2), vec![]),
+        Err(QpError::Shape { part: "h", .. })
+    ));
+    assert!(matches!(
+        QpProblem::new(eye(2, 1.0), vec![f64::NAN, 0.0], g.clone(), vec![]),
+        Err(QpError::NonFinite { part: "q", .. })
+    ));
+    let mut bad_q = eye(2, 1.0);
+    bad_q[(0, 1)] = f64::INFINITY;
+    assert!(matches!(
+        QpProblem::new(bad_q, q.clone(), g.clone(), vec![]),
+        Err(QpError::NonFinite { part: "Q", .. })
+    ));
+    assert!(matches!(
+        QpProblem::new(
+            eye(2, 1.0),
+            q.clone(),
+            Mat::from_fn(1, 2, |_, _| f64::NAN),
+            vec![0.0]
+        ),
+        Err(QpError::NonFinite { part: "G", .. })
+    ));
+    assert!(matches!(
+        QpProblem::new(
+            eye(2, 1.0),
+            q.clone(),
+            Mat::zeros(1, 2),
+            vec![f64::NEG_INFINITY]
+        ),
+        Err(QpError::NonFinite { part: "h", .. })
+    ));
+    let mut asym = eye(2, 1.0);
+    asym[(0, 1)] = 0.5;
+    assert!(matches!(
+        QpProblem::new(asym, q.clone(), g.clone(), vec![]),
+        Err(QpError::NotSymmetric { i: 0, j: 1, .. })
+    ));
+    assert_eq!(
+        QpProblem::new(eye(2, -1.0), q.clone(), g.clone(), vec![]).unwrap_err(),
+        QpError::NotPositiveDefinite
+    );
+    let ok = QpProblem::new(eye(2, 1.0), q.clone(), g.clone(), vec![]).unwrap();
+    assert!(matches!(
+        ok.clone().with_box(vec![1.0, 0.0], vec![0.0, 1.0]),
+        Err(QpError::BoundsCrossed { index: 0, .. })
+    ));
+    assert!(matches!(
+        ok.clone().with_box(vec![0.0], vec![1.0, 1.0]),
+        Err(QpError::Shape { part: "lower", .. })
+    ));
+    assert!(matches!(
+        ok.clone().with_box(vec![0.0; 2], vec![f64::NAN, 1.0]),
+        Err(QpError::NonFinite { part: "upper", .. })
+    ));
+    for r in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            ok.clone().with_norm_bound(r),
+            Err(QpError::NormBound(_))
+        ));
+    }
+    let half = QpProblem::from_parts(
+        eye(2, 1.0),
+        q.clone(),
+        g.clone(),
+        vec![],
+        Some(vec![0.0; 2]),
+        None,
+        None,
+    );
+    assert_eq!(half.unwrap_err(), QpError::HalfBox { given: "lower" });
+    let mut layer = QpLayer::new(QpSettings::default());
+    let bad = Relaxation {
+        quadratic_penalty: 0.0,
+        ..Relaxation::default()
+    };
+    assert!(matches!(
+        layer.solve_relaxed(&ok, &bad),
+        Err(QpError::Penalty {
+            name: "quadratic_penalty",
+            ..
+        })
+    ));
+    let bad = Relaxation {
+        linear_penalty: f64::NAN,
+        ..Relaxation::default()
+    };
+    assert!(matches!(
+        layer.solve_relaxed(&ok, &bad),
+        Err(QpError::Penalty {
+            name: "linear_penalty",
+            ..
+        })
+    ));
+    // Messages name the part.
+    let msg = QpProblem::new(eye(2, 1.0), q, Mat::zeros(1, 2), vec![])
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains('h') && msg.contains("1x1"), "{msg}");
+}
+
+#[test]
+fn batch_results_are_identical_on_one_and_two_threads() {
+    let mut rng = StdRng::seed_from_u64(3);
+    let problems: Vec<QpProblem> = (0..64)
+        .map(|k| random_feasible(&mut rng, 3, 1 + k % 3, k % 2 == 0, k % 3 == 0).problem())
+        .collect();
+    let grads: Vec<Vec<f64>> = (0..64)
+        .map(|_| (0..3).map(|_| rng.random_range(-1.0..1.0)).collect())
+        .collect();
+    for backend in [Backend::Auto, Backend::Clarabel] {
+        let settings = QpSettings {
+            backend,
+            ..QpSettings::default()
+        };
+        let one = BatchLayer::new(settings.clone(), 1).unwrap();
+        let two = BatchLayer::new(settings, 2).unwrap();
+        let (s1, s2) = (
+            one.solve(&problems, None).unwrap(),
+            two.solve(&problems, None).unwrap(),
+        );
+        // Solve twice on the two-thread layer too: reuse must not change results.
+        let s2b = two.solve(&problems, None).unwrap();
+        let (g1, g2) = (
+            one.backward(&problems, &s1, &grads),
+            two.backward(&problems, &s2, &grads),
+        );
+        for k in 0..64 {
+            assert_eq!(s1[k].u, s2[k].u, "instance {k}");
+            assert_eq!(s2[k].u, s2b[k].u, "instance {k} (second solve)");
+            assert_eq!(g1[k], g2[k], "instance {k}");
+        }
+    }
+}
+
+#[test]
+fn tape_operation_differentiates_through_the_layer() {
+    // Per column b: u_rl_b, a CBF row with G_b and h_b, inside the box [-1, 1]^3.
+    // The loss is a nonlinear function of u* so every path is exercised.
+    let batch = Arc::new(BatchLayer::new(QpSettings::default(), 2).unwrap());
+    let spec = QpSpec {
+        Q: eye(3, 2.0),
+        norm_bound: None,
+        relax: Some(Relaxation::default()),
+    };
+    let mut rng = StdRng::seed_from_u64(11);
+    let b = 5;
+    let q = Mat::from_fn(3, b, |_, _| rng.random_range(-3.0..3.0));
+    let g = Mat::from_fn(3, b, |_, _| rng.random_range(-1.0..1.0));
+    let h = Mat::from_fn(1, b, |_, _| rng.random_range(-0.8..-0.1));
+    let check = check_gradients(&[q, g, h], 1e-6, |t: &mut Tape, v| {
+        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
+        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
+        let inputs = QpInputs {
+            q: v[0],
+            G: v[1],
+            h: v[2],
+            bounds: Some((lower, upper)),
+        };
+        let (u, outcomes) = qp_layer(t, &batch, &spec, inputs);
+        assert!(outcomes.iter().all(|o| o.status == QpStatus::Solved));
+        let s = t.sin(u);
+        t.sum(s)
+    });
+    assert!(check.max_abs_error < 1e-6, "{check:?}");
+}

@@ -1,0 +1,161 @@
+//! `cargo xtask bench`: medians of the real code paths, printed as a table and written as
+//! `{"rows": [{"name", "median_us", "min_us", "max_us", "runs"}]}`.
+
+use std::hint::black_box;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
+use amcbf_tape::{Mat, Tape};
+use anyhow::Context;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
+use serde::Serialize;
+
+#[derive(Serialize)]
+struct Row {
+    name: String,
+    median_us: f64,
+    min_us: f64,
+    max_us: f64,
+    runs: usize,
+}
+
+/// Times `f`: `runs` samples, each the mean over enough calls to last about `sample_ms`.
+fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
+    let (runs, sample_ms) = if quick { (5, 20.0) } else { (21, 60.0) };
+    let start = Instant::now();
+    f();
+    let once = start.elapsed().as_secs_f64().max(1e-9);
+    let iters = ((sample_ms / 1e3) / once).clamp(1.0, 1e6) as usize;
+    let mut samples: Vec<f64> = (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..iters {
+                f();
+            }
+            t.elapsed().as_secs_f64() * 1e6 / iters as f64
+        })
+        .collect();
+    samples.sort_by(f64::total_cmp);
+    let row = Row {
+        name: name.to_string(),
+        median_us: samples[runs / 2],
+        min_us: samples[0],
+        max_us: samples[runs - 1],
+        runs,
+    };
+    println!("{:<40} {:>12.3} {:>12.3} {:>12.3}", row.name, row.median_us, row.min_us, row.max_us);
+    row
+}
+
+/// The first-order car's CBF-QP with an active obstacle row in the box `[-1, 1]^3`
+/// (the reference instance `box_active`).
+fn filter_problem() -> QpProblem {
+    let g = Mat::from_fn(1, 3, |_, j| if j < 2 { -1.0 } else { 0.0 });
+    QpProblem::filter(&[0.5, 0.2, -0.1], g, vec![-1.2])
+        .and_then(|p| p.with_box(vec![-1.0; 3], vec![1.0; 3]))
+        .expect("static instance is valid")
+}
+
+/// A new Clarabel solver built and solved for the filter instance, as a user of Clarabel alone
+/// would: the baseline the layer's forward is held to.
+fn clarabel_bare() {
+    let p = CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![2.0, 2.0, 2.0]);
+    let q = [-1.0, -0.4, 0.2];
+    // Rows: the CBF row, then u <= 1, then -u <= 1.
+    let a = CscMatrix::new(
+        7,
+        3,
+        vec![0, 3, 6, 8],
+        vec![0, 1, 4, 0, 2, 5, 3, 6],
+        vec![-1.0, 1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0],
+    );
+    let b = [-1.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+    let settings = DefaultSettingsBuilder::default().verbose(false).build().expect("valid settings");
+    let cones = [SupportedConeT::NonnegativeConeT(7)];
+    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).expect("valid problem");
+    solver.solve();
+    black_box(&solver.solution.x);
+}
+
+fn batch(n: usize) -> Vec<QpProblem> {
+    (0..n)
+        .map(|k| {
+            let t = k as f64 / n as f64;
+            let g = Mat::from_fn(1, 3, |_, j| [-1.0 + 0.3 * t, -1.0, 0.2 * t][j]);
+            QpProblem::filter(&[0.5 - t, 0.2 + t, -0.1], g, vec![-1.2 + 0.5 * t])
+                .and_then(|p| p.with_box(vec![-1.0; 3], vec![1.0; 3]))
+                .expect("static instance is valid")
+        })
+        .collect()
+}
+
+fn mlp_forward_backward(params: &[Mat<f64>], x: &Mat<f64>) {
+    let mut tape = Tape::new();
+    let v: Vec<_> = params.iter().map(|p| tape.leaf(p.clone())).collect();
+    let x = tape.constant(x.clone());
+    let mut h = x;
+    for layer in 0..3 {
+        h = tape.matmul(v[2 * layer], h);
+        h = tape.add_col(h, v[2 * layer + 1]);
+        if layer < 2 {
+            h = tape.relu(h);
+        }
+    }
+    let h = tape.square(h);
+    let loss = tape.mean(h);
+    black_box(tape.backward(loss));
+}
+
+pub(crate) fn run(quick: bool, path: &Path) -> anyhow::Result<()> {
+    println!("{:<40} {:>12} {:>12} {:>12}", "name", "median_us", "min_us", "max_us");
+    let mut rows = Vec::new();
+    let problem = filter_problem();
+    let grad = [1.0, 1.0, 1.0];
+    rows.push(measure("qp.clarabel_bare", quick, clarabel_bare));
+    let mut clarabel = QpLayer::new(QpSettings { backend: Backend::Clarabel, ..QpSettings::default() });
+    rows.push(measure("qp.layer_forward_clarabel", quick, || {
+        black_box(clarabel.solve(black_box(&problem)));
+    }));
+    let sol = clarabel.solve(&problem);
+    rows.push(measure("qp.layer_backward", quick, || {
+        black_box(clarabel.backward(black_box(&problem), &sol, &grad));
+    }));
+    let mut fast = QpLayer::new(QpSettings { backend: Backend::Fast, ..QpSettings::default() });
+    rows.push(measure("qp.layer_forward_fast", quick, || {
+        black_box(fast.solve(black_box(&problem)));
+    }));
+    rows.push(measure("qp.layer_forward_backward_fast", quick, || {
+        let s = fast.solve(black_box(&problem));
+        black_box(fast.backward(&problem, &s, &grad));
+    }));
+    let problems = batch(64);
+    let grads: Vec<Vec<f64>> = (0..64).map(|_| grad.to_vec()).collect();
+    for (threads, name) in [(1, "qp.batch64_forward_backward_1thread"), (2, "qp.batch64_forward_backward_2threads")] {
+        let layer = Arc::new(BatchLayer::new(QpSettings::default(), threads)?);
+        rows.push(measure(name, quick, || {
+            let s = layer.solve(&problems, None).expect("no relaxation to validate");
+            black_box(layer.backward(&problems, &s, &grads));
+        }));
+    }
+    let sizes = [(128, 8), (64, 128), (3, 64)];
+    let mut params = Vec::new();
+    for (k, (out, inp)) in sizes.iter().enumerate() {
+        params.push(Mat::from_fn(*out, *inp, |i, j| ((i * 31 + j * 17 + k) % 13) as f64 / 13.0 - 0.5));
+        params.push(Mat::from_fn(*out, 1, |i, _| (i % 5) as f64 * 0.01));
+    }
+    let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
+    rows.push(measure("tape.mlp_forward_backward_batch64", quick, || mlp_forward_backward(&params, &x)));
+
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": rows }))?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, json).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
