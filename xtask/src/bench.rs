@@ -22,6 +22,20 @@ struct Row {
     runs: usize,
 }
 
+struct Bench<'a> {
+    quick: bool,
+    only: &'a str,
+    rows: Vec<Row>,
+}
+
+impl Bench<'_> {
+    fn row(&mut self, name: &str, f: impl FnMut()) {
+        if name.starts_with(self.only) {
+            self.rows.push(measure(name, self.quick, f));
+        }
+    }
+}
+
 /// Times `f`: `runs` samples, each the mean over enough calls to last about `sample_ms`.
 fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
     let (runs, sample_ms) = if quick { (5, 20.0) } else { (21, 60.0) };
@@ -46,7 +60,10 @@ fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
         max_us: samples[runs - 1],
         runs,
     };
-    println!("{:<40} {:>12.3} {:>12.3} {:>12.3}", row.name, row.median_us, row.min_us, row.max_us);
+    println!(
+        "{:<40} {:>12.3} {:>12.3} {:>12.3}",
+        row.name, row.median_us, row.min_us, row.max_us
+    );
     row
 }
 
@@ -73,7 +90,10 @@ fn clarabel_bare() {
         vec![-1.0, 1.0, -1.0, -1.0, 1.0, -1.0, 1.0, -1.0],
     );
     let b = [-1.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
-    let settings = DefaultSettingsBuilder::default().verbose(false).build().expect("valid settings");
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .build()
+        .expect("valid settings");
     let cones = [SupportedConeT::NonnegativeConeT(7)];
     let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).expect("valid problem");
     solver.solve();
@@ -109,50 +129,94 @@ fn mlp_forward_backward(params: &[Mat<f64>], x: &Mat<f64>) {
     black_box(tape.backward(loss));
 }
 
-pub(crate) fn run(quick: bool, path: &Path) -> anyhow::Result<()> {
-    println!("{:<40} {:>12} {:>12} {:>12}", "name", "median_us", "min_us", "max_us");
-    let mut rows = Vec::new();
+pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
+    println!(
+        "{:<40} {:>12} {:>12} {:>12}",
+        "name", "median_us", "min_us", "max_us"
+    );
+    let mut b = Bench {
+        quick,
+        only,
+        rows: Vec::new(),
+    };
     let problem = filter_problem();
     let grad = [1.0, 1.0, 1.0];
-    rows.push(measure("qp.clarabel_bare", quick, clarabel_bare));
-    let mut clarabel = QpLayer::new(QpSettings { backend: Backend::Clarabel, ..QpSettings::default() });
-    rows.push(measure("qp.layer_forward_clarabel", quick, || {
+    b.row("qp.clarabel_bare", clarabel_bare);
+    let mut clarabel = QpLayer::new(QpSettings {
+        backend: Backend::Clarabel,
+        ..QpSettings::default()
+    });
+    b.row("qp.layer_forward_clarabel", || {
         black_box(clarabel.solve(black_box(&problem)));
-    }));
+    });
     let sol = clarabel.solve(&problem);
-    rows.push(measure("qp.layer_backward", quick, || {
+    b.row("qp.layer_backward", || {
         black_box(clarabel.backward(black_box(&problem), &sol, &grad));
-    }));
-    let mut fast = QpLayer::new(QpSettings { backend: Backend::Fast, ..QpSettings::default() });
-    rows.push(measure("qp.layer_forward_fast", quick, || {
+    });
+    let mut fast = QpLayer::new(QpSettings {
+        backend: Backend::Fast,
+        ..QpSettings::default()
+    });
+    b.row("qp.layer_forward_fast", || {
         black_box(fast.solve(black_box(&problem)));
-    }));
-    rows.push(measure("qp.layer_forward_backward_fast", quick, || {
+    });
+    b.row("qp.layer_forward_backward_fast", || {
         let s = fast.solve(black_box(&problem));
         black_box(fast.backward(&problem, &s, &grad));
-    }));
+    });
     let problems = batch(64);
     let grads: Vec<Vec<f64>> = (0..64).map(|_| grad.to_vec()).collect();
-    for (threads, name) in [(1, "qp.batch64_forward_backward_1thread"), (2, "qp.batch64_forward_backward_2threads")] {
-        let layer = Arc::new(BatchLayer::new(QpSettings::default(), threads)?);
-        rows.push(measure(name, quick, || {
-            let s = layer.solve(&problems, None).expect("no relaxation to validate");
+    let clarabel_settings = QpSettings {
+        backend: Backend::Clarabel,
+        ..QpSettings::default()
+    };
+    for (threads, settings, name) in [
+        (
+            1,
+            QpSettings::default(),
+            "qp.batch64_forward_backward_1thread",
+        ),
+        (
+            2,
+            QpSettings::default(),
+            "qp.batch64_forward_backward_2threads",
+        ),
+        (
+            1,
+            clarabel_settings.clone(),
+            "qp.batch64_forward_backward_clarabel_1thread",
+        ),
+        (
+            2,
+            clarabel_settings,
+            "qp.batch64_forward_backward_clarabel_2threads",
+        ),
+    ] {
+        let layer = Arc::new(BatchLayer::new(settings, threads)?);
+        b.row(name, || {
+            let s = layer
+                .solve(&problems, None)
+                .expect("no relaxation to validate");
             black_box(layer.backward(&problems, &s, &grads));
-        }));
+        });
     }
     let sizes = [(128, 8), (64, 128), (3, 64)];
     let mut params = Vec::new();
     for (k, (out, inp)) in sizes.iter().enumerate() {
-        params.push(Mat::from_fn(*out, *inp, |i, j| ((i * 31 + j * 17 + k) % 13) as f64 / 13.0 - 0.5));
+        params.push(Mat::from_fn(*out, *inp, |i, j| {
+            ((i * 31 + j * 17 + k) % 13) as f64 / 13.0 - 0.5
+        }));
         params.push(Mat::from_fn(*out, 1, |i, _| (i % 5) as f64 * 0.01));
     }
     let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
-    rows.push(measure("tape.mlp_forward_backward_batch64", quick, || mlp_forward_backward(&params, &x)));
+    b.row("tape.mlp_forward_backward_batch64", || {
+        mlp_forward_backward(&params, &x)
+    });
 
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": rows }))?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": b.rows }))?;
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, json).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;

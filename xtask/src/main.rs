@@ -23,19 +23,25 @@ enum Command {
         /// Where to write the JSON table (default: results/bench.json).
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Only rows whose name starts with this prefix.
+        #[arg(long)]
+        only: Option<String>,
     },
 }
 
 /// The workspace root, found from this crate's manifest directory.
 pub(crate) fn project_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().expect("xtask lives in the workspace root").to_path_buf()
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask lives in the workspace root")
+        .to_path_buf()
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
-        Command::Bench { quick, json } => {
+        Command::Bench { quick, json, only } => {
             let path = json.unwrap_or_else(|| project_root().join("results/bench.json"));
-            bench::run(quick, &path)
+            bench::run(quick, only.as_deref().unwrap_or(""), &path)
         }
     }
 }

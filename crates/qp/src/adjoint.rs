@@ -16,7 +16,7 @@
 
 use faer::Mat;
 
-use crate::kkt::{assemble, solve, ActiveSet};
+use crate::kkt::{solve, ActiveSet};
 use crate::problem::QpProblem;
 use crate::solution::QpSolution;
 
@@ -87,12 +87,13 @@ pub(crate) fn backward(
     for j in 0..n {
         rhs[j] = -grad_u[j];
     }
-    let exact = solve(&assemble(p, &set, &sol.u, sol.mu, 0.0), &rhs);
-    let d = exact.or_else(|| {
-        let reg = 1e-10 * (1.0 + p.Q.norm_max());
-        solve(&assemble(p, &set, &sol.u, sol.mu, reg), &rhs)
-    });
-    let Some(d) = d else { return out };
+    let mut d = vec![0.0; rhs.len()];
+    let reg = 1e-10 * (1.0 + p.Q.norm_max());
+    if !solve(p, &set, &sol.u, sol.mu, 0.0, &rhs, &mut d)
+        && !solve(p, &set, &sol.u, sol.mu, reg, &rhs, &mut d)
+    {
+        return out;
+    }
     let (d_u, d_l) = (&d[..n], &d[n..n + set.rows.len()]);
     out.q.copy_from_slice(d_u);
     for i in 0..n {

@@ -1,7 +1,5 @@
 use std::sync::Mutex;
 
-use rayon::prelude::*;
-
 use crate::adjoint::{self, QpGradient};
 use crate::layer::QpLayer;
 use crate::problem::{QpError, QpProblem};
@@ -25,8 +23,9 @@ impl BatchLayer {
     pub fn new(settings: QpSettings, threads: usize) -> Result<Self, QpError> {
         let threads = threads.max(1);
         let pool = if threads > 1 {
+            // The caller works too: the pool holds the other threads.
             let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
+                .num_threads(threads - 1)
                 .build()
                 .map_err(|e| QpError::ThreadPool {
                     threads,
@@ -44,6 +43,24 @@ impl BatchLayer {
             layers,
             pool,
         })
+    }
+
+    /// Runs `run(t)` for every thread index `t`, chunk 0 on the calling thread, and concatenates
+    /// the results in thread order.
+    fn split<T: Send>(&self, run: impl Fn(usize) -> Vec<T> + Sync) -> Vec<T> {
+        let Some(pool) = &self.pool else {
+            return run(0);
+        };
+        let mut parts: Vec<Vec<T>> = (0..self.threads()).map(|_| Vec::new()).collect();
+        let (first, rest) = parts.split_at_mut(1);
+        pool.in_place_scope(|scope| {
+            for (t, slot) in rest.iter_mut().enumerate() {
+                let run = &run;
+                scope.spawn(move |_| *slot = run(t + 1));
+            }
+            first[0] = run(0);
+        });
+        parts.into_iter().flatten().collect()
     }
 
     /// Number of threads.
@@ -81,11 +98,7 @@ impl BatchLayer {
                 })
                 .collect()
         };
-        let parts: Vec<Vec<QpSolution>> = match &self.pool {
-            None => vec![run(0)],
-            Some(pool) => pool.install(|| (0..self.threads()).into_par_iter().map(run).collect()),
-        };
-        Ok(parts.into_iter().flatten().collect())
+        Ok(self.split(run))
     }
 
     /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).
@@ -107,17 +120,21 @@ impl BatchLayer {
             grads_u.len()
         );
         let tol = self.settings.active_tol;
-        let one = |k: usize| {
-            assert_eq!(
-                grads_u[k].len(),
-                problems[k].n(),
-                "backward: grad_u[{k}] has the wrong length"
-            );
-            adjoint::backward(&problems[k], &solutions[k], &grads_u[k], tol)
+        let chunk = problems.len().div_ceil(self.threads()).max(1);
+        let run = |t: usize| -> Vec<QpGradient> {
+            let start = (t * chunk).min(problems.len());
+            let end = ((t + 1) * chunk).min(problems.len());
+            (start..end)
+                .map(|k| {
+                    assert_eq!(
+                        grads_u[k].len(),
+                        problems[k].n(),
+                        "backward: grad_u[{k}] has the wrong length"
+                    );
+                    adjoint::backward(&problems[k], &solutions[k], &grads_u[k], tol)
+                })
+                .collect()
         };
-        match &self.pool {
-            None => (0..problems.len()).map(one).collect(),
-            Some(pool) => pool.install(|| (0..problems.len()).into_par_iter().map(one).collect()),
-        }
+        self.split(run)
     }
 }

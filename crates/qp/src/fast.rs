@@ -13,9 +13,7 @@
 //! has a closed form; iterating "solve the projection, update `mu` from its active set" (kept
 //! inside a bisection bracket) stops when the active set repeats, at the exact solution.
 
-use faer::linalg::solvers::Solve;
-use faer::{Mat, Side};
-
+use crate::dense::lu_solve;
 use crate::problem::QpProblem;
 use crate::settings::{FAST_MAX_ROWS, FAST_MAX_VARS};
 use crate::solution::{QpSolution, QpStatus, SolvedBy};
@@ -44,18 +42,20 @@ pub(crate) fn in_scope(p: &QpProblem) -> Option<f64> {
     p.scaled_identity()
 }
 
-/// Solves `(N^T N) y = rhs` for the active rows `N`; `None` when the Gram matrix is singular.
-fn gram_solve(rows: &Rows, active: &[usize], rhs: &[f64]) -> Option<Vec<f64>> {
+/// Solves `(N^T N) y = rhs` for the active rows `N` (at most `n` of them); `None` when the Gram
+/// matrix is singular.
+fn gram_solve(rows: &Rows, active: &[usize], rhs: &[f64]) -> Option<Row> {
     let k = active.len();
     let n = rows.n;
-    let g = Mat::from_fn(k, k, |i, j| {
-        dot(&rows.a[active[i]][..n], &rows.a[active[j]][..n])
-    });
-    let llt = g.llt(Side::Lower).ok()?;
-    let mut y = Mat::from_fn(k, 1, |i, _| rhs[i]);
-    llt.solve_in_place(y.as_mut());
-    let y: Vec<f64> = (0..k).map(|i| y[(i, 0)]).collect();
-    y.iter().all(|v| v.is_finite()).then_some(y)
+    let mut g = [0.0; FAST_MAX_VARS * FAST_MAX_VARS];
+    for i in 0..k {
+        for j in 0..k {
+            g[i + j * k] = dot(&rows.a[active[i]][..n], &rows.a[active[j]][..n]);
+        }
+    }
+    let mut y = [0.0; FAST_MAX_VARS];
+    y[..k].copy_from_slice(&rhs[..k]);
+    lu_solve(&mut g[..k * k], k, &mut y[..k]).then_some(y)
 }
 
 enum Projection {
@@ -101,10 +101,10 @@ fn project(
         let ap = rows.a[p];
         // Add p, dropping rows on the way while the step is partial.
         loop {
-            let nta: Vec<f64> = active
-                .iter()
-                .map(|&j| dot(&rows.a[j][..n], &ap[..n]))
-                .collect();
+            let mut nta = [0.0; FAST_MAX_VARS];
+            for (idx, &j) in active.iter().enumerate() {
+                nta[idx] = dot(&rows.a[j][..n], &ap[..n]);
+            }
             let Some(r) = gram_solve(rows, active, &nta) else {
                 return Projection::Failed;
             };
@@ -254,11 +254,11 @@ fn find_mu(
     let mut u0 = [0.0; FAST_MAX_VARS];
     for _ in 0..100 {
         // Closed form on the current active set.
-        let b_a: Vec<f64> = active.iter().map(|&i| rows.b[i]).collect();
-        let q_a: Vec<f64> = active
-            .iter()
-            .map(|&i| dot(&rows.a[i][..n], &p.q[..n]))
-            .collect();
+        let (mut b_a, mut q_a) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);
+        for (idx, &i) in active.iter().enumerate() {
+            b_a[idx] = rows.b[i];
+            q_a[idx] = dot(&rows.a[i][..n], &p.q[..n]);
+        }
         let y = gram_solve(rows, active, &b_a)?;
         let t = gram_solve(rows, active, &q_a)?;
         let (mut w, mut pq) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);

@@ -9,9 +9,7 @@
 //! where `A_A` are the active stacked linear rows, `D` selects the norm-bounded variables and the
 //! last row and column exist only when the norm bound is active.
 
-use faer::linalg::solvers::Solve;
-use faer::Mat;
-
+use crate::dense::{lu_solve, with_scratch};
 use crate::problem::QpProblem;
 
 /// The active set a KKT system is built on.
@@ -26,76 +24,77 @@ impl ActiveSet {
     }
 }
 
-/// Assembles the KKT matrix at `(u, mu)`; `reg` is subtracted on the constraint diagonal block
-/// (0 for the exact system, a small value to make a degenerate system quasi-definite).
-pub(crate) fn assemble(p: &QpProblem, set: &ActiveSet, u: &[f64], mu: f64, reg: f64) -> Mat<f64> {
+/// Writes the KKT matrix at `(u, mu)` column-major into `k`; `reg` is subtracted on the
+/// constraint diagonal block (0 for the exact system, a small value to make a degenerate system
+/// quasi-definite).
+fn assemble(p: &QpProblem, set: &ActiveSet, u: &[f64], mu: f64, reg: f64, k: &mut [f64]) {
     let n = p.n();
     let d = set.dim(n);
-    let mut k = Mat::zeros(d, d);
-    for i in 0..n {
-        for j in 0..n {
-            k[(i, j)] = p.Q[(i, j)];
+    k[..d * d].fill(0.0);
+    let at = |i: usize, j: usize| i + j * d;
+    for j in 0..n {
+        for i in 0..n {
+            k[at(i, j)] = p.Q[(i, j)];
         }
-        if set.norm && i < p.bounded {
-            k[(i, i)] += mu;
+        if set.norm && j < p.bounded {
+            k[at(j, j)] += mu;
         }
     }
     for (a, &row) in set.rows.iter().enumerate() {
         for j in 0..n {
             let c = p.row_coef(row, j);
-            k[(n + a, j)] = c;
-            k[(j, n + a)] = c;
+            k[at(n + a, j)] = c;
+            k[at(j, n + a)] = c;
         }
-        k[(n + a, n + a)] = -reg;
+        k[at(n + a, n + a)] = -reg;
     }
     if set.norm {
         let last = d - 1;
         for j in 0..p.bounded {
-            k[(last, j)] = u[j];
-            k[(j, last)] = u[j];
+            k[at(last, j)] = u[j];
+            k[at(j, last)] = u[j];
         }
-        k[(last, last)] = -reg;
+        k[at(last, last)] = -reg;
     }
-    k
 }
 
-/// Solves `K x = rhs` with partial-pivoting LU; `None` when the result is not finite or the
-/// residual shows the system is singular.
-pub(crate) fn solve(k: &Mat<f64>, rhs: &[f64]) -> Option<Vec<f64>> {
-    let d = k.nrows();
-    let mut x = Mat::from_fn(d, 1, |i, _| rhs[i]);
-    let lu = k.partial_piv_lu();
-    lu.solve_in_place(x.as_mut());
-    let out: Vec<f64> = (0..d).map(|i| x[(i, 0)]).collect();
-    if out.iter().any(|v| !v.is_finite()) {
-        return None;
-    }
-    let scale = 1.0 + rhs.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    let kscale = 1.0
-        + (0..d)
-            .flat_map(|i| (0..d).map(move |j| (i, j)))
-            .fold(0.0f64, |a, (i, j)| a.max(k[(i, j)].abs()));
-    let xscale = 1.0 + out.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    for i in 0..d {
-        let r: f64 = (0..d).map(|j| k[(i, j)] * out[j]).sum::<f64>() - rhs[i];
-        if r.abs() > 1e-9 * (scale + kscale * xscale) {
-            return None;
+/// Solves `K x = rhs` for the KKT matrix at `(u, mu)`, writing `x`. Returns `false` when the
+/// result is not finite or its residual shows the system is singular.
+pub(crate) fn solve(
+    p: &QpProblem,
+    set: &ActiveSet,
+    u: &[f64],
+    mu: f64,
+    reg: f64,
+    rhs: &[f64],
+    x: &mut [f64],
+) -> bool {
+    let d = set.dim(p.n());
+    with_scratch(2 * d * d, |buf| {
+        let (k, lu) = buf.split_at_mut(d * d);
+        assemble(p, set, u, mu, reg, k);
+        lu.copy_from_slice(k);
+        x[..d].copy_from_slice(&rhs[..d]);
+        if !lu_solve(lu, d, &mut x[..d]) {
+            return false;
         }
-    }
-    Some(out)
+        let max = |v: &[f64]| v.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+        let bound = 1e-9 * (1.0 + max(&rhs[..d]) + (1.0 + max(k)) * (1.0 + max(&x[..d])));
+        (0..d).all(|i| ((0..d).map(|j| k[i + j * d] * x[j]).sum::<f64>() - rhs[i]).abs() <= bound)
+    })
 }
 
-/// The KKT residual of `(u, lambda, mu)` for `set`: stationarity, then the active rows'
-/// equalities, then the norm equality.
+/// The KKT residual of `(u, lambda, mu)` for `set`, written into `r`: stationarity, then the
+/// active rows' equalities, then the norm equality.
 pub(crate) fn residual(
     p: &QpProblem,
     set: &ActiveSet,
     u: &[f64],
     lambda: &[f64],
     mu: f64,
-) -> Vec<f64> {
+    r: &mut [f64],
+) {
     let n = p.n();
-    let mut r = vec![0.0; set.dim(n)];
     for i in 0..n {
         let mut s = p.q[i] + (0..n).map(|j| p.Q[(i, j)] * u[j]).sum::<f64>();
         if set.norm && i < p.bounded {
@@ -113,5 +112,4 @@ pub(crate) fn residual(
         let r2 = p.norm_bound.expect("norm set only with a norm bound");
         r[n + set.rows.len()] = 0.5 * ((0..p.bounded).map(|j| u[j] * u[j]).sum::<f64>() - r2 * r2);
     }
-    r
 }

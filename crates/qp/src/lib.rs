@@ -47,6 +47,7 @@
 mod adjoint;
 mod batch;
 mod clarabel_backend;
+mod dense;
 mod fast;
 mod kkt;
 mod layer;

@@ -2,7 +2,7 @@
 //! exactly (Newton's method, which is one linear solve without a norm bound and converges
 //! quadratically with one) and keep the point when it is primal and dual feasible.
 
-use crate::kkt::{assemble, residual, solve, ActiveSet};
+use crate::kkt::{residual, solve, ActiveSet};
 use crate::problem::QpProblem;
 use crate::solution::QpSolution;
 
@@ -69,17 +69,18 @@ pub(crate) fn polish_on(
     let mut mu = if set.norm { sol.mu } else { 0.0 };
     let scale = 1.0 + max_abs(&p.q) + max_abs(&p.h) + p.Q.norm_max();
     let mut converged = false;
+    let d = set.dim(n);
+    let (mut f, mut step) = (vec![0.0; d], vec![0.0; d]);
     for _ in 0..12 {
-        let f = residual(p, set, &u, &lam, mu);
+        residual(p, set, &u, &lam, mu, &mut f);
         if max_abs(&f) <= 1e-14 * scale {
             converged = true;
             break;
         }
-        let k = assemble(p, set, &u, mu, 0.0);
-        let neg: Vec<f64> = f.iter().map(|v| -v).collect();
-        let Some(step) = solve(&k, &neg) else {
+        f.iter_mut().for_each(|v| *v = -*v);
+        if !solve(p, set, &u, mu, 0.0, &f, &mut step) {
             return Err(None);
-        };
+        }
         for j in 0..n {
             u[j] += step[j];
         }
@@ -90,7 +91,10 @@ pub(crate) fn polish_on(
             mu += step[n + set.rows.len()];
         }
     }
-    if !converged && max_abs(&residual(p, set, &u, &lam, mu)) > 1e-11 * scale {
+    if !converged && {
+        residual(p, set, &u, &lam, mu, &mut f);
+        max_abs(&f) > 1e-11 * scale
+    } {
         return Err(None);
     }
     // Primal feasibility of every row, dual feasibility of the active ones.
