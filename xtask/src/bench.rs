@@ -6,11 +6,14 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
+use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
 use amcbf_tape::{Mat, Tape};
 use anyhow::Context;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
 use serde::Serialize;
 
 #[derive(Serialize)]
@@ -129,6 +132,52 @@ fn mlp_forward_backward(params: &[Mat<f64>], x: &Mat<f64>) {
     black_box(tape.backward(loss));
 }
 
+/// Actor, critic and class-K forward+backward on a batch of 64 (the paper's sizes).
+fn nets_rows(b: &mut Bench) {
+    let mut rng = StdRng::seed_from_u64(0);
+    let obs_dim = 8;
+    let actor = Actor::new(
+        obs_dim,
+        &[128, 64],
+        ActionLimits::Box {
+            lower: vec![-1.0; 3],
+            upper: vec![1.0; 3],
+        },
+        &mut rng,
+    )
+    .expect("valid sizes");
+    let critic = Critic::new(obs_dim, 3, &[128, 64], &mut rng).expect("valid sizes");
+    let kappa = ClassKNet::paper(&mut rng);
+    let obs = Mat::from_fn(obs_dim, 64, |i, j| ((i * 7 + j) % 11) as f64 / 11.0 - 0.5);
+    let act = Mat::from_fn(3, 64, |i, j| ((i + j) % 5) as f64 / 5.0 - 0.5);
+    let z = Mat::from_fn(1, 64, |_, j| j as f64 / 16.0 - 2.0);
+    b.row("nets.actor_forward_backward_batch64", || {
+        let mut tape = Tape::new();
+        let vars = actor.bind(&mut tape);
+        let o = tape.constant(obs.clone());
+        let u = actor.forward(&mut tape, &vars, o);
+        let loss = tape.sum(u);
+        black_box(tape.backward(loss));
+    });
+    b.row("nets.critic_forward_backward_batch64", || {
+        let mut tape = Tape::new();
+        let vars = critic.bind(&mut tape);
+        let (o, a) = (tape.constant(obs.clone()), tape.leaf(act.clone()));
+        let q = critic.forward(&mut tape, &vars, o, a);
+        let loss = tape.sum(q);
+        black_box(tape.backward(loss));
+    });
+    b.row("nets.class_k_with_derivative_batch64", || {
+        let mut tape = Tape::new();
+        let vars = kappa.bind(&mut tape);
+        let zv = tape.leaf(z.clone());
+        let (k, kz) = kappa.eval_with_derivative(&mut tape, &vars, zv);
+        let s = tape.add(k, kz);
+        let loss = tape.sum(s);
+        black_box(tape.backward(loss));
+    });
+}
+
 pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     println!(
         "{:<40} {:>12} {:>12} {:>12}",
@@ -212,6 +261,8 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     b.row("tape.mlp_forward_backward_batch64", || {
         mlp_forward_backward(&params, &x)
     });
+
+    nets_rows(&mut b);
 
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

@@ -11,7 +11,7 @@
 //! Operations: [`Tape::matmul`], [`Tape::add`], [`Tape::sub`], [`Tape::mul`], the broadcasts
 //! [`Tape::add_col`], [`Tape::add_row`], [`Tape::mul_col`], [`Tape::mul_row`], the elementwise
 //! [`Tape::scale`], [`Tape::offset`], [`Tape::neg`], [`Tape::relu`], [`Tape::tanh`], [`Tape::softplus`],
-//! [`Tape::sigmoid`], [`Tape::abs`], [`Tape::exp`], [`Tape::square`], [`Tape::sin`], [`Tape::cos`],
+//! [`Tape::sigmoid`], [`Tape::abs`], [`Tape::exp`], [`Tape::square`], [`Tape::sin`], [`Tape::cos`], [`Tape::sqrt`], [`Tape::recip`], [`Tape::ln`], [`Tape::clamp`],
 //! the reductions [`Tape::sum`], [`Tape::mean`], [`Tape::sum_rows`], [`Tape::sum_cols`],
 //! [`Tape::mean_cols`], the shape operations [`Tape::slice_rows`], [`Tape::slice_cols`],
 //! [`Tape::concat_rows`], [`Tape::concat_cols`], [`Tape::gather_cols`], and [`Tape::custom`] for

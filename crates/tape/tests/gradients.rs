@@ -45,7 +45,11 @@ proptest! {
     fn unary_ops(seed in any::<u64>(), r in 1usize..5, c in 1usize..5) {
         let mut rng = StdRng::seed_from_u64(seed);
         let x = random(&mut rng, r, c);
-        let ops: [(&str, UnaryFn); 13] = [
+        let ops: [(&str, UnaryFn); 17] = [
+            ("sqrt", |t, x| { let a = t.abs(x); t.sqrt(a) }),
+            ("recip", Tape::recip),
+            ("ln", |t, x| { let a = t.abs(x); t.ln(a) }),
+            ("clamp", |t, x| t.clamp(x, -1.0, 1.0)),
             ("scale", |t, x| t.scale(x, -1.7)),
             ("offset", |t, x| t.offset(x, 0.4)),
             ("neg", Tape::neg),

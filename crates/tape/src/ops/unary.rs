@@ -18,6 +18,10 @@ pub(crate) enum Unary {
     Square,
     Sin,
     Cos,
+    Sqrt,
+    Recip,
+    Ln,
+    Clamp(f64, f64),
 }
 
 fn sigmoid(x: f64) -> f64 {
@@ -45,6 +49,16 @@ impl Unary {
             Unary::Square => x * x,
             Unary::Sin => x.sin(),
             Unary::Cos => x.cos(),
+            Unary::Sqrt => x.sqrt(),
+            Unary::Recip => 1.0 / x,
+            Unary::Ln => x.ln(),
+            Unary::Clamp(lo, hi) => {
+                if x.is_nan() {
+                    0.0
+                } else {
+                    x.clamp(lo, hi)
+                }
+            }
         }
     }
 
@@ -71,6 +85,10 @@ impl Unary {
             Unary::Square => 2.0 * x,
             Unary::Sin => x.cos(),
             Unary::Cos => -x.sin(),
+            Unary::Sqrt => 0.5 / y,
+            Unary::Recip => -y * y,
+            Unary::Ln => 1.0 / x,
+            Unary::Clamp(lo, hi) => f64::from(x > lo && x < hi),
         }
     }
 }
@@ -128,6 +146,22 @@ impl Tape {
     /// `cos(a)`.
     pub fn cos(&mut self, a: Var) -> Var {
         self.unary(Unary::Cos, a)
+    }
+    /// `sqrt(a)`.
+    pub fn sqrt(&mut self, a: Var) -> Var {
+        self.unary(Unary::Sqrt, a)
+    }
+    /// `1 / a`.
+    pub fn recip(&mut self, a: Var) -> Var {
+        self.unary(Unary::Recip, a)
+    }
+    /// `ln(a)`.
+    pub fn ln(&mut self, a: Var) -> Var {
+        self.unary(Unary::Ln, a)
+    }
+    /// `a` clamped to `[lo, hi]` (a NaN becomes 0); the derivative is 1 strictly inside, 0 outside.
+    pub fn clamp(&mut self, a: Var, lo: f64, hi: f64) -> Var {
+        self.unary(Unary::Clamp(lo, hi), a)
     }
 }
 

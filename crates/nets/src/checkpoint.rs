@@ -1,0 +1,121 @@
+use std::path::Path;
+
+use faer::Mat;
+use serde::{Deserialize, Serialize};
+
+use crate::error::NetsError;
+use crate::tensor::Tensor;
+
+/// The checkpoint format this crate writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// A network's parameters as saved: `{"format_version", "kind", "params": [{rows, cols, data}]}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    /// [`FORMAT_VERSION`] at writing.
+    pub format_version: u32,
+    /// What network the parameters belong to (e.g. `actor`, `critic`, `class_k`).
+    pub kind: String,
+    /// The parameter tensors in the network's order.
+    pub params: Vec<Tensor>,
+}
+
+impl Checkpoint {
+    /// A checkpoint of `params`.
+    pub fn new(kind: &str, params: &[Mat<f64>]) -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            kind: kind.to_string(),
+            params: params.iter().map(Tensor::from_mat).collect(),
+        }
+    }
+
+    /// Checks this checkpoint against a network's parameters and copies it into them; nothing is
+    /// changed when any check fails. `origin` names the file in errors.
+    pub fn restore(
+        &self,
+        origin: &Path,
+        kind: &str,
+        params: &mut [Mat<f64>],
+    ) -> Result<(), NetsError> {
+        let path = origin.to_path_buf();
+        if self.format_version != FORMAT_VERSION {
+            return Err(NetsError::Version {
+                path,
+                found: self.format_version,
+                expected: FORMAT_VERSION,
+            });
+        }
+        if self.kind != kind {
+            return Err(NetsError::Kind {
+                path,
+                found: self.kind.clone(),
+                expected: kind.to_string(),
+            });
+        }
+        if self.params.len() != params.len() {
+            return Err(NetsError::Count {
+                path,
+                found: self.params.len(),
+                expected: params.len(),
+            });
+        }
+        let mut mats = Vec::with_capacity(params.len());
+        for (index, (t, p)) in self.params.iter().zip(params.iter()).enumerate() {
+            let expected = format!("{}x{}", p.nrows(), p.ncols());
+            let found = format!("{}x{} with {} entries", t.rows, t.cols, t.data.len());
+            if t.rows != p.nrows() || t.cols != p.ncols() {
+                return Err(NetsError::Shape {
+                    path,
+                    index,
+                    found,
+                    expected,
+                });
+            }
+            let Some(m) = t.to_mat() else {
+                return Err(NetsError::Shape {
+                    path,
+                    index,
+                    found,
+                    expected,
+                });
+            };
+            if let Some(entry) = t.data.iter().position(|v| !v.is_finite()) {
+                return Err(NetsError::NonFinite { path, index, entry });
+            }
+            mats.push(m);
+        }
+        for (p, m) in params.iter_mut().zip(mats) {
+            *p = m;
+        }
+        Ok(())
+    }
+}
+
+/// Writes a checkpoint of `params` to `path` atomically (a temporary file, then a rename).
+pub fn save_params(path: &Path, kind: &str, params: &[Mat<f64>]) -> Result<(), NetsError> {
+    let json =
+        serde_json::to_string(&Checkpoint::new(kind, params)).expect("checkpoints serialise");
+    let tmp = path.with_extension("tmp");
+    let io = |source| NetsError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    std::fs::write(&tmp, json).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// Loads a checkpoint from `path` into `params`, checking version, kind, count, shapes and
+/// finiteness first; on any error `params` is unchanged.
+pub fn load_params(path: &Path, kind: &str, params: &mut [Mat<f64>]) -> Result<(), NetsError> {
+    let text = std::fs::read_to_string(path).map_err(|source| NetsError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let ck: Checkpoint = serde_json::from_str(&text).map_err(|e| NetsError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    ck.restore(path, kind, params)
+}

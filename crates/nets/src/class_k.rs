@@ -1,0 +1,201 @@
+use amcbf_tape::{Tape, Var};
+use faer::Mat;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::NetsError;
+use crate::mlp::{Activation, Mlp};
+
+/// An extended class-K function `kappa`: strictly increasing with `kappa(0) = 0`, evaluated on the
+/// tape on a `1 x batch` input, with its exact input derivative `kappa'(z)` (the HOCBF row needs
+/// `alpha_1'(h)`), both differentiable with respect to the function's parameters.
+pub trait ClassK: Send + Sync {
+    /// Parameters (empty for a fixed function).
+    fn params(&self) -> &[Mat<f64>];
+    /// Parameters, mutable.
+    fn params_mut(&mut self) -> &mut [Mat<f64>];
+    /// Records the parameters on the tape.
+    fn bind(&self, tape: &mut Tape) -> Vec<Var>;
+    /// `(kappa(z), kappa'(z))` for `z` of shape `1 x batch`.
+    fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var);
+    /// `kappa(z)` for `z` of shape `1 x batch`.
+    fn eval(&self, tape: &mut Tape, vars: &[Var], z: Var) -> Var {
+        self.eval_with_derivative(tape, vars, z).0
+    }
+    /// `kappa` at plain values (no recording), e.g. for plots.
+    fn values(&self, z: &[f64]) -> Vec<f64> {
+        let mut tape = Tape::inference();
+        let vars = self.bind(&mut tape);
+        let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
+        let k = self.eval(&mut tape, &vars, zv);
+        (0..z.len()).map(|j| tape.value(k)[(0, j)]).collect()
+    }
+}
+
+/// The linear class-K function `kappa(z) = k z` of the classic CBF (a fixed gain, no parameters).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinearClassK {
+    /// The gain `k > 0`.
+    pub gain: f64,
+}
+
+impl LinearClassK {
+    /// `kappa(z) = gain * z`; the gain must be positive and finite.
+    pub fn new(gain: f64) -> Result<Self, NetsError> {
+        if !(gain.is_finite() && gain > 0.0) {
+            return Err(NetsError::Config(format!(
+                "linear class-K gain must be positive and finite, got {gain}"
+            )));
+        }
+        Ok(Self { gain })
+    }
+}
+
+impl ClassK for LinearClassK {
+    fn params(&self) -> &[Mat<f64>] {
+        &[]
+    }
+    fn params_mut(&mut self) -> &mut [Mat<f64>] {
+        &mut []
+    }
+    fn bind(&self, _tape: &mut Tape) -> Vec<Var> {
+        Vec::new()
+    }
+    fn eval_with_derivative(&self, tape: &mut Tape, _vars: &[Var], z: Var) -> (Var, Var) {
+        let (_, b) = tape.shape(z);
+        let k = tape.scale(z, self.gain);
+        let d = tape.constant(Mat::from_fn(1, b, |_, _| self.gain));
+        (k, d)
+    }
+}
+
+/// Hidden activation of the class-K network: smooth and increasing, so `kappa'` is
+/// differentiable with respect to the weights.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MonotoneActivation {
+    /// `log(1 + e^x)` (the default).
+    #[default]
+    Softplus,
+    /// `tanh(x)`.
+    Tanh,
+    /// `1 / (1 + e^-x)`.
+    Sigmoid,
+}
+
+impl From<MonotoneActivation> for Activation {
+    fn from(a: MonotoneActivation) -> Self {
+        match a {
+            MonotoneActivation::Softplus => Activation::Softplus,
+            MonotoneActivation::Tanh => Activation::Tanh,
+            MonotoneActivation::Sigmoid => Activation::Sigmoid,
+        }
+    }
+}
+
+/// The class-K network of AM-CBF (DESIGN 2.3): `kappa(z) = m(z) - m(0) + eps z`, where `m` is an
+/// MLP `1 -> hidden... -> 1` whose weights are used through `|W|` (biases free) and whose hidden
+/// activation is increasing. Every layer is then non-decreasing in its input, so `m` is, and
+/// `kappa` is strictly increasing with `kappa(0) = 0` for every parameter value: an extended
+/// class-K function on the whole real line by construction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClassKNet {
+    mlp: Mlp,
+    eps: f64,
+}
+
+impl ClassKNet {
+    /// A network with hidden sizes `hidden` (the paper's (7, 7)), activation and `eps > 0`.
+    pub fn new(
+        hidden: &[usize],
+        activation: MonotoneActivation,
+        eps: f64,
+        rng: &mut impl Rng,
+    ) -> Result<Self, NetsError> {
+        if hidden.is_empty() || hidden.contains(&0) {
+            return Err(NetsError::Config(format!(
+                "class-K hidden sizes must be non-empty and positive, got {hidden:?}"
+            )));
+        }
+        if !(eps.is_finite() && eps > 0.0) {
+            return Err(NetsError::Config(format!(
+                "class-K eps must be positive and finite, got {eps}"
+            )));
+        }
+        let mut sizes = vec![1];
+        sizes.extend_from_slice(hidden);
+        sizes.push(1);
+        Ok(Self {
+            mlp: Mlp::new(&sizes, activation.into(), rng),
+            eps,
+        })
+    }
+
+    /// The paper's network: hidden (7, 7), softplus, `eps = 1e-3`.
+    pub fn paper(rng: &mut impl Rng) -> Self {
+        Self::new(&[7, 7], MonotoneActivation::Softplus, 1e-3, rng)
+            .expect("the paper's sizes are valid")
+    }
+
+    /// The underlying MLP `m` (its raw weights; the network uses their absolute values).
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
+    /// `eps`.
+    pub fn eps(&self) -> f64 {
+        self.eps
+    }
+
+    /// `m` at `x` with `|W|`, returning the output and each layer's pre-activation.
+    fn m(&self, tape: &mut Tape, abs_w: &[Var], vars: &[Var], x: Var) -> (Var, Vec<Var>) {
+        let layers = abs_w.len();
+        let mut h = x;
+        let mut pre = Vec::with_capacity(layers - 1);
+        for k in 0..layers {
+            h = tape.matmul(abs_w[k], h);
+            h = tape.add_col(h, vars[2 * k + 1]);
+            if k + 1 < layers {
+                pre.push(h);
+                h = self.mlp.activation().apply(tape, h);
+            }
+        }
+        (h, pre)
+    }
+}
+
+impl ClassK for ClassKNet {
+    fn params(&self) -> &[Mat<f64>] {
+        self.mlp.params()
+    }
+    fn params_mut(&mut self) -> &mut [Mat<f64>] {
+        self.mlp.params_mut()
+    }
+    fn bind(&self, tape: &mut Tape) -> Vec<Var> {
+        self.mlp.bind(tape)
+    }
+
+    fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
+        let layers = vars.len() / 2;
+        let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
+        let (m_z, pre) = self.m(tape, &abs_w, vars, z);
+        let zero = tape.constant(Mat::zeros(1, 1));
+        let (m_0, _) = self.m(tape, &abs_w, vars, zero);
+        let neg_m0 = tape.neg(m_0);
+        let shifted = tape.add_col(m_z, neg_m0);
+        let ez = tape.scale(z, self.eps);
+        let kappa = tape.add(shifted, ez);
+        // Chain rule through the layers: d_1 = s'(a_1) * |W_1|, d_k = s'(a_k) * (|W_k| d_{k-1}).
+        let act = self.mlp.activation();
+        let s1 = act.derivative(tape, pre[0]);
+        let mut d = tape.mul_col(s1, abs_w[0]);
+        for k in 1..layers - 1 {
+            let wd = tape.matmul(abs_w[k], d);
+            let sk = act.derivative(tape, pre[k]);
+            d = tape.mul(sk, wd);
+        }
+        let dm = tape.matmul(abs_w[layers - 1], d);
+        let kappa_z = tape.offset(dm, self.eps);
+        (kappa, kappa_z)
+    }
+}

@@ -1,0 +1,36 @@
+//! The learnable parts of AM-CBF, on `amcbf-tape`.
+//!
+//! * [`ClassKNet`]: `kappa(z) = m(z) - m(0) + eps z` with `m` an MLP whose weights enter as `|W|`
+//!   and whose activations increase, so `kappa` is strictly increasing with `kappa(0) = 0` for every
+//!   weight value (an extended class-K function by construction). Its exact input derivative
+//!   `kappa'(z)` is a tape computation, differentiable with respect to the weights.
+//!   [`LinearClassK`] is the classic `k z`; both implement [`ClassK`].
+//! * [`Actor`] `o -> u` inside the input limits (box through a scaled `tanh`, ball through a radial
+//!   squashing) and [`Critic`] `(o, u) -> Q`, hidden (128, 64) in the paper.
+//! * [`Adam`] (bias-corrected, optional global-norm clipping) and [`polyak_update`].
+//! * [`save_params`] / [`load_params`]: JSON checkpoints with a format version, checked on load.
+//!
+//! ```
+//! use amcbf_nets::{ClassK, ClassKNet};
+//! use rand::SeedableRng;
+//! let kappa = ClassKNet::paper(&mut rand::rngs::StdRng::seed_from_u64(0));
+//! let v = kappa.values(&[-1.0, 0.0, 0.5, 2.0]);
+//! assert!(v[0] < v[1] && v[1] < v[2] && v[2] < v[3]);
+//! assert!(v[1].abs() < 1e-15);
+//! ```
+
+mod actor;
+mod checkpoint;
+mod class_k;
+mod error;
+mod mlp;
+mod optim;
+mod tensor;
+
+pub use actor::{ActionLimits, Actor, Critic, OBS_CLIP};
+pub use checkpoint::{load_params, save_params, Checkpoint, FORMAT_VERSION};
+pub use class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
+pub use error::NetsError;
+pub use mlp::{Activation, Mlp};
+pub use optim::{polyak_update, Adam};
+pub use tensor::Tensor;

@@ -1,0 +1,136 @@
+use faer::Mat;
+use serde::{Deserialize, Serialize};
+
+use crate::tensor::Tensor;
+
+/// Adam (Kingma and Ba), bias-corrected, with optional clipping of the global gradient norm.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    /// Learning rate.
+    pub lr: f64,
+    /// First-moment decay.
+    pub beta1: f64,
+    /// Second-moment decay.
+    pub beta2: f64,
+    /// Denominator offset.
+    pub eps: f64,
+    /// Largest global gradient norm; larger gradients are scaled down to it.
+    pub clip_norm: Option<f64>,
+    t: u64,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+}
+
+impl Adam {
+    /// Adam with the usual betas (0.9, 0.999) and `eps = 1e-8`.
+    pub fn new(lr: f64) -> Self {
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            clip_norm: None,
+            t: 0,
+            m: Vec::new(),
+            v: Vec::new(),
+        }
+    }
+
+    /// With global-norm gradient clipping.
+    pub fn with_clip_norm(mut self, clip: f64) -> Self {
+        self.clip_norm = Some(clip);
+        self
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.t
+    }
+
+    /// One descent step `params -= lr * m_hat / (sqrt(v_hat) + eps)` for `grads = dL/dparams`.
+    ///
+    /// # Panics
+    /// When `grads` does not match `params` in count or shapes (a programming error).
+    #[track_caller]
+    pub fn step(&mut self, params: &mut [Mat<f64>], grads: &[Mat<f64>]) {
+        assert_eq!(
+            params.len(),
+            grads.len(),
+            "Adam::step: {} params, {} grads",
+            params.len(),
+            grads.len()
+        );
+        if self.m.is_empty() {
+            self.m = params
+                .iter()
+                .map(|p| Tensor::from_mat(&Mat::zeros(p.nrows(), p.ncols())))
+                .collect();
+            self.v = self.m.clone();
+        }
+        let norm = grads
+            .iter()
+            .map(|g| g.squared_norm_l2())
+            .sum::<f64>()
+            .sqrt();
+        let scale = match self.clip_norm {
+            Some(c) if norm > c => c / norm,
+            _ => 1.0,
+        };
+        self.t += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let c1 = 1.0 - b1.powi(self.t as i32);
+        let c2 = 1.0 - b2.powi(self.t as i32);
+        for (k, (p, g)) in params.iter_mut().zip(grads).enumerate() {
+            assert!(
+                p.nrows() == g.nrows() && p.ncols() == g.ncols(),
+                "Adam::step: param {k} is {}x{} but grad is {}x{}",
+                p.nrows(),
+                p.ncols(),
+                g.nrows(),
+                g.ncols()
+            );
+            let (m, v) = (&mut self.m[k].data, &mut self.v[k].data);
+            let r = p.nrows();
+            for j in 0..p.ncols() {
+                for i in 0..r {
+                    let gi = scale * g[(i, j)];
+                    let e = i + j * r;
+                    m[e] = b1 * m[e] + (1.0 - b1) * gi;
+                    v[e] = b2 * v[e] + (1.0 - b2) * gi * gi;
+                    p[(i, j)] -= self.lr * (m[e] / c1) / ((v[e] / c2).sqrt() + self.eps);
+                }
+            }
+        }
+    }
+}
+
+/// The Polyak (soft) target update `target <- tau * source + (1 - tau) * target`; `tau = 1`
+/// copies exactly.
+///
+/// # Panics
+/// When the parameter lists differ in count or shapes (a programming error).
+#[track_caller]
+pub fn polyak_update(target: &mut [Mat<f64>], source: &[Mat<f64>], tau: f64) {
+    assert_eq!(
+        target.len(),
+        source.len(),
+        "polyak_update: {} targets, {} sources",
+        target.len(),
+        source.len()
+    );
+    for (t, s) in target.iter_mut().zip(source) {
+        assert!(
+            t.nrows() == s.nrows() && t.ncols() == s.ncols(),
+            "polyak_update: shapes differ"
+        );
+        if tau == 1.0 {
+            t.copy_from(s);
+        } else {
+            for j in 0..t.ncols() {
+                for i in 0..t.nrows() {
+                    t[(i, j)] = tau * s[(i, j)] + (1.0 - tau) * t[(i, j)];
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,255 @@
+//! Class-K by construction, derivatives against finite differences, actor limits, Adam, Polyak
+//! and checkpoints.
+
+use amcbf_nets::{
+    load_params, polyak_update, save_params, ActionLimits, Actor, Adam, Checkpoint, ClassK,
+    ClassKNet, Critic, LinearClassK, MonotoneActivation, NetsError,
+};
+use amcbf_tape::{check_gradients, Mat, Tape};
+use proptest::prelude::*;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+fn random_net(seed: u64, activation: MonotoneActivation) -> ClassKNet {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut net = ClassKNet::new(&[7, 7], activation, 1e-3, &mut rng).unwrap();
+    // Spread the weights well beyond the initial range, signs included.
+    for p in net.params_mut() {
+        for j in 0..p.ncols() {
+            for i in 0..p.nrows() {
+                p[(i, j)] = rng.random_range(-3.0..3.0);
+            }
+        }
+    }
+    net
+}
+
+fn activation(k: u8) -> MonotoneActivation {
+    [
+        MonotoneActivation::Softplus,
+        MonotoneActivation::Tanh,
+        MonotoneActivation::Sigmoid,
+    ][k as usize % 3]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn class_k_is_increasing_and_zero_at_zero(seed in any::<u64>(), act in 0u8..3, a in -50.0f64..50.0, b in -50.0f64..50.0) {
+        prop_assume!((a - b).abs() > 1e-6);
+        let (z1, z2) = (a.min(b), a.max(b));
+        let net = random_net(seed, activation(act));
+        let v = net.values(&[z1, 0.0, z2]);
+        prop_assert!(v[0] < v[2], "kappa({z1}) = {} >= kappa({z2}) = {}", v[0], v[2]);
+        prop_assert!(v[1].abs() <= 1e-15, "kappa(0) = {}", v[1]);
+    }
+
+    #[test]
+    fn kappa_z_matches_finite_differences(seed in any::<u64>(), act in 0u8..3, z in -5.0f64..5.0) {
+        let net = random_net(seed, activation(act));
+        let mut tape = Tape::inference();
+        let vars = net.bind(&mut tape);
+        let zv = tape.constant(Mat::from_fn(1, 1, |_, _| z));
+        let (_, kz) = net.eval_with_derivative(&mut tape, &vars, zv);
+        let e = 1e-6;
+        let v = net.values(&[z + e, z - e]);
+        let fd = (v[0] - v[1]) / (2.0 * e);
+        let an = tape.value(kz)[(0, 0)];
+        prop_assert!((an - fd).abs() < 1e-6 * (1.0 + fd.abs()), "kappa' {an} vs {fd}");
+    }
+
+    #[test]
+    fn weight_gradients_of_kappa_and_kappa_z(seed in any::<u64>(), act in 0u8..3) {
+        let net = random_net(seed, activation(act));
+        let z = Mat::from_fn(1, 4, |_, j| -2.0 + 1.3 * j as f64);
+        let w = [0.7, -0.2, 1.1, 0.4];
+        let check = check_gradients(net.params(), 1e-6, |t, vars| {
+            let zv = t.constant(z.clone());
+            let (k, kz) = net.eval_with_derivative(t, vars, zv);
+            let wk = t.constant(Mat::from_fn(1, 4, |_, j| w[j]));
+            let a = t.mul(k, wk);
+            let b = t.mul(kz, kz);
+            let s = t.add(a, b);
+            t.sum(s)
+        });
+        prop_assert!(check.max_rel_error < 1e-5, "{check:?}");
+    }
+
+    #[test]
+    fn actor_respects_limits_for_any_observation(seed in any::<u64>(), scale in prop::sample::select(vec![1.0, 1e6, 1e300, f64::INFINITY, f64::NAN])) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let boxed = Actor::new(5, &[16, 8], ActionLimits::Box { lower: vec![-1.0, -0.5, -2.0], upper: vec![1.0, 0.5, 2.0] }, &mut rng).unwrap();
+        let ball = Actor::new(5, &[16, 8], ActionLimits::Ball { dim: 3, radius: 2.5 }, &mut rng).unwrap();
+        // Large weights too, so that the squashing saturates.
+        let mut ball = ball;
+        for p in ball.params_mut() { for j in 0..p.ncols() { for i in 0..p.nrows() { p[(i, j)] *= 100.0; } } }
+        let obs: Vec<f64> = (0..5).map(|_| rng.random_range(-1.0..1.0) * scale).collect();
+        let u = boxed.act(&obs);
+        let (lo, hi) = ([-1.0, -0.5, -2.0], [1.0, 0.5, 2.0]);
+        for i in 0..3 {
+            prop_assert!(u[i].is_finite() && u[i] >= lo[i] && u[i] <= hi[i], "box action {u:?} for {obs:?}");
+        }
+        let v = ball.act(&obs);
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        prop_assert!(v.iter().all(|x| x.is_finite()) && norm <= 2.5, "ball action {v:?} (norm {norm}) for {obs:?}");
+    }
+}
+
+#[test]
+fn linear_class_k_and_its_derivative() {
+    let k = LinearClassK::new(2.5).unwrap();
+    assert_eq!(k.values(&[-1.0, 0.0, 2.0]), vec![-2.5, 0.0, 5.0]);
+    assert!(k.params().is_empty());
+    assert!(LinearClassK::new(0.0).is_err() && LinearClassK::new(f64::NAN).is_err());
+    assert!(matches!(
+        ClassKNet::new(
+            &[],
+            MonotoneActivation::Softplus,
+            1e-3,
+            &mut StdRng::seed_from_u64(0)
+        ),
+        Err(NetsError::Config(_))
+    ));
+}
+
+#[test]
+fn actor_and_critic_gradients() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let actor = Actor::new(
+        4,
+        &[6, 5],
+        ActionLimits::Ball {
+            dim: 2,
+            radius: 1.5,
+        },
+        &mut rng,
+    )
+    .unwrap();
+    let critic = Critic::new(4, 2, &[6, 5], &mut rng).unwrap();
+    let obs = Mat::from_fn(4, 3, |i, j| (i as f64 - j as f64) * 0.3);
+    let mut params = actor.params().to_vec();
+    params.extend_from_slice(critic.params());
+    let na = actor.params().len();
+    let check = check_gradients(&params, 1e-6, |t, vars| {
+        let o = t.constant(obs.clone());
+        let u = actor.forward(t, &vars[..na], o);
+        let q = critic.forward(t, &vars[na..], o, u);
+        t.sum(q)
+    });
+    assert!(check.max_rel_error < 1e-5, "{check:?}");
+}
+
+#[test]
+fn adam_reaches_the_minimum_of_a_convex_quadratic() {
+    // f(x) = sum_i a_i (x_i - c_i)^2.
+    let a = [1.0, 10.0, 0.1];
+    let c = [3.0, -2.0, 0.5];
+    let mut x = vec![Mat::zeros(3, 1)];
+    let mut adam = Adam::new(0.05);
+    for _ in 0..5000 {
+        let g = Mat::from_fn(3, 1, |i, _| 2.0 * a[i] * (x[0][(i, 0)] - c[i]));
+        adam.step(&mut x, &[g]);
+    }
+    for i in 0..3 {
+        assert!((x[0][(i, 0)] - c[i]).abs() < 1e-3, "x = {:?}", x[0]);
+    }
+    assert_eq!(adam.steps(), 5000);
+    // Clipping bounds the first step to lr in every coordinate regardless of the gradient.
+    let mut y = vec![Mat::zeros(1, 1)];
+    let mut clipped = Adam::new(0.1).with_clip_norm(1.0);
+    clipped.step(&mut y, &[Mat::from_fn(1, 1, |_, _| 1e12)]);
+    assert!((y[0][(0, 0)] + 0.1).abs() < 1e-6);
+}
+
+#[test]
+fn polyak_with_tau_one_copies_exactly() {
+    let src = vec![Mat::from_fn(2, 3, |i, j| {
+        0.1 + i as f64 / 3.0 + j as f64 * 1e-17
+    })];
+    let mut dst = vec![Mat::from_fn(2, 3, |_, _| 1e300)];
+    polyak_update(&mut dst, &src, 1.0);
+    assert_eq!(dst, src);
+    let mut half = vec![Mat::zeros(2, 3)];
+    polyak_update(&mut half, &src, 0.5);
+    assert_eq!(half[0][(1, 2)], 0.5 * src[0][(1, 2)]);
+}
+
+#[test]
+fn checkpoints_round_trip_bit_exactly_and_refuse_bad_files() {
+    let dir = std::env::temp_dir().join(format!("amcbf-nets-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut rng = StdRng::seed_from_u64(9);
+    let net = ClassKNet::paper(&mut rng);
+    let path = dir.join("k.json");
+    save_params(&path, "class_k", net.params()).unwrap();
+    let mut other = ClassKNet::paper(&mut rng);
+    assert_ne!(other.params(), net.params());
+    load_params(&path, "class_k", other.params_mut()).unwrap();
+    assert_eq!(other.params(), net.params(), "bit-exact round trip");
+
+    let before = other.params().to_vec();
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let good: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let mut wrong_version = good.clone();
+    wrong_version["format_version"] = 99.into();
+    let p = write("v.json", &wrong_version.to_string());
+    assert!(matches!(
+        load_params(&p, "class_k", other.params_mut()),
+        Err(NetsError::Version { found: 99, .. })
+    ));
+    let mut wrong_shape = good.clone();
+    wrong_shape["params"][0]["rows"] = 8.into();
+    let p = write("s.json", &wrong_shape.to_string());
+    let err = load_params(&p, "class_k", other.params_mut()).unwrap_err();
+    assert!(matches!(err, NetsError::Shape { index: 0, .. }), "{err}");
+    assert!(err.to_string().contains("params[0]"));
+    let p = write(
+        "nan.json",
+        &good.to_string().replacen("\"data\":[", "\"data\":[NaN,", 1),
+    );
+    assert!(matches!(
+        load_params(&p, "class_k", other.params_mut()),
+        Err(NetsError::Parse { .. })
+    ));
+    let mut ck: Checkpoint = serde_json::from_value(good.clone()).unwrap();
+    ck.params[2].data[3] = f64::NAN;
+    assert!(matches!(
+        ck.restore(&p, "class_k", other.params_mut()),
+        Err(NetsError::NonFinite {
+            index: 2,
+            entry: 3,
+            ..
+        })
+    ));
+    assert!(matches!(
+        load_params(&path, "actor", other.params_mut()),
+        Err(NetsError::Kind { .. })
+    ));
+    let mut fewer = good;
+    fewer["params"].as_array_mut().unwrap().pop();
+    let p = write("c.json", &fewer.to_string());
+    assert!(matches!(
+        load_params(&p, "class_k", other.params_mut()),
+        Err(NetsError::Count {
+            found: 5,
+            expected: 6,
+            ..
+        })
+    ));
+    assert!(matches!(
+        load_params(&dir.join("missing.json"), "class_k", other.params_mut()),
+        Err(NetsError::Io { .. })
+    ));
+    assert_eq!(
+        other.params(),
+        before.as_slice(),
+        "a refused file changes nothing"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
