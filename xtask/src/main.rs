@@ -1,6 +1,9 @@
 //! Project commands, run as `cargo xtask <command>` (see `.cargo/config.toml`).
 
 mod bench;
+mod check_scenario;
+mod output;
+mod train;
 
 use std::path::PathBuf;
 
@@ -15,6 +18,30 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Validates scenario files: exit 0 when all are valid, else one line per problem.
+    CheckScenario {
+        /// Scenario files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Trains (or, for `nominal`, only evaluates) one run and writes its files.
+    Train {
+        /// Scenario file.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Method.
+        #[arg(long, value_enum)]
+        method: train::Method,
+        /// Run seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Training episodes (default: the scenario's).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Output folder (default: results/train/<scenario>/<method>/seed-<seed>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
         /// Fewer repetitions, for a quick look.
@@ -37,11 +64,32 @@ pub(crate) fn project_root() -> PathBuf {
         .to_path_buf()
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(true) => std::process::ExitCode::SUCCESS,
+        Ok(false) => std::process::ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<bool> {
+    match cli.command {
+        Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
+        Command::Train { scenario, method, seed, episodes, out } => {
+            let stem = scenario.file_stem().and_then(|s| s.to_str()).unwrap_or("scenario").to_string();
+            let out = out.unwrap_or_else(|| project_root().join(format!("results/train/{stem}/{}/seed-{seed}", method.name())));
+            let r = train::run(&scenario, method, seed, episodes, &out)?;
+            println!("{}", serde_json::to_string_pretty(&r.eval)?);
+            println!("wrote {}", out.display());
+            Ok(true)
+        }
         Command::Bench { quick, json, only } => {
             let path = json.unwrap_or_else(|| project_root().join("results/bench.json"));
-            bench::run(quick, only.as_deref().unwrap_or(""), &path)
+            bench::run(quick, only.as_deref().unwrap_or(""), &path)?;
+            Ok(true)
         }
     }
 }

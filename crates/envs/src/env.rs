@@ -1,0 +1,232 @@
+use std::collections::VecDeque;
+
+use amcbf_dynamics::{ControlAffine, DubinsFirstOrder, DubinsSecondOrder, Stepper};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use crate::features::Features;
+use crate::scenario::{Region, Scenario, SystemKind};
+
+/// The scenario's car as a [`ControlAffine`] system.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Car(pub SystemKind);
+
+impl ControlAffine for Car {
+    fn state_dim(&self) -> usize {
+        match self.0 {
+            SystemKind::FirstOrder => DubinsFirstOrder.state_dim(),
+            SystemKind::SecondOrder => DubinsSecondOrder.state_dim(),
+        }
+    }
+    fn control_dim(&self) -> usize {
+        3
+    }
+    fn drift(&self, x: &[f64], f: &mut [f64]) {
+        match self.0 {
+            SystemKind::FirstOrder => DubinsFirstOrder.drift(x, f),
+            SystemKind::SecondOrder => DubinsSecondOrder.drift(x, f),
+        }
+    }
+    fn input_matrix(&self, x: &[f64], g: &mut [f64]) {
+        match self.0 {
+            SystemKind::FirstOrder => DubinsFirstOrder.input_matrix(x, g),
+            SystemKind::SecondOrder => DubinsSecondOrder.input_matrix(x, g),
+        }
+    }
+    fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]) {
+        match self.0 {
+            SystemKind::FirstOrder => DubinsFirstOrder.field_jacobian_x(x, u, jac),
+            SystemKind::SecondOrder => DubinsSecondOrder.field_jacobian_x(x, u, jac),
+        }
+    }
+}
+
+/// How an episode ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeEnd {
+    /// The position came within the goal tolerance (terminal).
+    Goal,
+    /// A barrier became negative (terminal, penalised).
+    Collision,
+    /// The car left the arena (terminal, penalised).
+    OutOfArena,
+    /// No progress towards the goal over the stuck window (truncation).
+    Stuck,
+    /// The time limit (truncation, bootstrapped).
+    TimeLimit,
+}
+
+impl EpisodeEnd {
+    /// Whether the end is terminal (no bootstrap) rather than a truncation.
+    pub fn is_terminal(self) -> bool {
+        matches!(self, EpisodeEnd::Goal | EpisodeEnd::Collision | EpisodeEnd::OutOfArena)
+    }
+}
+
+/// The full state the filter and the trainer see: the system's state, the episode's goal and
+/// the step count.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvState {
+    /// System state.
+    pub x: Vec<f64>,
+    /// Goal `(p_x, p_y, theta)`.
+    pub goal: Vec<f64>,
+    /// Steps taken in this episode.
+    pub t: usize,
+}
+
+/// The result of one step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// Observation after the step.
+    pub obs: Vec<f64>,
+    /// Reward of the step (with the crash penalty on a crash).
+    pub reward: f64,
+    /// How the episode ended, if it did.
+    pub end: Option<EpisodeEnd>,
+}
+
+/// A scenario's world: `reset(seed)`, then `step(u)` with the (already filtered) action.
+pub struct Env {
+    scenario: Scenario,
+    car: Car,
+    stepper: Stepper,
+    features: Features,
+    state: EnvState,
+    distances: VecDeque<f64>,
+}
+
+fn sample(region: &Region, rng: &mut StdRng) -> [f64; 3] {
+    let u = |r: [f64; 2], rng: &mut StdRng| if r[1] > r[0] { rng.random_range(r[0]..r[1]) } else { r[0] };
+    [u(region.x, rng), u(region.y, rng), region.theta]
+}
+
+impl Env {
+    /// The world of a (validated) scenario.
+    pub fn new(scenario: &Scenario) -> Self {
+        let car = Car(scenario.system.kind);
+        let features = Features {
+            kind: scenario.system.kind,
+            barriers: scenario.barriers(),
+            distance_weight: scenario.reward.distance,
+            velocity_weight: scenario.reward.velocity,
+            step_penalty: scenario.reward.step,
+        };
+        let n = car.state_dim();
+        Self {
+            stepper: Stepper { dt: scenario.system.dt, integrator: scenario.system.integrator },
+            car,
+            features,
+            state: EnvState { x: vec![0.0; n], goal: vec![0.0; 3], t: 0 },
+            distances: VecDeque::new(),
+            scenario: scenario.clone(),
+        }
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+    /// The car.
+    pub fn car(&self) -> Car {
+        self.car
+    }
+    /// The discrete step.
+    pub fn stepper(&self) -> Stepper {
+        self.stepper
+    }
+    /// Observation and reward functions.
+    pub fn features(&self) -> &Features {
+        &self.features
+    }
+    /// The current state.
+    pub fn state(&self) -> &EnvState {
+        &self.state
+    }
+    /// Observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        self.features.obs_dim()
+    }
+
+    /// Starts an episode: start and goal drawn from the scenario's regions with a generator
+    /// seeded by `seed`. Returns the first observation.
+    pub fn reset(&mut self, seed: u64) -> Vec<f64> {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let start = sample(&self.scenario.start, &mut rng);
+        let goal = sample(&self.scenario.goal, &mut rng);
+        self.state.x.fill(0.0);
+        self.state.x[..3].copy_from_slice(&start);
+        self.state.goal.copy_from_slice(&goal);
+        self.state.t = 0;
+        self.distances.clear();
+        self.distances.push_back(self.position_error());
+        self.observe()
+    }
+
+    /// Sets the state directly (for tests and evaluation of given situations).
+    pub fn set_state(&mut self, state: EnvState) {
+        self.state = state;
+        self.distances.clear();
+        self.distances.push_back(self.position_error());
+    }
+
+    /// The observation of the current state.
+    pub fn observe(&self) -> Vec<f64> {
+        let mut o = vec![0.0; self.obs_dim()];
+        self.features.observe(&self.state.x, &self.state.goal, &mut o, None);
+        o
+    }
+
+    fn position_error(&self) -> f64 {
+        let x = &self.state.x;
+        ((x[0] - self.state.goal[0]).powi(2) + (x[1] - self.state.goal[1]).powi(2)).sqrt()
+    }
+
+    /// The smallest barrier value at the current state (`+inf` without obstacles).
+    pub fn min_barrier(&self) -> f64 {
+        self.features.barriers.iter().map(|b| b.h(&self.state.x)).fold(f64::INFINITY, f64::min)
+    }
+
+    /// Applies the control `u` (already filtered) for one step.
+    pub fn step(&mut self, u: &[f64]) -> Step {
+        let mut next = vec![0.0; self.state.x.len()];
+        self.stepper.step(&self.car, &self.state.x, u, &mut next);
+        self.state.x = next;
+        self.state.t += 1;
+        let ep = &self.scenario.episode;
+        let mut reward = self.features.reward(&self.state.x, &self.state.goal, None);
+        let dist = self.position_error();
+        let a = &self.scenario.arena;
+        let x = &self.state.x;
+        let finite = x.iter().all(|v| v.is_finite());
+        let end = if !finite || x[0] < a.x[0] || x[0] > a.x[1] || x[1] < a.y[0] || x[1] > a.y[1] {
+            Some(EpisodeEnd::OutOfArena)
+        } else if self.min_barrier() < 0.0 {
+            Some(EpisodeEnd::Collision)
+        } else if dist <= ep.goal_tolerance {
+            Some(EpisodeEnd::Goal)
+        } else {
+            self.distances.push_back(dist);
+            if self.distances.len() > ep.stuck_window + 1 {
+                self.distances.pop_front();
+            }
+            let full = self.distances.len() == ep.stuck_window + 1;
+            if full && self.distances[0] - dist < ep.stuck_progress {
+                Some(EpisodeEnd::Stuck)
+            } else if self.state.t >= ep.max_steps {
+                Some(EpisodeEnd::TimeLimit)
+            } else {
+                None
+            }
+        };
+        if matches!(end, Some(EpisodeEnd::Collision | EpisodeEnd::OutOfArena)) {
+            // As if the car stayed at the crash point until the time limit, and a penalty more.
+            let remaining = ep.max_steps.saturating_sub(self.state.t) as f64;
+            let stay = if finite { -reward } else { self.scenario.reward.step };
+            reward = if finite { reward } else { -self.scenario.reward.step };
+            reward -= self.scenario.reward.crash_penalty + remaining * stay.max(0.0);
+        }
+        Step { obs: self.observe(), reward, end }
+    }
+}

@@ -1,0 +1,119 @@
+//! Observation and reward as plain functions of the state with their exact Jacobians, used by
+//! the environment (values) and by the tape operations of multi-step training (values and
+//! vector-Jacobian products) alike.
+//!
+//! State `x`: `(p_x, p_y, theta)` for the first-order car, `(p_x, p_y, theta, pdot_x, pdot_y,
+//! thetadot)` for the second-order car. Goal `x_f`: `(p_x, p_y, theta)` (velocity goal zero).
+//!
+//! Observation: `p_f - p` (2), `cos theta, sin theta` (2), `cos theta_f, sin theta_f` (2), the
+//! velocities for the second-order car (3), and per obstacle `c - p` (2) and `h = ||p - c||^2 - r^2`.
+
+use std::f64::consts::PI;
+
+use amcbf_dynamics::CircularBarrier;
+
+use crate::scenario::SystemKind;
+
+/// `a` wrapped to `(-pi, pi]`.
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
+    if w <= -PI {
+        w + 2.0 * PI
+    } else {
+        w
+    }
+}
+
+/// What the observation and reward need to know besides the state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Features {
+    /// The car.
+    pub kind: SystemKind,
+    /// Obstacles.
+    pub barriers: Vec<CircularBarrier>,
+    /// Reward weight `d` of the squared distance.
+    pub distance_weight: f64,
+    /// Reward weight `b` of the squared velocity.
+    pub velocity_weight: f64,
+    /// Per-step penalty `s`.
+    pub step_penalty: f64,
+}
+
+impl Features {
+    /// State dimension.
+    pub fn state_dim(&self) -> usize {
+        match self.kind {
+            SystemKind::FirstOrder => 3,
+            SystemKind::SecondOrder => 6,
+        }
+    }
+
+    /// Observation dimension.
+    pub fn obs_dim(&self) -> usize {
+        6 + if self.kind == SystemKind::SecondOrder { 3 } else { 0 } + 3 * self.barriers.len()
+    }
+
+    /// The observation of `x` for goal `goal`, written into `out`; with `jac`, also its
+    /// Jacobian `d obs / d x`, row-major (`obs_dim x state_dim`).
+    pub fn observe(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+        let n = self.state_dim();
+        let (s, c) = x[2].sin_cos();
+        let mut vals = vec![goal[0] - x[0], goal[1] - x[1], c, s, goal[2].cos(), goal[2].sin()];
+        if self.kind == SystemKind::SecondOrder {
+            vals.extend_from_slice(&x[3..6]);
+        }
+        for b in &self.barriers {
+            vals.extend([b.center[0] - x[0], b.center[1] - x[1], b.h(x)]);
+        }
+        out[..vals.len()].copy_from_slice(&vals);
+        if let Some(jac) = jac {
+            jac[..vals.len() * n].fill(0.0);
+            let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
+            set(0, 0, -1.0);
+            set(1, 1, -1.0);
+            set(2, 2, -s);
+            set(3, 2, c);
+            let mut row = 6;
+            if self.kind == SystemKind::SecondOrder {
+                for k in 0..3 {
+                    set(row + k, 3 + k, 1.0);
+                }
+                row += 3;
+            }
+            for b in &self.barriers {
+                set(row, 0, -1.0);
+                set(row + 1, 1, -1.0);
+                set(row + 2, 0, 2.0 * (x[0] - b.center[0]));
+                set(row + 2, 1, 2.0 * (x[1] - b.center[1]));
+                row += 3;
+            }
+        }
+    }
+
+    /// Squared distance to the goal, `||p - p_f||^2 + wrap(theta - theta_f)^2`.
+    pub fn goal_error(&self, x: &[f64], goal: &[f64]) -> f64 {
+        (x[0] - goal[0]).powi(2) + (x[1] - goal[1]).powi(2) + wrap_angle(x[2] - goal[2]).powi(2)
+    }
+
+    /// The per-step reward `-d (||p - p_f||^2 + wrap(theta - theta_f)^2) - b ||v||^2 - s`; with
+    /// `grad`, also `dr/dx` (the wrapped angle has derivative 1 away from its jump).
+    pub fn reward(&self, x: &[f64], goal: &[f64], grad: Option<&mut [f64]>) -> f64 {
+        let d = self.distance_weight;
+        let dth = wrap_angle(x[2] - goal[2]);
+        let mut r = -d * self.goal_error(x, goal) - self.step_penalty;
+        let v2: f64 = if self.kind == SystemKind::SecondOrder { x[3..6].iter().map(|v| v * v).sum() } else { 0.0 };
+        r -= self.velocity_weight * v2;
+        if let Some(g) = grad {
+            g[..self.state_dim()].fill(0.0);
+            g[0] = -2.0 * d * (x[0] - goal[0]);
+            g[1] = -2.0 * d * (x[1] - goal[1]);
+            g[2] = -2.0 * d * dth;
+            if self.kind == SystemKind::SecondOrder {
+                for k in 3..6 {
+                    g[k] = -2.0 * self.velocity_weight * x[k];
+                }
+            }
+        }
+        r
+    }
+}

@@ -1,0 +1,480 @@
+//! One TOML file describes one experiment completely: system, arena, obstacles, start and goal
+//! distributions, reward, episode rules, class-K settings, training and evaluation.
+
+use std::path::{Path, PathBuf};
+
+use amcbf_dynamics::{CircularBarrier, Integrator};
+use serde::{Deserialize, Serialize};
+
+use crate::locate::{locate, Location};
+
+/// The two cars of the paper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SystemKind {
+    /// First-order Dubins car (paper eq. 10), CBF of relative degree 1.
+    FirstOrder,
+    /// Second-order Dubins car (paper eq. 12), HOCBF of relative degree 2.
+    SecondOrder,
+}
+
+/// Input limits: a box, a norm ball, or both.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Box `lower <= u <= upper`.
+    #[serde(default, rename = "box")]
+    pub bounds: Option<BoxLimits>,
+    /// `||u||_2 <= norm`.
+    #[serde(default)]
+    pub norm: Option<f64>,
+}
+
+/// A box of input limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxLimits {
+    /// Lower bounds (one per control).
+    pub lower: Vec<f64>,
+    /// Upper bounds.
+    pub upper: Vec<f64>,
+}
+
+/// The controlled system.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct System {
+    /// Which car.
+    pub kind: SystemKind,
+    /// Step length in seconds.
+    pub dt: f64,
+    /// Integration rule.
+    #[serde(default)]
+    pub integrator: Integrator,
+    /// Input limits.
+    pub limits: Limits,
+}
+
+/// The rectangle the car must stay in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arena {
+    /// `[x_min, x_max]`.
+    pub x: [f64; 2],
+    /// `[y_min, y_max]`.
+    pub y: [f64; 2],
+}
+
+/// A circular obstacle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// Centre.
+    pub center: [f64; 2],
+    /// Radius.
+    pub radius: f64,
+}
+
+/// A uniform distribution over a rectangle and a fixed heading (paper Table I: `-1.5 + U[0, 1)`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    /// `[low, high)` of `x`.
+    pub x: [f64; 2],
+    /// `[low, high)` of `y`.
+    pub y: [f64; 2],
+    /// Heading.
+    pub theta: f64,
+}
+
+/// Reward `-d ||x - x_f||^2 - b ||v - v_f||^2 - s` (paper eqs. 11, 13).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reward {
+    /// `d`, weight of the squared distance (position and wrapped heading) to the goal.
+    pub distance: f64,
+    /// `b`, weight of the squared velocity error (second-order car; goal velocity zero).
+    #[serde(default)]
+    pub velocity: f64,
+    /// `s`, the per-step penalty.
+    pub step: f64,
+    /// Extra one-time penalty on a collision or on leaving the arena, on top of the cost of
+    /// staying at the crash point for the rest of the episode (so crashing never pays better
+    /// than driving on).
+    pub crash_penalty: f64,
+}
+
+/// How an episode ends.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Episode {
+    /// Time limit in steps (truncation).
+    pub max_steps: usize,
+    /// The goal is reached when the position is this close to it (terminal).
+    pub goal_tolerance: f64,
+    /// Stuck: over this many steps the distance to the goal fell by less than `stuck_progress`.
+    pub stuck_window: usize,
+    /// See `stuck_window`.
+    pub stuck_progress: f64,
+}
+
+/// Class-K settings: the baseline's linear gains and the network's shape.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassKSettings {
+    /// Linear gains: one (`kappa`) for the first-order car, two (`alpha_1`, `alpha_2`) for the
+    /// HOCBF of the second-order car.
+    pub linear_gains: Vec<f64>,
+    /// Hidden sizes of each class-K network (paper Table II: (7, 7)).
+    pub hidden: Vec<usize>,
+    /// `eps` of `kappa(z) = m(z) - m(0) + eps z`.
+    pub eps: f64,
+}
+
+/// Exploration noise.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "kind", deny_unknown_fields)]
+pub enum Noise {
+    /// Ornstein-Uhlenbeck `dx = theta (0 - x) dt + sigma dW`, reset every episode.
+    Ou {
+        /// Standard deviation scale.
+        sigma: f64,
+        /// Mean reversion rate.
+        theta: f64,
+    },
+    /// Independent Gaussian noise.
+    Gaussian {
+        /// Standard deviation.
+        sigma: f64,
+    },
+}
+
+/// Training hyper-parameters (paper Table II by default).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Training {
+    /// Training episodes.
+    pub episodes: usize,
+    /// Environment steps with random actions before learning starts.
+    pub warmup_steps: usize,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Replay buffer capacity.
+    pub buffer_capacity: usize,
+    /// Discount `gamma`.
+    pub gamma: f64,
+    /// Target update rate `tau` in `theta' <- tau theta + (1 - tau) theta'`.
+    pub tau: f64,
+    /// Actor learning rate `alpha`.
+    pub actor_lr: f64,
+    /// Critic learning rate `beta`.
+    pub critic_lr: f64,
+    /// Class-K learning rate.
+    pub class_k_lr: f64,
+    /// Horizon `H` of the multi-step objective (`amcbf`); `amcbf-h0` uses 0.
+    pub horizon: usize,
+    /// Hidden sizes of actor and critic.
+    pub hidden: Vec<usize>,
+    /// Gradient updates every `update_every` environment steps.
+    pub update_every: usize,
+    /// Global gradient-norm clip of every update.
+    pub grad_clip: f64,
+    /// Exploration noise.
+    pub noise: Noise,
+    /// Checkpoint every this many episodes (0: only at the end).
+    #[serde(default)]
+    pub checkpoint_every: usize,
+}
+
+/// Evaluation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Evaluation {
+    /// Number of fixed evaluation episodes.
+    pub episodes: usize,
+    /// Their seed (the same for every method).
+    pub seed: u64,
+}
+
+/// Gains of the nominal goal-seeking controller.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Nominal {
+    /// Proportional gain on the position error.
+    pub kp: f64,
+    /// Derivative gain on the velocity (second-order car).
+    #[serde(default)]
+    pub kd: f64,
+    /// Proportional gain on the heading error.
+    pub k_theta: f64,
+}
+
+/// One experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name (the experiment's id).
+    pub name: String,
+    /// The system.
+    pub system: System,
+    /// The arena.
+    pub arena: Arena,
+    /// Obstacles.
+    pub obstacles: Vec<Obstacle>,
+    /// Start distribution.
+    pub start: Region,
+    /// Goal distribution.
+    pub goal: Region,
+    /// Reward.
+    pub reward: Reward,
+    /// Episode rules.
+    pub episode: Episode,
+    /// Class-K settings.
+    pub class_k: ClassKSettings,
+    /// Training hyper-parameters.
+    pub training: Training,
+    /// Evaluation.
+    pub evaluation: Evaluation,
+    /// Nominal controller gains.
+    pub nominal: Nominal,
+}
+
+/// One problem found in a scenario file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScenarioIssue {
+    /// The file.
+    pub file: PathBuf,
+    /// Full key path, e.g. `obstacles[1].radius`.
+    pub key: String,
+    /// What is wrong.
+    pub message: String,
+    /// Line and column (1-based) where known.
+    pub location: Option<Location>,
+}
+
+impl std::fmt::Display for ScenarioIssue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(l) = self.location {
+            write!(f, ":{}:{}", l.line, l.column)?;
+        }
+        write!(f, ": {}: {}", self.key, self.message)
+    }
+}
+
+/// Every problem of a refused scenario file.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{}", .issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n"))]
+pub struct ScenarioError {
+    /// One entry per problem.
+    pub issues: Vec<ScenarioIssue>,
+}
+
+/// Largest scenario file read (bigger input is refused before parsing).
+pub const MAX_FILE_BYTES: usize = 1 << 20;
+
+impl Scenario {
+    /// Reads, parses and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let one = |key: &str, message: String| ScenarioError {
+            issues: vec![ScenarioIssue { file: path.to_path_buf(), key: key.to_string(), message, location: None }],
+        };
+        let bytes = std::fs::read(path).map_err(|e| one("(file)", e.to_string()))?;
+        if bytes.len() > MAX_FILE_BYTES {
+            return Err(one("(file)", format!("{} bytes, larger than the {MAX_FILE_BYTES}-byte limit", bytes.len())));
+        }
+        let text = String::from_utf8(bytes).map_err(|e| one("(file)", format!("not UTF-8 text: {e}")))?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    pub fn parse(text: &str, file: &Path) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+            let location = e.span().map(|s| Location::at_offset(text, s.start));
+            let key = e.span().map_or_else(|| "(document)".to_string(), |s| crate::locate::key_at(text, s.start));
+            let message = e.message().lines().next().unwrap_or("invalid TOML").to_string();
+            ScenarioError { issues: vec![ScenarioIssue { file: file.to_path_buf(), key, message, location }] }
+        })?;
+        let problems = scenario.problems();
+        if problems.is_empty() {
+            Ok(scenario)
+        } else {
+            let issues = problems
+                .into_iter()
+                .map(|(key, message)| ScenarioIssue { location: locate(text, &key), file: file.to_path_buf(), key, message })
+                .collect();
+            Err(ScenarioError { issues })
+        }
+    }
+
+    /// Number of controls of the system.
+    pub fn control_dim(&self) -> usize {
+        3
+    }
+
+    /// The obstacles as barriers.
+    pub fn barriers(&self) -> Vec<CircularBarrier> {
+        self.obstacles.iter().map(|o| CircularBarrier { center: o.center, radius: o.radius }).collect()
+    }
+
+    /// Every semantic problem as `(key, message)`.
+    fn problems(&self) -> Vec<(String, String)> {
+        let mut p = Vec::new();
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let nonneg = |v: f64| v.is_finite() && v >= 0.0;
+        if self.name.trim().is_empty() {
+            bad("name", "must not be empty".into());
+        }
+        if !(positive(self.system.dt) && self.system.dt <= 1.0) {
+            bad("system.dt", format!("must be in (0, 1] seconds, got {}", self.system.dt));
+        }
+        let limits = &self.system.limits;
+        if limits.bounds.is_none() && limits.norm.is_none() {
+            bad("system.limits", "needs a box, a norm bound, or both".into());
+        }
+        if let Some(b) = &limits.bounds {
+            if b.lower.len() != 3 || b.upper.len() != 3 {
+                bad("system.limits.box", format!("needs 3 lower and 3 upper bounds, got {} and {}", b.lower.len(), b.upper.len()));
+            } else {
+                for i in 0..3 {
+                    if !(b.lower[i].is_finite() && b.upper[i].is_finite() && b.lower[i] < 0.0 && b.upper[i] > 0.0) {
+                        bad("system.limits.box", format!("control {i}: need finite lower < 0 < upper, got [{}, {}]", b.lower[i], b.upper[i]));
+                    }
+                }
+            }
+        }
+        if let Some(n) = limits.norm {
+            if !positive(n) {
+                bad("system.limits.norm", format!("must be positive and finite, got {n}"));
+            }
+        }
+        let a = &self.arena;
+        if !(a.x.iter().chain(&a.y).all(|v| v.is_finite()) && a.x[0] < a.x[1] && a.y[0] < a.y[1]) {
+            bad("arena", format!("needs finite x = [min, max], y = [min, max] with min < max, got x {:?}, y {:?}", a.x, a.y));
+        }
+        if self.obstacles.len() > amcbf_qp::FAST_MAX_ROWS {
+            bad("obstacles", format!("at most {} obstacles, got {}", amcbf_qp::FAST_MAX_ROWS, self.obstacles.len()));
+        }
+        for (i, o) in self.obstacles.iter().enumerate() {
+            if !o.center.iter().all(|v| v.is_finite()) {
+                bad(&format!("obstacles[{i}].center"), format!("must be finite, got {:?}", o.center));
+            }
+            if !positive(o.radius) {
+                bad(&format!("obstacles[{i}].radius"), format!("must be positive and finite, got {}", o.radius));
+            }
+        }
+        for (name, r) in [("start", &self.start), ("goal", &self.goal)] {
+            let ok = r.x.iter().chain(&r.y).chain([&r.theta]).all(|v| v.is_finite()) && r.x[0] <= r.x[1] && r.y[0] <= r.y[1];
+            if !ok {
+                bad(name, format!("needs finite x = [low, high], y = [low, high] with low <= high, got x {:?}, y {:?}", r.x, r.y));
+                continue;
+            }
+            let corners_in = [r.x[0], r.x[1]].iter().all(|&x| x > a.x[0] && x < a.x[1])
+                && [r.y[0], r.y[1]].iter().all(|&y| y > a.y[0] && y < a.y[1]);
+            if !corners_in {
+                bad(name, format!("region x {:?}, y {:?} is not inside the arena", r.x, r.y));
+            }
+            // The region clears every obstacle: the closest point of the rectangle to each centre.
+            for (k, o) in self.obstacles.iter().enumerate() {
+                let cx = o.center[0].clamp(r.x[0], r.x[1]);
+                let cy = o.center[1].clamp(r.y[0], r.y[1]);
+                let d = ((cx - o.center[0]).powi(2) + (cy - o.center[1]).powi(2)).sqrt();
+                if d <= o.radius {
+                    bad(name, format!("region x {:?}, y {:?} overlaps obstacles[{k}]", r.x, r.y));
+                }
+            }
+        }
+        let rw = &self.reward;
+        for (key, v) in [("reward.distance", rw.distance), ("reward.velocity", rw.velocity), ("reward.step", rw.step), ("reward.crash_penalty", rw.crash_penalty)] {
+            if !nonneg(v) {
+                bad(key, format!("must be non-negative and finite, got {v}"));
+            }
+        }
+        let e = &self.episode;
+        if e.max_steps == 0 || e.max_steps > 100_000 {
+            bad("episode.max_steps", format!("must be in 1..=100000, got {}", e.max_steps));
+        }
+        if !positive(e.goal_tolerance) {
+            bad("episode.goal_tolerance", format!("must be positive, got {}", e.goal_tolerance));
+        }
+        if e.stuck_window == 0 {
+            bad("episode.stuck_window", "must be positive".into());
+        }
+        if !nonneg(e.stuck_progress) {
+            bad("episode.stuck_progress", format!("must be non-negative, got {}", e.stuck_progress));
+        }
+        let ck = &self.class_k;
+        let gains = match self.system.kind {
+            SystemKind::FirstOrder => 1,
+            SystemKind::SecondOrder => 2,
+        };
+        if ck.linear_gains.len() != gains {
+            bad("class_k.linear_gains", format!("needs {gains} gain(s) for this system, got {}", ck.linear_gains.len()));
+        }
+        if let Some(g) = ck.linear_gains.iter().find(|g| !positive(**g)) {
+            bad("class_k.linear_gains", format!("gains must be positive, got {g}"));
+        }
+        if ck.hidden.is_empty() || ck.hidden.iter().any(|&h| h == 0 || h > 1024) {
+            bad("class_k.hidden", format!("needs sizes in 1..=1024, got {:?}", ck.hidden));
+        }
+        if !positive(ck.eps) {
+            bad("class_k.eps", format!("must be positive, got {}", ck.eps));
+        }
+        let t = &self.training;
+        if t.batch_size == 0 || t.batch_size > 4096 {
+            bad("training.batch_size", format!("must be in 1..=4096, got {}", t.batch_size));
+        }
+        if t.buffer_capacity < t.batch_size {
+            bad("training.buffer_capacity", format!("must be at least the batch size, got {}", t.buffer_capacity));
+        }
+        if !(t.gamma.is_finite() && t.gamma > 0.0 && t.gamma <= 1.0) {
+            bad("training.gamma", format!("must be in (0, 1], got {}", t.gamma));
+        }
+        if !(t.tau.is_finite() && t.tau > 0.0 && t.tau <= 1.0) {
+            bad("training.tau", format!("must be in (0, 1], got {}", t.tau));
+        }
+        for (key, v) in [("training.actor_lr", t.actor_lr), ("training.critic_lr", t.critic_lr), ("training.class_k_lr", t.class_k_lr), ("training.grad_clip", t.grad_clip)] {
+            if !positive(v) {
+                bad(key, format!("must be positive and finite, got {v}"));
+            }
+        }
+        if t.horizon > 50 {
+            bad("training.horizon", format!("must be at most 50, got {}", t.horizon));
+        }
+        if t.hidden.is_empty() || t.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            bad("training.hidden", format!("needs sizes in 1..=4096, got {:?}", t.hidden));
+        }
+        if t.update_every == 0 {
+            bad("training.update_every", "must be positive".into());
+        }
+        match t.noise {
+            Noise::Ou { sigma, theta } => {
+                if !nonneg(sigma) {
+                    bad("training.noise.sigma", format!("must be non-negative, got {sigma}"));
+                }
+                if !nonneg(theta) {
+                    bad("training.noise.theta", format!("must be non-negative, got {theta}"));
+                }
+            }
+            Noise::Gaussian { sigma } => {
+                if !nonneg(sigma) {
+                    bad("training.noise.sigma", format!("must be non-negative, got {sigma}"));
+                }
+            }
+        }
+        if self.evaluation.episodes == 0 || self.evaluation.episodes > 100_000 {
+            bad("evaluation.episodes", format!("must be in 1..=100000, got {}", self.evaluation.episodes));
+        }
+        let n = &self.nominal;
+        for (key, v) in [("nominal.kp", n.kp), ("nominal.kd", n.kd), ("nominal.k_theta", n.k_theta)] {
+            if !nonneg(v) {
+                bad(key, format!("must be non-negative and finite, got {v}"));
+            }
+        }
+        // The HOCBF starting condition at rest: psi_1 = hdot + alpha_1(h) = alpha_1 h >= 0 needs
+        // h >= 0 at every start, which the region check above already guarantees; and with
+        // linear gains psi_1 >= 0 at rest holds exactly then.
+        p
+    }
+}

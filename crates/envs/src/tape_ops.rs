@@ -1,0 +1,149 @@
+//! Per-column maps with exact Jacobians as tape operations: the dynamics step, the barrier
+//! terms, the observation and the reward, so multi-step training differentiates through them.
+
+use amcbf_dynamics::{ControlAffine, Stepper};
+use amcbf_tape::{CustomOp, Mat, MatRef, Tape, Var};
+
+use crate::env::Car;
+use crate::features::Features;
+use crate::scenario::SystemKind;
+
+/// `f(column, out, jac)`: writes the map's value of one input column and its Jacobian
+/// (row-major, `out_dim x in_dim`).
+type ColumnFn = Box<dyn Fn(&[f64], &mut [f64], &mut [f64]) + Send>;
+
+struct ColumnMap {
+    name: &'static str,
+    out_dim: usize,
+    f: ColumnFn,
+    jacobians: Vec<Vec<f64>>,
+}
+
+impl CustomOp for ColumnMap {
+    fn name(&self) -> &str {
+        self.name
+    }
+
+    fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        let x = inputs[0];
+        let (n, b) = (x.nrows(), x.ncols());
+        let mut out = Mat::zeros(self.out_dim, b);
+        let mut col = vec![0.0; n];
+        let mut val = vec![0.0; self.out_dim];
+        self.jacobians = (0..b)
+            .map(|j| {
+                for i in 0..n {
+                    col[i] = x[(i, j)];
+                }
+                let mut jac = vec![0.0; self.out_dim * n];
+                (self.f)(&col, &mut val, &mut jac);
+                for i in 0..self.out_dim {
+                    out[(i, j)] = val[i];
+                }
+                jac
+            })
+            .collect();
+        out
+    }
+
+    fn backward(&self, inputs: &[MatRef<'_, f64>], _output: MatRef<'_, f64>, grad: MatRef<'_, f64>) -> Vec<Option<Mat<f64>>> {
+        let n = inputs[0].nrows();
+        let g = Mat::from_fn(n, grad.ncols(), |k, j| {
+            let jac = &self.jacobians[j];
+            (0..self.out_dim).map(|i| jac[i * n + k] * grad[(i, j)]).sum()
+        });
+        vec![Some(g)]
+    }
+}
+
+fn column_map(tape: &mut Tape, name: &'static str, input: Var, out_dim: usize, f: ColumnFn) -> Var {
+    tape.custom(Box::new(ColumnMap { name, out_dim, f, jacobians: Vec::new() }), &[input])
+}
+
+/// `x_{k+1}` (`n x B`) from `x` (`n x B`) and `u` (`3 x B`), differentiable in both.
+pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var) -> Var {
+    let xu = tape.concat_rows(&[x, u]);
+    let (n, m) = (car.state_dim(), car.control_dim());
+    let f: ColumnFn = Box::new(move |col, out, jac| {
+        let mut jx = [0.0; 64];
+        let mut ju = [0.0; 32];
+        stepper.step_with_jacobians(&car, &col[..n], &col[n..n + m], out, &mut jx, &mut ju);
+        for i in 0..n {
+            jac[i * (n + m)..i * (n + m) + n].copy_from_slice(&jx[i * n..i * n + n]);
+            jac[i * (n + m) + n..(i + 1) * (n + m)].copy_from_slice(&ju[i * m..i * m + m]);
+        }
+    });
+    column_map(tape, "dynamics_step", xu, n, f)
+}
+
+/// Rows of barrier terms per obstacle, from `x` (`n x B`): for the first-order car
+/// `[h, L_f h, L_g h (3)]`, for the second-order car `[h, hdot, L_f^2 h, L_g L_f h (3)]`.
+pub fn barrier_terms_on_tape(tape: &mut Tape, features: &Features, car: Car, x: Var) -> Var {
+    let barriers = features.barriers.clone();
+    let kind = features.kind;
+    let n = car.state_dim();
+    let per = terms_per_obstacle(kind);
+    let f: ColumnFn = Box::new(move |col, out, jac| {
+        for (o, b) in barriers.iter().enumerate() {
+            let r = o * per;
+            let mut put = |k: usize, v: f64, grad: &[f64]| {
+                out[r + k] = v;
+                jac[(r + k) * n..(r + k + 1) * n].copy_from_slice(&grad[..n]);
+            };
+            match kind {
+                SystemKind::FirstOrder => {
+                    let t = b.rd1(&car, col);
+                    put(0, t.h, &t.dh_dx);
+                    put(1, t.lf_h, &t.dlf_h_dx);
+                    for j in 0..3 {
+                        put(2 + j, t.lg_h[j], &t.dlg_h_dx[j]);
+                    }
+                }
+                SystemKind::SecondOrder => {
+                    let t = b.rd2(&amcbf_dynamics::DubinsSecondOrder, col);
+                    put(0, t.h, &t.dh_dx);
+                    put(1, t.hdot, &t.dhdot_dx);
+                    put(2, t.lf2_h, &t.dlf2_h_dx);
+                    for j in 0..3 {
+                        put(3 + j, t.lg_lf_h[j], &t.dlg_lf_h_dx[j]);
+                    }
+                }
+            }
+        }
+    });
+    column_map(tape, "barrier_terms", x, per * features.barriers.len(), f)
+}
+
+/// Rows per obstacle of [`barrier_terms_on_tape`].
+pub fn terms_per_obstacle(kind: SystemKind) -> usize {
+    match kind {
+        SystemKind::FirstOrder => 5,
+        SystemKind::SecondOrder => 6,
+    }
+}
+
+/// The observation (`obs_dim x B`) of `x` (`n x B`) for goals `goal` (`3 x B`).
+pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) -> Var {
+    let xg = tape.concat_rows(&[x, goal]);
+    let feats = features.clone();
+    let (n, d) = (features.state_dim(), features.obs_dim());
+    let f: ColumnFn = Box::new(move |col, out, jac| {
+        let mut jx = vec![0.0; d * n];
+        feats.observe(&col[..n], &col[n..], out, Some(&mut jx));
+        for i in 0..d {
+            jac[i * (n + 3)..i * (n + 3) + n].copy_from_slice(&jx[i * n..(i + 1) * n]);
+        }
+    });
+    column_map(tape, "observe", xg, d, f)
+}
+
+/// The per-step reward (`1 x B`) of `x` (`n x B`) for goals `goal` (`3 x B`).
+pub fn reward_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) -> Var {
+    let xg = tape.concat_rows(&[x, goal]);
+    let feats = features.clone();
+    let n = features.state_dim();
+    let f: ColumnFn = Box::new(move |col, out, jac| {
+        out[0] = feats.reward(&col[..n], &col[n..], Some(&mut jac[..n]));
+    });
+    column_map(tape, "reward", xg, 1, f)
+}
