@@ -78,9 +78,24 @@ fn main() -> std::process::ExitCode {
 fn run(cli: Cli) -> anyhow::Result<bool> {
     match cli.command {
         Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
-        Command::Train { scenario, method, seed, episodes, out } => {
-            let stem = scenario.file_stem().and_then(|s| s.to_str()).unwrap_or("scenario").to_string();
-            let out = out.unwrap_or_else(|| project_root().join(format!("results/train/{stem}/{}/seed-{seed}", method.name())));
+        Command::Train {
+            scenario,
+            method,
+            seed,
+            episodes,
+            out,
+        } => {
+            let stem = scenario
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("scenario")
+                .to_string();
+            let out = out.unwrap_or_else(|| {
+                project_root().join(format!(
+                    "results/train/{stem}/{}/seed-{seed}",
+                    method.name()
+                ))
+            });
             let r = train::run(&scenario, method, seed, episodes, &out)?;
             println!("{}", serde_json::to_string_pretty(&r.eval)?);
             println!("wrote {}", out.display());

@@ -41,15 +41,29 @@ pub(crate) struct RunResult {
 }
 
 /// Runs one method on one scenario and writes its files into `out`.
-pub(crate) fn run(scenario_path: &Path, method: Method, seed: u64, episodes: Option<usize>, out: &Path) -> anyhow::Result<RunResult> {
+pub(crate) fn run(
+    scenario_path: &Path,
+    method: Method,
+    seed: u64,
+    episodes: Option<usize>,
+    out: &Path,
+) -> anyhow::Result<RunResult> {
     let scenario = Scenario::load(scenario_path).map_err(|e| anyhow::anyhow!("{e}"))?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let (result, params) = match method {
         Method::Nominal => {
             let kappa = Kappa::linear(&scenario)?;
-            let (eval, _) = evaluate(&scenario, &kappa, &mut |state, _obs| nominal_action(&scenario, state));
+            let (eval, _) = evaluate(&scenario, &kappa, &mut |state, _obs| {
+                nominal_action(&scenario, state)
+            });
             let params = json!({ "method": "nominal", "class_k": { "linear_gains": scenario.class_k.linear_gains } });
-            (RunResult { eval, returns: Vec::new() }, params)
+            (
+                RunResult {
+                    eval,
+                    returns: Vec::new(),
+                },
+                params,
+            )
         }
         _ => bail!("method {} arrives with the DDPG trainer", method.name()),
     };
@@ -61,7 +75,10 @@ pub(crate) fn run(scenario_path: &Path, method: Method, seed: u64, episodes: Opt
         "episodes": if method == Method::Nominal { 0 } else { trained },
         "eval": result.eval,
     });
-    write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;
+    write_atomic(
+        &out.join("metrics.json"),
+        &serde_json::to_string_pretty(&metrics)?,
+    )?;
     let mut csv = String::from("episode,return\n");
     for (k, r) in result.returns.iter().enumerate() {
         csv.push_str(&format!("{k},{r}\n"));

@@ -60,7 +60,10 @@ pub enum EpisodeEnd {
 impl EpisodeEnd {
     /// Whether the end is terminal (no bootstrap) rather than a truncation.
     pub fn is_terminal(self) -> bool {
-        matches!(self, EpisodeEnd::Goal | EpisodeEnd::Collision | EpisodeEnd::OutOfArena)
+        matches!(
+            self,
+            EpisodeEnd::Goal | EpisodeEnd::Collision | EpisodeEnd::OutOfArena
+        )
     }
 }
 
@@ -98,7 +101,13 @@ pub struct Env {
 }
 
 fn sample(region: &Region, rng: &mut StdRng) -> [f64; 3] {
-    let u = |r: [f64; 2], rng: &mut StdRng| if r[1] > r[0] { rng.random_range(r[0]..r[1]) } else { r[0] };
+    let u = |r: [f64; 2], rng: &mut StdRng| {
+        if r[1] > r[0] {
+            rng.random_range(r[0]..r[1])
+        } else {
+            r[0]
+        }
+    };
     [u(region.x, rng), u(region.y, rng), region.theta]
 }
 
@@ -115,10 +124,17 @@ impl Env {
         };
         let n = car.state_dim();
         Self {
-            stepper: Stepper { dt: scenario.system.dt, integrator: scenario.system.integrator },
+            stepper: Stepper {
+                dt: scenario.system.dt,
+                integrator: scenario.system.integrator,
+            },
             car,
             features,
-            state: EnvState { x: vec![0.0; n], goal: vec![0.0; 3], t: 0 },
+            state: EnvState {
+                x: vec![0.0; n],
+                goal: vec![0.0; 3],
+                t: 0,
+            },
             distances: VecDeque::new(),
             scenario: scenario.clone(),
         }
@@ -174,7 +190,8 @@ impl Env {
     /// The observation of the current state.
     pub fn observe(&self) -> Vec<f64> {
         let mut o = vec![0.0; self.obs_dim()];
-        self.features.observe(&self.state.x, &self.state.goal, &mut o, None);
+        self.features
+            .observe(&self.state.x, &self.state.goal, &mut o, None);
         o
     }
 
@@ -185,7 +202,11 @@ impl Env {
 
     /// The smallest barrier value at the current state (`+inf` without obstacles).
     pub fn min_barrier(&self) -> f64 {
-        self.features.barriers.iter().map(|b| b.h(&self.state.x)).fold(f64::INFINITY, f64::min)
+        self.features
+            .barriers
+            .iter()
+            .map(|b| b.h(&self.state.x))
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// Applies the control `u` (already filtered) for one step.
@@ -223,10 +244,22 @@ impl Env {
         if matches!(end, Some(EpisodeEnd::Collision | EpisodeEnd::OutOfArena)) {
             // As if the car stayed at the crash point until the time limit, and a penalty more.
             let remaining = ep.max_steps.saturating_sub(self.state.t) as f64;
-            let stay = if finite { -reward } else { self.scenario.reward.step };
-            reward = if finite { reward } else { -self.scenario.reward.step };
+            let stay = if finite {
+                -reward
+            } else {
+                self.scenario.reward.step
+            };
+            reward = if finite {
+                reward
+            } else {
+                -self.scenario.reward.step
+            };
             reward -= self.scenario.reward.crash_penalty + remaining * stay.max(0.0);
         }
-        Step { obs: self.observe(), reward, end }
+        Step {
+            obs: self.observe(),
+            reward,
+            end,
+        }
     }
 }

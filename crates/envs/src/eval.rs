@@ -85,7 +85,10 @@ pub fn run_episode(
         min_barrier = min_barrier.min(env.min_barrier());
         obs = step.obs;
         if let Some(end) = step.end {
-            let path_length = path.windows(2).map(|w| ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt()).sum();
+            let path_length = path
+                .windows(2)
+                .map(|w| ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt())
+                .sum();
             return EpisodeRecord {
                 seed,
                 end,
@@ -105,7 +108,10 @@ pub fn run_episode(
 pub fn metrics(records: &[EpisodeRecord], dt: f64) -> EvalMetrics {
     let n = records.len().max(1) as f64;
     let rate = |e: EpisodeEnd| records.iter().filter(|r| r.end == e).count() as f64 / n;
-    let ok: Vec<&EpisodeRecord> = records.iter().filter(|r| r.end == EpisodeEnd::Goal).collect();
+    let ok: Vec<&EpisodeRecord> = records
+        .iter()
+        .filter(|r| r.end == EpisodeEnd::Goal)
+        .collect();
     let mean = |v: Vec<f64>| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     EvalMetrics {
         success_rate: rate(EpisodeEnd::Goal),
@@ -113,12 +119,23 @@ pub fn metrics(records: &[EpisodeRecord], dt: f64) -> EvalMetrics {
         out_of_arena_rate: rate(EpisodeEnd::OutOfArena),
         stuck_rate: rate(EpisodeEnd::Stuck),
         timeout_rate: rate(EpisodeEnd::TimeLimit),
-        infeasible_rate: records.iter().filter(|r| !r.infeasible_steps.is_empty()).count() as f64 / n,
-        infeasible_steps: records.iter().map(|r| r.infeasible_steps.len() as f64).sum::<f64>() / n,
+        infeasible_rate: records
+            .iter()
+            .filter(|r| !r.infeasible_steps.is_empty())
+            .count() as f64
+            / n,
+        infeasible_steps: records
+            .iter()
+            .map(|r| r.infeasible_steps.len() as f64)
+            .sum::<f64>()
+            / n,
         mean_return: records.iter().map(|r| r.discounted_return).sum::<f64>() / n,
         path_length: mean(ok.iter().map(|r| r.path_length).collect()),
         time_to_goal: mean(ok.iter().map(|r| r.steps as f64 * dt).collect()),
-        min_barrier: records.iter().map(|r| r.min_barrier).fold(f64::INFINITY, f64::min),
+        min_barrier: records
+            .iter()
+            .map(|r| r.min_barrier)
+            .fold(f64::INFINITY, f64::min),
     }
 }
 
@@ -132,7 +149,16 @@ pub fn evaluate(
     let mut filter = SafetyFilter::new(scenario);
     let gamma = scenario.training.gamma;
     let records: Vec<EpisodeRecord> = (0..scenario.evaluation.episodes as u64)
-        .map(|k| run_episode(&mut env, &mut filter, kappa, policy, scenario.evaluation.seed + k, gamma))
+        .map(|k| {
+            run_episode(
+                &mut env,
+                &mut filter,
+                kappa,
+                policy,
+                scenario.evaluation.seed + k,
+                gamma,
+            )
+        })
         .collect();
     (metrics(&records, scenario.system.dt), records)
 }

@@ -50,7 +50,11 @@ impl Features {
 
     /// Observation dimension.
     pub fn obs_dim(&self) -> usize {
-        6 + if self.kind == SystemKind::SecondOrder { 3 } else { 0 } + 3 * self.barriers.len()
+        6 + if self.kind == SystemKind::SecondOrder {
+            3
+        } else {
+            0
+        } + 3 * self.barriers.len()
     }
 
     /// The observation of `x` for goal `goal`, written into `out`; with `jac`, also its
@@ -58,7 +62,14 @@ impl Features {
     pub fn observe(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
         let n = self.state_dim();
         let (s, c) = x[2].sin_cos();
-        let mut vals = vec![goal[0] - x[0], goal[1] - x[1], c, s, goal[2].cos(), goal[2].sin()];
+        let mut vals = vec![
+            goal[0] - x[0],
+            goal[1] - x[1],
+            c,
+            s,
+            goal[2].cos(),
+            goal[2].sin(),
+        ];
         if self.kind == SystemKind::SecondOrder {
             vals.extend_from_slice(&x[3..6]);
         }
@@ -101,7 +112,11 @@ impl Features {
         let d = self.distance_weight;
         let dth = wrap_angle(x[2] - goal[2]);
         let mut r = -d * self.goal_error(x, goal) - self.step_penalty;
-        let v2: f64 = if self.kind == SystemKind::SecondOrder { x[3..6].iter().map(|v| v * v).sum() } else { 0.0 };
+        let v2: f64 = if self.kind == SystemKind::SecondOrder {
+            x[3..6].iter().map(|v| v * v).sum()
+        } else {
+            0.0
+        };
         r -= self.velocity_weight * v2;
         if let Some(g) = grad {
             g[..self.state_dim()].fill(0.0);

@@ -1,7 +1,10 @@
 use std::sync::Arc;
 
 use amcbf_dynamics::{CircularBarrier, DubinsSecondOrder};
-use amcbf_qp::{qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec, QpStatus, Relaxation};
+use amcbf_qp::{
+    qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec, QpStatus,
+    Relaxation,
+};
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::env::Car;
@@ -53,7 +56,10 @@ impl SafetyFilter {
             kind: scenario.system.kind,
             car: Car(scenario.system.kind),
             barriers: scenario.barriers(),
-            bounds: limits.bounds.as_ref().map(|b| (b.lower.clone(), b.upper.clone())),
+            bounds: limits
+                .bounds
+                .as_ref()
+                .map(|b| (b.lower.clone(), b.upper.clone())),
             norm: limits.norm,
             layer: QpLayer::new(QpSettings::default()),
             relax: Relaxation::default(),
@@ -78,7 +84,11 @@ impl SafetyFilter {
                 }
             }
             SystemKind::SecondOrder => {
-                let terms: Vec<_> = self.barriers.iter().map(|b| b.rd2(&DubinsSecondOrder, x)).collect();
+                let terms: Vec<_> = self
+                    .barriers
+                    .iter()
+                    .map(|b| b.rd2(&DubinsSecondOrder, x))
+                    .collect();
                 let (a1, a1z) = kappa.eval(0, &terms.iter().map(|t| t.h).collect::<Vec<_>>());
                 let psi: Vec<f64> = terms.iter().zip(&a1).map(|(t, a)| t.hdot + a).collect();
                 let (a2, _) = kappa.eval(1, &psi);
@@ -109,9 +119,17 @@ impl SafetyFilter {
     pub fn filter(&mut self, x: &[f64], u_rl: &[f64], kappa: &Kappa) -> Filtered {
         let rows = self.rows(x, kappa);
         let Some(p) = self.problem(u_rl, rows) else {
-            return Filtered { u: vec![0.0; 3], infeasible: false, status: QpStatus::NumericalError, max_slack: 0.0 };
+            return Filtered {
+                u: vec![0.0; 3],
+                infeasible: false,
+                status: QpStatus::NumericalError,
+                max_slack: 0.0,
+            };
         };
-        let sol = self.layer.solve_or_relax(&p, &self.relax).expect("default relaxation is valid");
+        let sol = self
+            .layer
+            .solve_or_relax(&p, &self.relax)
+            .expect("default relaxation is valid");
         let usable = sol.status.has_solution();
         Filtered {
             u: if usable { sol.u.clone() } else { vec![0.0; 3] },

@@ -24,7 +24,12 @@ fn count(kind: SystemKind) -> usize {
 impl Kappa {
     /// The scenario's linear gains.
     pub fn linear(scenario: &Scenario) -> Result<Self, NetsError> {
-        let fns = scenario.class_k.linear_gains.iter().map(|&g| LinearClassK::new(g)).collect::<Result<_, _>>()?;
+        let fns = scenario
+            .class_k
+            .linear_gains
+            .iter()
+            .map(|&g| LinearClassK::new(g))
+            .collect::<Result<_, _>>()?;
         Ok(Kappa::Linear(fns))
     }
 
@@ -65,7 +70,9 @@ impl Kappa {
 
     /// All parameters, function after function.
     pub fn params(&self) -> Vec<Mat<f64>> {
-        (0..self.len()).flat_map(|i| self.get(i).params().to_vec()).collect()
+        (0..self.len())
+            .flat_map(|i| self.get(i).params().to_vec())
+            .collect()
     }
 
     /// Replaces all parameters (in [`Kappa::params`] order).
@@ -82,7 +89,12 @@ impl Kappa {
                 }
             }
         }
-        assert_eq!(at, flat.len(), "set_params: {} tensors for {at} parameters", flat.len());
+        assert_eq!(
+            at,
+            flat.len(),
+            "set_params: {} tensors for {at} parameters",
+            flat.len()
+        );
     }
 
     /// Records every function's parameters on the tape.
@@ -97,7 +109,11 @@ impl Kappa {
         let vars = f.bind(&mut tape);
         let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
         let (k, d) = f.eval_with_derivative(&mut tape, &vars, zv);
-        let row = |v: Var| (0..z.len()).map(|j| tape.value(v)[(0, j)]).collect::<Vec<f64>>();
+        let row = |v: Var| {
+            (0..z.len())
+                .map(|j| tape.value(v)[(0, j)])
+                .collect::<Vec<f64>>()
+        };
         (row(k), row(d))
     }
 }

@@ -36,8 +36,14 @@ fn index(text: &str) -> Vec<(String, Location)> {
         let line = raw.split('#').next().unwrap_or("");
         let trimmed = line.trim();
         let indent = line.len() - line.trim_start().len();
-        let at = |col: usize| Location { line: ln + 1, column: col + 1 };
-        if let Some(name) = trimmed.strip_prefix("[[").and_then(|s| s.strip_suffix("]]")) {
+        let at = |col: usize| Location {
+            line: ln + 1,
+            column: col + 1,
+        };
+        if let Some(name) = trimmed
+            .strip_prefix("[[")
+            .and_then(|s| s.strip_suffix("]]"))
+        {
             let name = name.trim().to_string();
             let count = match arrays.iter_mut().find(|(n, _)| *n == name) {
                 Some((_, c)) => {
@@ -56,7 +62,11 @@ fn index(text: &str) -> Vec<(String, Location)> {
             out.push((table.clone(), at(indent)));
         } else if let Some((key, value)) = trimmed.split_once('=') {
             let key = key.trim().trim_matches('"');
-            let path = if table.is_empty() { key.to_string() } else { format!("{table}.{key}") };
+            let path = if table.is_empty() {
+                key.to_string()
+            } else {
+                format!("{table}.{key}")
+            };
             out.push((path.clone(), at(indent)));
             // One level of inline table: `key = { a = 1, b = 2 }`.
             let v = value.trim();
@@ -91,11 +101,20 @@ pub fn locate(text: &str, key: &str) -> Option<Location> {
 
 /// The key path at byte `offset` of `text` (the key on that line, else the enclosing table).
 pub fn key_at(text: &str, offset: usize) -> String {
-    let line = Location::at_offset(text, offset).line;
+    let here = Location::at_offset(text, offset);
+    let line = here.line;
     let idx = index(text);
-    let on_line: Vec<&(String, Location)> = idx.iter().filter(|(_, l)| l.line == line).collect();
-    if let Some((p, _)) = on_line.last() {
+    // The key on this line that starts closest before the offset (inline tables hold several).
+    let on_line = idx.iter().filter(|(_, l)| l.line == line);
+    let before = on_line
+        .clone()
+        .filter(|(_, l)| l.column <= here.column)
+        .max_by_key(|(_, l)| l.column);
+    if let Some((p, _)) = before.or_else(|| on_line.clone().next()) {
         return p.clone();
     }
-    idx.iter().rev().find(|(_, l)| l.line < line).map_or_else(|| "(document)".to_string(), |(p, _)| p.clone())
+    idx.iter()
+        .rev()
+        .find(|(_, l)| l.line < line)
+        .map_or_else(|| "(document)".to_string(), |(p, _)| p.clone())
 }

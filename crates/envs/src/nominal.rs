@@ -16,10 +16,17 @@ pub fn nominal_action(scenario: &Scenario, state: &EnvState) -> Vec<f64> {
     let (world, tau) = match scenario.system.kind {
         SystemKind::FirstOrder => ([gains.kp * ex, gains.kp * ey], gains.k_theta * eth),
         SystemKind::SecondOrder => (
-            [gains.kp * ex - gains.kd * x[3], gains.kp * ey - gains.kd * x[4]],
+            [
+                gains.kp * ex - gains.kd * x[3],
+                gains.kp * ey - gains.kd * x[4],
+            ],
             gains.k_theta * eth - gains.kd * x[5],
         ),
     };
     let r = rotation(x[2]);
-    vec![r[0][0] * world[0] + r[1][0] * world[1], r[0][1] * world[0] + r[1][1] * world[1], tau]
+    vec![
+        r[0][0] * world[0] + r[1][0] * world[1],
+        r[0][1] * world[0] + r[1][1] * world[1],
+        tau,
+    ]
 }

@@ -277,13 +277,25 @@ impl Scenario {
     /// Reads, parses and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
         let one = |key: &str, message: String| ScenarioError {
-            issues: vec![ScenarioIssue { file: path.to_path_buf(), key: key.to_string(), message, location: None }],
+            issues: vec![ScenarioIssue {
+                file: path.to_path_buf(),
+                key: key.to_string(),
+                message,
+                location: None,
+            }],
         };
         let bytes = std::fs::read(path).map_err(|e| one("(file)", e.to_string()))?;
         if bytes.len() > MAX_FILE_BYTES {
-            return Err(one("(file)", format!("{} bytes, larger than the {MAX_FILE_BYTES}-byte limit", bytes.len())));
+            return Err(one(
+                "(file)",
+                format!(
+                    "{} bytes, larger than the {MAX_FILE_BYTES}-byte limit",
+                    bytes.len()
+                ),
+            ));
         }
-        let text = String::from_utf8(bytes).map_err(|e| one("(file)", format!("not UTF-8 text: {e}")))?;
+        let text =
+            String::from_utf8(bytes).map_err(|e| one("(file)", format!("not UTF-8 text: {e}")))?;
         Self::parse(&text, path)
     }
 
@@ -291,9 +303,24 @@ impl Scenario {
     pub fn parse(text: &str, file: &Path) -> Result<Self, ScenarioError> {
         let scenario: Scenario = toml::from_str(text).map_err(|e| {
             let location = e.span().map(|s| Location::at_offset(text, s.start));
-            let key = e.span().map_or_else(|| "(document)".to_string(), |s| crate::locate::key_at(text, s.start));
-            let message = e.message().lines().next().unwrap_or("invalid TOML").to_string();
-            ScenarioError { issues: vec![ScenarioIssue { file: file.to_path_buf(), key, message, location }] }
+            let key = e.span().map_or_else(
+                || "(document)".to_string(),
+                |s| crate::locate::key_at(text, s.start),
+            );
+            let message = e
+                .message()
+                .lines()
+                .next()
+                .unwrap_or("invalid TOML")
+                .to_string();
+            ScenarioError {
+                issues: vec![ScenarioIssue {
+                    file: file.to_path_buf(),
+                    key,
+                    message,
+                    location,
+                }],
+            }
         })?;
         let problems = scenario.problems();
         if problems.is_empty() {
@@ -301,7 +328,12 @@ impl Scenario {
         } else {
             let issues = problems
                 .into_iter()
-                .map(|(key, message)| ScenarioIssue { location: locate(text, &key), file: file.to_path_buf(), key, message })
+                .map(|(key, message)| ScenarioIssue {
+                    location: locate(text, &key),
+                    file: file.to_path_buf(),
+                    key,
+                    message,
+                })
                 .collect();
             Err(ScenarioError { issues })
         }
@@ -314,7 +346,13 @@ impl Scenario {
 
     /// The obstacles as barriers.
     pub fn barriers(&self) -> Vec<CircularBarrier> {
-        self.obstacles.iter().map(|o| CircularBarrier { center: o.center, radius: o.radius }).collect()
+        self.obstacles
+            .iter()
+            .map(|o| CircularBarrier {
+                center: o.center,
+                radius: o.radius,
+            })
+            .collect()
     }
 
     /// Every semantic problem as `(key, message)`.
@@ -327,7 +365,10 @@ impl Scenario {
             bad("name", "must not be empty".into());
         }
         if !(positive(self.system.dt) && self.system.dt <= 1.0) {
-            bad("system.dt", format!("must be in (0, 1] seconds, got {}", self.system.dt));
+            bad(
+                "system.dt",
+                format!("must be in (0, 1] seconds, got {}", self.system.dt),
+            );
         }
         let limits = &self.system.limits;
         if limits.bounds.is_none() && limits.norm.is_none() {
@@ -335,18 +376,38 @@ impl Scenario {
         }
         if let Some(b) = &limits.bounds {
             if b.lower.len() != 3 || b.upper.len() != 3 {
-                bad("system.limits.box", format!("needs 3 lower and 3 upper bounds, got {} and {}", b.lower.len(), b.upper.len()));
+                bad(
+                    "system.limits.box",
+                    format!(
+                        "needs 3 lower and 3 upper bounds, got {} and {}",
+                        b.lower.len(),
+                        b.upper.len()
+                    ),
+                );
             } else {
                 for i in 0..3 {
-                    if !(b.lower[i].is_finite() && b.upper[i].is_finite() && b.lower[i] < 0.0 && b.upper[i] > 0.0) {
-                        bad("system.limits.box", format!("control {i}: need finite lower < 0 < upper, got [{}, {}]", b.lower[i], b.upper[i]));
+                    if !(b.lower[i].is_finite()
+                        && b.upper[i].is_finite()
+                        && b.lower[i] < 0.0
+                        && b.upper[i] > 0.0)
+                    {
+                        bad(
+                            "system.limits.box",
+                            format!(
+                                "control {i}: need finite lower < 0 < upper, got [{}, {}]",
+                                b.lower[i], b.upper[i]
+                            ),
+                        );
                     }
                 }
             }
         }
         if let Some(n) = limits.norm {
             if !positive(n) {
-                bad("system.limits.norm", format!("must be positive and finite, got {n}"));
+                bad(
+                    "system.limits.norm",
+                    format!("must be positive and finite, got {n}"),
+                );
             }
         }
         let a = &self.arena;
@@ -354,18 +415,37 @@ impl Scenario {
             bad("arena", format!("needs finite x = [min, max], y = [min, max] with min < max, got x {:?}, y {:?}", a.x, a.y));
         }
         if self.obstacles.len() > amcbf_qp::FAST_MAX_ROWS {
-            bad("obstacles", format!("at most {} obstacles, got {}", amcbf_qp::FAST_MAX_ROWS, self.obstacles.len()));
+            bad(
+                "obstacles",
+                format!(
+                    "at most {} obstacles, got {}",
+                    amcbf_qp::FAST_MAX_ROWS,
+                    self.obstacles.len()
+                ),
+            );
         }
         for (i, o) in self.obstacles.iter().enumerate() {
             if !o.center.iter().all(|v| v.is_finite()) {
-                bad(&format!("obstacles[{i}].center"), format!("must be finite, got {:?}", o.center));
+                bad(
+                    &format!("obstacles[{i}].center"),
+                    format!("must be finite, got {:?}", o.center),
+                );
             }
             if !positive(o.radius) {
-                bad(&format!("obstacles[{i}].radius"), format!("must be positive and finite, got {}", o.radius));
+                bad(
+                    &format!("obstacles[{i}].radius"),
+                    format!("must be positive and finite, got {}", o.radius),
+                );
             }
         }
         for (name, r) in [("start", &self.start), ("goal", &self.goal)] {
-            let ok = r.x.iter().chain(&r.y).chain([&r.theta]).all(|v| v.is_finite()) && r.x[0] <= r.x[1] && r.y[0] <= r.y[1];
+            let ok =
+                r.x.iter()
+                    .chain(&r.y)
+                    .chain([&r.theta])
+                    .all(|v| v.is_finite())
+                    && r.x[0] <= r.x[1]
+                    && r.y[0] <= r.y[1];
             if !ok {
                 bad(name, format!("needs finite x = [low, high], y = [low, high] with low <= high, got x {:?}, y {:?}", r.x, r.y));
                 continue;
@@ -373,7 +453,10 @@ impl Scenario {
             let corners_in = [r.x[0], r.x[1]].iter().all(|&x| x > a.x[0] && x < a.x[1])
                 && [r.y[0], r.y[1]].iter().all(|&y| y > a.y[0] && y < a.y[1]);
             if !corners_in {
-                bad(name, format!("region x {:?}, y {:?} is not inside the arena", r.x, r.y));
+                bad(
+                    name,
+                    format!("region x {:?}, y {:?} is not inside the arena", r.x, r.y),
+                );
             }
             // The region clears every obstacle: the closest point of the rectangle to each centre.
             for (k, o) in self.obstacles.iter().enumerate() {
@@ -381,28 +464,45 @@ impl Scenario {
                 let cy = o.center[1].clamp(r.y[0], r.y[1]);
                 let d = ((cx - o.center[0]).powi(2) + (cy - o.center[1]).powi(2)).sqrt();
                 if d <= o.radius {
-                    bad(name, format!("region x {:?}, y {:?} overlaps obstacles[{k}]", r.x, r.y));
+                    bad(
+                        name,
+                        format!("region x {:?}, y {:?} overlaps obstacles[{k}]", r.x, r.y),
+                    );
                 }
             }
         }
         let rw = &self.reward;
-        for (key, v) in [("reward.distance", rw.distance), ("reward.velocity", rw.velocity), ("reward.step", rw.step), ("reward.crash_penalty", rw.crash_penalty)] {
+        for (key, v) in [
+            ("reward.distance", rw.distance),
+            ("reward.velocity", rw.velocity),
+            ("reward.step", rw.step),
+            ("reward.crash_penalty", rw.crash_penalty),
+        ] {
             if !nonneg(v) {
                 bad(key, format!("must be non-negative and finite, got {v}"));
             }
         }
         let e = &self.episode;
         if e.max_steps == 0 || e.max_steps > 100_000 {
-            bad("episode.max_steps", format!("must be in 1..=100000, got {}", e.max_steps));
+            bad(
+                "episode.max_steps",
+                format!("must be in 1..=100000, got {}", e.max_steps),
+            );
         }
         if !positive(e.goal_tolerance) {
-            bad("episode.goal_tolerance", format!("must be positive, got {}", e.goal_tolerance));
+            bad(
+                "episode.goal_tolerance",
+                format!("must be positive, got {}", e.goal_tolerance),
+            );
         }
         if e.stuck_window == 0 {
             bad("episode.stuck_window", "must be positive".into());
         }
         if !nonneg(e.stuck_progress) {
-            bad("episode.stuck_progress", format!("must be non-negative, got {}", e.stuck_progress));
+            bad(
+                "episode.stuck_progress",
+                format!("must be non-negative, got {}", e.stuck_progress),
+            );
         }
         let ck = &self.class_k;
         let gains = match self.system.kind {
@@ -410,40 +510,72 @@ impl Scenario {
             SystemKind::SecondOrder => 2,
         };
         if ck.linear_gains.len() != gains {
-            bad("class_k.linear_gains", format!("needs {gains} gain(s) for this system, got {}", ck.linear_gains.len()));
+            bad(
+                "class_k.linear_gains",
+                format!(
+                    "needs {gains} gain(s) for this system, got {}",
+                    ck.linear_gains.len()
+                ),
+            );
         }
         if let Some(g) = ck.linear_gains.iter().find(|g| !positive(**g)) {
-            bad("class_k.linear_gains", format!("gains must be positive, got {g}"));
+            bad(
+                "class_k.linear_gains",
+                format!("gains must be positive, got {g}"),
+            );
         }
         if ck.hidden.is_empty() || ck.hidden.iter().any(|&h| h == 0 || h > 1024) {
-            bad("class_k.hidden", format!("needs sizes in 1..=1024, got {:?}", ck.hidden));
+            bad(
+                "class_k.hidden",
+                format!("needs sizes in 1..=1024, got {:?}", ck.hidden),
+            );
         }
         if !positive(ck.eps) {
             bad("class_k.eps", format!("must be positive, got {}", ck.eps));
         }
         let t = &self.training;
         if t.batch_size == 0 || t.batch_size > 4096 {
-            bad("training.batch_size", format!("must be in 1..=4096, got {}", t.batch_size));
+            bad(
+                "training.batch_size",
+                format!("must be in 1..=4096, got {}", t.batch_size),
+            );
         }
         if t.buffer_capacity < t.batch_size {
-            bad("training.buffer_capacity", format!("must be at least the batch size, got {}", t.buffer_capacity));
+            bad(
+                "training.buffer_capacity",
+                format!("must be at least the batch size, got {}", t.buffer_capacity),
+            );
         }
         if !(t.gamma.is_finite() && t.gamma > 0.0 && t.gamma <= 1.0) {
-            bad("training.gamma", format!("must be in (0, 1], got {}", t.gamma));
+            bad(
+                "training.gamma",
+                format!("must be in (0, 1], got {}", t.gamma),
+            );
         }
         if !(t.tau.is_finite() && t.tau > 0.0 && t.tau <= 1.0) {
             bad("training.tau", format!("must be in (0, 1], got {}", t.tau));
         }
-        for (key, v) in [("training.actor_lr", t.actor_lr), ("training.critic_lr", t.critic_lr), ("training.class_k_lr", t.class_k_lr), ("training.grad_clip", t.grad_clip)] {
+        for (key, v) in [
+            ("training.actor_lr", t.actor_lr),
+            ("training.critic_lr", t.critic_lr),
+            ("training.class_k_lr", t.class_k_lr),
+            ("training.grad_clip", t.grad_clip),
+        ] {
             if !positive(v) {
                 bad(key, format!("must be positive and finite, got {v}"));
             }
         }
         if t.horizon > 50 {
-            bad("training.horizon", format!("must be at most 50, got {}", t.horizon));
+            bad(
+                "training.horizon",
+                format!("must be at most 50, got {}", t.horizon),
+            );
         }
         if t.hidden.is_empty() || t.hidden.iter().any(|&h| h == 0 || h > 4096) {
-            bad("training.hidden", format!("needs sizes in 1..=4096, got {:?}", t.hidden));
+            bad(
+                "training.hidden",
+                format!("needs sizes in 1..=4096, got {:?}", t.hidden),
+            );
         }
         if t.update_every == 0 {
             bad("training.update_every", "must be positive".into());
@@ -451,23 +583,39 @@ impl Scenario {
         match t.noise {
             Noise::Ou { sigma, theta } => {
                 if !nonneg(sigma) {
-                    bad("training.noise.sigma", format!("must be non-negative, got {sigma}"));
+                    bad(
+                        "training.noise.sigma",
+                        format!("must be non-negative, got {sigma}"),
+                    );
                 }
                 if !nonneg(theta) {
-                    bad("training.noise.theta", format!("must be non-negative, got {theta}"));
+                    bad(
+                        "training.noise.theta",
+                        format!("must be non-negative, got {theta}"),
+                    );
                 }
             }
             Noise::Gaussian { sigma } => {
                 if !nonneg(sigma) {
-                    bad("training.noise.sigma", format!("must be non-negative, got {sigma}"));
+                    bad(
+                        "training.noise.sigma",
+                        format!("must be non-negative, got {sigma}"),
+                    );
                 }
             }
         }
         if self.evaluation.episodes == 0 || self.evaluation.episodes > 100_000 {
-            bad("evaluation.episodes", format!("must be in 1..=100000, got {}", self.evaluation.episodes));
+            bad(
+                "evaluation.episodes",
+                format!("must be in 1..=100000, got {}", self.evaluation.episodes),
+            );
         }
         let n = &self.nominal;
-        for (key, v) in [("nominal.kp", n.kp), ("nominal.kd", n.kd), ("nominal.k_theta", n.k_theta)] {
+        for (key, v) in [
+            ("nominal.kp", n.kp),
+            ("nominal.kd", n.kd),
+            ("nominal.k_theta", n.k_theta),
+        ] {
             if !nonneg(v) {
                 bad(key, format!("must be non-negative and finite, got {v}"));
             }

@@ -46,18 +46,33 @@ impl CustomOp for ColumnMap {
         out
     }
 
-    fn backward(&self, inputs: &[MatRef<'_, f64>], _output: MatRef<'_, f64>, grad: MatRef<'_, f64>) -> Vec<Option<Mat<f64>>> {
+    fn backward(
+        &self,
+        inputs: &[MatRef<'_, f64>],
+        _output: MatRef<'_, f64>,
+        grad: MatRef<'_, f64>,
+    ) -> Vec<Option<Mat<f64>>> {
         let n = inputs[0].nrows();
         let g = Mat::from_fn(n, grad.ncols(), |k, j| {
             let jac = &self.jacobians[j];
-            (0..self.out_dim).map(|i| jac[i * n + k] * grad[(i, j)]).sum()
+            (0..self.out_dim)
+                .map(|i| jac[i * n + k] * grad[(i, j)])
+                .sum()
         });
         vec![Some(g)]
     }
 }
 
 fn column_map(tape: &mut Tape, name: &'static str, input: Var, out_dim: usize, f: ColumnFn) -> Var {
-    tape.custom(Box::new(ColumnMap { name, out_dim, f, jacobians: Vec::new() }), &[input])
+    tape.custom(
+        Box::new(ColumnMap {
+            name,
+            out_dim,
+            f,
+            jacobians: Vec::new(),
+        }),
+        &[input],
+    )
 }
 
 /// `x_{k+1}` (`n x B`) from `x` (`n x B`) and `u` (`3 x B`), differentiable in both.

@@ -1,0 +1,95 @@
+//! The real scenarios load; malformed files are refused with their key named; no input panics.
+
+use std::path::{Path, PathBuf};
+
+use amcbf_envs::{Env, Scenario};
+use proptest::prelude::*;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+#[test]
+fn the_three_real_scenarios_are_accepted() {
+    for name in ["optimality", "stability", "feasibility"] {
+        let s = Scenario::load(&root().join(format!("scenarios/{name}.toml")))
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.name, name);
+    }
+}
+
+#[test]
+fn malformed_files_are_refused_naming_their_key() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bad");
+    let expected = std::fs::read_to_string(dir.join("expected.txt")).unwrap();
+    let mut count = 0;
+    for line in expected.lines() {
+        let (file, key) = line.split_once(' ').unwrap();
+        let path = dir.join(file);
+        let err = Scenario::load(&path).expect_err(file);
+        let first = err.issues[0].to_string();
+        assert!(
+            !first.contains('\n'),
+            "{file}: one line per problem: {first}"
+        );
+        assert!(
+            first.starts_with(&path.display().to_string()),
+            "{file}: names the file: {first}"
+        );
+        assert!(
+            err.issues.iter().any(|i| i.to_string().contains(key)),
+            "{file}: no issue names `{key}`: {err}"
+        );
+        count += 1;
+    }
+    assert!(count >= 20, "only {count} malformed files");
+}
+
+#[test]
+fn semantic_errors_carry_line_and_column() {
+    let text = std::fs::read_to_string(root().join("scenarios/optimality.toml")).unwrap();
+    let bad = text.replace("radius = 0.7", "radius = -0.7");
+    let err = Scenario::parse(&bad, Path::new("x.toml")).unwrap_err();
+    let issue = &err.issues[0];
+    assert_eq!(issue.key, "obstacles[0].radius");
+    let line = bad
+        .lines()
+        .position(|l| l.starts_with("radius = -0.7"))
+        .unwrap()
+        + 1;
+    assert_eq!(issue.location.map(|l| l.line), Some(line), "{issue}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn no_input_panics(text in ".{0,400}") {
+        let _ = Scenario::parse(&text, Path::new("fuzz.toml"));
+    }
+
+    #[test]
+    fn no_mutation_of_a_real_file_panics(cut in 0usize..3000, insert in "[\\[\\]={}\",.0-9a-z\\n -]{0,12}") {
+        let text = std::fs::read_to_string(root().join("scenarios/feasibility.toml")).unwrap();
+        let mut at = cut.min(text.len());
+        while !text.is_char_boundary(at) { at -= 1; }
+        let mutated = format!("{}{}{}", &text[..at], insert, &text[at..]);
+        let _ = Scenario::parse(&mutated, Path::new("mutated.toml"));
+    }
+}
+
+#[test]
+fn reset_and_step_are_deterministic_under_a_seed() {
+    let s = Scenario::load(&root().join("scenarios/feasibility.toml")).unwrap();
+    let run = |seed: u64| {
+        let mut env = Env::new(&s);
+        let mut trace = vec![env.reset(seed)];
+        for k in 0..50 {
+            let u = [0.3 * (k as f64 * 0.1).sin(), 0.2, -0.1];
+            trace.push(env.step(&u).obs);
+        }
+        trace
+    };
+    assert_eq!(run(7), run(7));
+    assert_ne!(run(7)[0], run(8)[0]);
+}
