@@ -31,7 +31,7 @@ enum Command {
         scenario: PathBuf,
         /// Method.
         #[arg(long, value_enum)]
-        method: train::Method,
+        method: train::MethodArg,
         /// Run seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -56,6 +56,11 @@ enum Command {
     },
 }
 
+/// The grid on which trained class-K functions are sampled for figures and `summary.json`.
+pub(crate) fn reproduce_grid() -> Vec<f64> {
+    (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect()
+}
+
 /// The workspace root, found from this crate's manifest directory.
 pub(crate) fn project_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -76,6 +81,11 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(cli: Cli) -> anyhow::Result<bool> {
+    // Tracing events (one per training episode) go to stderr when RUST_LOG asks for them.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .try_init();
     match cli.command {
         Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
         Command::Train {
@@ -90,14 +100,22 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 .and_then(|s| s.to_str())
                 .unwrap_or("scenario")
                 .to_string();
+            let method = amcbf_ddpg::Method::from(method);
             let out = out.unwrap_or_else(|| {
                 project_root().join(format!(
                     "results/train/{stem}/{}/seed-{seed}",
                     method.name()
                 ))
             });
+            let t0 = std::time::Instant::now();
             let r = train::run(&scenario, method, seed, episodes, &out)?;
-            println!("{}", serde_json::to_string_pretty(&r.eval)?);
+            println!("{}", serde_json::to_string_pretty(&r.output.eval)?);
+            println!(
+                "wall time {:.1} s, {} updates ({} skipped)",
+                t0.elapsed().as_secs_f64(),
+                r.output.updates,
+                r.output.skipped_updates
+            );
             println!("wrote {}", out.display());
             Ok(true)
         }

@@ -3,15 +3,16 @@
 
 use std::path::Path;
 
-use amcbf_envs::{evaluate, nominal_action, EvalMetrics, Kappa, Scenario};
-use anyhow::{bail, Context};
+use amcbf_ddpg::{Method, Progress, RunConfig, RunOutput, Trainer};
+use amcbf_envs::Scenario;
+use anyhow::Context;
 use serde_json::json;
 
 use crate::output::write_atomic;
 
-/// The methods of DESIGN 2.6.
+/// A method on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub(crate) enum Method {
+pub(crate) enum MethodArg {
     /// Learned class-K, multi-step training (H from the scenario).
     Amcbf,
     /// Learned class-K, single-step training (H = 0).
@@ -23,67 +24,115 @@ pub(crate) enum Method {
     Nominal,
 }
 
-impl Method {
-    pub(crate) fn name(self) -> &'static str {
-        match self {
-            Method::Amcbf => "amcbf",
-            Method::AmcbfH0 => "amcbf-h0",
-            Method::Linear => "linear",
-            Method::Nominal => "nominal",
+impl From<MethodArg> for Method {
+    fn from(m: MethodArg) -> Self {
+        match m {
+            MethodArg::Amcbf => Method::Amcbf,
+            MethodArg::AmcbfH0 => Method::AmcbfH0,
+            MethodArg::Linear => Method::Linear,
+            MethodArg::Nominal => Method::Nominal,
         }
     }
 }
 
-/// Everything one run produced.
-pub(crate) struct RunResult {
-    pub(crate) eval: EvalMetrics,
-    pub(crate) returns: Vec<f64>,
+/// A finished run and its trained parameters.
+pub(crate) struct Finished {
+    pub(crate) output: RunOutput,
+    pub(crate) params: serde_json::Value,
+    pub(crate) class_k_samples: Vec<Vec<f64>>,
 }
 
-/// Runs one method on one scenario and writes its files into `out`.
+/// Trains one run in memory (no files).
+pub(crate) fn train(
+    scenario: &Scenario,
+    method: Method,
+    seed: u64,
+    episodes: Option<usize>,
+    progress: &mut dyn FnMut(&Progress),
+) -> anyhow::Result<Finished> {
+    let cfg = RunConfig {
+        scenario: scenario.clone(),
+        method,
+        seed,
+    };
+    let mut trainer = Trainer::new(cfg).with_context(|| format!("starting {}", scenario.name))?;
+    let output = trainer.run(episodes, progress);
+    let z = crate::reproduce_grid();
+    let class_k_samples = (0..trainer.kappa().len())
+        .map(|i| trainer.kappa().get(i).values(&z))
+        .collect();
+    Ok(Finished {
+        output,
+        params: trainer.params_json(),
+        class_k_samples,
+    })
+}
+
+/// Writes a run's `metrics.json`, `returns.csv` and `params.json`.
+pub(crate) fn write_run(
+    out: &Path,
+    scenario: &Scenario,
+    method: Method,
+    seed: u64,
+    f: &Finished,
+) -> anyhow::Result<()> {
+    let metrics = json!({
+        "scenario": scenario.name,
+        "method": method.name(),
+        "seed": seed,
+        "episodes": f.output.episodes.len(),
+        "updates": f.output.updates,
+        "skipped_updates": f.output.skipped_updates,
+        "eval": f.output.eval,
+    });
+    write_atomic(
+        &out.join("metrics.json"),
+        &serde_json::to_string_pretty(&metrics)?,
+    )?;
+    let mut csv = String::from("episode,return,discounted_return,end,steps,infeasible_steps\n");
+    for e in &f.output.episodes {
+        let end = serde_json::to_value(e.end)?;
+        csv.push_str(&format!(
+            "{},{},{},{},{},{}\n",
+            e.episode,
+            e.ret,
+            e.discounted,
+            end.as_str().unwrap_or(""),
+            e.steps,
+            e.infeasible_steps
+        ));
+    }
+    write_atomic(&out.join("returns.csv"), &csv)?;
+    write_atomic(&out.join("params.json"), &serde_json::to_string(&f.params)?)?;
+    Ok(())
+}
+
+/// The `train` command.
 pub(crate) fn run(
     scenario_path: &Path,
     method: Method,
     seed: u64,
     episodes: Option<usize>,
     out: &Path,
-) -> anyhow::Result<RunResult> {
+) -> anyhow::Result<Finished> {
     let scenario = Scenario::load(scenario_path).map_err(|e| anyhow::anyhow!("{e}"))?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let (result, params) = match method {
-        Method::Nominal => {
-            let kappa = Kappa::linear(&scenario)?;
-            let (eval, _) = evaluate(&scenario, &kappa, &mut |state, _obs| {
-                nominal_action(&scenario, state)
-            });
-            let params = json!({ "method": "nominal", "class_k": { "linear_gains": scenario.class_k.linear_gains } });
-            (
-                RunResult {
-                    eval,
-                    returns: Vec::new(),
-                },
-                params,
-            )
-        }
-        _ => bail!("method {} arrives with the DDPG trainer", method.name()),
-    };
-    let trained = episodes.unwrap_or(scenario.training.episodes);
-    let metrics = json!({
-        "scenario": scenario.name,
-        "method": method.name(),
-        "seed": seed,
-        "episodes": if method == Method::Nominal { 0 } else { trained },
-        "eval": result.eval,
+    let total = episodes.unwrap_or(scenario.training.episodes);
+    let bar = indicatif::ProgressBar::new(if method == Method::Nominal {
+        0
+    } else {
+        total as u64
     });
-    write_atomic(
-        &out.join("metrics.json"),
-        &serde_json::to_string_pretty(&metrics)?,
-    )?;
-    let mut csv = String::from("episode,return\n");
-    for (k, r) in result.returns.iter().enumerate() {
-        csv.push_str(&format!("{k},{r}\n"));
-    }
-    write_atomic(&out.join("returns.csv"), &csv)?;
-    write_atomic(&out.join("params.json"), &serde_json::to_string(&params)?)?;
-    Ok(result)
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes {msg}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("{}/{}/seed-{seed}", scenario.name, method.name()));
+    let f = train(&scenario, method, seed, episodes, &mut |p| {
+        bar.set_position(p.done as u64);
+        bar.set_message(format!("return {:.1}", p.last.ret));
+    })?;
+    bar.finish_and_clear();
+    write_run(out, &scenario, method, seed, &f)?;
+    Ok(f)
 }

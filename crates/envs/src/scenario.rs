@@ -181,9 +181,17 @@ pub struct Training {
     pub grad_clip: f64,
     /// Exploration noise.
     pub noise: Noise,
+    /// Rewards are multiplied by this factor inside the learner (critic targets and `J_H`), which
+    /// leaves the optimal policy unchanged and keeps the critic's values near unit scale.
+    #[serde(default = "one")]
+    pub reward_scale: f64,
     /// Checkpoint every this many episodes (0: only at the end).
     #[serde(default)]
     pub checkpoint_every: usize,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 /// Evaluation settings.

@@ -120,6 +120,11 @@ impl Actor {
         self.mlp.bind(tape)
     }
 
+    /// Records the parameters as constants (the actor is used, not trained).
+    pub fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
+        self.mlp.bind_frozen(tape)
+    }
+
     /// Actions (`dim x batch`) for observations `obs` (`obs_dim x batch`).
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], obs: Var) -> Var {
         let obs = tape.clamp(obs, -OBS_CLIP, OBS_CLIP);
@@ -201,6 +206,11 @@ impl Critic {
     /// Records the parameters on the tape.
     pub fn bind(&self, tape: &mut Tape) -> Vec<Var> {
         self.mlp.bind(tape)
+    }
+
+    /// Records the parameters as constants (the critic is used, not trained).
+    pub fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
+        self.mlp.bind_frozen(tape)
     }
 
     /// `Q(o, u)` (`1 x batch`) for `obs` (`obs_dim x batch`) and `action` (`act_dim x batch`).

@@ -130,6 +130,15 @@ impl Mlp {
         self.params.iter().map(|p| tape.leaf(p.clone())).collect()
     }
 
+    /// Records the parameters as constants: the network is used but not trained (no gradient
+    /// is computed for it).
+    pub fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
+        self.params
+            .iter()
+            .map(|p| tape.constant(p.clone()))
+            .collect()
+    }
+
     /// The forward pass on bound parameters `vars` and input `x` (`in x batch`).
     #[track_caller]
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], x: Var) -> Var {

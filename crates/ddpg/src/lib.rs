@@ -1,0 +1,20 @@
+//! DDPG with AM-CBF (paper Algorithm 1): every action passes through the CBF safety filter; the
+//! critic learns `Q(s, u_R)` by TD; the actor and the class-K functions maximise the H-step
+//! objective `J_H = sum_{k<H} gamma^k R(s_k, u_R,k) + gamma^H Q(s_H, u_R,H)` through the
+//! differentiable filter and dynamics (multi-step training); execution solves one QP per step.
+//!
+//! [`Trainer`] runs one [`RunConfig`] (scenario, [`Method`], seed): exploration noise, warm-up,
+//! replay, updates, Polyak targets, tracing events per episode, a progress callback, skipped
+//! non-finite updates, and checkpoints from which a run resumes exactly.
+
+mod method;
+mod noise;
+mod objective;
+mod replay;
+mod trainer;
+
+pub use method::Method;
+pub use noise::Exploration;
+pub use objective::{critic_loss, multi_step_objective, stack_states, td_targets, World};
+pub use replay::{ReplayBuffer, Transition};
+pub use trainer::{EpisodeLog, Progress, RunConfig, RunOutput, TrainError, Trainer};

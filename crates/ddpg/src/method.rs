@@ -1,0 +1,48 @@
+use serde::{Deserialize, Serialize};
+
+/// The methods compared on every experiment (DESIGN 2.6).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Method {
+    /// Learned class-K, multi-step training with the scenario's horizon `H`.
+    #[serde(rename = "amcbf")]
+    Amcbf,
+    /// Learned class-K, single-step training (`H = 0`): the ablation of the multi-step idea.
+    #[serde(rename = "amcbf-h0")]
+    AmcbfH0,
+    /// DDPG through the filter with the fixed linear class-K (the paper's baseline).
+    #[serde(rename = "linear")]
+    Linear,
+    /// No learning: the goal-seeking controller behind the linear CBF-QP.
+    #[serde(rename = "nominal")]
+    Nominal,
+}
+
+impl Method {
+    /// Every method, in report order.
+    pub const ALL: [Method; 4] = [
+        Method::Amcbf,
+        Method::AmcbfH0,
+        Method::Linear,
+        Method::Nominal,
+    ];
+
+    /// The method's name in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Amcbf => "amcbf",
+            Method::AmcbfH0 => "amcbf-h0",
+            Method::Linear => "linear",
+            Method::Nominal => "nominal",
+        }
+    }
+
+    /// Parses a method name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// Whether the class-K functions are learned.
+    pub fn learns_class_k(self) -> bool {
+        matches!(self, Method::Amcbf | Method::AmcbfH0)
+    }
+}

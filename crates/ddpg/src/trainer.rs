@@ -1,0 +1,589 @@
+//! Algorithm 1 of the paper: DDPG with every action rectified by the CBF safety filter, the
+//! actor and the class-K functions trained together through the filter with the H-step
+//! objective, and target copies of actor, critic and class-K.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use amcbf_envs::{
+    evaluate, nominal_action, Env, EpisodeEnd, EpisodeRecord, EvalMetrics, Kappa, SafetyFilter,
+    Scenario,
+};
+use amcbf_nets::{polyak_update, ActionLimits, Actor, Adam, Checkpoint, Critic, NetsError};
+use amcbf_qp::{BatchLayer, QpError, QpSettings};
+use amcbf_tape::{Mat, Tape};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::method::Method;
+use crate::noise::Exploration;
+use crate::objective::{critic_loss, multi_step_objective, stack_states, td_targets, World};
+use crate::replay::{ReplayBuffer, Transition};
+
+/// Why a run could not start, resume or save.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    /// A network could not be built or restored.
+    #[error(transparent)]
+    Nets(#[from] NetsError),
+    /// The QP layer could not be built.
+    #[error(transparent)]
+    Qp(#[from] QpError),
+    /// A checkpoint file could not be read or written.
+    #[error("{path}: {message}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// One run: a scenario, a method and a seed. Every hyper-parameter comes from the scenario.
+#[derive(Clone, Debug)]
+pub struct RunConfig {
+    /// The experiment.
+    pub scenario: Scenario,
+    /// The method.
+    pub method: Method,
+    /// The run seed; every random generator of the run is seeded from it.
+    pub seed: u64,
+}
+
+impl RunConfig {
+    /// The run's name: scenario, method and seed.
+    pub fn name(&self) -> String {
+        format!(
+            "{}/{}/seed-{}",
+            self.scenario.name,
+            self.method.name(),
+            self.seed
+        )
+    }
+
+    /// The horizon `H` of the method.
+    pub fn horizon(&self) -> usize {
+        match self.method {
+            Method::Amcbf => self.scenario.training.horizon,
+            _ => 0,
+        }
+    }
+}
+
+/// One training episode, as logged.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeLog {
+    /// Episode index.
+    pub episode: usize,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Discounted return.
+    pub discounted: f64,
+    /// How it ended.
+    pub end: EpisodeEnd,
+    /// Steps.
+    pub steps: usize,
+    /// Steps with an infeasible CBF-QP.
+    pub infeasible_steps: usize,
+}
+
+/// What the command line hears after each episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Progress {
+    /// Episodes finished.
+    pub done: usize,
+    /// Episodes in the run.
+    pub total: usize,
+    /// The episode just finished.
+    pub last: EpisodeLog,
+}
+
+/// A finished run.
+#[derive(Clone, Debug)]
+pub struct RunOutput {
+    /// Evaluation metrics of the final deterministic policy.
+    pub eval: EvalMetrics,
+    /// The evaluation episodes.
+    pub eval_episodes: Vec<EpisodeRecord>,
+    /// The training episodes.
+    pub episodes: Vec<EpisodeLog>,
+    /// Gradient updates made.
+    pub updates: usize,
+    /// Updates skipped because a loss or gradient was not finite.
+    pub skipped_updates: usize,
+}
+
+/// Everything a run needs to resume exactly.
+#[derive(Serialize, Deserialize)]
+struct RunState {
+    format_version: u32,
+    name: String,
+    episode: usize,
+    total_steps: usize,
+    updates: usize,
+    skipped_updates: usize,
+    rng: ChaCha8Rng,
+    nets: Vec<Checkpoint>,
+    optimisers: Vec<Adam>,
+    replay: ReplayBuffer,
+    episodes: Vec<EpisodeLog>,
+}
+
+const RUN_STATE_VERSION: u32 = 1;
+
+/// A DDPG run with the safety filter in the loop.
+pub struct Trainer {
+    cfg: RunConfig,
+    env: Env,
+    filter: SafetyFilter,
+    batch: Arc<BatchLayer>,
+    rng: ChaCha8Rng,
+    noise: Exploration,
+    replay: ReplayBuffer,
+    actor: Actor,
+    critic: Critic,
+    kappa: Kappa,
+    actor_target: Actor,
+    critic_target: Critic,
+    kappa_target: Kappa,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    kappa_opt: Adam,
+    episode: usize,
+    total_steps: usize,
+    updates: usize,
+    skipped_updates: usize,
+    episodes: Vec<EpisodeLog>,
+}
+
+/// The actor's limits from the scenario: the box when there is one (a norm bound is enforced by
+/// the filter), else the ball.
+fn action_limits(s: &Scenario) -> ActionLimits {
+    match (&s.system.limits.bounds, s.system.limits.norm) {
+        (Some(b), _) => ActionLimits::Box {
+            lower: b.lower.clone(),
+            upper: b.upper.clone(),
+        },
+        (None, Some(r)) => ActionLimits::Ball { dim: 3, radius: r },
+        (None, None) => ActionLimits::Ball {
+            dim: 3,
+            radius: 1.0,
+        },
+    }
+}
+
+/// Projects `u` onto the limits (after noise).
+fn clip(limits: &ActionLimits, u: &mut [f64]) {
+    match limits {
+        ActionLimits::Box { lower, upper } => {
+            for i in 0..u.len() {
+                u[i] = u[i].clamp(lower[i], upper[i]);
+            }
+        }
+        ActionLimits::Ball { radius, .. } => {
+            let n = u.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if n > *radius {
+                u.iter_mut().for_each(|v| *v *= radius / n);
+            }
+        }
+    }
+}
+
+fn all_finite(mats: &[Mat<f64>]) -> bool {
+    mats.iter()
+        .all(|m| (0..m.ncols()).all(|j| m.col_as_slice(j).iter().all(|v| v.is_finite())))
+}
+
+impl Trainer {
+    /// A fresh run.
+    pub fn new(cfg: RunConfig) -> Result<Self, TrainError> {
+        let s = &cfg.scenario;
+        let t = &s.training;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let env = Env::new(s);
+        let obs_dim = env.obs_dim();
+        let limits = action_limits(s);
+        let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;
+        let critic = Critic::new(obs_dim, 3, &t.hidden, &mut rng)?;
+        let kappa = if cfg.method.learns_class_k() {
+            Kappa::network(s, &mut rng)?
+        } else {
+            Kappa::linear(s)?
+        };
+        Ok(Self {
+            filter: SafetyFilter::new(s),
+            batch: Arc::new(BatchLayer::new(QpSettings::default(), 1)?),
+            noise: Exploration::new(t.noise.clone(), 3, s.system.dt),
+            replay: ReplayBuffer::new(t.buffer_capacity),
+            actor_target: actor.clone(),
+            critic_target: critic.clone(),
+            kappa_target: kappa.clone(),
+            actor_opt: Adam::new(t.actor_lr).with_clip_norm(t.grad_clip),
+            critic_opt: Adam::new(t.critic_lr).with_clip_norm(t.grad_clip),
+            kappa_opt: Adam::new(t.class_k_lr).with_clip_norm(t.grad_clip),
+            actor,
+            critic,
+            kappa,
+            env,
+            rng,
+            episode: 0,
+            total_steps: 0,
+            updates: 0,
+            skipped_updates: 0,
+            episodes: Vec::new(),
+            cfg,
+        })
+    }
+
+    /// The run's configuration.
+    pub fn config(&self) -> &RunConfig {
+        &self.cfg
+    }
+    /// The actor.
+    pub fn actor(&self) -> &Actor {
+        &self.actor
+    }
+    /// The critic.
+    pub fn critic(&self) -> &Critic {
+        &self.critic
+    }
+    /// The class-K functions.
+    pub fn kappa(&self) -> &Kappa {
+        &self.kappa
+    }
+    /// Episodes trained so far.
+    pub fn episodes_done(&self) -> usize {
+        self.episode
+    }
+
+    /// The reset seed of training episode `k` (disjoint from evaluation seeds).
+    fn episode_seed(&self, k: usize) -> u64 {
+        1_000_000_000 + self.cfg.seed * 1_000_000 + k as u64
+    }
+
+    /// Trains `episodes` more episodes (or none for `nominal`), calling `progress` after each.
+    pub fn train(&mut self, episodes: usize, progress: &mut dyn FnMut(&Progress)) {
+        if self.cfg.method == Method::Nominal {
+            return;
+        }
+        let end = self.episode + episodes;
+        while self.episode < end {
+            let log = self.train_episode();
+            tracing::info!(
+                run = %self.cfg.name(),
+                episode = log.episode,
+                ret = log.ret,
+                success = log.end == EpisodeEnd::Goal,
+                infeasible_steps = log.infeasible_steps,
+                "episode"
+            );
+            self.episodes.push(log.clone());
+            self.episode += 1;
+            progress(&Progress {
+                done: self.episode,
+                total: end,
+                last: log,
+            });
+        }
+    }
+
+    /// One episode of Algorithm 1.
+    fn train_episode(&mut self) -> EpisodeLog {
+        let t = self.cfg.scenario.training.clone();
+        let limits = self.actor.limits().clone();
+        // Initialise a random process for exploration; receive the initial observation.
+        self.noise.reset();
+        let mut obs = self.env.reset(self.episode_seed(self.episode));
+        let (mut ret, mut discounted, mut discount, mut infeasible) = (0.0, 0.0, 1.0, 0);
+        loop {
+            // Select a_t = mu(s_t) + N_t (uniform random actions during warm-up).
+            let mut u_rl = if self.total_steps < t.warmup_steps {
+                self.random_action(&limits)
+            } else {
+                let mu = self.actor.act(&obs);
+                let n = self.noise.sample(&mut self.rng);
+                mu.iter().zip(n).map(|(a, b)| a + b).collect()
+            };
+            clip(&limits, &mut u_rl);
+            // Rectify the action with the CBF-QP for safe exploration.
+            let state = self.env.state().clone();
+            let safe = self.filter.filter(&state.x, &u_rl, &self.kappa);
+            infeasible += usize::from(safe.infeasible);
+            // Execute u_R, observe r_t and s_{t+1}; store the transition.
+            let step = self.env.step(&safe.u);
+            self.replay.push(Transition {
+                x: state.x,
+                goal: state.goal,
+                u_rl,
+                u_r: safe.u,
+                r: step.reward,
+                x_next: self.env.state().x.clone(),
+                done: step.end.is_some_and(EpisodeEnd::is_terminal),
+            });
+            ret += step.reward;
+            discounted += discount * step.reward;
+            discount *= t.gamma;
+            self.total_steps += 1;
+            // Sample a minibatch; update critic, then actor and class-K; then the targets.
+            let ready = self.total_steps >= t.warmup_steps && self.replay.len() >= t.batch_size;
+            if ready && self.total_steps % t.update_every == 0 {
+                self.update();
+            }
+            obs = step.obs;
+            if let Some(end) = step.end {
+                return EpisodeLog {
+                    episode: self.episode,
+                    ret,
+                    discounted,
+                    end,
+                    steps: self.env.state().t,
+                    infeasible_steps: infeasible,
+                };
+            }
+        }
+    }
+
+    fn random_action(&mut self, limits: &ActionLimits) -> Vec<f64> {
+        match limits {
+            ActionLimits::Box { lower, upper } => (0..3)
+                .map(|i| self.rng.random_range(lower[i]..upper[i]))
+                .collect(),
+            ActionLimits::Ball { radius, .. } => (0..3)
+                .map(|_| self.rng.random_range(-radius..*radius))
+                .collect(),
+        }
+    }
+
+    /// One gradient update of critic, actor and class-K, and the Polyak target update.
+    pub fn update(&mut self) {
+        let t = self.cfg.scenario.training.clone();
+        let batch: Vec<Transition> = self
+            .replay
+            .sample(t.batch_size, &mut self.rng)
+            .into_iter()
+            .cloned()
+            .collect();
+        let batch: Vec<&Transition> = batch.iter().collect();
+        let world = World {
+            env: &self.env,
+            filter: &self.filter,
+            batch: &self.batch,
+            gamma: t.gamma,
+            reward_scale: t.reward_scale,
+        };
+        // Critic: minimise (y - Q(s, u_R))^2.
+        let y = td_targets(
+            &world,
+            &self.actor_target,
+            &self.kappa_target,
+            &self.critic_target,
+            &batch,
+        );
+        let mut tape = Tape::new();
+        let cv = self.critic.bind(&mut tape);
+        let loss = critic_loss(&mut tape, &world, &self.critic, &cv, &batch, &y);
+        let grads = tape.backward(loss);
+        let critic_grads: Vec<Mat<f64>> = cv.iter().map(|v| grads.wrt(*v)).collect();
+        let critic_ok = tape.scalar(loss).is_finite() && all_finite(&critic_grads);
+        // Actor and class-K: maximise J_H through the filter.
+        let (x0, goal) = stack_states(&batch, false);
+        let mut tape = Tape::new();
+        let av = self.actor.bind(&mut tape);
+        let kv = self.kappa.bind(&mut tape);
+        let cvf = self.critic.bind_frozen(&mut tape);
+        let (j, _) = multi_step_objective(
+            &mut tape,
+            &world,
+            &self.actor,
+            &av,
+            &self.kappa,
+            &kv,
+            &self.critic,
+            &cvf,
+            &x0,
+            &goal,
+            self.cfg.horizon(),
+        );
+        let neg = tape.neg(j);
+        let grads = tape.backward(neg);
+        let actor_grads: Vec<Mat<f64>> = av.iter().map(|v| grads.wrt(*v)).collect();
+        let kappa_grads: Vec<Mat<f64>> = kv.iter().flatten().map(|v| grads.wrt(*v)).collect();
+        let actor_ok =
+            tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
+        if !(critic_ok && actor_ok) {
+            // A non-finite loss or gradient never reaches the weights.
+            self.skipped_updates += 1;
+            tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
+            return;
+        }
+        self.critic_opt
+            .step(self.critic.params_mut(), &critic_grads);
+        self.actor_opt.step(self.actor.params_mut(), &actor_grads);
+        if self.kappa.is_learned() {
+            let mut k = self.kappa.params();
+            self.kappa_opt.step(&mut k, &kappa_grads);
+            self.kappa.set_params(&k);
+        }
+        polyak_update(self.actor_target.params_mut(), self.actor.params(), t.tau);
+        polyak_update(self.critic_target.params_mut(), self.critic.params(), t.tau);
+        if self.kappa.is_learned() {
+            let mut kt = self.kappa_target.params();
+            polyak_update(&mut kt, &self.kappa.params(), t.tau);
+            self.kappa_target.set_params(&kt);
+        }
+        self.updates += 1;
+    }
+
+    /// The deterministic policy (no noise) on the scenario's evaluation episodes.
+    pub fn evaluate(&self) -> (EvalMetrics, Vec<EpisodeRecord>) {
+        let s = &self.cfg.scenario;
+        if self.cfg.method == Method::Nominal {
+            return evaluate(s, &self.kappa, &mut |state, _| nominal_action(s, state));
+        }
+        evaluate(s, &self.kappa, &mut |_, obs| self.actor.act(obs))
+    }
+
+    /// Trains the scenario's episodes (or `episodes`) and evaluates.
+    pub fn run(
+        &mut self,
+        episodes: Option<usize>,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> RunOutput {
+        let total = episodes.unwrap_or(self.cfg.scenario.training.episodes);
+        self.train(total.saturating_sub(self.episode), progress);
+        self.output()
+    }
+
+    /// The evaluation and the logs of the run so far.
+    pub fn output(&self) -> RunOutput {
+        let (eval, eval_episodes) = self.evaluate();
+        RunOutput {
+            eval,
+            eval_episodes,
+            episodes: self.episodes.clone(),
+            updates: self.updates,
+            skipped_updates: self.skipped_updates,
+        }
+    }
+
+    /// The trained parameters (actor, critic, class-K) as JSON; reloadable with
+    /// [`Trainer::load_params`].
+    pub fn params_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "run": self.cfg.name(),
+            "actor": Checkpoint::new("actor", self.actor.params()),
+            "critic": Checkpoint::new("critic", self.critic.params()),
+            "class_k": match &self.kappa {
+                Kappa::Network(_) => serde_json::to_value(Checkpoint::new("class_k", &self.kappa.params())).expect("serialises"),
+                Kappa::Linear(f) => serde_json::json!({ "linear_gains": f.iter().map(|k| k.gain).collect::<Vec<_>>() }),
+            },
+        })
+    }
+
+    /// Loads parameters written by [`Trainer::params_json`] into this run's networks.
+    pub fn load_params(&mut self, path: &Path) -> Result<(), TrainError> {
+        let bad = |m: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let ck = |key: &str| -> Result<Checkpoint, TrainError> {
+            serde_json::from_value(v[key].clone()).map_err(|e| bad(format!("{key}: {e}")))
+        };
+        ck("actor")?.restore(path, "actor", self.actor.params_mut())?;
+        ck("critic")?.restore(path, "critic", self.critic.params_mut())?;
+        if self.kappa.is_learned() {
+            let mut k = self.kappa.params();
+            ck("class_k")?.restore(path, "class_k", &mut k)?;
+            self.kappa.set_params(&k);
+        }
+        Ok(())
+    }
+
+    /// Writes everything the run needs to resume exactly (networks, targets, optimisers, replay
+    /// buffer, generator state, logs), atomically.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        let state = RunState {
+            format_version: RUN_STATE_VERSION,
+            name: self.cfg.name(),
+            episode: self.episode,
+            total_steps: self.total_steps,
+            updates: self.updates,
+            skipped_updates: self.skipped_updates,
+            rng: self.rng.clone(),
+            nets: vec![
+                Checkpoint::new("actor", self.actor.params()),
+                Checkpoint::new("critic", self.critic.params()),
+                Checkpoint::new("class_k", &self.kappa.params()),
+                Checkpoint::new("actor", self.actor_target.params()),
+                Checkpoint::new("critic", self.critic_target.params()),
+                Checkpoint::new("class_k", &self.kappa_target.params()),
+            ],
+            optimisers: vec![
+                self.actor_opt.clone(),
+                self.critic_opt.clone(),
+                self.kappa_opt.clone(),
+            ],
+            replay: self.replay.clone(),
+            episodes: self.episodes.clone(),
+        };
+        let bad = |m: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let json = serde_json::to_string(&state).map_err(|e| bad(e.to_string()))?;
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, json).map_err(|e| bad(e.to_string()))?;
+        std::fs::rename(&tmp, path).map_err(|e| bad(e.to_string()))
+    }
+
+    /// Resumes a run from a checkpoint written by [`Trainer::save_checkpoint`] for the same
+    /// configuration.
+    pub fn resume(cfg: RunConfig, path: &Path) -> Result<Self, TrainError> {
+        let bad = |m: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let state: RunState = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if state.format_version != RUN_STATE_VERSION {
+            return Err(bad(format!(
+                "format_version {} (this build reads {RUN_STATE_VERSION})",
+                state.format_version
+            )));
+        }
+        let mut tr = Self::new(cfg)?;
+        if state.name != tr.cfg.name() {
+            return Err(bad(format!(
+                "checkpoint of run {}, not {}",
+                state.name,
+                tr.cfg.name()
+            )));
+        }
+        let [a, c, k, at, ct, kt] = <[Checkpoint; 6]>::try_from(state.nets)
+            .map_err(|_| bad("expected 6 networks".into()))?;
+        a.restore(path, "actor", tr.actor.params_mut())?;
+        c.restore(path, "critic", tr.critic.params_mut())?;
+        at.restore(path, "actor", tr.actor_target.params_mut())?;
+        ct.restore(path, "critic", tr.critic_target.params_mut())?;
+        let (mut kp, mut ktp) = (tr.kappa.params(), tr.kappa_target.params());
+        k.restore(path, "class_k", &mut kp)?;
+        kt.restore(path, "class_k", &mut ktp)?;
+        tr.kappa.set_params(&kp);
+        tr.kappa_target.set_params(&ktp);
+        let [ao, co, ko] = <[Adam; 3]>::try_from(state.optimisers)
+            .map_err(|_| bad("expected 3 optimisers".into()))?;
+        (tr.actor_opt, tr.critic_opt, tr.kappa_opt) = (ao, co, ko);
+        tr.replay = state.replay;
+        tr.rng = state.rng;
+        tr.episode = state.episode;
+        tr.total_steps = state.total_steps;
+        tr.updates = state.updates;
+        tr.skipped_updates = state.skipped_updates;
+        tr.episodes = state.episodes;
+        Ok(tr)
+    }
+}
