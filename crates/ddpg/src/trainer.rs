@@ -202,7 +202,7 @@ impl Trainer {
         let s = &cfg.scenario;
         let t = &s.training;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let env = Env::new(s);
+        let env = Env::new(s).with_stuck_ending(false);
         let obs_dim = env.obs_dim();
         let limits = action_limits(s);
         let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;

@@ -98,6 +98,7 @@ pub struct Env {
     features: Features,
     state: EnvState,
     distances: VecDeque<f64>,
+    stuck_ends: bool,
 }
 
 fn sample(region: &Region, rng: &mut StdRng) -> [f64; 3] {
@@ -136,8 +137,16 @@ impl Env {
                 t: 0,
             },
             distances: VecDeque::new(),
+            stuck_ends: true,
             scenario: scenario.clone(),
         }
+    }
+
+    /// Whether being stuck ends an episode (on by default, as in evaluation). Training turns it
+    /// off so that early, aimless episodes still run to the time limit and fill the buffer.
+    pub fn with_stuck_ending(mut self, on: bool) -> Self {
+        self.stuck_ends = on;
+        self
     }
 
     /// The scenario.
@@ -233,7 +242,7 @@ impl Env {
                 self.distances.pop_front();
             }
             let full = self.distances.len() == ep.stuck_window + 1;
-            if full && self.distances[0] - dist < ep.stuck_progress {
+            if self.stuck_ends && full && self.distances[0] - dist < ep.stuck_progress {
                 Some(EpisodeEnd::Stuck)
             } else if self.state.t >= ep.max_steps {
                 Some(EpisodeEnd::TimeLimit)

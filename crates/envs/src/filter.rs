@@ -155,6 +155,21 @@ impl SafetyFilter {
         let (_, b) = tape.shape(x);
         let k = self.barriers.len();
         let per = terms_per_obstacle(self.kind);
+        let q = tape.scale(u_rl, -2.0);
+        let bounds = self.bounds.as_ref().map(|(l, u)| {
+            let lo = tape.constant(Mat::from_fn(3, b, |i, _| l[i]));
+            let hi = tape.constant(Mat::from_fn(3, b, |i, _| u[i]));
+            (lo, hi)
+        });
+        let spec = QpSpec {
+            Q: Mat::from_fn(3, 3, |i, j| if i == j { 2.0 } else { 0.0 }),
+            norm_bound: self.norm,
+            relax: Some(self.relax.clone()),
+        };
+        if k == 0 {
+            let (g, h) = (tape.constant(Mat::zeros(0, b)), tape.constant(Mat::zeros(0, b)));
+            return qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds });
+        }
         let terms = barrier_terms_on_tape(tape, features, self.car, x);
         let row = |tape: &mut Tape, o: usize, t: usize| tape.slice_rows(terms, o * per + t, 1);
         // Every obstacle's h side by side, so each class-K function runs once on 1 x (k B).
@@ -192,17 +207,6 @@ impl SafetyFilter {
         }
         let g = tape.concat_rows(&g_rows);
         let h = tape.concat_rows(&h_rows);
-        let q = tape.scale(u_rl, -2.0);
-        let bounds = self.bounds.as_ref().map(|(l, u)| {
-            let lo = tape.constant(Mat::from_fn(3, b, |i, _| l[i]));
-            let hi = tape.constant(Mat::from_fn(3, b, |i, _| u[i]));
-            (lo, hi)
-        });
-        let spec = QpSpec {
-            Q: Mat::from_fn(3, 3, |i, j| if i == j { 2.0 } else { 0.0 }),
-            norm_bound: self.norm,
-            relax: Some(self.relax.clone()),
-        };
         qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds })
     }
 }

@@ -105,16 +105,35 @@ pub struct QpProblem {
     pub(crate) bounded: usize,
 }
 
-fn check_finite(
+/// Checks that every value is finite; the index is formatted only for the offending entry.
+fn check_finite<I: std::fmt::Display>(
     part: &'static str,
-    values: impl IntoIterator<Item = (String, f64)>,
+    values: impl IntoIterator<Item = (I, f64)>,
 ) -> Result<(), QpError> {
     for (index, value) in values {
         if !value.is_finite() {
-            return Err(QpError::NonFinite { part, index, value });
+            return Err(QpError::NonFinite { part, index: index.to_string(), value });
         }
     }
     Ok(())
+}
+
+/// A matrix position, printed `[i][j]`.
+struct At(usize, usize);
+
+impl std::fmt::Display for At {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "[{}][{}]", self.0, self.1)
+    }
+}
+
+/// A vector position, printed `[i]`.
+struct AtVec(usize);
+
+impl std::fmt::Display for AtVec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "[{}]", self.0)
+    }
 }
 
 fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) -> QpError {
@@ -125,13 +144,12 @@ fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) 
     }
 }
 
-fn mat_entries(m: &Mat<f64>) -> impl Iterator<Item = (String, f64)> + '_ {
-    (0..m.nrows())
-        .flat_map(move |i| (0..m.ncols()).map(move |j| (format!("[{i}][{j}]"), m[(i, j)])))
+fn mat_entries(m: &Mat<f64>) -> impl Iterator<Item = (At, f64)> + '_ {
+    (0..m.nrows()).flat_map(move |i| (0..m.ncols()).map(move |j| (At(i, j), m[(i, j)])))
 }
 
-fn vec_entries(v: &[f64]) -> impl Iterator<Item = (String, f64)> + '_ {
-    v.iter().enumerate().map(|(i, x)| (format!("[{i}]"), *x))
+fn vec_entries(v: &[f64]) -> impl Iterator<Item = (AtVec, f64)> + '_ {
+    v.iter().enumerate().map(|(i, x)| (AtVec(i), *x))
 }
 
 #[allow(non_snake_case)]
