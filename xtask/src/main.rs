@@ -2,6 +2,10 @@
 
 mod bench;
 mod check_scenario;
+mod claims;
+mod figures;
+mod report;
+mod reproduce;
 mod output;
 mod train;
 
@@ -18,6 +22,24 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Reproduces the paper's three experiments across seeds, with figures and a report.
+    Reproduce {
+        /// Tiny budgets: the whole pipeline in well under a minute.
+        #[arg(long)]
+        quick: bool,
+        /// Seeds per experiment and method.
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Only these experiments (comma-separated: optimality, stability, feasibility).
+        #[arg(long, value_delimiter = ',')]
+        only: Option<Vec<String>>,
+        /// Parallel runs (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Output folder.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+    },
     /// Validates scenario files: exit 0 when all are valid, else one line per problem.
     CheckScenario {
         /// Scenario files.
@@ -88,6 +110,10 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         .try_init();
     match cli.command {
         Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
+        Command::Reproduce { quick, seeds, only, jobs, out } => {
+            reproduce::run(&reproduce::Options { quick, seeds, only, jobs, out })?;
+            Ok(true)
+        }
         Command::Train {
             scenario,
             method,

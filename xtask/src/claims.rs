@@ -1,0 +1,86 @@
+//! The paper's claims, each decided from the numbers of `summary.json` (never asserted).
+
+use serde_json::{json, Value};
+
+fn mean(methods: &Value, method: &str, metric: &str) -> Option<f64> {
+    methods[method]["eval"][metric]["mean"].as_f64()
+}
+
+fn fmt(v: Option<f64>) -> String {
+    v.map_or("n/a".to_string(), |x| format!("{x:.3}"))
+}
+
+/// Whether sampled values increase strictly and vanish at `z = 0`.
+fn is_class_k(z: &[f64], k: &[f64]) -> bool {
+    let increasing = k.windows(2).all(|w| w[1] > w[0]);
+    let zero = z.iter().position(|v| v.abs() < 1e-12).is_none_or(|i| k[i].abs() < 1e-9);
+    increasing && zero
+}
+
+/// The claims of experiment `e`, given the aggregated metrics of every method, the learned
+/// class-K samples (`[seed][function][z]`) and the linear gains.
+pub(crate) fn evaluate(e: &str, methods: &Value, learned: &[Vec<Vec<f64>>], gains: &[f64], z: &[f64]) -> Vec<Value> {
+    let mut claims = Vec::new();
+    let m = |method: &str, metric: &str| mean(methods, method, metric);
+    match e {
+        "optimality" => {
+            let (ra, rl) = (m("amcbf", "mean_return"), m("linear", "mean_return"));
+            claims.push(json!({
+                "id": "optimality.return",
+                "statement": "AM-CBF's evaluation return is above the linear baseline's",
+                "holds": matches!((ra, rl), (Some(a), Some(l)) if a > l),
+                "evidence": format!("mean discounted return: amcbf {}, linear {}", fmt(ra), fmt(rl)),
+            }));
+            let (pa, pl) = (m("amcbf", "path_length"), m("linear", "path_length"));
+            let (sa, sl) = (m("amcbf", "success_rate"), m("linear", "success_rate"));
+            claims.push(json!({
+                "id": "optimality.path",
+                "statement": "AM-CBF's successful paths are no longer than the linear baseline's",
+                "holds": matches!((pa, pl), (Some(a), Some(l)) if a <= l),
+                "evidence": format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", fmt(pa), fmt(sa), fmt(pl), fmt(sl)),
+            }));
+        }
+        "stability" => {
+            let (kn, kl) = (m("nominal", "stuck_rate"), m("linear", "stuck_rate"));
+            claims.push(json!({
+                "id": "stability.trap",
+                "statement": "The nominal CBF controller and the linear baseline get stuck in the trap",
+                "holds": matches!((kn, kl), (Some(n), Some(l)) if n >= 0.5 && l >= 0.5),
+                "evidence": format!("stuck rate: nominal {}, linear {} (holds when both >= 0.5)", fmt(kn), fmt(kl)),
+            }));
+            let (sa, sl, sn) = (m("amcbf", "success_rate"), m("linear", "success_rate"), m("nominal", "success_rate"));
+            claims.push(json!({
+                "id": "stability.escape",
+                "statement": "AM-CBF reaches the goal where they are stuck",
+                "holds": matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= 0.5 && a > l && a > n),
+                "evidence": format!("success rate: amcbf {}, linear {}, nominal {} (holds when amcbf >= 0.5 and above both)", fmt(sa), fmt(sl), fmt(sn)),
+            }));
+        }
+        "feasibility" => {
+            let (il, cl) = (m("linear", "infeasible_rate"), m("linear", "collision_rate"));
+            let (ia, ca) = (m("amcbf", "infeasible_rate"), m("amcbf", "collision_rate"));
+            let baseline_fails = matches!((il, cl), (Some(i), Some(c)) if i + c > 0.0);
+            let amcbf_clean = matches!((ia, ca), (Some(i), Some(c)) if i == 0.0 && c == 0.0);
+            claims.push(json!({
+                "id": "feasibility.infeasibility",
+                "statement": "The linear baseline meets infeasibility or collision where AM-CBF does not",
+                "holds": baseline_fails && amcbf_clean,
+                "evidence": format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", fmt(il), fmt(cl), fmt(ia), fmt(ca)),
+            }));
+        }
+        _ => {}
+    }
+    let all_class_k = learned.iter().all(|fns| fns.iter().all(|k| is_class_k(z, k)));
+    let scale = z.iter().fold(0.0f64, |a, v| a.max(v.abs())) * gains.iter().fold(0.0f64, |a, g| a.max(*g));
+    let max_diff = learned
+        .iter()
+        .flat_map(|fns| fns.iter().zip(gains).map(|(k, g)| z.iter().zip(k).fold(0.0f64, |a, (zv, kv)| a.max((kv - g * zv).abs()))))
+        .fold(f64::INFINITY, f64::min);
+    claims.push(json!({
+        "id": format!("{e}.class_k"),
+        "statement": "The learned functions are class-K and differ from the linear one",
+        "holds": all_class_k && max_diff > 0.05 * scale,
+        "evidence": format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest (over seeds and functions) largest deviation from the linear function on z in [-1, 3]: {max_diff:.3} (threshold {:.3})", 0.05 * scale),
+    }));
+    claims
+}

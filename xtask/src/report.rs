@@ -1,0 +1,94 @@
+//! `report.md`: set-up, per-experiment metric tables (mean +- std over seeds), the claims with
+//! their verdicts and evidence, and the figures.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use amcbf_ddpg::Method;
+use amcbf_envs::Scenario;
+use serde_json::Value;
+
+use crate::reproduce::{relative, Options, METRICS};
+
+fn cell(a: &Value) -> String {
+    match (a["mean"].as_f64(), a["std"].as_f64()) {
+        (Some(m), Some(s)) => format!("{m:.3} ± {s:.3}"),
+        _ => "n/a".to_string(),
+    }
+}
+
+/// The Markdown report.
+pub(crate) fn render(
+    experiments: &[&str],
+    scenarios: &BTreeMap<String, Scenario>,
+    summary: &Value,
+    figures: &[(String, PathBuf)],
+    opts: &Options,
+    wall: f64,
+    jobs: usize,
+) -> String {
+    let mut r = String::new();
+    let push = |r: &mut String, s: &str| {
+        r.push_str(s);
+        r.push('\n');
+    };
+    push(&mut r, "# AM-CBF reproduction report\n");
+    push(&mut r, &format!(
+        "Produced by `cargo xtask reproduce{}` (amcbf {}): {} experiments x {} methods x {} seeds, {} jobs, {:.1} s wall.\n",
+        if opts.quick { " --quick" } else { "" },
+        env!("CARGO_PKG_VERSION"),
+        experiments.len(),
+        Method::ALL.len(),
+        opts.seeds,
+        jobs,
+        wall
+    ));
+    if opts.quick {
+        push(&mut r, "**Quick mode**: tiny budgets (3 training episodes, small networks, 3 evaluation episodes); the numbers test the pipeline, not the paper.\n");
+    }
+    push(&mut r, "## Set-up\n");
+    push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (DDPG through the filter with the fixed linear class-K), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
+    push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | eval episodes |");
+    push(&mut r, "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for e in experiments {
+        let s = &scenarios[*e];
+        let t = &s.training;
+        let limits = match (&s.system.limits.bounds, s.system.limits.norm) {
+            (Some(b), None) => format!("box {:?}..{:?}", b.lower, b.upper),
+            (None, Some(n)) => format!("norm <= {n}"),
+            (Some(b), Some(n)) => format!("box {:?}..{:?}, norm <= {n}", b.lower, b.upper),
+            (None, None) => "none".into(),
+        };
+        push(&mut r, &format!(
+            "| {e} | {:?} | {} | {limits} | {} | {} | {} | {} | {}/{}/{} | {} | {} | {} | {:?} | {} |",
+            s.system.kind, s.system.dt, s.obstacles.len(), t.episodes, t.horizon, t.batch_size, t.actor_lr, t.critic_lr, t.class_k_lr,
+            t.tau, t.gamma, t.reward_scale, s.class_k.linear_gains, s.evaluation.episodes
+        ));
+    }
+    push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged in our runs (the linear baseline drove out of the arena in every evaluation episode); rewards scaled by the learner (`reward_scale`); training budgets sized for a 10-minute reproduction on 2 cores; episode rules, crash penalty, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
+    for e in experiments {
+        push(&mut r, &format!("## {e}\n"));
+        push(&mut r, &format!("| metric | {} |", Method::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(" | ")));
+        push(&mut r, &format!("| --- |{}", " --- |".repeat(Method::ALL.len())));
+        for metric in METRICS {
+            let row: Vec<String> = Method::ALL.iter().map(|m| cell(&summary["experiments"][e]["methods"][m.name()]["eval"][metric])).collect();
+            push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
+        }
+        push(&mut r, "\n| claim | holds | evidence |");
+        push(&mut r, "| --- | --- | --- |");
+        for c in summary["experiments"][e]["claims"].as_array().cloned().unwrap_or_default() {
+            let verdict = if c["holds"].as_bool().unwrap_or(false) { "**holds**" } else { "**does not hold**" };
+            push(&mut r, &format!("| {} | {verdict} | {} |", c["statement"].as_str().unwrap_or(""), c["evidence"].as_str().unwrap_or("")));
+        }
+        push(&mut r, "");
+        for (title, path) in figures.iter().filter(|(t, _)| t.starts_with(&format!("{e}:"))) {
+            push(&mut r, &format!("![{title}]({})\n", relative(path, &opts.out)));
+        }
+    }
+    push(&mut r, "## Class-K functions\n");
+    for (title, path) in figures.iter().filter(|(t, _)| t.starts_with("learned")) {
+        push(&mut r, &format!("![{title}]({})\n", relative(path, &opts.out)));
+    }
+    push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are mean ± standard deviation over seeds; `summary.json` holds the per-seed values.");
+    r
+}
