@@ -6,6 +6,8 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
+use amcbf_ddpg::{Method, RunConfig, Trainer};
+use amcbf_envs::{Kappa, SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
 use amcbf_tape::{Mat, Tape};
@@ -178,6 +180,78 @@ fn nets_rows(b: &mut Bench) {
     });
 }
 
+/// The safety filter and the trainer's update on the optimality scenario.
+fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
+    let path = crate::project_root().join("scenarios/optimality.toml");
+    let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut filter = SafetyFilter::new(&s);
+    let linear = Kappa::linear(&s)?;
+    let learned = Kappa::network(&s, &mut StdRng::seed_from_u64(0))?;
+    let (x, u) = ([-0.3, -0.3, 0.7], [0.9, 0.1, 0.2]);
+    b.row("filter.step", || {
+        black_box(filter.filter(&x, &u, &linear));
+    });
+    b.row("filter.step_learned_kappa", || {
+        black_box(filter.filter(&x, &u, &learned));
+    });
+    for (method, name) in [
+        (Method::Amcbf, "train.update_amcbf"),
+        (Method::Linear, "train.update_linear"),
+        (Method::AmcbfH0, "train.update_amcbf_h0"),
+    ] {
+        if !name.starts_with(b.only) {
+            continue;
+        }
+        // Fill the replay buffer without updating, then time single updates.
+        let mut sc = s.clone();
+        sc.training.warmup_steps = usize::MAX / 2;
+        let mut t = Trainer::new(RunConfig {
+            scenario: sc,
+            method,
+            seed: 0,
+        })?;
+        t.train(2, &mut |_| {});
+        b.row(name, || t.update());
+    }
+    // Environment steps per second with updates, from a short real run of amcbf.
+    if "train.env_step_amcbf".starts_with(b.only) {
+        let mut sc = s.clone();
+        sc.training.warmup_steps = 64;
+        let mut t = Trainer::new(RunConfig {
+            scenario: sc,
+            method: Method::Amcbf,
+            seed: 0,
+        })?;
+        let runs = if b.quick { 1 } else { 3 };
+        let mut per_step: Vec<f64> = (0..runs)
+            .map(|_| {
+                let t0 = Instant::now();
+                let mut steps = 0;
+                t.train(1, &mut |p| steps += p.last.steps);
+                t0.elapsed().as_secs_f64() * 1e6 / steps.max(1) as f64
+            })
+            .collect();
+        per_step.sort_by(f64::total_cmp);
+        let row = Row {
+            name: "train.env_step_amcbf".into(),
+            median_us: per_step[runs / 2],
+            min_us: per_step[0],
+            max_us: per_step[runs - 1],
+            runs,
+        };
+        println!(
+            "{:<40} {:>12.3} {:>12.3} {:>12.3}   ({:.0} env steps/s with updates)",
+            row.name,
+            row.median_us,
+            row.min_us,
+            row.max_us,
+            1e6 / row.median_us
+        );
+        b.rows.push(row);
+    }
+    Ok(())
+}
+
 pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     println!(
         "{:<40} {:>12} {:>12} {:>12}",
@@ -263,6 +337,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     });
 
     nets_rows(&mut b);
+    train_rows(&mut b)?;
 
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

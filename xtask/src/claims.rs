@@ -13,13 +13,22 @@ fn fmt(v: Option<f64>) -> String {
 /// Whether sampled values increase strictly and vanish at `z = 0`.
 fn is_class_k(z: &[f64], k: &[f64]) -> bool {
     let increasing = k.windows(2).all(|w| w[1] > w[0]);
-    let zero = z.iter().position(|v| v.abs() < 1e-12).is_none_or(|i| k[i].abs() < 1e-9);
+    let zero = z
+        .iter()
+        .position(|v| v.abs() < 1e-12)
+        .is_none_or(|i| k[i].abs() < 1e-9);
     increasing && zero
 }
 
 /// The claims of experiment `e`, given the aggregated metrics of every method, the learned
 /// class-K samples (`[seed][function][z]`) and the linear gains.
-pub(crate) fn evaluate(e: &str, methods: &Value, learned: &[Vec<Vec<f64>>], gains: &[f64], z: &[f64]) -> Vec<Value> {
+pub(crate) fn evaluate(
+    e: &str,
+    methods: &Value,
+    learned: &[Vec<Vec<f64>>],
+    gains: &[f64],
+    z: &[f64],
+) -> Vec<Value> {
     let mut claims = Vec::new();
     let m = |method: &str, metric: &str| mean(methods, method, metric);
     match e {
@@ -48,7 +57,11 @@ pub(crate) fn evaluate(e: &str, methods: &Value, learned: &[Vec<Vec<f64>>], gain
                 "holds": matches!((kn, kl), (Some(n), Some(l)) if n >= 0.5 && l >= 0.5),
                 "evidence": format!("stuck rate: nominal {}, linear {} (holds when both >= 0.5)", fmt(kn), fmt(kl)),
             }));
-            let (sa, sl, sn) = (m("amcbf", "success_rate"), m("linear", "success_rate"), m("nominal", "success_rate"));
+            let (sa, sl, sn) = (
+                m("amcbf", "success_rate"),
+                m("linear", "success_rate"),
+                m("nominal", "success_rate"),
+            );
             claims.push(json!({
                 "id": "stability.escape",
                 "statement": "AM-CBF reaches the goal where they are stuck",
@@ -57,7 +70,10 @@ pub(crate) fn evaluate(e: &str, methods: &Value, learned: &[Vec<Vec<f64>>], gain
             }));
         }
         "feasibility" => {
-            let (il, cl) = (m("linear", "infeasible_rate"), m("linear", "collision_rate"));
+            let (il, cl) = (
+                m("linear", "infeasible_rate"),
+                m("linear", "collision_rate"),
+            );
             let (ia, ca) = (m("amcbf", "infeasible_rate"), m("amcbf", "collision_rate"));
             let baseline_fails = matches!((il, cl), (Some(i), Some(c)) if i + c > 0.0);
             let amcbf_clean = matches!((ia, ca), (Some(i), Some(c)) if i == 0.0 && c == 0.0);
@@ -70,11 +86,20 @@ pub(crate) fn evaluate(e: &str, methods: &Value, learned: &[Vec<Vec<f64>>], gain
         }
         _ => {}
     }
-    let all_class_k = learned.iter().all(|fns| fns.iter().all(|k| is_class_k(z, k)));
-    let scale = z.iter().fold(0.0f64, |a, v| a.max(v.abs())) * gains.iter().fold(0.0f64, |a, g| a.max(*g));
+    let all_class_k = learned
+        .iter()
+        .all(|fns| fns.iter().all(|k| is_class_k(z, k)));
+    let scale =
+        z.iter().fold(0.0f64, |a, v| a.max(v.abs())) * gains.iter().fold(0.0f64, |a, g| a.max(*g));
     let max_diff = learned
         .iter()
-        .flat_map(|fns| fns.iter().zip(gains).map(|(k, g)| z.iter().zip(k).fold(0.0f64, |a, (zv, kv)| a.max((kv - g * zv).abs()))))
+        .flat_map(|fns| {
+            fns.iter().zip(gains).map(|(k, g)| {
+                z.iter()
+                    .zip(k)
+                    .fold(0.0f64, |a, (zv, kv)| a.max((kv - g * zv).abs()))
+            })
+        })
         .fold(f64::INFINITY, f64::min);
     claims.push(json!({
         "id": format!("{e}.class_k"),

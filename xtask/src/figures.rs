@@ -14,7 +14,12 @@ use serde_json::Value;
 
 use crate::reproduce::{episodes_of, Run};
 
-const COLORS: [RGBColor; 4] = [RGBColor(31, 119, 180), RGBColor(255, 127, 14), RGBColor(44, 160, 44), RGBColor(127, 127, 127)];
+const COLORS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(127, 127, 127),
+];
 
 fn color(m: Method) -> RGBColor {
     COLORS[Method::ALL.iter().position(|x| *x == m).unwrap_or(0)]
@@ -27,26 +32,58 @@ fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
 }
 
 fn circle(c: [f64; 2], r: f64) -> Vec<(f64, f64)> {
-    (0..=64).map(|k| {
-        let a = k as f64 / 64.0 * std::f64::consts::TAU;
-        (c[0] + r * a.cos(), c[1] + r * a.sin())
-    }).collect()
+    (0..=64)
+        .map(|k| {
+            let a = k as f64 / 64.0 * std::f64::consts::TAU;
+            (c[0] + r * a.cos(), c[1] + r * a.sin())
+        })
+        .collect()
 }
 
 fn rect(x: [f64; 2], y: [f64; 2]) -> Vec<(f64, f64)> {
-    vec![(x[0], y[0]), (x[1], y[0]), (x[1], y[1]), (x[0], y[1]), (x[0], y[0])]
+    vec![
+        (x[0], y[0]),
+        (x[1], y[0]),
+        (x[1], y[1]),
+        (x[0], y[1]),
+        (x[0], y[0]),
+    ]
 }
 
-type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
 
 /// The arena, obstacles and start/goal regions.
 fn draw_world(chart: &mut Chart<'_, '_>, s: &Scenario) -> anyhow::Result<()> {
     for o in &s.obstacles {
-        chart.draw_series(std::iter::once(Polygon::new(circle(o.center, o.radius), RGBColor(200, 60, 60).mix(0.35).filled()))).map_err(err)?;
-        chart.draw_series(std::iter::once(PathElement::new(circle(o.center, o.radius), RGBColor(160, 30, 30)))).map_err(err)?;
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                circle(o.center, o.radius),
+                RGBColor(200, 60, 60).mix(0.35).filled(),
+            )))
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                circle(o.center, o.radius),
+                RGBColor(160, 30, 30),
+            )))
+            .map_err(err)?;
     }
-    chart.draw_series(std::iter::once(PathElement::new(rect(s.start.x, s.start.y), BLACK.mix(0.6)))).map_err(err)?;
-    chart.draw_series(std::iter::once(PathElement::new(rect(s.goal.x, s.goal.y), GREEN.mix(0.8)))).map_err(err)?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            rect(s.start.x, s.start.y),
+            BLACK.mix(0.6),
+        )))
+        .map_err(err)?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            rect(s.goal.x, s.goal.y),
+            GREEN.mix(0.8),
+        )))
+        .map_err(err)?;
     Ok(())
 }
 
@@ -59,7 +96,13 @@ fn plane<'a, 'b>(area: &'a Area<'b>, s: &Scenario, caption: &str) -> anyhow::Res
         .y_label_area_size(40)
         .build_cartesian_2d(x[0]..x[1], y[0]..y[1])
         .map_err(err)?;
-    chart.configure_mesh().x_desc("x").y_desc("y").light_line_style(WHITE.mix(0.0)).draw().map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("x")
+        .y_desc("y")
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(err)?;
     Ok(chart)
 }
 
@@ -73,19 +116,41 @@ fn trajectories(path: &Path, e: &str, s: &Scenario, runs: &[Run]) -> anyhow::Res
         let c = color(m);
         for (k, ep) in episodes_of(runs, e, m, 0).iter().enumerate().take(5) {
             let pts: Vec<(f64, f64)> = ep.path.iter().map(|p| (p[0], p[1])).collect();
-            let series = chart.draw_series(LineSeries::new(pts.clone(), c.stroke_width(2))).map_err(err)?;
+            let series = chart
+                .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+                .map_err(err)?;
             if k == 0 {
-                series.label(m.name()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                series.label(m.name()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
             }
-            let marks: Vec<(f64, f64)> = ep.infeasible_steps.iter().filter_map(|&t| pts.get(t).copied()).collect();
-            chart.draw_series(marks.into_iter().map(|p| Circle::new(p, 4, MAGENTA.filled()))).map_err(err)?;
+            let marks: Vec<(f64, f64)> = ep
+                .infeasible_steps
+                .iter()
+                .filter_map(|&t| pts.get(t).copied())
+                .collect();
+            chart
+                .draw_series(
+                    marks
+                        .into_iter()
+                        .map(|p| Circle::new(p, 4, MAGENTA.filled())),
+                )
+                .map_err(err)?;
             if matches!(ep.end, EpisodeEnd::Collision) {
                 let p = *pts.last().expect("a path has its start");
-                chart.draw_series(std::iter::once(Cross::new(p, 8, RED.stroke_width(3)))).map_err(err)?;
+                chart
+                    .draw_series(std::iter::once(Cross::new(p, 8, RED.stroke_width(3))))
+                    .map_err(err)?;
             }
         }
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw().map_err(err)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(err)?;
     area.present().map_err(err)
 }
 
@@ -95,7 +160,10 @@ fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
     for m in [Method::Amcbf, Method::AmcbfH0, Method::Linear] {
-        let per_seed: Vec<Vec<f64>> = serde_json::from_value(summary["experiments"][e]["methods"][m.name()]["training_returns"].clone()).unwrap_or_default();
+        let per_seed: Vec<Vec<f64>> = serde_json::from_value(
+            summary["experiments"][e]["methods"][m.name()]["training_returns"].clone(),
+        )
+        .unwrap_or_default();
         let len = per_seed.iter().map(Vec::len).min().unwrap_or(0);
         if len == 0 {
             continue;
@@ -104,96 +172,201 @@ fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
             .map(|k| {
                 let v: Vec<f64> = per_seed.iter().map(|s| s[k]).collect();
                 let mean = v.iter().sum::<f64>() / v.len() as f64;
-                (mean, v.iter().copied().fold(f64::INFINITY, f64::min), v.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+                (
+                    mean,
+                    v.iter().copied().fold(f64::INFINITY, f64::min),
+                    v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                )
             })
             .collect();
         curves.push((m, stats));
     }
-    let lo = curves.iter().flat_map(|(_, s)| s.iter().map(|v| v.1)).fold(f64::INFINITY, f64::min);
-    let hi = curves.iter().flat_map(|(_, s)| s.iter().map(|v| v.2)).fold(f64::NEG_INFINITY, f64::max);
-    let n = curves.iter().map(|(_, s)| s.len()).max().unwrap_or(1).max(2);
-    let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (-1.0, 0.0) };
+    let lo = curves
+        .iter()
+        .flat_map(|(_, s)| s.iter().map(|v| v.1))
+        .fold(f64::INFINITY, f64::min);
+    let hi = curves
+        .iter()
+        .flat_map(|(_, s)| s.iter().map(|v| v.2))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let n = curves
+        .iter()
+        .map(|(_, s)| s.len())
+        .max()
+        .unwrap_or(1)
+        .max(2);
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (-1.0, 0.0)
+    };
     let mut chart = ChartBuilder::on(&area)
-        .caption(format!("{e}: training return per episode (mean, band = min..max over seeds)"), ("sans-serif", 16))
+        .caption(
+            format!("{e}: training return per episode (mean, band = min..max over seeds)"),
+            ("sans-serif", 16),
+        )
         .margin(12)
         .x_label_area_size(30)
         .y_label_area_size(60)
         .build_cartesian_2d(0f64..(n - 1) as f64, lo..hi)
         .map_err(err)?;
-    chart.configure_mesh().x_desc("episode").y_desc("return").draw().map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("episode")
+        .y_desc("return")
+        .draw()
+        .map_err(err)?;
     for (m, stats) in &curves {
         let c = color(*m);
-        let mut band: Vec<(f64, f64)> = stats.iter().enumerate().map(|(k, s)| (k as f64, s.2)).collect();
+        let mut band: Vec<(f64, f64)> = stats
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (k as f64, s.2))
+            .collect();
         band.extend(stats.iter().enumerate().rev().map(|(k, s)| (k as f64, s.1)));
-        chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled()))).map_err(err)?;
         chart
-            .draw_series(LineSeries::new(stats.iter().enumerate().map(|(k, s)| (k as f64, s.0)), c.stroke_width(2)))
+            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled())))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(
+                stats.iter().enumerate().map(|(k, s)| (k as f64, s.0)),
+                c.stroke_width(2),
+            ))
             .map_err(err)?
             .label(m.name())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::LowerRight).draw().map_err(err)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(err)?;
     area.present().map_err(err)
 }
 
 /// Learned class-K functions (every experiment, every seed, every function) beside the linear ones.
-fn class_k(path: &Path, experiments: &[&str], scenarios: &BTreeMap<String, Scenario>, summary: &Value) -> anyhow::Result<()> {
+fn class_k(
+    path: &Path,
+    experiments: &[&str],
+    scenarios: &BTreeMap<String, Scenario>,
+    summary: &Value,
+) -> anyhow::Result<()> {
     let z: Vec<f64> = serde_json::from_value(summary["class_k"]["z"].clone()).unwrap_or_default();
     let area = SVGBackend::new(path, (800, 560)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut lines: Vec<(String, RGBColor, bool, Vec<f64>)> = Vec::new();
     for (i, e) in experiments.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
-        let learned: Vec<Vec<Vec<f64>>> = serde_json::from_value(summary["class_k"]["amcbf_all_functions"][e].clone()).unwrap_or_default();
+        let learned: Vec<Vec<Vec<f64>>> =
+            serde_json::from_value(summary["class_k"]["amcbf_all_functions"][e].clone())
+                .unwrap_or_default();
         for (seed, fns) in learned.iter().enumerate() {
             for (f, k) in fns.iter().enumerate() {
-                let name = if fns.len() > 1 { format!("{e} alpha_{} (seed {seed})", f + 1) } else { format!("{e} kappa (seed {seed})") };
+                let name = if fns.len() > 1 {
+                    format!("{e} alpha_{} (seed {seed})", f + 1)
+                } else {
+                    format!("{e} kappa (seed {seed})")
+                };
                 lines.push((name, c, false, k.clone()));
             }
         }
         for (f, g) in scenarios[*e].class_k.linear_gains.iter().enumerate() {
-            let name = format!("{e} linear {g} z{}", if scenarios[*e].class_k.linear_gains.len() > 1 { format!(" (alpha_{})", f + 1) } else { String::new() });
+            let name = format!(
+                "{e} linear {g} z{}",
+                if scenarios[*e].class_k.linear_gains.len() > 1 {
+                    format!(" (alpha_{})", f + 1)
+                } else {
+                    String::new()
+                }
+            );
             lines.push((name, c, true, z.iter().map(|v| g * v).collect()));
         }
     }
-    let lo = lines.iter().flat_map(|l| l.3.iter().copied()).fold(f64::INFINITY, f64::min).max(-50.0);
-    let hi = lines.iter().flat_map(|l| l.3.iter().copied()).fold(f64::NEG_INFINITY, f64::max).min(50.0);
-    let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (-1.0, 1.0) };
-    let (z0, z1) = (z.first().copied().unwrap_or(-1.0), z.last().copied().unwrap_or(1.0));
+    let lo = lines
+        .iter()
+        .flat_map(|l| l.3.iter().copied())
+        .fold(f64::INFINITY, f64::min)
+        .max(-50.0);
+    let hi = lines
+        .iter()
+        .flat_map(|l| l.3.iter().copied())
+        .fold(f64::NEG_INFINITY, f64::max)
+        .min(50.0);
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (-1.0, 1.0)
+    };
+    let (z0, z1) = (
+        z.first().copied().unwrap_or(-1.0),
+        z.last().copied().unwrap_or(1.0),
+    );
     let mut chart = ChartBuilder::on(&area)
-        .caption("learned class-K functions (solid) and the linear ones (dashed)", ("sans-serif", 16))
+        .caption(
+            "learned class-K functions (solid) and the linear ones (dashed)",
+            ("sans-serif", 16),
+        )
         .margin(12)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(z0..z1, lo..hi)
         .map_err(err)?;
-    chart.configure_mesh().x_desc("z (h or psi_1)").y_desc("kappa(z)").draw().map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("z (h or psi_1)")
+        .y_desc("kappa(z)")
+        .draw()
+        .map_err(err)?;
     for (name, c, dashed, k) in lines {
         let pts: Vec<(f64, f64)> = z.iter().copied().zip(k).collect();
         let style = c.stroke_width(if dashed { 1 } else { 2 });
         let series = if dashed {
-            chart.draw_series(DashedLineSeries::new(pts, 6, 4, style)).map_err(err)?
+            chart
+                .draw_series(DashedLineSeries::new(pts, 6, 4, style))
+                .map_err(err)?
         } else {
-            chart.draw_series(LineSeries::new(pts, style)).map_err(err)?
+            chart
+                .draw_series(LineSeries::new(pts, style))
+                .map_err(err)?
         };
         if name.contains("seed 0") || dashed {
-            series.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            series
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
         }
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).position(SeriesLabelPosition::UpperLeft).draw().map_err(err)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(err)?;
     area.present().map_err(err)
 }
 
 fn geometry(path: &Path, e: &str, s: &Scenario) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (560, 560)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
-    let mut chart = plane(&area, s, &format!("{e}: arena, obstacles, start (black) and goal (green) regions"))?;
+    let mut chart = plane(
+        &area,
+        s,
+        &format!("{e}: arena, obstacles, start (black) and goal (green) regions"),
+    )?;
     draw_world(&mut chart, s)?;
     area.present().map_err(err)
 }
 
 /// Draws every figure; returns `(title, path)` per figure.
-pub(crate) fn draw_all(dir: &Path, experiments: &[&str], scenarios: &BTreeMap<String, Scenario>, runs: &[Run], summary: &Value) -> anyhow::Result<Vec<(String, PathBuf)>> {
+pub(crate) fn draw_all(
+    dir: &Path,
+    experiments: &[&str],
+    scenarios: &BTreeMap<String, Scenario>,
+    runs: &[Run],
+    summary: &Value,
+) -> anyhow::Result<Vec<(String, PathBuf)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
     for e in experiments {
@@ -203,13 +376,19 @@ pub(crate) fn draw_all(dir: &Path, experiments: &[&str], scenarios: &BTreeMap<St
         out.push((format!("{e}: scenario geometry"), p));
         let p = dir.join(format!("{e}_trajectories.svg"));
         trajectories(&p, e, s, runs)?;
-        out.push((format!("{e}: evaluation trajectories (magenta: infeasible QP, red cross: collision)"), p));
+        out.push((
+            format!("{e}: evaluation trajectories (magenta: infeasible QP, red cross: collision)"),
+            p,
+        ));
         let p = dir.join(format!("{e}_returns.svg"));
         returns(&p, e, summary)?;
         out.push((format!("{e}: training returns over seeds"), p));
     }
     let p = dir.join("class_k.svg");
     class_k(&p, experiments, scenarios, summary)?;
-    out.push(("learned class-K functions beside the linear ones".to_string(), p));
+    out.push((
+        "learned class-K functions beside the linear ones".to_string(),
+        p,
+    ));
     Ok(out)
 }

@@ -4,9 +4,9 @@ mod bench;
 mod check_scenario;
 mod claims;
 mod figures;
+mod output;
 mod report;
 mod reproduce;
-mod output;
 mod train;
 
 use std::path::PathBuf;
@@ -110,8 +110,20 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         .try_init();
     match cli.command {
         Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
-        Command::Reproduce { quick, seeds, only, jobs, out } => {
-            reproduce::run(&reproduce::Options { quick, seeds, only, jobs, out })?;
+        Command::Reproduce {
+            quick,
+            seeds,
+            only,
+            jobs,
+            out,
+        } => {
+            reproduce::run(&reproduce::Options {
+                quick,
+                seeds,
+                only,
+                jobs,
+                out,
+            })?;
             Ok(true)
         }
         Command::Train {

@@ -49,7 +49,10 @@ pub(crate) fn render(
     push(&mut r, "## Set-up\n");
     push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (DDPG through the filter with the fixed linear class-K), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
     push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | eval episodes |");
-    push(&mut r, "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    push(
+        &mut r,
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    );
     for e in experiments {
         let s = &scenarios[*e];
         let t = &s.training;
@@ -68,26 +71,66 @@ pub(crate) fn render(
     push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged in our runs (the linear baseline drove out of the arena in every evaluation episode); rewards scaled by the learner (`reward_scale`); training budgets sized for a 10-minute reproduction on 2 cores; episode rules, crash penalty, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
     for e in experiments {
         push(&mut r, &format!("## {e}\n"));
-        push(&mut r, &format!("| metric | {} |", Method::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(" | ")));
-        push(&mut r, &format!("| --- |{}", " --- |".repeat(Method::ALL.len())));
+        push(
+            &mut r,
+            &format!(
+                "| metric | {} |",
+                Method::ALL
+                    .iter()
+                    .map(|m| m.name())
+                    .collect::<Vec<_>>()
+                    .join(" | ")
+            ),
+        );
+        push(
+            &mut r,
+            &format!("| --- |{}", " --- |".repeat(Method::ALL.len())),
+        );
         for metric in METRICS {
-            let row: Vec<String> = Method::ALL.iter().map(|m| cell(&summary["experiments"][e]["methods"][m.name()]["eval"][metric])).collect();
+            let row: Vec<String> = Method::ALL
+                .iter()
+                .map(|m| cell(&summary["experiments"][e]["methods"][m.name()]["eval"][metric]))
+                .collect();
             push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
         }
         push(&mut r, "\n| claim | holds | evidence |");
         push(&mut r, "| --- | --- | --- |");
-        for c in summary["experiments"][e]["claims"].as_array().cloned().unwrap_or_default() {
-            let verdict = if c["holds"].as_bool().unwrap_or(false) { "**holds**" } else { "**does not hold**" };
-            push(&mut r, &format!("| {} | {verdict} | {} |", c["statement"].as_str().unwrap_or(""), c["evidence"].as_str().unwrap_or("")));
+        for c in summary["experiments"][e]["claims"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default()
+        {
+            let verdict = if c["holds"].as_bool().unwrap_or(false) {
+                "**holds**"
+            } else {
+                "**does not hold**"
+            };
+            push(
+                &mut r,
+                &format!(
+                    "| {} | {verdict} | {} |",
+                    c["statement"].as_str().unwrap_or(""),
+                    c["evidence"].as_str().unwrap_or("")
+                ),
+            );
         }
         push(&mut r, "");
-        for (title, path) in figures.iter().filter(|(t, _)| t.starts_with(&format!("{e}:"))) {
-            push(&mut r, &format!("![{title}]({})\n", relative(path, &opts.out)));
+        for (title, path) in figures
+            .iter()
+            .filter(|(t, _)| t.starts_with(&format!("{e}:")))
+        {
+            push(
+                &mut r,
+                &format!("![{title}]({})\n", relative(path, &opts.out)),
+            );
         }
     }
     push(&mut r, "## Class-K functions\n");
     for (title, path) in figures.iter().filter(|(t, _)| t.starts_with("learned")) {
-        push(&mut r, &format!("![{title}]({})\n", relative(path, &opts.out)));
+        push(
+            &mut r,
+            &format!("![{title}]({})\n", relative(path, &opts.out)),
+        );
     }
     push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are mean ± standard deviation over seeds; `summary.json` holds the per-seed values.");
     r

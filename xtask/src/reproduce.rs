@@ -78,7 +78,9 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
 /// path length of a method that never reached the goal).
 fn aggregate(values: &[Option<f64>]) -> Value {
     let defined: Vec<f64> = values.iter().flatten().copied().collect();
-    let (mean, std) = if defined.is_empty() { (None, None) } else {
+    let (mean, std) = if defined.is_empty() {
+        (None, None)
+    } else {
         let (m, s) = mean_std(&defined);
         (Some(m), Some(s))
     };
@@ -93,10 +95,17 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         Some(list) => {
             for e in list {
                 if !EXPERIMENTS.contains(&e.as_str()) {
-                    bail!("--only: unknown experiment '{e}' (known: {})", EXPERIMENTS.join(", "));
+                    bail!(
+                        "--only: unknown experiment '{e}' (known: {})",
+                        EXPERIMENTS.join(", ")
+                    );
                 }
             }
-            EXPERIMENTS.iter().copied().filter(|e| list.iter().any(|l| l == e)).collect()
+            EXPERIMENTS
+                .iter()
+                .copied()
+                .filter(|e| list.iter().any(|l| l == e))
+                .collect()
         }
     };
     if opts.seeds == 0 {
@@ -116,18 +125,37 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             }
         }
     }
-    let jobs = opts.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs).build().context("building the job pool")?;
+    let jobs = opts
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .context("building the job pool")?;
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(jobs_list.len() as u64));
-    overall.set_style(ProgressStyle::with_template("overall [{bar:30}] {pos}/{len} runs, {elapsed}").expect("static template").progress_chars("=> "));
-    let style = ProgressStyle::with_template("  {prefix:32} [{bar:20}] {pos}/{len} {msg}").expect("static template").progress_chars("=> ");
+    overall.set_style(
+        ProgressStyle::with_template("overall [{bar:30}] {pos}/{len} runs, {elapsed}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    let style = ProgressStyle::with_template("  {prefix:32} [{bar:20}] {pos}/{len} {msg}")
+        .expect("static template")
+        .progress_chars("=> ");
     let results: Vec<anyhow::Result<Run>> = pool.install(|| {
         jobs_list
             .par_iter()
             .map(|(e, method, seed)| {
                 let s = &scenarios[e];
-                let bar = multi.insert_before(&overall, ProgressBar::new(if *method == Method::Nominal { 0 } else { s.training.episodes as u64 }));
+                let bar = multi.insert_before(
+                    &overall,
+                    ProgressBar::new(if *method == Method::Nominal {
+                        0
+                    } else {
+                        s.training.episodes as u64
+                    }),
+                );
                 bar.set_style(style.clone());
                 bar.set_prefix(format!("{e}/{}/seed-{seed}", method.name()));
                 let t = Instant::now();
@@ -135,20 +163,40 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                     bar.set_position(p.done as u64);
                     bar.set_message(format!("return {:.0}", p.last.ret));
                 })?;
-                let dir = opts.out.join(format!("runs/{e}/{}/seed-{seed}", method.name()));
+                let dir = opts
+                    .out
+                    .join(format!("runs/{e}/{}/seed-{seed}", method.name()));
                 write_run(&dir, s, *method, *seed, &finished)?;
                 bar.finish_and_clear();
                 overall.inc(1);
-                Ok(Run { experiment: e.clone(), method: *method, seed: *seed, finished, seconds: t.elapsed().as_secs_f64() })
+                Ok(Run {
+                    experiment: e.clone(),
+                    method: *method,
+                    seed: *seed,
+                    finished,
+                    seconds: t.elapsed().as_secs_f64(),
+                })
             })
             .collect()
     });
     overall.finish_and_clear();
     let runs: Vec<Run> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let summary = summarize(&experiments, &scenarios, &runs, opts.seeds);
-    write_atomic(&opts.out.join("summary.json"), &serde_json::to_string_pretty(&summary)?)?;
-    write_atomic(&opts.out.join("summary.csv"), &summary_csv(&summary, &experiments))?;
-    let figures = crate::figures::draw_all(&opts.out.join("figures"), &experiments, &scenarios, &runs, &summary)?;
+    write_atomic(
+        &opts.out.join("summary.json"),
+        &serde_json::to_string_pretty(&summary)?,
+    )?;
+    write_atomic(
+        &opts.out.join("summary.csv"),
+        &summary_csv(&summary, &experiments),
+    )?;
+    let figures = crate::figures::draw_all(
+        &opts.out.join("figures"),
+        &experiments,
+        &scenarios,
+        &runs,
+        &summary,
+    )?;
     let wall = t0.elapsed().as_secs_f64();
     let timings = json!({
         "wall_seconds": wall,
@@ -159,13 +207,34 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             "seconds": r.seconds, "updates": r.finished.output.updates,
         })).collect::<Vec<_>>(),
     });
-    write_atomic(&opts.out.join("timings.json"), &serde_json::to_string_pretty(&timings)?)?;
-    let report = crate::report::render(&experiments, &scenarios, &summary, &figures, opts, wall, jobs);
+    write_atomic(
+        &opts.out.join("timings.json"),
+        &serde_json::to_string_pretty(&timings)?,
+    )?;
+    let report = crate::report::render(
+        &experiments,
+        &scenarios,
+        &summary,
+        &figures,
+        opts,
+        wall,
+        jobs,
+    );
     write_atomic(&opts.out.join("report.md"), &report)?;
     let claims: Vec<(String, bool)> = experiments
         .iter()
-        .flat_map(|e| summary["experiments"][e]["claims"].as_array().cloned().unwrap_or_default())
-        .map(|c| (c["id"].as_str().unwrap_or("").to_string(), c["holds"].as_bool().unwrap_or(false)))
+        .flat_map(|e| {
+            summary["experiments"][e]["claims"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default()
+        })
+        .map(|c| {
+            (
+                c["id"].as_str().unwrap_or("").to_string(),
+                c["holds"].as_bool().unwrap_or(false),
+            )
+        })
         .collect();
     let held = claims.iter().filter(|c| c.1).count();
     println!(
@@ -181,11 +250,18 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
 }
 
 fn run_of<'a>(runs: &'a [Run], e: &str, m: Method, seed: u64) -> &'a Run {
-    runs.iter().find(|r| r.experiment == e && r.method == m && r.seed == seed).expect("every run finished")
+    runs.iter()
+        .find(|r| r.experiment == e && r.method == m && r.seed == seed)
+        .expect("every run finished")
 }
 
 /// `summary.json`: no times or dates, so it is identical for repeated runs and any `--jobs`.
-fn summarize(experiments: &[&str], scenarios: &BTreeMap<String, Scenario>, runs: &[Run], seeds: u64) -> Value {
+fn summarize(
+    experiments: &[&str],
+    scenarios: &BTreeMap<String, Scenario>,
+    runs: &[Run],
+    seeds: u64,
+) -> Value {
     let z = crate::reproduce_grid();
     let mut exps = serde_json::Map::new();
     let mut amcbf_k = serde_json::Map::new();
@@ -193,31 +269,78 @@ fn summarize(experiments: &[&str], scenarios: &BTreeMap<String, Scenario>, runs:
     for e in experiments {
         let mut methods = serde_json::Map::new();
         for m in Method::ALL {
-            let evals: Vec<Value> = (0..seeds).map(|s| serde_json::to_value(&run_of(runs, e, m, s).finished.output.eval).expect("metrics serialise")).collect();
+            let evals: Vec<Value> = (0..seeds)
+                .map(|s| {
+                    serde_json::to_value(&run_of(runs, e, m, s).finished.output.eval)
+                        .expect("metrics serialise")
+                })
+                .collect();
             let mut eval = serde_json::Map::new();
             for metric in METRICS {
                 let vals: Vec<Option<f64>> = evals.iter().map(|v| value_of(&v[metric])).collect();
                 eval.insert(metric.to_string(), aggregate(&vals));
             }
-            let curves: Vec<Vec<f64>> = (0..seeds).map(|s| run_of(runs, e, m, s).finished.output.episodes.iter().map(|l| l.ret).collect()).collect();
-            methods.insert(m.name().to_string(), json!({ "eval": eval, "training_returns": curves }));
+            let curves: Vec<Vec<f64>> = (0..seeds)
+                .map(|s| {
+                    run_of(runs, e, m, s)
+                        .finished
+                        .output
+                        .episodes
+                        .iter()
+                        .map(|l| l.ret)
+                        .collect()
+                })
+                .collect();
+            methods.insert(
+                m.name().to_string(),
+                json!({ "eval": eval, "training_returns": curves }),
+            );
         }
         let s = &scenarios[*e];
         let gains = &s.class_k.linear_gains;
-        linear_by.insert(e.to_string(), json!(gains.iter().map(|g| z.iter().map(|v| g * v).collect::<Vec<_>>()).collect::<Vec<_>>()));
-        let learned: Vec<Vec<Vec<f64>>> = (0..seeds).map(|sd| run_of(runs, e, Method::Amcbf, sd).finished.class_k_samples.clone()).collect();
-        amcbf_k.insert(e.to_string(), json!(learned.iter().map(|fns| fns[0].clone()).collect::<Vec<_>>()));
-        let claims = crate::claims::evaluate(e, &Value::Object(methods.clone()), &learned, gains, &z);
-        exps.insert(e.to_string(), json!({ "methods": methods, "claims": claims }));
+        linear_by.insert(
+            e.to_string(),
+            json!(gains
+                .iter()
+                .map(|g| z.iter().map(|v| g * v).collect::<Vec<_>>())
+                .collect::<Vec<_>>()),
+        );
+        let learned: Vec<Vec<Vec<f64>>> = (0..seeds)
+            .map(|sd| {
+                run_of(runs, e, Method::Amcbf, sd)
+                    .finished
+                    .class_k_samples
+                    .clone()
+            })
+            .collect();
+        amcbf_k.insert(
+            e.to_string(),
+            json!(learned.iter().map(|fns| fns[0].clone()).collect::<Vec<_>>()),
+        );
+        let claims =
+            crate::claims::evaluate(e, &Value::Object(methods.clone()), &learned, gains, &z);
+        exps.insert(
+            e.to_string(),
+            json!({ "methods": methods, "claims": claims }),
+        );
     }
     let all_fns: serde_json::Map<String, Value> = experiments
         .iter()
         .map(|e| {
-            let per_seed: Vec<Vec<Vec<f64>>> = (0..seeds).map(|sd| run_of(runs, e, Method::Amcbf, sd).finished.class_k_samples.clone()).collect();
+            let per_seed: Vec<Vec<Vec<f64>>> = (0..seeds)
+                .map(|sd| {
+                    run_of(runs, e, Method::Amcbf, sd)
+                        .finished
+                        .class_k_samples
+                        .clone()
+                })
+                .collect();
             (e.to_string(), json!(per_seed))
         })
         .collect();
-    let first_gain = experiments.first().map_or(1.0, |e| scenarios[*e].class_k.linear_gains[0]);
+    let first_gain = experiments
+        .first()
+        .map_or(1.0, |e| scenarios[*e].class_k.linear_gains[0]);
     json!({
         "seeds": seeds,
         "methods": Method::ALL.iter().map(|m| m.name()).collect::<Vec<_>>(),
@@ -239,8 +362,17 @@ fn summary_csv(summary: &Value, experiments: &[&str]) -> String {
         for m in Method::ALL {
             for metric in METRICS {
                 let a = &summary["experiments"][e]["methods"][m.name()]["eval"][metric];
-                let per: Vec<String> = a["per_seed"].as_array().map(|v| v.iter().map(fmt).collect()).unwrap_or_default();
-                csv.push_str(&format!("{e},{},{metric},{},{},{}\n", m.name(), fmt(&a["mean"]), fmt(&a["std"]), per.join(";")));
+                let per: Vec<String> = a["per_seed"]
+                    .as_array()
+                    .map(|v| v.iter().map(fmt).collect())
+                    .unwrap_or_default();
+                csv.push_str(&format!(
+                    "{e},{},{metric},{},{},{}\n",
+                    m.name(),
+                    fmt(&a["mean"]),
+                    fmt(&a["std"]),
+                    per.join(";")
+                ));
             }
         }
     }
@@ -248,11 +380,19 @@ fn summary_csv(summary: &Value, experiments: &[&str]) -> String {
 }
 
 /// The evaluation episodes of one run (for the trajectory figures).
-pub(crate) fn episodes_of<'a>(runs: &'a [Run], e: &str, m: Method, seed: u64) -> &'a [EpisodeRecord] {
+pub(crate) fn episodes_of<'a>(
+    runs: &'a [Run],
+    e: &str,
+    m: Method,
+    seed: u64,
+) -> &'a [EpisodeRecord] {
     &run_of(runs, e, m, seed).finished.output.eval_episodes
 }
 
 /// Where a path sits relative to the output folder, for links in the report.
 pub(crate) fn relative(path: &Path, base: &Path) -> String {
-    path.strip_prefix(base).unwrap_or(path).display().to_string()
+    path.strip_prefix(base)
+        .unwrap_or(path)
+        .display()
+        .to_string()
 }

@@ -104,7 +104,10 @@ pub(crate) fn write_run(
     }
     write_atomic(&out.join("returns.csv"), &csv)?;
     write_atomic(&out.join("params.json"), &serde_json::to_string(&f.params)?)?;
-    write_atomic(&out.join("eval_episodes.json"), &serde_json::to_string(&f.output.eval_episodes)?)?;
+    write_atomic(
+        &out.join("eval_episodes.json"),
+        &serde_json::to_string(&f.output.eval_episodes)?,
+    )?;
     Ok(())
 }
 

@@ -202,7 +202,7 @@ impl Trainer {
         let s = &cfg.scenario;
         let t = &s.training;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        let env = Env::new(s).with_stuck_ending(false);
+        let env = Env::new(s);
         let obs_dim = env.obs_dim();
         let limits = action_limits(s);
         let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;
@@ -253,6 +253,16 @@ impl Trainer {
     pub fn kappa(&self) -> &Kappa {
         &self.kappa
     }
+    /// The replay buffer (for inspection and tests).
+    pub fn replay_mut(&mut self) -> &mut ReplayBuffer {
+        &mut self.replay
+    }
+
+    /// Updates skipped because a loss or gradient was not finite.
+    pub fn skipped_updates(&self) -> usize {
+        self.skipped_updates
+    }
+
     /// Episodes trained so far.
     pub fn episodes_done(&self) -> usize {
         self.episode

@@ -51,7 +51,8 @@ pub enum EpisodeEnd {
     Collision,
     /// The car left the arena (terminal, penalised).
     OutOfArena,
-    /// No progress towards the goal over the stuck window (truncation).
+    /// At the time limit, away from the goal and without progress over the stuck window
+    /// (truncation).
     Stuck,
     /// The time limit (truncation, bootstrapped).
     TimeLimit,
@@ -98,7 +99,6 @@ pub struct Env {
     features: Features,
     state: EnvState,
     distances: VecDeque<f64>,
-    stuck_ends: bool,
 }
 
 fn sample(region: &Region, rng: &mut StdRng) -> [f64; 3] {
@@ -137,16 +137,8 @@ impl Env {
                 t: 0,
             },
             distances: VecDeque::new(),
-            stuck_ends: true,
             scenario: scenario.clone(),
         }
-    }
-
-    /// Whether being stuck ends an episode (on by default, as in evaluation). Training turns it
-    /// off so that early, aimless episodes still run to the time limit and fill the buffer.
-    pub fn with_stuck_ending(mut self, on: bool) -> Self {
-        self.stuck_ends = on;
-        self
     }
 
     /// The scenario.
@@ -241,11 +233,15 @@ impl Env {
             if self.distances.len() > ep.stuck_window + 1 {
                 self.distances.pop_front();
             }
-            let full = self.distances.len() == ep.stuck_window + 1;
-            if self.stuck_ends && full && self.distances[0] - dist < ep.stuck_progress {
-                Some(EpisodeEnd::Stuck)
-            } else if self.state.t >= ep.max_steps {
-                Some(EpisodeEnd::TimeLimit)
+            // Every episode runs to the time limit (so returns compare across methods); one that
+            // made no progress over the last window then counts as stuck.
+            if self.state.t >= ep.max_steps {
+                let full = self.distances.len() == ep.stuck_window + 1;
+                if full && self.distances[0] - dist < ep.stuck_progress {
+                    Some(EpisodeEnd::Stuck)
+                } else {
+                    Some(EpisodeEnd::TimeLimit)
+                }
             } else {
                 None
             }

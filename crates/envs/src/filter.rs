@@ -167,7 +167,10 @@ impl SafetyFilter {
             relax: Some(self.relax.clone()),
         };
         if k == 0 {
-            let (g, h) = (tape.constant(Mat::zeros(0, b)), tape.constant(Mat::zeros(0, b)));
+            let (g, h) = (
+                tape.constant(Mat::zeros(0, b)),
+                tape.constant(Mat::zeros(0, b)),
+            );
             return qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds });
         }
         let terms = barrier_terms_on_tape(tape, features, self.car, x);

@@ -112,7 +112,8 @@ pub struct Episode {
     pub max_steps: usize,
     /// The goal is reached when the position is this close to it (terminal).
     pub goal_tolerance: f64,
-    /// Stuck: over this many steps the distance to the goal fell by less than `stuck_progress`.
+    /// Stuck: an episode that reaches the time limit counts as stuck when over its last
+    /// `stuck_window` steps the distance to the goal fell by less than `stuck_progress`.
     pub stuck_window: usize,
     /// See `stuck_window`.
     pub stuck_progress: f64,

@@ -64,7 +64,9 @@ proptest! {
         let net = random_net(seed, activation(act));
         let z = Mat::from_fn(1, 4, |_, j| -2.0 + 1.3 * j as f64);
         let w = [0.7, -0.2, 1.1, 0.4];
-        let check = check_gradients(net.params(), 1e-6, |t, vars| {
+        // Weights up to |3| through two layers make values of a few hundred: a central difference
+        // of step 1e-5 is then good to about 1e-6 relative; real errors are of order one.
+        let check = check_gradients(net.params(), 1e-5, |t, vars| {
             let zv = t.constant(z.clone());
             let (k, kz) = net.eval_with_derivative(t, vars, zv);
             let wk = t.constant(Mat::from_fn(1, 4, |_, j| w[j]));
@@ -73,7 +75,7 @@ proptest! {
             let s = t.add(a, b);
             t.sum(s)
         });
-        prop_assert!(check.max_rel_error < 1e-5, "{check:?}");
+        prop_assert!(check.max_rel_error < 1e-4, "{check:?}");
     }
 
     #[test]

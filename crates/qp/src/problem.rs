@@ -112,7 +112,11 @@ fn check_finite<I: std::fmt::Display>(
 ) -> Result<(), QpError> {
     for (index, value) in values {
         if !value.is_finite() {
-            return Err(QpError::NonFinite { part, index: index.to_string(), value });
+            return Err(QpError::NonFinite {
+                part,
+                index: index.to_string(),
+                value,
+            });
         }
     }
     Ok(())

@@ -1,0 +1,201 @@
+//! The real entry points with tiny budgets: `reproduce --quick`, `train`, `check-scenario`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+fn xtask() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_xtask"))
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("amcbf-xtask-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn reproduce(out: &Path, jobs: &str) -> String {
+    let o = xtask()
+        .args(["reproduce", "--quick", "--jobs", jobs, "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "reproduce failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+#[test]
+fn reproduce_quick_writes_every_file_and_is_repeatable() {
+    let (a, b) = (temp("repro-a"), temp("repro-b"));
+    let line = reproduce(&a, "2");
+    assert!(line.contains("claims hold"), "summary line: {line}");
+    for f in ["report.md", "summary.json", "summary.csv", "timings.json"] {
+        assert!(a.join(f).is_file(), "{f} missing");
+    }
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    let metrics = [
+        "success_rate",
+        "collision_rate",
+        "stuck_rate",
+        "infeasible_rate",
+        "mean_return",
+        "path_length",
+        "time_to_goal",
+        "min_barrier",
+    ];
+    for e in ["optimality", "stability", "feasibility"] {
+        for m in ["amcbf", "amcbf-h0", "linear", "nominal"] {
+            for metric in metrics {
+                let v = &summary["experiments"][e]["methods"][m]["eval"][metric];
+                assert!(
+                    v.get("mean").is_some() && v.get("std").is_some(),
+                    "{e}/{m}/{metric}: {v}"
+                );
+                assert_eq!(
+                    v["per_seed"].as_array().map(Vec::len),
+                    Some(3),
+                    "{e}/{m}/{metric}"
+                );
+            }
+            let run = a.join(format!("runs/{e}/{m}/seed-0"));
+            for f in ["metrics.json", "returns.csv", "params.json"] {
+                assert!(run.join(f).is_file(), "{}", run.join(f).display());
+            }
+        }
+        let claims = summary["experiments"][e]["claims"].as_array().unwrap();
+        assert!(!claims.is_empty());
+        for c in claims {
+            assert!(c["holds"].is_boolean(), "{c}");
+            assert!(c["id"].is_string() && c["statement"].is_string());
+            assert!(c["evidence"].as_str().is_some_and(|s| !s.is_empty()), "{c}");
+        }
+    }
+    let z = summary["class_k"]["z"].as_array().unwrap().len();
+    assert_eq!(summary["class_k"]["linear"].as_array().unwrap().len(), z);
+    for e in ["optimality", "stability", "feasibility"] {
+        let per_seed = summary["class_k"]["amcbf"][e].as_array().unwrap();
+        assert_eq!(per_seed.len(), 3);
+        assert!(per_seed.iter().all(|k| k.as_array().unwrap().len() == z));
+    }
+    let figures: Vec<PathBuf> = std::fs::read_dir(a.join("figures"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert!(figures.len() >= 10, "{figures:?}");
+    for f in &figures {
+        let svg = std::fs::read_to_string(f).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"),
+            "{}",
+            f.display()
+        );
+        assert!(
+            svg.matches("<polyline").count()
+                + svg.matches("<polygon").count()
+                + svg.matches("<path").count()
+                >= 3,
+            "{} has no content",
+            f.display()
+        );
+    }
+    let report = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(report.contains("| claim | holds | evidence |") && report.contains("figures/"));
+    // The same command again, and with one job, gives the same summary.json bytes.
+    reproduce(&b, "1");
+    assert_eq!(
+        std::fs::read(a.join("summary.json")).unwrap(),
+        std::fs::read(b.join("summary.json")).unwrap()
+    );
+    let again = temp("repro-c");
+    reproduce(&again, "2");
+    assert_eq!(
+        std::fs::read(a.join("summary.json")).unwrap(),
+        std::fs::read(again.join("summary.json")).unwrap()
+    );
+    for d in [a, b, again] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn train_is_byte_identical_for_the_same_command() {
+    let (a, b) = (temp("train-a"), temp("train-b"));
+    for out in [&a, &b] {
+        let o = xtask()
+            .args(["train", "--scenario"])
+            .arg(root().join("scenarios/stability.toml"))
+            .args([
+                "--method",
+                "amcbf-h0",
+                "--seed",
+                "4",
+                "--episodes",
+                "2",
+                "--out",
+            ])
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    for f in ["metrics.json", "params.json", "returns.csv"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    let m: Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("metrics.json")).unwrap()).unwrap();
+    for k in ["scenario", "method", "seed", "episodes", "eval"] {
+        assert!(m.get(k).is_some(), "metrics.json lacks {k}");
+    }
+    assert_eq!(m["episodes"], 2);
+    for d in [a, b] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn check_scenario_accepts_the_real_files_and_refuses_bad_ones_without_panicking() {
+    let o = xtask()
+        .arg("check-scenario")
+        .args(
+            ["optimality", "stability", "feasibility"]
+                .map(|n| root().join(format!("scenarios/{n}.toml"))),
+        )
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bad = root().join("crates/envs/tests/data/bad");
+    let files: Vec<PathBuf> = std::fs::read_dir(&bad)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    for f in files {
+        let o = xtask().arg("check-scenario").arg(&f).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{}: {err}", f.display());
+        assert!(
+            !err.contains("panicked") && !err.contains("backtrace"),
+            "{}: {err}",
+            f.display()
+        );
+        assert!(
+            err.lines().all(|l| l.starts_with(&f.display().to_string())),
+            "{}: {err}",
+            f.display()
+        );
+    }
+}
