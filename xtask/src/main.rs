@@ -60,9 +60,13 @@ enum Command {
         /// Training episodes (default: the scenario's).
         #[arg(long)]
         episodes: Option<usize>,
-        /// Output folder (default: results/train/<scenario>/<method>/seed-<seed>).
+        /// Output folder (default: results/train/<scenario>/<method>/seed-<seed>); the run's
+        /// checkpoint is written there as checkpoint.json.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Resume from a checkpoint written by an earlier run of the same command.
+        #[arg(long)]
+        resume: Option<PathBuf>,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -132,6 +136,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             seed,
             episodes,
             out,
+            resume,
         } => {
             let stem = scenario
                 .file_stem()
@@ -146,7 +151,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 ))
             });
             let t0 = std::time::Instant::now();
-            let r = train::run(&scenario, method, seed, episodes, &out)?;
+            let r = train::run(&scenario, method, seed, episodes, &out, resume)?;
             println!("{}", serde_json::to_string_pretty(&r.output.eval)?);
             println!(
                 "wall time {:.1} s, {} updates ({} skipped)",

@@ -159,10 +159,17 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                 bar.set_style(style.clone());
                 bar.set_prefix(format!("{e}/{}/seed-{seed}", method.name()));
                 let t = Instant::now();
-                let finished = train(s, *method, *seed, None, &mut |p| {
-                    bar.set_position(p.done as u64);
-                    bar.set_message(format!("return {:.0}", p.last.ret));
-                })?;
+                let finished = train(
+                    s,
+                    *method,
+                    *seed,
+                    None,
+                    &crate::train::Checkpointing::default(),
+                    &mut |p| {
+                        bar.set_position(p.done as u64);
+                        bar.set_message(format!("return {:.0}", p.last.ret));
+                    },
+                )?;
                 let dir = opts
                     .out
                     .join(format!("runs/{e}/{}/seed-{seed}", method.name()));

@@ -42,12 +42,22 @@ pub(crate) struct Finished {
     pub(crate) class_k_samples: Vec<Vec<f64>>,
 }
 
-/// Trains one run in memory (no files).
+/// Where a run keeps its checkpoint, and whether it starts from one.
+#[derive(Default)]
+pub(crate) struct Checkpointing {
+    /// Written every `checkpoint_every` episodes and at the end.
+    pub(crate) path: Option<std::path::PathBuf>,
+    /// Resume from this checkpoint.
+    pub(crate) resume: Option<std::path::PathBuf>,
+}
+
+/// Trains one run in memory (and its checkpoint, when asked).
 pub(crate) fn train(
     scenario: &Scenario,
     method: Method,
     seed: u64,
     episodes: Option<usize>,
+    ck: &Checkpointing,
     progress: &mut dyn FnMut(&Progress),
 ) -> anyhow::Result<Finished> {
     let cfg = RunConfig {
@@ -55,7 +65,14 @@ pub(crate) fn train(
         method,
         seed,
     };
-    let mut trainer = Trainer::new(cfg).with_context(|| format!("starting {}", scenario.name))?;
+    let mut trainer = match &ck.resume {
+        Some(from) => Trainer::resume(cfg, from)
+            .with_context(|| format!("resuming from {}", from.display()))?,
+        None => Trainer::new(cfg).with_context(|| format!("starting {}", scenario.name))?,
+    };
+    if let Some(path) = &ck.path {
+        trainer = trainer.with_checkpoints(path.clone());
+    }
     let output = trainer.run(episodes, progress);
     let z = crate::reproduce_grid();
     let class_k_samples = (0..trainer.kappa().len())
@@ -118,6 +135,7 @@ pub(crate) fn run(
     seed: u64,
     episodes: Option<usize>,
     out: &Path,
+    resume: Option<std::path::PathBuf>,
 ) -> anyhow::Result<Finished> {
     let scenario = Scenario::load(scenario_path).map_err(|e| anyhow::anyhow!("{e}"))?;
     let total = episodes.unwrap_or(scenario.training.episodes);
@@ -132,7 +150,12 @@ pub(crate) fn run(
             .progress_chars("=> "),
     );
     bar.set_prefix(format!("{}/{}/seed-{seed}", scenario.name, method.name()));
-    let f = train(&scenario, method, seed, episodes, &mut |p| {
+    let ck = Checkpointing {
+        path: (method != Method::Nominal).then(|| out.join("checkpoint.json")),
+        resume,
+    };
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let f = train(&scenario, method, seed, episodes, &ck, &mut |p| {
         bar.set_position(p.done as u64);
         bar.set_message(format!("return {:.1}", p.last.ret));
     })?;

@@ -156,6 +156,7 @@ pub struct Trainer {
     updates: usize,
     skipped_updates: usize,
     episodes: Vec<EpisodeLog>,
+    checkpoint: Option<std::path::PathBuf>,
 }
 
 /// The actor's limits from the scenario: the box when there is one (a norm bound is enforced by
@@ -233,8 +234,24 @@ impl Trainer {
             updates: 0,
             skipped_updates: 0,
             episodes: Vec::new(),
+            checkpoint: None,
             cfg,
         })
+    }
+
+    /// Writes a checkpoint to `path` every `training.checkpoint_every` episodes (when positive)
+    /// and at the end of [`Trainer::run`].
+    pub fn with_checkpoints(mut self, path: std::path::PathBuf) -> Self {
+        self.checkpoint = Some(path);
+        self
+    }
+
+    fn checkpoint_now(&self) {
+        if let Some(path) = &self.checkpoint {
+            if let Err(e) = self.save_checkpoint(path) {
+                tracing::warn!(run = %self.cfg.name(), error = %e, "checkpoint not written");
+            }
+        }
     }
 
     /// The run's configuration.
@@ -463,6 +480,7 @@ impl Trainer {
     ) -> RunOutput {
         let total = episodes.unwrap_or(self.cfg.scenario.training.episodes);
         self.train(total.saturating_sub(self.episode), progress);
+        self.checkpoint_now();
         self.output()
     }
 
