@@ -13,6 +13,11 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 
+/// The tape allocates one matrix per recorded node; mimalloc keeps those pages instead of
+/// returning and re-faulting them on every update as glibc's malloc does.
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(name = "xtask", about = "amcbf project commands")]
 struct Cli {
