@@ -57,7 +57,8 @@ struct QpOp {
 }
 
 /// Records the batched QP layer on the tape: returns `u*` (`n x B`) and how each instance was
-/// solved. A loss then differentiates through `u*` to whatever produced `q`, `G`, `h` and the
+/// solved. Mismatched shapes or an invalid relaxation in `spec` are programming errors and panic
+/// with a message naming them. A loss then differentiates through `u*` to whatever produced `q`, `G`, `h` and the
 /// bounds. An instance whose data is not a valid problem (non-finite values, crossed bounds) or
 /// that has no solution yields `NaN` in its column and a zero gradient.
 #[track_caller]
@@ -67,6 +68,9 @@ pub fn qp_layer(
     spec: &QpSpec,
     inputs: QpInputs,
 ) -> (Var, Vec<Outcome>) {
+    if let Some(Err(e)) = spec.relax.as_ref().map(Relaxation::validate) {
+        panic!("qp_layer: the spec's relaxation is invalid: {e}");
+    }
     let n = spec.Q.nrows();
     let (qr, qc) = tape.shape(inputs.q);
     assert!(qr == n, "qp_layer: q is {qr}x{qc} but Q is {n}x{n}");
@@ -159,7 +163,7 @@ impl CustomOp for QpOp {
         self.solutions = self
             .batch
             .solve(&self.problems, self.spec.relax.as_ref())
-            .expect("the spec's relaxation is validated by the caller");
+            .expect("qp_layer validated the relaxation");
         let mut out = Mat::zeros(self.n, batch);
         let mut outcomes = Vec::with_capacity(batch);
         for (b, sol) in self.solutions.iter_mut().enumerate() {
