@@ -273,6 +273,7 @@ fn summarize(
     let mut exps = serde_json::Map::new();
     let mut amcbf_k = serde_json::Map::new();
     let mut linear_by = serde_json::Map::new();
+    let mut all_fns = serde_json::Map::new();
     for e in experiments {
         let mut methods = serde_json::Map::new();
         for m in Method::ALL {
@@ -324,6 +325,7 @@ fn summarize(
             e.to_string(),
             json!(learned.iter().map(|fns| fns[0].clone()).collect::<Vec<_>>()),
         );
+        all_fns.insert(e.to_string(), json!(learned));
         let claims =
             crate::claims::evaluate(e, &Value::Object(methods.clone()), &learned, gains, &z);
         exps.insert(
@@ -331,20 +333,6 @@ fn summarize(
             json!({ "methods": methods, "claims": claims }),
         );
     }
-    let all_fns: serde_json::Map<String, Value> = experiments
-        .iter()
-        .map(|e| {
-            let per_seed: Vec<Vec<Vec<f64>>> = (0..seeds)
-                .map(|sd| {
-                    run_of(runs, e, Method::Amcbf, sd)
-                        .finished
-                        .class_k_samples
-                        .clone()
-                })
-                .collect();
-            (e.to_string(), json!(per_seed))
-        })
-        .collect();
     let first_gain = experiments
         .first()
         .map_or(1.0, |e| scenarios[*e].class_k.linear_gains[0]);
