@@ -41,6 +41,26 @@ impl Bench<'_> {
     }
 }
 
+impl Row {
+    /// The row of per-call times `samples` (in microseconds), printed as a table line.
+    fn from_samples(name: &str, mut samples: Vec<f64>) -> Self {
+        samples.sort_by(f64::total_cmp);
+        let runs = samples.len();
+        let row = Row {
+            name: name.to_string(),
+            median_us: samples[runs / 2],
+            min_us: samples[0],
+            max_us: samples[runs - 1],
+            runs,
+        };
+        println!(
+            "{:<40} {:>12.3} {:>12.3} {:>12.3}",
+            row.name, row.median_us, row.min_us, row.max_us
+        );
+        row
+    }
+}
+
 /// Times `f`: `runs` samples, each the mean over enough calls to last about `sample_ms`.
 fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
     let (runs, sample_ms) = if quick { (5, 20.0) } else { (21, 60.0) };
@@ -48,7 +68,7 @@ fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
     f();
     let once = start.elapsed().as_secs_f64().max(1e-9);
     let iters = ((sample_ms / 1e3) / once).clamp(1.0, 1e6) as usize;
-    let mut samples: Vec<f64> = (0..runs)
+    let samples: Vec<f64> = (0..runs)
         .map(|_| {
             let t = Instant::now();
             for _ in 0..iters {
@@ -57,19 +77,7 @@ fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
             t.elapsed().as_secs_f64() * 1e6 / iters as f64
         })
         .collect();
-    samples.sort_by(f64::total_cmp);
-    let row = Row {
-        name: name.to_string(),
-        median_us: samples[runs / 2],
-        min_us: samples[0],
-        max_us: samples[runs - 1],
-        runs,
-    };
-    println!(
-        "{:<40} {:>12.3} {:>12.3} {:>12.3}",
-        row.name, row.median_us, row.min_us, row.max_us
-    );
-    row
+    Row::from_samples(name, samples)
 }
 
 /// The first-order car's CBF-QP with an active obstacle row in the box `[-1, 1]^3`
@@ -223,7 +231,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
             seed: 0,
         })?;
         let runs = if b.quick { 1 } else { 3 };
-        let mut per_step: Vec<f64> = (0..runs)
+        let per_step: Vec<f64> = (0..runs)
             .map(|_| {
                 let t0 = Instant::now();
                 let mut steps = 0;
@@ -231,20 +239,10 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
                 t0.elapsed().as_secs_f64() * 1e6 / steps.max(1) as f64
             })
             .collect();
-        per_step.sort_by(f64::total_cmp);
-        let row = Row {
-            name: "train.env_step_amcbf".into(),
-            median_us: per_step[runs / 2],
-            min_us: per_step[0],
-            max_us: per_step[runs - 1],
-            runs,
-        };
+        let row = Row::from_samples("train.env_step_amcbf", per_step);
         println!(
-            "{:<40} {:>12.3} {:>12.3} {:>12.3}   ({:.0} env steps/s with updates)",
-            row.name,
-            row.median_us,
-            row.min_us,
-            row.max_us,
+            "{:<40} ({:.0} env steps/s with updates)",
+            "",
             1e6 / row.median_us
         );
         b.rows.push(row);

@@ -385,14 +385,8 @@ impl Trainer {
 
     /// One gradient update of critic, actor and class-K, and the Polyak target update.
     pub fn update(&mut self) {
-        let t = self.cfg.scenario.training.clone();
-        let batch: Vec<Transition> = self
-            .replay
-            .sample(t.batch_size, &mut self.rng)
-            .into_iter()
-            .cloned()
-            .collect();
-        let batch: Vec<&Transition> = batch.iter().collect();
+        let t = &self.cfg.scenario.training;
+        let batch = self.replay.sample(t.batch_size, &mut self.rng);
         let world = World {
             env: &self.env,
             filter: &self.filter,
