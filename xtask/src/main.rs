@@ -32,8 +32,8 @@ enum Command {
         /// Tiny budgets: the whole pipeline in well under a minute.
         #[arg(long)]
         quick: bool,
-        /// Seeds per experiment and method.
-        #[arg(long, default_value_t = 3)]
+        /// Seeds per experiment and method (seeds 0..N; tuning used seeds 100 and up).
+        #[arg(long, default_value_t = 5)]
         seeds: u64,
         /// Only these experiments (comma-separated: optimality, stability, feasibility).
         #[arg(long, value_delimiter = ',')]

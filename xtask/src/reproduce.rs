@@ -20,9 +20,12 @@ use crate::train::{train, write_run, Finished};
 pub(crate) const EXPERIMENTS: [&str; 3] = ["optimality", "stability", "feasibility"];
 
 /// The metrics of `summary.json`, in table order.
-pub(crate) const METRICS: [&str; 10] = [
+pub(crate) const METRICS: [&str; 13] = [
     "success_rate",
     "collision_rate",
+    "trapped_rate",
+    "stalled_rate",
+    "final_distance",
     "stuck_rate",
     "infeasible_rate",
     "infeasible_steps",
@@ -74,17 +77,35 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
-/// `{mean, std, per_seed}` of one metric over seeds (`null` entries where undefined, e.g. the
-/// path length of a method that never reached the goal).
+/// Resamples of the percentile bootstrap.
+const BOOTSTRAP_RESAMPLES: usize = 2000;
+
+/// The 95 % percentile-bootstrap interval of the mean over seeds, from a generator with a fixed
+/// seed (so `summary.json` is reproducible). One seed gives the point itself.
+pub(crate) fn bootstrap_ci95(xs: &[f64]) -> [f64; 2] {
+    use rand::{Rng, SeedableRng};
+    let n = xs.len();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0x5eed_c195);
+    let mut means: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
+        .map(|_| (0..n).map(|_| xs[rng.random_range(0..n)]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let at = |q: f64| means[((q * (BOOTSTRAP_RESAMPLES - 1) as f64).round()) as usize];
+    [at(0.025), at(0.975)]
+}
+
+/// `{mean, std, ci95, per_seed}` of one metric over seeds (`null` entries where undefined, e.g.
+/// the path length of a method that never reached the goal; the statistics are then over the
+/// seeds where it is defined).
 fn aggregate(values: &[Option<f64>]) -> Value {
     let defined: Vec<f64> = values.iter().flatten().copied().collect();
-    let (mean, std) = if defined.is_empty() {
-        (None, None)
+    let (mean, std, ci) = if defined.is_empty() {
+        (None, None, None)
     } else {
         let (m, s) = mean_std(&defined);
-        (Some(m), Some(s))
+        (Some(m), Some(s), Some(bootstrap_ci95(&defined)))
     };
-    json!({ "mean": mean, "std": std, "per_seed": values })
+    json!({ "mean": mean, "std": std, "ci95": ci, "per_seed": values })
 }
 
 pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
@@ -299,9 +320,20 @@ fn summarize(
                         .collect()
                 })
                 .collect();
+            // The learning curve: evaluation success every `training.eval_every` episodes.
+            let learning: Vec<Value> = (0..seeds)
+                .map(|s| {
+                    let c = &run_of(runs, e, m, s).finished.output.curve;
+                    json!({
+                        "episode": c.iter().map(|p| p.episode).collect::<Vec<_>>(),
+                        "success_rate": c.iter().map(|p| p.eval.success_rate).collect::<Vec<_>>(),
+                        "collision_rate": c.iter().map(|p| p.eval.collision_rate).collect::<Vec<_>>(),
+                    })
+                })
+                .collect();
             methods.insert(
                 m.name().to_string(),
-                json!({ "eval": eval, "training_returns": curves }),
+                json!({ "eval": eval, "training_returns": curves, "learning_curve": learning }),
             );
         }
         let s = &scenarios[*e];

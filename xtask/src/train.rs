@@ -101,6 +101,7 @@ pub(crate) fn write_run(
         "updates": f.output.updates,
         "skipped_updates": f.output.skipped_updates,
         "eval": f.output.eval,
+        "curve": f.output.curve,
     });
     write_atomic(
         &out.join("metrics.json"),

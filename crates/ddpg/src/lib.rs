@@ -17,4 +17,4 @@ pub use method::Method;
 pub use noise::Exploration;
 pub use objective::{critic_loss, multi_step_objective, stack_states, td_targets, World};
 pub use replay::{ReplayBuffer, Transition};
-pub use trainer::{EpisodeLog, Progress, RunConfig, RunOutput, TrainError, Trainer};
+pub use trainer::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError, Trainer};

@@ -8,16 +8,20 @@ use serde::{Deserialize, Serialize};
 pub struct Exploration {
     kind: Noise,
     dt: f64,
+    half_range: Vec<f64>,
     state: Vec<f64>,
 }
 
 impl Exploration {
-    /// Noise of the scenario's kind for `dim` controls and step `dt`.
-    pub fn new(kind: Noise, dim: usize, dt: f64) -> Self {
+    /// Noise of the scenario's kind for controls with half-ranges `half_range` and step `dt`.
+    /// Gaussian noise is sized to the half-range (`sigma` is a fraction of it); the
+    /// Ornstein-Uhlenbeck process keeps its absolute `sigma`, as in the DDPG paper.
+    pub fn new(kind: Noise, half_range: Vec<f64>, dt: f64) -> Self {
         Self {
             kind,
             dt,
-            state: vec![0.0; dim],
+            state: vec![0.0; half_range.len()],
+            half_range,
         }
     }
 
@@ -37,9 +41,9 @@ impl Exploration {
                 self.state.clone()
             }
             Noise::Gaussian { sigma } => self
-                .state
+                .half_range
                 .iter()
-                .map(|_| sigma * rng.sample::<f64, _>(StandardNormal))
+                .map(|r| sigma * r * rng.sample::<f64, _>(StandardNormal))
                 .collect(),
         }
     }

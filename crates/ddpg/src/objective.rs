@@ -5,12 +5,22 @@
 //!   `J_H = sum_{k<H} gamma^k R(s_k, u_R,k) + gamma^H Q(s_H, u_R,H)`,
 //!   `u_R,k = filter(mu(o_k), kappa, s_k)`, `s_{k+1} = step(s_k, u_R,k)`, differentiated end to end
 //!   through actor, class-K, QP layer, dynamics and reward. `R(s_k, u_k)` is the reward of the
-//!   state reached, as in the environment; terminations inside the rollout are not modelled (the
-//!   filter keeps the model rollout safe and the horizon is short).
+//!   state reached, as in the environment.
+//!
+//! With `training.rollout_masks` (the default) the rollout sees what ends an episode, as
+//! `Env::step` does: a sample whose model state reaches the goal, hits an obstacle or leaves the
+//! arena stops there. Its later rewards and its critic tail are masked out (the masks are
+//! constants of the recorded values), and a crash costs `crash_penalty`. With
+//! `training.safety_weight = w > 0` every rollout state adds the differentiable safety term
+//! `-w sum_i max(0, -h_i(s_{k+1}))`, so a rollout that cuts into an obstacle has a gradient
+//! pointing out of it.
 
 use std::sync::Arc;
 
-use amcbf_envs::{observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa, SafetyFilter};
+use amcbf_envs::{
+    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa,
+    SafetyFilter,
+};
 use amcbf_nets::{Actor, Critic};
 use amcbf_qp::BatchLayer;
 use amcbf_tape::{Mat, Tape, Var};
@@ -68,6 +78,10 @@ pub fn multi_step_objective(
     let mut x = tape.constant(x0.clone());
     let mut infeasible = 0;
     let mut terms = Vec::with_capacity(horizon + 1);
+    let scenario = world.env.scenario();
+    let training = &scenario.training;
+    let b = x0.ncols();
+    let mut alive = vec![1.0; b];
     let act = |tape: &mut Tape, x: Var, infeasible: &mut usize| {
         let o = observe_on_tape(tape, features, x, g);
         let u_rl = actor.forward(tape, av, o);
@@ -81,11 +95,30 @@ pub fn multi_step_objective(
     for k in 0..horizon {
         let (_, u_r) = act(tape, x, &mut infeasible);
         x = step_on_tape(tape, world.env.car(), world.env.stepper(), x, u_r);
-        let r = reward_on_tape(tape, features, x, g);
+        let mut r = reward_on_tape(tape, features, x, g);
+        if training.safety_weight > 0.0 && !features.barriers.is_empty() {
+            let h = barrier_values_on_tape(tape, features, x);
+            let depth = tape.neg(h);
+            let violation = tape.relu(depth);
+            let total = tape.sum_cols(violation);
+            let cost = tape.scale(total, training.safety_weight);
+            r = tape.sub(r, cost);
+        }
+        if training.rollout_masks {
+            let (mask, crash) = step_mask(world.env, tape.value(x), tape.value(g), &mut alive);
+            let m = tape.constant(mask);
+            r = tape.mul(r, m);
+            let cost = tape_constant_scaled(tape, crash, -scenario.reward.crash_penalty);
+            r = tape.add(r, cost);
+        }
         terms.push(tape.scale(r, world.reward_scale * world.gamma.powi(k as i32)));
     }
     let (o_h, u_h) = act(tape, x, &mut infeasible);
-    let q = critic.forward(tape, cv, o_h, u_h);
+    let mut q = critic.forward(tape, cv, o_h, u_h);
+    if training.rollout_masks {
+        let m = tape.constant(Mat::from_fn(1, b, |_, j| alive[j]));
+        q = tape.mul(q, m);
+    }
     terms.push(tape.scale(q, world.gamma.powi(horizon as i32)));
     let total = terms
         .into_iter()
@@ -94,13 +127,61 @@ pub fn multi_step_objective(
     (tape.mean(total), infeasible)
 }
 
-/// The TD targets `y` (`1 x B`) of a minibatch, with the target networks and no recording.
+/// The masks of one rollout step: for each sample alive before it, the weight of its reward (1:
+/// alive before the step) and whether it crashed in the step (collision, arena, non-finite
+/// state); `alive` becomes the samples still running after it (not crashed, not at the goal).
+fn step_mask(
+    env: &Env,
+    x: amcbf_tape::MatRef<'_, f64>,
+    goal: amcbf_tape::MatRef<'_, f64>,
+    alive: &mut [f64],
+) -> (Mat<f64>, Mat<f64>) {
+    let s = env.scenario();
+    let a = &s.arena;
+    let barriers = &env.features().barriers;
+    let mask = Mat::from_fn(1, alive.len(), |_, j| alive[j]);
+    let mut crash = Mat::zeros(1, alive.len());
+    let mut col = vec![0.0; x.nrows()];
+    for j in 0..alive.len() {
+        if alive[j] == 0.0 {
+            continue;
+        }
+        for i in 0..x.nrows() {
+            col[i] = x[(i, j)];
+        }
+        let out = !col.iter().all(|v| v.is_finite())
+            || col[0] < a.x[0]
+            || col[0] > a.x[1]
+            || col[1] < a.y[0]
+            || col[1] > a.y[1];
+        let hit = barriers.iter().any(|b| b.h(&col) < 0.0);
+        let dist = ((col[0] - goal[(0, j)]).powi(2) + (col[1] - goal[(1, j)]).powi(2)).sqrt();
+        if out || hit {
+            crash[(0, j)] = 1.0;
+            alive[j] = 0.0;
+        } else if dist <= s.episode.goal_tolerance {
+            alive[j] = 0.0;
+        }
+    }
+    (mask, crash)
+}
+
+fn tape_constant_scaled(tape: &mut Tape, m: Mat<f64>, s: f64) -> Var {
+    let v = tape.constant(m);
+    tape.scale(v, s)
+}
+
+/// The TD targets `y` (`1 x B`) of a minibatch, with the target networks and no recording:
+/// `r + gamma (1 - done) min_i Q'_i(s', filter(mu'(s') + noise, kappa', s'))`, the minimum over
+/// the given target critics (clipped double-Q with two), and `noise` (`3 x B`, already clipped;
+/// target policy smoothing) added to the target action and projected onto the limits.
 pub fn td_targets(
     world: &World<'_>,
     actor_t: &Actor,
     kappa_t: &Kappa,
-    critic_t: &Critic,
+    critics_t: &[&Critic],
     batch: &[&Transition],
+    noise: Option<&Mat<f64>>,
 ) -> Mat<f64> {
     let features = world.env.features();
     let (x1, goal) = stack_states(batch, true);
@@ -108,21 +189,41 @@ pub fn td_targets(
     let (xv, gv) = (tape.constant(x1), tape.constant(goal));
     let o1 = observe_on_tape(&mut tape, features, xv, gv);
     let av = actor_t.bind_frozen(&mut tape);
-    let u = actor_t.forward(&mut tape, &av, o1);
+    let mut u = actor_t.forward(&mut tape, &av, o1);
+    if let Some(n) = noise {
+        let mut smoothed = tape.value(u).to_owned();
+        let mut col = vec![0.0; smoothed.nrows()];
+        for j in 0..smoothed.ncols() {
+            for i in 0..col.len() {
+                col[i] = smoothed[(i, j)] + n[(i, j)];
+            }
+            actor_t.limits().project(&mut col);
+            for i in 0..col.len() {
+                smoothed[(i, j)] = col[i];
+            }
+        }
+        u = tape.constant(smoothed);
+    }
     let kv = kappa_t.bind(&mut tape);
     let (u_r, _) =
         world
             .filter
             .filter_on_tape(&mut tape, world.batch, features, xv, u, kappa_t, &kv);
-    let cv = critic_t.bind_frozen(&mut tape);
-    let q = critic_t.forward(&mut tape, &cv, o1, u_r);
-    let qv = tape.value(q);
+    let mut qmin = vec![f64::INFINITY; batch.len()];
+    for critic_t in critics_t {
+        let cv = critic_t.bind_frozen(&mut tape);
+        let q = critic_t.forward(&mut tape, &cv, o1, u_r);
+        let qv = tape.value(q);
+        for (j, m) in qmin.iter_mut().enumerate() {
+            *m = m.min(qv[(0, j)]);
+        }
+    }
     Mat::from_fn(1, batch.len(), |_, j| {
         let t = batch[j];
         let bootstrap = if t.done {
             0.0
         } else {
-            world.gamma * qv[(0, j)]
+            world.gamma * qmin[j]
         };
         world.reward_scale * t.r + bootstrap
     })

@@ -6,13 +6,14 @@ use std::path::Path;
 use std::sync::Arc;
 
 use amcbf_envs::{
-    evaluate, nominal_action, Env, EpisodeEnd, EpisodeRecord, EvalMetrics, Kappa, SafetyFilter,
-    Scenario,
+    evaluate, nominal_action, CriticKind, Env, EpisodeEnd, EpisodeRecord, EvalMetrics, Kappa,
+    SafetyFilter, Scenario,
 };
 use amcbf_nets::{polyak_update, ActionLimits, Actor, Adam, Checkpoint, Critic, NetsError};
 use amcbf_qp::{BatchLayer, QpError, QpSettings};
 use amcbf_tape::{Mat, Tape};
 use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -89,6 +90,15 @@ pub struct EpisodeLog {
     pub infeasible_steps: usize,
 }
 
+/// The deterministic policy's evaluation after some training episodes (the learning curve).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Training episodes done.
+    pub episode: usize,
+    /// The evaluation metrics then.
+    pub eval: EvalMetrics,
+}
+
 /// What the command line hears after each episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Progress {
@@ -113,6 +123,8 @@ pub struct RunOutput {
     pub updates: usize,
     /// Updates skipped because a loss or gradient was not finite.
     pub skipped_updates: usize,
+    /// Evaluations every `training.eval_every` episodes.
+    pub curve: Vec<CurvePoint>,
 }
 
 /// Everything a run needs to resume exactly.
@@ -129,9 +141,10 @@ struct RunState {
     optimisers: Vec<Adam>,
     replay: ReplayBuffer,
     episodes: Vec<EpisodeLog>,
+    curve: Vec<CurvePoint>,
 }
 
-const RUN_STATE_VERSION: u32 = 1;
+const RUN_STATE_VERSION: u32 = 2;
 
 /// A DDPG run with the safety filter in the loop.
 pub struct Trainer {
@@ -143,14 +156,16 @@ pub struct Trainer {
     noise: Exploration,
     replay: ReplayBuffer,
     actor: Actor,
-    critic: Critic,
+    /// One critic, or two (clipped double-Q); the first drives the actor.
+    critics: Vec<Critic>,
     kappa: Kappa,
     actor_target: Actor,
-    critic_target: Critic,
+    critic_targets: Vec<Critic>,
     kappa_target: Kappa,
     actor_opt: Adam,
-    critic_opt: Adam,
+    critic_opts: Vec<Adam>,
     kappa_opt: Adam,
+    curve: Vec<CurvePoint>,
     episode: usize,
     total_steps: usize,
     updates: usize,
@@ -175,23 +190,6 @@ fn action_limits(s: &Scenario) -> ActionLimits {
     }
 }
 
-/// Projects `u` onto the limits (after noise).
-fn clip(limits: &ActionLimits, u: &mut [f64]) {
-    match limits {
-        ActionLimits::Box { lower, upper } => {
-            for i in 0..u.len() {
-                u[i] = u[i].clamp(lower[i], upper[i]);
-            }
-        }
-        ActionLimits::Ball { radius, .. } => {
-            let n = u.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if n > *radius {
-                u.iter_mut().for_each(|v| *v *= radius / n);
-            }
-        }
-    }
-}
-
 fn all_finite(mats: &[Mat<f64>]) -> bool {
     mats.iter()
         .all(|m| (0..m.ncols()).all(|j| m.col_as_slice(j).iter().all(|v| v.is_finite())))
@@ -206,26 +204,33 @@ impl Trainer {
         let env = Env::new(s);
         let obs_dim = env.obs_dim();
         let limits = action_limits(s);
+        let half_range = limits.half_range();
         let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;
-        let critic = Critic::new(obs_dim, 3, &t.hidden, &mut rng)?;
+        let mut critics = vec![Critic::new(obs_dim, 3, &t.hidden, &mut rng)?];
         let kappa = if cfg.method.learns_class_k() {
             Kappa::network(s, &mut rng)?
         } else {
             Kappa::linear(s)?
         };
+        if t.critic == CriticKind::Twin {
+            critics.push(Critic::new(obs_dim, 3, &t.hidden, &mut rng)?);
+        }
         Ok(Self {
             filter: SafetyFilter::new(s),
             batch: Arc::new(BatchLayer::new(QpSettings::default(), 1)?),
-            noise: Exploration::new(t.noise.clone(), 3, s.system.dt),
+            noise: Exploration::new(t.noise.clone(), half_range, s.system.dt),
             replay: ReplayBuffer::new(t.buffer_capacity),
             actor_target: actor.clone(),
-            critic_target: critic.clone(),
+            critic_targets: critics.clone(),
             kappa_target: kappa.clone(),
             actor_opt: Adam::new(t.actor_lr).with_clip_norm(t.grad_clip),
-            critic_opt: Adam::new(t.critic_lr).with_clip_norm(t.grad_clip),
+            critic_opts: critics
+                .iter()
+                .map(|_| Adam::new(t.critic_lr).with_clip_norm(t.grad_clip))
+                .collect(),
             kappa_opt: Adam::new(t.class_k_lr).with_clip_norm(t.grad_clip),
             actor,
-            critic,
+            critics,
             kappa,
             env,
             rng,
@@ -234,6 +239,7 @@ impl Trainer {
             updates: 0,
             skipped_updates: 0,
             episodes: Vec::new(),
+            curve: Vec::new(),
             checkpoint: None,
             cfg,
         })
@@ -262,9 +268,13 @@ impl Trainer {
     pub fn actor(&self) -> &Actor {
         &self.actor
     }
-    /// The critic.
+    /// The (first) critic.
     pub fn critic(&self) -> &Critic {
-        &self.critic
+        &self.critics[0]
+    }
+    /// Every critic (two with clipped double-Q).
+    pub fn critics(&self) -> &[Critic] {
+        &self.critics
     }
     /// The class-K functions.
     pub fn kappa(&self) -> &Kappa {
@@ -308,6 +318,14 @@ impl Trainer {
             );
             self.episodes.push(log.clone());
             self.episode += 1;
+            let every = self.cfg.scenario.training.eval_every;
+            if every > 0 && self.episode % every == 0 {
+                let (eval, _) = self.evaluate();
+                self.curve.push(CurvePoint {
+                    episode: self.episode,
+                    eval,
+                });
+            }
             progress(&Progress {
                 done: self.episode,
                 total: end,
@@ -333,7 +351,7 @@ impl Trainer {
                 let n = self.noise.sample(&mut self.rng);
                 mu.iter().zip(n).map(|(a, b)| a + b).collect()
             };
-            clip(&limits, &mut u_rl);
+            limits.project(&mut u_rl);
             // Rectify the action with the CBF-QP for safe exploration.
             let state = self.env.state().clone();
             let safe = self.filter.filter(&state.x, &u_rl, &self.kappa);
@@ -383,10 +401,31 @@ impl Trainer {
         }
     }
 
-    /// One gradient update of critic, actor and class-K, and the Polyak target update.
+    /// The target-smoothing noise of one minibatch (`3 x B`), or `None` when switched off.
+    fn target_noise(cfg: &RunConfig, limits: &ActionLimits, rng: &mut ChaCha8Rng, b: usize) -> Option<Mat<f64>> {
+        let t = &cfg.scenario.training;
+        if t.target_noise <= 0.0 {
+            return None;
+        }
+        let (sigma, c) = (t.target_noise, t.target_noise_clip);
+        let half = limits.half_range();
+        let mut n = Mat::zeros(half.len(), b);
+        for j in 0..b {
+            for (i, r) in half.iter().enumerate() {
+                let w: f64 = rng.sample(StandardNormal);
+                n[(i, j)] = (sigma * r * w).clamp(-c * r, c * r);
+            }
+        }
+        Some(n)
+    }
+
+    /// One gradient update: the critics every call; actor, class-K and every target every
+    /// `training.policy_delay` updates (TD3's delayed policy update; 1 is DDPG).
     pub fn update(&mut self) {
+        let batch_size = self.cfg.scenario.training.batch_size;
+        let batch = self.replay.sample(batch_size, &mut self.rng);
+        let noise = Self::target_noise(&self.cfg, self.actor.limits(), &mut self.rng, batch.len());
         let t = &self.cfg.scenario.training;
-        let batch = self.replay.sample(t.batch_size, &mut self.rng);
         let world = World {
             env: &self.env,
             filter: &self.filter,
@@ -394,65 +433,88 @@ impl Trainer {
             gamma: t.gamma,
             reward_scale: t.reward_scale,
         };
-        // Critic: minimise (y - Q(s, u_R))^2.
+        // Critics: minimise (y - Q_i(s, u_R))^2 against the shared (clipped double-Q) target.
+        let targets: Vec<&Critic> = self.critic_targets.iter().collect();
         let y = td_targets(
             &world,
             &self.actor_target,
             &self.kappa_target,
-            &self.critic_target,
+            &targets,
             &batch,
+            noise.as_ref(),
         );
-        let mut tape = Tape::new();
-        let cv = self.critic.bind(&mut tape);
-        let loss = critic_loss(&mut tape, &world, &self.critic, &cv, &batch, &y);
-        let grads = tape.backward(loss);
-        let critic_grads: Vec<Mat<f64>> = cv.iter().map(|v| grads.wrt(*v)).collect();
-        let critic_ok = tape.scalar(loss).is_finite() && all_finite(&critic_grads);
-        // Actor and class-K: maximise J_H through the filter.
-        let (x0, goal) = stack_states(&batch, false);
-        let mut tape = Tape::new();
-        let av = self.actor.bind(&mut tape);
-        let kv = self.kappa.bind(&mut tape);
-        let cvf = self.critic.bind_frozen(&mut tape);
-        let (j, _) = multi_step_objective(
-            &mut tape,
-            &world,
-            &self.actor,
-            &av,
-            &self.kappa,
-            &kv,
-            &self.critic,
-            &cvf,
-            &x0,
-            &goal,
-            self.cfg.horizon(),
-        );
-        let neg = tape.neg(j);
-        let grads = tape.backward(neg);
-        let actor_grads: Vec<Mat<f64>> = av.iter().map(|v| grads.wrt(*v)).collect();
-        let kappa_grads: Vec<Mat<f64>> = kv.iter().flatten().map(|v| grads.wrt(*v)).collect();
-        let actor_ok =
-            tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
+        let mut critic_grads = Vec::with_capacity(self.critics.len());
+        let mut critic_ok = true;
+        for critic in &self.critics {
+            let mut tape = Tape::new();
+            let cv = critic.bind(&mut tape);
+            let loss = critic_loss(&mut tape, &world, critic, &cv, &batch, &y);
+            let grads = tape.backward(loss);
+            let g: Vec<Mat<f64>> = cv.iter().map(|v| grads.wrt(*v)).collect();
+            critic_ok &= tape.scalar(loss).is_finite() && all_finite(&g);
+            critic_grads.push(g);
+        }
+        // Actor and class-K: maximise J_H through the filter, on the delayed schedule.
+        let policy_step = self.updates % t.policy_delay == 0;
+        let mut policy_grads = None;
+        let mut actor_ok = true;
+        if policy_step {
+            let (x0, goal) = stack_states(&batch, false);
+            let mut tape = Tape::new();
+            let av = self.actor.bind(&mut tape);
+            let kv = self.kappa.bind(&mut tape);
+            let cvf = self.critics[0].bind_frozen(&mut tape);
+            let (j, _) = multi_step_objective(
+                &mut tape,
+                &world,
+                &self.actor,
+                &av,
+                &self.kappa,
+                &kv,
+                &self.critics[0],
+                &cvf,
+                &x0,
+                &goal,
+                self.cfg.horizon(),
+            );
+            let neg = tape.neg(j);
+            let grads = tape.backward(neg);
+            let actor_grads: Vec<Mat<f64>> = av.iter().map(|v| grads.wrt(*v)).collect();
+            let kappa_grads: Vec<Mat<f64>> = kv.iter().flatten().map(|v| grads.wrt(*v)).collect();
+            actor_ok =
+                tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
+            policy_grads = Some((actor_grads, kappa_grads));
+        }
         if !(critic_ok && actor_ok) {
             // A non-finite loss or gradient never reaches the weights.
             self.skipped_updates += 1;
             tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
             return;
         }
-        self.critic_opt
-            .step(self.critic.params_mut(), &critic_grads);
-        self.actor_opt.step(self.actor.params_mut(), &actor_grads);
-        if self.kappa.is_learned() {
-            let mut k = self.kappa.params();
-            self.kappa_opt.step(&mut k, &kappa_grads);
-            self.kappa.set_params(&k);
+        for ((critic, opt), g) in self
+            .critics
+            .iter_mut()
+            .zip(&mut self.critic_opts)
+            .zip(&critic_grads)
+        {
+            opt.step(critic.params_mut(), g);
         }
-        polyak_update(self.actor_target.params_mut(), self.actor.params(), t.tau);
-        polyak_update(self.critic_target.params_mut(), self.critic.params(), t.tau);
-        if self.kappa.is_learned() {
-            let mut kt = self.kappa_target.params();
-            polyak_update(&mut kt, &self.kappa.params(), t.tau);
-            self.kappa_target.set_params(&kt);
+        if let Some((actor_grads, kappa_grads)) = policy_grads {
+            self.actor_opt.step(self.actor.params_mut(), &actor_grads);
+            if self.kappa.is_learned() {
+                let mut k = self.kappa.params();
+                self.kappa_opt.step(&mut k, &kappa_grads);
+                self.kappa.set_params(&k);
+            }
+            polyak_update(self.actor_target.params_mut(), self.actor.params(), t.tau);
+            for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
+                polyak_update(target.params_mut(), critic.params(), t.tau);
+            }
+            if self.kappa.is_learned() {
+                let mut kt = self.kappa_target.params();
+                polyak_update(&mut kt, &self.kappa.params(), t.tau);
+                self.kappa_target.set_params(&kt);
+            }
         }
         self.updates += 1;
     }
@@ -487,6 +549,7 @@ impl Trainer {
             episodes: self.episodes.clone(),
             updates: self.updates,
             skipped_updates: self.skipped_updates,
+            curve: self.curve.clone(),
         }
     }
 
@@ -496,7 +559,8 @@ impl Trainer {
         serde_json::json!({
             "run": self.cfg.name(),
             "actor": Checkpoint::new("actor", self.actor.params()),
-            "critic": Checkpoint::new("critic", self.critic.params()),
+            "critic": Checkpoint::new("critic", self.critics[0].params()),
+            "critic2": self.critics.get(1).map(|c| Checkpoint::new("critic", c.params())),
             "class_k": match &self.kappa {
                 Kappa::Network(_) => serde_json::to_value(Checkpoint::new("class_k", &self.kappa.params())).expect("serialises"),
                 Kappa::Linear(f) => serde_json::json!({ "linear_gains": f.iter().map(|k| k.gain).collect::<Vec<_>>() }),
@@ -516,7 +580,10 @@ impl Trainer {
             serde_json::from_value(v[key].clone()).map_err(|e| bad(format!("{key}: {e}")))
         };
         ck("actor")?.restore(path, "actor", self.actor.params_mut())?;
-        ck("critic")?.restore(path, "critic", self.critic.params_mut())?;
+        ck("critic")?.restore(path, "critic", self.critics[0].params_mut())?;
+        if let Some(c) = self.critics.get_mut(1) {
+            ck("critic2")?.restore(path, "critic", c.params_mut())?;
+        }
         if self.kappa.is_learned() {
             let mut k = self.kappa.params();
             ck("class_k")?.restore(path, "class_k", &mut k)?;
@@ -536,21 +603,26 @@ impl Trainer {
             updates: self.updates,
             skipped_updates: self.skipped_updates,
             rng: self.rng.clone(),
-            nets: vec![
-                Checkpoint::new("actor", self.actor.params()),
-                Checkpoint::new("critic", self.critic.params()),
-                Checkpoint::new("class_k", &self.kappa.params()),
-                Checkpoint::new("actor", self.actor_target.params()),
-                Checkpoint::new("critic", self.critic_target.params()),
-                Checkpoint::new("class_k", &self.kappa_target.params()),
-            ],
-            optimisers: vec![
-                self.actor_opt.clone(),
-                self.critic_opt.clone(),
-                self.kappa_opt.clone(),
-            ],
+            nets: {
+                let mut nets = vec![
+                    Checkpoint::new("actor", self.actor.params()),
+                    Checkpoint::new("class_k", &self.kappa.params()),
+                    Checkpoint::new("actor", self.actor_target.params()),
+                    Checkpoint::new("class_k", &self.kappa_target.params()),
+                ];
+                for c in self.critics.iter().chain(&self.critic_targets) {
+                    nets.push(Checkpoint::new("critic", c.params()));
+                }
+                nets
+            },
+            optimisers: [&self.actor_opt, &self.kappa_opt]
+                .into_iter()
+                .chain(&self.critic_opts)
+                .cloned()
+                .collect(),
             replay: self.replay.clone(),
             episodes: self.episodes.clone(),
+            curve: self.curve.clone(),
         };
         let bad = |m: String| TrainError::Checkpoint {
             path: path.display().to_string(),
@@ -585,20 +657,33 @@ impl Trainer {
                 tr.cfg.name()
             )));
         }
-        let [a, c, k, at, ct, kt] = <[Checkpoint; 6]>::try_from(state.nets)
-            .map_err(|_| bad("expected 6 networks".into()))?;
-        a.restore(path, "actor", tr.actor.params_mut())?;
-        c.restore(path, "critic", tr.critic.params_mut())?;
-        at.restore(path, "actor", tr.actor_target.params_mut())?;
-        ct.restore(path, "critic", tr.critic_target.params_mut())?;
+        let c = tr.critics.len();
+        if state.nets.len() != 4 + 2 * c || state.optimisers.len() != 2 + c {
+            return Err(bad(format!(
+                "expected {} networks and {} optimisers ({c} critic(s)), got {} and {}",
+                4 + 2 * c,
+                2 + c,
+                state.nets.len(),
+                state.optimisers.len()
+            )));
+        }
+        let mut nets = state.nets.into_iter();
+        let mut next = || nets.next().expect("count checked");
+        next().restore(path, "actor", tr.actor.params_mut())?;
         let (mut kp, mut ktp) = (tr.kappa.params(), tr.kappa_target.params());
-        k.restore(path, "class_k", &mut kp)?;
-        kt.restore(path, "class_k", &mut ktp)?;
+        next().restore(path, "class_k", &mut kp)?;
+        next().restore(path, "actor", tr.actor_target.params_mut())?;
+        next().restore(path, "class_k", &mut ktp)?;
         tr.kappa.set_params(&kp);
         tr.kappa_target.set_params(&ktp);
-        let [ao, co, ko] = <[Adam; 3]>::try_from(state.optimisers)
-            .map_err(|_| bad("expected 3 optimisers".into()))?;
-        (tr.actor_opt, tr.critic_opt, tr.kappa_opt) = (ao, co, ko);
+        for critic in tr.critics.iter_mut().chain(tr.critic_targets.iter_mut()) {
+            next().restore(path, "critic", critic.params_mut())?;
+        }
+        let mut opts = state.optimisers.into_iter();
+        tr.actor_opt = opts.next().expect("count checked");
+        tr.kappa_opt = opts.next().expect("count checked");
+        tr.critic_opts = opts.collect();
+        tr.curve = state.curve;
         tr.replay = state.replay;
         tr.rng = state.rng;
         tr.episode = state.episode;

@@ -5,7 +5,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use crate::features::Features;
-use crate::scenario::{Region, Scenario, SystemKind};
+use crate::scenario::{CrashCost, Region, Scenario, SystemKind};
 
 /// The scenario's car as a [`ControlAffine`] system.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -51,9 +51,12 @@ pub enum EpisodeEnd {
     Collision,
     /// The car left the arena (terminal, penalised).
     OutOfArena,
-    /// At the time limit, away from the goal and without progress over the stuck window
+    /// At the time limit, without progress over the stuck window, in contact with an obstacle
+    /// boundary (within `episode.trap_distance` of it): caught in a CBF trap (truncation).
+    Trapped,
+    /// At the time limit, without progress over the stuck window, away from every obstacle
     /// (truncation).
-    Stuck,
+    Stalled,
     /// The time limit (truncation, bootstrapped).
     TimeLimit,
 }
@@ -122,6 +125,14 @@ impl Env {
             distance_weight: scenario.reward.distance,
             velocity_weight: scenario.reward.velocity,
             step_penalty: scenario.reward.step,
+            frame: scenario.observation.frame,
+            centre: [
+                0.5 * (scenario.arena.x[0] + scenario.arena.x[1]),
+                0.5 * (scenario.arena.y[0] + scenario.arena.y[1]),
+            ],
+            length_scale: 0.5
+                * (scenario.arena.x[1] - scenario.arena.x[0])
+                    .max(scenario.arena.y[1] - scenario.arena.y[0]),
         };
         let n = car.state_dim();
         Self {
@@ -201,6 +212,22 @@ impl Env {
         ((x[0] - self.state.goal[0]).powi(2) + (x[1] - self.state.goal[1]).powi(2)).sqrt()
     }
 
+    /// Distance from the goal position at the current state.
+    pub fn goal_distance(&self) -> f64 {
+        self.position_error()
+    }
+
+    /// Distance from the car to the nearest obstacle boundary, `min_i ||p - c_i|| - r_i`
+    /// (`+inf` without obstacles).
+    pub fn obstacle_clearance(&self) -> f64 {
+        let x = &self.state.x;
+        self.features
+            .barriers
+            .iter()
+            .map(|b| ((x[0] - b.center[0]).powi(2) + (x[1] - b.center[1]).powi(2)).sqrt() - b.radius)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The smallest barrier value at the current state (`+inf` without obstacles).
     pub fn min_barrier(&self) -> f64 {
         self.features
@@ -238,7 +265,11 @@ impl Env {
             if self.state.t >= ep.max_steps {
                 let full = self.distances.len() == ep.stuck_window + 1;
                 if full && self.distances[0] - dist < ep.stuck_progress {
-                    Some(EpisodeEnd::Stuck)
+                    if self.obstacle_clearance() <= ep.trap_distance {
+                        Some(EpisodeEnd::Trapped)
+                    } else {
+                        Some(EpisodeEnd::Stalled)
+                    }
                 } else {
                     Some(EpisodeEnd::TimeLimit)
                 }
@@ -247,19 +278,22 @@ impl Env {
             }
         };
         if matches!(end, Some(EpisodeEnd::Collision | EpisodeEnd::OutOfArena)) {
-            // As if the car stayed at the crash point until the time limit, and a penalty more.
-            let remaining = ep.max_steps.saturating_sub(self.state.t) as f64;
-            let stay = if finite {
-                -reward
-            } else {
-                self.scenario.reward.step
-            };
-            reward = if finite {
-                reward
-            } else {
-                -self.scenario.reward.step
-            };
-            reward -= self.scenario.reward.crash_penalty + remaining * stay.max(0.0);
+            // A bounded, Markov terminal cost: the same constant for every crash, whatever the
+            // time left (which the observation does not show). A non-finite state has no reward
+            // of its own; it costs one step.
+            let rw = &self.scenario.reward;
+            let stay = if finite { -reward } else { rw.step };
+            if !finite {
+                reward = -rw.step;
+            }
+            reward -= rw.crash_penalty;
+            if rw.crash_cost == CrashCost::TimeToGo {
+                // The earlier rule, kept for the ablation: as if the car stayed at the crash
+                // point until the time limit. Unbounded and not Markov (the time left is not
+                // observed), it swamped the critic.
+                let remaining = ep.max_steps.saturating_sub(self.state.t) as f64;
+                reward -= remaining * stay.max(0.0);
+            }
         }
         Step {
             obs: self.observe(),

@@ -26,6 +26,8 @@ pub struct EpisodeRecord {
     pub min_barrier: f64,
     /// The goal position.
     pub goal: [f64; 2],
+    /// Distance from the goal position at the end.
+    pub final_distance: f64,
 }
 
 /// The evaluation metrics of DESIGN 2.6 over a set of episodes.
@@ -37,8 +39,12 @@ pub struct EvalMetrics {
     pub collision_rate: f64,
     /// Episodes that left the arena.
     pub out_of_arena_rate: f64,
-    /// Episodes that stopped making progress away from the goal.
+    /// Episodes that stopped making progress away from the goal (trapped + stalled).
     pub stuck_rate: f64,
+    /// Stuck episodes that ended in contact with an obstacle boundary (a CBF trap).
+    pub trapped_rate: f64,
+    /// Stuck episodes that ended away from every obstacle.
+    pub stalled_rate: f64,
     /// Episodes that hit the time limit.
     pub timeout_rate: f64,
     /// Episodes with at least one infeasible CBF-QP.
@@ -53,6 +59,8 @@ pub struct EvalMetrics {
     pub time_to_goal: Option<f64>,
     /// Smallest barrier value over all episodes.
     pub min_barrier: f64,
+    /// Mean distance from the goal position at the end of the episodes.
+    pub final_distance: f64,
 }
 
 /// Runs one episode: `policy(state, obs)` proposes `u_RL`, the filter makes it safe, the world
@@ -99,6 +107,7 @@ pub fn run_episode(
                 infeasible_steps,
                 min_barrier,
                 goal,
+                final_distance: env.goal_distance(),
             };
         }
     }
@@ -117,7 +126,9 @@ pub fn metrics(records: &[EpisodeRecord], dt: f64) -> EvalMetrics {
         success_rate: rate(EpisodeEnd::Goal),
         collision_rate: rate(EpisodeEnd::Collision),
         out_of_arena_rate: rate(EpisodeEnd::OutOfArena),
-        stuck_rate: rate(EpisodeEnd::Stuck),
+        stuck_rate: rate(EpisodeEnd::Trapped) + rate(EpisodeEnd::Stalled),
+        trapped_rate: rate(EpisodeEnd::Trapped),
+        stalled_rate: rate(EpisodeEnd::Stalled),
         timeout_rate: rate(EpisodeEnd::TimeLimit),
         infeasible_rate: records
             .iter()
@@ -136,6 +147,7 @@ pub fn metrics(records: &[EpisodeRecord], dt: f64) -> EvalMetrics {
             .iter()
             .map(|r| r.min_barrier)
             .fold(f64::INFINITY, f64::min),
+        final_distance: records.iter().map(|r| r.final_distance).sum::<f64>() / n,
     }
 }
 

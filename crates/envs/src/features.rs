@@ -5,14 +5,22 @@
 //! State `x`: `(p_x, p_y, theta)` for the first-order car, `(p_x, p_y, theta, pdot_x, pdot_y,
 //! thetadot)` for the second-order car. Goal `x_f`: `(p_x, p_y, theta)` (velocity goal zero).
 //!
-//! Observation: `p_f - p` (2), `cos theta, sin theta` (2), `cos theta_f, sin theta_f` (2), the
-//! velocities for the second-order car (3), and per obstacle `c - p` (2) and `h = ||p - c||^2 - r^2`.
+//! Observation in the car's frame ([`Frame::Body`], the default), with `R = R(theta)` and the
+//! length scale `L` (half the arena's larger side): `R^T (p_f - p) / L` (2),
+//! `cos(theta_f - theta), sin(theta_f - theta)` (2), `cos theta, sin theta` (2),
+//! `(p - arena centre) / L` (2), for the second-order car `R^T pdot` (2) and `thetadot` (1), and
+//! per obstacle `R^T (c - p) / L` (2) and the clearance `(||p - c|| - r) / L` (1). Every input is
+//! informative and of order one; the actions are in the same frame.
+//!
+//! [`Frame::World`] is the earlier observation, kept for the ablation: `p_f - p` (2),
+//! `cos theta, sin theta` (2), `cos theta_f, sin theta_f` (2), the velocities (3, second-order
+//! car), and per obstacle `c - p` (2) and `h = ||p - c||^2 - r^2`.
 
 use std::f64::consts::PI;
 
 use amcbf_dynamics::CircularBarrier;
 
-use crate::scenario::SystemKind;
+use crate::scenario::{Frame, SystemKind};
 
 /// `a` wrapped to `(-pi, pi]`.
 pub fn wrap_angle(a: f64) -> f64 {
@@ -37,6 +45,12 @@ pub struct Features {
     pub velocity_weight: f64,
     /// Per-step penalty `s`.
     pub step_penalty: f64,
+    /// The observation's frame.
+    pub frame: Frame,
+    /// Arena centre (body frame: the position input is relative to it).
+    pub centre: [f64; 2],
+    /// Length scale `L` of the body-frame observation.
+    pub length_scale: f64,
 }
 
 impl Features {
@@ -50,16 +64,105 @@ impl Features {
 
     /// Observation dimension.
     pub fn obs_dim(&self) -> usize {
-        6 + if self.kind == SystemKind::SecondOrder {
+        let base = match self.frame {
+            Frame::Body => 8,
+            Frame::World => 6,
+        };
+        base + if self.kind == SystemKind::SecondOrder {
             3
         } else {
             0
         } + 3 * self.barriers.len()
     }
 
+    /// The body-frame observation (see the module docs), with its Jacobian when asked.
+    fn observe_body(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+        let n = self.state_dim();
+        let inv = 1.0 / self.length_scale;
+        let (s, c) = x[2].sin_cos();
+        // R^T d and its derivatives: d/dtheta (a, b) = (b, -a), d/dp = -R^T (for d = q - p).
+        let rot = |dx: f64, dy: f64| (c * dx + s * dy, -s * dx + c * dy);
+        let (gx, gy) = rot(goal[0] - x[0], goal[1] - x[1]);
+        let (hs, hc) = (goal[2] - x[2]).sin_cos();
+        let mut row = 0;
+        let mut put = |v: f64, out: &mut [f64]| {
+            out[row] = v;
+            row += 1;
+        };
+        put(gx * inv, out);
+        put(gy * inv, out);
+        put(hc, out);
+        put(hs, out);
+        put(c, out);
+        put(s, out);
+        put((x[0] - self.centre[0]) * inv, out);
+        put((x[1] - self.centre[1]) * inv, out);
+        let (mut vx, mut vy) = (0.0, 0.0);
+        if self.kind == SystemKind::SecondOrder {
+            (vx, vy) = rot(x[3], x[4]);
+            put(vx, out);
+            put(vy, out);
+            put(x[5], out);
+        }
+        let mut obstacle = Vec::with_capacity(self.barriers.len());
+        for b in &self.barriers {
+            let (ox, oy) = rot(b.center[0] - x[0], b.center[1] - x[1]);
+            let (ex, ey) = (x[0] - b.center[0], x[1] - b.center[1]);
+            let rho = (ex * ex + ey * ey).sqrt().max(1e-12);
+            put(ox * inv, out);
+            put(oy * inv, out);
+            put((rho - b.radius) * inv, out);
+            obstacle.push((ox, oy, ex / rho, ey / rho));
+        }
+        let Some(jac) = jac else { return };
+        let d = self.obs_dim();
+        jac[..d * n].fill(0.0);
+        let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
+        // Goal offset.
+        set(0, 0, -c * inv);
+        set(0, 1, -s * inv);
+        set(0, 2, gy * inv);
+        set(1, 0, s * inv);
+        set(1, 1, -c * inv);
+        set(1, 2, -gx * inv);
+        // Relative heading and heading.
+        set(2, 2, hs);
+        set(3, 2, -hc);
+        set(4, 2, -s);
+        set(5, 2, c);
+        // Position.
+        set(6, 0, inv);
+        set(7, 1, inv);
+        let mut row = 8;
+        if self.kind == SystemKind::SecondOrder {
+            set(row, 2, vy);
+            set(row, 3, c);
+            set(row, 4, s);
+            set(row + 1, 2, -vx);
+            set(row + 1, 3, -s);
+            set(row + 1, 4, c);
+            set(row + 2, 5, 1.0);
+            row += 3;
+        }
+        for &(ox, oy, nx, ny) in &obstacle {
+            set(row, 0, -c * inv);
+            set(row, 1, -s * inv);
+            set(row, 2, oy * inv);
+            set(row + 1, 0, s * inv);
+            set(row + 1, 1, -c * inv);
+            set(row + 1, 2, -ox * inv);
+            set(row + 2, 0, nx * inv);
+            set(row + 2, 1, ny * inv);
+            row += 3;
+        }
+    }
+
     /// The observation of `x` for goal `goal`, written into `out`; with `jac`, also its
     /// Jacobian `d obs / d x`, row-major (`obs_dim x state_dim`).
     pub fn observe(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+        if self.frame == Frame::Body {
+            return self.observe_body(x, goal, out, jac);
+        }
         let n = self.state_dim();
         let (s, c) = x[2].sin_cos();
         let mut vals = vec![

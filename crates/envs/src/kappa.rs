@@ -2,7 +2,7 @@ use amcbf_nets::{ClassK, ClassKNet, LinearClassK, MonotoneActivation, NetsError}
 use amcbf_tape::{Mat, Tape, Var};
 use rand::Rng;
 
-use crate::scenario::{Scenario, SystemKind};
+use crate::scenario::{ClassKInit, Scenario, SystemKind};
 
 /// The class-K functions of a filter: `kappa` for the first-order car, `(alpha_1, alpha_2)` for the
 /// HOCBF of the second-order car; fixed linear gains (the baseline) or learned networks (AM-CBF).
@@ -37,7 +37,16 @@ impl Kappa {
     pub fn network(scenario: &Scenario, rng: &mut impl Rng) -> Result<Self, NetsError> {
         let ck = &scenario.class_k;
         let fns = (0..count(scenario.system.kind))
-            .map(|_| ClassKNet::new(&ck.hidden, MonotoneActivation::Softplus, ck.eps, rng))
+            .map(|i| {
+                let mut net = ClassKNet::new(&ck.hidden, MonotoneActivation::Softplus, ck.eps, rng)?;
+                if let Some(l) = ck.max_slope {
+                    net = net.with_max_slope(l)?;
+                }
+                match (ck.init, ck.linear_gains.get(i)) {
+                    (ClassKInit::Gain, Some(&g)) => net.match_slope_at_zero(g),
+                    _ => Ok(net),
+                }
+            })
             .collect::<Result<_, _>>()?;
         Ok(Kappa::Network(fns))
     }

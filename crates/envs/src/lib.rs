@@ -29,10 +29,10 @@ pub use kappa::Kappa;
 pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{
-    Arena, BoxLimits, ClassKSettings, Episode, Evaluation, Limits, Noise, Nominal, Obstacle,
-    Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training,
+    Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, Evaluation,
+    Frame, Limits, Noise, Nominal, Observation, Obstacle, Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training,
     MAX_FILE_BYTES,
 };
 pub use tape_ops::{
-    barrier_terms_on_tape, observe_on_tape, reward_on_tape, step_on_tape, terms_per_obstacle,
+    barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, terms_per_obstacle,
 };

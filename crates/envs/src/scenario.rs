@@ -98,10 +98,24 @@ pub struct Reward {
     pub velocity: f64,
     /// `s`, the per-step penalty.
     pub step: f64,
-    /// Extra one-time penalty on a collision or on leaving the arena, on top of the cost of
-    /// staying at the crash point for the rest of the episode (so crashing never pays better
-    /// than driving on).
+    /// The one-time cost of a collision or of leaving the arena (a terminal transition).
     pub crash_penalty: f64,
+    /// How a crash is charged: `constant` (the default: `crash_penalty`, bounded and Markov) or
+    /// `time_to_go` (the earlier rule, for the ablation: `crash_penalty` plus the cost of staying
+    /// at the crash point until the time limit).
+    #[serde(default)]
+    pub crash_cost: CrashCost,
+}
+
+/// How a crash is charged; see [`Reward::crash_cost`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CrashCost {
+    /// `crash_penalty` alone.
+    #[default]
+    Constant,
+    /// `crash_penalty` plus the remaining steps times the crash point's step cost.
+    TimeToGo,
 }
 
 /// How an episode ends.
@@ -117,6 +131,14 @@ pub struct Episode {
     pub stuck_window: usize,
     /// See `stuck_window`.
     pub stuck_progress: f64,
+    /// A stuck episode counts as trapped when it ends within this distance of an obstacle
+    /// boundary, else as stalled.
+    #[serde(default = "trap_distance")]
+    pub trap_distance: f64,
+}
+
+fn trap_distance() -> f64 {
+    0.1
 }
 
 /// Class-K settings: the baseline's linear gains and the network's shape.
@@ -130,6 +152,46 @@ pub struct ClassKSettings {
     pub hidden: Vec<usize>,
     /// `eps` of `kappa(z) = m(z) - m(0) + eps z`.
     pub eps: f64,
+    /// Slope bound `kappa' <= max_slope` built into each network (ours, not the paper's): the
+    /// continuous-time condition keeps the sampled system safe only while roughly
+    /// `kappa'(0) dt < 1`. Absent: unbounded (the paper's network).
+    #[serde(default)]
+    pub max_slope: Option<f64>,
+    /// Initialisation: `gain` (the default: rescaled so that `kappa'(0)` equals the linear gain
+    /// of the same function) or `random` (the network as drawn, for the ablation).
+    #[serde(default)]
+    pub init: ClassKInit,
+}
+
+/// How the class-K networks start; see [`ClassKSettings::init`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClassKInit {
+    /// `kappa'(0)` equals the linear gain.
+    #[default]
+    Gain,
+    /// As drawn.
+    Random,
+}
+
+/// The frame of the observation (see [`crate::Features`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// Offsets rotated into the car's frame, scaled, no constant inputs (the default).
+    #[default]
+    Body,
+    /// World-frame offsets, unscaled (the earlier observation, for the ablation).
+    World,
+}
+
+/// Observation settings.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Observation {
+    /// The frame.
+    #[serde(default)]
+    pub frame: Frame,
 }
 
 /// Exploration noise.
@@ -145,9 +207,21 @@ pub enum Noise {
     },
     /// Independent Gaussian noise.
     Gaussian {
-        /// Standard deviation.
+        /// Standard deviation, as a fraction of each control's half-range (the box's half-width,
+        /// or the norm bound's radius): `0.1` is the usual `N(0, 0.1 max_action)`.
         sigma: f64,
     },
+}
+
+/// The critic of the learner.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CriticKind {
+    /// Twin critics with clipped double-Q targets (TD3, Fujimoto et al. 2018), the default.
+    #[default]
+    Twin,
+    /// One critic (DDPG, as in the paper).
+    Single,
 }
 
 /// Training hyper-parameters (paper Table II by default).
@@ -189,10 +263,48 @@ pub struct Training {
     /// Checkpoint every this many episodes (0: only at the end).
     #[serde(default)]
     pub checkpoint_every: usize,
+    /// `twin` (clipped double-Q, the default) or `single` (the paper's DDPG critic).
+    #[serde(default)]
+    pub critic: CriticKind,
+    /// Target policy smoothing: std of the Gaussian noise on the target action, as a fraction of
+    /// each control's half-range (TD3: 0.2; 0 disables).
+    #[serde(default = "target_noise")]
+    pub target_noise: f64,
+    /// The clip of that noise, same units (TD3: 0.5).
+    #[serde(default = "target_noise_clip")]
+    pub target_noise_clip: f64,
+    /// Actor, class-K and target updates every this many critic updates (TD3: 2; 1 is DDPG).
+    #[serde(default = "policy_delay")]
+    pub policy_delay: usize,
+    /// The `J_H` rollout stops at what ends an episode (goal, collision, arena exit): the
+    /// rewards after it and the critic tail are masked, and a crash costs the scenario's
+    /// `crash_penalty`. `false`: the paper's unmasked rollout (for the ablation).
+    #[serde(default = "yes")]
+    pub rollout_masks: bool,
+    /// Weight (raw reward per unit of barrier violation) of the differentiable safety term
+    /// `-w sum_i max(0, -h_i)` on every state of the `J_H` rollout. 0 disables.
+    #[serde(default)]
+    pub safety_weight: f64,
+    /// Evaluate the deterministic policy every this many training episodes, for the learning
+    /// curve (0: only at the end).
+    #[serde(default)]
+    pub eval_every: usize,
 }
 
 fn one() -> f64 {
     1.0
+}
+fn yes() -> bool {
+    true
+}
+fn target_noise() -> f64 {
+    0.2
+}
+fn target_noise_clip() -> f64 {
+    0.5
+}
+fn policy_delay() -> usize {
+    2
 }
 
 /// Evaluation settings.
@@ -238,6 +350,9 @@ pub struct Scenario {
     pub reward: Reward,
     /// Episode rules.
     pub episode: Episode,
+    /// Observation settings.
+    #[serde(default)]
+    pub observation: Observation,
     /// Class-K settings.
     pub class_k: ClassKSettings,
     /// Training hyper-parameters.
@@ -507,6 +622,12 @@ impl Scenario {
         if e.stuck_window == 0 {
             bad("episode.stuck_window", "must be positive".into());
         }
+        if !nonneg(e.trap_distance) {
+            bad(
+                "episode.trap_distance",
+                format!("must be non-negative and finite, got {}", e.trap_distance),
+            );
+        }
         if !nonneg(e.stuck_progress) {
             bad(
                 "episode.stuck_progress",
@@ -541,6 +662,15 @@ impl Scenario {
         }
         if !positive(ck.eps) {
             bad("class_k.eps", format!("must be positive, got {}", ck.eps));
+        }
+        if let Some(l) = ck.max_slope {
+            let top = ck.linear_gains.iter().copied().fold(ck.eps, f64::max);
+            if !(l.is_finite() && l > top) {
+                bad(
+                    "class_k.max_slope",
+                    format!("must be finite and above eps and every linear gain ({top}), got {l}"),
+                );
+            }
         }
         let t = &self.training;
         if t.batch_size == 0 || t.batch_size > 4096 {
@@ -588,6 +718,27 @@ impl Scenario {
         }
         if t.update_every == 0 {
             bad("training.update_every", "must be positive".into());
+        }
+        if !positive(t.reward_scale) {
+            bad(
+                "training.reward_scale",
+                format!("must be positive and finite, got {}", t.reward_scale),
+            );
+        }
+        for (key, v) in [
+            ("training.target_noise", t.target_noise),
+            ("training.target_noise_clip", t.target_noise_clip),
+            ("training.safety_weight", t.safety_weight),
+        ] {
+            if !nonneg(v) {
+                bad(key, format!("must be non-negative and finite, got {v}"));
+            }
+        }
+        if t.policy_delay == 0 || t.policy_delay > 100 {
+            bad(
+                "training.policy_delay",
+                format!("must be in 1..=100, got {}", t.policy_delay),
+            );
         }
         match t.noise {
             Noise::Ou { sigma, theta } => {

@@ -129,6 +129,22 @@ pub fn barrier_terms_on_tape(tape: &mut Tape, features: &Features, car: Car, x: 
     column_map(tape, "barrier_terms", x, per * features.barriers.len(), f)
 }
 
+/// The barrier values `h_i = ||p - c_i||^2 - r_i^2` (`obstacles x B`) of `x` (`n x B`).
+pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var) -> Var {
+    let barriers = features.barriers.clone();
+    let n = features.state_dim();
+    let f: ColumnFn = Box::new(move |col, out, jac| {
+        for (o, b) in barriers.iter().enumerate() {
+            out[o] = b.h(col);
+            let row = &mut jac[o * n..(o + 1) * n];
+            row.fill(0.0);
+            row[0] = 2.0 * (col[0] - b.center[0]);
+            row[1] = 2.0 * (col[1] - b.center[1]);
+        }
+    });
+    column_map(tape, "barrier_values", x, features.barriers.len(), f)
+}
+
 /// Rows per obstacle of [`barrier_terms_on_tape`].
 pub fn terms_per_obstacle(kind: SystemKind) -> usize {
     match kind {

@@ -39,6 +39,35 @@ impl ActionLimits {
         }
     }
 
+    /// Each control's half-range: the box's half-width, or the ball's radius.
+    pub fn half_range(&self) -> Vec<f64> {
+        match self {
+            ActionLimits::Box { lower, upper } => lower
+                .iter()
+                .zip(upper)
+                .map(|(l, u)| 0.5 * (u - l))
+                .collect(),
+            ActionLimits::Ball { dim, radius } => vec![*radius; *dim],
+        }
+    }
+
+    /// Projects `u` onto the limits (a clamp per control, or a radial shrink onto the ball).
+    pub fn project(&self, u: &mut [f64]) {
+        match self {
+            ActionLimits::Box { lower, upper } => {
+                for i in 0..u.len() {
+                    u[i] = u[i].clamp(lower[i], upper[i]);
+                }
+            }
+            ActionLimits::Ball { radius, .. } => {
+                let n = u.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if n > *radius {
+                    u.iter_mut().for_each(|v| *v *= radius / n);
+                }
+            }
+        }
+    }
+
     /// Checks the limits: finite, `lower < upper`, positive radius and dimension.
     pub fn validate(&self) -> Result<(), NetsError> {
         match self {

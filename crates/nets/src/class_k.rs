@@ -98,10 +98,17 @@ impl From<MonotoneActivation> for Activation {
 /// activation is increasing. Every layer is then non-decreasing in its input, so `m` is, and
 /// `kappa` is strictly increasing with `kappa(0) = 0` for every parameter value: an extended
 /// class-K function on the whole real line by construction.
+///
+/// With a slope bound `L` ([`ClassKNet::with_max_slope`]) the network is
+/// `kappa(z) = s (m(z) - m(0)) + eps z` with `s = min(1, (L - eps) / Lip(m))`, where
+/// `Lip(m) = sigma'_max^(layers - 1) |W_k| ... |W_1|` bounds `m'` everywhere; then
+/// `0 < kappa'(z) <= L` on the whole line, for every parameter value, and `s` stays
+/// differentiable in the weights.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClassKNet {
     mlp: Mlp,
     eps: f64,
+    max_slope: Option<f64>,
 }
 
 impl ClassKNet {
@@ -128,7 +135,95 @@ impl ClassKNet {
         Ok(Self {
             mlp: Mlp::new(&sizes, activation.into(), rng),
             eps,
+            max_slope: None,
         })
+    }
+
+    /// Bounds the slope: `kappa'(z) <= max_slope` everywhere (which must exceed `eps`).
+    pub fn with_max_slope(mut self, max_slope: f64) -> Result<Self, NetsError> {
+        if !(max_slope.is_finite() && max_slope > self.eps) {
+            return Err(NetsError::Config(format!(
+                "class-K max_slope must be finite and above eps = {}, got {max_slope}",
+                self.eps
+            )));
+        }
+        self.max_slope = Some(max_slope);
+        Ok(self)
+    }
+
+    /// The slope bound, if any.
+    pub fn max_slope(&self) -> Option<f64> {
+        self.max_slope
+    }
+
+    /// Rescales the network so that `kappa'(0) = gain` (to 1e-9): AM-CBF then starts from the
+    /// linear baseline `kappa(z) = gain z` to first order. With a slope bound, the hidden biases
+    /// are first moved into the activation's near-linear range, so that the bound leaves room
+    /// for the gain.
+    pub fn match_slope_at_zero(mut self, gain: f64) -> Result<Self, NetsError> {
+        let limit = self.max_slope.unwrap_or(f64::INFINITY);
+        if !(gain.is_finite() && gain > self.eps && gain < limit) {
+            return Err(NetsError::Config(format!(
+                "class-K slope at zero must lie in (eps = {}, max_slope = {limit}), got {gain}",
+                self.eps
+            )));
+        }
+        let layers = self.mlp.params().len() / 2;
+        if self.max_slope.is_some() && self.mlp.activation() == Activation::Softplus {
+            // Pre-activations at z = 0 of at least 2: softplus' = sigmoid >= 0.88 there.
+            // (The input is 0 and every weight enters as |W|, so each later layer's
+            // pre-activation is at least its bias.)
+            for k in 0..layers - 1 {
+                let b = &mut self.mlp.params_mut()[2 * k + 1];
+                for i in 0..b.nrows() {
+                    b[(i, 0)] = 2.0 + b[(i, 0)].abs();
+                }
+            }
+        }
+        for _ in 0..4 {
+            let d0 = self.slope_at_zero();
+            let factor = (gain - self.eps) / (d0 - self.eps);
+            let last = &mut self.mlp.params_mut()[2 * (layers - 1)];
+            for j in 0..last.ncols() {
+                last[(0, j)] *= factor;
+            }
+            if (self.slope_at_zero() - gain).abs() <= 1e-9 * gain.max(1.0) {
+                return Ok(self);
+            }
+        }
+        Err(NetsError::Config(format!(
+            "class-K: the slope bound max_slope = {limit} leaves no room for kappa'(0) = {gain} \
+             at this initialisation (got {}); raise class_k.max_slope",
+            self.slope_at_zero()
+        )))
+    }
+
+    /// `kappa'(0)` at plain values.
+    pub fn slope_at_zero(&self) -> f64 {
+        let mut tape = Tape::inference();
+        let vars = self.bind(&mut tape);
+        let z = tape.constant(Mat::zeros(1, 1));
+        let (_, d) = self.eval_with_derivative(&mut tape, &vars, z);
+        tape.scalar(d)
+    }
+
+    /// The scale `s` of the slope bound (`1 x 1`), or `None` without a bound.
+    fn slope_scale(&self, tape: &mut Tape, abs_w: &[Var]) -> Option<Var> {
+        let limit = self.max_slope?;
+        let layers = abs_w.len();
+        let sup: f64 = match self.mlp.activation() {
+            Activation::Sigmoid => 0.25,
+            _ => 1.0,
+        };
+        let mut lip = abs_w[0];
+        for w in &abs_w[1..] {
+            lip = tape.matmul(*w, lip);
+        }
+        let lip = tape.scale(lip, sup.powi(layers as i32 - 1));
+        let c = limit - self.eps;
+        let floor = tape.clamp(lip, c, f64::INFINITY);
+        let inv = tape.recip(floor);
+        Some(tape.scale(inv, c))
     }
 
     /// The paper's network: hidden (7, 7), softplus, `eps = 1e-3`.
@@ -182,7 +277,11 @@ impl ClassK for ClassKNet {
         let zero = tape.constant(Mat::zeros(1, 1));
         let (m_0, _) = self.m(tape, &abs_w, vars, zero);
         let neg_m0 = tape.neg(m_0);
-        let shifted = tape.add_col(m_z, neg_m0);
+        let mut shifted = tape.add_col(m_z, neg_m0);
+        let scale = self.slope_scale(tape, &abs_w);
+        if let Some(sc) = scale {
+            shifted = tape.mul_col(shifted, sc);
+        }
         let ez = tape.scale(z, self.eps);
         let kappa = tape.add(shifted, ez);
         // Chain rule through the layers: d_1 = s'(a_1) * |W_1|, d_k = s'(a_k) * (|W_k| d_{k-1}).
@@ -194,7 +293,10 @@ impl ClassK for ClassKNet {
             let sk = act.derivative(tape, pre[k]);
             d = tape.mul(sk, wd);
         }
-        let dm = tape.matmul(abs_w[layers - 1], d);
+        let mut dm = tape.matmul(abs_w[layers - 1], d);
+        if let Some(sc) = scale {
+            dm = tape.mul_col(dm, sc);
+        }
         let kappa_z = tape.offset(dm, self.eps);
         (kappa, kappa_z)
     }
