@@ -44,6 +44,10 @@ enum Command {
         /// Output folder.
         #[arg(long, default_value = "results")]
         out: PathBuf,
+        /// Scenario override `key=value` applied to every experiment (repeatable), validated
+        /// like the file, e.g. `--set training.critic=single`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Validates scenario files: exit 0 when all are valid, else one line per problem.
     CheckScenario {
@@ -72,6 +76,10 @@ enum Command {
         /// Resume from a checkpoint written by an earlier run of the same command.
         #[arg(long)]
         resume: Option<PathBuf>,
+        /// Scenario override `key=value` (repeatable), validated like the file, e.g.
+        /// `--set training.critic=single`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -125,6 +133,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             only,
             jobs,
             out,
+            set,
         } => {
             reproduce::run(&reproduce::Options {
                 quick,
@@ -132,6 +141,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 only,
                 jobs,
                 out,
+                overrides: set,
             })?;
             Ok(true)
         }
@@ -142,6 +152,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             episodes,
             out,
             resume,
+            set,
         } => {
             let stem = scenario
                 .file_stem()
@@ -156,7 +167,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 ))
             });
             let t0 = std::time::Instant::now();
-            let r = train::run(&scenario, method, seed, episodes, &out, resume)?;
+            let r = train::run(&scenario, &set, method, seed, episodes, &out, resume)?;
             println!("{}", serde_json::to_string_pretty(&r.output.eval)?);
             println!(
                 "wall time {:.1} s, {} updates ({} skipped)",

@@ -43,6 +43,8 @@ pub(crate) struct Options {
     pub(crate) only: Option<Vec<String>>,
     pub(crate) jobs: Option<usize>,
     pub(crate) out: PathBuf,
+    /// Scenario overrides `key=value`, applied to every experiment.
+    pub(crate) overrides: Vec<String>,
 }
 
 /// One finished run.
@@ -135,7 +137,8 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let mut scenarios = BTreeMap::new();
     for e in &experiments {
         let path = root.join(format!("scenarios/{e}.toml"));
-        let s = Scenario::load(&path).map_err(|err| anyhow::anyhow!("{err}"))?;
+        let s = Scenario::load_with_overrides(&path, &opts.overrides)
+            .map_err(|err| anyhow::anyhow!("{err}"))?;
         scenarios.insert(e.to_string(), if opts.quick { quick(s) } else { s });
     }
     let mut jobs_list = Vec::new();

@@ -132,13 +132,15 @@ pub(crate) fn write_run(
 /// The `train` command.
 pub(crate) fn run(
     scenario_path: &Path,
+    overrides: &[String],
     method: Method,
     seed: u64,
     episodes: Option<usize>,
     out: &Path,
     resume: Option<std::path::PathBuf>,
 ) -> anyhow::Result<Finished> {
-    let scenario = Scenario::load(scenario_path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let scenario = Scenario::load_with_overrides(scenario_path, overrides)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let total = episodes.unwrap_or(scenario.training.episodes);
     let bar = indicatif::ProgressBar::new(if method == Method::Nominal {
         0

@@ -423,6 +423,78 @@ impl Scenario {
         Self::parse(&text, path)
     }
 
+    /// Reads a scenario file and applies overrides `key=value` (a dotted key path such as
+    /// `training.critic` and a TOML value such as `"single"`, `0.01` or `[1.0]`; a bare word
+    /// is taken as a string), then validates the result like the file itself. An override
+    /// names a key that must exist in the schema; errors name the override.
+    pub fn load_with_overrides(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
+        let base = Self::load(path)?;
+        if overrides.is_empty() {
+            return Ok(base);
+        }
+        let one = |key: &str, message: String| ScenarioError {
+            issues: vec![ScenarioIssue {
+                file: path.to_path_buf(),
+                key: key.to_string(),
+                message,
+                location: None,
+            }],
+        };
+        let mut table = toml::Table::try_from(&base)
+            .map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
+        for o in overrides {
+            let Some((key, raw)) = o.split_once('=') else {
+                return Err(one(o, "an override is key=value".into()));
+            };
+            let (key, raw) = (key.trim(), raw.trim());
+            let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+            let parts: Vec<&str> = key.split('.').collect();
+            if parts.iter().any(|p| p.is_empty()) {
+                return Err(one(key, format!("--set {o}: not a dotted key path")));
+            }
+            let mut at = &mut table;
+            for p in &parts[..parts.len() - 1] {
+                at = at
+                    .entry(p.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .ok_or_else(|| one(key, format!("--set {o}: {p} is not a table")))?;
+            }
+            at.insert(parts[parts.len() - 1].to_string(), value);
+        }
+        let text = toml::to_string(&table)
+            .map_err(|e| one("(overrides)", format!("cannot encode: {e}")))?;
+        let scenario: Scenario = toml::from_str(&text).map_err(|e| {
+            one(
+                "(overrides)",
+                format!(
+                    "--set {}: {}",
+                    overrides.join(" --set "),
+                    e.message().lines().next().unwrap_or("invalid")
+                ),
+            )
+        })?;
+        let problems = scenario.problems();
+        if problems.is_empty() {
+            Ok(scenario)
+        } else {
+            Err(ScenarioError {
+                issues: problems
+                    .into_iter()
+                    .map(|(key, message)| ScenarioIssue {
+                        file: path.to_path_buf(),
+                        key: format!("{key} (after --set)"),
+                        message,
+                        location: None,
+                    })
+                    .collect(),
+            })
+        }
+    }
+
     /// Parses and validates scenario text; `file` names it in errors.
     pub fn parse(text: &str, file: &Path) -> Result<Self, ScenarioError> {
         let scenario: Scenario = toml::from_str(text).map_err(|e| {

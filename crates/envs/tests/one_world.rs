@@ -1,0 +1,195 @@
+//! Training and execution see one world: the plain filter and the tape filter give the same
+//! `u_R`, the tape's model step and reward equal `Env::step`, the body-frame observation's
+//! Jacobian is exact, and one filtered RK4 step from a safe state near an obstacle stays safe
+//! at the scenario's `dt` (the sampled system, not only the continuous-time condition).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use amcbf_envs::{
+    observe_on_tape, reward_on_tape, step_on_tape, Env, EnvState, Frame, Kappa, SafetyFilter,
+    Scenario,
+};
+use amcbf_qp::{BatchLayer, QpSettings};
+use amcbf_tape::{check_gradients, Mat, Tape};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+fn load(name: &str) -> Scenario {
+    Scenario::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../scenarios/{name}.toml")),
+    )
+    .unwrap()
+}
+
+/// A random state near obstacle `k` (clearance in `[0, 0.5]`) of the scenario's car, with random
+/// heading and (second-order car) velocities.
+fn near_obstacle(s: &Scenario, k: usize, rng: &mut StdRng) -> Vec<f64> {
+    let o = &s.obstacles[k];
+    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let r = o.radius + rng.random_range(0.01..0.5);
+    let mut x = vec![
+        o.center[0] + r * a.cos(),
+        o.center[1] + r * a.sin(),
+        rng.random_range(-3.0..3.0),
+    ];
+    if s.system.kind == amcbf_envs::SystemKind::SecondOrder {
+        x.extend((0..3).map(|_| rng.random_range(-0.5..0.5)));
+    }
+    x
+}
+
+fn random_u(s: &Scenario, rng: &mut StdRng) -> Vec<f64> {
+    (0..s.control_dim())
+        .map(|_| rng.random_range(-1.2..1.2))
+        .collect()
+}
+
+fn kappas(s: &Scenario) -> Vec<(&'static str, Kappa)> {
+    vec![
+        ("linear", Kappa::linear(s).unwrap()),
+        (
+            "network",
+            Kappa::network(s, &mut StdRng::seed_from_u64(11)).unwrap(),
+        ),
+    ]
+}
+
+#[test]
+fn plain_and_tape_filters_agree() {
+    for name in ["optimality", "stability", "feasibility"] {
+        let s = load(name);
+        let env = Env::new(&s);
+        let n = env.features().state_dim();
+        let batch = Arc::new(BatchLayer::new(QpSettings::default(), 1).unwrap());
+        let mut rng = StdRng::seed_from_u64(5);
+        for (label, kappa) in kappas(&s) {
+            let mut plain = SafetyFilter::new(&s);
+            let cols = 64;
+            let xs: Vec<Vec<f64>> = (0..cols)
+                .map(|j| near_obstacle(&s, j % s.obstacles.len(), &mut rng))
+                .collect();
+            let us: Vec<Vec<f64>> = (0..cols).map(|_| random_u(&s, &mut rng)).collect();
+            let mut tape = Tape::inference();
+            let xv = tape.constant(Mat::from_fn(n, cols, |i, j| xs[j][i]));
+            let uv = tape.constant(Mat::from_fn(3, cols, |i, j| us[j][i]));
+            let kv = kappa.bind(&mut tape);
+            let (u, _) =
+                plain.filter_on_tape(&mut tape, &batch, env.features(), xv, uv, &kappa, &kv);
+            let mut worst = 0.0f64;
+            for j in 0..cols {
+                let f = plain.filter(&xs[j], &us[j], &kappa);
+                for i in 0..3 {
+                    worst = worst.max((f.u[i] - tape.value(u)[(i, j)]).abs());
+                }
+            }
+            assert!(worst < 1e-12, "{name}/{label}: largest |du| = {worst:e}");
+        }
+    }
+}
+
+#[test]
+fn the_model_step_equals_the_environment_step() {
+    for name in ["optimality", "stability", "feasibility"] {
+        let s = load(name);
+        let mut env = Env::new(&s);
+        let n = env.features().state_dim();
+        let mut rng = StdRng::seed_from_u64(9);
+        for _ in 0..50 {
+            env.reset(rng.random());
+            let mut x = env.state().x.clone();
+            x[0] += rng.random_range(-0.3..0.3);
+            x[1] += rng.random_range(-0.3..0.3);
+            let state = EnvState {
+                x: x.clone(),
+                goal: env.state().goal.clone(),
+                t: 0,
+            };
+            env.set_state(state.clone());
+            let u = random_u(&s, &mut rng);
+            let step = env.step(&u);
+            let mut tape = Tape::inference();
+            let xv = tape.constant(Mat::from_fn(n, 1, |i, _| x[i]));
+            let uv = tape.constant(Mat::from_fn(3, 1, |i, _| u[i]));
+            let gv = tape.constant(Mat::from_fn(3, 1, |i, _| state.goal[i]));
+            let x1 = step_on_tape(&mut tape, env.car(), env.stepper(), xv, uv);
+            let r = reward_on_tape(&mut tape, env.features(), x1, gv);
+            let o = observe_on_tape(&mut tape, env.features(), x1, gv);
+            for i in 0..n {
+                assert_eq!(tape.value(x1)[(i, 0)], env.state().x[i], "{name}: x[{i}]");
+            }
+            for (i, v) in step.obs.iter().enumerate() {
+                assert_eq!(tape.value(o)[(i, 0)], *v, "{name}: obs[{i}]");
+            }
+            if step.end.is_none() {
+                assert_eq!(tape.scalar(r), step.reward, "{name}: reward");
+            }
+        }
+    }
+}
+
+#[test]
+fn body_frame_observation_jacobian_is_exact() {
+    for name in ["stability", "feasibility"] {
+        let s = load(name);
+        assert_eq!(s.observation.frame, Frame::Body);
+        let env = Env::new(&s);
+        let n = env.features().state_dim();
+        let x = Mat::from_fn(n, 3, |i, j| 0.3 * (i as f64 + 1.0) - 0.4 * j as f64 - 0.7);
+        let goal = Mat::from_fn(3, 3, |i, j| [2.0, 2.1, 0.7][i] + 0.1 * j as f64);
+        let check = check_gradients(&[x], 1e-6, |t, v| {
+            let g = t.constant(goal.clone());
+            let o = observe_on_tape(t, env.features(), v[0], g);
+            let w = t.constant(Mat::from_fn(env.obs_dim(), 3, |i, j| {
+                1.0 + 0.1 * i as f64 - 0.3 * j as f64
+            }));
+            let p = t.mul(o, w);
+            t.sum(p)
+        });
+        assert!(check.max_rel_error < 1e-6, "{name}: {check:?}");
+    }
+}
+
+/// One filtered RK4 step from each of many safe states near every obstacle, with random `u_RL`,
+/// keeps every barrier non-negative: the sampled closed loop is safe at the scenario's `dt`.
+pub fn assert_one_step_safe(s: &Scenario, kappa: &Kappa, label: &str) {
+    let mut env = Env::new(s);
+    let mut filter = SafetyFilter::new(s);
+    let mut rng = StdRng::seed_from_u64(21);
+    let mut worst = f64::INFINITY;
+    for k in 0..s.obstacles.len() {
+        for _ in 0..400 {
+            let x = near_obstacle(s, k, &mut rng);
+            let u_rl = random_u(s, &mut rng);
+            env.set_state(EnvState {
+                x: x.clone(),
+                goal: vec![10.0, 10.0, 0.0],
+                t: 0,
+            });
+            if env.min_barrier() < 0.0 {
+                continue;
+            }
+            let f = filter.filter(&x, &u_rl, kappa);
+            if f.infeasible {
+                continue;
+            }
+            env.step(&f.u);
+            worst = worst.min(env.min_barrier());
+        }
+    }
+    assert!(
+        worst >= -1e-9,
+        "{}/{label}: a filtered step reached h = {worst:e}",
+        s.name
+    );
+}
+
+#[test]
+fn one_filtered_step_keeps_safe_states_safe() {
+    for name in ["optimality", "stability"] {
+        let s = load(name);
+        for (label, kappa) in kappas(&s) {
+            assert_one_step_safe(&s, &kappa, label);
+        }
+    }
+}
