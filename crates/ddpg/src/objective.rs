@@ -88,7 +88,7 @@ pub fn multi_step_objective(
         let (u_r, outcomes) =
             world
                 .filter
-                .filter_on_tape(tape, world.batch, features, x, u_rl, kappa, kv);
+                .filter_on_tape(tape, world.batch, x, u_rl, kappa, kv);
         *infeasible += outcomes.iter().filter(|o| o.relaxed).count();
         (o, u_r)
     };
@@ -208,7 +208,7 @@ pub fn td_targets(
     let (u_r, _) =
         world
             .filter
-            .filter_on_tape(&mut tape, world.batch, features, xv, u, kappa_t, &kv);
+            .filter_on_tape(&mut tape, world.batch, xv, u, kappa_t, &kv);
     let mut qmin = vec![f64::INFINITY; batch.len()];
     for critic_t in critics_t {
         let cv = critic_t.bind_frozen(&mut tape);

@@ -8,10 +8,9 @@ use amcbf_qp::{
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::env::Car;
-use crate::features::Features;
 use crate::kappa::Kappa;
 use crate::scenario::{Scenario, SystemKind};
-use crate::tape_ops::{barrier_terms_on_tape, terms_per_obstacle};
+use crate::tape_ops::{barrier_terms_of, terms_per_obstacle};
 
 /// The result of filtering one action.
 #[derive(Clone, Debug, PartialEq)]
@@ -55,7 +54,15 @@ impl SafetyFilter {
         Self {
             kind: scenario.system.kind,
             car: Car(scenario.system.kind),
-            barriers: scenario.barriers(),
+            // The filter's barriers carry the scenario's margin: h_f = h - margin.
+            barriers: scenario
+                .obstacles
+                .iter()
+                .map(|o| CircularBarrier {
+                    center: o.center,
+                    radius: (o.radius * o.radius + scenario.filter.margin).sqrt(),
+                })
+                .collect(),
             bounds: limits
                 .bounds
                 .as_ref()
@@ -146,7 +153,6 @@ impl SafetyFilter {
         &self,
         tape: &mut Tape,
         batch: &Arc<BatchLayer>,
-        features: &Features,
         x: Var,
         u_rl: Var,
         kappa: &Kappa,
@@ -173,7 +179,7 @@ impl SafetyFilter {
             );
             return qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds });
         }
-        let terms = barrier_terms_on_tape(tape, features, self.car, x);
+        let terms = barrier_terms_of(tape, &self.barriers, self.kind, self.car, x);
         let row = |tape: &mut Tape, o: usize, t: usize| tape.slice_rows(terms, o * per + t, 1);
         // Every obstacle's h side by side, so each class-K function runs once on 1 x (k B).
         let hs: Vec<Var> = (0..k).map(|o| row(tape, o, 0)).collect();

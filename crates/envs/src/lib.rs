@@ -30,7 +30,7 @@ pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{
     Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, Evaluation,
-    Frame, Limits, Noise, Nominal, Observation, Obstacle, Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training,
+    FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training,
     MAX_FILE_BYTES,
 };
 pub use tape_ops::{

@@ -185,6 +185,18 @@ pub enum Frame {
     World,
 }
 
+/// Safety-filter settings (ours; the paper's filter has no margin).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterSettings {
+    /// The filter enforces `h - margin >= 0` (obstacles inflated to radius
+    /// `sqrt(r^2 + margin)`): the continuous-time condition then absorbs the `O(dt^2)` error of
+    /// the sampled system (a car sliding along a boundary while it turns dips below a
+    /// tangent-held `h = 0` by up to ~2e-3 at dt = 0.1), so it does not cross the true `h = 0`.
+    #[serde(default)]
+    pub margin: f64,
+}
+
 /// Observation settings.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -353,6 +365,9 @@ pub struct Scenario {
     /// Observation settings.
     #[serde(default)]
     pub observation: Observation,
+    /// Safety-filter settings.
+    #[serde(default)]
+    pub filter: FilterSettings,
     /// Class-K settings.
     pub class_k: ClassKSettings,
     /// Training hyper-parameters.
@@ -677,6 +692,12 @@ impl Scenario {
             if !nonneg(v) {
                 bad(key, format!("must be non-negative and finite, got {v}"));
             }
+        }
+        if !(nonneg(self.filter.margin) && self.filter.margin < 1.0) {
+            bad(
+                "filter.margin",
+                format!("must be in [0, 1), got {}", self.filter.margin),
+            );
         }
         let e = &self.episode;
         if e.max_steps == 0 || e.max_steps > 100_000 {

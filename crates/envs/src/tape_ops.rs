@@ -1,7 +1,7 @@
 //! Per-column maps with exact Jacobians as tape operations: the dynamics step, the barrier
 //! terms, the observation and the reward, so multi-step training differentiates through them.
 
-use amcbf_dynamics::{ControlAffine, Stepper};
+use amcbf_dynamics::{CircularBarrier, ControlAffine, Stepper};
 use amcbf_tape::{CustomOp, Mat, MatRef, Tape, Var};
 
 use crate::env::Car;
@@ -94,8 +94,19 @@ pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var)
 /// Rows of barrier terms per obstacle, from `x` (`n x B`): for the first-order car
 /// `[h, L_f h, L_g h (3)]`, for the second-order car `[h, hdot, L_f^2 h, L_g L_f h (3)]`.
 pub fn barrier_terms_on_tape(tape: &mut Tape, features: &Features, car: Car, x: Var) -> Var {
-    let barriers = features.barriers.clone();
-    let kind = features.kind;
+    barrier_terms_of(tape, &features.barriers, features.kind, car, x)
+}
+
+/// [`barrier_terms_on_tape`] for the given barriers (the filter's, which may carry a margin).
+pub(crate) fn barrier_terms_of(
+    tape: &mut Tape,
+    barriers: &[CircularBarrier],
+    kind: SystemKind,
+    car: Car,
+    x: Var,
+) -> Var {
+    let count = barriers.len();
+    let barriers = barriers.to_vec();
     let n = car.state_dim();
     let per = terms_per_obstacle(kind);
     let f: ColumnFn = Box::new(move |col, out, jac| {
@@ -126,7 +137,7 @@ pub fn barrier_terms_on_tape(tape: &mut Tape, features: &Features, car: Car, x: 
             }
         }
     });
-    column_map(tape, "barrier_terms", x, per * features.barriers.len(), f)
+    column_map(tape, "barrier_terms", x, per * count, f)
 }
 
 /// The barrier values `h_i = ||p - c_i||^2 - r_i^2` (`obstacles x B`) of `x` (`n x B`).

@@ -33,7 +33,12 @@ fn groups(kappa: &Kappa, vars: &[Var]) -> Vec<Vec<Var>> {
 }
 
 fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
-    let s = load(name);
+    let mut s = load(name);
+    if s.system.kind == amcbf_envs::SystemKind::SecondOrder {
+        // Random (shallow) class-K functions keep the HOCBF rows active at these states; at
+        // the gain-matched initialisation (5, 5) they are not.
+        s.class_k.init = amcbf_envs::ClassKInit::Random;
+    }
     let env = Env::new(&s);
     let filter = SafetyFilter::new(&s);
     let kappa = Kappa::network(&s, &mut StdRng::seed_from_u64(4)).unwrap();
@@ -45,7 +50,7 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
     let (xv, uv) = (tape.constant(x.clone()), tape.constant(u_rl.clone()));
     let kv = kappa.bind(&mut tape);
     let (u, outcomes) =
-        filter.filter_on_tape(&mut tape, &batch, env.features(), xv, uv, &kappa, &kv);
+        filter.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
     assert!(
         outcomes
             .iter()
@@ -57,7 +62,7 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
     assert!(moved, "the filter should be active in every column");
     let check = check_gradients(&inputs, 1e-6, |t, v| {
         let kv = groups(&kappa, &v[2..]);
-        let (u, _) = filter.filter_on_tape(t, &batch, env.features(), v[0], v[1], &kappa, &kv);
+        let (u, _) = filter.filter_on_tape(t, &batch, v[0], v[1], &kappa, &kv);
         let w = t.constant(Mat::from_fn(3, u_rl.ncols(), |i, j| {
             1.0 + 0.3 * i as f64 - 0.2 * j as f64
         }));

@@ -75,7 +75,7 @@ fn plain_and_tape_filters_agree() {
             let uv = tape.constant(Mat::from_fn(3, cols, |i, j| us[j][i]));
             let kv = kappa.bind(&mut tape);
             let (u, _) =
-                plain.filter_on_tape(&mut tape, &batch, env.features(), xv, uv, &kappa, &kv);
+                plain.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
             let mut worst = 0.0f64;
             for j in 0..cols {
                 let f = plain.filter(&xs[j], &us[j], &kappa);
