@@ -10,6 +10,21 @@ fn fmt(v: Option<f64>) -> String {
     v.map_or("n/a".to_string(), |x| format!("{x:.3}"))
 }
 
+/// `mean [lo, hi]` of one metric: the mean over seeds with its 95 % bootstrap interval.
+fn with_ci(methods: &Value, method: &str, metric: &str) -> String {
+    let a = &methods[method]["eval"][metric];
+    match (a["mean"].as_f64(), a["ci95"][0].as_f64(), a["ci95"][1].as_f64()) {
+        (Some(m), Some(lo), Some(hi)) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
+        _ => "n/a".to_string(),
+    }
+}
+
+/// Thresholds of the claims, fixed before the final run (issue 10).
+const SUCCESS_THRESHOLD: f64 = 0.9;
+const COLLISION_SLACK: f64 = 0.05;
+const TRAP_THRESHOLD: f64 = 0.5;
+const ESCAPE_THRESHOLD: f64 = 0.5;
+
 /// Whether sampled values increase strictly and vanish at `z = 0`.
 fn is_class_k(z: &[f64], k: &[f64]) -> bool {
     let increasing = k.windows(2).all(|w| w[1] > w[0]);
@@ -31,14 +46,25 @@ pub(crate) fn evaluate(
 ) -> Vec<Value> {
     let mut claims = Vec::new();
     let m = |method: &str, metric: &str| mean(methods, method, metric);
+    let ci = |method: &str, metric: &str| with_ci(methods, method, metric);
     match e {
         "optimality" => {
+            let (sa, sl) = (m("amcbf", "success_rate"), m("linear", "success_rate"));
+            let (ca, cn) = (m("amcbf", "collision_rate"), m("nominal", "collision_rate"));
+            claims.push(json!({
+                "id": "optimality.competent",
+                "statement": "Both learners reach the goal (>= 0.9 of episodes) and AM-CBF collides no more than nominal + 0.05",
+                "holds": matches!((sa, sl, ca, cn), (Some(a), Some(l), Some(c), Some(n))
+                    if a >= SUCCESS_THRESHOLD && l >= SUCCESS_THRESHOLD && c <= n + COLLISION_SLACK),
+                "evidence": format!("success rate: amcbf {}, linear {}; collision rate: amcbf {}, nominal {} (mean [95 % bootstrap interval over seeds])",
+                    ci("amcbf", "success_rate"), ci("linear", "success_rate"), ci("amcbf", "collision_rate"), ci("nominal", "collision_rate")),
+            }));
             let (ra, rl) = (m("amcbf", "mean_return"), m("linear", "mean_return"));
             claims.push(json!({
                 "id": "optimality.return",
                 "statement": "AM-CBF's evaluation return is above the linear baseline's",
                 "holds": matches!((ra, rl), (Some(a), Some(l)) if a > l),
-                "evidence": format!("mean discounted return: amcbf {}, linear {}", fmt(ra), fmt(rl)),
+                "evidence": format!("mean discounted return: amcbf {}, linear {}", ci("amcbf", "mean_return"), ci("linear", "mean_return")),
             }));
             let (pa, pl) = (m("amcbf", "path_length"), m("linear", "path_length"));
             let (sa, sl) = (m("amcbf", "success_rate"), m("linear", "success_rate"));
@@ -46,16 +72,16 @@ pub(crate) fn evaluate(
                 "id": "optimality.path",
                 "statement": "AM-CBF's successful paths are no longer than the linear baseline's",
                 "holds": matches!((pa, pl), (Some(a), Some(l)) if a <= l),
-                "evidence": format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", fmt(pa), fmt(sa), fmt(pl), fmt(sl)),
+                "evidence": format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", ci("amcbf", "path_length"), fmt(sa), ci("linear", "path_length"), fmt(sl)),
             }));
         }
         "stability" => {
-            let (kn, kl) = (m("nominal", "stuck_rate"), m("linear", "stuck_rate"));
+            let (kn, kl) = (m("nominal", "trapped_rate"), m("linear", "trapped_rate"));
             claims.push(json!({
                 "id": "stability.trap",
-                "statement": "The nominal CBF controller and the linear baseline get stuck in the trap",
-                "holds": matches!((kn, kl), (Some(n), Some(l)) if n >= 0.5 && l >= 0.5),
-                "evidence": format!("stuck rate: nominal {}, linear {} (holds when both >= 0.5)", fmt(kn), fmt(kl)),
+                "statement": "The nominal CBF controller and the linear baseline get trapped",
+                "holds": matches!((kn, kl), (Some(n), Some(l)) if n >= TRAP_THRESHOLD && l >= TRAP_THRESHOLD),
+                "evidence": format!("trapped rate: nominal {}, linear {} (holds when both >= 0.5)", ci("nominal", "trapped_rate"), ci("linear", "trapped_rate")),
             }));
             let (sa, sl, sn) = (
                 m("amcbf", "success_rate"),
@@ -65,8 +91,10 @@ pub(crate) fn evaluate(
             claims.push(json!({
                 "id": "stability.escape",
                 "statement": "AM-CBF reaches the goal where they are stuck",
-                "holds": matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= 0.5 && a > l && a > n),
-                "evidence": format!("success rate: amcbf {}, linear {}, nominal {} (holds when amcbf >= 0.5 and above both)", fmt(sa), fmt(sl), fmt(sn)),
+                "holds": matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= ESCAPE_THRESHOLD && a > l && a > n),
+                "evidence": format!("success rate: amcbf {}, linear {}, nominal {}; trapped: amcbf {}; final distance: amcbf {}, linear {}, nominal {} (holds when amcbf success >= 0.5 and above both)",
+                    ci("amcbf", "success_rate"), ci("linear", "success_rate"), ci("nominal", "success_rate"), ci("amcbf", "trapped_rate"),
+                    ci("amcbf", "final_distance"), ci("linear", "final_distance"), ci("nominal", "final_distance")),
             }));
         }
         "feasibility" => {
@@ -81,7 +109,7 @@ pub(crate) fn evaluate(
                 "id": "feasibility.infeasibility",
                 "statement": "The linear baseline meets infeasibility or collision where AM-CBF does not",
                 "holds": baseline_fails && amcbf_clean,
-                "evidence": format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", fmt(il), fmt(cl), fmt(ia), fmt(ca)),
+                "evidence": format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", ci("linear", "infeasible_rate"), ci("linear", "collision_rate"), ci("amcbf", "infeasible_rate"), ci("amcbf", "collision_rate")),
             }));
         }
         _ => {}

@@ -248,6 +248,79 @@ fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
     area.present().map_err(err)
 }
 
+/// Evaluation success rate against training episodes (the learning curve): mean over seeds and
+/// min..max band, per learning method.
+fn learning(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
+    let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
+    area.fill(&WHITE).map_err(err)?;
+    let mut curves = Vec::new();
+    let mut last = 1.0f64;
+    for m in [Method::Amcbf, Method::AmcbfH0, Method::Linear] {
+        let per_seed = summary["experiments"][e]["methods"][m.name()]["learning_curve"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        let episodes: Vec<f64> =
+            serde_json::from_value(per_seed.first().map_or(Value::Null, |c| c["episode"].clone()))
+                .unwrap_or_default();
+        let rates: Vec<Vec<f64>> = per_seed
+            .iter()
+            .map(|c| serde_json::from_value(c["success_rate"].clone()).unwrap_or_default())
+            .collect();
+        let len = rates.iter().map(Vec::len).min().unwrap_or(0).min(episodes.len());
+        if len == 0 {
+            continue;
+        }
+        last = last.max(episodes[len - 1]);
+        let stats: Vec<(f64, f64, f64, f64)> = (0..len)
+            .map(|k| {
+                let v: Vec<f64> = rates.iter().map(|s| s[k]).collect();
+                (
+                    episodes[k],
+                    v.iter().sum::<f64>() / v.len() as f64,
+                    v.iter().copied().fold(f64::INFINITY, f64::min),
+                    v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                )
+            })
+            .collect();
+        curves.push((m, stats));
+    }
+    let mut chart = ChartBuilder::on(&area)
+        .caption(
+            format!("{e}: evaluation success against training episodes (mean, band = min..max over seeds)"),
+            ("sans-serif", 16),
+        )
+        .margin(12)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..last, 0f64..1.05)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("training episodes")
+        .y_desc("success rate")
+        .draw()
+        .map_err(err)?;
+    for (m, stats) in &curves {
+        let c = color(*m);
+        let mut band: Vec<(f64, f64)> = stats.iter().map(|s| (s.0, s.3)).collect();
+        band.extend(stats.iter().rev().map(|s| (s.0, s.2)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(
+                stats.iter().map(|s| (s.0, s.1)),
+                c.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(m.name())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    area.present().map_err(err)
+}
+
 /// Learned class-K functions (every experiment, every seed, every function) beside the linear ones.
 fn class_k(
     path: &Path,
@@ -379,6 +452,12 @@ pub(crate) fn draw_all(
         let p = dir.join(format!("{e}_returns.svg"));
         returns(&p, e, summary)?;
         out.push((format!("{e}: training returns over seeds"), p));
+        let p = dir.join(format!("{e}_learning.svg"));
+        learning(&p, e, summary)?;
+        out.push((
+            format!("{e}: evaluation success against training episodes"),
+            p,
+        ));
     }
     let p = dir.join("class_k.svg");
     class_k(&p, experiments, scenarios, summary)?;

@@ -11,8 +11,8 @@ use serde_json::Value;
 use crate::reproduce::{relative, Options, METRICS};
 
 fn cell(a: &Value) -> String {
-    match (a["mean"].as_f64(), a["std"].as_f64()) {
-        (Some(m), Some(s)) => format!("{m:.3} ± {s:.3}"),
+    match (a["mean"].as_f64(), a["ci95"][0].as_f64(), a["ci95"][1].as_f64()) {
+        (Some(m), Some(lo), Some(hi)) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
         _ => "n/a".to_string(),
     }
 }
@@ -68,7 +68,7 @@ pub(crate) fn render(
             t.tau, t.gamma, t.reward_scale, s.class_k.linear_gains, s.evaluation.episodes
         ));
     }
-    push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged in our runs (the linear baseline drove out of the arena in every evaluation episode); rewards scaled by the learner (`reward_scale`); training budgets sized for a 10-minute reproduction on 2 cores; episode rules, crash penalty, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
+    push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): twin critics with clipped double-Q, target policy smoothing and a policy delay of 2 (TD3) instead of DDPG's single critic, because the single critic overestimated (Q > 0 on most replay states although every reward is negative); the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged; Gaussian exploration noise of 0.1 of the action range instead of OU noise; observations in the car's frame, scaled; a `J_H` rollout that stops at the goal, a collision or an arena exit, with a differentiable safety term; class-K networks initialised at the linear gain and with a built-in slope bound; a filter margin on `h`; a constant crash cost; rewards scaled by the learner (`reward_scale`); episode rules, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
     for e in experiments {
         push(&mut r, &format!("## {e}\n"));
         push(
@@ -132,6 +132,6 @@ pub(crate) fn render(
             &format!("![{title}]({})\n", relative(path, &opts.out)),
         );
     }
-    push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are mean ± standard deviation over seeds; `summary.json` holds the per-seed values.");
+    push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are the mean over seeds with its 95 % bootstrap interval over seeds in brackets; `summary.json` holds the standard deviation and the per-seed values.");
     r
 }

@@ -65,6 +65,7 @@ fn quick(mut s: Scenario) -> Scenario {
     s.training.update_every = 8;
     s.episode.max_steps = s.episode.max_steps.min(60);
     s.evaluation.episodes = 3;
+    s.training.eval_every = 1;
     s
 }
 

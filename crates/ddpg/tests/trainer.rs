@@ -150,3 +150,79 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
         before
     );
 }
+
+/// A short `linear` run learns the task on a small scenario: one obstacle off the straight path,
+/// start and goal 1.5 apart, 60-step episodes. The deterministic policy then reaches the goal.
+#[test]
+fn a_short_linear_run_reaches_the_goal_on_a_small_scenario() {
+    let mut s = tiny("optimality");
+    s.obstacles[0].center = [0.0, 1.6];
+    s.obstacles[0].radius = 0.4;
+    s.start.x = [-0.2, 0.2];
+    s.start.y = [-0.2, 0.2];
+    s.goal.x = [1.3, 1.5];
+    s.goal.y = [-0.1, 0.1];
+    s.episode.max_steps = 60;
+    s.episode.stuck_window = 20;
+    s.training.warmup_steps = 300;
+    s.training.batch_size = 64;
+    s.training.hidden = vec![64, 64];
+    s.training.update_every = 1;
+    s.evaluation.episodes = 10;
+    let mut t = trainer(&s, Method::Linear, 7);
+    let before = t.evaluate().0;
+    let out = t.run(Some(60), &mut |_| {});
+    eprintln!(
+        "success {:.2} -> {:.2}, final distance {:.2} -> {:.2} ({} updates)",
+        before.success_rate,
+        out.eval.success_rate,
+        before.final_distance,
+        out.eval.final_distance,
+        out.updates
+    );
+    assert!(
+        out.eval.success_rate >= 0.8,
+        "success {}",
+        out.eval.success_rate
+    );
+    assert_eq!(out.eval.collision_rate, 0.0);
+}
+
+/// The learned class-K functions of a trained `amcbf` run keep the sampled system safe: one
+/// filtered RK4 step from safe states near the obstacle, with random `u_RL`, keeps `h >= -1e-9`.
+#[test]
+fn a_trained_class_k_keeps_one_filtered_step_safe() {
+    use amcbf_envs::{Env, EnvState, SafetyFilter};
+    use rand::{Rng, SeedableRng};
+    let s = tiny("optimality");
+    let mut t = trainer(&s, Method::Amcbf, 8);
+    let initial = t.kappa().clone();
+    t.run(Some(8), &mut |_| {});
+    let kappa = t.kappa().clone();
+    assert_ne!(kappa, initial, "training should move the class-K functions");
+    let mut env = Env::new(&s);
+    let mut filter = SafetyFilter::new(&s);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let o = &s.obstacles[0];
+    let mut worst = f64::INFINITY;
+    for _ in 0..2000 {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let r = o.radius + rng.random_range(0.0..0.5);
+        let x = vec![
+            o.center[0] + r * a.cos(),
+            o.center[1] + r * a.sin(),
+            rng.random_range(-3.0..3.0),
+        ];
+        let u: Vec<f64> = (0..3).map(|_| rng.random_range(-1.2..1.2)).collect();
+        env.set_state(EnvState {
+            x: x.clone(),
+            goal: vec![10.0, 10.0, 0.0],
+            t: 0,
+        });
+        let f = filter.filter(&x, &u, &kappa);
+        assert!(!f.infeasible);
+        env.step(&f.u);
+        worst = worst.min(env.min_barrier());
+    }
+    assert!(worst >= -1e-9, "a filtered step reached h = {worst:e}");
+}

@@ -22,12 +22,12 @@ fn load(name: &str) -> Scenario {
     .unwrap()
 }
 
-/// A random state near obstacle `k` (clearance in `[0, 0.5]`) of the scenario's car, with random
+/// A random state near obstacle `k` (clearance in `[0, 0.5)`) of the scenario's car, with random
 /// heading and (second-order car) velocities.
 fn near_obstacle(s: &Scenario, k: usize, rng: &mut StdRng) -> Vec<f64> {
     let o = &s.obstacles[k];
     let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-    let r = o.radius + rng.random_range(0.01..0.5);
+    let r = o.radius + rng.random_range(0.0..0.5);
     let mut x = vec![
         o.center[0] + r * a.cos(),
         o.center[1] + r * a.sin(),
