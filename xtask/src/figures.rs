@@ -260,14 +260,22 @@ fn learning(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
             .as_array()
             .cloned()
             .unwrap_or_default();
-        let episodes: Vec<f64> =
-            serde_json::from_value(per_seed.first().map_or(Value::Null, |c| c["episode"].clone()))
-                .unwrap_or_default();
+        let episodes: Vec<f64> = serde_json::from_value(
+            per_seed
+                .first()
+                .map_or(Value::Null, |c| c["episode"].clone()),
+        )
+        .unwrap_or_default();
         let rates: Vec<Vec<f64>> = per_seed
             .iter()
             .map(|c| serde_json::from_value(c["success_rate"].clone()).unwrap_or_default())
             .collect();
-        let len = rates.iter().map(Vec::len).min().unwrap_or(0).min(episodes.len());
+        let len = rates
+            .iter()
+            .map(Vec::len)
+            .min()
+            .unwrap_or(0)
+            .min(episodes.len());
         if len == 0 {
             continue;
         }

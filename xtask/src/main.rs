@@ -1,5 +1,6 @@
 //! Project commands, run as `cargo xtask <command>` (see `.cargo/config.toml`).
 
+mod ablations;
 mod bench;
 mod check_scenario;
 mod claims;
@@ -48,6 +49,11 @@ enum Command {
         /// like the file, e.g. `--set training.critic=single`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// `main` (the three experiments, every method) or `ablations` (each change switched
+        /// off, the paper-exact learner, the linear-gain sweep and H = 0, on optimality and
+        /// stability; `ablations.md` and `ablations.json` in the output folder).
+        #[arg(long, value_enum, default_value = "main")]
+        study: Study,
     },
     /// Validates scenario files: exit 0 when all are valid, else one line per problem.
     CheckScenario {
@@ -95,6 +101,15 @@ enum Command {
     },
 }
 
+/// What `reproduce` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Study {
+    /// The paper's three experiments.
+    Main,
+    /// The ablation study.
+    Ablations,
+}
+
 /// The grid on which trained class-K functions are sampled for figures and `summary.json`.
 pub(crate) fn reproduce_grid() -> Vec<f64> {
     (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect()
@@ -134,7 +149,16 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             jobs,
             out,
             set,
+            study,
         } => {
+            if study == Study::Ablations {
+                let jobs = jobs
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+                    .max(1);
+                anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
+                ablations::run(seeds, jobs, &out, &set)?;
+                return Ok(true);
+            }
             reproduce::run(&reproduce::Options {
                 quick,
                 seeds,

@@ -11,7 +11,11 @@ use serde_json::Value;
 use crate::reproduce::{relative, Options, METRICS};
 
 fn cell(a: &Value) -> String {
-    match (a["mean"].as_f64(), a["ci95"][0].as_f64(), a["ci95"][1].as_f64()) {
+    match (
+        a["mean"].as_f64(),
+        a["ci95"][0].as_f64(),
+        a["ci95"][1].as_f64(),
+    ) {
         (Some(m), Some(lo), Some(hi)) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
         _ => "n/a".to_string(),
     }

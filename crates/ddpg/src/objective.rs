@@ -18,8 +18,7 @@
 use std::sync::Arc;
 
 use amcbf_envs::{
-    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa,
-    SafetyFilter,
+    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa, SafetyFilter,
 };
 use amcbf_nets::{Actor, Critic};
 use amcbf_qp::BatchLayer;
@@ -85,10 +84,9 @@ pub fn multi_step_objective(
     let act = |tape: &mut Tape, x: Var, infeasible: &mut usize| {
         let o = observe_on_tape(tape, features, x, g);
         let u_rl = actor.forward(tape, av, o);
-        let (u_r, outcomes) =
-            world
-                .filter
-                .filter_on_tape(tape, world.batch, x, u_rl, kappa, kv);
+        let (u_r, outcomes) = world
+            .filter
+            .filter_on_tape(tape, world.batch, x, u_rl, kappa, kv);
         *infeasible += outcomes.iter().filter(|o| o.relaxed).count();
         (o, u_r)
     };
@@ -205,10 +203,9 @@ pub fn td_targets(
         u = tape.constant(smoothed);
     }
     let kv = kappa_t.bind(&mut tape);
-    let (u_r, _) =
-        world
-            .filter
-            .filter_on_tape(&mut tape, world.batch, xv, u, kappa_t, &kv);
+    let (u_r, _) = world
+        .filter
+        .filter_on_tape(&mut tape, world.batch, xv, u, kappa_t, &kv);
     let mut qmin = vec![f64::INFINITY; batch.len()];
     for critic_t in critics_t {
         let cv = critic_t.bind_frozen(&mut tape);
@@ -220,11 +217,7 @@ pub fn td_targets(
     }
     Mat::from_fn(1, batch.len(), |_, j| {
         let t = batch[j];
-        let bootstrap = if t.done {
-            0.0
-        } else {
-            world.gamma * qmin[j]
-        };
+        let bootstrap = if t.done { 0.0 } else { world.gamma * qmin[j] };
         world.reward_scale * t.r + bootstrap
     })
 }

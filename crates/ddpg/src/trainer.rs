@@ -13,8 +13,8 @@ use amcbf_nets::{polyak_update, ActionLimits, Actor, Adam, Checkpoint, Critic, N
 use amcbf_qp::{BatchLayer, QpError, QpSettings};
 use amcbf_tape::{Mat, Tape};
 use rand::{Rng, SeedableRng};
-use rand_distr::StandardNormal;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::method::Method;
@@ -402,7 +402,12 @@ impl Trainer {
     }
 
     /// The target-smoothing noise of one minibatch (`3 x B`), or `None` when switched off.
-    fn target_noise(cfg: &RunConfig, limits: &ActionLimits, rng: &mut ChaCha8Rng, b: usize) -> Option<Mat<f64>> {
+    fn target_noise(
+        cfg: &RunConfig,
+        limits: &ActionLimits,
+        rng: &mut ChaCha8Rng,
+        b: usize,
+    ) -> Option<Mat<f64>> {
         let t = &cfg.scenario.training;
         if t.target_noise <= 0.0 {
             return None;

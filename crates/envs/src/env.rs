@@ -130,9 +130,10 @@ impl Env {
                 0.5 * (scenario.arena.x[0] + scenario.arena.x[1]),
                 0.5 * (scenario.arena.y[0] + scenario.arena.y[1]),
             ],
-            length_scale: 0.5
-                * (scenario.arena.x[1] - scenario.arena.x[0])
+            length_scale: scenario.observation.length_scale.unwrap_or(
+                0.5 * (scenario.arena.x[1] - scenario.arena.x[0])
                     .max(scenario.arena.y[1] - scenario.arena.y[0]),
+            ),
         };
         let n = car.state_dim();
         Self {
@@ -224,7 +225,9 @@ impl Env {
         self.features
             .barriers
             .iter()
-            .map(|b| ((x[0] - b.center[0]).powi(2) + (x[1] - b.center[1]).powi(2)).sqrt() - b.radius)
+            .map(|b| {
+                ((x[0] - b.center[0]).powi(2) + (x[1] - b.center[1]).powi(2)).sqrt() - b.radius
+            })
             .fold(f64::INFINITY, f64::min)
     }
 

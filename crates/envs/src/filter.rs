@@ -10,7 +10,8 @@ use amcbf_tape::{Mat, Tape, Var};
 use crate::env::Car;
 use crate::kappa::Kappa;
 use crate::scenario::{Scenario, SystemKind};
-use crate::tape_ops::{barrier_terms_of, terms_per_obstacle};
+use crate::tape_ops::{barrier_terms_of, terms_per_obstacle, wall_terms_on_tape};
+use crate::walls::Wall;
 
 /// The result of filtering one action.
 #[derive(Clone, Debug, PartialEq)]
@@ -32,6 +33,8 @@ pub struct SafetyFilter {
     kind: SystemKind,
     car: Car,
     barriers: Vec<CircularBarrier>,
+    walls: Vec<Wall>,
+    wall_gains: Vec<f64>,
     bounds: Option<(Vec<f64>, Vec<f64>)>,
     norm: Option<f64>,
     layer: QpLayer,
@@ -63,6 +66,12 @@ impl SafetyFilter {
                     radius: (o.radius * o.radius + scenario.filter.margin).sqrt(),
                 })
                 .collect(),
+            walls: if scenario.filter.arena_walls {
+                Wall::of_arena(&scenario.arena, scenario.filter.wall_inset)
+            } else {
+                Vec::new()
+            },
+            wall_gains: scenario.class_k.linear_gains.clone(),
             bounds: limits
                 .bounds
                 .as_ref()
@@ -77,8 +86,30 @@ impl SafetyFilter {
     /// `-L_g L_f h u <= L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`.
     pub fn rows(&self, x: &[f64], kappa: &Kappa) -> Rows {
         let k = self.barriers.len();
-        let mut g = Mat::zeros(k, 3);
-        let mut h = vec![0.0; k];
+        let mut g = Mat::zeros(k + self.walls.len(), 3);
+        let mut h = vec![0.0; k + self.walls.len()];
+        let per = terms_per_obstacle(self.kind);
+        let mut t = [0.0; 6];
+        let mut grad = [0.0; 36];
+        for (w, wall) in self.walls.iter().enumerate() {
+            wall.terms(&self.car, self.kind, x, &mut t[..per], &mut grad);
+            let r = k + w;
+            match self.kind {
+                SystemKind::FirstOrder => {
+                    for j in 0..3 {
+                        g[(r, j)] = -t[2 + j];
+                    }
+                    h[r] = t[1] + self.wall_gains[0] * t[0];
+                }
+                SystemKind::SecondOrder => {
+                    let (k1, k2) = (self.wall_gains[0], self.wall_gains[1]);
+                    for j in 0..3 {
+                        g[(r, j)] = -t[3 + j];
+                    }
+                    h[r] = t[2] + k1 * t[1] + k2 * (t[1] + k1 * t[0]);
+                }
+            }
+        }
         match self.kind {
             SystemKind::FirstOrder => {
                 let terms: Vec<_> = self.barriers.iter().map(|b| b.rd1(&self.car, x)).collect();
@@ -172,19 +203,68 @@ impl SafetyFilter {
             norm_bound: self.norm,
             relax: Some(self.relax.clone()),
         };
-        if k == 0 {
+        if k + self.walls.len() == 0 {
             let (g, h) = (
                 tape.constant(Mat::zeros(0, b)),
                 tape.constant(Mat::zeros(0, b)),
             );
             return qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds });
         }
+        let (mut g_rows, mut h_rows) = (Vec::new(), Vec::new());
+        if k > 0 {
+            self.obstacle_rows_on_tape(tape, x, kappa, kvars, &mut g_rows, &mut h_rows);
+        }
+        if !self.walls.is_empty() {
+            let wt = wall_terms_on_tape(tape, &self.walls, self.kind, self.car, x);
+            let row = |tape: &mut Tape, w: usize, t: usize| tape.slice_rows(wt, w * per + t, 1);
+            for w in 0..self.walls.len() {
+                let h0 = row(tape, w, 0);
+                match self.kind {
+                    SystemKind::FirstOrder => {
+                        let lf = row(tape, w, 1);
+                        let kh = tape.scale(h0, self.wall_gains[0]);
+                        h_rows.push(tape.add(lf, kh));
+                        let lg = tape.slice_rows(wt, w * per + 2, 3);
+                        g_rows.push(tape.neg(lg));
+                    }
+                    SystemKind::SecondOrder => {
+                        let (k1, k2) = (self.wall_gains[0], self.wall_gains[1]);
+                        let hd = row(tape, w, 1);
+                        let lf2 = row(tape, w, 2);
+                        // L_f^2 h + (k1 + k2) hdot + k1 k2 h.
+                        let a = tape.scale(hd, k1 + k2);
+                        let c = tape.scale(h0, k1 * k2);
+                        let s = tape.add(lf2, a);
+                        h_rows.push(tape.add(s, c));
+                        let lglf = tape.slice_rows(wt, w * per + 3, 3);
+                        g_rows.push(tape.neg(lglf));
+                    }
+                }
+            }
+        }
+        let g = tape.concat_rows(&g_rows);
+        let h = tape.concat_rows(&h_rows);
+        qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds })
+    }
+
+    /// The obstacles' CBF rows on the tape, appended to `g_rows` and `h_rows`.
+    fn obstacle_rows_on_tape(
+        &self,
+        tape: &mut Tape,
+        x: Var,
+        kappa: &Kappa,
+        kvars: &[Vec<Var>],
+        g_rows: &mut Vec<Var>,
+        h_rows: &mut Vec<Var>,
+    ) {
+        let (_, b) = tape.shape(x);
+        let k = self.barriers.len();
+        let per = terms_per_obstacle(self.kind);
         let terms = barrier_terms_of(tape, &self.barriers, self.kind, self.car, x);
         let row = |tape: &mut Tape, o: usize, t: usize| tape.slice_rows(terms, o * per + t, 1);
         // Every obstacle's h side by side, so each class-K function runs once on 1 x (k B).
         let hs: Vec<Var> = (0..k).map(|o| row(tape, o, 0)).collect();
         let h_all = tape.concat_cols(&hs);
-        let (mut g_rows, mut h_rows) = (Vec::new(), Vec::new());
         match self.kind {
             SystemKind::FirstOrder => {
                 let kap = kappa.get(0).eval(tape, &kvars[0], h_all);
@@ -214,8 +294,5 @@ impl SafetyFilter {
                 }
             }
         }
-        let g = tape.concat_rows(&g_rows);
-        let h = tape.concat_rows(&h_rows);
-        qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds })
     }
 }

@@ -38,7 +38,8 @@ impl Kappa {
         let ck = &scenario.class_k;
         let fns = (0..count(scenario.system.kind))
             .map(|i| {
-                let mut net = ClassKNet::new(&ck.hidden, MonotoneActivation::Softplus, ck.eps, rng)?;
+                let mut net =
+                    ClassKNet::new(&ck.hidden, MonotoneActivation::Softplus, ck.eps, rng)?;
                 if let Some(l) = ck.max_slope {
                     net = net.with_max_slope(l)?;
                 }

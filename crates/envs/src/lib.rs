@@ -20,6 +20,7 @@ mod locate;
 mod nominal;
 mod scenario;
 mod tape_ops;
+mod walls;
 
 pub use env::{Car, Env, EnvState, EpisodeEnd, Step};
 pub use eval::{evaluate, metrics, run_episode, EpisodeRecord, EvalMetrics};
@@ -30,9 +31,11 @@ pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{
     Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, Evaluation,
-    FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training,
-    MAX_FILE_BYTES,
+    FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region, Reward, Scenario,
+    ScenarioError, ScenarioIssue, System, SystemKind, Training, MAX_FILE_BYTES,
 };
 pub use tape_ops::{
-    barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, terms_per_obstacle,
+    barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,
+    terms_per_obstacle,
 };
+pub use walls::Wall;

@@ -195,6 +195,14 @@ pub struct FilterSettings {
     /// tangent-held `h = 0` by up to ~2e-3 at dt = 0.1), so it does not cross the true `h = 0`.
     #[serde(default)]
     pub margin: f64,
+    /// The arena's sides as extra CBF rows with the linear gains (ours): leaving the arena then
+    /// stops being a way out of a trap. `false`: no wall rows (for the ablation).
+    #[serde(default)]
+    pub arena_walls: bool,
+    /// The wall rows sit this far inside the arena (absorbing the sampled system's error, as
+    /// `margin` does for the obstacles).
+    #[serde(default)]
+    pub wall_inset: f64,
 }
 
 /// Observation settings.
@@ -204,6 +212,9 @@ pub struct Observation {
     /// The frame.
     #[serde(default)]
     pub frame: Frame,
+    /// Length scale `L` of the body-frame offsets (default: half the arena's larger side).
+    #[serde(default)]
+    pub length_scale: Option<f64>,
 }
 
 /// Exploration noise.
@@ -441,7 +452,8 @@ impl Scenario {
     /// Reads a scenario file and applies overrides `key=value` (a dotted key path such as
     /// `training.critic` and a TOML value such as `"single"`, `0.01` or `[1.0]`; a bare word
     /// is taken as a string), then validates the result like the file itself. An override
-    /// names a key that must exist in the schema; errors name the override.
+    /// names a key that must exist in the schema; `key=none` unsets an optional key. Errors name
+    /// the override.
     pub fn load_with_overrides(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
         let base = Self::load(path)?;
         if overrides.is_empty() {
@@ -478,7 +490,12 @@ impl Scenario {
                     .as_table_mut()
                     .ok_or_else(|| one(key, format!("--set {o}: {p} is not a table")))?;
             }
-            at.insert(parts[parts.len() - 1].to_string(), value);
+            if raw == "none" {
+                // `none` unsets an optional key (e.g. `class_k.max_slope=none`).
+                at.remove(parts[parts.len() - 1]);
+            } else {
+                at.insert(parts[parts.len() - 1].to_string(), value);
+            }
         }
         let text = toml::to_string(&table)
             .map_err(|e| one("(overrides)", format!("cannot encode: {e}")))?;
@@ -697,6 +714,25 @@ impl Scenario {
             bad(
                 "filter.margin",
                 format!("must be in [0, 1), got {}", self.filter.margin),
+            );
+        }
+        if let Some(l) = self.observation.length_scale {
+            if !positive(l) {
+                bad(
+                    "observation.length_scale",
+                    format!("must be positive and finite, got {l}"),
+                );
+            }
+        }
+        let a = &self.arena;
+        let room = 0.5 * (a.x[1] - a.x[0]).min(a.y[1] - a.y[0]);
+        if !(nonneg(self.filter.wall_inset) && self.filter.wall_inset < room) {
+            bad(
+                "filter.wall_inset",
+                format!(
+                    "must be in [0, {room}) (half the arena's smaller side), got {}",
+                    self.filter.wall_inset
+                ),
             );
         }
         let e = &self.episode;

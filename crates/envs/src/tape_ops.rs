@@ -140,6 +140,32 @@ pub(crate) fn barrier_terms_of(
     column_map(tape, "barrier_terms", x, per * count, f)
 }
 
+/// The arena walls' barrier terms (`per * walls x B`, the layout of [`barrier_terms_on_tape`]).
+pub(crate) fn wall_terms_on_tape(
+    tape: &mut Tape,
+    walls: &[crate::walls::Wall],
+    kind: SystemKind,
+    car: Car,
+    x: Var,
+) -> Var {
+    let per = terms_per_obstacle(kind);
+    let n = car.state_dim();
+    let walls = walls.to_vec();
+    let count = walls.len();
+    let f: ColumnFn = Box::new(move |col, out, jac| {
+        for (w, wall) in walls.iter().enumerate() {
+            wall.terms(
+                &car,
+                kind,
+                col,
+                &mut out[w * per..(w + 1) * per],
+                &mut jac[w * per * n..(w + 1) * per * n],
+            );
+        }
+    });
+    column_map(tape, "wall_terms", x, per * count, f)
+}
+
 /// The barrier values `h_i = ||p - c_i||^2 - r_i^2` (`obstacles x B`) of `x` (`n x B`).
 pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var) -> Var {
     let barriers = features.barriers.clone();

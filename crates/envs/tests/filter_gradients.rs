@@ -49,8 +49,7 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
     let mut tape = Tape::inference();
     let (xv, uv) = (tape.constant(x.clone()), tape.constant(u_rl.clone()));
     let kv = kappa.bind(&mut tape);
-    let (u, outcomes) =
-        filter.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
+    let (u, outcomes) = filter.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
     assert!(
         outcomes
             .iter()
@@ -119,4 +118,25 @@ fn rollout_through_dynamics_observation_and_reward() {
         });
         assert!(check.max_rel_error < 1e-6, "{name}: {check:?}");
     }
+}
+
+#[test]
+fn first_order_wall_rows_gradients() {
+    // Near the arena's right side (x = 4, its wall row 0.05 inside), driving out of it.
+    let x = Mat::from_fn(3, 2, |i, j| [[3.9, 0.2, 0.3], [3.88, -0.5, -0.4]][j][i]);
+    let u_rl = Mat::from_fn(3, 2, |i, j| [[1.0, 0.2, 0.1], [0.9, -0.3, 0.2]][j][i]);
+    check_filter("optimality", x, u_rl);
+}
+
+#[test]
+fn second_order_wall_rows_gradients() {
+    // Near the arena's top (y = 4), moving up, with ||u|| <= 1.
+    let x = Mat::from_fn(6, 2, |i, j| {
+        [
+            [0.5, 3.85, 1.2, 0.05, 0.3, 0.1],
+            [-0.4, 3.8, 1.5, -0.05, 0.35, -0.1],
+        ][j][i]
+    });
+    let u_rl = Mat::from_fn(3, 2, |i, j| [[0.6, 0.5, 0.1], [0.5, 0.6, 0.2]][j][i]);
+    check_filter("feasibility", x, u_rl);
 }

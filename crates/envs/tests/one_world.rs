@@ -66,16 +66,22 @@ fn plain_and_tape_filters_agree() {
         for (label, kappa) in kappas(&s) {
             let mut plain = SafetyFilter::new(&s);
             let cols = 64;
+            // Half near the obstacles, half near the arena's walls (the wall rows).
             let xs: Vec<Vec<f64>> = (0..cols)
-                .map(|j| near_obstacle(&s, j % s.obstacles.len(), &mut rng))
+                .map(|j| {
+                    let mut x = near_obstacle(&s, j % s.obstacles.len(), &mut rng);
+                    if j % 2 == 1 {
+                        x[0] = s.arena.x[1] - rng.random_range(0.05..0.3);
+                    }
+                    x
+                })
                 .collect();
             let us: Vec<Vec<f64>> = (0..cols).map(|_| random_u(&s, &mut rng)).collect();
             let mut tape = Tape::inference();
             let xv = tape.constant(Mat::from_fn(n, cols, |i, j| xs[j][i]));
             let uv = tape.constant(Mat::from_fn(3, cols, |i, j| us[j][i]));
             let kv = kappa.bind(&mut tape);
-            let (u, _) =
-                plain.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
+            let (u, _) = plain.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
             let mut worst = 0.0f64;
             for j in 0..cols {
                 let f = plain.filter(&xs[j], &us[j], &kappa);

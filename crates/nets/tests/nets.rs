@@ -46,6 +46,32 @@ proptest! {
     }
 
     #[test]
+    fn a_slope_bound_holds_everywhere_and_stays_differentiable(seed in any::<u64>(), act in 0u8..3, limit in 0.5f64..20.0) {
+        let net = random_net(seed, activation(act)).with_max_slope(limit).unwrap();
+        let z: Vec<f64> = (0..200).map(|k| -10.0 + 0.1 * k as f64).collect();
+        let mut tape = Tape::inference();
+        let vars = net.bind(&mut tape);
+        let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
+        let (k, kz) = net.eval_with_derivative(&mut tape, &vars, zv);
+        for j in 0..z.len() {
+            let d = tape.value(kz)[(0, j)];
+            prop_assert!(d > 0.0 && d <= limit * (1.0 + 1e-12), "kappa'({}) = {d} (bound {limit})", z[j]);
+            if j > 0 {
+                prop_assert!(tape.value(k)[(0, j)] > tape.value(k)[(0, j - 1)]);
+            }
+        }
+        let zc = Mat::from_fn(1, 3, |_, j| -1.0 + 1.1 * j as f64);
+        let check = check_gradients(net.params(), 1e-5, |t, vars| {
+            let zv = t.constant(zc.clone());
+            let (k, kz) = net.eval_with_derivative(t, vars, zv);
+            let b = t.mul(kz, kz);
+            let s = t.add(k, b);
+            t.sum(s)
+        });
+        prop_assert!(check.max_rel_error < 1e-4, "{check:?}");
+    }
+
+    #[test]
     fn kappa_z_matches_finite_differences(seed in any::<u64>(), act in 0u8..3, z in -5.0f64..5.0) {
         let net = random_net(seed, activation(act));
         let mut tape = Tape::inference();
@@ -96,6 +122,43 @@ proptest! {
         let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
         prop_assert!(v.iter().all(|x| x.is_finite()) && norm <= 2.5, "ball action {v:?} (norm {norm}) for {obs:?}");
     }
+}
+
+#[test]
+fn a_matched_network_starts_at_the_linear_gain() {
+    for (gain, limit) in [
+        (1.0, Some(5.0)),
+        (5.0, Some(10.0)),
+        (0.3, None),
+        (3.0, None),
+    ] {
+        for seed in 0..20 {
+            let mut rng = StdRng::seed_from_u64(seed);
+            let mut net =
+                ClassKNet::new(&[7, 7], MonotoneActivation::Softplus, 1e-3, &mut rng).unwrap();
+            if let Some(l) = limit {
+                net = net.with_max_slope(l).unwrap();
+            }
+            let net = net.match_slope_at_zero(gain).unwrap();
+            assert!(
+                (net.slope_at_zero() - gain).abs() < 1e-9,
+                "seed {seed}: kappa'(0) = {} for gain {gain}",
+                net.slope_at_zero()
+            );
+            assert_eq!(net.values(&[0.0])[0], 0.0);
+        }
+    }
+    let net = ClassKNet::new(
+        &[7],
+        MonotoneActivation::Softplus,
+        1e-3,
+        &mut StdRng::seed_from_u64(1),
+    )
+    .unwrap()
+    .with_max_slope(2.0)
+    .unwrap();
+    assert!(net.clone().match_slope_at_zero(2.0).is_err());
+    assert!(net.match_slope_at_zero(-1.0).is_err());
 }
 
 #[test]

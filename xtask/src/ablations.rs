@@ -1,0 +1,248 @@
+//! `cargo xtask reproduce --study ablations`: every change of the learning work switched off one
+//! at a time (plain `--set` overrides of the scenarios), the paper-exact configuration, a sweep
+//! of the linear baseline's gain and the horizon ablation, on optimality and stability. Writes
+//! `ablations.json` and `ablations.md` (success, collision, trapped and return, each as the mean
+//! over seeds with its 95 % bootstrap interval).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use amcbf_ddpg::Method;
+use amcbf_envs::Scenario;
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde_json::{json, Value};
+
+use crate::output::write_atomic;
+use crate::reproduce::bootstrap_ci95;
+use crate::train::{train, Checkpointing};
+
+/// One row of the study: a name, what it changes, and the methods it trains.
+struct Row {
+    name: &'static str,
+    what: &'static str,
+    overrides: &'static [&'static str],
+    methods: &'static [Method],
+}
+
+const BOTH: &[Method] = &[Method::Linear, Method::Amcbf];
+
+const ROWS: &[Row] = &[
+    Row {
+        name: "default",
+        what: "every change on (the scenario files as committed)",
+        overrides: &[],
+        methods: BOTH,
+    },
+    Row {
+        name: "crash-time-to-go",
+        what: "the earlier crash cost: 50 plus the crash point's step cost until the time limit",
+        overrides: &["reward.crash_cost=time_to_go", "reward.crash_penalty=50.0"],
+        methods: BOTH,
+    },
+    Row {
+        name: "no-walls",
+        what: "no arena-wall CBF rows",
+        overrides: &["filter.arena_walls=false"],
+        methods: BOTH,
+    },
+    Row {
+        name: "single-critic",
+        what: "one critic, no target smoothing, no policy delay (DDPG)",
+        overrides: &[
+            "training.critic=single",
+            "training.target_noise=0.0",
+            "training.policy_delay=1",
+        ],
+        methods: BOTH,
+    },
+    Row {
+        name: "unmasked-rollout",
+        what: "the paper's J_H rollout: no termination masks, no safety term",
+        overrides: &["training.rollout_masks=false", "training.safety_weight=0.0"],
+        methods: &[Method::Amcbf],
+    },
+    Row {
+        name: "no-slope-bound",
+        what: "class-K networks without the slope bound",
+        overrides: &["class_k.max_slope=none"],
+        methods: &[Method::Amcbf],
+    },
+    Row {
+        name: "random-class-k-init",
+        what: "class-K networks as drawn (not matched to the linear gain)",
+        overrides: &["class_k.init=random"],
+        methods: &[Method::Amcbf],
+    },
+    Row {
+        name: "no-filter-margin",
+        what: "the filter enforces h >= 0 (no margin)",
+        overrides: &["filter.margin=0.0"],
+        methods: BOTH,
+    },
+    Row {
+        name: "world-frame",
+        what: "world-frame, unscaled observations",
+        overrides: &["observation.frame=world"],
+        methods: BOTH,
+    },
+    Row {
+        name: "ou-noise",
+        what: "OU exploration noise (sigma 0.3, theta 0.15)",
+        overrides: &["training.noise={kind=\"ou\",sigma=0.3,theta=0.15}"],
+        methods: BOTH,
+    },
+    Row {
+        name: "update-every-2",
+        what: "one update every 2 environment steps",
+        overrides: &["training.update_every=2"],
+        methods: BOTH,
+    },
+    Row {
+        name: "paper-exact",
+        what: "the paper's learner: critic lr 0.01, tau 0.7, single critic, OU noise",
+        overrides: &[
+            "training.critic_lr=0.01",
+            "training.tau=0.7",
+            "training.critic=single",
+            "training.target_noise=0.0",
+            "training.policy_delay=1",
+            "training.noise={kind=\"ou\",sigma=0.3,theta=0.15}",
+        ],
+        methods: BOTH,
+    },
+    Row {
+        name: "linear-gain-0.3",
+        what: "the linear baseline with kappa = 0.3 h",
+        overrides: &["class_k.linear_gains=[0.3]"],
+        methods: &[Method::Linear],
+    },
+    Row {
+        name: "linear-gain-3",
+        what: "the linear baseline with kappa = 3 h",
+        overrides: &["class_k.linear_gains=[3.0]"],
+        methods: &[Method::Linear],
+    },
+    Row {
+        name: "h0",
+        what: "AM-CBF with H = 0 (amcbf-h0)",
+        overrides: &[],
+        methods: &[Method::AmcbfH0],
+    },
+];
+
+/// The experiments of the study (the first-order car; the linear-gain sweep has one gain).
+const EXPERIMENTS: [&str; 2] = ["optimality", "stability"];
+
+const METRICS: [&str; 5] = [
+    "success_rate",
+    "collision_rate",
+    "trapped_rate",
+    "out_of_arena_rate",
+    "mean_return",
+];
+
+/// Runs the study with `seeds` seeds per cell into `out`.
+pub(crate) fn run(
+    seeds: u64,
+    jobs: usize,
+    out: &std::path::Path,
+    base_overrides: &[String],
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let root = crate::project_root();
+    let mut cells = Vec::new();
+    let mut scenarios: BTreeMap<(usize, &str), Scenario> = BTreeMap::new();
+    for (r, row) in ROWS.iter().enumerate() {
+        for e in EXPERIMENTS {
+            let path = root.join(format!("scenarios/{e}.toml"));
+            let mut overrides: Vec<String> = base_overrides.to_vec();
+            overrides.extend(row.overrides.iter().map(|s| s.to_string()));
+            let s = Scenario::load_with_overrides(&path, &overrides)
+                .map_err(|err| anyhow::anyhow!("ablation {}: {err}", row.name))?;
+            scenarios.insert((r, e), s);
+            for &m in row.methods {
+                for seed in 0..seeds {
+                    cells.push((r, e, m, seed));
+                }
+            }
+        }
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .context("building the job pool")?;
+    let bar = ProgressBar::new(cells.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("ablations [{bar:30}] {pos}/{len} runs, {elapsed} {msg}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    let results: Vec<anyhow::Result<Value>> = pool.install(|| {
+        cells
+            .par_iter()
+            .map(|&(r, e, m, seed)| {
+                let s = &scenarios[&(r, e)];
+                let f = train(s, m, seed, None, &Checkpointing::default(), &mut |_| {})?;
+                bar.inc(1);
+                bar.set_message(format!("{} {e} {} {seed}", ROWS[r].name, m.name()));
+                Ok(serde_json::to_value(&f.output.eval)?)
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let evals: Vec<Value> = results.into_iter().collect::<anyhow::Result<_>>()?;
+    let mut rows_json = Vec::new();
+    let mut md = String::from(
+        "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on optimality and stability, seeds 0..",
+    );
+    md.push_str(&format!(
+        "{seeds}. Cells: mean over seeds [95 % bootstrap interval]. Wall time {:.0} s on {jobs} jobs.\n\n",
+        t0.elapsed().as_secs_f64()
+    ));
+    md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    for (r, row) in ROWS.iter().enumerate() {
+        for e in EXPERIMENTS {
+            for &m in row.methods {
+                let per: Vec<&Value> = cells
+                    .iter()
+                    .zip(&evals)
+                    .filter(|((cr, ce, cm, _), _)| *cr == r && *ce == e && *cm == m)
+                    .map(|(_, v)| v)
+                    .collect();
+                let mut stats = serde_json::Map::new();
+                let mut line = format!("| {} | {} | {e} | {} |", row.name, row.what, m.name());
+                for metric in METRICS {
+                    let xs: Vec<f64> = per.iter().filter_map(|v| v[metric].as_f64()).collect();
+                    let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+                    let ci = bootstrap_ci95(&xs);
+                    line.push_str(&format!(" {mean:.2} [{:.2}, {:.2}] |", ci[0], ci[1]));
+                    stats.insert(
+                        metric.to_string(),
+                        json!({ "mean": mean, "ci95": ci, "per_seed": xs }),
+                    );
+                }
+                md.push_str(&line);
+                md.push('\n');
+                rows_json.push(json!({
+                    "row": row.name, "what": row.what, "overrides": row.overrides,
+                    "experiment": e, "method": m.name(), "eval": stats,
+                }));
+            }
+        }
+    }
+    write_atomic(
+        &out.join("ablations.json"),
+        &serde_json::to_string_pretty(&json!({ "seeds": seeds, "rows": rows_json }))?,
+    )?;
+    write_atomic(&out.join("ablations.md"), &md)?;
+    println!(
+        "ablations: {} runs in {:.1} s on {jobs} jobs; table: {}",
+        cells.len(),
+        t0.elapsed().as_secs_f64(),
+        PathBuf::from(out).join("ablations.md").display()
+    );
+    Ok(())
+}
