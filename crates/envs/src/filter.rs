@@ -89,10 +89,12 @@ impl SafetyFilter {
         let mut g = Mat::zeros(k + self.walls.len(), 3);
         let mut h = vec![0.0; k + self.walls.len()];
         let per = terms_per_obstacle(self.kind);
-        let mut t = [0.0; 6];
-        let mut grad = [0.0; 36];
-        for (w, wall) in self.walls.iter().enumerate() {
-            wall.terms(&self.car, self.kind, x, &mut t[..per], &mut grad);
+        let mut terms = [0.0; 4 * 6];
+        let mut grad = [0.0; 4 * 6 * 6];
+        let nw = self.walls.len();
+        Wall::terms_of_all(&self.walls, &self.car, self.kind, x, &mut terms[..nw * per], &mut grad);
+        for w in 0..nw {
+            let t = &terms[w * per..(w + 1) * per];
             let r = k + w;
             match self.kind {
                 SystemKind::FirstOrder => {

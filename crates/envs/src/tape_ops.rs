@@ -149,19 +149,10 @@ pub(crate) fn wall_terms_on_tape(
     x: Var,
 ) -> Var {
     let per = terms_per_obstacle(kind);
-    let n = car.state_dim();
     let walls = walls.to_vec();
     let count = walls.len();
     let f: ColumnFn = Box::new(move |col, out, jac| {
-        for (w, wall) in walls.iter().enumerate() {
-            wall.terms(
-                &car,
-                kind,
-                col,
-                &mut out[w * per..(w + 1) * per],
-                &mut jac[w * per * n..(w + 1) * per * n],
-            );
-        }
+        crate::walls::Wall::terms_of_all(&walls, &car, kind, col, out, jac);
     });
     column_map(tape, "wall_terms", x, per * count, f)
 }

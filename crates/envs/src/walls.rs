@@ -58,15 +58,24 @@ impl Wall {
         self.sign * (x[self.axis] - self.bound)
     }
 
-    /// The barrier terms at `x` (see the module docs) into `out`, with their state gradients
-    /// into `grad` (row-major, one row of `n` per term).
-    pub fn terms(&self, car: &Car, kind: SystemKind, x: &[f64], out: &mut [f64], grad: &mut [f64]) {
+    /// The barrier terms of every wall at `x` (see the module docs) into `out` (`per` terms a
+    /// wall), with their state gradients into `grad` (row-major, one row of `n` per term). The
+    /// system's fields and Jacobians are evaluated once for all walls.
+    pub fn terms_of_all(
+        walls: &[Wall],
+        car: &Car,
+        kind: SystemKind,
+        x: &[f64],
+        out: &mut [f64],
+        grad: &mut [f64],
+    ) {
         let n = car.state_dim();
         let per = crate::tape_ops::terms_per_obstacle(kind);
-        grad[..per * n].fill(0.0);
-        let (i, s) = (self.axis, self.sign);
+        grad[..walls.len() * per * n].fill(0.0);
         let mut g = [0.0; N * 3];
         car.input_matrix(x, &mut g);
+        let mut f = [0.0; N];
+        car.drift(x, &mut f);
         let mut j0 = [0.0; N * N];
         car.field_jacobian_x(x, &[0.0; 3], &mut j0);
         // d g_{row, j} / dx = row of J(x, e_j) - J(x, 0).
@@ -79,39 +88,31 @@ impl Wall {
                 d[k] -= j0[k];
             }
         }
-        out[0] = self.h(x);
-        grad[i] = s;
-        match kind {
-            SystemKind::FirstOrder => {
-                // f = 0 for the first-order car: L_f h = s f_i(x).
-                let mut f = [0.0; N];
-                car.drift(x, &mut f);
-                out[1] = s * f[i];
-                for c in 0..n {
-                    grad[n + c] = s * j0[i * n + c];
+        for (w, wall) in walls.iter().enumerate() {
+            let out = &mut out[w * per..(w + 1) * per];
+            let grad = &mut grad[w * per * n..(w + 1) * per * n];
+            let (i, s) = (wall.axis, wall.sign);
+            out[0] = wall.h(x);
+            grad[i] = s;
+            // The row of the state whose derivative carries the control: the position itself
+            // (first order), its velocity state (second order).
+            let (v, first) = match kind {
+                SystemKind::FirstOrder => (i, 1),
+                SystemKind::SecondOrder => {
+                    out[1] = s * x[3 + i];
+                    grad[n + 3 + i] = s;
+                    (3 + i, 2)
                 }
-                for j in 0..3 {
-                    out[2 + j] = s * g[i * 3 + j];
-                    for c in 0..n {
-                        grad[(2 + j) * n + c] = s * dg[j][i * n + c];
-                    }
-                }
+            };
+            // L_f h (first order) or L_f^2 h (second order): s f_v(x).
+            out[first] = s * f[v];
+            for c in 0..n {
+                grad[first * n + c] = s * j0[v * n + c];
             }
-            SystemKind::SecondOrder => {
-                let v = 3 + i;
-                let mut f = [0.0; N];
-                car.drift(x, &mut f);
-                out[1] = s * x[v];
-                grad[n + v] = s;
-                out[2] = s * f[v];
+            for j in 0..3 {
+                out[first + 1 + j] = s * g[v * 3 + j];
                 for c in 0..n {
-                    grad[2 * n + c] = s * j0[v * n + c];
-                }
-                for j in 0..3 {
-                    out[3 + j] = s * g[v * 3 + j];
-                    for c in 0..n {
-                        grad[(3 + j) * n + c] = s * dg[j][v * n + c];
-                    }
+                    grad[(first + 1 + j) * n + c] = s * dg[j][v * n + c];
                 }
             }
         }
