@@ -47,6 +47,9 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
         "success_rate",
         "collision_rate",
         "stuck_rate",
+        "trapped_rate",
+        "stalled_rate",
+        "final_distance",
         "infeasible_rate",
         "mean_return",
         "path_length",
@@ -63,9 +66,25 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
                 );
                 assert_eq!(
                     v["per_seed"].as_array().map(Vec::len),
-                    Some(3),
+                    Some(5),
                     "{e}/{m}/{metric}"
                 );
+                // The bootstrap interval brackets the mean wherever the metric is defined.
+                if let (Some(mean), Some(lo), Some(hi)) = (
+                    v["mean"].as_f64(),
+                    v["ci95"][0].as_f64(),
+                    v["ci95"][1].as_f64(),
+                ) {
+                    assert!(
+                        lo <= mean + 1e-12 && mean <= hi + 1e-12,
+                        "{e}/{m}/{metric}: {v}"
+                    );
+                }
+            }
+            if m != "nominal" {
+                let curve = &summary["experiments"][e]["methods"][m]["learning_curve"];
+                assert_eq!(curve.as_array().map(Vec::len), Some(5), "{e}/{m}: {curve}");
+                assert!(!curve[0]["success_rate"].as_array().unwrap().is_empty());
             }
             let run = a.join(format!("runs/{e}/{m}/seed-0"));
             for f in ["metrics.json", "returns.csv", "params.json"] {
@@ -84,7 +103,7 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
     assert_eq!(summary["class_k"]["linear"].as_array().unwrap().len(), z);
     for e in ["optimality", "stability", "feasibility"] {
         let per_seed = summary["class_k"]["amcbf"][e].as_array().unwrap();
-        assert_eq!(per_seed.len(), 3);
+        assert_eq!(per_seed.len(), 5);
         assert!(per_seed.iter().all(|k| k.as_array().unwrap().len() == z));
     }
     let figures: Vec<PathBuf> = std::fs::read_dir(a.join("figures"))

@@ -92,7 +92,14 @@ impl SafetyFilter {
         let mut terms = [0.0; 4 * 6];
         let mut grad = [0.0; 4 * 6 * 6];
         let nw = self.walls.len();
-        Wall::terms_of_all(&self.walls, &self.car, self.kind, x, &mut terms[..nw * per], &mut grad);
+        Wall::terms_of_all(
+            &self.walls,
+            &self.car,
+            self.kind,
+            x,
+            &mut terms[..nw * per],
+            &mut grad,
+        );
         for w in 0..nw {
             let t = &terms[w * per..(w + 1) * per];
             let r = k + w;

@@ -93,3 +93,40 @@ fn reset_and_step_are_deterministic_under_a_seed() {
     assert_eq!(run(7), run(7));
     assert_ne!(run(7)[0], run(8)[0]);
 }
+
+#[test]
+fn overrides_apply_and_are_validated_like_the_file() {
+    let path = root().join("scenarios/optimality.toml");
+    let set = |o: &[&str]| {
+        Scenario::load_with_overrides(&path, &o.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+    };
+    let s = set(&[
+        "training.critic=single",
+        "training.critic_lr=0.01",
+        "class_k.max_slope=none",
+        "training.noise={kind=\"ou\",sigma=0.3,theta=0.15}",
+        "class_k.linear_gains=[3.0]",
+    ])
+    .unwrap();
+    assert_eq!(s.training.critic, amcbf_envs::CriticKind::Single);
+    assert_eq!(s.training.critic_lr, 0.01);
+    assert_eq!(s.class_k.max_slope, None);
+    assert_eq!(s.class_k.linear_gains, vec![3.0]);
+    assert!(matches!(s.training.noise, amcbf_envs::Noise::Ou { .. }));
+    // No override: the file itself.
+    assert_eq!(set(&[]).unwrap(), Scenario::load(&path).unwrap());
+    for (bad, names) in [
+        ("training.reward_scale=nan", "training.reward_scale"),
+        ("training.reward_scale=inf", "training.reward_scale"),
+        ("training.critic=triple", "--set"),
+        ("training.no_such_key=1", "no_such_key"),
+        ("training", "key=value"),
+        ("training..tau=0.1", "dotted"),
+        ("class_k.linear_gains=[1.0, 2.0]", "class_k.linear_gains"),
+        ("filter.margin=-1.0", "filter.margin"),
+    ] {
+        let err = set(&[bad]).expect_err(bad).to_string();
+        assert!(err.contains(names), "{bad}: {err}");
+        assert!(err.contains("optimality.toml"), "{bad}: {err}");
+    }
+}
