@@ -144,25 +144,44 @@ const METRICS: [&str; 5] = [
     "mean_return",
 ];
 
-/// Runs the study with `seeds` seeds per cell into `out`.
+/// Runs the study with `seeds` seeds per cell into `out`, on `only` experiments (default: both).
 pub(crate) fn run(
     seeds: u64,
     jobs: usize,
     out: &std::path::Path,
     base_overrides: &[String],
+    only: Option<&[String]>,
+    quick: bool,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
+    let experiments: Vec<&str> = match only {
+        None => EXPERIMENTS.to_vec(),
+        Some(list) => {
+            for e in list {
+                anyhow::ensure!(
+                    EXPERIMENTS.contains(&e.as_str()),
+                    "--only: the ablation study runs on {}, not '{e}'",
+                    EXPERIMENTS.join(" and ")
+                );
+            }
+            EXPERIMENTS
+                .iter()
+                .copied()
+                .filter(|e| list.iter().any(|l| l == e))
+                .collect()
+        }
+    };
     let root = crate::project_root();
     let mut cells = Vec::new();
     let mut scenarios: BTreeMap<(usize, &str), Scenario> = BTreeMap::new();
     for (r, row) in ROWS.iter().enumerate() {
-        for e in EXPERIMENTS {
+        for &e in &experiments {
             let path = root.join(format!("scenarios/{e}.toml"));
             let mut overrides: Vec<String> = base_overrides.to_vec();
             overrides.extend(row.overrides.iter().map(|s| s.to_string()));
             let s = Scenario::load_with_overrides(&path, &overrides)
                 .map_err(|err| anyhow::anyhow!("ablation {}: {err}", row.name))?;
-            scenarios.insert((r, e), s);
+            scenarios.insert((r, e), if quick { crate::reproduce::quick(s) } else { s });
             for &m in row.methods {
                 for seed in 0..seeds {
                     cells.push((r, e, m, seed));
@@ -195,16 +214,18 @@ pub(crate) fn run(
     bar.finish_and_clear();
     let evals: Vec<Value> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let mut rows_json = Vec::new();
-    let mut md = String::from(
-        "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on optimality and stability, seeds 0..",
+    let mut md = format!(
+        "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on {}, seeds 0 to ",
+        experiments.join(" and ")
     );
     md.push_str(&format!(
-        "{seeds}. Cells: mean over seeds [95 % bootstrap interval]. Wall time {:.0} s on {jobs} jobs.\n\n",
+        "{}. Cells: mean over seeds [95 % bootstrap interval]. Wall time {:.0} s on {jobs} jobs.\n\n",
+        seeds - 1,
         t0.elapsed().as_secs_f64()
     ));
     md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for (r, row) in ROWS.iter().enumerate() {
-        for e in EXPERIMENTS {
+        for &e in &experiments {
             for &m in row.methods {
                 let per: Vec<&Value> = cells
                     .iter()

@@ -156,7 +156,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
                     .max(1);
                 anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
-                ablations::run(seeds, jobs, &out, &set)?;
+                ablations::run(seeds, jobs, &out, &set, only.as_deref(), quick)?;
                 return Ok(true);
             }
             reproduce::run(&reproduce::Options {

@@ -57,7 +57,7 @@ pub(crate) struct Run {
 }
 
 /// The tiny budgets of `--quick`: a smoke run of the whole pipeline in well under a minute.
-fn quick(mut s: Scenario) -> Scenario {
+pub(crate) fn quick(mut s: Scenario) -> Scenario {
     s.training.episodes = 3;
     s.training.warmup_steps = 64;
     s.training.batch_size = 16;

@@ -218,3 +218,70 @@ fn check_scenario_accepts_the_real_files_and_refuses_bad_ones_without_panicking(
         );
     }
 }
+
+#[test]
+fn the_ablation_study_writes_every_row() {
+    let out = temp("ablations");
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--study",
+            "ablations",
+            "--quick",
+            "--seeds",
+            "2",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = std::fs::read_to_string(out.join("ablations.md")).unwrap();
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("ablations.json")).unwrap())
+            .unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    for name in [
+        "default",
+        "crash-time-to-go",
+        "no-walls",
+        "single-critic",
+        "unmasked-rollout",
+        "no-slope-bound",
+        "random-class-k-init",
+        "no-filter-margin",
+        "world-frame",
+        "ou-noise",
+        "update-every-2",
+        "paper-exact",
+        "linear-gain-0.3",
+        "linear-gain-3",
+        "h0",
+    ] {
+        assert!(table.contains(&format!("| {name} |")), "{name} missing");
+        let r = rows.iter().find(|r| r["row"] == name).unwrap();
+        assert_eq!(
+            r["eval"]["success_rate"]["per_seed"]
+                .as_array()
+                .unwrap()
+                .len(),
+            2
+        );
+    }
+    // An experiment outside the study is refused with its name.
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--study",
+            "ablations",
+            "--quick",
+            "--only",
+            "feasibility",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("feasibility"));
+}

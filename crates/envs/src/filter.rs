@@ -71,7 +71,11 @@ impl SafetyFilter {
             } else {
                 Vec::new()
             },
-            wall_gains: scenario.class_k.linear_gains.clone(),
+            wall_gains: scenario
+                .filter
+                .wall_gains
+                .clone()
+                .unwrap_or_else(|| scenario.class_k.linear_gains.clone()),
             bounds: limits
                 .bounds
                 .as_ref()

@@ -203,6 +203,10 @@ pub struct FilterSettings {
     /// `margin` does for the obstacles).
     #[serde(default)]
     pub wall_inset: f64,
+    /// The wall rows' linear gains (one per class-K function of the system; default: the
+    /// scenario's `class_k.linear_gains`).
+    #[serde(default)]
+    pub wall_gains: Option<Vec<f64>>,
 }
 
 /// Observation settings.
@@ -715,6 +719,17 @@ impl Scenario {
                 "filter.margin",
                 format!("must be in [0, 1), got {}", self.filter.margin),
             );
+        }
+        if let Some(g) = &self.filter.wall_gains {
+            if g.len() != self.class_k.linear_gains.len() || !g.iter().all(|v| positive(*v)) {
+                bad(
+                    "filter.wall_gains",
+                    format!(
+                        "needs {} positive gain(s), like class_k.linear_gains, got {g:?}",
+                        self.class_k.linear_gains.len()
+                    ),
+                );
+            }
         }
         if let Some(l) = self.observation.length_scale {
             if !positive(l) {
