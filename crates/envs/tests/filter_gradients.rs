@@ -39,7 +39,6 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
         // the gain-matched initialisation (5, 5) they are not.
         s.class_k.init = amcbf_envs::ClassKInit::Random;
     }
-    let env = Env::new(&s);
     let filter = SafetyFilter::new(&s);
     let kappa = Kappa::network(&s, &mut StdRng::seed_from_u64(4)).unwrap();
     let batch = Arc::new(BatchLayer::new(QpSettings::default(), 1).unwrap());
