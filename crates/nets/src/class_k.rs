@@ -1,4 +1,4 @@
-use amcbf_tape::{Tape, Var};
+use amcbf_tape::{CustomOp, MatRef, Tape, Var};
 use faer::Mat;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -242,6 +242,25 @@ impl ClassKNet {
         self.eps
     }
 
+    /// `m` at `x` with `|W|` for the softplus network, returning the output and each hidden
+    /// layer's `softplus' = sigmoid` at its pre-activation: one exponential per unit, shared by
+    /// the activation, its derivative (for `kappa'`) and both backward passes.
+    fn m_softplus(&self, tape: &mut Tape, abs_w: &[Var], vars: &[Var], x: Var) -> (Var, Vec<Var>) {
+        let layers = abs_w.len();
+        let mut h = x;
+        let mut slopes = Vec::with_capacity(layers - 1);
+        for k in 0..layers {
+            h = tape.matmul(abs_w[k], h);
+            h = tape.add_col(h, vars[2 * k + 1]);
+            if k + 1 < layers {
+                let s = tape.sigmoid(h);
+                h = tape.custom(Box::new(SoftplusGivenSigmoid), &[h, s]);
+                slopes.push(s);
+            }
+        }
+        (h, slopes)
+    }
+
     /// `m` at `x` with `|W|`, returning the output and each layer's pre-activation.
     fn m(&self, tape: &mut Tape, abs_w: &[Var], vars: &[Var], x: Var) -> (Var, Vec<Var>) {
         let layers = abs_w.len();
@@ -273,9 +292,22 @@ impl ClassK for ClassKNet {
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
         let layers = vars.len() / 2;
         let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
-        let (m_z, pre) = self.m(tape, &abs_w, vars, z);
+        let act = self.mlp.activation();
+        // Each hidden layer's activation slope at its pre-activation, for the chain rule below.
+        let (m_z, slopes) = if act == Activation::Softplus {
+            self.m_softplus(tape, &abs_w, vars, z)
+        } else {
+            let (m_z, pre) = self.m(tape, &abs_w, vars, z);
+            let slopes = pre.iter().map(|p| act.derivative(tape, *p)).collect();
+            (m_z, slopes)
+        };
         let zero = tape.constant(Mat::zeros(1, 1));
-        let (m_0, _) = self.m(tape, &abs_w, vars, zero);
+        // The same arithmetic as m(z), so that kappa(0) = 0 exactly.
+        let m_0 = if act == Activation::Softplus {
+            self.m_softplus(tape, &abs_w, vars, zero).0
+        } else {
+            self.m(tape, &abs_w, vars, zero).0
+        };
         let neg_m0 = tape.neg(m_0);
         let mut shifted = tape.add_col(m_z, neg_m0);
         let scale = self.slope_scale(tape, &abs_w);
@@ -285,13 +317,10 @@ impl ClassK for ClassKNet {
         let ez = tape.scale(z, self.eps);
         let kappa = tape.add(shifted, ez);
         // Chain rule through the layers: d_1 = s'(a_1) * |W_1|, d_k = s'(a_k) * (|W_k| d_{k-1}).
-        let act = self.mlp.activation();
-        let s1 = act.derivative(tape, pre[0]);
-        let mut d = tape.mul_col(s1, abs_w[0]);
+        let mut d = tape.mul_col(slopes[0], abs_w[0]);
         for k in 1..layers - 1 {
             let wd = tape.matmul(abs_w[k], d);
-            let sk = act.derivative(tape, pre[k]);
-            d = tape.mul(sk, wd);
+            d = tape.mul(slopes[k], wd);
         }
         let mut dm = tape.matmul(abs_w[layers - 1], d);
         if let Some(sc) = scale {
@@ -299,5 +328,44 @@ impl ClassK for ClassKNet {
         }
         let kappa_z = tape.offset(dm, self.eps);
         (kappa, kappa_z)
+    }
+}
+
+/// `softplus(x)` computed from `x` and `s = sigmoid(x)` (already on the tape): `x - ln s` for
+/// `x >= 0`, `-ln(1 - s)` below, both accurate to rounding. Its backward is `s`, the exact
+/// derivative; `s` gets no gradient of its own, which is right because the output depends on `x`
+/// alone (the total derivative through `s` is already `s`).
+struct SoftplusGivenSigmoid;
+
+impl CustomOp for SoftplusGivenSigmoid {
+    fn name(&self) -> &str {
+        "softplus_given_sigmoid"
+    }
+
+    fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        let (x, s) = (inputs[0], inputs[1]);
+        Mat::from_fn(x.nrows(), x.ncols(), |i, j| {
+            let (x, s) = (x[(i, j)], s[(i, j)]);
+            if x >= 0.0 {
+                x - s.ln()
+            } else {
+                -(-s).ln_1p()
+            }
+        })
+    }
+
+    fn backward(
+        &self,
+        inputs: &[MatRef<'_, f64>],
+        _output: MatRef<'_, f64>,
+        grad: MatRef<'_, f64>,
+    ) -> Vec<Option<Mat<f64>>> {
+        let s = inputs[1];
+        vec![
+            Some(Mat::from_fn(grad.nrows(), grad.ncols(), |i, j| {
+                grad[(i, j)] * s[(i, j)]
+            })),
+            None,
+        ]
     }
 }
