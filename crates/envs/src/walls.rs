@@ -5,15 +5,14 @@
 //! The terms have the layout of the obstacles' barrier terms, with their state gradients: first
 //! order `[h, L_f h, L_g h (3)]`, second order `[h, hdot, L_f^2 h, L_g L_f h (3)]`. The
 //! second-order car's position derivative is its velocity state (`pdot_i = x_{3+i}`), so
-//! `hdot = s x_{3+i}`, `L_f^2 h = s f_{3+i}(x)` and `L_g L_f h = s g_{3+i}(x)`.
+//! `hdot = s x_{3+i}`, `L_f^2 h = s f_{3+i}(x)` and `L_g L_f h = s g_{3+i}(x)`. For both Dubins
+//! cars the controlled rows of `g` are `R(theta)` and their drift is zero, which the terms use
+//! directly (one `sincos` a state).
 
-use amcbf_dynamics::ControlAffine;
+use amcbf_dynamics::{rotation, rotation_derivative, ControlAffine};
 
 use crate::env::Car;
 use crate::scenario::{Arena, SystemKind};
-
-/// The largest state dimension (the second-order car).
-const N: usize = 6;
 
 /// One side of the arena: `h(x) = sign (x[axis] - bound) - inset >= 0`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -72,48 +71,32 @@ impl Wall {
         let n = car.state_dim();
         let per = crate::tape_ops::terms_per_obstacle(kind);
         grad[..walls.len() * per * n].fill(0.0);
-        let mut g = [0.0; N * 3];
-        car.input_matrix(x, &mut g);
-        let mut f = [0.0; N];
-        car.drift(x, &mut f);
-        let mut j0 = [0.0; N * N];
-        car.field_jacobian_x(x, &[0.0; 3], &mut j0);
-        // d g_{row, j} / dx = row of J(x, e_j) - J(x, 0).
-        let mut dg = [[0.0; N * N]; 3];
-        for (j, d) in dg.iter_mut().enumerate() {
-            let mut e = [0.0; 3];
-            e[j] = 1.0;
-            car.field_jacobian_x(x, &e, d);
-            for k in 0..n * n {
-                d[k] -= j0[k];
-            }
-        }
+        // Both cars: the controlled rows of g are R(theta) (positions for the first-order car,
+        // velocities for the second-order car), and the drift of those rows is zero. One sincos
+        // gives R and dR/dtheta.
+        let (r, dr) = (rotation(x[2]), rotation_derivative(x[2]));
         for (w, wall) in walls.iter().enumerate() {
             let out = &mut out[w * per..(w + 1) * per];
             let grad = &mut grad[w * per * n..(w + 1) * per * n];
             let (i, s) = (wall.axis, wall.sign);
             out[0] = wall.h(x);
             grad[i] = s;
-            // The row of the state whose derivative carries the control: the position itself
-            // (first order), its velocity state (second order).
-            let (v, first) = match kind {
-                SystemKind::FirstOrder => (i, 1),
+            // Where the control enters: L_g h (first order, term 1 on) or, after hdot, L_g L_f h
+            // (second order, term 2 on).
+            let first = match kind {
+                SystemKind::FirstOrder => 1,
                 SystemKind::SecondOrder => {
                     out[1] = s * x[3 + i];
                     grad[n + 3 + i] = s;
-                    (3 + i, 2)
+                    2
                 }
             };
-            // L_f h (first order) or L_f^2 h (second order): s f_v(x).
-            out[first] = s * f[v];
-            for c in 0..n {
-                grad[first * n + c] = s * j0[v * n + c];
-            }
+            // L_f h (first order) or L_f^2 h (second order): s f_v(x) = 0, with zero gradient.
+            out[first] = 0.0;
+            // L_g h or L_g L_f h: s R_i(theta), whose only state dependence is on theta.
             for j in 0..3 {
-                out[first + 1 + j] = s * g[v * 3 + j];
-                for c in 0..n {
-                    grad[(first + 1 + j) * n + c] = s * dg[j][v * n + c];
-                }
+                out[first + 1 + j] = s * r[i][j];
+                grad[(first + 1 + j) * n + 2] = s * dr[i][j];
             }
         }
     }
