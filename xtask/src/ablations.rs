@@ -151,8 +151,22 @@ pub(crate) fn run(
     out: &std::path::Path,
     base_overrides: &[String],
     only: Option<&[String]>,
+    rows: Option<&[String]>,
     quick: bool,
 ) -> anyhow::Result<()> {
+    if let Some(list) = rows {
+        for r in list {
+            anyhow::ensure!(
+                ROWS.iter().any(|row| row.name == r),
+                "--rows: unknown ablation row '{r}' (known: {})",
+                ROWS.iter()
+                    .map(|row| row.name)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+    }
+    let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
     let t0 = Instant::now();
     let experiments: Vec<&str> = match only {
         None => EXPERIMENTS.to_vec(),
@@ -174,7 +188,7 @@ pub(crate) fn run(
     let root = crate::project_root();
     let mut cells = Vec::new();
     let mut scenarios: BTreeMap<(usize, &str), Scenario> = BTreeMap::new();
-    for (r, row) in ROWS.iter().enumerate() {
+    for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
             let path = root.join(format!("scenarios/{e}.toml"));
             let mut overrides: Vec<String> = base_overrides.to_vec();
@@ -224,7 +238,7 @@ pub(crate) fn run(
         t0.elapsed().as_secs_f64()
     ));
     md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
-    for (r, row) in ROWS.iter().enumerate() {
+    for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
             for &m in row.methods {
                 let per: Vec<&Value> = cells

@@ -54,6 +54,10 @@ enum Command {
         /// stability; `ablations.md` and `ablations.json` in the output folder).
         #[arg(long, value_enum, default_value = "main")]
         study: Study,
+        /// With `--study ablations`: only these rows (comma-separated names, e.g.
+        /// `default,no-walls`).
+        #[arg(long, value_delimiter = ',')]
+        rows: Option<Vec<String>>,
     },
     /// Validates scenario files: exit 0 when all are valid, else one line per problem.
     CheckScenario {
@@ -150,13 +154,22 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             out,
             set,
             study,
+            rows,
         } => {
             if study == Study::Ablations {
                 let jobs = jobs
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
                     .max(1);
                 anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
-                ablations::run(seeds, jobs, &out, &set, only.as_deref(), quick)?;
+                ablations::run(
+                    seeds,
+                    jobs,
+                    &out,
+                    &set,
+                    only.as_deref(),
+                    rows.as_deref(),
+                    quick,
+                )?;
                 return Ok(true);
             }
             reproduce::run(&reproduce::Options {
