@@ -79,7 +79,7 @@ enum Command {
         /// Training episodes (default: the scenario's).
         #[arg(long)]
         episodes: Option<usize>,
-        /// Output folder (default: results/train/<scenario>/<method>/seed-<seed>); the run's
+        /// Output folder (default: `results/train/<scenario>/<method>/seed-<seed>`); the run's
         /// checkpoint is written there as checkpoint.json.
         #[arg(long)]
         out: Option<PathBuf>,
