@@ -12,15 +12,7 @@ fn fmt(v: Option<f64>) -> String {
 
 /// `mean [lo, hi]` of one metric: the mean over seeds with its 95 % bootstrap interval.
 fn with_ci(methods: &Value, method: &str, metric: &str) -> String {
-    let a = &methods[method]["eval"][metric];
-    match (
-        a["mean"].as_f64(),
-        a["ci95"][0].as_f64(),
-        a["ci95"][1].as_f64(),
-    ) {
-        (Some(m), Some(lo), Some(hi)) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
-        _ => "n/a".to_string(),
-    }
+    crate::report::cell(&methods[method]["eval"][metric])
 }
 
 /// Thresholds of the claims, fixed before the final run (issue 10).

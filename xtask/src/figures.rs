@@ -162,6 +162,39 @@ fn trajectories(path: &Path, e: &str, s: &Scenario, runs: &[Run]) -> anyhow::Res
     area.present().map_err(err)
 }
 
+/// One point of a curve over seeds: `(x, mean, min, max)`.
+type Point = (f64, f64, f64, f64);
+
+/// The spread over seeds of entry `k` of each seed's series, at abscissa `x`.
+fn spread(x: f64, per_seed: &[Vec<f64>], k: usize) -> Point {
+    let v: Vec<f64> = per_seed.iter().map(|s| s[k]).collect();
+    (
+        x,
+        v.iter().sum::<f64>() / v.len() as f64,
+        v.iter().copied().fold(f64::INFINITY, f64::min),
+        v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    )
+}
+
+/// A method's mean line with its min-max band (filled at opacity `alpha`), labelled.
+fn banded(chart: &mut Chart<'_, '_>, m: Method, stats: &[Point], alpha: f64) -> anyhow::Result<()> {
+    let c = color(m);
+    let mut band: Vec<(f64, f64)> = stats.iter().map(|s| (s.0, s.3)).collect();
+    band.extend(stats.iter().rev().map(|s| (s.0, s.2)));
+    chart
+        .draw_series(std::iter::once(Polygon::new(band, c.mix(alpha).filled())))
+        .map_err(err)?;
+    chart
+        .draw_series(LineSeries::new(
+            stats.iter().map(|s| (s.0, s.1)),
+            c.stroke_width(2),
+        ))
+        .map_err(err)?
+        .label(m.name())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    Ok(())
+}
+
 /// Training return per episode, mean and min-max band over seeds, per learning method.
 fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
@@ -176,26 +209,16 @@ fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
         if len == 0 {
             continue;
         }
-        let stats: Vec<(f64, f64, f64)> = (0..len)
-            .map(|k| {
-                let v: Vec<f64> = per_seed.iter().map(|s| s[k]).collect();
-                let mean = v.iter().sum::<f64>() / v.len() as f64;
-                (
-                    mean,
-                    v.iter().copied().fold(f64::INFINITY, f64::min),
-                    v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-                )
-            })
-            .collect();
+        let stats: Vec<Point> = (0..len).map(|k| spread(k as f64, &per_seed, k)).collect();
         curves.push((m, stats));
     }
     let lo = curves
         .iter()
-        .flat_map(|(_, s)| s.iter().map(|v| v.1))
+        .flat_map(|(_, s)| s.iter().map(|v| v.2))
         .fold(f64::INFINITY, f64::min);
     let hi = curves
         .iter()
-        .flat_map(|(_, s)| s.iter().map(|v| v.2))
+        .flat_map(|(_, s)| s.iter().map(|v| v.3))
         .fold(f64::NEG_INFINITY, f64::max);
     let n = curves
         .iter()
@@ -225,24 +248,7 @@ fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
         .draw()
         .map_err(err)?;
     for (m, stats) in &curves {
-        let c = color(*m);
-        let mut band: Vec<(f64, f64)> = stats
-            .iter()
-            .enumerate()
-            .map(|(k, s)| (k as f64, s.2))
-            .collect();
-        band.extend(stats.iter().enumerate().rev().map(|(k, s)| (k as f64, s.1)));
-        chart
-            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled())))
-            .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(
-                stats.iter().enumerate().map(|(k, s)| (k as f64, s.0)),
-                c.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(m.name())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        banded(&mut chart, *m, stats, 0.2)?;
     }
     legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     area.present().map_err(err)
@@ -280,17 +286,7 @@ fn learning(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
             continue;
         }
         last = last.max(episodes[len - 1]);
-        let stats: Vec<(f64, f64, f64, f64)> = (0..len)
-            .map(|k| {
-                let v: Vec<f64> = rates.iter().map(|s| s[k]).collect();
-                (
-                    episodes[k],
-                    v.iter().sum::<f64>() / v.len() as f64,
-                    v.iter().copied().fold(f64::INFINITY, f64::min),
-                    v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-                )
-            })
-            .collect();
+        let stats: Vec<Point> = (0..len).map(|k| spread(episodes[k], &rates, k)).collect();
         curves.push((m, stats));
     }
     let mut chart = ChartBuilder::on(&area)
@@ -310,20 +306,7 @@ fn learning(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
         .draw()
         .map_err(err)?;
     for (m, stats) in &curves {
-        let c = color(*m);
-        let mut band: Vec<(f64, f64)> = stats.iter().map(|s| (s.0, s.3)).collect();
-        band.extend(stats.iter().rev().map(|s| (s.0, s.2)));
-        chart
-            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
-            .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(
-                stats.iter().map(|s| (s.0, s.1)),
-                c.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(m.name())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        banded(&mut chart, *m, stats, 0.15)?;
     }
     legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     area.present().map_err(err)

@@ -10,7 +10,8 @@ use serde_json::Value;
 
 use crate::reproduce::{relative, Options, METRICS};
 
-fn cell(a: &Value) -> String {
+/// `mean [lo, hi]` of one aggregated metric (`n/a` where undefined).
+pub(crate) fn cell(a: &Value) -> String {
     match (
         a["mean"].as_f64(),
         a["ci95"][0].as_f64(),

@@ -18,7 +18,8 @@
 use std::sync::Arc;
 
 use amcbf_envs::{
-    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa, SafetyFilter,
+    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd, Kappa,
+    SafetyFilter,
 };
 use amcbf_nets::{Actor, Critic};
 use amcbf_qp::BatchLayer;
@@ -103,10 +104,10 @@ pub fn multi_step_objective(
             r = tape.sub(r, cost);
         }
         if training.rollout_masks {
-            let (mask, crash) = step_mask(world.env, tape.value(x), tape.value(g), &mut alive);
+            let (mask, crash_cost) = step_mask(world.env, tape.value(x), tape.value(g), &mut alive);
             let m = tape.constant(mask);
             r = tape.mul(r, m);
-            let cost = tape_constant_scaled(tape, crash, -scenario.reward.crash_penalty);
+            let cost = tape.constant(crash_cost);
             r = tape.add(r, cost);
         }
         terms.push(tape.scale(r, world.reward_scale * world.gamma.powi(k as i32)));
@@ -125,21 +126,21 @@ pub fn multi_step_objective(
     (tape.mean(total), infeasible)
 }
 
-/// The masks of one rollout step: for each sample alive before it, the weight of its reward (1:
-/// alive before the step) and whether it crashed in the step (collision, arena, non-finite
-/// state); `alive` becomes the samples still running after it (not crashed, not at the goal).
+/// The masks of one rollout step: for each sample, the weight of its reward (1: alive before
+/// the step) and its crash cost (`-crash_penalty` when the step ended in a collision, an arena
+/// exit or a non-finite state, by [`Env::terminal_end`]); `alive` becomes the samples still
+/// running after it.
 fn step_mask(
     env: &Env,
     x: amcbf_tape::MatRef<'_, f64>,
     goal: amcbf_tape::MatRef<'_, f64>,
     alive: &mut [f64],
 ) -> (Mat<f64>, Mat<f64>) {
-    let s = env.scenario();
-    let a = &s.arena;
-    let barriers = &env.features().barriers;
+    let penalty = env.scenario().reward.crash_penalty;
     let mask = Mat::from_fn(1, alive.len(), |_, j| alive[j]);
-    let mut crash = Mat::zeros(1, alive.len());
+    let mut crash_cost = Mat::zeros(1, alive.len());
     let mut col = vec![0.0; x.nrows()];
+    let mut g = [0.0; 3];
     for j in 0..alive.len() {
         if alive[j] == 0.0 {
             continue;
@@ -147,26 +148,19 @@ fn step_mask(
         for i in 0..x.nrows() {
             col[i] = x[(i, j)];
         }
-        let out = !col.iter().all(|v| v.is_finite())
-            || col[0] < a.x[0]
-            || col[0] > a.x[1]
-            || col[1] < a.y[0]
-            || col[1] > a.y[1];
-        let hit = barriers.iter().any(|b| b.h(&col) < 0.0);
-        let dist = ((col[0] - goal[(0, j)]).powi(2) + (col[1] - goal[(1, j)]).powi(2)).sqrt();
-        if out || hit {
-            crash[(0, j)] = 1.0;
-            alive[j] = 0.0;
-        } else if dist <= s.episode.goal_tolerance {
-            alive[j] = 0.0;
+        for i in 0..3 {
+            g[i] = goal[(i, j)];
+        }
+        match env.terminal_end(&col, &g) {
+            Some(EpisodeEnd::Collision | EpisodeEnd::OutOfArena) => {
+                crash_cost[(0, j)] = -penalty;
+                alive[j] = 0.0;
+            }
+            Some(_) => alive[j] = 0.0,
+            None => {}
         }
     }
-    (mask, crash)
-}
-
-fn tape_constant_scaled(tape: &mut Tape, m: Mat<f64>, s: f64) -> Var {
-    let v = tape.constant(m);
-    tape.scale(v, s)
+    (mask, crash_cost)
 }
 
 /// The TD targets `y` (`1 x B`) of a minibatch, with the target networks and no recording:

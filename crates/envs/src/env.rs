@@ -240,6 +240,24 @@ impl Env {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The terminal end of state `x` with goal `goal`, if it is one: out of the arena (or not
+    /// finite), a collision, or the goal. The one test of both `Env::step` and the `J_H` rollout.
+    pub fn terminal_end(&self, x: &[f64], goal: &[f64]) -> Option<EpisodeEnd> {
+        let a = &self.scenario.arena;
+        let finite = x.iter().all(|v| v.is_finite());
+        if !finite || x[0] < a.x[0] || x[0] > a.x[1] || x[1] < a.y[0] || x[1] > a.y[1] {
+            Some(EpisodeEnd::OutOfArena)
+        } else if self.features.barriers.iter().any(|b| b.h(x) < 0.0) {
+            Some(EpisodeEnd::Collision)
+        } else if ((x[0] - goal[0]).powi(2) + (x[1] - goal[1]).powi(2)).sqrt()
+            <= self.scenario.episode.goal_tolerance
+        {
+            Some(EpisodeEnd::Goal)
+        } else {
+            None
+        }
+    }
+
     /// Applies the control `u` (already filtered) for one step.
     pub fn step(&mut self, u: &[f64]) -> Step {
         let mut next = vec![0.0; self.state.x.len()];
@@ -249,15 +267,9 @@ impl Env {
         let ep = &self.scenario.episode;
         let mut reward = self.features.reward(&self.state.x, &self.state.goal, None);
         let dist = self.position_error();
-        let a = &self.scenario.arena;
-        let x = &self.state.x;
-        let finite = x.iter().all(|v| v.is_finite());
-        let end = if !finite || x[0] < a.x[0] || x[0] > a.x[1] || x[1] < a.y[0] || x[1] > a.y[1] {
-            Some(EpisodeEnd::OutOfArena)
-        } else if self.min_barrier() < 0.0 {
-            Some(EpisodeEnd::Collision)
-        } else if dist <= ep.goal_tolerance {
-            Some(EpisodeEnd::Goal)
+        let finite = self.state.x.iter().all(|v| v.is_finite());
+        let end = if let Some(end) = self.terminal_end(&self.state.x, &self.state.goal) {
+            Some(end)
         } else {
             self.distances.push_back(dist);
             if self.distances.len() > ep.stuck_window + 1 {

@@ -28,28 +28,15 @@ pub struct Wall {
 impl Wall {
     /// The four sides of an arena, each moved `inset` inwards.
     pub fn of_arena(a: &Arena, inset: f64) -> Vec<Wall> {
-        vec![
-            Wall {
-                axis: 0,
-                sign: 1.0,
-                bound: a.x[0] + inset,
-            },
-            Wall {
-                axis: 0,
-                sign: -1.0,
-                bound: a.x[1] - inset,
-            },
-            Wall {
-                axis: 1,
-                sign: 1.0,
-                bound: a.y[0] + inset,
-            },
-            Wall {
-                axis: 1,
-                sign: -1.0,
-                bound: a.y[1] - inset,
-            },
+        [
+            (0, 1.0, a.x[0] + inset),
+            (0, -1.0, a.x[1] - inset),
+            (1, 1.0, a.y[0] + inset),
+            (1, -1.0, a.y[1] - inset),
         ]
+        .into_iter()
+        .map(|(axis, sign, bound)| Wall { axis, sign, bound })
+        .collect()
     }
 
     /// `h(x)`.

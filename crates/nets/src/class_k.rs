@@ -242,39 +242,39 @@ impl ClassKNet {
         self.eps
     }
 
-    /// `m` at `x` with `|W|` for the softplus network, returning the output and each hidden
-    /// layer's `softplus' = sigmoid` at its pre-activation: one exponential per unit, shared by
-    /// the activation, its derivative (for `kappa'`) and both backward passes.
-    fn m_softplus(&self, tape: &mut Tape, abs_w: &[Var], vars: &[Var], x: Var) -> (Var, Vec<Var>) {
+    /// `m` at `x` with `|W|`, returning the output and, with `slopes`, each hidden layer's
+    /// activation slope at its pre-activation (for the chain rule of `kappa'`). The softplus
+    /// network computes `softplus' = sigmoid` first and softplus from it: one exponential per
+    /// unit, shared by the activation, its slope and both backward passes.
+    fn m(
+        &self,
+        tape: &mut Tape,
+        abs_w: &[Var],
+        vars: &[Var],
+        x: Var,
+        slopes: bool,
+    ) -> (Var, Vec<Var>) {
+        let act = self.mlp.activation();
         let layers = abs_w.len();
         let mut h = x;
-        let mut slopes = Vec::with_capacity(layers - 1);
+        let mut out = Vec::with_capacity(layers - 1);
         for k in 0..layers {
             h = tape.matmul(abs_w[k], h);
             h = tape.add_col(h, vars[2 * k + 1]);
             if k + 1 < layers {
-                let s = tape.sigmoid(h);
-                h = tape.custom(Box::new(SoftplusGivenSigmoid), &[h, s]);
-                slopes.push(s);
+                if act == Activation::Softplus {
+                    let s = tape.sigmoid(h);
+                    h = tape.custom(Box::new(SoftplusGivenSigmoid), &[h, s]);
+                    out.push(s);
+                } else {
+                    if slopes {
+                        out.push(act.derivative(tape, h));
+                    }
+                    h = act.apply(tape, h);
+                }
             }
         }
-        (h, slopes)
-    }
-
-    /// `m` at `x` with `|W|`, returning the output and each layer's pre-activation.
-    fn m(&self, tape: &mut Tape, abs_w: &[Var], vars: &[Var], x: Var) -> (Var, Vec<Var>) {
-        let layers = abs_w.len();
-        let mut h = x;
-        let mut pre = Vec::with_capacity(layers - 1);
-        for k in 0..layers {
-            h = tape.matmul(abs_w[k], h);
-            h = tape.add_col(h, vars[2 * k + 1]);
-            if k + 1 < layers {
-                pre.push(h);
-                h = self.mlp.activation().apply(tape, h);
-            }
-        }
-        (h, pre)
+        (h, out)
     }
 }
 
@@ -292,22 +292,10 @@ impl ClassK for ClassKNet {
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
         let layers = vars.len() / 2;
         let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
-        let act = self.mlp.activation();
-        // Each hidden layer's activation slope at its pre-activation, for the chain rule below.
-        let (m_z, slopes) = if act == Activation::Softplus {
-            self.m_softplus(tape, &abs_w, vars, z)
-        } else {
-            let (m_z, pre) = self.m(tape, &abs_w, vars, z);
-            let slopes = pre.iter().map(|p| act.derivative(tape, *p)).collect();
-            (m_z, slopes)
-        };
+        let (m_z, slopes) = self.m(tape, &abs_w, vars, z, true);
         let zero = tape.constant(Mat::zeros(1, 1));
         // The same arithmetic as m(z), so that kappa(0) = 0 exactly.
-        let m_0 = if act == Activation::Softplus {
-            self.m_softplus(tape, &abs_w, vars, zero).0
-        } else {
-            self.m(tape, &abs_w, vars, zero).0
-        };
+        let (m_0, _) = self.m(tape, &abs_w, vars, zero, false);
         let neg_m0 = tape.neg(m_0);
         let mut shifted = tape.add_col(m_z, neg_m0);
         let scale = self.slope_scale(tape, &abs_w);
