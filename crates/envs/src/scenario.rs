@@ -513,22 +513,7 @@ impl Scenario {
                 ),
             )
         })?;
-        let problems = scenario.problems();
-        if problems.is_empty() {
-            Ok(scenario)
-        } else {
-            Err(ScenarioError {
-                issues: problems
-                    .into_iter()
-                    .map(|(key, message)| ScenarioIssue {
-                        file: path.to_path_buf(),
-                        key: format!("{key} (after --set)"),
-                        message,
-                        location: None,
-                    })
-                    .collect(),
-            })
-        }
+        scenario.validated(path, |key| (format!("{key} (after --set)"), None))
     }
 
     /// Parses and validates scenario text; `file` names it in errors.
@@ -554,21 +539,33 @@ impl Scenario {
                 }],
             }
         })?;
-        let problems = scenario.problems();
+        scenario.validated(file, |key| (key.to_string(), locate(text, key)))
+    }
+
+    /// The scenario itself, or every semantic problem of it as an issue of `file`; `name` gives
+    /// each problem's key as shown and its location.
+    fn validated(
+        self,
+        file: &Path,
+        name: impl Fn(&str) -> (String, Option<Location>),
+    ) -> Result<Self, ScenarioError> {
+        let problems = self.problems();
         if problems.is_empty() {
-            Ok(scenario)
-        } else {
-            let issues = problems
-                .into_iter()
-                .map(|(key, message)| ScenarioIssue {
-                    location: locate(text, &key),
+            return Ok(self);
+        }
+        let issues = problems
+            .into_iter()
+            .map(|(key, message)| {
+                let (key, location) = name(&key);
+                ScenarioIssue {
                     file: file.to_path_buf(),
                     key,
                     message,
-                })
-                .collect();
-            Err(ScenarioError { issues })
-        }
+                    location,
+                }
+            })
+            .collect();
+        Err(ScenarioError { issues })
     }
 
     /// Number of controls of the system.
