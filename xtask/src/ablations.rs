@@ -16,7 +16,7 @@ use rayon::prelude::*;
 use serde_json::{json, Value};
 
 use crate::output::write_atomic;
-use crate::reproduce::bootstrap_ci95;
+use crate::summary::bootstrap_ci95;
 use crate::train::{train, Checkpointing};
 
 /// One row of the study: a name, what it changes, and the methods it trains.
@@ -193,9 +193,13 @@ pub(crate) fn run(
             let path = root.join(format!("scenarios/{e}.toml"));
             let mut overrides: Vec<String> = base_overrides.to_vec();
             overrides.extend(row.overrides.iter().map(|s| s.to_string()));
+            if quick {
+                // Last, so that the budgets of a smoke run win over a row's.
+                overrides.extend(crate::runs::quick_overrides(&path)?);
+            }
             let s = Scenario::load_with_overrides(&path, &overrides)
                 .map_err(|err| anyhow::anyhow!("ablation {}: {err}", row.name))?;
-            scenarios.insert((r, e), if quick { crate::reproduce::quick(s) } else { s });
+            scenarios.insert((r, e), s);
             for &m in row.methods {
                 for seed in 0..seeds {
                     cells.push((r, e, m, seed));
@@ -218,7 +222,7 @@ pub(crate) fn run(
             .par_iter()
             .map(|&(r, e, m, seed)| {
                 let s = &scenarios[&(r, e)];
-                let f = train(s, m, seed, None, &Checkpointing::default(), &mut |_| {})?;
+                let f = train(s, m, seed, &Checkpointing::default(), &mut |_| {})?;
                 bar.inc(1);
                 bar.set_message(format!("{} {e} {} {seed}", ROWS[r].name, m.name()));
                 Ok(serde_json::to_value(&f.output.eval)?)

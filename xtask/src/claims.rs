@@ -133,3 +133,42 @@ pub(crate) fn evaluate(
     }));
     claims
 }
+
+/// How far below its own training-scenario success AM-CBF may fall on a variant.
+const TRANSFER_SLACK: f64 = 0.1;
+
+/// The paper's adaptation claim ("adaptive to different or even unseen tasks"), decided on the
+/// experiment's variant scenarios (none: no claim). `generalisation` is
+/// `{variant: {method: {metric: aggregate}}}`.
+pub(crate) fn adaptation(e: &str, methods: &Value, generalisation: &Value) -> Option<Value> {
+    let variants = generalisation.as_object().filter(|v| !v.is_empty())?;
+    let own = mean(methods, "amcbf", "success_rate");
+    let at = |v: &Value, method: &str, metric: &str| v[method][metric]["mean"].as_f64();
+    let mut holds = true;
+    let mut evidence = Vec::new();
+    for (name, v) in variants {
+        let (a, l) = (
+            at(v, "amcbf", "success_rate"),
+            at(v, "linear", "success_rate"),
+        );
+        let (ca, cn) = (
+            at(v, "amcbf", "collision_rate"),
+            at(v, "nominal", "collision_rate"),
+        );
+        holds &= matches!((a, l, own, ca, cn), (Some(a), Some(l), Some(o), Some(ca), Some(cn))
+            if a >= l && a >= o - TRANSFER_SLACK && ca <= cn + COLLISION_SLACK);
+        evidence.push(format!(
+            "{name}: success amcbf {}, linear {}; collision amcbf {}, nominal {}",
+            crate::report::cell(&v["amcbf"]["success_rate"]),
+            crate::report::cell(&v["linear"]["success_rate"]),
+            crate::report::cell(&v["amcbf"]["collision_rate"]),
+            crate::report::cell(&v["nominal"]["collision_rate"]),
+        ));
+    }
+    Some(json!({
+        "id": format!("{e}.adaptation"),
+        "statement": "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is at least the linear baseline's and within 0.1 of its own here, and it collides no more than nominal + 0.05",
+        "holds": holds,
+        "evidence": format!("{}; amcbf success on the training scenario {}", evidence.join("; "), with_ci(methods, "amcbf", "success_rate")),
+    }))
+}

@@ -6,13 +6,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use amcbf_ddpg::Method;
-use amcbf_envs::{EpisodeEnd, Scenario};
+use amcbf_envs::{EpisodeEnd, EpisodeRecord, Scenario};
 use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde_json::Value;
 
-use crate::reproduce::{episodes_of, Run};
+use crate::summary::Study;
 
 const COLORS: [RGBColor; 4] = [
     RGBColor(31, 119, 180),
@@ -121,14 +121,34 @@ fn plane<'a, 'b>(area: &'a Area<'b>, s: &Scenario, caption: &str) -> anyhow::Res
 }
 
 /// Evaluation trajectories of every method (seed 0), with infeasible steps and collisions marked.
-fn trajectories(path: &Path, e: &str, s: &Scenario, runs: &[Run]) -> anyhow::Result<()> {
+fn trajectories(path: &Path, e: &str, s: &Scenario, study: &Study) -> anyhow::Result<()> {
+    let per: Vec<(Method, &[EpisodeRecord])> = Method::ALL
+        .iter()
+        .map(|&m| (m, study.episodes(e, m, 0)))
+        .collect();
+    trajectories_of(
+        path,
+        &format!("{e}: evaluation trajectories (seed 0)"),
+        s,
+        &per,
+    )
+}
+
+/// The first five episodes of each method on the plane of `s`, with infeasible steps (magenta)
+/// and collisions (red cross) marked.
+pub(crate) fn trajectories_of(
+    path: &Path,
+    caption: &str,
+    s: &Scenario,
+    per_method: &[(Method, &[EpisodeRecord])],
+) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (720, 720)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
-    let mut chart = plane(&area, s, &format!("{e}: evaluation trajectories (seed 0)"))?;
+    let mut chart = plane(&area, s, caption)?;
     draw_world(&mut chart, s)?;
-    for m in Method::ALL {
+    for &(m, episodes) in per_method {
         let c = color(m);
-        for (k, ep) in episodes_of(runs, e, m, 0).iter().enumerate().take(5) {
+        for (k, ep) in episodes.iter().enumerate().take(5) {
             let pts: Vec<(f64, f64)> = ep.path.iter().map(|p| (p[0], p[1])).collect();
             let series = chart
                 .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
@@ -422,20 +442,20 @@ fn geometry(path: &Path, e: &str, s: &Scenario) -> anyhow::Result<()> {
 /// Draws every figure; returns `(title, path)` per figure.
 pub(crate) fn draw_all(
     dir: &Path,
-    experiments: &[&str],
-    scenarios: &BTreeMap<String, Scenario>,
-    runs: &[Run],
+    study: &Study,
     summary: &Value,
 ) -> anyhow::Result<Vec<(String, PathBuf)>> {
+    let experiments: Vec<&str> = study.experiments.iter().map(|e| e.as_str()).collect();
+    let scenarios = &study.scenarios;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
-    for e in experiments {
+    for e in &experiments {
         let s = &scenarios[*e];
         let p = dir.join(format!("{e}_geometry.svg"));
         geometry(&p, e, s)?;
         out.push((format!("{e}: scenario geometry"), p));
         let p = dir.join(format!("{e}_trajectories.svg"));
-        trajectories(&p, e, s, runs)?;
+        trajectories(&p, e, s, study)?;
         out.push((
             format!("{e}: evaluation trajectories (magenta: infeasible QP, red cross: collision)"),
             p,
@@ -451,7 +471,7 @@ pub(crate) fn draw_all(
         ));
     }
     let p = dir.join("class_k.svg");
-    class_k(&p, experiments, scenarios, summary)?;
+    class_k(&p, &experiments, scenarios, summary)?;
     out.push((
         "learned class-K functions beside the linear ones".to_string(),
         p,

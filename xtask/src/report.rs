@@ -1,14 +1,13 @@
 //! `report.md`: set-up, per-experiment metric tables (mean +- std over seeds), the claims with
 //! their verdicts and evidence, and the figures.
 
-use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use amcbf_ddpg::Method;
-use amcbf_envs::Scenario;
 use serde_json::Value;
 
-use crate::reproduce::{relative, Options, METRICS};
+use crate::reproduce::relative;
+use crate::summary::{Provenance, Study, METRICS};
 
 /// `mean [lo, hi]` of one aggregated metric (`n/a` where undefined).
 pub(crate) fn cell(a: &Value) -> String {
@@ -24,32 +23,43 @@ pub(crate) fn cell(a: &Value) -> String {
 
 /// The Markdown report.
 pub(crate) fn render(
-    experiments: &[&str],
-    scenarios: &BTreeMap<String, Scenario>,
+    study: &Study,
     summary: &Value,
     figures: &[(String, PathBuf)],
-    opts: &Options,
-    wall: f64,
-    jobs: usize,
+    out: &Path,
+    provenance: &Provenance,
 ) -> String {
+    let experiments: Vec<&str> = study.experiments.iter().map(|e| e.as_str()).collect();
+    let scenarios = &study.scenarios;
     let mut r = String::new();
     let push = |r: &mut String, s: &str| {
         r.push_str(s);
         r.push('\n');
     };
     push(&mut r, "# AM-CBF reproduction report\n");
-    push(&mut r, &format!(
-        "Produced by `cargo xtask reproduce{}` (amcbf {}): {} experiments x {} methods x {} seeds, {} jobs, {:.1} s wall.\n",
-        if opts.quick { " --quick" } else { "" },
-        env!("CARGO_PKG_VERSION"),
-        experiments.len(),
-        Method::ALL.len(),
-        opts.seeds,
-        jobs,
-        wall
-    ));
-    if opts.quick {
-        push(&mut r, "**Quick mode**: tiny budgets (3 training episodes, small networks, 3 evaluation episodes); the numbers test the pipeline, not the paper.\n");
+    let wall = provenance.wall.map_or(String::new(), |(w, jobs)| {
+        format!(", {jobs} jobs, {w:.1} s wall")
+    });
+    push(
+        &mut r,
+        &format!(
+            "Produced by `{}` (amcbf {}): {} experiments x {} methods x {} seeds{wall}.\n",
+            provenance.command,
+            env!("CARGO_PKG_VERSION"),
+            experiments.len(),
+            Method::ALL.len(),
+            study.seeds,
+        ),
+    );
+    let overrides = &study.runs[0].manifest.overrides;
+    if !overrides.is_empty() {
+        push(
+            &mut r,
+            &format!(
+                "**Settings overridden** on every run (`--quick` budgets and `--set`; with `--quick` the numbers test the pipeline, not the paper): `{}`.\n",
+                overrides.join("`, `")
+            ),
+        );
     }
     push(&mut r, "## Set-up\n");
     push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (DDPG through the filter with the fixed linear class-K), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
@@ -58,8 +68,8 @@ pub(crate) fn render(
         &mut r,
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     );
-    for e in experiments {
-        let s = &scenarios[*e];
+    for &e in &experiments {
+        let s = &scenarios[e];
         let t = &s.training;
         let limits = match (&s.system.limits.bounds, s.system.limits.norm) {
             (Some(b), None) => format!("box {:?}..{:?}", b.lower, b.upper),
@@ -74,7 +84,7 @@ pub(crate) fn render(
         ));
     }
     push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): twin critics with clipped double-Q, target policy smoothing and a policy delay of 2 (TD3) instead of DDPG's single critic, because the single critic overestimated (Q > 0 on most replay states although every reward is negative); the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged; Gaussian exploration noise of 0.1 of the action range instead of OU noise; observations in the car's frame, scaled; a `J_H` rollout that stops at the goal, a collision or an arena exit, with a differentiable safety term; class-K networks initialised at the linear gain and with a built-in slope bound; a filter margin on `h`; a constant crash cost; rewards scaled by the learner (`reward_scale`); episode rules, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
-    for e in experiments {
+    for &e in &experiments {
         push(&mut r, &format!("## {e}\n"));
         push(
             &mut r,
@@ -120,23 +130,46 @@ pub(crate) fn render(
             );
         }
         push(&mut r, "");
+        generalisation(&mut r, e, study, summary);
         for (title, path) in figures
             .iter()
             .filter(|(t, _)| t.starts_with(&format!("{e}:")))
         {
-            push(
-                &mut r,
-                &format!("![{title}]({})\n", relative(path, &opts.out)),
-            );
+            push(&mut r, &format!("![{title}]({})\n", relative(path, out)));
         }
     }
     push(&mut r, "## Class-K functions\n");
     for (title, path) in figures.iter().filter(|(t, _)| t.starts_with("learned")) {
-        push(
-            &mut r,
-            &format!("![{title}]({})\n", relative(path, &opts.out)),
-        );
+        push(&mut r, &format!("![{title}]({})\n", relative(path, out)));
     }
     push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are the mean over seeds with its 95 % bootstrap interval over seeds in brackets; `summary.json` holds the standard deviation and the per-seed values.");
     r
+}
+
+/// The generalisation table of experiment `e`: each trained run evaluated on each variant.
+fn generalisation(r: &mut String, e: &str, study: &Study, summary: &Value) {
+    let names = &study.variants[e];
+    if names.is_empty() {
+        return;
+    }
+    // The table's columns (`summary.json` has more: stalled, out of arena, infeasible).
+    const COLUMNS: [&str; 4] = [
+        "success_rate",
+        "collision_rate",
+        "trapped_rate",
+        "mean_return",
+    ];
+    r.push_str(&format!(
+        "Generalisation: every run trained on `{e}` evaluated, unchanged, on the variant scenarios (`scenarios/variants/`, each with its own filter and evaluation episodes).\n\n| variant | method | {} |\n| --- | --- |{}\n",
+        COLUMNS.join(" | "),
+        " --- |".repeat(COLUMNS.len())
+    ));
+    for v in names {
+        for m in Method::ALL {
+            let a = &summary["experiments"][e]["generalisation"][v][m.name()];
+            let cells: Vec<String> = COLUMNS.iter().map(|k| cell(&a[*k])).collect();
+            r.push_str(&format!("| {v} | {} | {} |\n", m.name(), cells.join(" | ")));
+        }
+    }
+    r.push('\n');
 }

@@ -9,6 +9,7 @@ use anyhow::Context;
 use serde_json::json;
 
 use crate::output::write_atomic;
+use crate::runs::{execute, Outcome, Record, RunSpec};
 
 /// A method on the command line.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -40,6 +41,8 @@ pub(crate) struct Finished {
     pub(crate) output: RunOutput,
     pub(crate) params: serde_json::Value,
     pub(crate) class_k_samples: Vec<Vec<f64>>,
+    /// The episode the run resumed from, when it did.
+    pub(crate) resumed_from: Option<usize>,
 }
 
 /// Where a run keeps its checkpoint, and whether it starts from one.
@@ -51,12 +54,11 @@ pub(crate) struct Checkpointing {
     pub(crate) resume: Option<std::path::PathBuf>,
 }
 
-/// Trains one run in memory (and its checkpoint, when asked).
+/// Trains one run in memory (and its checkpoint, when asked) for the scenario's episodes.
 pub(crate) fn train(
     scenario: &Scenario,
     method: Method,
     seed: u64,
-    episodes: Option<usize>,
     ck: &Checkpointing,
     progress: &mut dyn FnMut(&Progress),
 ) -> anyhow::Result<Finished> {
@@ -70,10 +72,11 @@ pub(crate) fn train(
             .with_context(|| format!("resuming from {}", from.display()))?,
         None => Trainer::new(cfg).with_context(|| format!("starting {}", scenario.name))?,
     };
+    let resumed_from = ck.resume.as_ref().map(|_| trainer.episodes_done());
     if let Some(path) = &ck.path {
         trainer = trainer.with_checkpoints(path.clone());
     }
-    let output = trainer.run(episodes, progress);
+    let output = trainer.run(None, progress);
     let z = crate::reproduce_grid();
     let class_k_samples = (0..trainer.kappa().len())
         .map(|i| trainer.kappa().get(i).values(&z))
@@ -82,6 +85,7 @@ pub(crate) fn train(
         output,
         params: trainer.params_json(),
         class_k_samples,
+        resumed_from,
     })
 }
 
@@ -129,19 +133,18 @@ pub(crate) fn write_run(
     Ok(())
 }
 
-/// The `train` command.
+/// The `train` command: one run folder (see [`crate::runs`]). A complete folder of the same
+/// settings is kept and an interrupted one resumes, unless `fresh`.
 pub(crate) fn run(
     scenario_path: &Path,
     overrides: &[String],
     method: Method,
     seed: u64,
-    episodes: Option<usize>,
     out: &Path,
-    resume: Option<std::path::PathBuf>,
-) -> anyhow::Result<Finished> {
-    let scenario = Scenario::load_with_overrides(scenario_path, overrides)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let total = episodes.unwrap_or(scenario.training.episodes);
+    fresh: bool,
+) -> anyhow::Result<(Record, Outcome)> {
+    let spec = RunSpec::new(scenario_path, overrides, method, seed, out.to_path_buf())?;
+    let total = spec.scenario.training.episodes;
     let bar = indicatif::ProgressBar::new(if method == Method::Nominal {
         0
     } else {
@@ -152,17 +155,15 @@ pub(crate) fn run(
             .expect("static template")
             .progress_chars("=> "),
     );
-    bar.set_prefix(format!("{}/{}/seed-{seed}", scenario.name, method.name()));
-    let ck = Checkpointing {
-        path: (method != Method::Nominal).then(|| out.join("checkpoint.json")),
-        resume,
-    };
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let f = train(&scenario, method, seed, episodes, &ck, &mut |p| {
+    bar.set_prefix(format!(
+        "{}/{}/seed-{seed}",
+        spec.scenario.name,
+        method.name()
+    ));
+    let done = execute(&spec, fresh, &mut |p| {
         bar.set_position(p.done as u64);
         bar.set_message(format!("return {:.1}", p.last.ret));
     })?;
     bar.finish_and_clear();
-    write_run(out, &scenario, method, seed, &f)?;
-    Ok(f)
+    Ok(done)
 }

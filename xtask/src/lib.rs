@@ -1,0 +1,333 @@
+//! Project commands, run as `cargo xtask <command>` (see `.cargo/config.toml`). The command
+//! line is a library too, so that the workspace's end-to-end tests drive the very same parser
+//! and commands in process: [`main_with`].
+
+mod ablations;
+mod bench;
+mod check_scenario;
+mod claims;
+mod evaluate;
+mod figures;
+mod output;
+mod report;
+mod reproduce;
+mod runs;
+mod summary;
+mod train;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "xtask", about = "amcbf project commands")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Reproduces the paper's three experiments across seeds, with figures and a report.
+    Reproduce {
+        /// Tiny budgets: the whole pipeline in well under a minute.
+        #[arg(long)]
+        quick: bool,
+        /// Seeds per experiment and method (seeds 0..N; tuning used seeds 100 and up).
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// Only these experiments (comma-separated: optimality, stability, feasibility).
+        #[arg(long, value_delimiter = ',')]
+        only: Option<Vec<String>>,
+        /// Parallel runs (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Output folder.
+        #[arg(long, default_value = "results")]
+        out: PathBuf,
+        /// Scenario override `key=value` applied to every experiment (repeatable), validated
+        /// like the file, e.g. `--set training.critic=single`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// `main` (the three experiments, every method) or `ablations` (each change switched
+        /// off, the paper-exact learner, the linear-gain sweep and H = 0, on optimality and
+        /// stability; `ablations.md` and `ablations.json` in the output folder).
+        #[arg(long, value_enum, default_value = "main")]
+        study: Study,
+        /// With `--study ablations`: only these rows (comma-separated names, e.g.
+        /// `default,no-walls`).
+        #[arg(long, value_delimiter = ',')]
+        rows: Option<Vec<String>>,
+        /// Print the runs, one `cargo xtask train` command line each (with its output folder),
+        /// and exit.
+        #[arg(long)]
+        plan: bool,
+        /// Run only the K-th of N deterministic slices of the plan (e.g. `2/4`); merge the
+        /// slices' folders with `cargo xtask report --from`.
+        #[arg(long, value_name = "K/N")]
+        shard: Option<reproduce::Shard>,
+        /// Train every run again, ignoring complete or interrupted run folders in `--out`.
+        #[arg(long)]
+        fresh: bool,
+    },
+    /// Assembles `summary.json`, `summary.csv`, the figures and `report.md` from run folders
+    /// made anywhere (shards of `reproduce`, or `train` commands of its `--plan`).
+    Report {
+        /// Folders to search for run folders (recursively); repeatable.
+        #[arg(long, required = true, num_args = 1..)]
+        from: Vec<PathBuf>,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Evaluates a trained run (a folder written by `train` or `reproduce`) on another
+    /// scenario, with that scenario's filter: `metrics.json`, `eval_episodes.json` and
+    /// `trajectories.svg`. Exit status 2 when the scenario does not fit the run's policy.
+    Evaluate {
+        /// The run folder.
+        #[arg(long)]
+        run: PathBuf,
+        /// The scenario file to evaluate on.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Evaluation episodes (default: the scenario's).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Seed of the evaluation episodes (default: the scenario's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Output folder (default: `<run>/evaluate/<scenario stem>`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Validates scenario files: exit 0 when all are valid, else one line per problem.
+    CheckScenario {
+        /// Scenario files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Trains (or, for `nominal`, only evaluates) one run and writes its files.
+    Train {
+        /// Scenario file.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Method.
+        #[arg(long, value_enum)]
+        method: train::MethodArg,
+        /// Run seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Training episodes (default: the scenario's).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Output folder (default: `results/train/<scenario>/<method>/seed-<seed>`); the run's
+        /// checkpoint is written there as checkpoint.json. A complete folder of the same
+        /// settings is kept; an interrupted one resumes from its checkpoint.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Train again from the start, ignoring what is in the output folder.
+        #[arg(long)]
+        fresh: bool,
+        /// Scenario override `key=value` (repeatable), validated like the file, e.g.
+        /// `--set training.critic=single`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
+    /// Measures the performance table (DESIGN section 5) and writes it as JSON.
+    Bench {
+        /// Fewer repetitions, for a quick look.
+        #[arg(long)]
+        quick: bool,
+        /// Where to write the JSON table (default: results/bench.json).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Only rows whose name starts with this prefix.
+        #[arg(long)]
+        only: Option<String>,
+    },
+}
+
+/// What `reproduce` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Study {
+    /// The paper's three experiments.
+    Main,
+    /// The ablation study.
+    Ablations,
+}
+
+/// The grid on which trained class-K functions are sampled for figures and `summary.json`.
+pub(crate) fn reproduce_grid() -> Vec<f64> {
+    (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect()
+}
+
+/// The workspace root, found from this crate's manifest directory.
+pub(crate) fn project_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask lives in the workspace root")
+        .to_path_buf()
+}
+
+/// Runs the command line `args` (the first item is the program name) and returns the exit
+/// status: 0 on success, 1 on failure, 2 when the input is refused (a bad argument, or a
+/// scenario the run cannot be evaluated on).
+pub fn main_with<I, T>(args: I) -> u8
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    match run(cli) {
+        Ok(true) => 0,
+        Ok(false) => 1,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<Refused>().is_some() {
+                2
+            } else {
+                1
+            }
+        }
+    }
+}
+
+/// An input the command refuses outright (exit status 2), e.g. a scenario a trained run cannot
+/// be evaluated on; the message names the mismatch.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(pub String);
+
+fn run(cli: Cli) -> anyhow::Result<bool> {
+    // Tracing events (one per training episode) go to stderr when RUST_LOG asks for them.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .try_init();
+    match cli.command {
+        Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
+        Command::Reproduce {
+            quick,
+            seeds,
+            only,
+            jobs,
+            out,
+            set,
+            study,
+            rows,
+            plan,
+            shard,
+            fresh,
+        } => {
+            if study == Study::Ablations {
+                let jobs = jobs
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+                    .max(1);
+                anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
+                ablations::run(
+                    seeds,
+                    jobs,
+                    &out,
+                    &set,
+                    only.as_deref(),
+                    rows.as_deref(),
+                    quick,
+                )?;
+                return Ok(true);
+            }
+            reproduce::run(&reproduce::Options {
+                quick,
+                seeds,
+                only,
+                jobs,
+                out,
+                overrides: set,
+                plan,
+                shard,
+                fresh,
+            })?;
+            Ok(true)
+        }
+        Command::Report { from, out } => {
+            reproduce::report(&from, &out)?;
+            Ok(true)
+        }
+        Command::Evaluate {
+            run,
+            scenario,
+            episodes,
+            seed,
+            out,
+        } => {
+            let (eval, out) = evaluate::run(&evaluate::Options {
+                run,
+                scenario,
+                episodes,
+                seed,
+                out,
+            })?;
+            println!("{}", serde_json::to_string_pretty(&eval)?);
+            println!("wrote {}", out.display());
+            Ok(true)
+        }
+        Command::Train {
+            scenario,
+            method,
+            seed,
+            episodes,
+            out,
+            fresh,
+            mut set,
+        } => {
+            let stem = scenario
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("scenario")
+                .to_string();
+            let method = amcbf_ddpg::Method::from(method);
+            let out = out.unwrap_or_else(|| {
+                project_root().join(format!(
+                    "results/train/{stem}/{}/seed-{seed}",
+                    method.name()
+                ))
+            });
+            if let Some(e) = episodes {
+                // A budget is a setting like any other: recorded and fingerprinted.
+                set.push(format!("training.episodes={e}"));
+            }
+            let t0 = std::time::Instant::now();
+            let (record, outcome) = train::run(&scenario, &set, method, seed, &out, fresh)?;
+            let r = record.result();
+            println!("{}", serde_json::to_string_pretty(&r.eval)?);
+            let how = match outcome {
+                runs::Outcome::Reused => "reused the complete run folder".to_string(),
+                runs::Outcome::Resumed { from_episode } => {
+                    format!("resumed from episode {from_episode}")
+                }
+                runs::Outcome::Trained { why: Some(why) } => {
+                    format!("trained again, because {why}")
+                }
+                runs::Outcome::Trained { why: None } => "trained".to_string(),
+            };
+            println!(
+                "{how}; wall time {:.1} s, {} updates ({} skipped)",
+                t0.elapsed().as_secs_f64(),
+                r.updates,
+                r.skipped_updates
+            );
+            println!("wrote {}", out.display());
+            Ok(true)
+        }
+        Command::Bench { quick, json, only } => {
+            let path = json.unwrap_or_else(|| project_root().join("results/bench.json"));
+            bench::run(quick, only.as_deref().unwrap_or(""), &path)?;
+            Ok(true)
+        }
+    }
+}

@@ -1,0 +1,534 @@
+//! Run folders: what one run is made from ([`RunSpec`]), how it is done or reused
+//! ([`execute`]), and how a finished folder is read back ([`load`]).
+//!
+//! A run folder holds `run.json` (the manifest: what the run was made from, its fingerprint, its
+//! status and, once complete, its results), `metrics.json`, `returns.csv`, `params.json`,
+//! `eval_episodes.json`, `variants.json` (its evaluation on the experiment's variant scenarios)
+//! and, for learners, `checkpoint.json`. `run.json` is written first with status `started` and
+//! last with status `complete`, so a folder whose manifest says `complete` has every file.
+//! Everything `reproduce` and `report` summarise is read back from these folders, so a summary
+//! does not depend on where or in how many pieces its runs were made.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use amcbf_ddpg::{CurvePoint, EpisodeLog, Method, Progress};
+use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
+
+use crate::output::write_atomic;
+use crate::train::{train, write_run, Checkpointing};
+
+/// Version of the run-folder layout; a folder of another version is redone.
+const RUN_FORMAT: u32 = 1;
+
+/// FNV-1a, 64 bits: a stable fingerprint of settings (not a cryptographic hash; it guards
+/// against stale folders, not against forgery).
+pub(crate) fn fnv1a(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+/// The budgets of `--quick` as scenario overrides (so that they are recorded, fingerprinted and
+/// printable as `--set` arguments): a smoke run of the whole pipeline in about a second.
+pub(crate) fn quick_overrides(file: &Path) -> anyhow::Result<Vec<String>> {
+    let s = Scenario::load(file).map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok([
+        "training.episodes=3".to_string(),
+        "training.warmup_steps=64".into(),
+        "training.batch_size=16".into(),
+        "training.hidden=[32, 32]".into(),
+        "training.update_every=8".into(),
+        format!("episode.max_steps={}", s.episode.max_steps.min(60)),
+        "evaluation.episodes=3".into(),
+        "training.eval_every=1".into(),
+    ]
+    .into())
+}
+
+/// The variant scenarios of an experiment: `<dir of the file>/variants/<stem>-*.toml`, sorted.
+pub(crate) fn variant_files(file: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let stem = file
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or_default();
+    let dir = file
+        .parent()
+        .unwrap_or_else(|| Path::new("."))
+        .join("variants");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Ok(Vec::new());
+    };
+    let mut files = Vec::new();
+    for entry in entries {
+        let p = entry
+            .with_context(|| format!("reading {}", dir.display()))?
+            .path();
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        if name.starts_with(&format!("{stem}-")) && name.ends_with(".toml") {
+            files.push(p);
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+/// A variant scenario, resolved with the run's overrides.
+#[derive(Clone, Debug)]
+pub(crate) struct Variant {
+    /// The file's stem, e.g. `optimality-mirrored`.
+    pub(crate) name: String,
+    pub(crate) file: PathBuf,
+    pub(crate) scenario: Scenario,
+}
+
+/// What one run is made from.
+#[derive(Clone, Debug)]
+pub(crate) struct RunSpec {
+    /// The experiment (the scenario file's stem).
+    pub(crate) experiment: String,
+    pub(crate) file: PathBuf,
+    /// Every override after the file, in order: `--quick`'s budgets, then `--set`.
+    pub(crate) overrides: Vec<String>,
+    /// The scenario after the overrides.
+    pub(crate) scenario: Scenario,
+    pub(crate) variants: Vec<Variant>,
+    pub(crate) method: Method,
+    pub(crate) seed: u64,
+    /// The run folder.
+    pub(crate) dir: PathBuf,
+}
+
+impl RunSpec {
+    /// Loads and validates the scenario (and its variants) with the overrides.
+    pub(crate) fn new(
+        file: &Path,
+        overrides: &[String],
+        method: Method,
+        seed: u64,
+        dir: PathBuf,
+    ) -> anyhow::Result<Self> {
+        let scenario =
+            Scenario::load_with_overrides(file, overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let variants = variant_files(file)?
+            .into_iter()
+            .map(|f| {
+                let scenario = Scenario::load_with_overrides(&f, overrides)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                Ok(Variant {
+                    name: stem(&f),
+                    file: f,
+                    scenario,
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        for v in &variants {
+            crate::evaluate::compatible(&scenario, &v.scenario, &v.file)?;
+        }
+        Ok(Self {
+            experiment: stem(file),
+            file: file.to_path_buf(),
+            overrides: overrides.to_vec(),
+            scenario,
+            variants,
+            method,
+            seed,
+            dir,
+        })
+    }
+
+    /// The fingerprint of what the run trains: the scenario after overrides (every setting, not
+    /// the file's comments), the method, the seed and the folder format.
+    pub(crate) fn fingerprint(&self) -> String {
+        let v = serde_json::json!({
+            "format": RUN_FORMAT,
+            "scenario": self.scenario,
+            "method": self.method.name(),
+            "seed": self.seed,
+        });
+        fnv1a(v.to_string().as_bytes())
+    }
+
+    /// The fingerprint of the variant evaluations (their scenarios after overrides).
+    fn variants_fingerprint(&self) -> String {
+        let v: Vec<_> = self
+            .variants
+            .iter()
+            .map(|v| serde_json::json!({ "name": v.name, "scenario": v.scenario }))
+            .collect();
+        fnv1a(serde_json::Value::from(v).to_string().as_bytes())
+    }
+
+    /// The run as one `xtask train` command line (paths relative to `root` where they are
+    /// inside it).
+    pub(crate) fn train_command(&self, root: &Path) -> String {
+        let rel = |p: &Path| crate::reproduce::relative(p, root);
+        let mut args = vec![
+            "cargo xtask train".to_string(),
+            format!("--scenario {}", shell_word(&rel(&self.file))),
+            format!("--method {}", self.method.name()),
+            format!("--seed {}", self.seed),
+        ];
+        for o in &self.overrides {
+            args.push(format!("--set {}", shell_word(o)));
+        }
+        args.push(format!("--out {}", shell_word(&rel(&self.dir))));
+        args.join(" ")
+    }
+}
+
+fn stem(file: &Path) -> String {
+    file.file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("scenario")
+        .to_string()
+}
+
+/// `word`, quoted for a POSIX shell when it needs it.
+fn shell_word(word: &str) -> String {
+    let plain = !word.is_empty()
+        && word
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,+@%".contains(c));
+    if plain {
+        word.to_string()
+    } else {
+        format!("'{}'", word.replace('\'', r"'\''"))
+    }
+}
+
+/// A run folder's state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub(crate) enum Status {
+    /// Training began; results may be missing (a checkpoint may exist).
+    Started,
+    /// Every file is written.
+    Complete,
+}
+
+/// What a run produced, as `reproduce` and `report` need it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub(crate) struct RunResult {
+    pub(crate) eval: EvalMetrics,
+    pub(crate) episodes: Vec<EpisodeLog>,
+    pub(crate) curve: Vec<CurvePoint>,
+    pub(crate) updates: usize,
+    pub(crate) skipped_updates: usize,
+    /// The class-K functions on [`crate::reproduce_grid`], one row per function.
+    pub(crate) class_k_samples: Vec<Vec<f64>>,
+    /// Wall time of the session that finished the run.
+    pub(crate) seconds: f64,
+}
+
+/// `run.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct Manifest {
+    pub(crate) format: u32,
+    pub(crate) status: Status,
+    pub(crate) experiment: String,
+    pub(crate) method: Method,
+    pub(crate) seed: u64,
+    pub(crate) fingerprint: String,
+    /// The scenario file and the FNV-1a hash of its bytes (provenance).
+    pub(crate) scenario_file: String,
+    pub(crate) scenario_file_hash: String,
+    pub(crate) overrides: Vec<String>,
+    /// The scenario after overrides.
+    pub(crate) scenario: Scenario,
+    pub(crate) result: Option<RunResult>,
+}
+
+/// One variant evaluation of a run.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub(crate) struct VariantEval {
+    pub(crate) name: String,
+    pub(crate) eval: EvalMetrics,
+}
+
+/// `variants.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Variants {
+    fingerprint: String,
+    evals: Vec<VariantEval>,
+}
+
+/// A complete run folder, read back.
+#[derive(Clone, Debug)]
+pub(crate) struct Record {
+    pub(crate) dir: PathBuf,
+    pub(crate) manifest: Manifest,
+    pub(crate) eval_episodes: Vec<EpisodeRecord>,
+    pub(crate) variants: Vec<VariantEval>,
+}
+
+impl Record {
+    /// The results (present: a record is complete).
+    pub(crate) fn result(&self) -> &RunResult {
+        self.manifest
+            .result
+            .as_ref()
+            .expect("a record's manifest is complete")
+    }
+}
+
+/// How a run was obtained.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub(crate) enum Outcome {
+    /// A complete folder with the same fingerprint was kept.
+    Reused,
+    /// Continued from the checkpoint of an interrupted run.
+    Resumed { from_episode: usize },
+    /// Trained from the start; `why` says what was wrong with an earlier folder, if any.
+    Trained { why: Option<String> },
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a valid file", path.display()))
+}
+
+/// Reads `dir/run.json`: `None` when there is none.
+pub(crate) fn manifest(dir: &Path) -> anyhow::Result<Option<Manifest>> {
+    let path = dir.join("run.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let m: Manifest = read_json(&path)?;
+    if m.format != RUN_FORMAT {
+        bail!(
+            "{}: run-folder format {} (this build writes {RUN_FORMAT})",
+            path.display(),
+            m.format
+        );
+    }
+    Ok(Some(m))
+}
+
+/// Reads a complete run folder; an error names the folder and what is missing or damaged.
+pub(crate) fn load(dir: &Path) -> anyhow::Result<Record> {
+    let Some(manifest) = manifest(dir)? else {
+        bail!(
+            "{}: no run.json (not a run folder, or a run that stopped before it began)",
+            dir.display()
+        );
+    };
+    if manifest.status != Status::Complete || manifest.result.is_none() {
+        bail!(
+            "{}: the run did not finish (status {:?})",
+            dir.display(),
+            manifest.status
+        );
+    }
+    let spec_fp = {
+        let v = serde_json::json!({
+            "format": RUN_FORMAT,
+            "scenario": manifest.scenario,
+            "method": manifest.method.name(),
+            "seed": manifest.seed,
+        });
+        fnv1a(v.to_string().as_bytes())
+    };
+    if spec_fp != manifest.fingerprint {
+        bail!(
+            "{}: run.json is damaged (its settings do not match its fingerprint)",
+            dir.display()
+        );
+    }
+    let eval_episodes = read_json(&dir.join("eval_episodes.json"))?;
+    let variants: Variants = read_json(&dir.join("variants.json"))?;
+    for f in ["metrics.json", "returns.csv", "params.json"] {
+        if !dir.join(f).is_file() {
+            bail!("{}: {f} is missing", dir.display());
+        }
+    }
+    Ok(Record {
+        dir: dir.to_path_buf(),
+        manifest,
+        eval_episodes,
+        variants: variants.evals,
+    })
+}
+
+/// The files a run writes (removed before a run is redone).
+const RUN_FILES: [&str; 8] = [
+    "run.json",
+    "metrics.json",
+    "returns.csv",
+    "params.json",
+    "eval_episodes.json",
+    "variants.json",
+    "checkpoint.json",
+    "checkpoint.tmp",
+];
+
+/// Does the run of `spec` in its folder, or reuses what is there: a complete folder with the
+/// same fingerprint is kept, an interrupted one resumes from its checkpoint, anything else is
+/// trained again (`fresh` ignores what is there). Returns the folder read back.
+pub(crate) fn execute(
+    spec: &RunSpec,
+    fresh: bool,
+    progress: &mut dyn FnMut(&Progress),
+) -> anyhow::Result<(Record, Outcome)> {
+    let dir = &spec.dir;
+    let fp = spec.fingerprint();
+    let checkpoint = dir.join("checkpoint.json");
+    let mut resume = None;
+    let why = if fresh {
+        None
+    } else {
+        match manifest(dir) {
+            Ok(Some(m)) if m.fingerprint != fp => Some("its settings changed".to_string()),
+            Ok(Some(m)) if m.status == Status::Complete => match load(dir) {
+                Ok(rec) => return Ok((refresh_variants(spec, rec)?, Outcome::Reused)),
+                Err(e) => Some(format!("damaged ({e:#})")),
+            },
+            Ok(Some(_)) if spec.method != Method::Nominal && checkpoint.is_file() => {
+                resume = Some(checkpoint.clone());
+                None
+            }
+            Ok(Some(_)) => Some("it stopped before its first checkpoint".to_string()),
+            Ok(None) if dir.join("metrics.json").exists() => Some("it has no run.json".to_string()),
+            Ok(None) => None,
+            Err(e) => Some(format!("damaged ({e:#})")),
+        }
+    };
+    let t0 = Instant::now();
+    let ck = |resume| Checkpointing {
+        path: (spec.method != Method::Nominal).then(|| checkpoint.clone()),
+        resume,
+    };
+    let (finished, outcome) = match resume {
+        Some(from) => match train(
+            &spec.scenario,
+            spec.method,
+            spec.seed,
+            &ck(Some(from)),
+            progress,
+        ) {
+            Ok(f) => {
+                let from_episode = f.resumed_from.unwrap_or(0);
+                (f, Outcome::Resumed { from_episode })
+            }
+            Err(e) => {
+                clear(dir)?;
+                begin(spec, &fp)?;
+                let why = Some(format!("its checkpoint could not be resumed ({e:#})"));
+                let f = train(&spec.scenario, spec.method, spec.seed, &ck(None), progress)?;
+                (f, Outcome::Trained { why })
+            }
+        },
+        None => {
+            clear(dir)?;
+            begin(spec, &fp)?;
+            let f = train(&spec.scenario, spec.method, spec.seed, &ck(None), progress)?;
+            (f, Outcome::Trained { why })
+        }
+    };
+    write_run(dir, &spec.scenario, spec.method, spec.seed, &finished)?;
+    write_variants(spec)?;
+    let result = RunResult {
+        eval: finished.output.eval.clone(),
+        episodes: finished.output.episodes.clone(),
+        curve: finished.output.curve.clone(),
+        updates: finished.output.updates,
+        skipped_updates: finished.output.skipped_updates,
+        class_k_samples: finished.class_k_samples.clone(),
+        seconds: t0.elapsed().as_secs_f64(),
+    };
+    write_manifest(spec, &fp, Status::Complete, Some(result))?;
+    Ok((load(dir)?, outcome))
+}
+
+/// Removes the files of an earlier run from `dir` (nothing else).
+fn clear(dir: &Path) -> anyhow::Result<()> {
+    for f in RUN_FILES {
+        let p = dir.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
+fn begin(spec: &RunSpec, fp: &str) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&spec.dir)
+        .with_context(|| format!("creating {}", spec.dir.display()))?;
+    write_manifest(spec, fp, Status::Started, None)
+}
+
+fn write_manifest(
+    spec: &RunSpec,
+    fp: &str,
+    status: Status,
+    result: Option<RunResult>,
+) -> anyhow::Result<()> {
+    let bytes =
+        std::fs::read(&spec.file).with_context(|| format!("reading {}", spec.file.display()))?;
+    let m = Manifest {
+        format: RUN_FORMAT,
+        status,
+        experiment: spec.experiment.clone(),
+        method: spec.method,
+        seed: spec.seed,
+        fingerprint: fp.to_string(),
+        scenario_file: spec.file.display().to_string(),
+        scenario_file_hash: fnv1a(&bytes),
+        overrides: spec.overrides.clone(),
+        scenario: spec.scenario.clone(),
+        result,
+    };
+    write_atomic(
+        &spec.dir.join("run.json"),
+        &serde_json::to_string_pretty(&m)?,
+    )
+}
+
+/// Evaluates the run's trained policy (from its `params.json`) on every variant.
+fn write_variants(spec: &RunSpec) -> anyhow::Result<Vec<VariantEval>> {
+    let evals = spec
+        .variants
+        .iter()
+        .map(|v| {
+            let (eval, _) = crate::evaluate::evaluate_params(
+                &spec.scenario,
+                spec.method,
+                spec.seed,
+                &spec.dir.join("params.json"),
+                &v.scenario,
+            )
+            .with_context(|| format!("evaluating on {}", v.file.display()))?;
+            Ok(VariantEval {
+                name: v.name.clone(),
+                eval,
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let file = Variants {
+        fingerprint: spec.variants_fingerprint(),
+        evals: evals.clone(),
+    };
+    write_atomic(
+        &spec.dir.join("variants.json"),
+        &serde_json::to_string_pretty(&file)?,
+    )?;
+    Ok(evals)
+}
+
+/// A reused run keeps its training; its variant evaluations are redone when the variant
+/// scenarios changed (they only need the trained parameters).
+fn refresh_variants(spec: &RunSpec, mut rec: Record) -> anyhow::Result<Record> {
+    let current: Variants = read_json(&spec.dir.join("variants.json"))?;
+    if current.fingerprint != spec.variants_fingerprint() {
+        rec.variants = write_variants(spec)?;
+    }
+    Ok(rec)
+}
