@@ -1,0 +1,186 @@
+//! An interrupted `reproduce` picks up where it stopped (issue 14), and a changed setting makes
+//! its runs train again.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn xtask() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_xtask"))
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("amcbf-resume-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Long enough per run (a few hundred episodes) to be stopped midway, with frequent checkpoints.
+const ARGS: [&str; 16] = [
+    "reproduce",
+    "--quick",
+    "--only",
+    "optimality",
+    "--seeds",
+    "2",
+    "--jobs",
+    "1",
+    "--set",
+    "training.episodes=300",
+    "--set",
+    "training.checkpoint_every=20",
+    "--set",
+    "training.eval_every=50",
+    "--out",
+    "",
+];
+
+fn reproduce(out: &Path, extra: &[&str]) -> String {
+    let o = xtask()
+        .args(&ARGS[..ARGS.len() - 1])
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "reproduce failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+fn status(run: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(run.join("run.json")).ok()?;
+    let v: Value = serde_json::from_str(&text).ok()?;
+    v["status"].as_str().map(str::to_string)
+}
+
+#[test]
+fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
+    let (whole, cut) = (temp("whole"), temp("cut"));
+    let line = reproduce(&whole, &[]);
+    assert!(line.contains("0 reused, 0 resumed, 8 trained"), "{line}");
+
+    // Stop the same command once the first run is complete and the second is midway (it has a
+    // checkpoint but is not finished).
+    let mut child = xtask()
+        .args(&ARGS[..ARGS.len() - 1])
+        .arg(&cut)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let first = cut.join("runs/optimality/amcbf/seed-0");
+    let second = cut.join("runs/optimality/amcbf/seed-1");
+    let t0 = Instant::now();
+    loop {
+        let midway = status(&second).as_deref() == Some("started")
+            && second.join("checkpoint.json").is_file();
+        if status(&first).as_deref() == Some("complete") && midway {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the run never reached the point to stop at"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "reproduce finished before it could be stopped"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(status(&second).as_deref(), Some("started"));
+    let before = std::fs::read(first.join("run.json")).unwrap();
+    let stamp = std::fs::metadata(first.join("run.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+
+    let line = reproduce(&cut, &[]);
+    assert!(
+        line.contains("1 reused, 1 resumed, 6 trained"),
+        "closing line: {line}"
+    );
+    assert_eq!(
+        std::fs::read(whole.join("summary.json")).unwrap(),
+        std::fs::read(cut.join("summary.json")).unwrap(),
+        "summary.json differs from the uninterrupted run's"
+    );
+    assert_eq!(std::fs::read(first.join("run.json")).unwrap(), before);
+    assert_eq!(
+        std::fs::metadata(first.join("run.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        stamp,
+        "the finished run was written again"
+    );
+
+    // Nothing left to do: everything is reused; --fresh trains everything again.
+    let line = reproduce(&cut, &[]);
+    assert!(line.contains("8 reused, 0 resumed, 0 trained"), "{line}");
+    let line = reproduce(&cut, &["--fresh"]);
+    assert!(line.contains("0 reused, 0 resumed, 8 trained"), "{line}");
+    assert_eq!(
+        std::fs::read(whole.join("summary.json")).unwrap(),
+        std::fs::read(cut.join("summary.json")).unwrap()
+    );
+    for d in [whole, cut] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn a_changed_setting_trains_again_and_a_damaged_folder_is_redone() {
+    let dir = temp("changed");
+    std::fs::create_dir_all(&dir).unwrap();
+    let scenario = dir.join("optimality.toml");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let text = std::fs::read_to_string(root.join("scenarios/optimality.toml")).unwrap();
+    std::fs::write(&scenario, &text).unwrap();
+    let out = dir.join("run");
+    let train = || {
+        let o = xtask()
+            .args([
+                "train",
+                "--method",
+                "linear",
+                "--episodes",
+                "2",
+                "--scenario",
+            ])
+            .arg(&scenario)
+            .args(["--set", "evaluation.episodes=2", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).to_string()
+    };
+    assert!(train().contains("\ntrained;"));
+    assert!(train().contains("reused the complete run folder"));
+    // A comment does not change the settings; a value does.
+    std::fs::write(&scenario, format!("# a comment\n{text}")).unwrap();
+    assert!(train().contains("reused the complete run folder"));
+    std::fs::write(
+        &scenario,
+        text.replace("crash_penalty = 500.0", "crash_penalty = 400.0"),
+    )
+    .unwrap();
+    let line = train();
+    assert!(
+        line.contains("trained again, because its settings changed"),
+        "{line}"
+    );
+    // A damaged file is noticed and the run redone.
+    std::fs::write(out.join("eval_episodes.json"), "[{").unwrap();
+    let line = train();
+    assert!(line.contains("trained again, because damaged"), "{line}");
+    assert!(line.contains("eval_episodes.json"), "{line}");
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -1,0 +1,240 @@
+//! The research workflow through the real binary (issue 12): `evaluate` on another scenario,
+//! `reproduce --plan`, and the Slurm script of `docs/cluster.md` run with its array variables
+//! set by hand, merged with `report --from`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_xtask")
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("amcbf-workflow-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn ok(o: Output) -> String {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn train(out: &Path, scenario: &str, method: &str) {
+    ok(Command::new(bin())
+        .args(["train", "--scenario"])
+        .arg(root().join(scenario))
+        .args(["--method", method, "--episodes", "2", "--out"])
+        .arg(out)
+        .output()
+        .unwrap());
+}
+
+#[test]
+fn evaluate_writes_its_files_on_a_variant_and_refuses_a_mismatch_with_status_2() {
+    let dir = temp("evaluate");
+    let run = dir.join("run");
+    train(&run, "scenarios/optimality.toml", "amcbf");
+    let out = dir.join("eval");
+    ok(Command::new(bin())
+        .args(["evaluate", "--run"])
+        .arg(&run)
+        .arg("--scenario")
+        .arg(root().join("scenarios/variants/optimality-rotated.toml"))
+        .args(["--episodes", "3", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap());
+    for f in ["metrics.json", "eval_episodes.json", "trajectories.svg"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let (evaluated, trained) = (
+        json(&out.join("metrics.json")),
+        json(&run.join("metrics.json")),
+    );
+    let keys = |v: &Value| {
+        let mut k: Vec<String> = v["eval"].as_object().unwrap().keys().cloned().collect();
+        k.sort();
+        k
+    };
+    assert_eq!(keys(&evaluated), keys(&trained));
+    assert_eq!(evaluated["scenario"], "optimality-rotated");
+    let episodes = json(&out.join("eval_episodes.json"));
+    assert_eq!(episodes.as_array().unwrap().len(), 3);
+    // The same command gives the same numbers.
+    let again = dir.join("again");
+    ok(Command::new(bin())
+        .args(["evaluate", "--run"])
+        .arg(&run)
+        .arg("--scenario")
+        .arg(root().join("scenarios/variants/optimality-rotated.toml"))
+        .args(["--episodes", "3", "--out"])
+        .arg(&again)
+        .output()
+        .unwrap());
+    assert_eq!(
+        std::fs::read(out.join("eval_episodes.json")).unwrap(),
+        std::fs::read(again.join("eval_episodes.json")).unwrap()
+    );
+
+    for (scenario, says) in [
+        ("scenarios/feasibility.toml", "system.kind is second_order"),
+        (
+            "scenarios/stability.toml",
+            "2 obstacle(s) give an observation",
+        ),
+    ] {
+        let o = Command::new(bin())
+            .args(["evaluate", "--run"])
+            .arg(&run)
+            .arg("--scenario")
+            .arg(root().join(scenario))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{scenario}: {err}");
+        assert!(err.contains(says), "{scenario}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn the_plan_and_the_slurm_script_give_the_summary_of_one_reproduce() {
+    let dir = temp("cluster");
+    let whole = dir.join("whole");
+    ok(Command::new(bin())
+        .args(["reproduce", "--quick", "--seeds", "2", "--out"])
+        .arg(&whole)
+        .output()
+        .unwrap());
+
+    // The Slurm array, task by task, with the variables Slurm would set (0-based array).
+    let shared = dir.join("cluster");
+    for task in 0..3 {
+        let line = ok(Command::new("bash")
+            .arg(root().join("docs/slurm-reproduce.sh"))
+            .arg("--quick")
+            .args(["--seeds", "2"])
+            .current_dir(root())
+            .env("SLURM_ARRAY_TASK_ID", task.to_string())
+            .env("SLURM_ARRAY_TASK_MIN", "0")
+            .env("SLURM_ARRAY_TASK_COUNT", "3")
+            .env("SLURM_CPUS_PER_TASK", "1")
+            .env("AMCBF_OUT", &shared)
+            .env("XTASK", bin())
+            .output()
+            .unwrap());
+        assert!(
+            line.contains(&format!("slice {}/3", task + 1)),
+            "task {task}: {line}"
+        );
+    }
+    let merged = dir.join("merged");
+    ok(Command::new(bin())
+        .args(["report", "--from"])
+        .arg(&shared)
+        .arg("--out")
+        .arg(&merged)
+        .output()
+        .unwrap());
+    assert_eq!(
+        std::fs::read(whole.join("summary.json")).unwrap(),
+        std::fs::read(merged.join("summary.json")).unwrap(),
+        "the merged slices differ from one reproduce"
+    );
+    for f in ["summary.csv", "report.md", "figures/class_k.svg"] {
+        assert!(merged.join(f).is_file(), "{f} missing");
+    }
+
+    // Without the array variables the script refuses to start.
+    let o = Command::new("bash")
+        .arg(root().join("docs/slurm-reproduce.sh"))
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("Slurm array job"));
+
+    // The plan: one `cargo xtask train` line per run; each, run by hand, makes the same folder.
+    let planned = dir.join("planned");
+    let plan = ok(Command::new(bin())
+        .args(["reproduce", "--quick", "--seeds", "2", "--plan", "--out"])
+        .arg(&planned)
+        .output()
+        .unwrap());
+    let lines: Vec<&str> = plan.lines().collect();
+    assert_eq!(lines.len(), 3 * 4 * 2, "{plan}");
+    for line in &lines {
+        assert!(
+            line.starts_with("cargo xtask train --scenario scenarios/"),
+            "{line}"
+        );
+        let command = line.replacen("cargo xtask", bin(), 1);
+        ok(Command::new("sh")
+            .args(["-c", &command])
+            .current_dir(root())
+            .output()
+            .unwrap());
+    }
+    let from_plan = dir.join("from-plan");
+    ok(Command::new(bin())
+        .args(["report", "--from"])
+        .arg(&planned)
+        .arg("--out")
+        .arg(&from_plan)
+        .output()
+        .unwrap());
+    assert_eq!(
+        std::fs::read(whole.join("summary.json")).unwrap(),
+        std::fs::read(from_plan.join("summary.json")).unwrap(),
+        "the plan's train commands differ from one reproduce"
+    );
+
+    // A missing run and a half-written one are named, and nothing is written.
+    let seed = planned.join("runs/stability/linear/seed-1");
+    std::fs::remove_dir_all(&seed).unwrap();
+    let broken = dir.join("broken");
+    let o = Command::new(bin())
+        .args(["report", "--from"])
+        .arg(&planned)
+        .arg("--out")
+        .arg(&broken)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("missing run stability/linear/seed-1"), "{err}");
+    assert!(!broken.join("summary.json").exists());
+    let half = planned.join("runs/stability/nominal/seed-0");
+    std::fs::remove_file(half.join("run.json")).unwrap();
+    let o = Command::new(bin())
+        .args(["report", "--from"])
+        .arg(&planned)
+        .arg("--out")
+        .arg(&broken)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("stability/nominal/seed-0") && err.contains("no run.json"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
