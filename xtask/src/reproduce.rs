@@ -12,7 +12,6 @@ use std::time::Instant;
 use amcbf_ddpg::Method;
 use anyhow::{bail, Context};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use rayon::prelude::*;
 use serde_json::json;
 
 use crate::output::write_atomic;
@@ -151,6 +150,57 @@ impl Counts {
     }
 }
 
+/// The expected cost of a run, for ordering only: environment steps times updates per step,
+/// times the rollout's length for the multi-step learner.
+fn expected_cost(spec: &RunSpec) -> f64 {
+    let s = &spec.scenario;
+    let t = &s.training;
+    if spec.method == Method::Nominal {
+        return 0.0;
+    }
+    let steps = (t.episodes * s.episode.max_steps) as f64 / t.update_every.max(1) as f64;
+    let horizon = if spec.method == Method::Amcbf {
+        t.horizon
+    } else {
+        0
+    };
+    steps * (1.0 + 0.5 * horizon as f64)
+}
+
+/// Runs `work` on every item on `jobs` threads, the most expensive first (longest processing
+/// time first: the long runs do not all end up in the tail; measured on the full reproduction,
+/// the tail of a run-in-plan-order schedule left one core idle for ~400 s). Results come back in
+/// the order of `items`; scheduling does not change them.
+fn longest_first<T: Send>(
+    items: &[&RunSpec],
+    jobs: usize,
+    work: impl Fn(&RunSpec) -> T + Sync,
+) -> Vec<T> {
+    let mut order: Vec<usize> = (0..items.len()).collect();
+    order.sort_by(|&a, &b| expected_cost(items[b]).total_cmp(&expected_cost(items[a])));
+    let next = AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<T>>> =
+        items.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(items.len()).max(1) {
+            scope.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&i) = order.get(k) else { break };
+                let r = work(items[i]);
+                *slots[i].lock().expect("no worker panics holding a slot") = Some(r);
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .expect("no worker panics holding a slot")
+                .expect("every item ran")
+        })
+        .collect()
+}
+
 pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let root = crate::project_root();
@@ -171,10 +221,6 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .build()
-        .context("building the job pool")?;
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(chosen.len() as u64));
     overall.set_style(
@@ -186,53 +232,48 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         .expect("static template")
         .progress_chars("=> ");
     let counts = Counts::default();
-    let results: Vec<anyhow::Result<(f64, Outcome)>> = pool.install(|| {
-        chosen
-            .par_iter()
-            .map(|spec| {
-                let name = format!(
-                    "{}/{}/seed-{}",
-                    spec.experiment,
-                    spec.method.name(),
-                    spec.seed
-                );
-                let bar = multi.insert_before(
-                    &overall,
-                    ProgressBar::new(if spec.method == Method::Nominal {
-                        0
-                    } else {
-                        spec.scenario.training.episodes as u64
-                    }),
-                );
-                bar.set_style(style.clone());
-                bar.set_prefix(name.clone());
-                let t = Instant::now();
-                let (_, outcome) = execute(spec, opts.fresh, &mut |p| {
-                    bar.set_position(p.done as u64);
-                    bar.set_message(format!("return {:.0}", p.last.ret));
-                })
-                .with_context(|| format!("run {name}"))?;
-                let counter = match &outcome {
-                    Outcome::Reused => &counts.reused,
-                    Outcome::Resumed { from_episode } => {
-                        let _ = multi.println(format!(
-                            "{name}: resumed from its checkpoint at episode {from_episode}"
-                        ));
-                        &counts.resumed
-                    }
-                    Outcome::Trained { why: Some(why) } => {
-                        let _ = multi.println(format!("{name}: redone, because {why}"));
-                        &counts.trained
-                    }
-                    Outcome::Trained { why: None } => &counts.trained,
-                };
-                counter.fetch_add(1, Ordering::Relaxed);
-                bar.finish_and_clear();
-                overall.inc(1);
-                overall.set_message(counts.line());
-                Ok((t.elapsed().as_secs_f64(), outcome))
-            })
-            .collect()
+    let results: Vec<anyhow::Result<(f64, Outcome)>> = longest_first(&chosen, jobs, |spec| {
+        let name = format!(
+            "{}/{}/seed-{}",
+            spec.experiment,
+            spec.method.name(),
+            spec.seed
+        );
+        let bar = multi.insert_before(
+            &overall,
+            ProgressBar::new(if spec.method == Method::Nominal {
+                0
+            } else {
+                spec.scenario.training.episodes as u64
+            }),
+        );
+        bar.set_style(style.clone());
+        bar.set_prefix(name.clone());
+        let t = Instant::now();
+        let (_, outcome) = execute(spec, opts.fresh, &mut |p| {
+            bar.set_position(p.done as u64);
+            bar.set_message(format!("return {:.0}", p.last.ret));
+        })
+        .with_context(|| format!("run {name}"))?;
+        let counter = match &outcome {
+            Outcome::Reused => &counts.reused,
+            Outcome::Resumed { from_episode } => {
+                let _ = multi.println(format!(
+                    "{name}: resumed from its checkpoint at episode {from_episode}"
+                ));
+                &counts.resumed
+            }
+            Outcome::Trained { why: Some(why) } => {
+                let _ = multi.println(format!("{name}: redone, because {why}"));
+                &counts.trained
+            }
+            Outcome::Trained { why: None } => &counts.trained,
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+        bar.finish_and_clear();
+        overall.inc(1);
+        overall.set_message(counts.line());
+        Ok((t.elapsed().as_secs_f64(), outcome))
     });
     overall.finish_and_clear();
     let done: Vec<(f64, Outcome)> = results.into_iter().collect::<anyhow::Result<_>>()?;

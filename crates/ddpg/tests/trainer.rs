@@ -229,3 +229,37 @@ fn a_trained_class_k_keeps_one_filtered_step_safe() {
     }
     assert!(worst >= -1e-9, "a filtered step reached h = {worst:e}");
 }
+
+#[test]
+fn more_obstacles_than_the_fast_path_takes_train_through_the_clarabel_fallback() {
+    let mut s = tiny("optimality");
+    let centres = [
+        [-2.5, 0.0],
+        [-2.5, 2.0],
+        [0.0, -2.5],
+        [2.0, -2.5],
+        [3.5, 0.0],
+        [0.0, 3.5],
+        [-1.0, 1.5],
+        [1.5, -1.0],
+        [0.5, 0.5],
+    ];
+    s.obstacles = centres
+        .iter()
+        .map(|&center| amcbf_envs::Obstacle {
+            center,
+            radius: if center == [0.5, 0.5] { 0.5 } else { 0.2 },
+        })
+        .collect();
+    // 9 obstacle rows and 4 wall rows: beyond the exact fast path, so every filter QP (acting,
+    // TD targets, the J_H rollout) is solved by Clarabel.
+    assert!(s.obstacles.len() + 4 > amcbf_qp::FAST_MAX_ROWS);
+    let text = toml::to_string(&s).unwrap();
+    let s = Scenario::parse(&text, Path::new("nine-obstacles.toml")).expect("no obstacle cap");
+    let mut t = trainer(&s, Method::Amcbf, 5);
+    let out = t.run(Some(2), &mut |_| {});
+    assert!(out.updates > 0, "{} updates", out.updates);
+    assert_eq!(out.skipped_updates, 0);
+    assert_eq!(out.eval.collision_rate, 0.0);
+    assert!(out.eval.mean_return.is_finite());
+}

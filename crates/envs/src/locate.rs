@@ -94,7 +94,12 @@ pub fn locate(text: &str, key: &str) -> Option<Location> {
         if let Some((_, l)) = idx.iter().find(|(p, _)| *p == k) {
             return Some(*l);
         }
-        let cut = k.rfind('.')?;
+        // An element of an inline array (`lower[1]`) is on its key's line.
+        let cut = if k.ends_with(']') {
+            k.rfind('[')?
+        } else {
+            k.rfind('.')?
+        };
         k.truncate(cut);
     }
 }

@@ -584,8 +584,60 @@ impl Scenario {
             .collect()
     }
 
-    /// Every semantic problem as `(key, message)`.
+    /// Every semantic problem as `(key, message)`: first every float that is not finite (one
+    /// check for every float key, whatever its section), then the ranges and relations of each
+    /// section (a value already reported as not finite is not reported again).
     fn problems(&self) -> Vec<(String, String)> {
+        let non_finite = self.non_finite_floats();
+        let mut p = self.range_problems();
+        let within = |inner: &str, key: &str| {
+            inner
+                .strip_prefix(key)
+                .is_some_and(|rest| rest.is_empty() || rest.starts_with(['.', '[']))
+        };
+        p.retain(|(key, _)| !non_finite.iter().any(|(k, _)| within(k, key)));
+        let mut all: Vec<(String, String)> = non_finite
+            .into_iter()
+            .map(|(k, v)| (k, format!("must be a finite number, got {v}")))
+            .collect();
+        all.append(&mut p);
+        all
+    }
+
+    /// Every float of the scenario that is NaN or infinite, as `(key path, value)`, found by
+    /// walking the scenario's own serialised form (so a new float field is covered without a
+    /// check of its own).
+    fn non_finite_floats(&self) -> Vec<(String, f64)> {
+        fn walk(v: &toml::Value, path: &str, out: &mut Vec<(String, f64)>) {
+            match v {
+                toml::Value::Float(f) if !f.is_finite() => out.push((path.to_string(), *f)),
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let p = if path.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{path}.{k}")
+                        };
+                        walk(v, &p, out);
+                    }
+                }
+                toml::Value::Array(a) => {
+                    for (i, v) in a.iter().enumerate() {
+                        walk(v, &format!("{path}[{i}]"), out);
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut out = Vec::new();
+        if let Ok(v) = toml::Value::try_from(self) {
+            walk(&v, "", &mut out);
+        }
+        out
+    }
+
+    /// The ranges and relations of each section, as `(key, message)`.
+    fn range_problems(&self) -> Vec<(String, String)> {
         let mut p = Vec::new();
         let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
         let positive = |v: f64| v.is_finite() && v > 0.0;
@@ -642,16 +694,6 @@ impl Scenario {
         let a = &self.arena;
         if !(a.x.iter().chain(&a.y).all(|v| v.is_finite()) && a.x[0] < a.x[1] && a.y[0] < a.y[1]) {
             bad("arena", format!("needs finite x = [min, max], y = [min, max] with min < max, got x {:?}, y {:?}", a.x, a.y));
-        }
-        if self.obstacles.len() > amcbf_qp::FAST_MAX_ROWS {
-            bad(
-                "obstacles",
-                format!(
-                    "at most {} obstacles, got {}",
-                    amcbf_qp::FAST_MAX_ROWS,
-                    self.obstacles.len()
-                ),
-            );
         }
         for (i, o) in self.obstacles.iter().enumerate() {
             if !o.center.iter().all(|v| v.is_finite()) {

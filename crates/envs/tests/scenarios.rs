@@ -130,3 +130,98 @@ fn overrides_apply_and_are_validated_like_the_file() {
         assert!(err.contains("optimality.toml"), "{bad}: {err}");
     }
 }
+
+/// Every float leaf of a TOML document, as key paths (`obstacles[0].center[1]`).
+fn float_keys(v: &toml::Value, path: &str, out: &mut Vec<String>) {
+    match v {
+        toml::Value::Float(_) => out.push(path.to_string()),
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let p = if path.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{path}.{k}")
+                };
+                float_keys(v, &p, out);
+            }
+        }
+        toml::Value::Array(a) => {
+            for (i, v) in a.iter().enumerate() {
+                float_keys(v, &format!("{path}[{i}]"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The value at `path` in `v`.
+fn at<'a>(v: &'a mut toml::Value, path: &str) -> &'a mut toml::Value {
+    let mut here = v;
+    for part in path.split('.') {
+        let (name, indices) = match part.find('[') {
+            Some(i) => (&part[..i], &part[i..]),
+            None => (part, ""),
+        };
+        here = here.get_mut(name).expect("a key of the document");
+        for ix in indices.split(']').filter(|s| !s.is_empty()) {
+            let i: usize = ix.trim_start_matches('[').parse().unwrap();
+            here = here.get_mut(i).expect("an element of the array");
+        }
+    }
+    here
+}
+
+#[test]
+fn every_float_key_of_every_scenario_file_refuses_non_finite_values_with_a_location() {
+    let mut files: Vec<PathBuf> = ["optimality", "stability", "feasibility"]
+        .iter()
+        .map(|e| root().join(format!("scenarios/{e}.toml")))
+        .collect();
+    for entry in std::fs::read_dir(root().join("scenarios/variants")).unwrap() {
+        files.push(entry.unwrap().path());
+    }
+    let mut checked = 0;
+    for file in &files {
+        let text = std::fs::read_to_string(file).unwrap();
+        let doc: toml::Value = toml::from_str(&text).unwrap();
+        let mut keys = Vec::new();
+        float_keys(&doc, "", &mut keys);
+        assert!(
+            keys.len() > 20,
+            "{}: {} float keys",
+            file.display(),
+            keys.len()
+        );
+        for key in &keys {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut d = doc.clone();
+                *at(&mut d, key) = toml::Value::Float(bad);
+                let mutated = toml::to_string(&d).unwrap();
+                let err = Scenario::parse(&mutated, file)
+                    .expect_err(&format!("{}: {key} = {bad} was accepted", file.display()));
+                let issue = err
+                    .issues
+                    .iter()
+                    .find(|i| i.key == *key)
+                    .unwrap_or_else(|| {
+                        panic!(
+                            "{}: {key} = {bad}: no issue names it: {err}",
+                            file.display()
+                        )
+                    });
+                assert!(issue.message.contains("finite"), "{issue}");
+                let loc = issue.location.expect("located");
+                let line = mutated.lines().nth(loc.line - 1).unwrap();
+                let leaf = key.rsplit('.').next().unwrap();
+                let leaf = leaf.split('[').next().unwrap();
+                assert!(
+                    line.contains(leaf),
+                    "{key} located at line {} which reads {line:?}",
+                    loc.line
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 500, "{checked} mutations");
+}
