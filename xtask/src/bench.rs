@@ -11,7 +11,6 @@ use amcbf_envs::{Kappa, SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
 use amcbf_tape::{Mat, Tape};
-use anyhow::Context;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use rand::rngs::StdRng;
@@ -337,13 +336,8 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     nets_rows(&mut b);
     train_rows(&mut b)?;
 
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
     let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": b.rows }))?;
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, json).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    crate::output::write_atomic(path, &json)?;
     println!("wrote {}", path.display());
     Ok(())
 }

@@ -367,7 +367,7 @@ const RUN_FILES: [&str; 8] = [
     "eval_episodes.json",
     "variants.json",
     "checkpoint.json",
-    "checkpoint.tmp",
+    ".checkpoint.json.tmp",
 ];
 
 /// Does the run of `spec` in its folder, or reuses what is there: a complete folder with the

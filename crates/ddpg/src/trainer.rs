@@ -634,9 +634,7 @@ impl Trainer {
             message: m,
         };
         let json = serde_json::to_string(&state).map_err(|e| bad(e.to_string()))?;
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, json).map_err(|e| bad(e.to_string()))?;
-        std::fs::rename(&tmp, path).map_err(|e| bad(e.to_string()))
+        amcbf_nets::write_atomic(path, json.as_bytes()).map_err(|e| bad(e.to_string()))
     }
 
     /// Resumes a run from a checkpoint written by [`Trainer::save_checkpoint`] for the same

@@ -93,17 +93,29 @@ impl Checkpoint {
     }
 }
 
-/// Writes a checkpoint of `params` to `path` atomically (a temporary file, then a rename).
+/// Writes `bytes` to `path` so that an interruption never leaves a half-written file: to a
+/// hidden temporary file beside it, then a rename (atomic on one file system). Creates the
+/// parent folder. Used for every file the workspace writes (checkpoints, run folders, reports).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let name = path
+        .file_name()
+        .map_or_else(|| "out".into(), |n| n.to_string_lossy());
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// Writes a checkpoint of `params` to `path` atomically (see [`write_atomic`]).
 pub fn save_params(path: &Path, kind: &str, params: &[Mat<f64>]) -> Result<(), NetsError> {
     let json =
         serde_json::to_string(&Checkpoint::new(kind, params)).expect("checkpoints serialise");
-    let tmp = path.with_extension("tmp");
-    let io = |source| NetsError::Io {
+    write_atomic(path, json.as_bytes()).map_err(|source| NetsError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    std::fs::write(&tmp, json).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    })
 }
 
 /// Loads a checkpoint from `path` into `params`, checking version, kind, count, shapes and

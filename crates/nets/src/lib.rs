@@ -28,7 +28,7 @@ mod optim;
 mod tensor;
 
 pub use actor::{ActionLimits, Actor, Critic, OBS_CLIP};
-pub use checkpoint::{load_params, save_params, Checkpoint, FORMAT_VERSION};
+pub use checkpoint::{load_params, save_params, write_atomic, Checkpoint, FORMAT_VERSION};
 pub use class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
 pub use error::NetsError;
 pub use mlp::{Activation, Mlp};
