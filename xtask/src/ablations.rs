@@ -185,7 +185,7 @@ pub(crate) fn run(
                 .collect()
         }
     };
-    let root = crate::project_root();
+    let root = crate::workspace::project_root();
     let mut cells = Vec::new();
     let mut scenarios: BTreeMap<(usize, &str), Scenario> = BTreeMap::new();
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {

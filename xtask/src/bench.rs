@@ -189,7 +189,7 @@ fn nets_rows(b: &mut Bench) {
 
 /// The safety filter and the trainer's update on the optimality scenario.
 fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
-    let path = crate::project_root().join("scenarios/optimality.toml");
+    let path = crate::workspace::project_root().join("scenarios/optimality.toml");
     let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut filter = SafetyFilter::new(&s);
     let linear = Kappa::linear(&s)?;

@@ -1,9 +1,11 @@
 //! The paper's claims, each decided from the numbers of `summary.json` (never asserted).
 
-use serde_json::{json, Value};
+use std::collections::BTreeMap;
 
-fn mean(methods: &Value, method: &str, metric: &str) -> Option<f64> {
-    methods[method]["eval"][metric]["mean"].as_f64()
+use crate::summary::{Claim, Generalisation, Methods, Metrics};
+
+fn mean(methods: &Methods, method: &str, metric: &str) -> Option<f64> {
+    methods[method].eval[metric].mean
 }
 
 fn fmt(v: Option<f64>) -> String {
@@ -11,8 +13,19 @@ fn fmt(v: Option<f64>) -> String {
 }
 
 /// `mean [lo, hi]` of one metric: the mean over seeds with its 95 % bootstrap interval.
-fn with_ci(methods: &Value, method: &str, metric: &str) -> String {
-    crate::report::cell(&methods[method]["eval"][metric])
+fn with_ci(methods: &Methods, method: &str, metric: &str) -> String {
+    crate::report::cell(&methods[method].eval[metric])
+}
+
+impl Claim {
+    fn new(id: impl Into<String>, statement: &str, holds: bool, evidence: String) -> Self {
+        Self {
+            evidence,
+            holds,
+            id: id.into(),
+            statement: statement.to_string(),
+        }
+    }
 }
 
 /// Thresholds of the claims, fixed before the final run (issue 10).
@@ -35,11 +48,11 @@ fn is_class_k(z: &[f64], k: &[f64]) -> bool {
 /// class-K samples (`[seed][function][z]`) and the linear gains.
 pub(crate) fn evaluate(
     e: &str,
-    methods: &Value,
+    methods: &Methods,
     learned: &[Vec<Vec<f64>>],
     gains: &[f64],
     z: &[f64],
-) -> Vec<Value> {
+) -> Vec<Claim> {
     let mut claims = Vec::new();
     let m = |method: &str, metric: &str| mean(methods, method, metric);
     let ci = |method: &str, metric: &str| with_ci(methods, method, metric);
@@ -47,51 +60,55 @@ pub(crate) fn evaluate(
         "optimality" => {
             let (sa, sl) = (m("amcbf", "success_rate"), m("linear", "success_rate"));
             let (ca, cn) = (m("amcbf", "collision_rate"), m("nominal", "collision_rate"));
-            claims.push(json!({
-                "id": "optimality.competent",
-                "statement": "Both learners reach the goal (>= 0.9 of episodes) and AM-CBF collides no more than nominal + 0.05",
-                "holds": matches!((sa, sl, ca, cn), (Some(a), Some(l), Some(c), Some(n))
+            claims.push(Claim::new(
+                "optimality.competent",
+                "Both learners reach the goal (>= 0.9 of episodes) and AM-CBF collides no more than nominal + 0.05",
+                matches!((sa, sl, ca, cn), (Some(a), Some(l), Some(c), Some(n))
                     if a >= SUCCESS_THRESHOLD && l >= SUCCESS_THRESHOLD && c <= n + COLLISION_SLACK),
-                "evidence": format!("success rate: amcbf {}, linear {}; collision rate: amcbf {}, nominal {} (mean [95 % bootstrap interval over seeds])",
+                format!("success rate: amcbf {}, linear {}; collision rate: amcbf {}, nominal {} (mean [95 % bootstrap interval over seeds])",
                     ci("amcbf", "success_rate"), ci("linear", "success_rate"), ci("amcbf", "collision_rate"), ci("nominal", "collision_rate")),
-            }));
+            ));
             let (ra, rl) = (m("amcbf", "mean_return"), m("linear", "mean_return"));
-            claims.push(json!({
-                "id": "optimality.return",
-                "statement": "AM-CBF's evaluation return is above the linear baseline's",
-                "holds": matches!((ra, rl), (Some(a), Some(l)) if a > l),
-                "evidence": format!("mean discounted return: amcbf {}, linear {}", ci("amcbf", "mean_return"), ci("linear", "mean_return")),
-            }));
+            claims.push(Claim::new(
+                "optimality.return",
+                "AM-CBF's evaluation return is above the linear baseline's",
+                matches!((ra, rl), (Some(a), Some(l)) if a > l),
+                format!(
+                    "mean discounted return: amcbf {}, linear {}",
+                    ci("amcbf", "mean_return"),
+                    ci("linear", "mean_return")
+                ),
+            ));
             let (pa, pl) = (m("amcbf", "path_length"), m("linear", "path_length"));
             let (sa, sl) = (m("amcbf", "success_rate"), m("linear", "success_rate"));
-            claims.push(json!({
-                "id": "optimality.path",
-                "statement": "AM-CBF's successful paths are no longer than the linear baseline's",
-                "holds": matches!((pa, pl), (Some(a), Some(l)) if a <= l),
-                "evidence": format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", ci("amcbf", "path_length"), fmt(sa), ci("linear", "path_length"), fmt(sl)),
-            }));
+            claims.push(Claim::new(
+                "optimality.path",
+                "AM-CBF's successful paths are no longer than the linear baseline's",
+                matches!((pa, pl), (Some(a), Some(l)) if a <= l),
+                format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", ci("amcbf", "path_length"), fmt(sa), ci("linear", "path_length"), fmt(sl)),
+            ));
         }
         "stability" => {
             let (kn, kl) = (m("nominal", "trapped_rate"), m("linear", "trapped_rate"));
-            claims.push(json!({
-                "id": "stability.trap",
-                "statement": "The nominal CBF controller and the linear baseline get trapped",
-                "holds": matches!((kn, kl), (Some(n), Some(l)) if n >= TRAP_THRESHOLD && l >= TRAP_THRESHOLD),
-                "evidence": format!("trapped rate: nominal {}, linear {} (holds when both >= 0.5)", ci("nominal", "trapped_rate"), ci("linear", "trapped_rate")),
-            }));
+            claims.push(Claim::new(
+                "stability.trap",
+                "The nominal CBF controller and the linear baseline get trapped",
+                matches!((kn, kl), (Some(n), Some(l)) if n >= TRAP_THRESHOLD && l >= TRAP_THRESHOLD),
+                format!("trapped rate: nominal {}, linear {} (holds when both >= 0.5)", ci("nominal", "trapped_rate"), ci("linear", "trapped_rate")),
+            ));
             let (sa, sl, sn) = (
                 m("amcbf", "success_rate"),
                 m("linear", "success_rate"),
                 m("nominal", "success_rate"),
             );
-            claims.push(json!({
-                "id": "stability.escape",
-                "statement": "AM-CBF reaches the goal where they are stuck",
-                "holds": matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= ESCAPE_THRESHOLD && a > l && a > n),
-                "evidence": format!("success rate: amcbf {}, linear {}, nominal {}; trapped: amcbf {}; final distance: amcbf {}, linear {}, nominal {} (holds when amcbf success >= 0.5 and above both)",
+            claims.push(Claim::new(
+                "stability.escape",
+                "AM-CBF reaches the goal where they are stuck",
+                matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= ESCAPE_THRESHOLD && a > l && a > n),
+                format!("success rate: amcbf {}, linear {}, nominal {}; trapped: amcbf {}; final distance: amcbf {}, linear {}, nominal {} (holds when amcbf success >= 0.5 and above both)",
                     ci("amcbf", "success_rate"), ci("linear", "success_rate"), ci("nominal", "success_rate"), ci("amcbf", "trapped_rate"),
                     ci("amcbf", "final_distance"), ci("linear", "final_distance"), ci("nominal", "final_distance")),
-            }));
+            ));
         }
         "feasibility" => {
             let (il, cl) = (
@@ -101,12 +118,12 @@ pub(crate) fn evaluate(
             let (ia, ca) = (m("amcbf", "infeasible_rate"), m("amcbf", "collision_rate"));
             let baseline_fails = matches!((il, cl), (Some(i), Some(c)) if i + c > 0.0);
             let amcbf_clean = matches!((ia, ca), (Some(i), Some(c)) if i == 0.0 && c == 0.0);
-            claims.push(json!({
-                "id": "feasibility.infeasibility",
-                "statement": "The linear baseline meets infeasibility or collision where AM-CBF does not",
-                "holds": baseline_fails && amcbf_clean,
-                "evidence": format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", ci("linear", "infeasible_rate"), ci("linear", "collision_rate"), ci("amcbf", "infeasible_rate"), ci("amcbf", "collision_rate")),
-            }));
+            claims.push(Claim::new(
+                "feasibility.infeasibility",
+                "The linear baseline meets infeasibility or collision where AM-CBF does not",
+                baseline_fails && amcbf_clean,
+                format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", ci("linear", "infeasible_rate"), ci("linear", "collision_rate"), ci("amcbf", "infeasible_rate"), ci("amcbf", "collision_rate")),
+            ));
         }
         _ => {}
     }
@@ -125,12 +142,12 @@ pub(crate) fn evaluate(
             })
         })
         .fold(f64::INFINITY, f64::min);
-    claims.push(json!({
-        "id": format!("{e}.class_k"),
-        "statement": "The learned functions are class-K and differ from the linear one",
-        "holds": all_class_k && max_diff > 0.05 * scale,
-        "evidence": format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest (over seeds and functions) largest deviation from the linear function on z in [-1, 3]: {max_diff:.3} (threshold {:.3})", 0.05 * scale),
-    }));
+    claims.push(Claim::new(
+        format!("{e}.class_k"),
+        "The learned functions are class-K and differ from the linear one",
+        all_class_k && max_diff > 0.05 * scale,
+        format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest (over seeds and functions) largest deviation from the linear function on z in [-1, 3]: {max_diff:.3} (threshold {:.3})", 0.05 * scale),
+            ));
     claims
 }
 
@@ -140,10 +157,17 @@ const TRANSFER_SLACK: f64 = 0.1;
 /// The paper's adaptation claim ("adaptive to different or even unseen tasks"), decided on the
 /// experiment's variant scenarios (none: no claim). `generalisation` is
 /// `{variant: {method: {metric: aggregate}}}`.
-pub(crate) fn adaptation(e: &str, methods: &Value, generalisation: &Value) -> Option<Value> {
-    let variants = generalisation.as_object().filter(|v| !v.is_empty())?;
+pub(crate) fn adaptation(
+    e: &str,
+    methods: &Methods,
+    generalisation: &Generalisation,
+) -> Option<Claim> {
+    if generalisation.is_empty() {
+        return None;
+    }
+    let variants = generalisation;
     let own = mean(methods, "amcbf", "success_rate");
-    let at = |v: &Value, method: &str, metric: &str| v[method][metric]["mean"].as_f64();
+    let at = |v: &BTreeMap<String, Metrics>, method: &str, metric: &str| v[method][metric].mean;
     let mut holds = true;
     let mut evidence = Vec::new();
     for (name, v) in variants {
@@ -165,10 +189,10 @@ pub(crate) fn adaptation(e: &str, methods: &Value, generalisation: &Value) -> Op
             crate::report::cell(&v["nominal"]["collision_rate"]),
         ));
     }
-    Some(json!({
-        "id": format!("{e}.adaptation"),
-        "statement": "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is at least the linear baseline's and within 0.1 of its own here, and it collides no more than nominal + 0.05",
-        "holds": holds,
-        "evidence": format!("{}; amcbf success on the training scenario {}", evidence.join("; "), with_ci(methods, "amcbf", "success_rate")),
-    }))
+    Some(Claim::new(
+        format!("{e}.adaptation"),
+        "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is at least the linear baseline's and within 0.1 of its own here, and it collides no more than nominal + 0.05",
+        holds,
+        format!("{}; amcbf success on the training scenario {}", evidence.join("; "), with_ci(methods, "amcbf", "success_rate")),
+            ))
 }

@@ -10,9 +10,8 @@ use amcbf_envs::{EpisodeEnd, EpisodeRecord, Scenario};
 use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
 
-use crate::summary::Study;
+use crate::summary::{Study, Summary};
 
 const COLORS: [RGBColor; 4] = [
     RGBColor(31, 119, 180),
@@ -216,20 +215,17 @@ fn banded(chart: &mut Chart<'_, '_>, m: Method, stats: &[Point], alpha: f64) -> 
 }
 
 /// Training return per episode, mean and min-max band over seeds, per learning method.
-fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
+fn returns(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
     for m in [Method::Amcbf, Method::AmcbfH0, Method::Linear] {
-        let per_seed: Vec<Vec<f64>> = serde_json::from_value(
-            summary["experiments"][e]["methods"][m.name()]["training_returns"].clone(),
-        )
-        .unwrap_or_default();
+        let per_seed = &summary.method(e, m).training_returns;
         let len = per_seed.iter().map(Vec::len).min().unwrap_or(0);
         if len == 0 {
             continue;
         }
-        let stats: Vec<Point> = (0..len).map(|k| spread(k as f64, &per_seed, k)).collect();
+        let stats: Vec<Point> = (0..len).map(|k| spread(k as f64, per_seed, k)).collect();
         curves.push((m, stats));
     }
     let lo = curves
@@ -276,26 +272,18 @@ fn returns(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
 
 /// Evaluation success rate against training episodes (the learning curve): mean over seeds and
 /// min..max band, per learning method.
-fn learning(path: &Path, e: &str, summary: &Value) -> anyhow::Result<()> {
+fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
     let mut last = 1.0f64;
     for m in [Method::Amcbf, Method::AmcbfH0, Method::Linear] {
-        let per_seed = summary["experiments"][e]["methods"][m.name()]["learning_curve"]
-            .as_array()
-            .cloned()
+        let per_seed = &summary.method(e, m).learning_curve;
+        let episodes: Vec<f64> = per_seed
+            .first()
+            .map(|c| c.episode.iter().map(|&k| k as f64).collect())
             .unwrap_or_default();
-        let episodes: Vec<f64> = serde_json::from_value(
-            per_seed
-                .first()
-                .map_or(Value::Null, |c| c["episode"].clone()),
-        )
-        .unwrap_or_default();
-        let rates: Vec<Vec<f64>> = per_seed
-            .iter()
-            .map(|c| serde_json::from_value(c["success_rate"].clone()).unwrap_or_default())
-            .collect();
+        let rates: Vec<Vec<f64>> = per_seed.iter().map(|c| c.success_rate.clone()).collect();
         let len = rates
             .iter()
             .map(Vec::len)
@@ -337,17 +325,15 @@ fn class_k(
     path: &Path,
     experiments: &[&str],
     scenarios: &BTreeMap<String, Scenario>,
-    summary: &Value,
+    summary: &Summary,
 ) -> anyhow::Result<()> {
-    let z: Vec<f64> = serde_json::from_value(summary["class_k"]["z"].clone()).unwrap_or_default();
+    let z = &summary.class_k.z;
     let area = SVGBackend::new(path, (800, 560)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut lines: Vec<(String, RGBColor, bool, Vec<f64>)> = Vec::new();
     for (i, e) in experiments.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
-        let learned: Vec<Vec<Vec<f64>>> =
-            serde_json::from_value(summary["class_k"]["amcbf_all_functions"][e].clone())
-                .unwrap_or_default();
+        let learned = &summary.class_k.amcbf_all_functions[*e];
         for (seed, fns) in learned.iter().enumerate() {
             for (f, k) in fns.iter().enumerate() {
                 let name = if fns.len() > 1 {
@@ -443,7 +429,7 @@ fn geometry(path: &Path, e: &str, s: &Scenario) -> anyhow::Result<()> {
 pub(crate) fn draw_all(
     dir: &Path,
     study: &Study,
-    summary: &Value,
+    summary: &Summary,
 ) -> anyhow::Result<Vec<(String, PathBuf)>> {
     let experiments: Vec<&str> = study.experiments.iter().map(|e| e.as_str()).collect();
     let scenarios = &study.scenarios;

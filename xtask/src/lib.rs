@@ -14,6 +14,9 @@ mod reproduce;
 mod runs;
 mod summary;
 mod train;
+mod workspace;
+
+use workspace::project_root;
 
 use std::path::PathBuf;
 
@@ -111,9 +114,9 @@ enum Command {
         /// Scenario file.
         #[arg(long)]
         scenario: PathBuf,
-        /// Method.
-        #[arg(long, value_enum)]
-        method: train::MethodArg,
+        /// Method: amcbf, amcbf-h0, linear or nominal.
+        #[arg(long, value_parser = method_arg)]
+        method: amcbf_ddpg::Method,
         /// Run seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -147,6 +150,14 @@ enum Command {
     },
 }
 
+/// A method on the command line, by its name in files ([`amcbf_ddpg::Method::name`]).
+fn method_arg(s: &str) -> Result<amcbf_ddpg::Method, String> {
+    amcbf_ddpg::Method::parse(s).ok_or_else(|| {
+        let names: Vec<&str> = amcbf_ddpg::Method::ALL.iter().map(|m| m.name()).collect();
+        format!("'{s}' is not a method (known: {})", names.join(", "))
+    })
+}
+
 /// What `reproduce` runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum Study {
@@ -154,19 +165,6 @@ enum Study {
     Main,
     /// The ablation study.
     Ablations,
-}
-
-/// The grid on which trained class-K functions are sampled for figures and `summary.json`.
-pub(crate) fn reproduce_grid() -> Vec<f64> {
-    (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect()
-}
-
-/// The workspace root, found from this crate's manifest directory.
-pub(crate) fn project_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("xtask lives in the workspace root")
-        .to_path_buf()
 }
 
 /// Runs the command line `args` (the first item is the program name) and returns the exit
@@ -290,7 +288,6 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 .and_then(|s| s.to_str())
                 .unwrap_or("scenario")
                 .to_string();
-            let method = amcbf_ddpg::Method::from(method);
             let out = out.unwrap_or_else(|| {
                 project_root().join(format!(
                     "results/train/{stem}/{}/seed-{seed}",

@@ -4,19 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use amcbf_ddpg::Method;
-use serde_json::Value;
 
 use crate::reproduce::relative;
-use crate::summary::{Provenance, Study, METRICS};
+use crate::summary::{Aggregate, Provenance, Study, Summary, METRICS};
 
 /// `mean [lo, hi]` of one aggregated metric (`n/a` where undefined).
-pub(crate) fn cell(a: &Value) -> String {
-    match (
-        a["mean"].as_f64(),
-        a["ci95"][0].as_f64(),
-        a["ci95"][1].as_f64(),
-    ) {
-        (Some(m), Some(lo), Some(hi)) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
+pub(crate) fn cell(a: &Aggregate) -> String {
+    match (a.mean, a.ci95) {
+        (Some(m), Some([lo, hi])) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
         _ => "n/a".to_string(),
     }
 }
@@ -24,7 +19,7 @@ pub(crate) fn cell(a: &Value) -> String {
 /// The Markdown report.
 pub(crate) fn render(
     study: &Study,
-    summary: &Value,
+    summary: &Summary,
     figures: &[(String, PathBuf)],
     out: &Path,
     provenance: &Provenance,
@@ -104,29 +99,21 @@ pub(crate) fn render(
         for metric in METRICS {
             let row: Vec<String> = Method::ALL
                 .iter()
-                .map(|m| cell(&summary["experiments"][e]["methods"][m.name()]["eval"][metric]))
+                .map(|&m| cell(&summary.method(e, m).eval[metric]))
                 .collect();
             push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
         }
         push(&mut r, "\n| claim | holds | evidence |");
         push(&mut r, "| --- | --- | --- |");
-        for c in summary["experiments"][e]["claims"]
-            .as_array()
-            .cloned()
-            .unwrap_or_default()
-        {
-            let verdict = if c["holds"].as_bool().unwrap_or(false) {
+        for c in &summary.experiments[e].claims {
+            let verdict = if c.holds {
                 "**holds**"
             } else {
                 "**does not hold**"
             };
             push(
                 &mut r,
-                &format!(
-                    "| {} | {verdict} | {} |",
-                    c["statement"].as_str().unwrap_or(""),
-                    c["evidence"].as_str().unwrap_or("")
-                ),
+                &format!("| {} | {verdict} | {} |", c.statement, c.evidence),
             );
         }
         push(&mut r, "");
@@ -147,7 +134,7 @@ pub(crate) fn render(
 }
 
 /// The generalisation table of experiment `e`: each trained run evaluated on each variant.
-fn generalisation(r: &mut String, e: &str, study: &Study, summary: &Value) {
+fn generalisation(r: &mut String, e: &str, study: &Study, summary: &Summary) {
     let names = &study.variants[e];
     if names.is_empty() {
         return;
@@ -166,7 +153,7 @@ fn generalisation(r: &mut String, e: &str, study: &Study, summary: &Value) {
     ));
     for v in names {
         for m in Method::ALL {
-            let a = &summary["experiments"][e]["generalisation"][v][m.name()];
+            let a = &summary.experiments[e].generalisation[v][m.name()];
             let cells: Vec<String> = COLUMNS.iter().map(|k| cell(&a[*k])).collect();
             r.push_str(&format!("| {v} | {} | {} |\n", m.name(), cells.join(" | ")));
         }

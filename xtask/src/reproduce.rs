@@ -109,7 +109,7 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
     if opts.seeds == 0 {
         bail!("--seeds must be at least 1");
     }
-    let root = crate::project_root();
+    let root = crate::workspace::project_root();
     let mut specs = Vec::new();
     for e in experiments(opts.only.as_deref())? {
         let file = root.join(format!("scenarios/{e}.toml"));
@@ -203,7 +203,7 @@ fn longest_first<T: Send>(
 
 pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let root = crate::project_root();
+    let root = crate::workspace::project_root();
     let all = plan(opts)?;
     let chosen: Vec<&RunSpec> = all
         .iter()

@@ -220,7 +220,7 @@ pub(crate) struct RunResult {
     pub(crate) curve: Vec<CurvePoint>,
     pub(crate) updates: usize,
     pub(crate) skipped_updates: usize,
-    /// The class-K functions on [`crate::reproduce_grid`], one row per function.
+    /// The class-K functions on [`crate::workspace::class_k_grid`], one row per function.
     pub(crate) class_k_samples: Vec<Vec<f64>>,
     /// Wall time of the session that finished the run.
     pub(crate) seconds: f64,

@@ -6,12 +6,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use amcbf_ddpg::Method;
+use amcbf_envs::EvalMetrics;
 use amcbf_envs::{EpisodeRecord, Scenario};
 use anyhow::bail;
-use serde_json::{json, Value};
+use serde::{Deserialize, Serialize};
 
 use crate::output::write_atomic;
-use crate::runs::Record;
+use crate::runs::{Record, RunResult};
 
 /// The experiments of the paper, in report order.
 pub(crate) const EXPERIMENTS: [&str; 3] = ["optimality", "stability", "feasibility"];
@@ -44,6 +45,90 @@ pub(crate) const GENERALISATION_METRICS: [&str; 7] = [
     "mean_return",
 ];
 
+/// One metric over seeds: `{ci95, mean, per_seed, std}` (`None` where undefined, e.g. the path
+/// length of a method that never reached the goal; the statistics are then over the seeds where
+/// it is defined). Fields are in the order `summary.json` has always had (alphabetical).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Aggregate {
+    pub(crate) ci95: Option<[f64; 2]>,
+    pub(crate) mean: Option<f64>,
+    pub(crate) per_seed: Vec<Option<f64>>,
+    pub(crate) std: Option<f64>,
+}
+
+/// Metric name to its aggregate.
+pub(crate) type Metrics = BTreeMap<String, Aggregate>;
+
+/// One seed's learning curve: evaluation success every `training.eval_every` episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct LearningCurve {
+    pub(crate) collision_rate: Vec<f64>,
+    pub(crate) episode: Vec<usize>,
+    pub(crate) success_rate: Vec<f64>,
+}
+
+/// One method on one experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct MethodSummary {
+    pub(crate) eval: Metrics,
+    pub(crate) learning_curve: Vec<LearningCurve>,
+    /// `[seed][episode]`.
+    pub(crate) training_returns: Vec<Vec<f64>>,
+}
+
+/// A claim of the paper and its verdict from the numbers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Claim {
+    pub(crate) evidence: String,
+    pub(crate) holds: bool,
+    pub(crate) id: String,
+    pub(crate) statement: String,
+}
+
+/// Method name to its summary.
+pub(crate) type Methods = BTreeMap<String, MethodSummary>;
+
+/// Variant name to method name to metrics.
+pub(crate) type Generalisation = BTreeMap<String, BTreeMap<String, Metrics>>;
+
+/// One experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct ExperimentSummary {
+    pub(crate) claims: Vec<Claim>,
+    pub(crate) generalisation: Generalisation,
+    pub(crate) methods: Methods,
+}
+
+/// The class-K functions on the grid `z`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct ClassKSummary {
+    /// Experiment to `[seed][z]` (the first function of each seed).
+    pub(crate) amcbf: BTreeMap<String, Vec<Vec<f64>>>,
+    /// Experiment to `[seed][function][z]`.
+    pub(crate) amcbf_all_functions: BTreeMap<String, Vec<Vec<Vec<f64>>>>,
+    /// The first experiment's first linear function.
+    pub(crate) linear: Vec<f64>,
+    /// Experiment to `[function][z]`.
+    pub(crate) linear_by_experiment: BTreeMap<String, Vec<Vec<f64>>>,
+    pub(crate) z: Vec<f64>,
+}
+
+/// `summary.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Summary {
+    pub(crate) class_k: ClassKSummary,
+    pub(crate) experiments: BTreeMap<String, ExperimentSummary>,
+    pub(crate) methods: Vec<String>,
+    pub(crate) seeds: u64,
+}
+
+impl Summary {
+    /// Method `m` on experiment `e` (present for every experiment and method of the study).
+    pub(crate) fn method(&self, e: &str, m: Method) -> &MethodSummary {
+        &self.experiments[e].methods[m.name()]
+    }
+}
+
 fn mean_std(xs: &[f64]) -> (f64, f64) {
     let n = xs.len() as f64;
     let m = xs.iter().sum::<f64>() / n;
@@ -68,28 +153,37 @@ pub(crate) fn bootstrap_ci95(xs: &[f64]) -> [f64; 2] {
     [at(0.025), at(0.975)]
 }
 
-/// `{mean, std, ci95, per_seed}` of one metric over seeds (`null` entries where undefined, e.g.
-/// the path length of a method that never reached the goal; the statistics are then over the
-/// seeds where it is defined).
-fn aggregate(values: &[Option<f64>]) -> Value {
+/// One metric over seeds.
+fn aggregate(values: &[Option<f64>]) -> Aggregate {
     let defined: Vec<f64> = values.iter().flatten().copied().collect();
-    let (mean, std, ci) = if defined.is_empty() {
+    let (mean, std, ci95) = if defined.is_empty() {
         (None, None, None)
     } else {
         let (m, s) = mean_std(&defined);
         (Some(m), Some(s), Some(bootstrap_ci95(&defined)))
     };
-    json!({ "mean": mean, "std": std, "ci95": ci, "per_seed": values })
+    Aggregate {
+        ci95,
+        mean,
+        per_seed: values.to_vec(),
+        std,
+    }
 }
 
-/// The aggregates of `metrics` over the evaluations of several seeds.
-fn aggregate_evals(evals: &[Value], metrics: &[&str]) -> Value {
-    let mut out = serde_json::Map::new();
-    for metric in metrics {
-        let vals: Vec<Option<f64>> = evals.iter().map(|v| v[*metric].as_f64()).collect();
-        out.insert(metric.to_string(), aggregate(&vals));
-    }
-    Value::Object(out)
+/// The aggregates of `metrics` (names of `EvalMetrics` fields) over several seeds' evaluations.
+fn aggregate_evals(evals: &[&EvalMetrics], metrics: &[&str]) -> Metrics {
+    // Field by name through the metrics' serialised form (the one place that does).
+    let as_values: Vec<serde_json::Value> = evals
+        .iter()
+        .map(|e| serde_json::to_value(e).expect("metrics serialise"))
+        .collect();
+    metrics
+        .iter()
+        .map(|metric| {
+            let vals: Vec<Option<f64>> = as_values.iter().map(|v| v[*metric].as_f64()).collect();
+            (metric.to_string(), aggregate(&vals))
+        })
+        .collect()
 }
 
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
@@ -224,77 +318,70 @@ impl Study {
 
     /// `summary.json`: no times or dates, so it is identical for repeated runs, any `--jobs`,
     /// any sharding, and folders reused or resumed.
-    pub(crate) fn summary(&self) -> Value {
-        let z = crate::reproduce_grid();
-        let mut exps = serde_json::Map::new();
-        let mut amcbf_k = serde_json::Map::new();
-        let mut linear_by = serde_json::Map::new();
-        let mut all_fns = serde_json::Map::new();
+    pub(crate) fn summary(&self) -> Summary {
+        let z = crate::workspace::class_k_grid();
+        let mut experiments = BTreeMap::new();
+        let mut class_k = ClassKSummary {
+            amcbf: BTreeMap::new(),
+            amcbf_all_functions: BTreeMap::new(),
+            linear: Vec::new(),
+            linear_by_experiment: BTreeMap::new(),
+            z: z.clone(),
+        };
         let seeds = 0..self.seeds;
         for e in &self.experiments {
-            let mut methods = serde_json::Map::new();
+            let mut methods = Methods::new();
             for m in Method::ALL {
-                let evals: Vec<Value> = seeds
-                    .clone()
-                    .map(|s| {
-                        serde_json::to_value(&self.run(e, m, s).result().eval)
-                            .expect("metrics serialise")
-                    })
-                    .collect();
-                let curves: Vec<Vec<f64>> = seeds
-                    .clone()
-                    .map(|s| {
-                        let r = self.run(e, m, s).result();
-                        r.episodes.iter().map(|l| l.ret).collect()
-                    })
-                    .collect();
-                // The learning curve: evaluation success every `training.eval_every` episodes.
-                let learning: Vec<Value> = seeds
-                    .clone()
-                    .map(|s| {
-                        let c = &self.run(e, m, s).result().curve;
-                        json!({
-                            "episode": c.iter().map(|p| p.episode).collect::<Vec<_>>(),
-                            "success_rate": c.iter().map(|p| p.eval.success_rate).collect::<Vec<_>>(),
-                            "collision_rate": c.iter().map(|p| p.eval.collision_rate).collect::<Vec<_>>(),
-                        })
-                    })
-                    .collect();
+                let runs: Vec<&RunResult> =
+                    seeds.clone().map(|s| self.run(e, m, s).result()).collect();
+                let evals: Vec<&EvalMetrics> = runs.iter().map(|r| &r.eval).collect();
                 methods.insert(
                     m.name().to_string(),
-                    json!({
-                        "eval": aggregate_evals(&evals, &METRICS),
-                        "training_returns": curves,
-                        "learning_curve": learning,
-                    }),
+                    MethodSummary {
+                        eval: aggregate_evals(&evals, &METRICS),
+                        learning_curve: runs
+                            .iter()
+                            .map(|r| LearningCurve {
+                                collision_rate: r
+                                    .curve
+                                    .iter()
+                                    .map(|p| p.eval.collision_rate)
+                                    .collect(),
+                                episode: r.curve.iter().map(|p| p.episode).collect(),
+                                success_rate: r.curve.iter().map(|p| p.eval.success_rate).collect(),
+                            })
+                            .collect(),
+                        training_returns: runs
+                            .iter()
+                            .map(|r| r.episodes.iter().map(|l| l.ret).collect())
+                            .collect(),
+                    },
                 );
             }
-            let mut generalisation = serde_json::Map::new();
+            let mut generalisation = Generalisation::new();
             for (k, v) in self.variants[e].iter().enumerate() {
-                let mut per_method = serde_json::Map::new();
-                for m in Method::ALL {
-                    let evals: Vec<Value> = seeds
-                        .clone()
-                        .map(|s| {
-                            serde_json::to_value(&self.run(e, m, s).variants[k].eval)
-                                .expect("metrics serialise")
-                        })
-                        .collect();
-                    per_method.insert(
-                        m.name().to_string(),
-                        aggregate_evals(&evals, &GENERALISATION_METRICS),
-                    );
-                }
-                generalisation.insert(v.clone(), Value::Object(per_method));
-            }
-            let s = &self.scenarios[e];
-            let gains = &s.class_k.linear_gains;
-            linear_by.insert(
-                e.clone(),
-                json!(gains
+                let per_method = Method::ALL
                     .iter()
-                    .map(|g| z.iter().map(|v| g * v).collect::<Vec<_>>())
-                    .collect::<Vec<_>>()),
+                    .map(|&m| {
+                        let evals: Vec<&EvalMetrics> = seeds
+                            .clone()
+                            .map(|s| &self.run(e, m, s).variants[k].eval)
+                            .collect();
+                        (
+                            m.name().to_string(),
+                            aggregate_evals(&evals, &GENERALISATION_METRICS),
+                        )
+                    })
+                    .collect();
+                generalisation.insert(v.clone(), per_method);
+            }
+            let gains = &self.scenarios[e].class_k.linear_gains;
+            class_k.linear_by_experiment.insert(
+                e.clone(),
+                gains
+                    .iter()
+                    .map(|g| z.iter().map(|v| g * v).collect())
+                    .collect(),
             );
             let learned: Vec<Vec<Vec<f64>>> = seeds
                 .clone()
@@ -305,55 +392,49 @@ impl Study {
                         .clone()
                 })
                 .collect();
-            amcbf_k.insert(
+            class_k.amcbf.insert(
                 e.clone(),
-                json!(learned.iter().map(|fns| fns[0].clone()).collect::<Vec<_>>()),
+                learned.iter().map(|fns| fns[0].clone()).collect(),
             );
-            all_fns.insert(e.clone(), json!(learned));
-            let methods = Value::Object(methods);
-            let generalisation = Value::Object(generalisation);
             let mut claims = crate::claims::evaluate(e, &methods, &learned, gains, &z);
             claims.extend(crate::claims::adaptation(e, &methods, &generalisation));
-            exps.insert(
+            class_k.amcbf_all_functions.insert(e.clone(), learned);
+            experiments.insert(
                 e.clone(),
-                json!({ "methods": methods, "generalisation": generalisation, "claims": claims }),
+                ExperimentSummary {
+                    claims,
+                    generalisation,
+                    methods,
+                },
             );
         }
         let first_gain = self
             .experiments
             .first()
             .map_or(1.0, |e| self.scenarios[e].class_k.linear_gains[0]);
-        json!({
-            "seeds": self.seeds,
-            "methods": Method::ALL.iter().map(|m| m.name()).collect::<Vec<_>>(),
-            "experiments": exps,
-            "class_k": {
-                "z": z,
-                "linear": z.iter().map(|v| first_gain * v).collect::<Vec<_>>(),
-                "linear_by_experiment": linear_by,
-                "amcbf": amcbf_k,
-                "amcbf_all_functions": all_fns,
-            },
-        })
+        class_k.linear = z.iter().map(|v| first_gain * v).collect();
+        Summary {
+            class_k,
+            experiments,
+            methods: Method::ALL.iter().map(|m| m.name().to_string()).collect(),
+            seeds: self.seeds,
+        }
     }
 }
 
-fn summary_csv(summary: &Value, experiments: &[String]) -> String {
+fn summary_csv(summary: &Summary, experiments: &[String]) -> String {
     let mut csv = String::from("experiment,method,metric,mean,std,per_seed\n");
-    let fmt = |v: &Value| v.as_f64().map_or(String::new(), |x| x.to_string());
+    let fmt = |v: &Option<f64>| v.map_or(String::new(), |x| x.to_string());
     for e in experiments {
         for m in Method::ALL {
             for metric in METRICS {
-                let a = &summary["experiments"][e]["methods"][m.name()]["eval"][metric];
-                let per: Vec<String> = a["per_seed"]
-                    .as_array()
-                    .map(|v| v.iter().map(fmt).collect())
-                    .unwrap_or_default();
+                let a = &summary.method(e, m).eval[metric];
+                let per: Vec<String> = a.per_seed.iter().map(fmt).collect();
                 csv.push_str(&format!(
                     "{e},{},{metric},{},{},{}\n",
                     m.name(),
-                    fmt(&a["mean"]),
-                    fmt(&a["std"]),
+                    fmt(&a.mean),
+                    fmt(&a.std),
                     per.join(";")
                 ));
             }
@@ -393,18 +474,8 @@ pub(crate) fn write_all(
     Ok(study
         .experiments
         .iter()
-        .flat_map(|e| {
-            summary["experiments"][e]["claims"]
-                .as_array()
-                .cloned()
-                .unwrap_or_default()
-        })
-        .map(|c| {
-            (
-                c["id"].as_str().unwrap_or("").to_string(),
-                c["holds"].as_bool().unwrap_or(false),
-            )
-        })
+        .flat_map(|e| &summary.experiments[e].claims)
+        .map(|c| (c.id.clone(), c.holds))
         .collect())
 }
 

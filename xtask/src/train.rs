@@ -11,31 +11,6 @@ use serde_json::json;
 use crate::output::write_atomic;
 use crate::runs::{execute, Outcome, Record, RunSpec};
 
-/// A method on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub(crate) enum MethodArg {
-    /// Learned class-K, multi-step training (H from the scenario).
-    Amcbf,
-    /// Learned class-K, single-step training (H = 0).
-    #[value(name = "amcbf-h0")]
-    AmcbfH0,
-    /// DDPG with the fixed linear class-K.
-    Linear,
-    /// No learning: the goal-seeking controller behind the linear CBF.
-    Nominal,
-}
-
-impl From<MethodArg> for Method {
-    fn from(m: MethodArg) -> Self {
-        match m {
-            MethodArg::Amcbf => Method::Amcbf,
-            MethodArg::AmcbfH0 => Method::AmcbfH0,
-            MethodArg::Linear => Method::Linear,
-            MethodArg::Nominal => Method::Nominal,
-        }
-    }
-}
-
 /// A finished run and its trained parameters.
 pub(crate) struct Finished {
     pub(crate) output: RunOutput,
@@ -77,7 +52,7 @@ pub(crate) fn train(
         trainer = trainer.with_checkpoints(path.clone());
     }
     let output = trainer.run(None, progress);
-    let z = crate::reproduce_grid();
+    let z = crate::workspace::class_k_grid();
     let class_k_samples = (0..trainer.kappa().len())
         .map(|i| trainer.kappa().get(i).values(&z))
         .collect();

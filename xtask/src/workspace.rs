@@ -1,0 +1,16 @@
+//! Where the workspace is, and the grid on which class-K functions are sampled.
+
+use std::path::PathBuf;
+
+/// The workspace root, found from this crate's manifest directory.
+pub(crate) fn project_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask lives in the workspace root")
+        .to_path_buf()
+}
+
+/// The grid on which trained class-K functions are sampled for figures and `summary.json`.
+pub(crate) fn class_k_grid() -> Vec<f64> {
+    (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect()
+}
