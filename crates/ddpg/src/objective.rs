@@ -15,14 +15,11 @@
 //! `-w sum_i max(0, -h_i(s_{k+1}))`, so a rollout that cuts into an obstacle has a gradient
 //! pointing out of it.
 
-use std::sync::Arc;
-
 use amcbf_envs::{
     barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd, Kappa,
     SafetyFilter,
 };
 use amcbf_nets::{Actor, Critic};
-use amcbf_qp::BatchLayer;
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::replay::Transition;
@@ -34,8 +31,6 @@ pub struct World<'a> {
     pub env: &'a Env,
     /// The safety filter.
     pub filter: &'a SafetyFilter,
-    /// The batched QP layer.
-    pub batch: &'a Arc<BatchLayer>,
     /// Discount.
     pub gamma: f64,
     /// Factor on rewards inside the learner.
@@ -85,9 +80,7 @@ pub fn multi_step_objective(
     let act = |tape: &mut Tape, x: Var, infeasible: &mut usize| {
         let o = observe_on_tape(tape, features, x, g);
         let u_rl = actor.forward(tape, av, o);
-        let (u_r, outcomes) = world
-            .filter
-            .filter_on_tape(tape, world.batch, x, u_rl, kappa, kv);
+        let (u_r, outcomes) = world.filter.filter_on_tape(tape, x, u_rl, kappa, kv);
         *infeasible += outcomes.iter().filter(|o| o.relaxed).count();
         (o, u_r)
     };
@@ -197,9 +190,7 @@ pub fn td_targets(
         u = tape.constant(smoothed);
     }
     let kv = kappa_t.bind(&mut tape);
-    let (u_r, _) = world
-        .filter
-        .filter_on_tape(&mut tape, world.batch, xv, u, kappa_t, &kv);
+    let (u_r, _) = world.filter.filter_on_tape(&mut tape, xv, u, kappa_t, &kv);
     let mut qmin = vec![f64::INFINITY; batch.len()];
     for critic_t in critics_t {
         let cv = critic_t.bind_frozen(&mut tape);

@@ -3,14 +3,12 @@
 //! objective, and target copies of actor, critic and class-K.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use amcbf_envs::{
     evaluate, nominal_action, CriticKind, Env, EpisodeEnd, EpisodeRecord, EvalMetrics, Kappa,
     SafetyFilter, Scenario,
 };
 use amcbf_nets::{polyak_update, ActionLimits, Actor, Adam, Checkpoint, Critic, NetsError};
-use amcbf_qp::{BatchLayer, QpError, QpSettings};
 use amcbf_tape::{Mat, Tape};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,9 +27,6 @@ pub enum TrainError {
     /// A network could not be built or restored.
     #[error(transparent)]
     Nets(#[from] NetsError),
-    /// The QP layer could not be built.
-    #[error(transparent)]
-    Qp(#[from] QpError),
     /// A checkpoint file could not be read or written.
     #[error("{path}: {message}")]
     Checkpoint {
@@ -151,7 +146,6 @@ pub struct Trainer {
     cfg: RunConfig,
     env: Env,
     filter: SafetyFilter,
-    batch: Arc<BatchLayer>,
     rng: ChaCha8Rng,
     noise: Exploration,
     replay: ReplayBuffer,
@@ -217,7 +211,6 @@ impl Trainer {
         }
         Ok(Self {
             filter: SafetyFilter::new(s),
-            batch: Arc::new(BatchLayer::new(QpSettings::default(), 1)?),
             noise: Exploration::new(t.noise.clone(), half_range, s.system.dt),
             replay: ReplayBuffer::new(t.buffer_capacity),
             actor_target: actor.clone(),
@@ -434,7 +427,6 @@ impl Trainer {
         let world = World {
             env: &self.env,
             filter: &self.filter,
-            batch: &self.batch,
             gamma: t.gamma,
             reward_scale: t.reward_scale,
         };

@@ -2,12 +2,10 @@
 //! a tiny network and batch, for H = 0 and H = 3, on both cars.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use amcbf_ddpg::{multi_step_objective, World};
 use amcbf_envs::{Env, Kappa, SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, Critic};
-use amcbf_qp::{BatchLayer, QpSettings};
 use amcbf_tape::{check_gradients, Mat, Var};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
@@ -23,11 +21,9 @@ fn check(name: &str, horizon: usize, x0: Mat<f64>) {
     let s = load(name);
     let env = Env::new(&s);
     let filter = SafetyFilter::new(&s);
-    let batch = Arc::new(BatchLayer::new(QpSettings::default(), 1).unwrap());
     let world = World {
         env: &env,
         filter: &filter,
-        batch: &batch,
         gamma: 0.99,
         reward_scale: 0.1,
     };

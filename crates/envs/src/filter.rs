@@ -38,6 +38,8 @@ pub struct SafetyFilter {
     bounds: Option<(Vec<f64>, Vec<f64>)>,
     norm: Option<f64>,
     layer: QpLayer,
+    /// The layer of [`SafetyFilter::filter_on_tape`] (shared by clones).
+    batch: Arc<BatchLayer>,
     relax: Relaxation,
 }
 
@@ -82,8 +84,17 @@ impl SafetyFilter {
                 .map(|b| (b.lower.clone(), b.upper.clone())),
             norm: limits.norm,
             layer: QpLayer::new(QpSettings::default()),
+            batch: Arc::new(BatchLayer::serial(QpSettings::default())),
             relax: Relaxation::default(),
         }
+    }
+
+    /// The same filter with `layer` for [`SafetyFilter::filter_on_tape`], e.g. a
+    /// [`BatchLayer::new`] on several threads for large batches (results do not depend on the
+    /// thread count).
+    pub fn with_batch_layer(mut self, layer: Arc<BatchLayer>) -> Self {
+        self.batch = layer;
+        self
     }
 
     /// The CBF rows at state `x`: first order `-L_g h u <= L_f h + kappa(h)`; second order
@@ -196,7 +207,6 @@ impl SafetyFilter {
     pub fn filter_on_tape(
         &self,
         tape: &mut Tape,
-        batch: &Arc<BatchLayer>,
         x: Var,
         u_rl: Var,
         kappa: &Kappa,
@@ -221,7 +231,7 @@ impl SafetyFilter {
                 tape.constant(Mat::zeros(0, b)),
                 tape.constant(Mat::zeros(0, b)),
             );
-            return qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds });
+            return qp_layer(tape, &self.batch, &spec, QpInputs { q, G: g, h, bounds });
         }
         let (mut g_rows, mut h_rows) = (Vec::new(), Vec::new());
         if k > 0 {
@@ -257,7 +267,7 @@ impl SafetyFilter {
         }
         let g = tape.concat_rows(&g_rows);
         let h = tape.concat_rows(&h_rows);
-        qp_layer(tape, batch, &spec, QpInputs { q, G: g, h, bounds })
+        qp_layer(tape, &self.batch, &spec, QpInputs { q, G: g, h, bounds })
     }
 
     /// The obstacles' CBF rows on the tape, appended to `g_rows` and `h_rows`.

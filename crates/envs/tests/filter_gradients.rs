@@ -3,12 +3,11 @@
 //! for both cars; and a two-step rollout through dynamics, observation and reward.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use amcbf_envs::{
     observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa, SafetyFilter, Scenario,
 };
-use amcbf_qp::{BatchLayer, QpSettings, QpStatus};
+use amcbf_qp::QpStatus;
 use amcbf_tape::{check_gradients, Mat, Tape, Var};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
@@ -41,14 +40,13 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
     }
     let filter = SafetyFilter::new(&s);
     let kappa = Kappa::network(&s, &mut StdRng::seed_from_u64(4)).unwrap();
-    let batch = Arc::new(BatchLayer::new(QpSettings::default(), 1).unwrap());
     let mut inputs = vec![x.clone(), u_rl.clone()];
     inputs.extend(kappa.params());
     // The filter must be active (otherwise u_R = u_RL and the test says little).
     let mut tape = Tape::inference();
     let (xv, uv) = (tape.constant(x.clone()), tape.constant(u_rl.clone()));
     let kv = kappa.bind(&mut tape);
-    let (u, outcomes) = filter.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
+    let (u, outcomes) = filter.filter_on_tape(&mut tape, xv, uv, &kappa, &kv);
     assert!(
         outcomes
             .iter()
@@ -60,7 +58,7 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
     assert!(moved, "the filter should be active in every column");
     let check = check_gradients(&inputs, 1e-6, |t, v| {
         let kv = groups(&kappa, &v[2..]);
-        let (u, _) = filter.filter_on_tape(t, &batch, v[0], v[1], &kappa, &kv);
+        let (u, _) = filter.filter_on_tape(t, v[0], v[1], &kappa, &kv);
         let w = t.constant(Mat::from_fn(3, u_rl.ncols(), |i, j| {
             1.0 + 0.3 * i as f64 - 0.2 * j as f64
         }));

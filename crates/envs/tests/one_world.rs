@@ -4,13 +4,11 @@
 //! at the scenario's `dt` (the sampled system, not only the continuous-time condition).
 
 use std::path::Path;
-use std::sync::Arc;
 
 use amcbf_envs::{
     observe_on_tape, reward_on_tape, step_on_tape, Env, EnvState, Frame, Kappa, SafetyFilter,
     Scenario,
 };
-use amcbf_qp::{BatchLayer, QpSettings};
 use amcbf_tape::{check_gradients, Mat, Tape};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -61,7 +59,6 @@ fn plain_and_tape_filters_agree() {
         let s = load(name);
         let env = Env::new(&s);
         let n = env.features().state_dim();
-        let batch = Arc::new(BatchLayer::new(QpSettings::default(), 1).unwrap());
         let mut rng = StdRng::seed_from_u64(5);
         for (label, kappa) in kappas(&s) {
             let mut plain = SafetyFilter::new(&s);
@@ -81,7 +78,7 @@ fn plain_and_tape_filters_agree() {
             let xv = tape.constant(Mat::from_fn(n, cols, |i, j| xs[j][i]));
             let uv = tape.constant(Mat::from_fn(3, cols, |i, j| us[j][i]));
             let kv = kappa.bind(&mut tape);
-            let (u, _) = plain.filter_on_tape(&mut tape, &batch, xv, uv, &kappa, &kv);
+            let (u, _) = plain.filter_on_tape(&mut tape, xv, uv, &kappa, &kv);
             let mut worst = 0.0f64;
             for j in 0..cols {
                 let f = plain.filter(&xs[j], &us[j], &kappa);

@@ -19,6 +19,15 @@ pub struct BatchLayer {
 }
 
 impl BatchLayer {
+    /// A layer that solves every batch on the calling thread (no pool, so it cannot fail).
+    pub fn serial(settings: QpSettings) -> Self {
+        Self {
+            layers: vec![Mutex::new(QpLayer::new(settings.clone()))],
+            settings,
+            pool: None,
+        }
+    }
+
     /// A batch layer on `threads` threads (`1` runs on the caller's thread).
     pub fn new(settings: QpSettings, threads: usize) -> Result<Self, QpError> {
         let threads = threads.max(1);
