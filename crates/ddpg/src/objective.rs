@@ -17,7 +17,7 @@
 
 use amcbf_envs::{
     barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd, Kappa,
-    SafetyFilter,
+    SafetyFilter, GOAL_DIM,
 };
 use amcbf_nets::{Actor, Critic};
 use amcbf_tape::{Mat, Tape, Var};
@@ -47,7 +47,7 @@ pub fn stack_states(batch: &[&Transition], next: bool) -> (Mat<f64>, Mat<f64>) {
             batch[j].x[i]
         }
     });
-    let g = Mat::from_fn(3, batch.len(), |i, j| batch[j].goal[i]);
+    let g = Mat::from_fn(GOAL_DIM, batch.len(), |i, j| batch[j].goal[i]);
     (x, g)
 }
 
@@ -133,7 +133,7 @@ fn step_mask(
     let mask = Mat::from_fn(1, alive.len(), |_, j| alive[j]);
     let mut crash_cost = Mat::zeros(1, alive.len());
     let mut col = vec![0.0; x.nrows()];
-    let mut g = [0.0; 3];
+    let mut g = [0.0; GOAL_DIM];
     for j in 0..alive.len() {
         if alive[j] == 0.0 {
             continue;
@@ -141,7 +141,7 @@ fn step_mask(
         for i in 0..x.nrows() {
             col[i] = x[(i, j)];
         }
-        for i in 0..3 {
+        for i in 0..GOAL_DIM {
             g[i] = goal[(i, j)];
         }
         match env.terminal_end(&col, &g) {
@@ -217,7 +217,7 @@ pub fn critic_loss(
     y: &Mat<f64>,
 ) -> Var {
     let (x, goal) = stack_states(batch, false);
-    let u = Mat::from_fn(3, batch.len(), |i, j| batch[j].u_r[i]);
+    let u = Mat::from_fn(batch[0].u_r.len(), batch.len(), |i, j| batch[j].u_r[i]);
     let (xv, gv) = (tape.constant(x), tape.constant(goal));
     let o = observe_on_tape(tape, world.env.features(), xv, gv);
     let uv = tape.constant(u);

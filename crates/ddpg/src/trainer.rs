@@ -176,9 +176,12 @@ fn action_limits(s: &Scenario) -> ActionLimits {
             lower: b.lower.clone(),
             upper: b.upper.clone(),
         },
-        (None, Some(r)) => ActionLimits::Ball { dim: 3, radius: r },
+        (None, Some(r)) => ActionLimits::Ball {
+            dim: s.control_dim(),
+            radius: r,
+        },
         (None, None) => ActionLimits::Ball {
-            dim: 3,
+            dim: s.control_dim(),
             radius: 1.0,
         },
     }
@@ -200,14 +203,15 @@ impl Trainer {
         let limits = action_limits(s);
         let half_range = limits.half_range();
         let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;
-        let mut critics = vec![Critic::new(obs_dim, 3, &t.hidden, &mut rng)?];
+        let controls = s.control_dim();
+        let mut critics = vec![Critic::new(obs_dim, controls, &t.hidden, &mut rng)?];
         let kappa = if cfg.method.learns_class_k() {
             Kappa::network(s, &mut rng)?
         } else {
             Kappa::linear(s)?
         };
         if t.critic == CriticKind::Twin {
-            critics.push(Critic::new(obs_dim, 3, &t.hidden, &mut rng)?);
+            critics.push(Critic::new(obs_dim, controls, &t.hidden, &mut rng)?);
         }
         Ok(Self {
             filter: SafetyFilter::new(s),
@@ -385,10 +389,10 @@ impl Trainer {
 
     fn random_action(&mut self, limits: &ActionLimits) -> Vec<f64> {
         match limits {
-            ActionLimits::Box { lower, upper } => (0..3)
+            ActionLimits::Box { lower, upper } => (0..lower.len())
                 .map(|i| self.rng.random_range(lower[i]..upper[i]))
                 .collect(),
-            ActionLimits::Ball { radius, .. } => (0..3)
+            ActionLimits::Ball { radius, dim } => (0..*dim)
                 .map(|_| self.rng.random_range(-radius..*radius))
                 .collect(),
         }

@@ -1,6 +1,6 @@
 use std::sync::Arc;
 
-use amcbf_dynamics::{CircularBarrier, DubinsSecondOrder};
+use amcbf_dynamics::{CircularBarrier, ControlAffine, DubinsSecondOrder};
 use amcbf_qp::{
     qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec, QpStatus,
     Relaxation,
@@ -37,6 +37,8 @@ pub struct SafetyFilter {
     wall_gains: Vec<f64>,
     bounds: Option<(Vec<f64>, Vec<f64>)>,
     norm: Option<f64>,
+    /// Number of controls (the QP's variables).
+    controls: usize,
     layer: QpLayer,
     /// The layer of [`SafetyFilter::filter_on_tape`] (shared by clones).
     batch: Arc<BatchLayer>,
@@ -83,6 +85,7 @@ impl SafetyFilter {
                 .as_ref()
                 .map(|b| (b.lower.clone(), b.upper.clone())),
             norm: limits.norm,
+            controls: Car(scenario.system.kind).control_dim(),
             layer: QpLayer::new(QpSettings::default()),
             batch: Arc::new(BatchLayer::serial(QpSettings::default())),
             relax: Relaxation::default(),
@@ -101,7 +104,7 @@ impl SafetyFilter {
     /// `-L_g L_f h u <= L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`.
     pub fn rows(&self, x: &[f64], kappa: &Kappa) -> Rows {
         let k = self.barriers.len();
-        let mut g = Mat::zeros(k + self.walls.len(), 3);
+        let mut g = Mat::zeros(k + self.walls.len(), self.controls);
         let mut h = vec![0.0; k + self.walls.len()];
         let per = terms_per_obstacle(self.kind);
         let mut terms = [0.0; 4 * 6];
@@ -120,14 +123,14 @@ impl SafetyFilter {
             let r = k + w;
             match self.kind {
                 SystemKind::FirstOrder => {
-                    for j in 0..3 {
+                    for j in 0..self.controls {
                         g[(r, j)] = -t[2 + j];
                     }
                     h[r] = t[1] + self.wall_gains[0] * t[0];
                 }
                 SystemKind::SecondOrder => {
                     let (k1, k2) = (self.wall_gains[0], self.wall_gains[1]);
-                    for j in 0..3 {
+                    for j in 0..self.controls {
                         g[(r, j)] = -t[3 + j];
                     }
                     h[r] = t[2] + k1 * t[1] + k2 * (t[1] + k1 * t[0]);
@@ -139,7 +142,7 @@ impl SafetyFilter {
                 let terms: Vec<_> = self.barriers.iter().map(|b| b.rd1(&self.car, x)).collect();
                 let (kap, _) = kappa.eval(0, &terms.iter().map(|t| t.h).collect::<Vec<_>>());
                 for (i, t) in terms.iter().enumerate() {
-                    for j in 0..3 {
+                    for j in 0..self.controls {
                         g[(i, j)] = -t.lg_h[j];
                     }
                     h[i] = t.lf_h + kap[i];
@@ -155,7 +158,7 @@ impl SafetyFilter {
                 let psi: Vec<f64> = terms.iter().zip(&a1).map(|(t, a)| t.hdot + a).collect();
                 let (a2, _) = kappa.eval(1, &psi);
                 for (i, t) in terms.iter().enumerate() {
-                    for j in 0..3 {
+                    for j in 0..self.controls {
                         g[(i, j)] = -t.lg_lf_h[j];
                     }
                     h[i] = t.lf2_h + a1z[i] * t.hdot + a2[i];
@@ -182,7 +185,7 @@ impl SafetyFilter {
         let rows = self.rows(x, kappa);
         let Some(p) = self.problem(u_rl, rows) else {
             return Filtered {
-                u: vec![0.0; 3],
+                u: vec![0.0; self.controls],
                 infeasible: false,
                 status: QpStatus::NumericalError,
                 max_slack: 0.0,
@@ -194,7 +197,11 @@ impl SafetyFilter {
             .expect("default relaxation is valid");
         let usable = sol.status.has_solution();
         Filtered {
-            u: if usable { sol.u.clone() } else { vec![0.0; 3] },
+            u: if usable {
+                sol.u.clone()
+            } else {
+                vec![0.0; self.controls]
+            },
             infeasible: sol.is_relaxed(),
             status: sol.status,
             max_slack: sol.relax_slack.iter().fold(0.0, |a: f64, s| a.max(*s)),
@@ -217,12 +224,16 @@ impl SafetyFilter {
         let per = terms_per_obstacle(self.kind);
         let q = tape.scale(u_rl, -2.0);
         let bounds = self.bounds.as_ref().map(|(l, u)| {
-            let lo = tape.constant(Mat::from_fn(3, b, |i, _| l[i]));
-            let hi = tape.constant(Mat::from_fn(3, b, |i, _| u[i]));
+            let lo = tape.constant(Mat::from_fn(self.controls, b, |i, _| l[i]));
+            let hi = tape.constant(Mat::from_fn(self.controls, b, |i, _| u[i]));
             (lo, hi)
         });
         let spec = QpSpec {
-            Q: Mat::from_fn(3, 3, |i, j| if i == j { 2.0 } else { 0.0 }),
+            Q: Mat::from_fn(
+                self.controls,
+                self.controls,
+                |i, j| if i == j { 2.0 } else { 0.0 },
+            ),
             norm_bound: self.norm,
             relax: Some(self.relax.clone()),
         };
@@ -247,7 +258,7 @@ impl SafetyFilter {
                         let lf = row(tape, w, 1);
                         let kh = tape.scale(h0, self.wall_gains[0]);
                         h_rows.push(tape.add(lf, kh));
-                        let lg = tape.slice_rows(wt, w * per + 2, 3);
+                        let lg = tape.slice_rows(wt, w * per + 2, self.controls);
                         g_rows.push(tape.neg(lg));
                     }
                     SystemKind::SecondOrder => {
@@ -259,7 +270,7 @@ impl SafetyFilter {
                         let c = tape.scale(h0, k1 * k2);
                         let s = tape.add(lf2, a);
                         h_rows.push(tape.add(s, c));
-                        let lglf = tape.slice_rows(wt, w * per + 3, 3);
+                        let lglf = tape.slice_rows(wt, w * per + 3, self.controls);
                         g_rows.push(tape.neg(lglf));
                     }
                 }
@@ -295,7 +306,7 @@ impl SafetyFilter {
                     let lf = row(tape, o, 1);
                     let kap_o = tape.slice_cols(kap, o * b, b);
                     h_rows.push(tape.add(lf, kap_o));
-                    let lg = tape.slice_rows(terms, o * per + 2, 3);
+                    let lg = tape.slice_rows(terms, o * per + 2, self.controls);
                     g_rows.push(tape.neg(lg));
                 }
             }
@@ -312,7 +323,7 @@ impl SafetyFilter {
                     let a2_o = tape.slice_cols(a2, o * b, b);
                     let s = tape.add(lf2, d_o);
                     h_rows.push(tape.add(s, a2_o));
-                    let lglf = tape.slice_rows(terms, o * per + 3, 3);
+                    let lglf = tape.slice_rows(terms, o * per + 3, self.controls);
                     g_rows.push(tape.neg(lglf));
                 }
             }

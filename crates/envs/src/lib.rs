@@ -36,6 +36,6 @@ pub use scenario::{
 };
 pub use tape_ops::{
     barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,
-    terms_per_obstacle,
+    terms_per_obstacle, GOAL_DIM,
 };
 pub use walls::Wall;

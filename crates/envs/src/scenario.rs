@@ -570,7 +570,8 @@ impl Scenario {
 
     /// Number of controls of the system.
     pub fn control_dim(&self) -> usize {
-        3
+        use amcbf_dynamics::ControlAffine;
+        crate::env::Car(self.system.kind).control_dim()
     }
 
     /// The obstacles as barriers.

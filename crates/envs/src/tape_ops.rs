@@ -1,7 +1,7 @@
 //! Per-column maps with exact Jacobians as tape operations: the dynamics step, the barrier
 //! terms, the observation and the reward, so multi-step training differentiates through them.
 
-use amcbf_dynamics::{CircularBarrier, ControlAffine, Stepper};
+use amcbf_dynamics::{CircularBarrier, ControlAffine, Stepper, MAX_CONTROL_DIM, MAX_STATE_DIM};
 use amcbf_tape::{CustomOp, Mat, MatRef, Tape, Var};
 
 use crate::env::Car;
@@ -80,8 +80,8 @@ pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var)
     let xu = tape.concat_rows(&[x, u]);
     let (n, m) = (car.state_dim(), car.control_dim());
     let f: ColumnFn = Box::new(move |col, out, jac| {
-        let mut jx = [0.0; 64];
-        let mut ju = [0.0; 32];
+        let mut jx = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
+        let mut ju = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
         stepper.step_with_jacobians(&car, &col[..n], &col[n..n + m], out, &mut jx, &mut ju);
         for i in 0..n {
             jac[i * (n + m)..i * (n + m) + n].copy_from_slice(&jx[i * n..i * n + n]);
@@ -107,7 +107,7 @@ pub(crate) fn barrier_terms_of(
 ) -> Var {
     let count = barriers.len();
     let barriers = barriers.to_vec();
-    let n = car.state_dim();
+    let (n, m) = (car.state_dim(), car.control_dim());
     let per = terms_per_obstacle(kind);
     let f: ColumnFn = Box::new(move |col, out, jac| {
         for (o, b) in barriers.iter().enumerate() {
@@ -121,7 +121,7 @@ pub(crate) fn barrier_terms_of(
                     let t = b.rd1(&car, col);
                     put(0, t.h, &t.dh_dx);
                     put(1, t.lf_h, &t.dlf_h_dx);
-                    for j in 0..3 {
+                    for j in 0..m {
                         put(2 + j, t.lg_h[j], &t.dlg_h_dx[j]);
                     }
                 }
@@ -130,7 +130,7 @@ pub(crate) fn barrier_terms_of(
                     put(0, t.h, &t.dh_dx);
                     put(1, t.hdot, &t.dhdot_dx);
                     put(2, t.lf2_h, &t.dlf2_h_dx);
-                    for j in 0..3 {
+                    for j in 0..m {
                         put(3 + j, t.lg_lf_h[j], &t.dlg_lf_h_dx[j]);
                     }
                 }
@@ -181,6 +181,9 @@ pub fn terms_per_obstacle(kind: SystemKind) -> usize {
     }
 }
 
+/// Entries of a goal: position and heading.
+pub const GOAL_DIM: usize = 3;
+
 /// The observation (`obs_dim x B`) of `x` (`n x B`) for goals `goal` (`3 x B`).
 pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) -> Var {
     let xg = tape.concat_rows(&[x, goal]);
@@ -190,7 +193,8 @@ pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) 
         let mut jx = vec![0.0; d * n];
         feats.observe(&col[..n], &col[n..], out, Some(&mut jx));
         for i in 0..d {
-            jac[i * (n + 3)..i * (n + 3) + n].copy_from_slice(&jx[i * n..(i + 1) * n]);
+            jac[i * (n + GOAL_DIM)..i * (n + GOAL_DIM) + n]
+                .copy_from_slice(&jx[i * n..(i + 1) * n]);
         }
     });
     column_map(tape, "observe", xg, d, f)
