@@ -7,14 +7,18 @@
 //! replay, updates, Polyak targets, tracing events per episode, a progress callback, skipped
 //! non-finite updates, and checkpoints from which a run resumes exactly.
 
+mod checkpoint;
 mod method;
 mod noise;
 mod objective;
 mod replay;
+mod run;
 mod trainer;
+mod update;
 
 pub use method::Method;
 pub use noise::Exploration;
 pub use objective::{critic_loss, multi_step_objective, stack_states, td_targets, World};
 pub use replay::{ReplayBuffer, Transition};
-pub use trainer::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError, Trainer};
+pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError};
+pub use trainer::Trainer;

@@ -1,0 +1,173 @@
+//! A run's parameters (`params.json`) and its complete state for an exact resume
+//! (`checkpoint.json`).
+
+use std::path::Path;
+
+use amcbf_envs::Kappa;
+use amcbf_nets::{Adam, Checkpoint};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::replay::ReplayBuffer;
+use crate::run::{CurvePoint, EpisodeLog, RunConfig, TrainError};
+use crate::trainer::Trainer;
+
+/// Everything a run needs to resume exactly.
+#[derive(Serialize, Deserialize)]
+struct RunState {
+    format_version: u32,
+    name: String,
+    episode: usize,
+    total_steps: usize,
+    updates: usize,
+    skipped_updates: usize,
+    rng: ChaCha8Rng,
+    nets: Vec<Checkpoint>,
+    optimisers: Vec<Adam>,
+    replay: ReplayBuffer,
+    episodes: Vec<EpisodeLog>,
+    curve: Vec<CurvePoint>,
+}
+
+const RUN_STATE_VERSION: u32 = 2;
+
+impl Trainer {
+    /// The trained parameters (actor, critic, class-K) as JSON; reloadable with
+    /// [`Trainer::load_params`].
+    pub fn params_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "run": self.cfg.name(),
+            "actor": Checkpoint::new("actor", self.actor.params()),
+            "critic": Checkpoint::new("critic", self.critics[0].params()),
+            "critic2": self.critics.get(1).map(|c| Checkpoint::new("critic", c.params())),
+            "class_k": match &self.kappa {
+                Kappa::Network(_) => serde_json::to_value(Checkpoint::new("class_k", &self.kappa.params())).expect("serialises"),
+                Kappa::Linear(f) => serde_json::json!({ "linear_gains": f.iter().map(|k| k.gain).collect::<Vec<_>>() }),
+            },
+        })
+    }
+
+    /// Loads parameters written by [`Trainer::params_json`] into this run's networks.
+    pub fn load_params(&mut self, path: &Path) -> Result<(), TrainError> {
+        let bad = |m: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let ck = |key: &str| -> Result<Checkpoint, TrainError> {
+            serde_json::from_value(v[key].clone()).map_err(|e| bad(format!("{key}: {e}")))
+        };
+        ck("actor")?.restore(path, "actor", self.actor.params_mut())?;
+        ck("critic")?.restore(path, "critic", self.critics[0].params_mut())?;
+        if let Some(c) = self.critics.get_mut(1) {
+            ck("critic2")?.restore(path, "critic", c.params_mut())?;
+        }
+        if self.kappa.is_learned() {
+            let mut k = self.kappa.params();
+            ck("class_k")?.restore(path, "class_k", &mut k)?;
+            self.kappa.set_params(&k);
+        }
+        Ok(())
+    }
+
+    /// Writes everything the run needs to resume exactly (networks, targets, optimisers, replay
+    /// buffer, generator state, logs), atomically.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        let state = RunState {
+            format_version: RUN_STATE_VERSION,
+            name: self.cfg.name(),
+            episode: self.episode,
+            total_steps: self.total_steps,
+            updates: self.updates,
+            skipped_updates: self.skipped_updates,
+            rng: self.rng.clone(),
+            nets: {
+                let mut nets = vec![
+                    Checkpoint::new("actor", self.actor.params()),
+                    Checkpoint::new("class_k", &self.kappa.params()),
+                    Checkpoint::new("actor", self.actor_target.params()),
+                    Checkpoint::new("class_k", &self.kappa_target.params()),
+                ];
+                for c in self.critics.iter().chain(&self.critic_targets) {
+                    nets.push(Checkpoint::new("critic", c.params()));
+                }
+                nets
+            },
+            optimisers: [&self.actor_opt, &self.kappa_opt]
+                .into_iter()
+                .chain(&self.critic_opts)
+                .cloned()
+                .collect(),
+            replay: self.replay.clone(),
+            episodes: self.episodes.clone(),
+            curve: self.curve.clone(),
+        };
+        let bad = |m: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let json = serde_json::to_string(&state).map_err(|e| bad(e.to_string()))?;
+        amcbf_nets::write_atomic(path, json.as_bytes()).map_err(|e| bad(e.to_string()))
+    }
+
+    /// Resumes a run from a checkpoint written by [`Trainer::save_checkpoint`] for the same
+    /// configuration.
+    pub fn resume(cfg: RunConfig, path: &Path) -> Result<Self, TrainError> {
+        let bad = |m: String| TrainError::Checkpoint {
+            path: path.display().to_string(),
+            message: m,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let state: RunState = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if state.format_version != RUN_STATE_VERSION {
+            return Err(bad(format!(
+                "format_version {} (this build reads {RUN_STATE_VERSION})",
+                state.format_version
+            )));
+        }
+        let mut tr = Self::new(cfg)?;
+        if state.name != tr.cfg.name() {
+            return Err(bad(format!(
+                "checkpoint of run {}, not {}",
+                state.name,
+                tr.cfg.name()
+            )));
+        }
+        let c = tr.critics.len();
+        if state.nets.len() != 4 + 2 * c || state.optimisers.len() != 2 + c {
+            return Err(bad(format!(
+                "expected {} networks and {} optimisers ({c} critic(s)), got {} and {}",
+                4 + 2 * c,
+                2 + c,
+                state.nets.len(),
+                state.optimisers.len()
+            )));
+        }
+        let mut nets = state.nets.into_iter();
+        let mut next = || nets.next().expect("count checked");
+        next().restore(path, "actor", tr.actor.params_mut())?;
+        let (mut kp, mut ktp) = (tr.kappa.params(), tr.kappa_target.params());
+        next().restore(path, "class_k", &mut kp)?;
+        next().restore(path, "actor", tr.actor_target.params_mut())?;
+        next().restore(path, "class_k", &mut ktp)?;
+        tr.kappa.set_params(&kp);
+        tr.kappa_target.set_params(&ktp);
+        for critic in tr.critics.iter_mut().chain(tr.critic_targets.iter_mut()) {
+            next().restore(path, "critic", critic.params_mut())?;
+        }
+        let mut opts = state.optimisers.into_iter();
+        tr.actor_opt = opts.next().expect("count checked");
+        tr.kappa_opt = opts.next().expect("count checked");
+        tr.critic_opts = opts.collect();
+        tr.curve = state.curve;
+        tr.replay = state.replay;
+        tr.rng = state.rng;
+        tr.episode = state.episode;
+        tr.total_steps = state.total_steps;
+        tr.updates = state.updates;
+        tr.skipped_updates = state.skipped_updates;
+        tr.episodes = state.episodes;
+        Ok(tr)
+    }
+}

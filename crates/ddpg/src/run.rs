@@ -1,0 +1,110 @@
+//! What a run is (`RunConfig`), what it reports as it goes (`Progress`, `EpisodeLog`,
+//! `CurvePoint`) and at the end (`RunOutput`), and why it can fail (`TrainError`).
+
+use amcbf_envs::{EpisodeEnd, EpisodeRecord, EvalMetrics, Scenario};
+use amcbf_nets::NetsError;
+use serde::{Deserialize, Serialize};
+
+use crate::method::Method;
+
+/// Why a run could not start, resume or save.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    /// A network could not be built or restored.
+    #[error(transparent)]
+    Nets(#[from] NetsError),
+    /// A checkpoint file could not be read or written.
+    #[error("{path}: {message}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// One run: a scenario, a method and a seed. Every hyper-parameter comes from the scenario.
+#[derive(Clone, Debug)]
+pub struct RunConfig {
+    /// The experiment.
+    pub scenario: Scenario,
+    /// The method.
+    pub method: Method,
+    /// The run seed; every random generator of the run is seeded from it.
+    pub seed: u64,
+}
+
+impl RunConfig {
+    /// The run's name: scenario, method and seed.
+    pub fn name(&self) -> String {
+        format!(
+            "{}/{}/seed-{}",
+            self.scenario.name,
+            self.method.name(),
+            self.seed
+        )
+    }
+
+    /// The horizon `H` of the method.
+    pub fn horizon(&self) -> usize {
+        match self.method {
+            Method::Amcbf => self.scenario.training.horizon,
+            _ => 0,
+        }
+    }
+}
+
+/// One training episode, as logged.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeLog {
+    /// Episode index.
+    pub episode: usize,
+    /// Sum of rewards.
+    pub ret: f64,
+    /// Discounted return.
+    pub discounted: f64,
+    /// How it ended.
+    pub end: EpisodeEnd,
+    /// Steps.
+    pub steps: usize,
+    /// Steps with an infeasible CBF-QP.
+    pub infeasible_steps: usize,
+}
+
+/// The deterministic policy's evaluation after some training episodes (the learning curve).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Training episodes done.
+    pub episode: usize,
+    /// The evaluation metrics then.
+    pub eval: EvalMetrics,
+}
+
+/// What the command line hears after each episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Progress {
+    /// Episodes finished.
+    pub done: usize,
+    /// Episodes in the run.
+    pub total: usize,
+    /// The episode just finished.
+    pub last: EpisodeLog,
+}
+
+/// A finished run.
+#[derive(Clone, Debug)]
+pub struct RunOutput {
+    /// Evaluation metrics of the final deterministic policy.
+    pub eval: EvalMetrics,
+    /// The evaluation episodes.
+    pub eval_episodes: Vec<EpisodeRecord>,
+    /// The training episodes.
+    pub episodes: Vec<EpisodeLog>,
+    /// Gradient updates made.
+    pub updates: usize,
+    /// Updates skipped because a loss or gradient was not finite.
+    pub skipped_updates: usize,
+    /// Evaluations every `training.eval_every` episodes.
+    pub curve: Vec<CurvePoint>,
+}
