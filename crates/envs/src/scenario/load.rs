@@ -1,0 +1,184 @@
+//! Reading a scenario: the file (size-capped), TOML parsing with located errors, `--set`
+//! overrides, and the validation pass that turns problems into located issues.
+
+use std::path::{Path, PathBuf};
+
+use crate::locate::{locate, Location};
+
+use super::Scenario;
+
+/// One problem found in a scenario file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScenarioIssue {
+    /// The file.
+    pub file: PathBuf,
+    /// Full key path, e.g. `obstacles[1].radius`.
+    pub key: String,
+    /// What is wrong.
+    pub message: String,
+    /// Line and column (1-based) where known.
+    pub location: Option<Location>,
+}
+
+impl std::fmt::Display for ScenarioIssue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(l) = self.location {
+            write!(f, ":{}:{}", l.line, l.column)?;
+        }
+        write!(f, ": {}: {}", self.key, self.message)
+    }
+}
+
+/// Every problem of a refused scenario file.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{}", .issues.iter().map(|i| i.to_string()).collect::<Vec<_>>().join("\n"))]
+pub struct ScenarioError {
+    /// One entry per problem.
+    pub issues: Vec<ScenarioIssue>,
+}
+
+/// Largest scenario file read (bigger input is refused before parsing).
+pub const MAX_FILE_BYTES: usize = 1 << 20;
+
+impl Scenario {
+    /// Reads, parses and validates a scenario file.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let one = |key: &str, message: String| ScenarioError {
+            issues: vec![ScenarioIssue {
+                file: path.to_path_buf(),
+                key: key.to_string(),
+                message,
+                location: None,
+            }],
+        };
+        let bytes = std::fs::read(path).map_err(|e| one("(file)", e.to_string()))?;
+        if bytes.len() > MAX_FILE_BYTES {
+            return Err(one(
+                "(file)",
+                format!(
+                    "{} bytes, larger than the {MAX_FILE_BYTES}-byte limit",
+                    bytes.len()
+                ),
+            ));
+        }
+        let text =
+            String::from_utf8(bytes).map_err(|e| one("(file)", format!("not UTF-8 text: {e}")))?;
+        Self::parse(&text, path)
+    }
+
+    /// Reads a scenario file and applies overrides `key=value` (a dotted key path such as
+    /// `training.critic` and a TOML value such as `"single"`, `0.01` or `[1.0]`; a bare word
+    /// is taken as a string), then validates the result like the file itself. An override
+    /// names a key that must exist in the schema; `key=none` unsets an optional key. Errors name
+    /// the override.
+    pub fn load_with_overrides(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
+        let base = Self::load(path)?;
+        if overrides.is_empty() {
+            return Ok(base);
+        }
+        let one = |key: &str, message: String| ScenarioError {
+            issues: vec![ScenarioIssue {
+                file: path.to_path_buf(),
+                key: key.to_string(),
+                message,
+                location: None,
+            }],
+        };
+        let mut table = toml::Table::try_from(&base)
+            .map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
+        for o in overrides {
+            let Some((key, raw)) = o.split_once('=') else {
+                return Err(one(o, "an override is key=value".into()));
+            };
+            let (key, raw) = (key.trim(), raw.trim());
+            let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+            let parts: Vec<&str> = key.split('.').collect();
+            if parts.iter().any(|p| p.is_empty()) {
+                return Err(one(key, format!("--set {o}: not a dotted key path")));
+            }
+            let mut at = &mut table;
+            for p in &parts[..parts.len() - 1] {
+                at = at
+                    .entry(p.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .ok_or_else(|| one(key, format!("--set {o}: {p} is not a table")))?;
+            }
+            if raw == "none" {
+                // `none` unsets an optional key (e.g. `class_k.max_slope=none`).
+                at.remove(parts[parts.len() - 1]);
+            } else {
+                at.insert(parts[parts.len() - 1].to_string(), value);
+            }
+        }
+        let text = toml::to_string(&table)
+            .map_err(|e| one("(overrides)", format!("cannot encode: {e}")))?;
+        let scenario: Scenario = toml::from_str(&text).map_err(|e| {
+            one(
+                "(overrides)",
+                format!(
+                    "--set {}: {}",
+                    overrides.join(" --set "),
+                    e.message().lines().next().unwrap_or("invalid")
+                ),
+            )
+        })?;
+        scenario.validated(path, |key| (format!("{key} (after --set)"), None))
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    pub fn parse(text: &str, file: &Path) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+            let location = e.span().map(|s| Location::at_offset(text, s.start));
+            let key = e.span().map_or_else(
+                || "(document)".to_string(),
+                |s| crate::locate::key_at(text, s.start),
+            );
+            let message = e
+                .message()
+                .lines()
+                .next()
+                .unwrap_or("invalid TOML")
+                .to_string();
+            ScenarioError {
+                issues: vec![ScenarioIssue {
+                    file: file.to_path_buf(),
+                    key,
+                    message,
+                    location,
+                }],
+            }
+        })?;
+        scenario.validated(file, |key| (key.to_string(), locate(text, key)))
+    }
+
+    /// The scenario itself, or every semantic problem of it as an issue of `file`; `name` gives
+    /// each problem's key as shown and its location.
+    fn validated(
+        self,
+        file: &Path,
+        name: impl Fn(&str) -> (String, Option<Location>),
+    ) -> Result<Self, ScenarioError> {
+        let problems = self.problems();
+        if problems.is_empty() {
+            return Ok(self);
+        }
+        let issues = problems
+            .into_iter()
+            .map(|(key, message)| {
+                let (key, location) = name(&key);
+                ScenarioIssue {
+                    file: file.to_path_buf(),
+                    key,
+                    message,
+                    location,
+                }
+            })
+            .collect();
+        Err(ScenarioError { issues })
+    }
+}

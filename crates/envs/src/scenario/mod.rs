@@ -1,0 +1,414 @@
+//! One TOML file describes one experiment completely: system, arena, obstacles, start and goal
+//! distributions, reward, episode rules, class-K settings, training and evaluation.
+
+use amcbf_dynamics::{CircularBarrier, Integrator};
+use serde::{Deserialize, Serialize};
+
+/// The two cars of the paper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SystemKind {
+    /// First-order Dubins car (paper eq. 10), CBF of relative degree 1.
+    FirstOrder,
+    /// Second-order Dubins car (paper eq. 12), HOCBF of relative degree 2.
+    SecondOrder,
+}
+
+/// Input limits: a box, a norm ball, or both.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Box `lower <= u <= upper`.
+    #[serde(default, rename = "box")]
+    pub bounds: Option<BoxLimits>,
+    /// `||u||_2 <= norm`.
+    #[serde(default)]
+    pub norm: Option<f64>,
+}
+
+/// A box of input limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxLimits {
+    /// Lower bounds (one per control).
+    pub lower: Vec<f64>,
+    /// Upper bounds.
+    pub upper: Vec<f64>,
+}
+
+/// The controlled system.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct System {
+    /// Which car.
+    pub kind: SystemKind,
+    /// Step length in seconds.
+    pub dt: f64,
+    /// Integration rule.
+    #[serde(default)]
+    pub integrator: Integrator,
+    /// Input limits.
+    pub limits: Limits,
+}
+
+/// The rectangle the car must stay in.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arena {
+    /// `[x_min, x_max]`.
+    pub x: [f64; 2],
+    /// `[y_min, y_max]`.
+    pub y: [f64; 2],
+}
+
+/// A circular obstacle.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// Centre.
+    pub center: [f64; 2],
+    /// Radius.
+    pub radius: f64,
+}
+
+/// A uniform distribution over a rectangle and a fixed heading (paper Table I: `-1.5 + U[0, 1)`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    /// `[low, high)` of `x`.
+    pub x: [f64; 2],
+    /// `[low, high)` of `y`.
+    pub y: [f64; 2],
+    /// Heading.
+    pub theta: f64,
+}
+
+/// Reward `-d ||x - x_f||^2 - b ||v - v_f||^2 - s` (paper eqs. 11, 13).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reward {
+    /// `d`, weight of the squared distance (position and wrapped heading) to the goal.
+    pub distance: f64,
+    /// `b`, weight of the squared velocity error (second-order car; goal velocity zero).
+    #[serde(default)]
+    pub velocity: f64,
+    /// `s`, the per-step penalty.
+    pub step: f64,
+    /// The one-time cost of a collision or of leaving the arena (a terminal transition).
+    pub crash_penalty: f64,
+    /// How a crash is charged: `constant` (the default: `crash_penalty`, bounded and Markov) or
+    /// `time_to_go` (the earlier rule, for the ablation: `crash_penalty` plus the cost of staying
+    /// at the crash point until the time limit).
+    #[serde(default)]
+    pub crash_cost: CrashCost,
+}
+
+/// How a crash is charged; see [`Reward::crash_cost`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CrashCost {
+    /// `crash_penalty` alone.
+    #[default]
+    Constant,
+    /// `crash_penalty` plus the remaining steps times the crash point's step cost.
+    TimeToGo,
+}
+
+/// How an episode ends.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Episode {
+    /// Time limit in steps (truncation).
+    pub max_steps: usize,
+    /// The goal is reached when the position is this close to it (terminal).
+    pub goal_tolerance: f64,
+    /// Stuck: an episode that reaches the time limit counts as stuck when over its last
+    /// `stuck_window` steps the distance to the goal fell by less than `stuck_progress`.
+    pub stuck_window: usize,
+    /// See `stuck_window`.
+    pub stuck_progress: f64,
+    /// A stuck episode counts as trapped when it ends within this distance of an obstacle
+    /// boundary, else as stalled.
+    #[serde(default = "trap_distance")]
+    pub trap_distance: f64,
+}
+
+fn trap_distance() -> f64 {
+    0.1
+}
+
+/// Class-K settings: the baseline's linear gains and the network's shape.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassKSettings {
+    /// Linear gains: one (`kappa`) for the first-order car, two (`alpha_1`, `alpha_2`) for the
+    /// HOCBF of the second-order car.
+    pub linear_gains: Vec<f64>,
+    /// Hidden sizes of each class-K network (paper Table II: (7, 7)).
+    pub hidden: Vec<usize>,
+    /// `eps` of `kappa(z) = m(z) - m(0) + eps z`.
+    pub eps: f64,
+    /// Slope bound `kappa' <= max_slope` built into each network (ours, not the paper's): the
+    /// continuous-time condition keeps the sampled system safe only while roughly
+    /// `kappa'(0) dt < 1`. Absent: unbounded (the paper's network).
+    #[serde(default)]
+    pub max_slope: Option<f64>,
+    /// Initialisation: `gain` (the default: rescaled so that `kappa'(0)` equals the linear gain
+    /// of the same function) or `random` (the network as drawn, for the ablation).
+    #[serde(default)]
+    pub init: ClassKInit,
+}
+
+/// How the class-K networks start; see [`ClassKSettings::init`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClassKInit {
+    /// `kappa'(0)` equals the linear gain.
+    #[default]
+    Gain,
+    /// As drawn.
+    Random,
+}
+
+/// The frame of the observation (see [`crate::Features`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Frame {
+    /// Offsets rotated into the car's frame, scaled, no constant inputs (the default).
+    #[default]
+    Body,
+    /// World-frame offsets, unscaled (the earlier observation, for the ablation).
+    World,
+}
+
+/// Safety-filter settings (ours; the paper's filter has no margin).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterSettings {
+    /// The filter enforces `h - margin >= 0` (obstacles inflated to radius
+    /// `sqrt(r^2 + margin)`): the continuous-time condition then absorbs the `O(dt^2)` error of
+    /// the sampled system (a car sliding along a boundary while it turns dips below a
+    /// tangent-held `h = 0` by up to ~2e-3 at dt = 0.1), so it does not cross the true `h = 0`.
+    #[serde(default)]
+    pub margin: f64,
+    /// The arena's sides as extra CBF rows with the linear gains (ours): leaving the arena then
+    /// stops being a way out of a trap. `false`: no wall rows (for the ablation).
+    #[serde(default)]
+    pub arena_walls: bool,
+    /// The wall rows sit this far inside the arena (absorbing the sampled system's error, as
+    /// `margin` does for the obstacles).
+    #[serde(default)]
+    pub wall_inset: f64,
+    /// The wall rows' linear gains (one per class-K function of the system; default: the
+    /// scenario's `class_k.linear_gains`).
+    #[serde(default)]
+    pub wall_gains: Option<Vec<f64>>,
+}
+
+/// Observation settings.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Observation {
+    /// The frame.
+    #[serde(default)]
+    pub frame: Frame,
+    /// Length scale `L` of the body-frame offsets (default: half the arena's larger side).
+    #[serde(default)]
+    pub length_scale: Option<f64>,
+}
+
+/// Exploration noise.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase", tag = "kind", deny_unknown_fields)]
+pub enum Noise {
+    /// Ornstein-Uhlenbeck `dx = theta (0 - x) dt + sigma dW`, reset every episode.
+    Ou {
+        /// Standard deviation scale.
+        sigma: f64,
+        /// Mean reversion rate.
+        theta: f64,
+    },
+    /// Independent Gaussian noise.
+    Gaussian {
+        /// Standard deviation, as a fraction of each control's half-range (the box's half-width,
+        /// or the norm bound's radius): `0.1` is the usual `N(0, 0.1 max_action)`.
+        sigma: f64,
+    },
+}
+
+/// The critic of the learner.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CriticKind {
+    /// Twin critics with clipped double-Q targets (TD3, Fujimoto et al. 2018), the default.
+    #[default]
+    Twin,
+    /// One critic (DDPG, as in the paper).
+    Single,
+}
+
+/// Training hyper-parameters (paper Table II by default).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Training {
+    /// Training episodes.
+    pub episodes: usize,
+    /// Environment steps with random actions before learning starts.
+    pub warmup_steps: usize,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Replay buffer capacity.
+    pub buffer_capacity: usize,
+    /// Discount `gamma`.
+    pub gamma: f64,
+    /// Target update rate `tau` in `theta' <- tau theta + (1 - tau) theta'`.
+    pub tau: f64,
+    /// Actor learning rate `alpha`.
+    pub actor_lr: f64,
+    /// Critic learning rate `beta`.
+    pub critic_lr: f64,
+    /// Class-K learning rate.
+    pub class_k_lr: f64,
+    /// Horizon `H` of the multi-step objective (`amcbf`); `amcbf-h0` uses 0.
+    pub horizon: usize,
+    /// Hidden sizes of actor and critic.
+    pub hidden: Vec<usize>,
+    /// Gradient updates every `update_every` environment steps.
+    pub update_every: usize,
+    /// Global gradient-norm clip of every update.
+    pub grad_clip: f64,
+    /// Exploration noise.
+    pub noise: Noise,
+    /// Rewards are multiplied by this factor inside the learner (critic targets and `J_H`), which
+    /// leaves the optimal policy unchanged and keeps the critic's values near unit scale.
+    #[serde(default = "one")]
+    pub reward_scale: f64,
+    /// Checkpoint every this many episodes (0: only at the end).
+    #[serde(default)]
+    pub checkpoint_every: usize,
+    /// `twin` (clipped double-Q, the default) or `single` (the paper's DDPG critic).
+    #[serde(default)]
+    pub critic: CriticKind,
+    /// Target policy smoothing: std of the Gaussian noise on the target action, as a fraction of
+    /// each control's half-range (TD3: 0.2; 0 disables).
+    #[serde(default = "target_noise")]
+    pub target_noise: f64,
+    /// The clip of that noise, same units (TD3: 0.5).
+    #[serde(default = "target_noise_clip")]
+    pub target_noise_clip: f64,
+    /// Actor, class-K and target updates every this many critic updates (TD3: 2; 1 is DDPG).
+    #[serde(default = "policy_delay")]
+    pub policy_delay: usize,
+    /// The `J_H` rollout stops at what ends an episode (goal, collision, arena exit): the
+    /// rewards after it and the critic tail are masked, and a crash costs the scenario's
+    /// `crash_penalty`. `false`: the paper's unmasked rollout (for the ablation).
+    #[serde(default = "yes")]
+    pub rollout_masks: bool,
+    /// Weight (raw reward per unit of barrier violation) of the differentiable safety term
+    /// `-w sum_i max(0, -h_i)` on every state of the `J_H` rollout. 0 disables.
+    #[serde(default)]
+    pub safety_weight: f64,
+    /// Evaluate the deterministic policy every this many training episodes, for the learning
+    /// curve (0: only at the end).
+    #[serde(default)]
+    pub eval_every: usize,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn yes() -> bool {
+    true
+}
+fn target_noise() -> f64 {
+    0.2
+}
+fn target_noise_clip() -> f64 {
+    0.5
+}
+fn policy_delay() -> usize {
+    2
+}
+
+/// Evaluation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Evaluation {
+    /// Number of fixed evaluation episodes.
+    pub episodes: usize,
+    /// Their seed (the same for every method).
+    pub seed: u64,
+}
+
+/// Gains of the nominal goal-seeking controller.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Nominal {
+    /// Proportional gain on the position error.
+    pub kp: f64,
+    /// Derivative gain on the velocity (second-order car).
+    #[serde(default)]
+    pub kd: f64,
+    /// Proportional gain on the heading error.
+    pub k_theta: f64,
+}
+
+/// One experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name (the experiment's id).
+    pub name: String,
+    /// The system.
+    pub system: System,
+    /// The arena.
+    pub arena: Arena,
+    /// Obstacles.
+    pub obstacles: Vec<Obstacle>,
+    /// Start distribution.
+    pub start: Region,
+    /// Goal distribution.
+    pub goal: Region,
+    /// Reward.
+    pub reward: Reward,
+    /// Episode rules.
+    pub episode: Episode,
+    /// Observation settings.
+    #[serde(default)]
+    pub observation: Observation,
+    /// Safety-filter settings.
+    #[serde(default)]
+    pub filter: FilterSettings,
+    /// Class-K settings.
+    pub class_k: ClassKSettings,
+    /// Training hyper-parameters.
+    pub training: Training,
+    /// Evaluation.
+    pub evaluation: Evaluation,
+    /// Nominal controller gains.
+    pub nominal: Nominal,
+}
+
+mod load;
+mod validate;
+
+pub use load::{ScenarioError, ScenarioIssue, MAX_FILE_BYTES};
+
+impl Scenario {
+    /// Number of controls of the system.
+    pub fn control_dim(&self) -> usize {
+        use amcbf_dynamics::ControlAffine;
+        crate::env::Car(self.system.kind).control_dim()
+    }
+
+    /// The obstacles as barriers.
+    pub fn barriers(&self) -> Vec<CircularBarrier> {
+        self.obstacles
+            .iter()
+            .map(|o| CircularBarrier {
+                center: o.center,
+                radius: o.radius,
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,457 @@
+//! Validation: every float finite (one walk over the serialised scenario), then the ranges and
+//! relations of each section.
+
+use super::{Noise, Scenario, SystemKind};
+
+fn positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+fn nonneg(v: f64) -> bool {
+    v.is_finite() && v >= 0.0
+}
+
+impl Scenario {
+    /// Every semantic problem as `(key, message)`: first every float that is not finite (one
+    /// check for every float key, whatever its section), then the ranges and relations of each
+    /// section (a value already reported as not finite is not reported again).
+    pub(super) fn problems(&self) -> Vec<(String, String)> {
+        let non_finite = self.non_finite_floats();
+        let mut p = self.range_problems();
+        let within = |inner: &str, key: &str| {
+            inner
+                .strip_prefix(key)
+                .is_some_and(|rest| rest.is_empty() || rest.starts_with(['.', '[']))
+        };
+        p.retain(|(key, _)| !non_finite.iter().any(|(k, _)| within(k, key)));
+        let mut all: Vec<(String, String)> = non_finite
+            .into_iter()
+            .map(|(k, v)| (k, format!("must be a finite number, got {v}")))
+            .collect();
+        all.append(&mut p);
+        all
+    }
+
+    /// Every float of the scenario that is NaN or infinite, as `(key path, value)`, found by
+    /// walking the scenario's own serialised form (so a new float field is covered without a
+    /// check of its own).
+    fn non_finite_floats(&self) -> Vec<(String, f64)> {
+        fn walk(v: &toml::Value, path: &str, out: &mut Vec<(String, f64)>) {
+            match v {
+                toml::Value::Float(f) if !f.is_finite() => out.push((path.to_string(), *f)),
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let p = if path.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{path}.{k}")
+                        };
+                        walk(v, &p, out);
+                    }
+                }
+                toml::Value::Array(a) => {
+                    for (i, v) in a.iter().enumerate() {
+                        walk(v, &format!("{path}[{i}]"), out);
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut out = Vec::new();
+        if let Ok(v) = toml::Value::try_from(self) {
+            walk(&v, "", &mut out);
+        }
+        out
+    }
+
+    /// The ranges and relations of each section, as `(key, message)`.
+    fn range_problems(&self) -> Vec<(String, String)> {
+        let mut p = Vec::new();
+        self.check_system(&mut p);
+        self.check_arena_and_obstacles(&mut p);
+        self.check_start_and_goal(&mut p);
+        self.check_reward(&mut p);
+        self.check_filter_and_observation(&mut p);
+        self.check_episode(&mut p);
+        self.check_class_k(&mut p);
+        self.check_training(&mut p);
+        self.check_evaluation(&mut p);
+        self.check_nominal(&mut p);
+        p
+    }
+
+    /// Ranges and relations of the system section.
+    fn check_system(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        if self.name.trim().is_empty() {
+            bad("name", "must not be empty".into());
+        }
+        if !(positive(self.system.dt) && self.system.dt <= 1.0) {
+            bad(
+                "system.dt",
+                format!("must be in (0, 1] seconds, got {}", self.system.dt),
+            );
+        }
+        let limits = &self.system.limits;
+        if limits.bounds.is_none() && limits.norm.is_none() {
+            bad("system.limits", "needs a box, a norm bound, or both".into());
+        }
+        if let Some(b) = &limits.bounds {
+            if b.lower.len() != 3 || b.upper.len() != 3 {
+                bad(
+                    "system.limits.box",
+                    format!(
+                        "needs 3 lower and 3 upper bounds, got {} and {}",
+                        b.lower.len(),
+                        b.upper.len()
+                    ),
+                );
+            } else {
+                for i in 0..3 {
+                    if !(b.lower[i].is_finite()
+                        && b.upper[i].is_finite()
+                        && b.lower[i] < 0.0
+                        && b.upper[i] > 0.0)
+                    {
+                        bad(
+                            "system.limits.box",
+                            format!(
+                                "control {i}: need finite lower < 0 < upper, got [{}, {}]",
+                                b.lower[i], b.upper[i]
+                            ),
+                        );
+                    }
+                }
+            }
+        }
+        if let Some(n) = limits.norm {
+            if !positive(n) {
+                bad(
+                    "system.limits.norm",
+                    format!("must be positive and finite, got {n}"),
+                );
+            }
+        }
+    }
+
+    /// Ranges and relations of the arena and obstacles sections.
+    fn check_arena_and_obstacles(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let a = &self.arena;
+        if !(a.x.iter().chain(&a.y).all(|v| v.is_finite()) && a.x[0] < a.x[1] && a.y[0] < a.y[1]) {
+            bad("arena", format!("needs finite x = [min, max], y = [min, max] with min < max, got x {:?}, y {:?}", a.x, a.y));
+        }
+        for (i, o) in self.obstacles.iter().enumerate() {
+            if !o.center.iter().all(|v| v.is_finite()) {
+                bad(
+                    &format!("obstacles[{i}].center"),
+                    format!("must be finite, got {:?}", o.center),
+                );
+            }
+            if !positive(o.radius) {
+                bad(
+                    &format!("obstacles[{i}].radius"),
+                    format!("must be positive and finite, got {}", o.radius),
+                );
+            }
+        }
+    }
+
+    /// Ranges and relations of the start and goal sections.
+    fn check_start_and_goal(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let a = &self.arena;
+        for (name, r) in [("start", &self.start), ("goal", &self.goal)] {
+            let ok =
+                r.x.iter()
+                    .chain(&r.y)
+                    .chain([&r.theta])
+                    .all(|v| v.is_finite())
+                    && r.x[0] <= r.x[1]
+                    && r.y[0] <= r.y[1];
+            if !ok {
+                bad(name, format!("needs finite x = [low, high], y = [low, high] with low <= high, got x {:?}, y {:?}", r.x, r.y));
+                continue;
+            }
+            let corners_in = [r.x[0], r.x[1]].iter().all(|&x| x > a.x[0] && x < a.x[1])
+                && [r.y[0], r.y[1]].iter().all(|&y| y > a.y[0] && y < a.y[1]);
+            if !corners_in {
+                bad(
+                    name,
+                    format!("region x {:?}, y {:?} is not inside the arena", r.x, r.y),
+                );
+            }
+            // The region clears every obstacle: the closest point of the rectangle to each centre.
+            for (k, o) in self.obstacles.iter().enumerate() {
+                let cx = o.center[0].clamp(r.x[0], r.x[1]);
+                let cy = o.center[1].clamp(r.y[0], r.y[1]);
+                let d = ((cx - o.center[0]).powi(2) + (cy - o.center[1]).powi(2)).sqrt();
+                if d <= o.radius {
+                    bad(
+                        name,
+                        format!("region x {:?}, y {:?} overlaps obstacles[{k}]", r.x, r.y),
+                    );
+                }
+            }
+        }
+    }
+
+    /// Ranges and relations of the reward section.
+    fn check_reward(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let rw = &self.reward;
+        for (key, v) in [
+            ("reward.distance", rw.distance),
+            ("reward.velocity", rw.velocity),
+            ("reward.step", rw.step),
+            ("reward.crash_penalty", rw.crash_penalty),
+        ] {
+            if !nonneg(v) {
+                bad(key, format!("must be non-negative and finite, got {v}"));
+            }
+        }
+    }
+
+    /// Ranges and relations of the filter and observation sections.
+    fn check_filter_and_observation(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        if !(nonneg(self.filter.margin) && self.filter.margin < 1.0) {
+            bad(
+                "filter.margin",
+                format!("must be in [0, 1), got {}", self.filter.margin),
+            );
+        }
+        if let Some(g) = &self.filter.wall_gains {
+            if g.len() != self.class_k.linear_gains.len() || !g.iter().all(|v| positive(*v)) {
+                bad(
+                    "filter.wall_gains",
+                    format!(
+                        "needs {} positive gain(s), like class_k.linear_gains, got {g:?}",
+                        self.class_k.linear_gains.len()
+                    ),
+                );
+            }
+        }
+        if let Some(l) = self.observation.length_scale {
+            if !positive(l) {
+                bad(
+                    "observation.length_scale",
+                    format!("must be positive and finite, got {l}"),
+                );
+            }
+        }
+        let a = &self.arena;
+        let room = 0.5 * (a.x[1] - a.x[0]).min(a.y[1] - a.y[0]);
+        if !(nonneg(self.filter.wall_inset) && self.filter.wall_inset < room) {
+            bad(
+                "filter.wall_inset",
+                format!(
+                    "must be in [0, {room}) (half the arena's smaller side), got {}",
+                    self.filter.wall_inset
+                ),
+            );
+        }
+    }
+
+    /// Ranges and relations of the episode section.
+    fn check_episode(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let e = &self.episode;
+        if e.max_steps == 0 || e.max_steps > 100_000 {
+            bad(
+                "episode.max_steps",
+                format!("must be in 1..=100000, got {}", e.max_steps),
+            );
+        }
+        if !positive(e.goal_tolerance) {
+            bad(
+                "episode.goal_tolerance",
+                format!("must be positive, got {}", e.goal_tolerance),
+            );
+        }
+        if e.stuck_window == 0 {
+            bad("episode.stuck_window", "must be positive".into());
+        }
+        if !nonneg(e.trap_distance) {
+            bad(
+                "episode.trap_distance",
+                format!("must be non-negative and finite, got {}", e.trap_distance),
+            );
+        }
+        if !nonneg(e.stuck_progress) {
+            bad(
+                "episode.stuck_progress",
+                format!("must be non-negative, got {}", e.stuck_progress),
+            );
+        }
+    }
+
+    /// Ranges and relations of the class k section.
+    fn check_class_k(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let ck = &self.class_k;
+        let gains = match self.system.kind {
+            SystemKind::FirstOrder => 1,
+            SystemKind::SecondOrder => 2,
+        };
+        if ck.linear_gains.len() != gains {
+            bad(
+                "class_k.linear_gains",
+                format!(
+                    "needs {gains} gain(s) for this system, got {}",
+                    ck.linear_gains.len()
+                ),
+            );
+        }
+        if let Some(g) = ck.linear_gains.iter().find(|g| !positive(**g)) {
+            bad(
+                "class_k.linear_gains",
+                format!("gains must be positive, got {g}"),
+            );
+        }
+        if ck.hidden.is_empty() || ck.hidden.iter().any(|&h| h == 0 || h > 1024) {
+            bad(
+                "class_k.hidden",
+                format!("needs sizes in 1..=1024, got {:?}", ck.hidden),
+            );
+        }
+        if !positive(ck.eps) {
+            bad("class_k.eps", format!("must be positive, got {}", ck.eps));
+        }
+        if let Some(l) = ck.max_slope {
+            let top = ck.linear_gains.iter().copied().fold(ck.eps, f64::max);
+            if !(l.is_finite() && l > top) {
+                bad(
+                    "class_k.max_slope",
+                    format!("must be finite and above eps and every linear gain ({top}), got {l}"),
+                );
+            }
+        }
+    }
+
+    /// Ranges and relations of the training section.
+    fn check_training(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let t = &self.training;
+        if t.batch_size == 0 || t.batch_size > 4096 {
+            bad(
+                "training.batch_size",
+                format!("must be in 1..=4096, got {}", t.batch_size),
+            );
+        }
+        if t.buffer_capacity < t.batch_size {
+            bad(
+                "training.buffer_capacity",
+                format!("must be at least the batch size, got {}", t.buffer_capacity),
+            );
+        }
+        if !(t.gamma.is_finite() && t.gamma > 0.0 && t.gamma <= 1.0) {
+            bad(
+                "training.gamma",
+                format!("must be in (0, 1], got {}", t.gamma),
+            );
+        }
+        if !(t.tau.is_finite() && t.tau > 0.0 && t.tau <= 1.0) {
+            bad("training.tau", format!("must be in (0, 1], got {}", t.tau));
+        }
+        for (key, v) in [
+            ("training.actor_lr", t.actor_lr),
+            ("training.critic_lr", t.critic_lr),
+            ("training.class_k_lr", t.class_k_lr),
+            ("training.grad_clip", t.grad_clip),
+        ] {
+            if !positive(v) {
+                bad(key, format!("must be positive and finite, got {v}"));
+            }
+        }
+        if t.horizon > 50 {
+            bad(
+                "training.horizon",
+                format!("must be at most 50, got {}", t.horizon),
+            );
+        }
+        if t.hidden.is_empty() || t.hidden.iter().any(|&h| h == 0 || h > 4096) {
+            bad(
+                "training.hidden",
+                format!("needs sizes in 1..=4096, got {:?}", t.hidden),
+            );
+        }
+        if t.update_every == 0 {
+            bad("training.update_every", "must be positive".into());
+        }
+        if !positive(t.reward_scale) {
+            bad(
+                "training.reward_scale",
+                format!("must be positive and finite, got {}", t.reward_scale),
+            );
+        }
+        for (key, v) in [
+            ("training.target_noise", t.target_noise),
+            ("training.target_noise_clip", t.target_noise_clip),
+            ("training.safety_weight", t.safety_weight),
+        ] {
+            if !nonneg(v) {
+                bad(key, format!("must be non-negative and finite, got {v}"));
+            }
+        }
+        if t.policy_delay == 0 || t.policy_delay > 100 {
+            bad(
+                "training.policy_delay",
+                format!("must be in 1..=100, got {}", t.policy_delay),
+            );
+        }
+        match t.noise {
+            Noise::Ou { sigma, theta } => {
+                if !nonneg(sigma) {
+                    bad(
+                        "training.noise.sigma",
+                        format!("must be non-negative, got {sigma}"),
+                    );
+                }
+                if !nonneg(theta) {
+                    bad(
+                        "training.noise.theta",
+                        format!("must be non-negative, got {theta}"),
+                    );
+                }
+            }
+            Noise::Gaussian { sigma } => {
+                if !nonneg(sigma) {
+                    bad(
+                        "training.noise.sigma",
+                        format!("must be non-negative, got {sigma}"),
+                    );
+                }
+            }
+        }
+    }
+
+    /// Ranges and relations of the evaluation section.
+    fn check_evaluation(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        if self.evaluation.episodes == 0 || self.evaluation.episodes > 100_000 {
+            bad(
+                "evaluation.episodes",
+                format!("must be in 1..=100000, got {}", self.evaluation.episodes),
+            );
+        }
+    }
+
+    /// Ranges and relations of the nominal section.
+    fn check_nominal(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let n = &self.nominal;
+        for (key, v) in [
+            ("nominal.kp", n.kp),
+            ("nominal.kd", n.kd),
+            ("nominal.k_theta", n.k_theta),
+        ] {
+            if !nonneg(v) {
+                bad(key, format!("must be non-negative and finite, got {v}"));
+            }
+        }
+        // The HOCBF starting condition at rest: psi_1 = hdot + alpha_1(h) = alpha_1 h >= 0 needs
+        // h >= 0 at every start, which the region check above already guarantees; and with
+        // linear gains psi_1 >= 0 at rest holds exactly then.
+    }
+}
