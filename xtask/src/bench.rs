@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use amcbf_ddpg::{Method, RunConfig, Trainer};
-use amcbf_envs::{Kappa, SafetyFilter, Scenario};
-use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic};
+use amcbf_envs::{SafetyFilter, Scenario};
+use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
 use amcbf_tape::{Mat, Tape};
 use clarabel::algebra::CscMatrix;
@@ -192,8 +192,8 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     let path = crate::workspace::project_root().join("scenarios/optimality.toml");
     let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut filter = SafetyFilter::new(&s);
-    let linear = Kappa::linear(&s)?;
-    let learned = Kappa::network(&s, &mut StdRng::seed_from_u64(0))?;
+    let linear = s.linear_class_k()?;
+    let learned = s.class_k_networks(&mut StdRng::seed_from_u64(0))?;
     let (x, u) = ([-0.3, -0.3, 0.7], [0.9, 0.1, 0.2]);
     b.row("filter.step", || {
         black_box(filter.filter(&x, &u, &linear));

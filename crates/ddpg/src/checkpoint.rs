@@ -37,11 +37,11 @@ impl Trainer {
     pub fn params_json(&self) -> serde_json::Value {
         serde_json::json!({
             "run": self.cfg.name(),
-            "actor": Checkpoint::new("actor", self.actor.params()),
-            "critic": Checkpoint::new("critic", self.critics[0].params()),
-            "critic2": self.critics.get(1).map(|c| Checkpoint::new("critic", c.params())),
+            "actor": Checkpoint::of("actor", &self.actor),
+            "critic": Checkpoint::of("critic", &self.critics[0]),
+            "critic2": self.critics.get(1).map(|c| Checkpoint::of("critic", c)),
             "class_k": match &self.kappa {
-                Kappa::Network(_) => serde_json::to_value(Checkpoint::new("class_k", &self.kappa.params())).expect("serialises"),
+                Kappa::Network(_) => serde_json::to_value(Checkpoint::of("class_k", &self.kappa)).expect("serialises"),
                 Kappa::Linear(f) => serde_json::json!({ "linear_gains": f.iter().map(|k| k.gain).collect::<Vec<_>>() }),
             },
         })
@@ -58,15 +58,13 @@ impl Trainer {
         let ck = |key: &str| -> Result<Checkpoint, TrainError> {
             serde_json::from_value(v[key].clone()).map_err(|e| bad(format!("{key}: {e}")))
         };
-        ck("actor")?.restore(path, "actor", self.actor.params_mut())?;
-        ck("critic")?.restore(path, "critic", self.critics[0].params_mut())?;
+        ck("actor")?.restore_params(path, "actor", &mut self.actor)?;
+        ck("critic")?.restore_params(path, "critic", &mut self.critics[0])?;
         if let Some(c) = self.critics.get_mut(1) {
-            ck("critic2")?.restore(path, "critic", c.params_mut())?;
+            ck("critic2")?.restore_params(path, "critic", c)?;
         }
         if self.kappa.is_learned() {
-            let mut k = self.kappa.params();
-            ck("class_k")?.restore(path, "class_k", &mut k)?;
-            self.kappa.set_params(&k);
+            ck("class_k")?.restore_params(path, "class_k", &mut self.kappa)?;
         }
         Ok(())
     }
@@ -84,13 +82,13 @@ impl Trainer {
             rng: self.rng.clone(),
             nets: {
                 let mut nets = vec![
-                    Checkpoint::new("actor", self.actor.params()),
-                    Checkpoint::new("class_k", &self.kappa.params()),
-                    Checkpoint::new("actor", self.actor_target.params()),
-                    Checkpoint::new("class_k", &self.kappa_target.params()),
+                    Checkpoint::of("actor", &self.actor),
+                    Checkpoint::of("class_k", &self.kappa),
+                    Checkpoint::of("actor", &self.actor_target),
+                    Checkpoint::of("class_k", &self.kappa_target),
                 ];
                 for c in self.critics.iter().chain(&self.critic_targets) {
-                    nets.push(Checkpoint::new("critic", c.params()));
+                    nets.push(Checkpoint::of("critic", c));
                 }
                 nets
             },
@@ -146,15 +144,12 @@ impl Trainer {
         }
         let mut nets = state.nets.into_iter();
         let mut next = || nets.next().expect("count checked");
-        next().restore(path, "actor", tr.actor.params_mut())?;
-        let (mut kp, mut ktp) = (tr.kappa.params(), tr.kappa_target.params());
-        next().restore(path, "class_k", &mut kp)?;
-        next().restore(path, "actor", tr.actor_target.params_mut())?;
-        next().restore(path, "class_k", &mut ktp)?;
-        tr.kappa.set_params(&kp);
-        tr.kappa_target.set_params(&ktp);
+        next().restore_params(path, "actor", &mut tr.actor)?;
+        next().restore_params(path, "class_k", &mut tr.kappa)?;
+        next().restore_params(path, "actor", &mut tr.actor_target)?;
+        next().restore_params(path, "class_k", &mut tr.kappa_target)?;
         for critic in tr.critics.iter_mut().chain(tr.critic_targets.iter_mut()) {
-            next().restore(path, "critic", critic.params_mut())?;
+            next().restore_params(path, "critic", critic)?;
         }
         let mut opts = state.optimisers.into_iter();
         tr.actor_opt = opts.next().expect("count checked");

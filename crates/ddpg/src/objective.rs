@@ -19,7 +19,7 @@ use amcbf_envs::{
     barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd, Kappa,
     SafetyFilter, GOAL_DIM,
 };
-use amcbf_nets::{Actor, Critic};
+use amcbf_nets::{Actor, Bound, Critic, Params};
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::replay::Transition;
@@ -51,19 +51,15 @@ pub fn stack_states(batch: &[&Transition], next: bool) -> (Mat<f64>, Mat<f64>) {
     (x, g)
 }
 
-/// Records `J_H` averaged over the batch, for actor variables `av` and class-K variables `kv`
-/// (the critic enters frozen as `cv`). Returns `J_H` (`1 x 1`) and the number of infeasible
+/// Records `J_H` averaged over the batch, for the actor and the class-K functions as bound on
+/// `tape` (trainable, to differentiate `J_H` with respect to them; the critic enters frozen). Returns `J_H` (`1 x 1`) and the number of infeasible
 /// filter solves along the rollout.
-#[allow(clippy::too_many_arguments)]
 pub fn multi_step_objective(
     tape: &mut Tape,
     world: &World<'_>,
-    actor: &Actor,
-    av: &[Var],
-    kappa: &Kappa,
-    kv: &[Vec<Var>],
-    critic: &Critic,
-    cv: &[Var],
+    actor: &Bound<'_, Actor>,
+    kappa: &Bound<'_, Kappa>,
+    critic: &Bound<'_, Critic>,
     x0: &Mat<f64>,
     goal: &Mat<f64>,
     horizon: usize,
@@ -79,8 +75,8 @@ pub fn multi_step_objective(
     let mut alive = vec![1.0; b];
     let act = |tape: &mut Tape, x: Var, infeasible: &mut usize| {
         let o = observe_on_tape(tape, features, x, g);
-        let u_rl = actor.forward(tape, av, o);
-        let (u_r, outcomes) = world.filter.filter_on_tape(tape, x, u_rl, kappa, kv);
+        let u_rl = actor.model.forward(tape, &actor.vars, o);
+        let (u_r, outcomes) = world.filter.filter_on_tape(tape, x, u_rl, kappa);
         *infeasible += outcomes.iter().filter(|o| o.relaxed).count();
         (o, u_r)
     };
@@ -106,7 +102,7 @@ pub fn multi_step_objective(
         terms.push(tape.scale(r, world.reward_scale * world.gamma.powi(k as i32)));
     }
     let (o_h, u_h) = act(tape, x, &mut infeasible);
-    let mut q = critic.forward(tape, cv, o_h, u_h);
+    let mut q = critic.model.forward(tape, &critic.vars, o_h, u_h);
     if training.rollout_masks {
         let m = tape.constant(Mat::from_fn(1, b, |_, j| alive[j]));
         q = tape.mul(q, m);
@@ -189,8 +185,8 @@ pub fn td_targets(
         }
         u = tape.constant(smoothed);
     }
-    let kv = kappa_t.bind(&mut tape);
-    let (u_r, _) = world.filter.filter_on_tape(&mut tape, xv, u, kappa_t, &kv);
+    let kappa_t = Bound::frozen(kappa_t, &mut tape);
+    let (u_r, _) = world.filter.filter_on_tape(&mut tape, xv, u, &kappa_t);
     let mut qmin = vec![f64::INFINITY; batch.len()];
     for critic_t in critics_t {
         let cv = critic_t.bind_frozen(&mut tape);

@@ -75,9 +75,9 @@ impl Trainer {
         let controls = s.control_dim();
         let mut critics = vec![Critic::new(obs_dim, controls, &t.hidden, &mut rng)?];
         let kappa = if cfg.method.learns_class_k() {
-            Kappa::network(s, &mut rng)?
+            s.class_k_networks(&mut rng)?
         } else {
-            Kappa::linear(s)?
+            s.linear_class_k()?
         };
         if t.critic == CriticKind::Twin {
             critics.push(Critic::new(obs_dim, controls, &t.hidden, &mut rng)?);

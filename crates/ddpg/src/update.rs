@@ -1,7 +1,7 @@
 //! One gradient update: the critics on TD targets, then (every `policy_delay` updates) the actor
 //! and the class-K functions through the H-step objective, then the targets.
 
-use amcbf_nets::{polyak_update, ActionLimits, Critic};
+use amcbf_nets::{polyak, ActionLimits, Bound, Critic};
 use amcbf_tape::{Mat, Tape};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -67,10 +67,10 @@ impl Trainer {
         let mut critic_ok = true;
         for critic in &self.critics {
             let mut tape = Tape::new();
-            let cv = critic.bind(&mut tape);
-            let loss = critic_loss(&mut tape, &world, critic, &cv, &batch, &y);
+            let critic = Bound::trainable(critic, &mut tape);
+            let loss = critic_loss(&mut tape, &world, critic.model, &critic.vars, &batch, &y);
             let grads = tape.backward(loss);
-            let g: Vec<Mat<f64>> = cv.iter().map(|v| grads.wrt(*v)).collect();
+            let g = critic.grads(&grads);
             critic_ok &= tape.scalar(loss).is_finite() && all_finite(&g);
             critic_grads.push(g);
         }
@@ -81,26 +81,23 @@ impl Trainer {
         if policy_step {
             let (x0, goal) = stack_states(&batch, false);
             let mut tape = Tape::new();
-            let av = self.actor.bind(&mut tape);
-            let kv = self.kappa.bind(&mut tape);
-            let cvf = self.critics[0].bind_frozen(&mut tape);
+            let actor = Bound::trainable(&self.actor, &mut tape);
+            let kappa = Bound::trainable(&self.kappa, &mut tape);
+            let critic = Bound::frozen(&self.critics[0], &mut tape);
             let (j, _) = multi_step_objective(
                 &mut tape,
                 &world,
-                &self.actor,
-                &av,
-                &self.kappa,
-                &kv,
-                &self.critics[0],
-                &cvf,
+                &actor,
+                &kappa,
+                &critic,
                 &x0,
                 &goal,
                 self.cfg.horizon(),
             );
             let neg = tape.neg(j);
             let grads = tape.backward(neg);
-            let actor_grads: Vec<Mat<f64>> = av.iter().map(|v| grads.wrt(*v)).collect();
-            let kappa_grads: Vec<Mat<f64>> = kv.iter().flatten().map(|v| grads.wrt(*v)).collect();
+            let actor_grads = actor.grads(&grads);
+            let kappa_grads = kappa.grads(&grads);
             actor_ok =
                 tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
             policy_grads = Some((actor_grads, kappa_grads));
@@ -117,24 +114,19 @@ impl Trainer {
             .zip(&mut self.critic_opts)
             .zip(&critic_grads)
         {
-            opt.step(critic.params_mut(), g);
+            opt.step_params(critic, g);
         }
         if let Some((actor_grads, kappa_grads)) = policy_grads {
-            self.actor_opt.step(self.actor.params_mut(), &actor_grads);
+            // In place, no copies: Adam on the networks, then Polyak on the targets.
+            self.actor_opt.step_params(&mut self.actor, &actor_grads);
             if self.kappa.is_learned() {
-                let mut k = self.kappa.params();
-                self.kappa_opt.step(&mut k, &kappa_grads);
-                self.kappa.set_params(&k);
+                self.kappa_opt.step_params(&mut self.kappa, &kappa_grads);
             }
-            polyak_update(self.actor_target.params_mut(), self.actor.params(), t.tau);
+            polyak(&mut self.actor_target, &self.actor, t.tau);
             for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
-                polyak_update(target.params_mut(), critic.params(), t.tau);
+                polyak(target, critic, t.tau);
             }
-            if self.kappa.is_learned() {
-                let mut kt = self.kappa_target.params();
-                polyak_update(&mut kt, &self.kappa.params(), t.tau);
-                self.kappa_target.set_params(&kt);
-            }
+            polyak(&mut self.kappa_target, &self.kappa, t.tau);
         }
         self.updates += 1;
     }

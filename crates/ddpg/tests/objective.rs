@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use amcbf_ddpg::{multi_step_objective, World};
-use amcbf_envs::{Env, Kappa, SafetyFilter, Scenario};
-use amcbf_nets::{ActionLimits, Actor, Critic};
-use amcbf_tape::{check_gradients, Mat, Var};
+use amcbf_envs::{Env, SafetyFilter, Scenario};
+use amcbf_nets::{ActionLimits, Actor, Bound, Critic, Params};
+use amcbf_tape::{check_gradients, Mat};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
@@ -46,28 +46,22 @@ fn check(name: &str, horizon: usize, x0: Mat<f64>) {
         }
     }
     let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
-    let kappa = Kappa::network(&s, &mut rng).unwrap();
+    let kappa = s.class_k_networks(&mut rng).unwrap();
     let goal = Mat::from_fn(3, x0.ncols(), |i, j| [2.0, 2.2, 0.785][i] - 0.1 * j as f64);
     let na = actor.params().len();
     let mut inputs = actor.params().to_vec();
-    inputs.extend(kappa.params());
-    let per_fn = kappa.get(0).params().len();
+    inputs.extend(kappa.tensors().into_iter().cloned());
     let result = check_gradients(&inputs, 1e-6, |t, v| {
-        let kv: Vec<Vec<Var>> = v[na..].chunks(per_fn).map(|c| c.to_vec()).collect();
-        let cv = critic.bind_frozen(t);
-        let (j, _) = multi_step_objective(
-            t,
-            &world,
-            &actor,
-            &v[..na],
-            &kappa,
-            &kv,
-            &critic,
-            &cv,
-            &x0,
-            &goal,
-            horizon,
-        );
+        let actor = Bound {
+            model: &actor,
+            vars: v[..na].to_vec(),
+        };
+        let kappa = Bound {
+            model: &kappa,
+            vars: v[na..].to_vec(),
+        };
+        let critic = Bound::frozen(&critic, t);
+        let (j, _) = multi_step_objective(t, &world, &actor, &kappa, &critic, &x0, &goal, horizon);
         j
     });
     assert!(

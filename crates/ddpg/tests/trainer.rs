@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use amcbf_ddpg::{Method, RunConfig, Trainer, Transition};
-use amcbf_envs::{Kappa, Scenario};
+use amcbf_envs::Scenario;
+use amcbf_nets::Params;
 
 fn tiny(name: &str) -> Scenario {
     let mut s = Scenario::load(
@@ -113,7 +114,7 @@ fn linear_leaves_the_class_k_unchanged() {
     let out = t.run(Some(4), &mut |_| {});
     assert!(out.updates > 0);
     assert_eq!(t.kappa(), &before);
-    assert_eq!(t.kappa(), &Kappa::linear(&s).unwrap());
+    assert_eq!(t.kappa(), &s.linear_class_k().unwrap());
 }
 
 #[test]
@@ -133,7 +134,7 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
     let before = (
         t.actor().params().to_vec(),
         t.critic().params().to_vec(),
-        t.kappa().params(),
+        t.kappa().tensors().into_iter().cloned().collect::<Vec<_>>(),
     );
     let mut poisoned_buffer = amcbf_ddpg::ReplayBuffer::new(10);
     poisoned_buffer.push(poisoned);
@@ -145,7 +146,7 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
         (
             t.actor().params().to_vec(),
             t.critic().params().to_vec(),
-            t.kappa().params()
+            t.kappa().tensors().into_iter().cloned().collect::<Vec<_>>()
         ),
         before
     );

@@ -2,8 +2,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{Env, EnvState, EpisodeEnd};
 use crate::filter::SafetyFilter;
-use crate::kappa::Kappa;
 use crate::scenario::Scenario;
+use amcbf_nets::Kappa;
 
 /// One episode as it happened.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

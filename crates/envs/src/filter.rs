@@ -8,10 +8,10 @@ use amcbf_qp::{
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::env::Car;
-use crate::kappa::Kappa;
 use crate::scenario::{Scenario, SystemKind};
 use crate::tape_ops::{barrier_terms_of, terms_per_obstacle, wall_terms_on_tape};
 use crate::walls::Wall;
+use amcbf_nets::{Bound, Kappa};
 
 /// The result of filtering one action.
 #[derive(Clone, Debug, PartialEq)]
@@ -210,14 +210,13 @@ impl SafetyFilter {
 
     /// The filter on the tape for a batch: `u_R` (`3 x B`) from states `x` (`n x B`) and proposed
     /// actions `u_rl` (`3 x B`), differentiable with respect to both and to the class-K
-    /// parameters `kvars` (from [`Kappa::bind`]).
+    /// parameters bound in `kappa` (trainable or frozen, see [`Bound`]).
     pub fn filter_on_tape(
         &self,
         tape: &mut Tape,
         x: Var,
         u_rl: Var,
-        kappa: &Kappa,
-        kvars: &[Vec<Var>],
+        kappa: &Bound<'_, Kappa>,
     ) -> (Var, Vec<Outcome>) {
         let (_, b) = tape.shape(x);
         let k = self.barriers.len();
@@ -246,7 +245,8 @@ impl SafetyFilter {
         }
         let (mut g_rows, mut h_rows) = (Vec::new(), Vec::new());
         if k > 0 {
-            self.obstacle_rows_on_tape(tape, x, kappa, kvars, &mut g_rows, &mut h_rows);
+            let kvars = kappa.model.split(&kappa.vars);
+            self.obstacle_rows_on_tape(tape, x, kappa.model, &kvars, &mut g_rows, &mut h_rows);
         }
         if !self.walls.is_empty() {
             let wt = wall_terms_on_tape(tape, &self.walls, self.kind, self.car, x);
@@ -287,7 +287,7 @@ impl SafetyFilter {
         tape: &mut Tape,
         x: Var,
         kappa: &Kappa,
-        kvars: &[Vec<Var>],
+        kvars: &[&[Var]],
         g_rows: &mut Vec<Var>,
         h_rows: &mut Vec<Var>,
     ) {
@@ -301,7 +301,7 @@ impl SafetyFilter {
         let h_all = tape.concat_cols(&hs);
         match self.kind {
             SystemKind::FirstOrder => {
-                let kap = kappa.get(0).eval(tape, &kvars[0], h_all);
+                let kap = kappa.get(0).eval(tape, kvars[0], h_all);
                 for o in 0..k {
                     let lf = row(tape, o, 1);
                     let kap_o = tape.slice_cols(kap, o * b, b);
@@ -311,11 +311,11 @@ impl SafetyFilter {
                 }
             }
             SystemKind::SecondOrder => {
-                let (a1, a1z) = kappa.get(0).eval_with_derivative(tape, &kvars[0], h_all);
+                let (a1, a1z) = kappa.get(0).eval_with_derivative(tape, kvars[0], h_all);
                 let hdots: Vec<Var> = (0..k).map(|o| row(tape, o, 1)).collect();
                 let hdot_all = tape.concat_cols(&hdots);
                 let psi = tape.add(hdot_all, a1);
-                let a2 = kappa.get(1).eval(tape, &kvars[1], psi);
+                let a2 = kappa.get(1).eval(tape, kvars[1], psi);
                 let damp = tape.mul(a1z, hdot_all);
                 for o in 0..k {
                     let lf2 = row(tape, o, 2);

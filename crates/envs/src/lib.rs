@@ -22,11 +22,12 @@ mod scenario;
 mod tape_ops;
 mod walls;
 
+/// The filter's class-K functions (defined in `amcbf-nets`).
+pub use amcbf_nets::Kappa;
 pub use env::{Car, Env, EnvState, EpisodeEnd, Step};
 pub use eval::{evaluate, metrics, run_episode, EpisodeRecord, EvalMetrics};
 pub use features::{wrap_angle, Features};
 pub use filter::{Filtered, Rows, SafetyFilter};
-pub use kappa::Kappa;
 pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{

@@ -4,11 +4,10 @@
 
 use std::path::Path;
 
-use amcbf_envs::{
-    observe_on_tape, reward_on_tape, step_on_tape, Env, Kappa, SafetyFilter, Scenario,
-};
+use amcbf_envs::{observe_on_tape, reward_on_tape, step_on_tape, Env, SafetyFilter, Scenario};
+use amcbf_nets::{Bound, Params};
 use amcbf_qp::QpStatus;
-use amcbf_tape::{check_gradients, Mat, Tape, Var};
+use amcbf_tape::{check_gradients, Mat, Tape};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
@@ -19,18 +18,6 @@ fn load(name: &str) -> Scenario {
     .unwrap()
 }
 
-/// Splits the flat class-K variables into one group per function.
-fn groups(kappa: &Kappa, vars: &[Var]) -> Vec<Vec<Var>> {
-    let mut at = 0;
-    (0..kappa.len())
-        .map(|i| {
-            let n = kappa.get(i).params().len();
-            at += n;
-            vars[at - n..at].to_vec()
-        })
-        .collect()
-}
-
 fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
     let mut s = load(name);
     if s.system.kind == amcbf_envs::SystemKind::SecondOrder {
@@ -39,14 +26,14 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
         s.class_k.init = amcbf_envs::ClassKInit::Random;
     }
     let filter = SafetyFilter::new(&s);
-    let kappa = Kappa::network(&s, &mut StdRng::seed_from_u64(4)).unwrap();
+    let kappa = s.class_k_networks(&mut StdRng::seed_from_u64(4)).unwrap();
     let mut inputs = vec![x.clone(), u_rl.clone()];
-    inputs.extend(kappa.params());
+    inputs.extend(kappa.tensors().into_iter().cloned());
     // The filter must be active (otherwise u_R = u_RL and the test says little).
     let mut tape = Tape::inference();
     let (xv, uv) = (tape.constant(x.clone()), tape.constant(u_rl.clone()));
-    let kv = kappa.bind(&mut tape);
-    let (u, outcomes) = filter.filter_on_tape(&mut tape, xv, uv, &kappa, &kv);
+    let bound = Bound::frozen(&kappa, &mut tape);
+    let (u, outcomes) = filter.filter_on_tape(&mut tape, xv, uv, &bound);
     assert!(
         outcomes
             .iter()
@@ -57,8 +44,11 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
         .all(|b| (0..3).any(|i| (tape.value(u)[(i, b)] - u_rl[(i, b)]).abs() > 1e-3));
     assert!(moved, "the filter should be active in every column");
     let check = check_gradients(&inputs, 1e-6, |t, v| {
-        let kv = groups(&kappa, &v[2..]);
-        let (u, _) = filter.filter_on_tape(t, v[0], v[1], &kappa, &kv);
+        let kappa = Bound {
+            model: &kappa,
+            vars: v[2..].to_vec(),
+        };
+        let (u, _) = filter.filter_on_tape(t, v[0], v[1], &kappa);
         let w = t.constant(Mat::from_fn(3, u_rl.ncols(), |i, j| {
             1.0 + 0.3 * i as f64 - 0.2 * j as f64
         }));

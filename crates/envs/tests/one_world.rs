@@ -45,10 +45,10 @@ fn random_u(s: &Scenario, rng: &mut StdRng) -> Vec<f64> {
 
 fn kappas(s: &Scenario) -> Vec<(&'static str, Kappa)> {
     vec![
-        ("linear", Kappa::linear(s).unwrap()),
+        ("linear", s.linear_class_k().unwrap()),
         (
             "network",
-            Kappa::network(s, &mut StdRng::seed_from_u64(11)).unwrap(),
+            s.class_k_networks(&mut StdRng::seed_from_u64(11)).unwrap(),
         ),
     ]
 }
@@ -77,8 +77,8 @@ fn plain_and_tape_filters_agree() {
             let mut tape = Tape::inference();
             let xv = tape.constant(Mat::from_fn(n, cols, |i, j| xs[j][i]));
             let uv = tape.constant(Mat::from_fn(3, cols, |i, j| us[j][i]));
-            let kv = kappa.bind(&mut tape);
-            let (u, _) = plain.filter_on_tape(&mut tape, xv, uv, &kappa, &kv);
+            let bound = amcbf_nets::Bound::frozen(&kappa, &mut tape);
+            let (u, _) = plain.filter_on_tape(&mut tape, xv, uv, &bound);
             let mut worst = 0.0f64;
             for j in 0..cols {
                 let f = plain.filter(&xs[j], &us[j], &kappa);

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use amcbf_envs::{evaluate, nominal_action, Kappa, Limits, Scenario};
+use amcbf_envs::{evaluate, nominal_action, Limits, Scenario};
 
 fn load(name: &str) -> Scenario {
     Scenario::load(
@@ -12,7 +12,7 @@ fn load(name: &str) -> Scenario {
 }
 
 fn nominal(s: &Scenario) -> amcbf_envs::EvalMetrics {
-    let kappa = Kappa::linear(s).unwrap();
+    let kappa = s.linear_class_k().unwrap();
     evaluate(s, &kappa, &mut |state, _| nominal_action(s, state)).0
 }
 

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::NetsError;
 use crate::mlp::{Activation, Mlp};
+use crate::params::Params;
 
 /// Observations are clamped to `[-OBS_CLIP, OBS_CLIP]` (NaN to 0) before the actor's first layer,
 /// so its output respects the limits for any input.
@@ -144,15 +145,6 @@ impl Actor {
     pub fn limits(&self) -> &ActionLimits {
         &self.limits
     }
-    /// Records the parameters on the tape.
-    pub fn bind(&self, tape: &mut Tape) -> Vec<Var> {
-        self.mlp.bind(tape)
-    }
-
-    /// Records the parameters as constants (the actor is used, not trained).
-    pub fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
-        self.mlp.bind_frozen(tape)
-    }
 
     /// Actions (`dim x batch`) for observations `obs` (`obs_dim x batch`).
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], obs: Var) -> Var {
@@ -232,20 +224,29 @@ impl Critic {
     pub fn params_mut(&mut self) -> &mut [Mat<f64>] {
         self.mlp.params_mut()
     }
-    /// Records the parameters on the tape.
-    pub fn bind(&self, tape: &mut Tape) -> Vec<Var> {
-        self.mlp.bind(tape)
-    }
-
-    /// Records the parameters as constants (the critic is used, not trained).
-    pub fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
-        self.mlp.bind_frozen(tape)
-    }
 
     /// `Q(o, u)` (`1 x batch`) for `obs` (`obs_dim x batch`) and `action` (`act_dim x batch`).
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], obs: Var, action: Var) -> Var {
         let obs = tape.clamp(obs, -OBS_CLIP, OBS_CLIP);
         let x = tape.concat_rows(&[obs, action]);
         self.mlp.forward(tape, vars, x)
+    }
+}
+
+impl Params for Actor {
+    fn tensors(&self) -> Vec<&Mat<f64>> {
+        self.mlp.tensors()
+    }
+    fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
+        self.mlp.tensors_mut()
+    }
+}
+
+impl Params for Critic {
+    fn tensors(&self) -> Vec<&Mat<f64>> {
+        self.mlp.tensors()
+    }
+    fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
+        self.mlp.tensors_mut()
     }
 }

@@ -4,6 +4,7 @@ use faer::Mat;
 use serde::{Deserialize, Serialize};
 
 use crate::error::NetsError;
+use crate::params::Params;
 use crate::tensor::Tensor;
 
 /// The checkpoint format this crate writes and reads.
@@ -31,6 +32,15 @@ impl Checkpoint {
         }
     }
 
+    /// A checkpoint of `model`'s parameters.
+    pub fn of(kind: &str, model: &(impl Params + ?Sized)) -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            kind: kind.to_string(),
+            params: model.tensors().into_iter().map(Tensor::from_mat).collect(),
+        }
+    }
+
     /// Checks this checkpoint against a network's parameters and copies it into them; nothing is
     /// changed when any check fails. `origin` names the file in errors.
     pub fn restore(
@@ -38,6 +48,26 @@ impl Checkpoint {
         origin: &Path,
         kind: &str,
         params: &mut [Mat<f64>],
+    ) -> Result<(), NetsError> {
+        let mut refs: Vec<&mut Mat<f64>> = params.iter_mut().collect();
+        self.restore_refs(origin, kind, &mut refs)
+    }
+
+    /// [`Checkpoint::restore`] into `model`'s parameters.
+    pub fn restore_params(
+        &self,
+        origin: &Path,
+        kind: &str,
+        model: &mut (impl Params + ?Sized),
+    ) -> Result<(), NetsError> {
+        self.restore_refs(origin, kind, &mut model.tensors_mut())
+    }
+
+    fn restore_refs(
+        &self,
+        origin: &Path,
+        kind: &str,
+        params: &mut [&mut Mat<f64>],
     ) -> Result<(), NetsError> {
         let path = origin.to_path_buf();
         if self.format_version != FORMAT_VERSION {
@@ -87,7 +117,7 @@ impl Checkpoint {
             mats.push(m);
         }
         for (p, m) in params.iter_mut().zip(mats) {
-            *p = m;
+            **p = m;
         }
         Ok(())
     }

@@ -5,17 +5,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::NetsError;
 use crate::mlp::{Activation, Mlp};
+use crate::params::Params;
 
 /// An extended class-K function `kappa`: strictly increasing with `kappa(0) = 0`, evaluated on the
 /// tape on a `1 x batch` input, with its exact input derivative `kappa'(z)` (the HOCBF row needs
 /// `alpha_1'(h)`), both differentiable with respect to the function's parameters.
-pub trait ClassK: Send + Sync {
-    /// Parameters (empty for a fixed function).
-    fn params(&self) -> &[Mat<f64>];
-    /// Parameters, mutable.
-    fn params_mut(&mut self) -> &mut [Mat<f64>];
-    /// Records the parameters on the tape.
-    fn bind(&self, tape: &mut Tape) -> Vec<Var>;
+pub trait ClassK: Params + Send + Sync {
     /// `(kappa(z), kappa'(z))` for `z` of shape `1 x batch`.
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var);
     /// `kappa(z)` for `z` of shape `1 x batch`.
@@ -51,16 +46,17 @@ impl LinearClassK {
     }
 }
 
-impl ClassK for LinearClassK {
-    fn params(&self) -> &[Mat<f64>] {
-        &[]
-    }
-    fn params_mut(&mut self) -> &mut [Mat<f64>] {
-        &mut []
-    }
-    fn bind(&self, _tape: &mut Tape) -> Vec<Var> {
+/// No parameters: a fixed function.
+impl Params for LinearClassK {
+    fn tensors(&self) -> Vec<&Mat<f64>> {
         Vec::new()
     }
+    fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
+        Vec::new()
+    }
+}
+
+impl ClassK for LinearClassK {
     fn eval_with_derivative(&self, tape: &mut Tape, _vars: &[Var], z: Var) -> (Var, Var) {
         let (_, b) = tape.shape(z);
         let k = tape.scale(z, self.gain);
@@ -232,6 +228,16 @@ impl ClassKNet {
             .expect("the paper's sizes are valid")
     }
 
+    /// Parameters (the raw weights of `m`; the network uses their absolute values).
+    pub fn params(&self) -> &[Mat<f64>] {
+        self.mlp.params()
+    }
+
+    /// Parameters, mutable.
+    pub fn params_mut(&mut self) -> &mut [Mat<f64>] {
+        self.mlp.params_mut()
+    }
+
     /// The underlying MLP `m` (its raw weights; the network uses their absolute values).
     pub fn mlp(&self) -> &Mlp {
         &self.mlp
@@ -278,17 +284,16 @@ impl ClassKNet {
     }
 }
 
-impl ClassK for ClassKNet {
-    fn params(&self) -> &[Mat<f64>] {
-        self.mlp.params()
+impl Params for ClassKNet {
+    fn tensors(&self) -> Vec<&Mat<f64>> {
+        self.mlp.tensors()
     }
-    fn params_mut(&mut self) -> &mut [Mat<f64>] {
-        self.mlp.params_mut()
+    fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
+        self.mlp.tensors_mut()
     }
-    fn bind(&self, tape: &mut Tape) -> Vec<Var> {
-        self.mlp.bind(tape)
-    }
+}
 
+impl ClassK for ClassKNet {
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
         let layers = vars.len() / 2;
         let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();

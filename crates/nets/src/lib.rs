@@ -23,14 +23,18 @@ mod actor;
 mod checkpoint;
 mod class_k;
 mod error;
+mod kappa;
 mod mlp;
 mod optim;
+mod params;
 mod tensor;
 
 pub use actor::{ActionLimits, Actor, Critic, OBS_CLIP};
 pub use checkpoint::{load_params, save_params, write_atomic, Checkpoint, FORMAT_VERSION};
 pub use class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
 pub use error::NetsError;
+pub use kappa::{Kappa, NetworkSpec};
 pub use mlp::{Activation, Mlp};
 pub use optim::{polyak_update, Adam};
+pub use params::{polyak, Bound, Params};
 pub use tensor::Tensor;

@@ -3,6 +3,8 @@ use faer::Mat;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::params::Params;
+
 /// Elementwise activation of hidden layers.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -125,20 +127,6 @@ impl Mlp {
         &mut self.params
     }
 
-    /// Records the parameters on the tape as leaves (in `params()` order).
-    pub fn bind(&self, tape: &mut Tape) -> Vec<Var> {
-        self.params.iter().map(|p| tape.leaf(p.clone())).collect()
-    }
-
-    /// Records the parameters as constants: the network is used but not trained (no gradient
-    /// is computed for it).
-    pub fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
-        self.params
-            .iter()
-            .map(|p| tape.constant(p.clone()))
-            .collect()
-    }
-
     /// The forward pass on bound parameters `vars` and input `x` (`in x batch`).
     #[track_caller]
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], x: Var) -> Var {
@@ -152,5 +140,14 @@ impl Mlp {
             }
         }
         h
+    }
+}
+
+impl Params for Mlp {
+    fn tensors(&self) -> Vec<&Mat<f64>> {
+        self.params.iter().collect()
+    }
+    fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
+        self.params.iter_mut().collect()
     }
 }

@@ -53,6 +53,13 @@ impl Adam {
     /// When `grads` does not match `params` in count or shapes (a programming error).
     #[track_caller]
     pub fn step(&mut self, params: &mut [Mat<f64>], grads: &[Mat<f64>]) {
+        let mut refs: Vec<&mut Mat<f64>> = params.iter_mut().collect();
+        self.step_refs(&mut refs, grads);
+    }
+
+    /// [`Adam::step`] on parameters that need not be contiguous (several networks' tensors).
+    #[track_caller]
+    pub(crate) fn step_refs(&mut self, params: &mut [&mut Mat<f64>], grads: &[Mat<f64>]) {
         assert_eq!(
             params.len(),
             grads.len(),
@@ -119,17 +126,23 @@ pub fn polyak_update(target: &mut [Mat<f64>], source: &[Mat<f64>], tau: f64) {
         source.len()
     );
     for (t, s) in target.iter_mut().zip(source) {
-        assert!(
-            t.nrows() == s.nrows() && t.ncols() == s.ncols(),
-            "polyak_update: shapes differ"
-        );
-        if tau == 1.0 {
-            t.copy_from(s);
-        } else {
-            for j in 0..t.ncols() {
-                for i in 0..t.nrows() {
-                    t[(i, j)] = tau * s[(i, j)] + (1.0 - tau) * t[(i, j)];
-                }
+        polyak_one(t, s, tau);
+    }
+}
+
+/// `t <- tau * s + (1 - tau) * t` for one tensor.
+#[track_caller]
+pub(crate) fn polyak_one(t: &mut Mat<f64>, s: &Mat<f64>, tau: f64) {
+    assert!(
+        t.nrows() == s.nrows() && t.ncols() == s.ncols(),
+        "polyak_update: shapes differ"
+    );
+    if tau == 1.0 {
+        t.copy_from(s);
+    } else {
+        for j in 0..t.ncols() {
+            for i in 0..t.nrows() {
+                t[(i, j)] = tau * s[(i, j)] + (1.0 - tau) * t[(i, j)];
             }
         }
     }

@@ -3,7 +3,7 @@
 
 use amcbf_nets::{
     load_params, polyak_update, save_params, ActionLimits, Actor, Adam, Checkpoint, ClassK,
-    ClassKNet, Critic, LinearClassK, MonotoneActivation, NetsError,
+    ClassKNet, Critic, LinearClassK, MonotoneActivation, NetsError, Params,
 };
 use amcbf_tape::{check_gradients, Mat, Tape};
 use proptest::prelude::*;
@@ -165,7 +165,7 @@ fn a_matched_network_starts_at_the_linear_gain() {
 fn linear_class_k_and_its_derivative() {
     let k = LinearClassK::new(2.5).unwrap();
     assert_eq!(k.values(&[-1.0, 0.0, 2.0]), vec![-2.5, 0.0, 5.0]);
-    assert!(k.params().is_empty());
+    assert!(k.tensors().is_empty());
     assert!(LinearClassK::new(0.0).is_err() && LinearClassK::new(f64::NAN).is_err());
     assert!(matches!(
         ClassKNet::new(

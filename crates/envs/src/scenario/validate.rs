@@ -1,7 +1,7 @@
 //! Validation: every float finite (one walk over the serialised scenario), then the ranges and
 //! relations of each section.
 
-use super::{Noise, Scenario, SystemKind};
+use super::{Noise, Scenario};
 
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
@@ -290,10 +290,7 @@ impl Scenario {
     fn check_class_k(&self, p: &mut Vec<(String, String)>) {
         let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
         let ck = &self.class_k;
-        let gains = match self.system.kind {
-            SystemKind::FirstOrder => 1,
-            SystemKind::SecondOrder => 2,
-        };
+        let gains = self.class_k_count();
         if ck.linear_gains.len() != gains {
             bad(
                 "class_k.linear_gains",
