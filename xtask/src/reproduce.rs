@@ -131,6 +131,16 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
     Ok(specs)
 }
 
+/// One line of progress output above the bars (on stderr also when the bars are hidden, as in a
+/// batch job's log).
+fn say(multi: &MultiProgress, line: &str) {
+    if multi.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        let _ = multi.println(line);
+    }
+}
+
 /// Runs done, kept and continued by one command.
 #[derive(Default)]
 struct Counts {
@@ -258,13 +268,14 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         let counter = match &outcome {
             Outcome::Reused => &counts.reused,
             Outcome::Resumed { from_episode } => {
-                let _ = multi.println(format!(
-                    "{name}: resumed from its checkpoint at episode {from_episode}"
-                ));
+                say(
+                    &multi,
+                    &format!("{name}: resumed from its checkpoint at episode {from_episode}"),
+                );
                 &counts.resumed
             }
             Outcome::Trained { why: Some(why) } => {
-                let _ = multi.println(format!("{name}: redone, because {why}"));
+                say(&multi, &format!("{name}: redone, because {why}"));
                 &counts.trained
             }
             Outcome::Trained { why: None } => &counts.trained,

@@ -49,7 +49,12 @@ fn reproduce(out: &Path, extra: &[&str]) -> String {
         "reproduce failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    String::from_utf8_lossy(&o.stdout).to_string()
+    // The closing line (stdout) after the per-run notes (stderr).
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    )
 }
 
 fn status(run: &Path) -> Option<String> {
@@ -105,6 +110,10 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
     assert!(
         line.contains("1 reused, 1 resumed, 6 trained"),
         "closing line: {line}"
+    );
+    assert!(
+        line.contains("optimality/amcbf/seed-1: resumed from its checkpoint at episode"),
+        "{line}"
     );
     assert_eq!(
         std::fs::read(whole.join("summary.json")).unwrap(),
