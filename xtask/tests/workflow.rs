@@ -34,6 +34,29 @@ fn json(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// `xtask report --from FROM --out OUT`.
+fn report(from: &Path, out: &Path) -> Output {
+    Command::new(bin())
+        .args(["report", "--from"])
+        .arg(from)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+/// `xtask evaluate --run RUN --scenario SCENARIO` with `extra` arguments.
+fn evaluate(run: &Path, scenario: &str, extra: &[&str]) -> Output {
+    Command::new(bin())
+        .args(["evaluate", "--run"])
+        .arg(run)
+        .arg("--scenario")
+        .arg(root().join(scenario))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
 fn train(out: &Path, scenario: &str, method: &str) {
     ok(Command::new(bin())
         .args(["train", "--scenario"])
@@ -50,15 +73,11 @@ fn evaluate_writes_its_files_on_a_variant_and_refuses_a_mismatch_with_status_2()
     let run = dir.join("run");
     train(&run, "scenarios/optimality.toml", "amcbf");
     let out = dir.join("eval");
-    ok(Command::new(bin())
-        .args(["evaluate", "--run"])
-        .arg(&run)
-        .arg("--scenario")
-        .arg(root().join("scenarios/variants/optimality-rotated.toml"))
-        .args(["--episodes", "3", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap());
+    ok(evaluate(
+        &run,
+        "scenarios/variants/optimality-rotated.toml",
+        &["--episodes", "3", "--out", out.to_str().unwrap()],
+    ));
     for f in ["metrics.json", "eval_episodes.json", "trajectories.svg"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -77,15 +96,11 @@ fn evaluate_writes_its_files_on_a_variant_and_refuses_a_mismatch_with_status_2()
     assert_eq!(episodes.as_array().unwrap().len(), 3);
     // The same command gives the same numbers.
     let again = dir.join("again");
-    ok(Command::new(bin())
-        .args(["evaluate", "--run"])
-        .arg(&run)
-        .arg("--scenario")
-        .arg(root().join("scenarios/variants/optimality-rotated.toml"))
-        .args(["--episodes", "3", "--out"])
-        .arg(&again)
-        .output()
-        .unwrap());
+    ok(evaluate(
+        &run,
+        "scenarios/variants/optimality-rotated.toml",
+        &["--episodes", "3", "--out", again.to_str().unwrap()],
+    ));
     assert_eq!(
         std::fs::read(out.join("eval_episodes.json")).unwrap(),
         std::fs::read(again.join("eval_episodes.json")).unwrap()
@@ -98,13 +113,7 @@ fn evaluate_writes_its_files_on_a_variant_and_refuses_a_mismatch_with_status_2()
             "2 obstacle(s) give an observation",
         ),
     ] {
-        let o = Command::new(bin())
-            .args(["evaluate", "--run"])
-            .arg(&run)
-            .arg("--scenario")
-            .arg(root().join(scenario))
-            .output()
-            .unwrap();
+        let o = evaluate(&run, scenario, &[]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{scenario}: {err}");
         assert!(err.contains(says), "{scenario}: {err}");
@@ -146,13 +155,7 @@ fn the_plan_and_the_slurm_script_give_the_summary_of_one_reproduce() {
         );
     }
     let merged = dir.join("merged");
-    ok(Command::new(bin())
-        .args(["report", "--from"])
-        .arg(&shared)
-        .arg("--out")
-        .arg(&merged)
-        .output()
-        .unwrap());
+    ok(report(&shared, &merged));
     assert_eq!(
         std::fs::read(whole.join("summary.json")).unwrap(),
         std::fs::read(merged.join("summary.json")).unwrap(),
@@ -193,13 +196,7 @@ fn the_plan_and_the_slurm_script_give_the_summary_of_one_reproduce() {
             .unwrap());
     }
     let from_plan = dir.join("from-plan");
-    ok(Command::new(bin())
-        .args(["report", "--from"])
-        .arg(&planned)
-        .arg("--out")
-        .arg(&from_plan)
-        .output()
-        .unwrap());
+    ok(report(&planned, &from_plan));
     assert_eq!(
         std::fs::read(whole.join("summary.json")).unwrap(),
         std::fs::read(from_plan.join("summary.json")).unwrap(),
@@ -210,26 +207,14 @@ fn the_plan_and_the_slurm_script_give_the_summary_of_one_reproduce() {
     let seed = planned.join("runs/stability/linear/seed-1");
     std::fs::remove_dir_all(&seed).unwrap();
     let broken = dir.join("broken");
-    let o = Command::new(bin())
-        .args(["report", "--from"])
-        .arg(&planned)
-        .arg("--out")
-        .arg(&broken)
-        .output()
-        .unwrap();
+    let o = report(&planned, &broken);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(err.contains("missing run stability/linear/seed-1"), "{err}");
     assert!(!broken.join("summary.json").exists());
     let half = planned.join("runs/stability/nominal/seed-0");
     std::fs::remove_file(half.join("run.json")).unwrap();
-    let o = Command::new(bin())
-        .args(["report", "--from"])
-        .arg(&planned)
-        .arg("--out")
-        .arg(&broken)
-        .output()
-        .unwrap();
+    let o = report(&planned, &broken);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(

@@ -38,20 +38,27 @@ pub struct ScenarioError {
     pub issues: Vec<ScenarioIssue>,
 }
 
+impl ScenarioError {
+    /// One unlocated problem of `file` at `key`.
+    fn one(file: &Path, key: &str, message: String) -> Self {
+        Self {
+            issues: vec![ScenarioIssue {
+                file: file.to_path_buf(),
+                key: key.to_string(),
+                message,
+                location: None,
+            }],
+        }
+    }
+}
+
 /// Largest scenario file read (bigger input is refused before parsing).
 pub const MAX_FILE_BYTES: usize = 1 << 20;
 
 impl Scenario {
     /// Reads, parses and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let one = |key: &str, message: String| ScenarioError {
-            issues: vec![ScenarioIssue {
-                file: path.to_path_buf(),
-                key: key.to_string(),
-                message,
-                location: None,
-            }],
-        };
+        let one = |key: &str, message: String| ScenarioError::one(path, key, message);
         let bytes = std::fs::read(path).map_err(|e| one("(file)", e.to_string()))?;
         if bytes.len() > MAX_FILE_BYTES {
             return Err(one(
@@ -77,14 +84,7 @@ impl Scenario {
         if overrides.is_empty() {
             return Ok(base);
         }
-        let one = |key: &str, message: String| ScenarioError {
-            issues: vec![ScenarioIssue {
-                file: path.to_path_buf(),
-                key: key.to_string(),
-                message,
-                location: None,
-            }],
-        };
+        let one = |key: &str, message: String| ScenarioError::one(path, key, message);
         let mut table = toml::Table::try_from(&base)
             .map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
         for o in overrides {
