@@ -2,7 +2,7 @@ use std::sync::Mutex;
 
 use crate::adjoint::{self, QpGradient};
 use crate::layer::QpLayer;
-use crate::problem::{QpError, QpProblem};
+use crate::problem::{QpProblem, RelaxationError, ThreadPoolError};
 use crate::relax::Relaxation;
 use crate::settings::QpSettings;
 use crate::solution::QpSolution;
@@ -29,14 +29,14 @@ impl BatchLayer {
     }
 
     /// A batch layer on `threads` threads (`1` runs on the caller's thread).
-    pub fn new(settings: QpSettings, threads: usize) -> Result<Self, QpError> {
+    pub fn new(settings: QpSettings, threads: usize) -> Result<Self, ThreadPoolError> {
         let threads = threads.max(1);
         let pool = if threads > 1 {
             // The caller works too: the pool holds the other threads.
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads - 1)
                 .build()
-                .map_err(|e| QpError::ThreadPool {
+                .map_err(|e| ThreadPoolError {
                     threads,
                     reason: e.to_string(),
                 })?;
@@ -88,7 +88,7 @@ impl BatchLayer {
         &self,
         problems: &[QpProblem],
         relax: Option<&Relaxation>,
-    ) -> Result<Vec<QpSolution>, QpError> {
+    ) -> Result<Vec<QpSolution>, RelaxationError> {
         if let Some(r) = relax {
             r.validate()?;
         }

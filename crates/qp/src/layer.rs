@@ -5,7 +5,7 @@ use crate::adjoint::{self, QpGradient};
 use crate::clarabel_backend::{ClarabelSolver, ShapeKey};
 use crate::fast;
 use crate::polish::polish;
-use crate::problem::{QpError, QpProblem};
+use crate::problem::{QpProblem, RelaxationError};
 use crate::relax::Relaxation;
 use crate::settings::{Backend, Polish, QpSettings};
 use crate::solution::{QpSolution, QpStatus, SolvedBy};
@@ -86,7 +86,7 @@ impl QpLayer {
         &mut self,
         p: &QpProblem,
         relax: &Relaxation,
-    ) -> Result<QpSolution, QpError> {
+    ) -> Result<QpSolution, RelaxationError> {
         relax.validate()?;
         let ext = relax.extend(p);
         let ext_sol = self.solve(&ext);
@@ -123,7 +123,7 @@ impl QpLayer {
         &mut self,
         p: &QpProblem,
         relax: &Relaxation,
-    ) -> Result<QpSolution, QpError> {
+    ) -> Result<QpSolution, RelaxationError> {
         let sol = self.solve(p);
         if sol.status == QpStatus::Infeasible {
             self.solve_relaxed(p, relax)

@@ -56,13 +56,15 @@ mod problem;
 mod relax;
 mod settings;
 mod solution;
+#[cfg(feature = "tape")]
 mod tape_op;
 
 pub use adjoint::QpGradient;
 pub use batch::BatchLayer;
 pub use layer::QpLayer;
-pub use problem::{QpError, QpProblem};
+pub use problem::{ProblemError, QpProblem, RelaxationError, ThreadPoolError};
 pub use relax::{RelaxRows, Relaxation};
 pub use settings::{Backend, Polish, QpSettings, FAST_MAX_ROWS, FAST_MAX_VARS};
 pub use solution::{QpSolution, QpStatus, SolvedBy};
+#[cfg(feature = "tape")]
 pub use tape_op::{qp_layer, Outcome, QpInputs, QpSpec};

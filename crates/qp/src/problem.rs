@@ -4,7 +4,7 @@ use thiserror::Error;
 /// Why a QP's data was refused at construction.
 #[derive(Clone, Debug, PartialEq, Error)]
 #[non_exhaustive]
-pub enum QpError {
+pub enum ProblemError {
     /// The problem has no variables.
     #[error("the problem has no variables (Q is 0x0)")]
     Empty,
@@ -59,28 +59,32 @@ pub enum QpError {
         /// The part that was given.
         given: &'static str,
     },
-    /// A relaxation penalty is out of range (the quadratic one must be positive, the linear one
-    /// non-negative, both finite).
-    #[error("relaxation {name} must be {need}, got {value}")]
-    Penalty {
-        /// `linear_penalty` or `quadratic_penalty`.
-        name: &'static str,
-        /// What it must be.
-        need: &'static str,
-        /// The value given.
-        value: f64,
-    },
-    /// The batch layer's thread pool could not be built.
-    #[error("cannot build a thread pool of {threads} threads: {reason}")]
-    ThreadPool {
-        /// Threads asked for.
-        threads: usize,
-        /// Why it failed.
-        reason: String,
-    },
     /// The norm bound is not positive.
     #[error("norm_bound must be positive and finite, got {0}")]
     NormBound(f64),
+}
+
+/// A relaxation penalty is out of range (the quadratic one must be positive, the linear one
+/// non-negative, both finite): the error of the relaxed solves.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("relaxation {name} must be {need}, got {value}")]
+pub struct RelaxationError {
+    /// `linear_penalty` or `quadratic_penalty`.
+    pub name: &'static str,
+    /// What it must be.
+    pub need: &'static str,
+    /// The value given.
+    pub value: f64,
+}
+
+/// The batch layer's thread pool could not be built.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("cannot build a thread pool of {threads} threads: {reason}")]
+pub struct ThreadPoolError {
+    /// Threads asked for.
+    pub threads: usize,
+    /// Why it failed.
+    pub reason: String,
 }
 
 /// One QP in the standard form of the layer:
@@ -109,10 +113,10 @@ pub struct QpProblem {
 fn check_finite<I: std::fmt::Display>(
     part: &'static str,
     values: impl IntoIterator<Item = (I, f64)>,
-) -> Result<(), QpError> {
+) -> Result<(), ProblemError> {
     for (index, value) in values {
         if !value.is_finite() {
-            return Err(QpError::NonFinite {
+            return Err(ProblemError::NonFinite {
                 part,
                 index: index.to_string(),
                 value,
@@ -140,8 +144,8 @@ impl std::fmt::Display for AtVec {
     }
 }
 
-fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) -> QpError {
-    QpError::Shape {
+fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) -> ProblemError {
+    ProblemError::Shape {
         part,
         got: format!("{}x{}", got.0, got.1),
         expected: format!("{}x{}", expected.0, expected.1),
@@ -159,10 +163,10 @@ fn vec_entries(v: &[f64]) -> impl Iterator<Item = (AtVec, f64)> + '_ {
 #[allow(non_snake_case)]
 impl QpProblem {
     /// Validates and builds a problem. `G` is `m x n` (`m = 0` allowed), `h` has length `m`.
-    pub fn new(Q: Mat<f64>, q: Vec<f64>, G: Mat<f64>, h: Vec<f64>) -> Result<Self, QpError> {
+    pub fn new(Q: Mat<f64>, q: Vec<f64>, G: Mat<f64>, h: Vec<f64>) -> Result<Self, ProblemError> {
         let n = Q.nrows();
         if n == 0 {
-            return Err(QpError::Empty);
+            return Err(ProblemError::Empty);
         }
         if Q.ncols() != n {
             return Err(shape_err("Q", (Q.nrows(), Q.ncols()), (n, n)));
@@ -184,12 +188,12 @@ impl QpProblem {
             for j in i + 1..n {
                 let (a, b) = (Q[(i, j)], Q[(j, i)]);
                 if (a - b).abs() > 1e-12 * (1.0 + a.abs().max(b.abs())) {
-                    return Err(QpError::NotSymmetric { i, j, a, b });
+                    return Err(ProblemError::NotSymmetric { i, j, a, b });
                 }
             }
         }
         if Q.llt(faer::Side::Lower).is_err() {
-            return Err(QpError::NotPositiveDefinite);
+            return Err(ProblemError::NotPositiveDefinite);
         }
         let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
         Ok(Self {
@@ -204,7 +208,7 @@ impl QpProblem {
     }
 
     /// Adds the box `lower <= u <= upper`.
-    pub fn with_box(mut self, lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, QpError> {
+    pub fn with_box(mut self, lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, ProblemError> {
         let n = self.n();
         for (part, v) in [("lower", &lower), ("upper", &upper)] {
             if v.len() != n {
@@ -213,7 +217,7 @@ impl QpProblem {
             check_finite(part, vec_entries(v))?;
         }
         if let Some(index) = (0..n).find(|&i| lower[i] > upper[i]) {
-            return Err(QpError::BoundsCrossed {
+            return Err(ProblemError::BoundsCrossed {
                 index,
                 lower: lower[index],
                 upper: upper[index],
@@ -224,9 +228,9 @@ impl QpProblem {
     }
 
     /// Adds the norm bound `||u||_2 <= r`.
-    pub fn with_norm_bound(mut self, r: f64) -> Result<Self, QpError> {
+    pub fn with_norm_bound(mut self, r: f64) -> Result<Self, ProblemError> {
         if !(r.is_finite() && r > 0.0) {
-            return Err(QpError::NormBound(r));
+            return Err(ProblemError::NormBound(r));
         }
         self.norm_bound = Some(r);
         Ok(self)
@@ -241,13 +245,13 @@ impl QpProblem {
         lower: Option<Vec<f64>>,
         upper: Option<Vec<f64>>,
         norm_bound: Option<f64>,
-    ) -> Result<Self, QpError> {
+    ) -> Result<Self, ProblemError> {
         let mut p = Self::new(Q, q, G, h)?;
         p = match (lower, upper) {
             (Some(l), Some(u)) => p.with_box(l, u)?,
             (None, None) => p,
-            (Some(_), None) => return Err(QpError::HalfBox { given: "lower" }),
-            (None, Some(_)) => return Err(QpError::HalfBox { given: "upper" }),
+            (Some(_), None) => return Err(ProblemError::HalfBox { given: "lower" }),
+            (None, Some(_)) => return Err(ProblemError::HalfBox { given: "upper" }),
         };
         match norm_bound {
             Some(r) => p.with_norm_bound(r),
@@ -256,7 +260,7 @@ impl QpProblem {
     }
 
     /// The CBF filter instance `min ||u - u_rl||^2 s.t. G u <= h` (`Q = 2 I`, `q = -2 u_rl`).
-    pub fn filter(u_rl: &[f64], G: Mat<f64>, h: Vec<f64>) -> Result<Self, QpError> {
+    pub fn filter(u_rl: &[f64], G: Mat<f64>, h: Vec<f64>) -> Result<Self, ProblemError> {
         let n = u_rl.len();
         let Q = Mat::from_fn(n, n, |i, j| if i == j { 2.0 } else { 0.0 });
         Self::new(Q, u_rl.iter().map(|v| -2.0 * v).collect(), G, h)
@@ -299,7 +303,7 @@ impl QpProblem {
 
     /// Replaces the linear data in place (same shapes), for reuse in a loop without reallocation.
     /// Values are checked for finiteness.
-    pub fn set_linear(&mut self, q: &[f64], G: &Mat<f64>, h: &[f64]) -> Result<(), QpError> {
+    pub fn set_linear(&mut self, q: &[f64], G: &Mat<f64>, h: &[f64]) -> Result<(), ProblemError> {
         if q.len() != self.n() {
             return Err(shape_err("q", (q.len(), 1), (self.n(), 1)));
         }

@@ -12,7 +12,7 @@
 use faer::Mat;
 use serde::{Deserialize, Serialize};
 
-use crate::problem::{QpError, QpProblem};
+use crate::problem::{QpProblem, RelaxationError};
 
 /// Which rows of `G` may be relaxed.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -51,10 +51,10 @@ impl Default for Relaxation {
 
 impl Relaxation {
     /// Checks the penalties.
-    pub fn validate(&self) -> Result<(), QpError> {
+    pub fn validate(&self) -> Result<(), RelaxationError> {
         if !(self.quadratic_penalty.is_finite() && self.quadratic_penalty > 0.0) {
             let value = self.quadratic_penalty;
-            return Err(QpError::Penalty {
+            return Err(RelaxationError {
                 name: "quadratic_penalty",
                 need: "positive and finite",
                 value,
@@ -62,7 +62,7 @@ impl Relaxation {
         }
         if !(self.linear_penalty.is_finite() && self.linear_penalty >= 0.0) {
             let value = self.linear_penalty;
-            return Err(QpError::Penalty {
+            return Err(RelaxationError {
                 name: "linear_penalty",
                 need: "non-negative and finite",
                 value,

@@ -1,14 +1,12 @@
-//! Infeasibility and relaxation, input validation, batches and the tape operation.
+//! Infeasibility and relaxation, input validation and batches (the tape operation is in
+//! `tape_op.rs`).
 
 mod common;
 
-use std::sync::Arc;
-
 use amcbf_qp::{
-    qp_layer, Backend, BatchLayer, QpError, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec,
-    QpStatus, RelaxRows, Relaxation,
+    Backend, BatchLayer, ProblemError, QpLayer, QpProblem, QpSettings, QpStatus, RelaxRows,
+    Relaxation, RelaxationError,
 };
-use amcbf_tape::{check_gradients, Tape};
 use common::random_feasible;
 use faer::Mat;
 use rand::rngs::StdRng;
@@ -113,33 +111,33 @@ fn each_invalid_input_has_its_typed_error() {
     let g = Mat::zeros(0, 2);
     assert_eq!(
         QpProblem::new(Mat::zeros(0, 0), vec![], Mat::zeros(0, 0), vec![]).unwrap_err(),
-        QpError::Empty
+        ProblemError::Empty
     );
     assert!(matches!(
         QpProblem::new(Mat::zeros(2, 3), q.clone(), g.clone(), vec![]),
-        Err(QpError::Shape { part: "Q", .. })
+        Err(ProblemError::Shape { part: "Q", .. })
     ));
     assert!(matches!(
         QpProblem::new(eye(2, 1.0), vec![0.0; 3], g.clone(), vec![]),
-        Err(QpError::Shape { part: "q", .. })
+        Err(ProblemError::Shape { part: "q", .. })
     ));
     assert!(matches!(
         QpProblem::new(eye(2, 1.0), q.clone(), Mat::zeros(1, 3), vec![0.0]),
-        Err(QpError::Shape { part: "G", .. })
+        Err(ProblemError::Shape { part: "G", .. })
     ));
     assert!(matches!(
         QpProblem::new(eye(2, 1.0), q.clone(), Mat::zeros(1, 2), vec![]),
-        Err(QpError::Shape { part: "h", .. })
+        Err(ProblemError::Shape { part: "h", .. })
     ));
     assert!(matches!(
         QpProblem::new(eye(2, 1.0), vec![f64::NAN, 0.0], g.clone(), vec![]),
-        Err(QpError::NonFinite { part: "q", .. })
+        Err(ProblemError::NonFinite { part: "q", .. })
     ));
     let mut bad_q = eye(2, 1.0);
     bad_q[(0, 1)] = f64::INFINITY;
     assert!(matches!(
         QpProblem::new(bad_q, q.clone(), g.clone(), vec![]),
-        Err(QpError::NonFinite { part: "Q", .. })
+        Err(ProblemError::NonFinite { part: "Q", .. })
     ));
     assert!(matches!(
         QpProblem::new(
@@ -148,7 +146,7 @@ fn each_invalid_input_has_its_typed_error() {
             Mat::from_fn(1, 2, |_, _| f64::NAN),
             vec![0.0]
         ),
-        Err(QpError::NonFinite { part: "G", .. })
+        Err(ProblemError::NonFinite { part: "G", .. })
     ));
     assert!(matches!(
         QpProblem::new(
@@ -157,35 +155,35 @@ fn each_invalid_input_has_its_typed_error() {
             Mat::zeros(1, 2),
             vec![f64::NEG_INFINITY]
         ),
-        Err(QpError::NonFinite { part: "h", .. })
+        Err(ProblemError::NonFinite { part: "h", .. })
     ));
     let mut asym = eye(2, 1.0);
     asym[(0, 1)] = 0.5;
     assert!(matches!(
         QpProblem::new(asym, q.clone(), g.clone(), vec![]),
-        Err(QpError::NotSymmetric { i: 0, j: 1, .. })
+        Err(ProblemError::NotSymmetric { i: 0, j: 1, .. })
     ));
     assert_eq!(
         QpProblem::new(eye(2, -1.0), q.clone(), g.clone(), vec![]).unwrap_err(),
-        QpError::NotPositiveDefinite
+        ProblemError::NotPositiveDefinite
     );
     let ok = QpProblem::new(eye(2, 1.0), q.clone(), g.clone(), vec![]).unwrap();
     assert!(matches!(
         ok.clone().with_box(vec![1.0, 0.0], vec![0.0, 1.0]),
-        Err(QpError::BoundsCrossed { index: 0, .. })
+        Err(ProblemError::BoundsCrossed { index: 0, .. })
     ));
     assert!(matches!(
         ok.clone().with_box(vec![0.0], vec![1.0, 1.0]),
-        Err(QpError::Shape { part: "lower", .. })
+        Err(ProblemError::Shape { part: "lower", .. })
     ));
     assert!(matches!(
         ok.clone().with_box(vec![0.0; 2], vec![f64::NAN, 1.0]),
-        Err(QpError::NonFinite { part: "upper", .. })
+        Err(ProblemError::NonFinite { part: "upper", .. })
     ));
     for r in [0.0, -1.0, f64::NAN, f64::INFINITY] {
         assert!(matches!(
             ok.clone().with_norm_bound(r),
-            Err(QpError::NormBound(_))
+            Err(ProblemError::NormBound(_))
         ));
     }
     let half = QpProblem::from_parts(
@@ -197,7 +195,7 @@ fn each_invalid_input_has_its_typed_error() {
         None,
         None,
     );
-    assert_eq!(half.unwrap_err(), QpError::HalfBox { given: "lower" });
+    assert_eq!(half.unwrap_err(), ProblemError::HalfBox { given: "lower" });
     let mut layer = QpLayer::new(QpSettings::default());
     let bad = Relaxation {
         quadratic_penalty: 0.0,
@@ -205,7 +203,7 @@ fn each_invalid_input_has_its_typed_error() {
     };
     assert!(matches!(
         layer.solve_relaxed(&ok, &bad),
-        Err(QpError::Penalty {
+        Err(RelaxationError {
             name: "quadratic_penalty",
             ..
         })
@@ -216,7 +214,7 @@ fn each_invalid_input_has_its_typed_error() {
     };
     assert!(matches!(
         layer.solve_relaxed(&ok, &bad),
-        Err(QpError::Penalty {
+        Err(RelaxationError {
             name: "linear_penalty",
             ..
         })
@@ -260,36 +258,4 @@ fn batch_results_are_identical_on_one_and_two_threads() {
             assert_eq!(g1[k], g2[k], "instance {k}");
         }
     }
-}
-
-#[test]
-fn tape_operation_differentiates_through_the_layer() {
-    // Per column b: u_rl_b, a CBF row with G_b and h_b, inside the box [-1, 1]^3.
-    // The loss is a nonlinear function of u* so every path is exercised.
-    let batch = Arc::new(BatchLayer::new(QpSettings::default(), 2).unwrap());
-    let spec = QpSpec {
-        Q: eye(3, 2.0),
-        norm_bound: None,
-        relax: Some(Relaxation::default()),
-    };
-    let mut rng = StdRng::seed_from_u64(11);
-    let b = 5;
-    let q = Mat::from_fn(3, b, |_, _| rng.random_range(-3.0..3.0));
-    let g = Mat::from_fn(3, b, |_, _| rng.random_range(-1.0..1.0));
-    let h = Mat::from_fn(1, b, |_, _| rng.random_range(-0.8..-0.1));
-    let check = check_gradients(&[q, g, h], 1e-6, |t: &mut Tape, v| {
-        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
-        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
-        let inputs = QpInputs {
-            q: v[0],
-            G: v[1],
-            h: v[2],
-            bounds: Some((lower, upper)),
-        };
-        let (u, outcomes) = qp_layer(t, &batch, &spec, inputs);
-        assert!(outcomes.iter().all(|o| o.status == QpStatus::Solved));
-        let s = t.sin(u);
-        t.sum(s)
-    });
-    assert!(check.max_abs_error < 1e-6, "{check:?}");
 }

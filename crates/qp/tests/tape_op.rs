@@ -1,0 +1,45 @@
+//! The batched layer as an operation on the `amcbf-tape` tape (feature `tape`).
+
+use std::sync::Arc;
+
+use amcbf_qp::{qp_layer, BatchLayer, QpInputs, QpSettings, QpSpec, QpStatus, Relaxation};
+use amcbf_tape::{check_gradients, Tape};
+use faer::Mat;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+fn eye(n: usize, c: f64) -> Mat<f64> {
+    Mat::from_fn(n, n, |i, j| if i == j { c } else { 0.0 })
+}
+
+#[test]
+fn tape_operation_differentiates_through_the_layer() {
+    // Per column b: u_rl_b, a CBF row with G_b and h_b, inside the box [-1, 1]^3.
+    // The loss is a nonlinear function of u* so every path is exercised.
+    let batch = Arc::new(BatchLayer::new(QpSettings::default(), 2).unwrap());
+    let spec = QpSpec {
+        Q: eye(3, 2.0),
+        norm_bound: None,
+        relax: Some(Relaxation::default()),
+    };
+    let mut rng = StdRng::seed_from_u64(11);
+    let b = 5;
+    let q = Mat::from_fn(3, b, |_, _| rng.random_range(-3.0..3.0));
+    let g = Mat::from_fn(3, b, |_, _| rng.random_range(-1.0..1.0));
+    let h = Mat::from_fn(1, b, |_, _| rng.random_range(-0.8..-0.1));
+    let check = check_gradients(&[q, g, h], 1e-6, |t: &mut Tape, v| {
+        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
+        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
+        let inputs = QpInputs {
+            q: v[0],
+            G: v[1],
+            h: v[2],
+            bounds: Some((lower, upper)),
+        };
+        let (u, outcomes) = qp_layer(t, &batch, &spec, inputs);
+        assert!(outcomes.iter().all(|o| o.status == QpStatus::Solved));
+        let s = t.sin(u);
+        t.sum(s)
+    });
+    assert!(check.max_abs_error < 1e-6, "{check:?}");
+}
