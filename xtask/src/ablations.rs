@@ -11,7 +11,7 @@ use std::time::Instant;
 use amcbf_ddpg::Method;
 use amcbf_envs::Scenario;
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde_json::{json, Value};
 
@@ -212,11 +212,9 @@ pub(crate) fn run(
         .build()
         .context("building the job pool")?;
     let bar = ProgressBar::new(cells.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("ablations [{bar:30}] {pos}/{len} runs, {elapsed} {msg}")
-            .expect("static template")
-            .progress_chars("=> "),
-    );
+    bar.set_style(crate::output::bar_style(
+        "ablations [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
+    ));
     let results: Vec<anyhow::Result<Value>> = pool.install(|| {
         cells
             .par_iter()

@@ -1,4 +1,5 @@
-//! Files are written atomically (`amcbf_nets::write_atomic`: a temporary file, then a rename).
+//! What the commands put out: files, written atomically (`amcbf_nets::write_atomic`: a
+//! temporary file, then a rename), and progress bars, all in one style.
 
 use std::path::Path;
 
@@ -8,4 +9,11 @@ use anyhow::Context;
 pub(crate) fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     amcbf_nets::write_atomic(path, text.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// A progress-bar style from a static `template`, with the project's bar characters.
+pub(crate) fn bar_style(template: &str) -> indicatif::ProgressStyle {
+    indicatif::ProgressStyle::with_template(template)
+        .expect("static template")
+        .progress_chars("=> ")
 }

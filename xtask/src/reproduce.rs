@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use amcbf_ddpg::Method;
 use anyhow::{bail, Context};
-use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use indicatif::{MultiProgress, ProgressBar};
 use serde_json::json;
 
 use crate::output::write_atomic;
@@ -233,14 +233,10 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         .max(1);
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(chosen.len() as u64));
-    overall.set_style(
-        ProgressStyle::with_template("overall [{bar:30}] {pos}/{len} runs, {elapsed} {msg}")
-            .expect("static template")
-            .progress_chars("=> "),
-    );
-    let style = ProgressStyle::with_template("  {prefix:32} [{bar:20}] {pos}/{len} {msg}")
-        .expect("static template")
-        .progress_chars("=> ");
+    overall.set_style(crate::output::bar_style(
+        "overall [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
+    ));
+    let style = crate::output::bar_style("  {prefix:32} [{bar:20}] {pos}/{len} {msg}");
     let counts = Counts::default();
     let results: Vec<anyhow::Result<(f64, Outcome)>> = longest_first(&chosen, jobs, |spec| {
         let name = format!(

@@ -125,11 +125,9 @@ pub(crate) fn run(
     } else {
         total as u64
     });
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes {msg}")
-            .expect("static template")
-            .progress_chars("=> "),
-    );
+    bar.set_style(crate::output::bar_style(
+        "{prefix} [{bar:30}] {pos}/{len} episodes {msg}",
+    ));
     bar.set_prefix(format!(
         "{}/{}/seed-{seed}",
         spec.scenario.name,
