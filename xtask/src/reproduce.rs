@@ -119,12 +119,14 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
             Vec::new()
         };
         overrides.extend(opts.overrides.iter().cloned());
+        // The scenario and its variants are loaded and checked once per experiment.
+        let base = RunSpec::new(&file, &overrides, Method::Nominal, 0, opts.out.clone())?;
         for method in Method::ALL {
             for seed in 0..opts.seeds {
                 let dir = opts
                     .out
                     .join(format!("runs/{e}/{}/seed-{seed}", method.name()));
-                specs.push(RunSpec::new(&file, &overrides, method, seed, dir)?);
+                specs.push(base.for_run(method, seed, dir));
             }
         }
     }

@@ -102,6 +102,20 @@ pub(crate) struct RunSpec {
     pub(crate) seed: u64,
     /// The run folder.
     pub(crate) dir: PathBuf,
+    /// FNV-1a of the scenario file's bytes when it was loaded (provenance in `run.json`).
+    file_hash: String,
+}
+
+/// The fingerprint of what a run trains: the scenario after overrides (every setting, not the
+/// file's comments), the method, the seed and the folder format.
+fn fingerprint(scenario: &Scenario, method: Method, seed: u64) -> String {
+    let v = serde_json::json!({
+        "format": RUN_FORMAT,
+        "scenario": scenario,
+        "method": method.name(),
+        "seed": seed,
+    });
+    fnv1a(v.to_string().as_bytes())
 }
 
 impl RunSpec {
@@ -113,6 +127,7 @@ impl RunSpec {
         seed: u64,
         dir: PathBuf,
     ) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
         let scenario =
             Scenario::load_with_overrides(file, overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
         let variants = variant_files(file)?
@@ -139,19 +154,23 @@ impl RunSpec {
             method,
             seed,
             dir,
+            file_hash: fnv1a(&bytes),
         })
     }
 
-    /// The fingerprint of what the run trains: the scenario after overrides (every setting, not
-    /// the file's comments), the method, the seed and the folder format.
+    /// The same scenario and variants (loaded once) for another method, seed and folder.
+    pub(crate) fn for_run(&self, method: Method, seed: u64, dir: PathBuf) -> Self {
+        Self {
+            method,
+            seed,
+            dir,
+            ..self.clone()
+        }
+    }
+
+    /// The fingerprint of what the run trains (see [`fingerprint`]).
     pub(crate) fn fingerprint(&self) -> String {
-        let v = serde_json::json!({
-            "format": RUN_FORMAT,
-            "scenario": self.scenario,
-            "method": self.method.name(),
-            "seed": self.seed,
-        });
-        fnv1a(v.to_string().as_bytes())
+        fingerprint(&self.scenario, self.method, self.seed)
     }
 
     /// The fingerprint of the variant evaluations (their scenarios after overrides).
@@ -328,16 +347,7 @@ pub(crate) fn load(dir: &Path) -> anyhow::Result<Record> {
             manifest.status
         );
     }
-    let spec_fp = {
-        let v = serde_json::json!({
-            "format": RUN_FORMAT,
-            "scenario": manifest.scenario,
-            "method": manifest.method.name(),
-            "seed": manifest.seed,
-        });
-        fnv1a(v.to_string().as_bytes())
-    };
-    if spec_fp != manifest.fingerprint {
+    if fingerprint(&manifest.scenario, manifest.method, manifest.seed) != manifest.fingerprint {
         bail!(
             "{}: run.json is damaged (its settings do not match its fingerprint)",
             dir.display()
@@ -471,8 +481,6 @@ fn write_manifest(
     status: Status,
     result: Option<RunResult>,
 ) -> anyhow::Result<()> {
-    let bytes =
-        std::fs::read(&spec.file).with_context(|| format!("reading {}", spec.file.display()))?;
     let m = Manifest {
         format: RUN_FORMAT,
         status,
@@ -481,7 +489,7 @@ fn write_manifest(
         seed: spec.seed,
         fingerprint: fp.to_string(),
         scenario_file: spec.file.display().to_string(),
-        scenario_file_hash: fnv1a(&bytes),
+        scenario_file_hash: spec.file_hash.clone(),
         overrides: spec.overrides.clone(),
         scenario: spec.scenario.clone(),
         result,

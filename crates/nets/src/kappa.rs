@@ -96,7 +96,10 @@ impl Kappa {
         let mut at = 0;
         (0..self.len())
             .map(|i| {
-                let n = self.get(i).tensors().len();
+                let n = match self {
+                    Kappa::Linear(_) => 0,
+                    Kappa::Network(f) => f[i].params().len(),
+                };
                 let part = &vars[at..at + n];
                 at += n;
                 part
