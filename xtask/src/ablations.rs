@@ -15,6 +15,7 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde_json::{json, Value};
 
+use crate::experiment::{self, Experiment};
 use crate::output::write_atomic;
 use crate::summary::bootstrap_ci95;
 use crate::train::{train, Checkpointing};
@@ -134,7 +135,7 @@ const ROWS: &[Row] = &[
 ];
 
 /// The experiments of the study (the first-order car; the linear-gain sweep has one gain).
-const EXPERIMENTS: [&str; 2] = ["optimality", "stability"];
+const EXPERIMENTS: [Experiment; 2] = [Experiment::Optimality, Experiment::Stability];
 
 const METRICS: [&str; 5] = [
     "success_rate",
@@ -150,7 +151,7 @@ pub(crate) fn run(
     jobs: usize,
     out: &std::path::Path,
     base_overrides: &[String],
-    only: Option<&[String]>,
+    only: Option<&[Experiment]>,
     rows: Option<&[String]>,
     quick: bool,
 ) -> anyhow::Result<()> {
@@ -168,29 +169,23 @@ pub(crate) fn run(
     }
     let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
     let t0 = Instant::now();
-    let experiments: Vec<&str> = match only {
-        None => EXPERIMENTS.to_vec(),
-        Some(list) => {
-            for e in list {
-                anyhow::ensure!(
-                    EXPERIMENTS.contains(&e.as_str()),
-                    "--only: the ablation study runs on {}, not '{e}'",
-                    EXPERIMENTS.join(" and ")
-                );
-            }
-            EXPERIMENTS
-                .iter()
-                .copied()
-                .filter(|e| list.iter().any(|l| l == e))
-                .collect()
-        }
-    };
+    if let Some(e) = only
+        .into_iter()
+        .flatten()
+        .find(|e| !EXPERIMENTS.contains(e))
+    {
+        anyhow::bail!("--only: the ablation study runs on optimality and stability, not '{e}'");
+    }
+    let experiments: Vec<Experiment> = experiment::chosen(only)
+        .into_iter()
+        .filter(|e| EXPERIMENTS.contains(e))
+        .collect();
     let root = crate::workspace::project_root();
     let mut cells = Vec::new();
-    let mut scenarios: BTreeMap<(usize, &str), Scenario> = BTreeMap::new();
+    let mut scenarios: BTreeMap<(usize, Experiment), Scenario> = BTreeMap::new();
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
-            let path = root.join(format!("scenarios/{e}.toml"));
+            let path = root.join(e.scenario_file());
             let mut overrides: Vec<String> = base_overrides.to_vec();
             overrides.extend(row.overrides.iter().map(|s| s.to_string()));
             if quick {
@@ -232,7 +227,7 @@ pub(crate) fn run(
     let mut rows_json = Vec::new();
     let mut md = format!(
         "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on {}, seeds 0 to ",
-        experiments.join(" and ")
+        experiments.iter().map(|e| e.name()).collect::<Vec<_>>().join(" and ")
     );
     md.push_str(&format!(
         "{}. Cells: mean over seeds [95 % bootstrap interval]. Wall time {:.0} s on {jobs} jobs.\n\n",
@@ -265,7 +260,7 @@ pub(crate) fn run(
                 md.push('\n');
                 rows_json.push(json!({
                     "row": row.name, "what": row.what, "overrides": row.overrides,
-                    "experiment": e, "method": m.name(), "eval": stats,
+                    "experiment": e.name(), "method": m.name(), "eval": stats,
                 }));
             }
         }

@@ -7,6 +7,7 @@ mod bench;
 mod check_scenario;
 mod claims;
 mod evaluate;
+mod experiment;
 mod figures;
 mod output;
 mod report;
@@ -40,8 +41,8 @@ enum Command {
         #[arg(long, default_value_t = 5)]
         seeds: u64,
         /// Only these experiments (comma-separated: optimality, stability, feasibility).
-        #[arg(long, value_delimiter = ',')]
-        only: Option<Vec<String>>,
+        #[arg(long, value_delimiter = ',', value_enum)]
+        only: Option<Vec<experiment::Experiment>>,
         /// Parallel runs (default: all cores).
         #[arg(long)]
         jobs: Option<usize>,

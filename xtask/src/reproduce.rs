@@ -14,9 +14,10 @@ use anyhow::{bail, Context};
 use indicatif::{MultiProgress, ProgressBar};
 use serde_json::json;
 
+use crate::experiment::{self, Experiment};
 use crate::output::write_atomic;
 use crate::runs::{execute, quick_overrides, Outcome, RunSpec};
-use crate::summary::{Provenance, Study, EXPERIMENTS};
+use crate::summary::{Provenance, Study};
 
 /// The K-th (1-based) of N deterministic slices of the plan: runs `K-1, K-1+N, K-1+2N, ...`
 /// (interleaved, so each slice gets a share of every experiment and method).
@@ -52,7 +53,7 @@ impl Shard {
 pub(crate) struct Options {
     pub(crate) quick: bool,
     pub(crate) seeds: u64,
-    pub(crate) only: Option<Vec<String>>,
+    pub(crate) only: Option<Vec<Experiment>>,
     pub(crate) jobs: Option<usize>,
     pub(crate) out: PathBuf,
     /// Scenario overrides `key=value`, applied to every experiment.
@@ -73,34 +74,13 @@ impl Options {
         }
         c.push_str(&format!(" --seeds {}", self.seeds));
         if let Some(only) = &self.only {
-            c.push_str(&format!(" --only {}", only.join(",")));
+            let names: Vec<&str> = only.iter().map(|e| e.name()).collect();
+            c.push_str(&format!(" --only {}", names.join(",")));
         }
         for o in &self.overrides {
             c.push_str(&format!(" --set {o}"));
         }
         c
-    }
-}
-
-/// The experiments chosen by `--only` (all by default), in report order.
-pub(crate) fn experiments(only: Option<&[String]>) -> anyhow::Result<Vec<&'static str>> {
-    match only {
-        None => Ok(EXPERIMENTS.to_vec()),
-        Some(list) => {
-            for e in list {
-                if !EXPERIMENTS.contains(&e.as_str()) {
-                    bail!(
-                        "--only: unknown experiment '{e}' (known: {})",
-                        EXPERIMENTS.join(", ")
-                    );
-                }
-            }
-            Ok(EXPERIMENTS
-                .iter()
-                .copied()
-                .filter(|e| list.iter().any(|l| l == e))
-                .collect())
-        }
     }
 }
 
@@ -111,8 +91,8 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
     }
     let root = crate::workspace::project_root();
     let mut specs = Vec::new();
-    for e in experiments(opts.only.as_deref())? {
-        let file = root.join(format!("scenarios/{e}.toml"));
+    for e in experiment::chosen(opts.only.as_deref()) {
+        let file = root.join(e.scenario_file());
         let mut overrides = if opts.quick {
             quick_overrides(&file)?
         } else {

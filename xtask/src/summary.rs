@@ -11,11 +11,9 @@ use amcbf_envs::{EpisodeRecord, Scenario};
 use anyhow::bail;
 use serde::{Deserialize, Serialize};
 
+use crate::experiment::Experiment;
 use crate::output::write_atomic;
 use crate::runs::{Record, RunResult};
-
-/// The experiments of the paper, in report order.
-pub(crate) const EXPERIMENTS: [&str; 3] = ["optimality", "stability", "feasibility"];
 
 /// The metrics of `summary.json`, in table order.
 pub(crate) const METRICS: [&str; 13] = [
@@ -204,12 +202,8 @@ impl Study {
         if runs.is_empty() {
             bail!("no run folders found");
         }
-        let order = |e: &str| {
-            EXPERIMENTS
-                .iter()
-                .position(|x| *x == e)
-                .unwrap_or(usize::MAX)
-        };
+        // The paper's experiments in report order, then scenarios of one's own by name.
+        let order = |e: &str| Experiment::of_name(e).map_or(usize::MAX, |x| x as usize);
         let method_order = |m: Method| Method::ALL.iter().position(|x| *x == m);
         runs.sort_by(|a, b| {
             let (a, b) = (&a.manifest, &b.manifest);
@@ -396,8 +390,15 @@ impl Study {
                 e.clone(),
                 learned.iter().map(|fns| fns[0].clone()).collect(),
             );
-            let mut claims = crate::claims::evaluate(e, &methods, &learned, gains, &z);
-            claims.extend(crate::claims::adaptation(e, &methods, &generalisation));
+            let mut claims = Vec::new();
+            if let Some(experiment) = Experiment::of_name(e) {
+                claims = crate::claims::evaluate(experiment, &methods, &learned, gains, &z);
+                claims.extend(crate::claims::adaptation(
+                    experiment,
+                    &methods,
+                    &generalisation,
+                ));
+            }
             class_k.amcbf_all_functions.insert(e.clone(), learned);
             experiments.insert(
                 e.clone(),

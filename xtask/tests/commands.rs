@@ -285,3 +285,36 @@ fn the_ablation_study_writes_every_row() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("feasibility"));
 }
+
+/// `--only` takes the experiments' names; another is refused, naming it and the known ones.
+#[test]
+fn an_unknown_experiment_is_refused_with_the_known_ones() {
+    let o = xtask()
+        .args(["reproduce", "--plan", "--only", "optimality,optimalty"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("optimalty"), "{err}");
+    assert!(
+        err.contains("stability") && err.contains("feasibility"),
+        "{err}"
+    );
+    // The known names are accepted, in any order, and planned in report order.
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--plan",
+            "--seeds",
+            "1",
+            "--only",
+            "stability,optimality",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let plan = String::from_utf8_lossy(&o.stdout);
+    let first_stability = plan.find("stability").unwrap();
+    assert!(plan.find("optimality").unwrap() < first_stability, "{plan}");
+    assert!(!plan.contains("feasibility"), "{plan}");
+}

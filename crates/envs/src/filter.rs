@@ -1,17 +1,20 @@
 use std::sync::Arc;
 
-use amcbf_dynamics::{CircularBarrier, ControlAffine, DubinsSecondOrder};
+use amcbf_dynamics::{CircularBarrier, ControlAffine};
 use amcbf_qp::{
     qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec, QpStatus,
     Relaxation,
 };
 use amcbf_tape::{Mat, Tape, Var};
 
+use crate::cbf::{control_offset, plain_terms, rhs, tape_terms, OnTape, Plain};
 use crate::env::Car;
 use crate::scenario::{Scenario, SystemKind};
-use crate::tape_ops::{barrier_terms_of, terms_per_obstacle, wall_terms_on_tape};
+use crate::tape_ops::{
+    barrier_terms_of, obstacle_terms_of_all, terms_per_obstacle, wall_terms_on_tape,
+};
 use crate::walls::Wall;
-use amcbf_nets::{Bound, Kappa};
+use amcbf_nets::{Bound, Kappa, LinearClassK};
 
 /// The result of filtering one action.
 #[derive(Clone, Debug, PartialEq)]
@@ -34,7 +37,8 @@ pub struct SafetyFilter {
     car: Car,
     barriers: Vec<CircularBarrier>,
     walls: Vec<Wall>,
-    wall_gains: Vec<f64>,
+    /// The walls' fixed linear class-K functions.
+    wall_kappa: Kappa,
     bounds: Option<(Vec<f64>, Vec<f64>)>,
     norm: Option<f64>,
     /// Number of controls (the QP's variables).
@@ -75,11 +79,17 @@ impl SafetyFilter {
             } else {
                 Vec::new()
             },
-            wall_gains: scenario
-                .filter
-                .wall_gains
-                .clone()
-                .unwrap_or_else(|| scenario.class_k.linear_gains.clone()),
+            // The scenario validated the gains as positive and finite.
+            wall_kappa: Kappa::Linear(
+                scenario
+                    .filter
+                    .wall_gains
+                    .as_ref()
+                    .unwrap_or(&scenario.class_k.linear_gains)
+                    .iter()
+                    .map(|&gain| LinearClassK { gain })
+                    .collect(),
+            ),
             bounds: limits
                 .bounds
                 .as_ref()
@@ -103,68 +113,28 @@ impl SafetyFilter {
     /// The CBF rows at state `x`: first order `-L_g h u <= L_f h + kappa(h)`; second order
     /// `-L_g L_f h u <= L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`.
     pub fn rows(&self, x: &[f64], kappa: &Kappa) -> Rows {
-        let k = self.barriers.len();
-        let mut g = Mat::zeros(k + self.walls.len(), self.controls);
-        let mut h = vec![0.0; k + self.walls.len()];
+        let (k, nw) = (self.barriers.len(), self.walls.len());
+        let n = self.car.state_dim();
         let per = terms_per_obstacle(self.kind);
-        let mut terms = [0.0; 4 * 6];
-        let mut grad = [0.0; 4 * 6 * 6];
-        let nw = self.walls.len();
-        Wall::terms_of_all(
-            &self.walls,
-            &self.car,
+        let mut terms = vec![0.0; per * (k + nw)];
+        let mut grad = vec![0.0; per * (k + nw) * n];
+        let (obstacle_terms, wall_terms) = terms.split_at_mut(per * k);
+        obstacle_terms_of_all(
+            &self.barriers,
             self.kind,
+            self.car,
             x,
-            &mut terms[..nw * per],
+            obstacle_terms,
             &mut grad,
         );
-        for w in 0..nw {
-            let t = &terms[w * per..(w + 1) * per];
-            let r = k + w;
-            match self.kind {
-                SystemKind::FirstOrder => {
-                    for j in 0..self.controls {
-                        g[(r, j)] = -t[2 + j];
-                    }
-                    h[r] = t[1] + self.wall_gains[0] * t[0];
-                }
-                SystemKind::SecondOrder => {
-                    let (k1, k2) = (self.wall_gains[0], self.wall_gains[1]);
-                    for j in 0..self.controls {
-                        g[(r, j)] = -t[3 + j];
-                    }
-                    h[r] = t[2] + k1 * t[1] + k2 * (t[1] + k1 * t[0]);
-                }
-            }
-        }
-        match self.kind {
-            SystemKind::FirstOrder => {
-                let terms: Vec<_> = self.barriers.iter().map(|b| b.rd1(&self.car, x)).collect();
-                let (kap, _) = kappa.eval(0, &terms.iter().map(|t| t.h).collect::<Vec<_>>());
-                for (i, t) in terms.iter().enumerate() {
-                    for j in 0..self.controls {
-                        g[(i, j)] = -t.lg_h[j];
-                    }
-                    h[i] = t.lf_h + kap[i];
-                }
-            }
-            SystemKind::SecondOrder => {
-                let terms: Vec<_> = self
-                    .barriers
-                    .iter()
-                    .map(|b| b.rd2(&DubinsSecondOrder, x))
-                    .collect();
-                let (a1, a1z) = kappa.eval(0, &terms.iter().map(|t| t.h).collect::<Vec<_>>());
-                let psi: Vec<f64> = terms.iter().zip(&a1).map(|(t, a)| t.hdot + a).collect();
-                let (a2, _) = kappa.eval(1, &psi);
-                for (i, t) in terms.iter().enumerate() {
-                    for j in 0..self.controls {
-                        g[(i, j)] = -t.lg_lf_h[j];
-                    }
-                    h[i] = t.lf2_h + a1z[i] * t.hdot + a2[i];
-                }
-            }
-        }
+        Wall::terms_of_all(&self.walls, &self.car, self.kind, x, wall_terms, &mut grad);
+        let off = control_offset(self.kind);
+        let g = Mat::from_fn(k + nw, self.controls, |r, j| -terms[r * per + off + j]);
+        let mut h = rhs(&mut Plain(kappa), plain_terms(self.kind, &terms, k));
+        h.extend(rhs(
+            &mut Plain(&self.wall_kappa),
+            plain_terms(self.kind, &terms[per * k..], nw),
+        ));
         Rows { G: g, h }
     }
 
@@ -220,7 +190,6 @@ impl SafetyFilter {
     ) -> (Var, Vec<Outcome>) {
         let (_, b) = tape.shape(x);
         let k = self.barriers.len();
-        let per = terms_per_obstacle(self.kind);
         let q = tape.scale(u_rl, -2.0);
         let bounds = self.bounds.as_ref().map(|(l, u)| {
             let lo = tape.constant(Mat::from_fn(self.controls, b, |i, _| l[i]));
@@ -245,88 +214,43 @@ impl SafetyFilter {
         }
         let (mut g_rows, mut h_rows) = (Vec::new(), Vec::new());
         if k > 0 {
-            let kvars = kappa.model.split(&kappa.vars);
-            self.obstacle_rows_on_tape(tape, x, kappa.model, &kvars, &mut g_rows, &mut h_rows);
+            let terms = barrier_terms_of(tape, &self.barriers, self.kind, self.car, x);
+            let vars = kappa.model.split(&kappa.vars);
+            self.group_rows_on_tape(tape, terms, k, kappa.model, &vars, &mut g_rows, &mut h_rows);
         }
         if !self.walls.is_empty() {
-            let wt = wall_terms_on_tape(tape, &self.walls, self.kind, self.car, x);
-            let row = |tape: &mut Tape, w: usize, t: usize| tape.slice_rows(wt, w * per + t, 1);
-            for w in 0..self.walls.len() {
-                let h0 = row(tape, w, 0);
-                match self.kind {
-                    SystemKind::FirstOrder => {
-                        let lf = row(tape, w, 1);
-                        let kh = tape.scale(h0, self.wall_gains[0]);
-                        h_rows.push(tape.add(lf, kh));
-                        let lg = tape.slice_rows(wt, w * per + 2, self.controls);
-                        g_rows.push(tape.neg(lg));
-                    }
-                    SystemKind::SecondOrder => {
-                        let (k1, k2) = (self.wall_gains[0], self.wall_gains[1]);
-                        let hd = row(tape, w, 1);
-                        let lf2 = row(tape, w, 2);
-                        // L_f^2 h + (k1 + k2) hdot + k1 k2 h.
-                        let a = tape.scale(hd, k1 + k2);
-                        let c = tape.scale(h0, k1 * k2);
-                        let s = tape.add(lf2, a);
-                        h_rows.push(tape.add(s, c));
-                        let lglf = tape.slice_rows(wt, w * per + 3, self.controls);
-                        g_rows.push(tape.neg(lglf));
-                    }
-                }
-            }
+            let terms = wall_terms_on_tape(tape, &self.walls, self.kind, self.car, x);
+            let nw = self.walls.len();
+            let kappa = &self.wall_kappa;
+            self.group_rows_on_tape(tape, terms, nw, kappa, &[], &mut g_rows, &mut h_rows);
         }
         let g = tape.concat_rows(&g_rows);
         let h = tape.concat_rows(&h_rows);
         qp_layer(tape, &self.batch, &spec, QpInputs { q, G: g, h, bounds })
     }
 
-    /// The obstacles' CBF rows on the tape, appended to `g_rows` and `h_rows`.
-    fn obstacle_rows_on_tape(
+    /// The CBF rows on the tape of a group of `count` barriers (the obstacles, or the walls)
+    /// from their terms (`per count x B`), appended to `g_rows` and `h_rows`.
+    #[allow(clippy::too_many_arguments)]
+    fn group_rows_on_tape(
         &self,
         tape: &mut Tape,
-        x: Var,
+        terms: Var,
+        count: usize,
         kappa: &Kappa,
-        kvars: &[&[Var]],
+        vars: &[&[Var]],
         g_rows: &mut Vec<Var>,
         h_rows: &mut Vec<Var>,
     ) {
-        let (_, b) = tape.shape(x);
-        let k = self.barriers.len();
+        let b = tape.shape(terms).1;
         let per = terms_per_obstacle(self.kind);
-        let terms = barrier_terms_of(tape, &self.barriers, self.kind, self.car, x);
-        let row = |tape: &mut Tape, o: usize, t: usize| tape.slice_rows(terms, o * per + t, 1);
-        // Every obstacle's h side by side, so each class-K function runs once on 1 x (k B).
-        let hs: Vec<Var> = (0..k).map(|o| row(tape, o, 0)).collect();
-        let h_all = tape.concat_cols(&hs);
-        match self.kind {
-            SystemKind::FirstOrder => {
-                let kap = kappa.get(0).eval(tape, kvars[0], h_all);
-                for o in 0..k {
-                    let lf = row(tape, o, 1);
-                    let kap_o = tape.slice_cols(kap, o * b, b);
-                    h_rows.push(tape.add(lf, kap_o));
-                    let lg = tape.slice_rows(terms, o * per + 2, self.controls);
-                    g_rows.push(tape.neg(lg));
-                }
-            }
-            SystemKind::SecondOrder => {
-                let (a1, a1z) = kappa.get(0).eval_with_derivative(tape, kvars[0], h_all);
-                let hdots: Vec<Var> = (0..k).map(|o| row(tape, o, 1)).collect();
-                let hdot_all = tape.concat_cols(&hdots);
-                let psi = tape.add(hdot_all, a1);
-                let a2 = kappa.get(1).eval(tape, kvars[1], psi);
-                let damp = tape.mul(a1z, hdot_all);
-                for o in 0..k {
-                    let lf2 = row(tape, o, 2);
-                    let d_o = tape.slice_cols(damp, o * b, b);
-                    let a2_o = tape.slice_cols(a2, o * b, b);
-                    let s = tape.add(lf2, d_o);
-                    h_rows.push(tape.add(s, a2_o));
-                    let lglf = tape.slice_rows(terms, o * per + 3, self.controls);
-                    g_rows.push(tape.neg(lglf));
-                }
-            }
+        let off = control_offset(self.kind);
+        let group = tape_terms(tape, self.kind, terms, count);
+        let all = rhs(&mut OnTape { tape, kappa, vars }, group);
+        for o in 0..count {
+            h_rows.push(tape.slice_cols(all, o * b, b));
+            let c = tape.slice_rows(terms, o * per + off, self.controls);
+            g_rows.push(tape.neg(c));
         }
     }
 }

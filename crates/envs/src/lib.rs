@@ -11,6 +11,7 @@
 //!   filter on a batch, differentiable with respect to `u_RL`, the class-K weights and the state.
 //! * [`nominal_action`]: the goal-seeking controller; [`evaluate`]: the evaluation metrics.
 
+mod cbf;
 mod env;
 mod eval;
 mod features;

@@ -107,37 +107,52 @@ pub(crate) fn barrier_terms_of(
 ) -> Var {
     let count = barriers.len();
     let barriers = barriers.to_vec();
-    let (n, m) = (car.state_dim(), car.control_dim());
     let per = terms_per_obstacle(kind);
     let f: ColumnFn = Box::new(move |col, out, jac| {
-        for (o, b) in barriers.iter().enumerate() {
-            let r = o * per;
-            let mut put = |k: usize, v: f64, grad: &[f64]| {
-                out[r + k] = v;
-                jac[(r + k) * n..(r + k + 1) * n].copy_from_slice(&grad[..n]);
-            };
-            match kind {
-                SystemKind::FirstOrder => {
-                    let t = b.rd1(&car, col);
-                    put(0, t.h, &t.dh_dx);
-                    put(1, t.lf_h, &t.dlf_h_dx);
-                    for j in 0..m {
-                        put(2 + j, t.lg_h[j], &t.dlg_h_dx[j]);
-                    }
+        obstacle_terms_of_all(&barriers, kind, car, col, out, jac);
+    });
+    column_map(tape, "barrier_terms", x, per * count, f)
+}
+
+/// The barrier terms of every obstacle at `x` into `out` (`per` terms an obstacle, the layout of
+/// [`barrier_terms_on_tape`]), with their state gradients into `jac` (row-major, one row of `n`
+/// per term).
+pub(crate) fn obstacle_terms_of_all(
+    barriers: &[CircularBarrier],
+    kind: SystemKind,
+    car: Car,
+    x: &[f64],
+    out: &mut [f64],
+    jac: &mut [f64],
+) {
+    let (n, m) = (car.state_dim(), car.control_dim());
+    let per = terms_per_obstacle(kind);
+    for (o, b) in barriers.iter().enumerate() {
+        let r = o * per;
+        let mut put = |k: usize, v: f64, grad: &[f64]| {
+            out[r + k] = v;
+            jac[(r + k) * n..(r + k + 1) * n].copy_from_slice(&grad[..n]);
+        };
+        match kind {
+            SystemKind::FirstOrder => {
+                let t = b.rd1(&car, x);
+                put(0, t.h, &t.dh_dx);
+                put(1, t.lf_h, &t.dlf_h_dx);
+                for j in 0..m {
+                    put(2 + j, t.lg_h[j], &t.dlg_h_dx[j]);
                 }
-                SystemKind::SecondOrder => {
-                    let t = b.rd2(&amcbf_dynamics::DubinsSecondOrder, col);
-                    put(0, t.h, &t.dh_dx);
-                    put(1, t.hdot, &t.dhdot_dx);
-                    put(2, t.lf2_h, &t.dlf2_h_dx);
-                    for j in 0..m {
-                        put(3 + j, t.lg_lf_h[j], &t.dlg_lf_h_dx[j]);
-                    }
+            }
+            SystemKind::SecondOrder => {
+                let t = b.rd2(&amcbf_dynamics::DubinsSecondOrder, x);
+                put(0, t.h, &t.dh_dx);
+                put(1, t.hdot, &t.dhdot_dx);
+                put(2, t.lf2_h, &t.dlf2_h_dx);
+                for j in 0..m {
+                    put(3 + j, t.lg_lf_h[j], &t.dlg_lf_h_dx[j]);
                 }
             }
         }
-    });
-    column_map(tape, "barrier_terms", x, per * count, f)
+    }
 }
 
 /// The arena walls' barrier terms (`per * walls x B`, the layout of [`barrier_terms_on_tape`]).

@@ -109,6 +109,11 @@ impl Kappa {
 
     /// `(kappa_i(z), kappa_i'(z))` at plain values.
     pub fn eval(&self, i: usize, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        if let Kappa::Linear(f) = self {
+            // What the tape computes for `k z`, without one.
+            let k = f[i].gain;
+            return (z.iter().map(|z| z * k).collect(), vec![k; z.len()]);
+        }
         let mut tape = Tape::inference();
         let f = self.get(i);
         let vars = f.bind(&mut tape);

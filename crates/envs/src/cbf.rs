@@ -1,0 +1,149 @@
+//! The CBF rows of the safety filter, written once for both of its paths: plain numbers (the
+//! filter at execution, [`SafetyFilter::filter`](crate::SafetyFilter::filter)) and tape
+//! variables (the filter in training,
+//! [`SafetyFilter::filter_on_tape`](crate::SafetyFilter::filter_on_tape)).
+//!
+//! A row is `-c u <= rhs`, where `c` is the control part of the barrier's terms (`L_g h`, or
+//! `L_g L_f h` for the HOCBF) and
+//! - first order: `rhs = L_f h + kappa(h)`;
+//! - second order: `rhs = L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`.
+//!
+//! [`rhs`] holds these formulas; a [`RowArith`] evaluates them on a whole group of barriers at
+//! once (all obstacles, or all walls), so each class-K function runs once per group.
+
+use amcbf_nets::Kappa;
+use amcbf_tape::{Tape, Var};
+
+use crate::scenario::SystemKind;
+use crate::tape_ops::terms_per_obstacle;
+
+/// Elementwise arithmetic on a group of barriers' values, and the group's class-K functions.
+pub(crate) trait RowArith {
+    /// The values of one term for every barrier of the group.
+    type V;
+    /// `a + b`.
+    fn add(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
+    /// `a * b`.
+    fn mul(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
+    /// `(alpha_i(z), alpha_i'(z))`.
+    fn class_k(&mut self, i: usize, z: &Self::V) -> (Self::V, Self::V);
+}
+
+/// The terms of a group of barriers that enter the right-hand side.
+pub(crate) enum Terms<V> {
+    /// `h`, `L_f h`.
+    First { h: V, lf_h: V },
+    /// `h`, `hdot`, `L_f^2 h`.
+    Second { h: V, hdot: V, lf2_h: V },
+}
+
+/// The right-hand sides of a group of CBF rows (see the module docs).
+pub(crate) fn rhs<A: RowArith>(a: &mut A, terms: Terms<A::V>) -> A::V {
+    match terms {
+        Terms::First { h, lf_h } => {
+            let (kappa, _) = a.class_k(0, &h);
+            a.add(&lf_h, &kappa)
+        }
+        Terms::Second { h, hdot, lf2_h } => {
+            let (a1, a1_slope) = a.class_k(0, &h);
+            let psi = a.add(&hdot, &a1);
+            let (a2, _) = a.class_k(1, &psi);
+            let damp = a.mul(&a1_slope, &hdot);
+            let s = a.add(&lf2_h, &damp);
+            a.add(&s, &a2)
+        }
+    }
+}
+
+/// Where the control part starts among a barrier's terms (after `h, L_f h`, or after
+/// `h, hdot, L_f^2 h`).
+pub(crate) fn control_offset(kind: SystemKind) -> usize {
+    match kind {
+        SystemKind::FirstOrder => 2,
+        SystemKind::SecondOrder => 3,
+    }
+}
+
+/// Plain arithmetic: one `f64` per barrier, with the group's class-K functions.
+pub(crate) struct Plain<'a>(pub &'a Kappa);
+
+impl RowArith for Plain<'_> {
+    type V = Vec<f64>;
+    fn add(&mut self, a: &Vec<f64>, b: &Vec<f64>) -> Vec<f64> {
+        a.iter().zip(b).map(|(x, y)| x + y).collect()
+    }
+    fn mul(&mut self, a: &Vec<f64>, b: &Vec<f64>) -> Vec<f64> {
+        a.iter().zip(b).map(|(x, y)| x * y).collect()
+    }
+    fn class_k(&mut self, i: usize, z: &Vec<f64>) -> (Vec<f64>, Vec<f64>) {
+        self.0.eval(i, z)
+    }
+}
+
+/// The terms of the group's barriers `0..count` from a flat buffer (`per` terms a barrier, the
+/// layout of [`crate::barrier_terms_on_tape`]).
+pub(crate) fn plain_terms(kind: SystemKind, flat: &[f64], count: usize) -> Terms<Vec<f64>> {
+    let per = terms_per_obstacle(kind);
+    let term = |t: usize| (0..count).map(|o| flat[o * per + t]).collect::<Vec<f64>>();
+    match kind {
+        SystemKind::FirstOrder => Terms::First {
+            h: term(0),
+            lf_h: term(1),
+        },
+        SystemKind::SecondOrder => Terms::Second {
+            h: term(0),
+            hdot: term(1),
+            lf2_h: term(2),
+        },
+    }
+}
+
+/// Tape arithmetic: a `1 x (count B)` row, the barriers side by side, with the group's class-K
+/// functions and their variables (one slice a function, see [`Kappa::split`]).
+pub(crate) struct OnTape<'t, 'a> {
+    pub tape: &'t mut Tape,
+    pub kappa: &'a Kappa,
+    pub vars: &'a [&'a [Var]],
+}
+
+impl RowArith for OnTape<'_, '_> {
+    type V = Var;
+    fn add(&mut self, a: &Var, b: &Var) -> Var {
+        self.tape.add(*a, *b)
+    }
+    fn mul(&mut self, a: &Var, b: &Var) -> Var {
+        self.tape.mul(*a, *b)
+    }
+    fn class_k(&mut self, i: usize, z: &Var) -> (Var, Var) {
+        let vars = self.vars.get(i).copied().unwrap_or(&[]);
+        self.kappa.get(i).eval_with_derivative(self.tape, vars, *z)
+    }
+}
+
+/// The terms of `count` barriers from the terms matrix `terms` (`per count x B`), each term's
+/// rows side by side as `1 x (count B)`.
+pub(crate) fn tape_terms(
+    tape: &mut Tape,
+    kind: SystemKind,
+    terms: Var,
+    count: usize,
+) -> Terms<Var> {
+    let per = terms_per_obstacle(kind);
+    let mut term = |t: usize| {
+        let rows: Vec<Var> = (0..count)
+            .map(|o| tape.slice_rows(terms, o * per + t, 1))
+            .collect();
+        tape.concat_cols(&rows)
+    };
+    match kind {
+        SystemKind::FirstOrder => Terms::First {
+            h: term(0),
+            lf_h: term(1),
+        },
+        SystemKind::SecondOrder => Terms::Second {
+            h: term(0),
+            hdot: term(1),
+            lf2_h: term(2),
+        },
+    }
+}
