@@ -1,3 +1,6 @@
+use std::cell::RefCell;
+use std::collections::HashMap;
+
 use faer::{Mat, MatRef};
 
 use crate::ops::Op;
@@ -23,9 +26,46 @@ pub(crate) struct Node {
 }
 
 /// The record of a computation: its values and, in [`Mode::Record`], how to differentiate it.
+///
+/// A tape recycles its memory: [`Tape::clear`] keeps every recorded matrix for reuse, and
+/// [`Tape::recycle`] takes back the matrices of a backward pass, so a loop that records the same
+/// computation again and again allocates nothing after its first round, whatever the allocator.
 pub struct Tape {
     pub(crate) nodes: Vec<Node>,
     mode: Mode,
+    pool: RefCell<Pool>,
+}
+
+/// Matrices kept for reuse, by shape, up to a bound on the entries they hold (so that matrices
+/// of a shape no operation asks for again cannot pile up).
+#[derive(Default)]
+struct Pool {
+    free: HashMap<(usize, usize), Vec<Mat<f64>>>,
+    /// Entries held in `free`.
+    held: usize,
+    /// At most this many entries are held: three times the largest record cleared so far (its
+    /// values, their gradients, and room for the next round).
+    limit: usize,
+    /// The gradient slots and shapes of the last backward pass, for the next one.
+    slots: Vec<Option<Mat<f64>>>,
+    shapes: Vec<(usize, usize)>,
+}
+
+impl Pool {
+    fn take(&mut self, r: usize, c: usize) -> Option<Mat<f64>> {
+        let m = self.free.get_mut(&(r, c))?.pop()?;
+        self.held -= r * c;
+        Some(m)
+    }
+
+    fn give(&mut self, m: Mat<f64>) {
+        let n = m.nrows() * m.ncols();
+        if n == 0 || self.held + n > self.limit {
+            return;
+        }
+        self.held += n;
+        self.free.entry((m.nrows(), m.ncols())).or_default().push(m);
+    }
 }
 
 impl Default for Tape {
@@ -40,6 +80,7 @@ impl Tape {
         Self {
             nodes: Vec::new(),
             mode: Mode::Record,
+            pool: RefCell::default(),
         }
     }
 
@@ -48,6 +89,7 @@ impl Tape {
         Self {
             nodes: Vec::new(),
             mode: Mode::Inference,
+            pool: RefCell::default(),
         }
     }
 
@@ -56,9 +98,94 @@ impl Tape {
         self.mode
     }
 
-    /// Forgets every recorded value, keeping the allocation for reuse.
+    /// Forgets every recorded value, keeping the matrices for the next recording.
     pub fn clear(&mut self) {
-        self.nodes.clear();
+        let pool = self.pool.get_mut();
+        let entries: usize = self
+            .nodes
+            .iter()
+            .map(|n| {
+                let extra = match &n.op {
+                    Op::Affine(layer) => layer.pre.nrows() * layer.pre.ncols(),
+                    _ => 0,
+                };
+                n.value.nrows() * n.value.ncols() + extra
+            })
+            .sum();
+        pool.limit = pool.limit.max(3 * entries);
+        for node in self.nodes.drain(..) {
+            pool.give(node.value);
+            if let Op::Affine(layer) = node.op {
+                pool.give(layer.pre);
+            }
+        }
+    }
+
+    /// Takes back the matrices of a backward pass (after their gradients have been read), for
+    /// the next pass on this tape.
+    pub fn recycle(&self, gradients: Gradients) {
+        let mut pool = self.pool.borrow_mut();
+        let mut slots = gradients.grads;
+        for g in slots.iter_mut().filter_map(Option::take) {
+            pool.give(g);
+        }
+        pool.slots = slots;
+        pool.shapes = gradients.shapes;
+    }
+
+    /// Records a differentiable input, copied from `value` into a recycled matrix.
+    pub fn leaf_from(&mut self, value: MatRef<'_, f64>) -> Var {
+        let m = self.copy_of(value);
+        self.leaf(m)
+    }
+
+    /// Records a constant, copied from `value` into a recycled matrix.
+    pub fn constant_from(&mut self, value: MatRef<'_, f64>) -> Var {
+        let m = self.copy_of(value);
+        self.constant(m)
+    }
+
+    /// A matrix of shape `r x c` with unspecified entries: recycled when one is free.
+    pub(crate) fn buffer(&self, r: usize, c: usize) -> Mat<f64> {
+        self.pool
+            .borrow_mut()
+            .take(r, c)
+            .unwrap_or_else(|| Mat::zeros(r, c))
+    }
+
+    /// A matrix of zeros.
+    pub(crate) fn zeros(&self, r: usize, c: usize) -> Mat<f64> {
+        let mut m = self.buffer(r, c);
+        m.fill(0.0);
+        m
+    }
+
+    /// `Mat::from_fn` into a recycled matrix.
+    pub(crate) fn from_fn(
+        &self,
+        r: usize,
+        c: usize,
+        mut f: impl FnMut(usize, usize) -> f64,
+    ) -> Mat<f64> {
+        let mut m = self.buffer(r, c);
+        for j in 0..c {
+            for (i, v) in m.col_as_slice_mut(j).iter_mut().enumerate() {
+                *v = f(i, j);
+            }
+        }
+        m
+    }
+
+    /// A copy of `value` in a recycled matrix.
+    pub(crate) fn copy_of(&self, value: MatRef<'_, f64>) -> Mat<f64> {
+        let mut m = self.buffer(value.nrows(), value.ncols());
+        m.copy_from(value);
+        m
+    }
+
+    /// Keeps `m` for reuse.
+    pub(crate) fn give(&self, m: Mat<f64>) {
+        self.pool.borrow_mut().give(m);
     }
 
     /// Number of recorded nodes.
@@ -131,7 +258,7 @@ impl Tape {
     /// Records the result of an operation on `inputs`; in inference mode the operation is dropped.
     pub(crate) fn push(&mut self, value: Mat<f64>, op: Op) -> Var {
         let requires_grad =
-            self.mode == Mode::Record && op.inputs().iter().any(|v| self.nodes[v.0].requires_grad);
+            self.mode == Mode::Record && op.any_input(|v| self.nodes[v.0].requires_grad);
         let op = if requires_grad { op } else { Op::Leaf };
         self.push_node(value, op, requires_grad)
     }
@@ -144,7 +271,8 @@ impl Tape {
             r == 1 && c == 1,
             "backward(): the loss must be 1x1, got {r}x{c}; use backward_with for a seed"
         );
-        self.backward_with(loss, Mat::from_fn(1, 1, |_, _| 1.0))
+        let seed = self.from_fn(1, 1, |_, _| 1.0);
+        self.backward_with(loss, seed)
     }
 
     /// Vector-Jacobian product: gradients of `<seed, output>` with respect to every recorded variable.
@@ -161,7 +289,9 @@ impl Tape {
             seed.nrows(),
             seed.ncols()
         );
-        let mut grads: Vec<Option<Mat<f64>>> = (0..self.nodes.len()).map(|_| None).collect();
+        let mut grads = std::mem::take(&mut self.pool.borrow_mut().slots);
+        grads.clear();
+        grads.resize_with(self.nodes.len(), || None);
         grads[output.0] = Some(seed);
         for i in (0..=output.0).rev() {
             let node = &self.nodes[i];
@@ -174,11 +304,13 @@ impl Tape {
             node.op.backward(self, &node.value, &grad, &mut grads);
             grads[i] = Some(grad);
         }
-        let shapes = self
-            .nodes
-            .iter()
-            .map(|n| (n.value.nrows(), n.value.ncols()))
-            .collect();
+        let mut shapes = std::mem::take(&mut self.pool.borrow_mut().shapes);
+        shapes.clear();
+        shapes.extend(
+            self.nodes
+                .iter()
+                .map(|n| (n.value.nrows(), n.value.ncols())),
+        );
         Gradients { grads, shapes }
     }
 
@@ -220,10 +352,19 @@ impl Gradients {
     }
 }
 
-/// Adds `contribution` to the gradient slot of `var` (a value used several times accumulates).
-pub(crate) fn accumulate(grads: &mut [Option<Mat<f64>>], var: Var, contribution: Mat<f64>) {
+/// Adds `contribution` to the gradient slot of `var` (a value used several times accumulates);
+/// a matrix no longer needed goes back to `tape`'s pool.
+pub(crate) fn accumulate(
+    tape: &Tape,
+    grads: &mut [Option<Mat<f64>>],
+    var: Var,
+    contribution: Mat<f64>,
+) {
     match &mut grads[var.0] {
-        Some(g) => *g += contribution,
+        Some(g) => {
+            *g += &contribution;
+            tape.give(contribution);
+        }
         slot @ None => *slot = Some(contribution),
     }
 }

@@ -24,9 +24,9 @@ impl Tape {
             vb.ncols()
         );
         let out = match kind {
-            Binary::Add => zip_map(va, vb, |x, y| x + y),
-            Binary::Sub => zip_map(va, vb, |x, y| x - y),
-            Binary::Mul => zip_map(va, vb, |x, y| x * y),
+            Binary::Add => zip_map(self, va, vb, |x, y| x + y),
+            Binary::Sub => zip_map(self, va, vb, |x, y| x - y),
+            Binary::Mul => zip_map(self, va, vb, |x, y| x * y),
         };
         self.push(out, Op::Binary(kind, a, b))
     }
@@ -59,18 +59,19 @@ pub(crate) fn backward(
     grads: &mut [Option<Mat<f64>>],
 ) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
-    let (ga, gb) = match kind {
-        Binary::Add => (grad.clone(), grad.clone()),
-        Binary::Sub => (grad.clone(), -grad),
-        Binary::Mul => (
-            zip_map(grad, vb, |g, y| g * y),
-            zip_map(grad, va, |g, x| g * x),
-        ),
+    // The gradient of one side: `other` is the value of the other side (for the product).
+    let grad_of = |other: &Mat<f64>, minus: bool| match kind {
+        Binary::Add => tape.copy_of(grad.as_ref()),
+        Binary::Sub if minus => tape.from_fn(grad.nrows(), grad.ncols(), |i, j| -grad[(i, j)]),
+        Binary::Sub => tape.copy_of(grad.as_ref()),
+        Binary::Mul => zip_map(tape, grad, other, |g, y| g * y),
     };
     if tape.requires_grad(a) {
-        accumulate(grads, a, ga);
+        let ga = grad_of(vb, false);
+        accumulate(tape, grads, a, ga);
     }
     if tape.requires_grad(b) {
-        accumulate(grads, b, gb);
+        let gb = grad_of(va, true);
+        accumulate(tape, grads, b, gb);
     }
 }

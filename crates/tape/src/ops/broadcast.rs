@@ -31,30 +31,47 @@ impl Tape {
         } else {
             vb.nrows() == 1 && vb.ncols() == va.ncols()
         };
-        let want = if kind.is_col() {
-            format!("{}x1", va.nrows())
-        } else {
-            format!("1x{}", va.ncols())
-        };
         assert!(
             ok,
-            "{kind:?}: matrix is {}x{}, so the vector must be {want}, got {}x{}",
+            "{kind:?}: matrix is {}x{}, so the vector must be {}, got {}x{}",
             va.nrows(),
             va.ncols(),
+            if kind.is_col() {
+                format!("{}x1", va.nrows())
+            } else {
+                format!("1x{}", va.ncols())
+            },
             vb.nrows(),
             vb.ncols()
         );
-        let out = Mat::from_fn(va.nrows(), va.ncols(), |i, j| {
-            let v = if kind.is_col() {
-                vb[(i, 0)]
-            } else {
-                vb[(0, j)]
-            };
+        let mut out = self.buffer(va.nrows(), va.ncols());
+        for j in 0..va.ncols() {
+            let (o, x) = (out.col_as_slice_mut(j), va.col_as_slice(j));
             match kind {
-                Broadcast::AddCol | Broadcast::AddRow => va[(i, j)] + v,
-                Broadcast::MulCol | Broadcast::MulRow => va[(i, j)] * v,
+                Broadcast::AddCol => {
+                    for ((o, x), v) in o.iter_mut().zip(x).zip(vb.col_as_slice(0)) {
+                        *o = x + v;
+                    }
+                }
+                Broadcast::MulCol => {
+                    for ((o, x), v) in o.iter_mut().zip(x).zip(vb.col_as_slice(0)) {
+                        *o = x * v;
+                    }
+                }
+                Broadcast::AddRow => {
+                    let v = vb[(0, j)];
+                    for (o, x) in o.iter_mut().zip(x) {
+                        *o = x + v;
+                    }
+                }
+                Broadcast::MulRow => {
+                    let v = vb[(0, j)];
+                    for (o, x) in o.iter_mut().zip(x) {
+                        *o = x * v;
+                    }
+                }
             }
-        });
+        }
         self.push(out, Op::Broadcast(kind, a, b))
     }
 
@@ -93,32 +110,58 @@ pub(crate) fn backward(
 ) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     let (r, c) = (va.nrows(), va.ncols());
-    let vec_at = |i: usize, j: usize| {
-        if kind.is_col() {
-            vb[(i, 0)]
-        } else {
-            vb[(0, j)]
-        }
-    };
+    let mul = matches!(kind, Broadcast::MulCol | Broadcast::MulRow);
     if tape.requires_grad(a) {
-        let ga = match kind {
-            Broadcast::AddCol | Broadcast::AddRow => grad.clone(),
-            Broadcast::MulCol | Broadcast::MulRow => {
-                Mat::from_fn(r, c, |i, j| grad[(i, j)] * vec_at(i, j))
+        let ga = if mul {
+            let mut ga = tape.buffer(r, c);
+            for j in 0..c {
+                let (o, g) = (ga.col_as_slice_mut(j), grad.col_as_slice(j));
+                if kind.is_col() {
+                    for ((o, g), v) in o.iter_mut().zip(g).zip(vb.col_as_slice(0)) {
+                        *o = g * v;
+                    }
+                } else {
+                    let v = vb[(0, j)];
+                    for (o, g) in o.iter_mut().zip(g) {
+                        *o = g * v;
+                    }
+                }
             }
+            ga
+        } else {
+            tape.copy_of(grad.as_ref())
         };
-        accumulate(grads, a, ga);
+        accumulate(tape, grads, a, ga);
     }
     if tape.requires_grad(b) {
-        let term = |i: usize, j: usize| match kind {
-            Broadcast::AddCol | Broadcast::AddRow => grad[(i, j)],
-            Broadcast::MulCol | Broadcast::MulRow => grad[(i, j)] * va[(i, j)],
-        };
+        // Sums in the order of `Iterator::sum` (from -0.0, index by index), column by column.
         let gb = if kind.is_col() {
-            Mat::from_fn(r, 1, |i, _| (0..c).map(|j| term(i, j)).sum())
+            let mut gb = tape.buffer(r, 1);
+            gb.fill(-0.0);
+            for j in 0..c {
+                let (g, x) = (grad.col_as_slice(j), va.col_as_slice(j));
+                let acc = gb.col_as_slice_mut(0);
+                if mul {
+                    for ((s, g), x) in acc.iter_mut().zip(g).zip(x) {
+                        *s += g * x;
+                    }
+                } else {
+                    for (s, g) in acc.iter_mut().zip(g) {
+                        *s += g;
+                    }
+                }
+            }
+            gb
         } else {
-            Mat::from_fn(1, c, |_, j| (0..r).map(|i| term(i, j)).sum())
+            tape.from_fn(1, c, |_, j| {
+                let g = grad.col_as_slice(j);
+                if mul {
+                    g.iter().zip(va.col_as_slice(j)).map(|(g, x)| g * x).sum()
+                } else {
+                    g.iter().sum()
+                }
+            })
         };
-        accumulate(grads, b, gb);
+        accumulate(tape, grads, b, gb);
     }
 }

@@ -62,7 +62,7 @@ pub(crate) fn backward(
             g.ncols()
         );
         if tape.requires_grad(*var) {
-            accumulate(grads, *var, g);
+            accumulate(tape, grads, *var, g);
         }
     }
 }

@@ -17,7 +17,7 @@ impl Tape {
             vb.nrows(),
             vb.ncols()
         );
-        let mut out = Mat::zeros(va.nrows(), vb.ncols());
+        let mut out = self.zeros(va.nrows(), vb.ncols());
         matmul(&mut out, Accum::Replace, va, vb, 1.0, Par::Seq);
         self.push(out, Op::MatMul(a, b))
     }
@@ -33,13 +33,13 @@ pub(crate) fn backward(
 ) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     if tape.requires_grad(a) {
-        let mut ga = Mat::zeros(va.nrows(), va.ncols());
+        let mut ga = tape.zeros(va.nrows(), va.ncols());
         matmul(&mut ga, Accum::Replace, grad, vb.transpose(), 1.0, Par::Seq);
-        accumulate(grads, a, ga);
+        accumulate(tape, grads, a, ga);
     }
     if tape.requires_grad(b) {
-        let mut gb = Mat::zeros(vb.nrows(), vb.ncols());
+        let mut gb = tape.zeros(vb.nrows(), vb.ncols());
         matmul(&mut gb, Accum::Replace, va.transpose(), grad, 1.0, Par::Seq);
-        accumulate(grads, b, gb);
+        accumulate(tape, grads, b, gb);
     }
 }

@@ -1,6 +1,7 @@
 //! The recorded operations. Each module holds one family: its `Tape` methods (forward), its
 //! backward, and its gradient tests.
 
+pub(crate) mod affine;
 pub(crate) mod binary;
 pub(crate) mod broadcast;
 pub(crate) mod custom;
@@ -23,16 +24,19 @@ pub(crate) enum Op {
     Reduce(reduce::Reduce, Var),
     Shape(shape::Shape),
     Custom(Box<dyn custom::CustomOp>, Vec<Var>),
+    Affine(affine::Affine),
 }
 
 impl Op {
-    pub(crate) fn inputs(&self) -> Vec<Var> {
+    /// Whether any input satisfies `f` (without collecting them).
+    pub(crate) fn any_input(&self, mut f: impl FnMut(Var) -> bool) -> bool {
         match self {
-            Op::Leaf => Vec::new(),
-            Op::MatMul(a, b) | Op::Binary(_, a, b) | Op::Broadcast(_, a, b) => vec![*a, *b],
-            Op::Unary(_, a) | Op::Reduce(_, a) => vec![*a],
-            Op::Shape(s) => s.inputs(),
-            Op::Custom(_, inputs) => inputs.clone(),
+            Op::Leaf => false,
+            Op::MatMul(a, b) | Op::Binary(_, a, b) | Op::Broadcast(_, a, b) => f(*a) || f(*b),
+            Op::Unary(_, a) | Op::Reduce(_, a) => f(*a),
+            Op::Shape(s) => s.any_input(f),
+            Op::Custom(_, inputs) => inputs.iter().any(|v| f(*v)),
+            Op::Affine(l) => f(l.w) || f(l.x) || f(l.b),
         }
     }
 
@@ -53,13 +57,14 @@ impl Op {
             Op::Reduce(kind, a) => reduce::backward(tape, *kind, *a, grad, grads),
             Op::Shape(s) => s.backward(tape, grad, grads),
             Op::Custom(op, inputs) => custom::backward(tape, op.as_ref(), inputs, out, grad, grads),
+            Op::Affine(l) => affine::backward(tape, l, out, grad, grads),
         }
     }
 }
 
 /// Elementwise map into a new matrix of the same shape.
-pub(crate) fn map(x: &Mat<f64>, f: impl Fn(f64) -> f64) -> Mat<f64> {
-    let mut out = Mat::zeros(x.nrows(), x.ncols());
+pub(crate) fn map(tape: &Tape, x: &Mat<f64>, f: impl Fn(f64) -> f64) -> Mat<f64> {
+    let mut out = tape.buffer(x.nrows(), x.ncols());
     for j in 0..x.ncols() {
         for (o, v) in out.col_as_slice_mut(j).iter_mut().zip(x.col_as_slice(j)) {
             *o = f(*v);
@@ -69,8 +74,13 @@ pub(crate) fn map(x: &Mat<f64>, f: impl Fn(f64) -> f64) -> Mat<f64> {
 }
 
 /// Elementwise combination of two matrices of the same shape.
-pub(crate) fn zip_map(a: &Mat<f64>, b: &Mat<f64>, f: impl Fn(f64, f64) -> f64) -> Mat<f64> {
-    let mut out = Mat::zeros(a.nrows(), a.ncols());
+pub(crate) fn zip_map(
+    tape: &Tape,
+    a: &Mat<f64>,
+    b: &Mat<f64>,
+    f: impl Fn(f64, f64) -> f64,
+) -> Mat<f64> {
+    let mut out = tape.buffer(a.nrows(), a.ncols());
     for j in 0..a.ncols() {
         let (ca, cb) = (a.col_as_slice(j), b.col_as_slice(j));
         for ((o, x), y) in out.col_as_slice_mut(j).iter_mut().zip(ca).zip(cb) {

@@ -13,12 +13,12 @@ pub(crate) enum Shape {
 }
 
 impl Shape {
-    pub(crate) fn inputs(&self) -> Vec<Var> {
+    pub(crate) fn any_input(&self, mut f: impl FnMut(Var) -> bool) -> bool {
         match self {
             Shape::SliceRows { x, .. }
             | Shape::SliceCols { x, .. }
-            | Shape::GatherCols { x, .. } => vec![*x],
-            Shape::ConcatRows(parts) | Shape::ConcatCols(parts) => parts.clone(),
+            | Shape::GatherCols { x, .. } => f(*x),
+            Shape::ConcatRows(parts) | Shape::ConcatCols(parts) => parts.iter().any(|v| f(*v)),
         }
     }
 
@@ -27,32 +27,32 @@ impl Shape {
         match self {
             Shape::SliceRows { x, start, len } => {
                 let (r, c) = shape(x);
-                let g = Mat::from_fn(r, c, |i, j| {
+                let g = tape.from_fn(r, c, |i, j| {
                     if i >= *start && i < start + len {
                         grad[(i - start, j)]
                     } else {
                         0.0
                     }
                 });
-                accumulate(grads, *x, g);
+                accumulate(tape, grads, *x, g);
             }
             Shape::SliceCols { x, start, len } => {
                 let (r, c) = shape(x);
-                let g = Mat::from_fn(r, c, |i, j| {
+                let g = tape.from_fn(r, c, |i, j| {
                     if j >= *start && j < start + len {
                         grad[(i, j - start)]
                     } else {
                         0.0
                     }
                 });
-                accumulate(grads, *x, g);
+                accumulate(tape, grads, *x, g);
             }
             Shape::ConcatRows(parts) => {
                 let mut at = 0;
                 for p in parts {
                     let (r, c) = shape(p);
                     if tape.requires_grad(*p) {
-                        accumulate(grads, *p, grad.subrows(at, r).to_owned());
+                        accumulate(tape, grads, *p, tape.copy_of(grad.subrows(at, r)));
                     }
                     debug_assert_eq!(c, grad.ncols());
                     at += r;
@@ -63,20 +63,20 @@ impl Shape {
                 for p in parts {
                     let (_, c) = shape(p);
                     if tape.requires_grad(*p) {
-                        accumulate(grads, *p, grad.subcols(at, c).to_owned());
+                        accumulate(tape, grads, *p, tape.copy_of(grad.subcols(at, c)));
                     }
                     at += c;
                 }
             }
             Shape::GatherCols { x, index } => {
                 let (r, c) = shape(x);
-                let mut g = Mat::zeros(r, c);
+                let mut g = tape.zeros(r, c);
                 for (k, &j) in index.iter().enumerate() {
                     for i in 0..r {
                         g[(i, j)] += grad[(i, k)];
                     }
                 }
-                accumulate(grads, *x, g);
+                accumulate(tape, grads, *x, g);
             }
         }
     }
@@ -94,7 +94,7 @@ impl Tape {
             v.nrows(),
             v.ncols()
         );
-        let out = v.subrows(start, len).to_owned();
+        let out = self.copy_of(v.subrows(start, len));
         self.push(out, Op::Shape(Shape::SliceRows { x, start, len }))
     }
 
@@ -109,7 +109,7 @@ impl Tape {
             v.nrows(),
             v.ncols()
         );
-        let out = v.subcols(start, len).to_owned();
+        let out = self.copy_of(v.subcols(start, len));
         self.push(out, Op::Shape(Shape::SliceCols { x, start, len }))
     }
 
@@ -127,7 +127,7 @@ impl Tape {
             );
             rows += pr;
         }
-        let mut out = Mat::zeros(rows, c);
+        let mut out = self.zeros(rows, c);
         let mut at = 0;
         for p in parts {
             let v = &self.nodes[p.0].value;
@@ -151,7 +151,7 @@ impl Tape {
             );
             cols += pc;
         }
-        let mut out = Mat::zeros(r, cols);
+        let mut out = self.zeros(r, cols);
         let mut at = 0;
         for p in parts {
             let v = &self.nodes[p.0].value;
@@ -172,7 +172,7 @@ impl Tape {
                 v.ncols()
             );
         }
-        let out = Mat::from_fn(v.nrows(), index.len(), |i, k| v[(i, index[k])]);
+        let out = self.from_fn(v.nrows(), index.len(), |i, k| v[(i, index[k])]);
         self.push(
             out,
             Op::Shape(Shape::GatherCols {

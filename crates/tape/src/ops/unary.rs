@@ -1,6 +1,6 @@
 use faer::Mat;
 
-use crate::ops::{map, zip_map, Op};
+use crate::ops::{map, Op};
 use crate::tape::{accumulate, Tape, Var};
 
 /// Elementwise functions of one matrix.
@@ -34,7 +34,7 @@ fn sigmoid(x: f64) -> f64 {
 }
 
 impl Unary {
-    fn forward(self, x: f64) -> f64 {
+    pub(crate) fn forward(self, x: f64) -> f64 {
         match self {
             Unary::Scale(s) => s * x,
             Unary::Offset(c) => x + c,
@@ -63,7 +63,7 @@ impl Unary {
     }
 
     /// `dy/dx` from the input `x` and the output `y`.
-    fn derivative(self, x: f64, y: f64) -> f64 {
+    pub(crate) fn derivative(self, x: f64, y: f64) -> f64 {
         match self {
             Unary::Scale(s) => s,
             Unary::Offset(_) => 1.0,
@@ -95,7 +95,7 @@ impl Unary {
 
 impl Tape {
     fn unary(&mut self, kind: Unary, a: Var) -> Var {
-        let out = map(&self.nodes[a.0].value, |x| kind.forward(x));
+        let out = map(self, &self.nodes[a.0].value, |x| kind.forward(x));
         self.push(out, Op::Unary(kind, a))
     }
 
@@ -174,6 +174,13 @@ pub(crate) fn backward(
     grads: &mut [Option<Mat<f64>>],
 ) {
     let x = &tape.nodes[a.0].value;
-    let dydx = zip_map(x, out, |x, y| kind.derivative(x, y));
-    accumulate(grads, a, zip_map(grad, &dydx, |g, d| g * d));
+    // One pass: g * dy/dx, entry by entry.
+    let mut g = tape.buffer(x.nrows(), x.ncols());
+    for j in 0..x.ncols() {
+        let (xs, ys, gs) = (x.col_as_slice(j), out.col_as_slice(j), grad.col_as_slice(j));
+        for (((o, x), y), g) in g.col_as_slice_mut(j).iter_mut().zip(xs).zip(ys).zip(gs) {
+            *o = g * kind.derivative(*x, *y);
+        }
+    }
+    accumulate(tape, grads, a, g);
 }

@@ -1,0 +1,159 @@
+//! The fused layer `act(W x + b)`: one node instead of three (product, bias, activation), one
+//! pass over the output for bias and activation, and a hand-written backward. Its values and
+//! gradients are bit for bit those of `matmul`, `add_col` and the activation recorded apart.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, Par};
+
+use crate::ops::unary::Unary;
+use crate::ops::Op;
+use crate::tape::{accumulate, Tape, Var};
+
+/// The activation of [`Tape::affine`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// `W x + b`.
+    Identity,
+    /// `max(., 0)`.
+    Relu,
+    /// `tanh`.
+    Tanh,
+    /// `log(1 + e^.)`.
+    Softplus,
+    /// `1 / (1 + e^-.)`.
+    Sigmoid,
+}
+
+impl Activation {
+    fn unary(self) -> Option<Unary> {
+        match self {
+            Activation::Identity => None,
+            Activation::Relu => Some(Unary::Relu),
+            Activation::Tanh => Some(Unary::Tanh),
+            Activation::Softplus => Some(Unary::Softplus),
+            Activation::Sigmoid => Some(Unary::Sigmoid),
+        }
+    }
+}
+
+/// What the backward of one layer needs besides its inputs: the activation and the
+/// pre-activation `W x + b`.
+pub(crate) struct Affine {
+    pub(crate) w: Var,
+    pub(crate) x: Var,
+    pub(crate) b: Var,
+    act: Option<Unary>,
+    pub(crate) pre: Mat<f64>,
+}
+
+impl Tape {
+    /// The layer `act(W x + b)` as one node: `w` is `out x in`, `x` is `in x batch`, `b` is
+    /// `out x 1` (added to every column).
+    #[track_caller]
+    pub fn affine(&mut self, w: Var, x: Var, b: Var, act: Activation) -> Var {
+        let (vw, vx, vb) = (
+            &self.nodes[w.0].value,
+            &self.nodes[x.0].value,
+            &self.nodes[b.0].value,
+        );
+        assert!(
+            vw.ncols() == vx.nrows() && vb.nrows() == vw.nrows() && vb.ncols() == 1,
+            "affine: W is {}x{}, x is {}x{} and b is {}x{} (want W out x in, x in x batch, b out x 1)",
+            vw.nrows(),
+            vw.ncols(),
+            vx.nrows(),
+            vx.ncols(),
+            vb.nrows(),
+            vb.ncols()
+        );
+        let (r, c) = (vw.nrows(), vx.ncols());
+        let mut pre = self.zeros(r, c);
+        matmul(&mut pre, Accum::Replace, vw, vx, 1.0, Par::Seq);
+        let bias = vb.col_as_slice(0);
+        for j in 0..c {
+            for (p, b) in pre.col_as_slice_mut(j).iter_mut().zip(bias) {
+                *p += b;
+            }
+        }
+        let act = act.unary();
+        let out = match act {
+            None => self.copy_of(pre.as_ref()),
+            Some(kind) => {
+                let mut out = self.buffer(r, c);
+                for j in 0..c {
+                    for (o, p) in out.col_as_slice_mut(j).iter_mut().zip(pre.col_as_slice(j)) {
+                        *o = kind.forward(*p);
+                    }
+                }
+                out
+            }
+        };
+        self.push(out, Op::Affine(Affine { w, x, b, act, pre }))
+    }
+}
+
+/// `g_pre = g act'(pre)`, then `db = sum_j g_pre`, `dW = g_pre x^T`, `dx = W^T g_pre`, sent in
+/// the order the three separate nodes send them (bias, then W, then x).
+pub(crate) fn backward(
+    tape: &Tape,
+    layer: &Affine,
+    out: &Mat<f64>,
+    grad: &Mat<f64>,
+    grads: &mut [Option<Mat<f64>>],
+) {
+    let (vw, vx) = (&tape.nodes[layer.w.0].value, &tape.nodes[layer.x.0].value);
+    let (r, c) = (grad.nrows(), grad.ncols());
+    let g_pre = match layer.act {
+        None => tape.copy_of(grad.as_ref()),
+        Some(kind) => {
+            let mut g = tape.buffer(r, c);
+            for j in 0..c {
+                let (p, y, gs) = (
+                    layer.pre.col_as_slice(j),
+                    out.col_as_slice(j),
+                    grad.col_as_slice(j),
+                );
+                for (((o, p), y), g) in g.col_as_slice_mut(j).iter_mut().zip(p).zip(y).zip(gs) {
+                    *o = g * kind.derivative(*p, *y);
+                }
+            }
+            g
+        }
+    };
+    if tape.requires_grad(layer.b) {
+        // Row sums in the order of `Iterator::sum` (from -0.0, column by column).
+        let mut gb = tape.buffer(r, 1);
+        gb.fill(-0.0);
+        for j in 0..c {
+            for (s, g) in gb.col_as_slice_mut(0).iter_mut().zip(g_pre.col_as_slice(j)) {
+                *s += g;
+            }
+        }
+        accumulate(tape, grads, layer.b, gb);
+    }
+    if tape.requires_grad(layer.w) {
+        let mut gw = tape.zeros(vw.nrows(), vw.ncols());
+        matmul(
+            &mut gw,
+            Accum::Replace,
+            &g_pre,
+            vx.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        accumulate(tape, grads, layer.w, gw);
+    }
+    if tape.requires_grad(layer.x) {
+        let mut gx = tape.zeros(vx.nrows(), vx.ncols());
+        matmul(
+            &mut gx,
+            Accum::Replace,
+            vw.transpose(),
+            &g_pre,
+            1.0,
+            Par::Seq,
+        );
+        accumulate(tape, grads, layer.x, gx);
+    }
+    tape.give(g_pre);
+}
