@@ -1,5 +1,6 @@
 //! `cargo xtask bench`: medians of the real code paths, printed as a table and written as
-//! `{"rows": [{"name", "median_us", "min_us", "max_us", "runs"}]}`.
+//! `{"rows": [{"name", "median_us", "min_us", "max_us", "runs"}]}` (the throughput rows add
+//! `steps_per_s`; the `train.update_amcbf.<phase>` rows are means, with min = max = mean).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -24,6 +25,9 @@ struct Row {
     min_us: f64,
     max_us: f64,
     runs: usize,
+    /// For the throughput rows: environment steps per second at the median.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    steps_per_s: Option<f64>,
 }
 
 struct Bench<'a> {
@@ -51,6 +55,7 @@ impl Row {
             min_us: samples[0],
             max_us: samples[runs - 1],
             runs,
+            steps_per_s: None,
         };
         println!(
             "{:<40} {:>12.3} {:>12.3} {:>12.3}",
@@ -219,33 +224,85 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         })?;
         t.train(2, &mut |_| {});
         b.row(name, || t.update());
+        if method == Method::Amcbf {
+            update_breakdown(b, &mut t);
+        }
     }
-    // Environment steps per second with updates, from a short real run of amcbf.
-    if "train.env_step_amcbf".starts_with(b.only) {
-        let mut sc = s.clone();
-        sc.training.warmup_steps = 64;
-        let mut t = Trainer::new(RunConfig {
-            scenario: sc,
-            method: Method::Amcbf,
-            seed: 0,
-        })?;
-        let runs = if b.quick { 1 } else { 3 };
-        let per_step: Vec<f64> = (0..runs)
-            .map(|_| {
-                let t0 = Instant::now();
-                let mut steps = 0;
-                t.train(1, &mut |p| steps += p.last.steps);
-                t0.elapsed().as_secs_f64() * 1e6 / steps.max(1) as f64
-            })
-            .collect();
-        let row = Row::from_samples("train.env_step_amcbf", per_step);
-        println!(
-            "{:<40} ({:.0} env steps/s with updates)",
-            "",
-            1e6 / row.median_us
-        );
-        b.rows.push(row);
+    for (method, name) in [
+        (Method::Linear, "train.env_steps_per_s_linear"),
+        (Method::Amcbf, "train.env_steps_per_s_amcbf"),
+    ] {
+        if name.starts_with(b.only) {
+            throughput(b, &s, method, name)?;
+        }
     }
+    Ok(())
+}
+
+/// Where an `amcbf` update's time goes: the mean of each phase over many updates (policy steps
+/// come every `policy_delay` updates, so the phases add up to the mean update).
+fn update_breakdown(b: &mut Bench, t: &mut Trainer) {
+    let n = if b.quick { 20 } else { 400 };
+    let mut sum = amcbf_ddpg::UpdateTimes::default();
+    for _ in 0..n {
+        let u = t.update_timed();
+        sum.targets_us += u.targets_us;
+        sum.critics_us += u.critics_us;
+        sum.objective_forward_us += u.objective_forward_us;
+        sum.objective_backward_us += u.objective_backward_us;
+        sum.optimiser_us += u.optimiser_us;
+    }
+    for (phase, total) in [
+        ("targets", sum.targets_us),
+        ("critics", sum.critics_us),
+        ("objective_forward", sum.objective_forward_us),
+        ("objective_backward", sum.objective_backward_us),
+        ("optimiser", sum.optimiser_us),
+    ] {
+        let mean = total / n as f64;
+        let name = format!("train.update_amcbf.{phase}");
+        println!("{name:<40} {mean:>12.3} (mean of {n} updates)");
+        b.rows.push(Row {
+            name,
+            median_us: mean,
+            min_us: mean,
+            max_us: mean,
+            runs: n,
+            steps_per_s: None,
+        });
+    }
+}
+
+/// Environment steps per second of a real training loop with updates (one per step), after a
+/// warm-up of whole episodes: the median over several episodes.
+fn throughput(b: &mut Bench, s: &Scenario, method: Method, name: &str) -> anyhow::Result<()> {
+    let mut sc = s.clone();
+    sc.training.warmup_steps = 64;
+    // Training only: no evaluation episodes inside the timed ones.
+    sc.training.eval_every = 0;
+    let mut t = Trainer::new(RunConfig {
+        scenario: sc,
+        method,
+        seed: 0,
+    })?;
+    t.train(1, &mut |_| {});
+    let episodes = if b.quick { 2 } else { 5 };
+    let per_step: Vec<f64> = (0..episodes)
+        .map(|_| {
+            let t0 = Instant::now();
+            let mut steps = 0;
+            t.train(1, &mut |p| steps += p.last.steps);
+            t0.elapsed().as_secs_f64() * 1e6 / steps.max(1) as f64
+        })
+        .collect();
+    let mut row = Row::from_samples(name, per_step);
+    row.steps_per_s = Some(1e6 / row.median_us);
+    println!(
+        "{:<40} ({:.0} env steps/s with updates)",
+        "",
+        1e6 / row.median_us
+    );
+    b.rows.push(row);
     Ok(())
 }
 
@@ -283,6 +340,13 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     b.row("qp.layer_forward_backward_fast", || {
         let s = fast.solve(black_box(&problem));
         black_box(fast.backward(&problem, &s, &grad));
+    });
+    // As the crate's README calls it: build and validate the problem, solve, differentiate.
+    let mut user = QpLayer::new(QpSettings::default());
+    b.row("qp.api_construct_solve_backward", || {
+        let p = filter_problem();
+        let s = user.solve(black_box(&p));
+        black_box(user.backward(&p, &s, &grad));
     });
     let problems = batch(64);
     let grads: Vec<Vec<f64>> = (0..64).map(|_| grad.to_vec()).collect();

@@ -22,3 +22,4 @@ pub use objective::{critic_loss, multi_step_objective, stack_states, td_targets,
 pub use replay::{ReplayBuffer, Transition};
 pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError};
 pub use trainer::Trainer;
+pub use update::UpdateTimes;

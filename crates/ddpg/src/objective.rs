@@ -157,6 +157,7 @@ fn step_mask(
 /// the given target critics (clipped double-Q with two), and `noise` (`3 x B`, already clipped;
 /// target policy smoothing) added to the target action and projected onto the limits.
 pub fn td_targets(
+    tape: &mut Tape,
     world: &World<'_>,
     actor_t: &Actor,
     kappa_t: &Kappa,
@@ -166,11 +167,11 @@ pub fn td_targets(
 ) -> Mat<f64> {
     let features = world.env.features();
     let (x1, goal) = stack_states(batch, true);
-    let mut tape = Tape::inference();
+    tape.clear();
     let (xv, gv) = (tape.constant(x1), tape.constant(goal));
-    let o1 = observe_on_tape(&mut tape, features, xv, gv);
-    let av = actor_t.bind_frozen(&mut tape);
-    let mut u = actor_t.forward(&mut tape, &av, o1);
+    let o1 = observe_on_tape(tape, features, xv, gv);
+    let av = actor_t.bind_frozen(tape);
+    let mut u = actor_t.forward(tape, &av, o1);
     if let Some(n) = noise {
         let mut smoothed = tape.value(u).to_owned();
         let mut col = vec![0.0; smoothed.nrows()];
@@ -185,12 +186,12 @@ pub fn td_targets(
         }
         u = tape.constant(smoothed);
     }
-    let kappa_t = Bound::frozen(kappa_t, &mut tape);
-    let (u_r, _) = world.filter.filter_on_tape(&mut tape, xv, u, &kappa_t);
+    let kappa_t = Bound::frozen(kappa_t, tape);
+    let (u_r, _) = world.filter.filter_on_tape(tape, xv, u, &kappa_t);
     let mut qmin = vec![f64::INFINITY; batch.len()];
     for critic_t in critics_t {
-        let cv = critic_t.bind_frozen(&mut tape);
-        let q = critic_t.forward(&mut tape, &cv, o1, u_r);
+        let cv = critic_t.bind_frozen(tape);
+        let q = critic_t.forward(tape, &cv, o1, u_r);
         let qv = tape.value(q);
         for (j, m) in qmin.iter_mut().enumerate() {
             *m = m.min(qv[(0, j)]);
@@ -203,23 +204,27 @@ pub fn td_targets(
     })
 }
 
-/// Records the critic loss `mean((Q(s, u_R) - y)^2)` for critic variables `cv`.
-pub fn critic_loss(
-    tape: &mut Tape,
-    world: &World<'_>,
-    critic: &Critic,
-    cv: &[Var],
-    batch: &[&Transition],
-    y: &Mat<f64>,
-) -> Var {
+/// Records the inputs of the critic loss: the observations (`obs x B`) and the applied actions
+/// (`3 x B`) of a minibatch, as constants shared by every critic.
+pub fn critic_inputs(tape: &mut Tape, world: &World<'_>, batch: &[&Transition]) -> (Var, Var) {
     let (x, goal) = stack_states(batch, false);
     let u = Mat::from_fn(batch[0].u_r.len(), batch.len(), |i, j| batch[j].u_r[i]);
     let (xv, gv) = (tape.constant(x), tape.constant(goal));
     let o = observe_on_tape(tape, world.env.features(), xv, gv);
-    let uv = tape.constant(u);
-    let q = critic.forward(tape, cv, o, uv);
-    let yv = tape.constant(y.clone());
-    let e = tape.sub(q, yv);
+    (o, tape.constant(u))
+}
+
+/// Records the critic loss `mean((Q(o, u) - y)^2)` for critic variables `cv`, on the inputs of
+/// [`critic_inputs`] and the targets `y` (`1 x B`, a constant on the tape).
+pub fn critic_loss(
+    tape: &mut Tape,
+    critic: &Critic,
+    cv: &[Var],
+    (o, u): (Var, Var),
+    y: Var,
+) -> Var {
+    let q = critic.forward(tape, cv, o, u);
+    let e = tape.sub(q, y);
     let e2 = tape.square(e);
     tape.mean(e2)
 }

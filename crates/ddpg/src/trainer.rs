@@ -40,6 +40,25 @@ pub struct Trainer {
     pub(crate) skipped_updates: usize,
     pub(crate) episodes: Vec<EpisodeLog>,
     pub(crate) checkpoint: Option<std::path::PathBuf>,
+    /// Tapes kept across updates, so that their memory is recycled (not part of a checkpoint).
+    pub(crate) tapes: Tapes,
+}
+
+/// The update's scratch tapes.
+pub(crate) struct Tapes {
+    /// Records the critic and policy losses.
+    pub(crate) record: amcbf_tape::Tape,
+    /// Computes the TD targets.
+    pub(crate) inference: amcbf_tape::Tape,
+}
+
+impl Default for Tapes {
+    fn default() -> Self {
+        Self {
+            record: amcbf_tape::Tape::new(),
+            inference: amcbf_tape::Tape::inference(),
+        }
+    }
 }
 
 /// The actor's limits from the scenario: the box when there is one (a norm bound is enforced by
@@ -107,6 +126,7 @@ impl Trainer {
             episodes: Vec::new(),
             curve: Vec::new(),
             checkpoint: None,
+            tapes: Tapes::default(),
             cfg,
         })
     }

@@ -2,12 +2,16 @@
 //! and the class-K functions through the H-step objective, then the targets.
 
 use amcbf_nets::{polyak, ActionLimits, Bound, Critic};
-use amcbf_tape::{Mat, Tape};
+use amcbf_tape::Mat;
+use std::time::Instant;
+
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::objective::{critic_loss, multi_step_objective, stack_states, td_targets, World};
+use crate::objective::{
+    critic_inputs, critic_loss, multi_step_objective, stack_states, td_targets, World,
+};
 use crate::run::RunConfig;
 use crate::trainer::Trainer;
 
@@ -43,6 +47,18 @@ impl Trainer {
     /// One gradient update: the critics every call; actor, class-K and every target every
     /// `training.policy_delay` updates (TD3's delayed policy update; 1 is DDPG).
     pub fn update(&mut self) {
+        self.update_timed();
+    }
+
+    /// [`Trainer::update`], timing its phases (for benchmarks: where an update's time goes).
+    pub fn update_timed(&mut self) -> UpdateTimes {
+        let mut times = UpdateTimes::default();
+        let mut clock = Instant::now();
+        let mut lap = |into: &mut f64| {
+            let now = Instant::now();
+            *into += (now - clock).as_secs_f64() * 1e6;
+            clock = now;
+        };
         let batch_size = self.cfg.scenario.training.batch_size;
         let batch = self.replay.sample(batch_size, &mut self.rng);
         let noise = Self::target_noise(&self.cfg, self.actor.limits(), &mut self.rng, batch.len());
@@ -56,6 +72,7 @@ impl Trainer {
         // Critics: minimise (y - Q_i(s, u_R))^2 against the shared (clipped double-Q) target.
         let targets: Vec<&Critic> = self.critic_targets.iter().collect();
         let y = td_targets(
+            &mut self.tapes.inference,
             &world,
             &self.actor_target,
             &self.kappa_target,
@@ -63,29 +80,37 @@ impl Trainer {
             &batch,
             noise.as_ref(),
         );
+        lap(&mut times.targets_us);
+        // Every critic on one tape, over the same inputs; each loss is differentiated alone.
+        let tape = &mut self.tapes.record;
+        tape.clear();
+        let inputs = critic_inputs(tape, &world, &batch);
+        let yv = tape.constant_from(y.as_ref());
         let mut critic_grads = Vec::with_capacity(self.critics.len());
         let mut critic_ok = true;
         for critic in &self.critics {
-            let mut tape = Tape::new();
-            let critic = Bound::trainable(critic, &mut tape);
-            let loss = critic_loss(&mut tape, &world, critic.model, &critic.vars, &batch, &y);
-            let grads = tape.backward(loss);
-            let g = critic.grads(&grads);
+            let critic = Bound::trainable(critic, tape);
+            let loss = critic_loss(tape, critic.model, &critic.vars, inputs, yv);
+            let mut grads = tape.backward(loss);
+            let g = critic.take_grads(&mut grads);
+            tape.recycle(grads);
             critic_ok &= tape.scalar(loss).is_finite() && all_finite(&g);
             critic_grads.push(g);
         }
+        lap(&mut times.critics_us);
         // Actor and class-K: maximise J_H through the filter, on the delayed schedule.
         let policy_step = self.updates % t.policy_delay == 0;
         let mut policy_grads = None;
         let mut actor_ok = true;
         if policy_step {
             let (x0, goal) = stack_states(&batch, false);
-            let mut tape = Tape::new();
-            let actor = Bound::trainable(&self.actor, &mut tape);
-            let kappa = Bound::trainable(&self.kappa, &mut tape);
-            let critic = Bound::frozen(&self.critics[0], &mut tape);
+            let tape = &mut self.tapes.record;
+            tape.clear();
+            let actor = Bound::trainable(&self.actor, tape);
+            let kappa = Bound::trainable(&self.kappa, tape);
+            let critic = Bound::frozen(&self.critics[0], tape);
             let (j, _) = multi_step_objective(
-                &mut tape,
+                tape,
                 &world,
                 &actor,
                 &kappa,
@@ -95,18 +120,21 @@ impl Trainer {
                 self.cfg.horizon(),
             );
             let neg = tape.neg(j);
-            let grads = tape.backward(neg);
-            let actor_grads = actor.grads(&grads);
-            let kappa_grads = kappa.grads(&grads);
+            lap(&mut times.objective_forward_us);
+            let mut grads = tape.backward(neg);
+            let actor_grads = actor.take_grads(&mut grads);
+            let kappa_grads = kappa.take_grads(&mut grads);
+            tape.recycle(grads);
             actor_ok =
                 tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
             policy_grads = Some((actor_grads, kappa_grads));
+            lap(&mut times.objective_backward_us);
         }
         if !(critic_ok && actor_ok) {
             // A non-finite loss or gradient never reaches the weights.
             self.skipped_updates += 1;
             tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
-            return;
+            return times;
         }
         for ((critic, opt), g) in self
             .critics
@@ -116,12 +144,15 @@ impl Trainer {
         {
             opt.step_params(critic, g);
         }
+        let record = &self.tapes.record;
+        record.recycle_matrices(critic_grads.into_iter().flatten());
         if let Some((actor_grads, kappa_grads)) = policy_grads {
             // In place, no copies: Adam on the networks, then Polyak on the targets.
             self.actor_opt.step_params(&mut self.actor, &actor_grads);
             if self.kappa.is_learned() {
                 self.kappa_opt.step_params(&mut self.kappa, &kappa_grads);
             }
+            record.recycle_matrices(actor_grads.into_iter().chain(kappa_grads));
             polyak(&mut self.actor_target, &self.actor, t.tau);
             for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
                 polyak(target, critic, t.tau);
@@ -129,5 +160,23 @@ impl Trainer {
             polyak(&mut self.kappa_target, &self.kappa, t.tau);
         }
         self.updates += 1;
+        lap(&mut times.optimiser_us);
+        times
     }
+}
+
+/// Where one update's time went, in microseconds (see [`Trainer::update_timed`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateTimes {
+    /// Sampling the minibatch and the TD targets (target actor, filter, target critics).
+    pub targets_us: f64,
+    /// Every critic's loss, forward and backward.
+    pub critics_us: f64,
+    /// Recording `J_H` (actor, filter, dynamics and critic through the horizon); 0 on an update
+    /// without a policy step.
+    pub objective_forward_us: f64,
+    /// Its backward pass and reading the gradients; 0 without a policy step.
+    pub objective_backward_us: f64,
+    /// Adam on every network and the Polyak target updates.
+    pub optimiser_us: f64,
 }

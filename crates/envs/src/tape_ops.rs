@@ -10,13 +10,14 @@ use crate::scenario::SystemKind;
 
 /// `f(column, out, jac)`: writes the map's value of one input column and its Jacobian
 /// (row-major, `out_dim x in_dim`).
-type ColumnFn = Box<dyn Fn(&[f64], &mut [f64], &mut [f64]) + Send>;
+type ColumnFn = Box<dyn FnMut(&[f64], &mut [f64], &mut [f64]) + Send>;
 
 struct ColumnMap {
     name: &'static str,
     out_dim: usize,
     f: ColumnFn,
-    jacobians: Vec<Vec<f64>>,
+    /// Every column's Jacobian (`out_dim x in_dim`, row-major), one after another.
+    jacobians: Vec<f64>,
 }
 
 impl CustomOp for ColumnMap {
@@ -27,22 +28,18 @@ impl CustomOp for ColumnMap {
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
         let x = inputs[0];
         let (n, b) = (x.nrows(), x.ncols());
+        let per = self.out_dim * n;
         let mut out = Mat::zeros(self.out_dim, b);
         let mut col = vec![0.0; n];
-        let mut val = vec![0.0; self.out_dim];
-        self.jacobians = (0..b)
-            .map(|j| {
-                for i in 0..n {
-                    col[i] = x[(i, j)];
-                }
-                let mut jac = vec![0.0; self.out_dim * n];
-                (self.f)(&col, &mut val, &mut jac);
-                for i in 0..self.out_dim {
-                    out[(i, j)] = val[i];
-                }
-                jac
-            })
-            .collect();
+        self.jacobians.clear();
+        self.jacobians.resize(per * b, 0.0);
+        for j in 0..b {
+            for (i, c) in col.iter_mut().enumerate() {
+                *c = x[(i, j)];
+            }
+            let jac = &mut self.jacobians[j * per..(j + 1) * per];
+            (self.f)(&col, out.col_as_slice_mut(j), jac);
+        }
         out
     }
 
@@ -53,8 +50,9 @@ impl CustomOp for ColumnMap {
         grad: MatRef<'_, f64>,
     ) -> Vec<Option<Mat<f64>>> {
         let n = inputs[0].nrows();
+        let per = self.out_dim * n;
         let g = Mat::from_fn(n, grad.ncols(), |k, j| {
-            let jac = &self.jacobians[j];
+            let jac = &self.jacobians[j * per..(j + 1) * per];
             (0..self.out_dim)
                 .map(|i| jac[i * n + k] * grad[(i, j)])
                 .sum()
@@ -204,8 +202,9 @@ pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) 
     let xg = tape.concat_rows(&[x, goal]);
     let feats = features.clone();
     let (n, d) = (features.state_dim(), features.obs_dim());
+    let mut jx = vec![0.0; d * n];
     let f: ColumnFn = Box::new(move |col, out, jac| {
-        let mut jx = vec![0.0; d * n];
+        jx.fill(0.0);
         feats.observe(&col[..n], &col[n..], out, Some(&mut jx));
         for i in 0..d {
             jac[i * (n + GOAL_DIM)..i * (n + GOAL_DIM) + n]

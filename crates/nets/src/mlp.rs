@@ -21,6 +21,16 @@ pub enum Activation {
 }
 
 impl Activation {
+    /// The same activation as the tape's fused layer takes it.
+    pub fn on_tape(self) -> amcbf_tape::Activation {
+        match self {
+            Activation::Relu => amcbf_tape::Activation::Relu,
+            Activation::Tanh => amcbf_tape::Activation::Tanh,
+            Activation::Softplus => amcbf_tape::Activation::Softplus,
+            Activation::Sigmoid => amcbf_tape::Activation::Sigmoid,
+        }
+    }
+
     /// Applies the activation on the tape.
     pub fn apply(self, tape: &mut Tape, x: Var) -> Var {
         match self {
@@ -132,12 +142,14 @@ impl Mlp {
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], x: Var) -> Var {
         let layers = self.sizes.len() - 1;
         let mut h = x;
+        // One fused node a layer (bit-identical to matmul, add_col and the activation apart).
         for k in 0..layers {
-            h = tape.matmul(vars[2 * k], h);
-            h = tape.add_col(h, vars[2 * k + 1]);
-            if k + 1 < layers {
-                h = self.activation.apply(tape, h);
-            }
+            let act = if k + 1 < layers {
+                self.activation.on_tape()
+            } else {
+                amcbf_tape::Activation::Identity
+            };
+            h = tape.affine(vars[2 * k], h, vars[2 * k + 1], act);
         }
         h
     }

@@ -98,13 +98,15 @@ impl Adam {
             );
             let (m, v) = (&mut self.m[k].data, &mut self.v[k].data);
             let r = p.nrows();
+            let (lr, eps) = (self.lr, self.eps);
             for j in 0..p.ncols() {
-                for i in 0..r {
-                    let gi = scale * g[(i, j)];
-                    let e = i + j * r;
-                    m[e] = b1 * m[e] + (1.0 - b1) * gi;
-                    v[e] = b2 * v[e] + (1.0 - b2) * gi * gi;
-                    p[(i, j)] -= self.lr * (m[e] / c1) / ((v[e] / c2).sqrt() + self.eps);
+                let (pc, gc) = (p.col_as_slice_mut(j), g.col_as_slice(j));
+                let (mc, vc) = (&mut m[j * r..(j + 1) * r], &mut v[j * r..(j + 1) * r]);
+                for (((p, g), m), v) in pc.iter_mut().zip(gc).zip(mc).zip(vc) {
+                    let gi = scale * g;
+                    *m = b1 * *m + (1.0 - b1) * gi;
+                    *v = b2 * *v + (1.0 - b2) * gi * gi;
+                    *p -= lr * (*m / c1) / ((*v / c2).sqrt() + eps);
                 }
             }
         }

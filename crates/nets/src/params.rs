@@ -18,7 +18,7 @@ pub trait Params {
     fn bind(&self, tape: &mut Tape) -> Vec<Var> {
         self.tensors()
             .into_iter()
-            .map(|p| tape.leaf(p.clone()))
+            .map(|p| tape.leaf_from(p.as_ref()))
             .collect()
     }
 
@@ -27,7 +27,7 @@ pub trait Params {
     fn bind_frozen(&self, tape: &mut Tape) -> Vec<Var> {
         self.tensors()
             .into_iter()
-            .map(|p| tape.constant(p.clone()))
+            .map(|p| tape.constant_from(p.as_ref()))
             .collect()
     }
 }
@@ -57,6 +57,16 @@ impl<'a, M: Params + ?Sized> Bound<'a, M> {
     /// The gradient with respect to each parameter.
     pub fn grads(&self, grads: &Gradients) -> Vec<Mat<f64>> {
         self.vars.iter().map(|v| grads.wrt(*v)).collect()
+    }
+
+    /// The gradient with respect to each parameter, moved out of `grads` (no copy); zeros for
+    /// a parameter the loss does not depend on. Hand them back with [`Tape::recycle_matrices`]
+    /// once used.
+    pub fn take_grads(&self, grads: &mut Gradients) -> Vec<Mat<f64>> {
+        self.vars
+            .iter()
+            .map(|v| grads.take(*v).unwrap_or_else(|| grads.wrt(*v)))
+            .collect()
     }
 }
 

@@ -133,6 +133,15 @@ impl Tape {
         pool.shapes = gradients.shapes;
     }
 
+    /// Keeps matrices taken out of this tape's results (e.g. with [`Gradients::take`]) for its
+    /// next recording.
+    pub fn recycle_matrices(&self, matrices: impl IntoIterator<Item = Mat<f64>>) {
+        let mut pool = self.pool.borrow_mut();
+        for m in matrices {
+            pool.give(m);
+        }
+    }
+
     /// Records a differentiable input, copied from `value` into a recycled matrix.
     pub fn leaf_from(&mut self, value: MatRef<'_, f64>) -> Var {
         let m = self.copy_of(value);
@@ -161,7 +170,7 @@ impl Tape {
     }
 
     /// `Mat::from_fn` into a recycled matrix.
-    pub(crate) fn from_fn(
+    pub(crate) fn filled_with(
         &self,
         r: usize,
         c: usize,
@@ -271,7 +280,7 @@ impl Tape {
             r == 1 && c == 1,
             "backward(): the loss must be 1x1, got {r}x{c}; use backward_with for a seed"
         );
-        let seed = self.from_fn(1, 1, |_, _| 1.0);
+        let seed = self.filled_with(1, 1, |_, _| 1.0);
         self.backward_with(loss, seed)
     }
 

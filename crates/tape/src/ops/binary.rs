@@ -62,7 +62,7 @@ pub(crate) fn backward(
     // The gradient of one side: `other` is the value of the other side (for the product).
     let grad_of = |other: &Mat<f64>, minus: bool| match kind {
         Binary::Add => tape.copy_of(grad.as_ref()),
-        Binary::Sub if minus => tape.from_fn(grad.nrows(), grad.ncols(), |i, j| -grad[(i, j)]),
+        Binary::Sub if minus => tape.filled_with(grad.nrows(), grad.ncols(), |i, j| -grad[(i, j)]),
         Binary::Sub => tape.copy_of(grad.as_ref()),
         Binary::Mul => zip_map(tape, grad, other, |g, y| g * y),
     };

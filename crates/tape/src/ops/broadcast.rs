@@ -153,7 +153,7 @@ pub(crate) fn backward(
             }
             gb
         } else {
-            tape.from_fn(1, c, |_, j| {
+            tape.filled_with(1, c, |_, j| {
                 let g = grad.col_as_slice(j);
                 if mul {
                     g.iter().zip(va.col_as_slice(j)).map(|(g, x)| g * x).sum()

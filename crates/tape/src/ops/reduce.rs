@@ -23,14 +23,14 @@ impl Tape {
         let x = &self.nodes[a.0].value;
         let (r, c) = (x.nrows(), x.ncols());
         let out = match kind {
-            Reduce::Sum => self.from_fn(1, 1, |_, _| x.sum()),
-            Reduce::Mean => self.from_fn(1, 1, |_, _| x.sum() / (r * c) as f64),
-            Reduce::SumRows => self.from_fn(r, 1, |i, _| (0..c).map(|j| x[(i, j)]).sum()),
-            Reduce::MeanRows => self.from_fn(r, 1, |i, _| {
+            Reduce::Sum => self.filled_with(1, 1, |_, _| x.sum()),
+            Reduce::Mean => self.filled_with(1, 1, |_, _| x.sum() / (r * c) as f64),
+            Reduce::SumRows => self.filled_with(r, 1, |i, _| (0..c).map(|j| x[(i, j)]).sum()),
+            Reduce::MeanRows => self.filled_with(r, 1, |i, _| {
                 (0..c).map(|j| x[(i, j)]).sum::<f64>() / c as f64
             }),
-            Reduce::SumCols => self.from_fn(1, c, |_, j| x.col_as_slice(j).iter().sum()),
-            Reduce::MeanCols => self.from_fn(1, c, |_, j| {
+            Reduce::SumCols => self.filled_with(1, c, |_, j| x.col_as_slice(j).iter().sum()),
+            Reduce::MeanCols => self.filled_with(1, c, |_, j| {
                 x.col_as_slice(j).iter().sum::<f64>() / r as f64
             }),
         };
@@ -73,12 +73,12 @@ pub(crate) fn backward(
     let x = &tape.nodes[a.0].value;
     let (r, c) = (x.nrows(), x.ncols());
     let g = match kind {
-        Reduce::Sum => tape.from_fn(r, c, |_, _| grad[(0, 0)]),
-        Reduce::Mean => tape.from_fn(r, c, |_, _| grad[(0, 0)] / (r * c) as f64),
-        Reduce::SumRows => tape.from_fn(r, c, |i, _| grad[(i, 0)]),
-        Reduce::MeanRows => tape.from_fn(r, c, |i, _| grad[(i, 0)] / c as f64),
-        Reduce::SumCols => tape.from_fn(r, c, |_, j| grad[(0, j)]),
-        Reduce::MeanCols => tape.from_fn(r, c, |_, j| grad[(0, j)] / r as f64),
+        Reduce::Sum => tape.filled_with(r, c, |_, _| grad[(0, 0)]),
+        Reduce::Mean => tape.filled_with(r, c, |_, _| grad[(0, 0)] / (r * c) as f64),
+        Reduce::SumRows => tape.filled_with(r, c, |i, _| grad[(i, 0)]),
+        Reduce::MeanRows => tape.filled_with(r, c, |i, _| grad[(i, 0)] / c as f64),
+        Reduce::SumCols => tape.filled_with(r, c, |_, j| grad[(0, j)]),
+        Reduce::MeanCols => tape.filled_with(r, c, |_, j| grad[(0, j)] / r as f64),
     };
     accumulate(tape, grads, a, g);
 }

@@ -27,7 +27,7 @@ impl Shape {
         match self {
             Shape::SliceRows { x, start, len } => {
                 let (r, c) = shape(x);
-                let g = tape.from_fn(r, c, |i, j| {
+                let g = tape.filled_with(r, c, |i, j| {
                     if i >= *start && i < start + len {
                         grad[(i - start, j)]
                     } else {
@@ -38,7 +38,7 @@ impl Shape {
             }
             Shape::SliceCols { x, start, len } => {
                 let (r, c) = shape(x);
-                let g = tape.from_fn(r, c, |i, j| {
+                let g = tape.filled_with(r, c, |i, j| {
                     if j >= *start && j < start + len {
                         grad[(i, j - start)]
                     } else {
@@ -172,7 +172,7 @@ impl Tape {
                 v.ncols()
             );
         }
-        let out = self.from_fn(v.nrows(), index.len(), |i, k| v[(i, index[k])]);
+        let out = self.filled_with(v.nrows(), index.len(), |i, k| v[(i, index[k])]);
         self.push(
             out,
             Op::Shape(Shape::GatherCols {
