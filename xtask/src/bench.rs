@@ -11,7 +11,7 @@ use amcbf_ddpg::{Method, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
-use amcbf_tape::{Mat, Tape};
+use amcbf_tape::{Activation, Mat, Tape};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use rand::rngs::StdRng;
@@ -129,21 +129,25 @@ fn batch(n: usize) -> Vec<QpProblem> {
         .collect()
 }
 
-fn mlp_forward_backward(params: &[Mat<f64>], x: &Mat<f64>) {
-    let mut tape = Tape::new();
-    let v: Vec<_> = params.iter().map(|p| tape.leaf(p.clone())).collect();
-    let x = tape.constant(x.clone());
-    let mut h = x;
+/// The MLP 8-128-64-3 forward and backward on a kept tape (cleared, recycled), each layer one
+/// fused node: as the trainer records it.
+fn mlp_forward_backward(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>) {
+    tape.clear();
+    let v: Vec<_> = params.iter().map(|p| tape.leaf_from(p.as_ref())).collect();
+    let mut h = tape.constant_from(x.as_ref());
     for layer in 0..3 {
-        h = tape.matmul(v[2 * layer], h);
-        h = tape.add_col(h, v[2 * layer + 1]);
-        if layer < 2 {
-            h = tape.relu(h);
-        }
+        let act = if layer < 2 {
+            Activation::Relu
+        } else {
+            Activation::Identity
+        };
+        h = tape.affine(v[2 * layer], h, v[2 * layer + 1], act);
     }
     let h = tape.square(h);
     let loss = tape.mean(h);
-    black_box(tape.backward(loss));
+    let grads = tape.backward(loss);
+    black_box(grads.get(v[0]));
+    tape.recycle(grads);
 }
 
 /// Actor, critic and class-K forward+backward on a batch of 64 (the paper's sizes).
@@ -165,30 +169,35 @@ fn nets_rows(b: &mut Bench) {
     let obs = Mat::from_fn(obs_dim, 64, |i, j| ((i * 7 + j) % 11) as f64 / 11.0 - 0.5);
     let act = Mat::from_fn(3, 64, |i, j| ((i + j) % 5) as f64 / 5.0 - 0.5);
     let z = Mat::from_fn(1, 64, |_, j| j as f64 / 16.0 - 2.0);
+    // On a kept tape, cleared each round and its gradients recycled, as the trainer runs them.
+    let mut tape = Tape::new();
     b.row("nets.actor_forward_backward_batch64", || {
-        let mut tape = Tape::new();
+        tape.clear();
         let vars = actor.bind(&mut tape);
-        let o = tape.constant(obs.clone());
+        let o = tape.constant_from(obs.as_ref());
         let u = actor.forward(&mut tape, &vars, o);
         let loss = tape.sum(u);
-        black_box(tape.backward(loss));
+        tape.recycle(black_box(tape.backward(loss)));
     });
     b.row("nets.critic_forward_backward_batch64", || {
-        let mut tape = Tape::new();
+        tape.clear();
         let vars = critic.bind(&mut tape);
-        let (o, a) = (tape.constant(obs.clone()), tape.leaf(act.clone()));
+        let (o, a) = (
+            tape.constant_from(obs.as_ref()),
+            tape.leaf_from(act.as_ref()),
+        );
         let q = critic.forward(&mut tape, &vars, o, a);
         let loss = tape.sum(q);
-        black_box(tape.backward(loss));
+        tape.recycle(black_box(tape.backward(loss)));
     });
     b.row("nets.class_k_with_derivative_batch64", || {
-        let mut tape = Tape::new();
+        tape.clear();
         let vars = kappa.bind(&mut tape);
-        let zv = tape.leaf(z.clone());
+        let zv = tape.leaf_from(z.as_ref());
         let (k, kz) = kappa.eval_with_derivative(&mut tape, &vars, zv);
         let s = tape.add(k, kz);
         let loss = tape.sum(s);
-        black_box(tape.backward(loss));
+        tape.recycle(black_box(tape.backward(loss)));
     });
 }
 
@@ -384,6 +393,21 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
             black_box(layer.backward(&problems, &s, &grads));
         });
     }
+    // A fast-path batch large enough for the pool (above PARALLEL_MIN_WORK_US).
+    let large = batch(1024);
+    let large_grads: Vec<Vec<f64>> = (0..1024).map(|_| grad.to_vec()).collect();
+    for (threads, name) in [
+        (1, "qp.batch1024_forward_backward_1thread"),
+        (2, "qp.batch1024_forward_backward_2threads"),
+    ] {
+        let layer = BatchLayer::new(QpSettings::default(), threads)?;
+        b.row(name, || {
+            let s = layer
+                .solve(&large, None)
+                .expect("no relaxation to validate");
+            black_box(layer.backward(&large, &s, &large_grads));
+        });
+    }
     let sizes = [(128, 8), (64, 128), (3, 64)];
     let mut params = Vec::new();
     for (k, (out, inp)) in sizes.iter().enumerate() {
@@ -393,8 +417,9 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
         params.push(Mat::from_fn(*out, 1, |i, _| (i % 5) as f64 * 0.01));
     }
     let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
+    let mut tape = Tape::new();
     b.row("tape.mlp_forward_backward_batch64", || {
-        mlp_forward_backward(&params, &x)
+        mlp_forward_backward(&mut tape, &params, &x)
     });
 
     nets_rows(&mut b);

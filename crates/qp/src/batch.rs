@@ -4,7 +4,7 @@ use crate::adjoint::{self, QpGradient};
 use crate::layer::QpLayer;
 use crate::problem::{QpProblem, RelaxationError, ThreadPoolError};
 use crate::relax::Relaxation;
-use crate::settings::QpSettings;
+use crate::settings::{Backend, QpSettings};
 use crate::solution::QpSolution;
 
 /// Solves and differentiates many instances in parallel on a fixed number of threads.
@@ -12,11 +12,36 @@ use crate::solution::QpSolution;
 /// Instance `k` of a batch goes to thread `k / ceil(B / threads)`, each thread with its own
 /// [`QpLayer`]; a layer's result depends only on the instance (its Clarabel solvers are built
 /// from the shape alone), so results are identical for any thread count.
+///
+/// A batch whose estimated work is below [`PARALLEL_MIN_WORK_US`] runs every chunk on the calling
+/// thread, in order, with the same layers: handing work to the pool costs more than it saves
+/// there, and the results are the same bits either way.
+///
+/// The estimate is [`FAST_SOLVE_US`] or [`CLARABEL_SOLVE_US`] a problem for a solve (by the
+/// backend it will take) and [`BACKWARD_US`] a problem for a backward pass.
 pub struct BatchLayer {
     settings: QpSettings,
     layers: Vec<Mutex<QpLayer>>,
     pool: Option<rayon::ThreadPool>,
 }
+
+/// Estimated serial work of one call (microseconds) from which a batch is split across the pool.
+///
+/// Measured on a 2-core machine (solve and backward of the filter instance, best of 15, one
+/// thread against two): with the fast path 2 threads were slower up to 256 problems (339 us
+/// against 364 us on one) and faster from 1,024 (1,154 against 1,349); with Clarabel they were
+/// slower at 4 problems (142 us against 77) and faster from 16 (281 against 314). The handoff to
+/// the pool costs 100-200 us there.
+pub const PARALLEL_MIN_WORK_US: f64 = 200.0;
+
+/// Estimated time of one fast-path solve (microseconds), for [`PARALLEL_MIN_WORK_US`].
+pub const FAST_SOLVE_US: f64 = 0.6;
+
+/// Estimated time of one Clarabel solve (microseconds), for [`PARALLEL_MIN_WORK_US`].
+pub const CLARABEL_SOLVE_US: f64 = 18.0;
+
+/// Estimated time of one backward pass (microseconds), for [`PARALLEL_MIN_WORK_US`].
+pub const BACKWARD_US: f64 = 0.7;
 
 impl BatchLayer {
     /// A layer that solves every batch on the calling thread (no pool, so it cannot fail).
@@ -55,10 +80,12 @@ impl BatchLayer {
     }
 
     /// Runs `run(t)` for every thread index `t`, chunk 0 on the calling thread, and concatenates
-    /// the results in thread order.
-    fn split<T: Send>(&self, run: impl Fn(usize) -> Vec<T> + Sync) -> Vec<T> {
-        let Some(pool) = &self.pool else {
-            return run(0);
+    /// the results in thread order; below [`PARALLEL_MIN_WORK_US`] of `work_us`, every chunk on
+    /// the calling thread.
+    fn split<T: Send>(&self, work_us: f64, run: impl Fn(usize) -> Vec<T> + Sync) -> Vec<T> {
+        let pool = match &self.pool {
+            Some(pool) if work_us >= PARALLEL_MIN_WORK_US => pool,
+            _ => return (0..self.threads()).flat_map(run).collect(),
         };
         let mut parts: Vec<Vec<T>> = (0..self.threads()).map(|_| Vec::new()).collect();
         let (first, rest) = parts.split_at_mut(1);
@@ -107,7 +134,20 @@ impl BatchLayer {
                 })
                 .collect()
         };
-        Ok(self.split(run))
+        let fast = |p: &QpProblem| {
+            self.settings.backend != Backend::Clarabel && crate::fast::in_scope(p).is_some()
+        };
+        let work: f64 = problems
+            .iter()
+            .map(|p| {
+                if fast(p) {
+                    FAST_SOLVE_US
+                } else {
+                    CLARABEL_SOLVE_US
+                }
+            })
+            .sum();
+        Ok(self.split(work, run))
     }
 
     /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).
@@ -144,6 +184,6 @@ impl BatchLayer {
                 })
                 .collect()
         };
-        self.split(run)
+        self.split(BACKWARD_US * problems.len() as f64, run)
     }
 }

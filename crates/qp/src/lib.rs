@@ -60,7 +60,7 @@ mod solution;
 mod tape_op;
 
 pub use adjoint::QpGradient;
-pub use batch::BatchLayer;
+pub use batch::{BatchLayer, BACKWARD_US, CLARABEL_SOLVE_US, FAST_SOLVE_US, PARALLEL_MIN_WORK_US};
 pub use layer::QpLayer;
 pub use problem::{ProblemError, QpProblem, RelaxationError, ThreadPoolError};
 pub use relax::{RelaxRows, Relaxation};

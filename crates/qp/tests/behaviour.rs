@@ -259,3 +259,52 @@ fn batch_results_are_identical_on_one_and_two_threads() {
         }
     }
 }
+
+/// On both sides of `PARALLEL_MIN_WORK_US` (small batches run on the calling thread, large ones
+/// on the pool), every thread count gives the same bits.
+#[test]
+fn batches_below_and_above_the_parallel_threshold_agree_on_every_thread_count() {
+    let mut rng = StdRng::seed_from_u64(4);
+    for (backend, sizes) in [(Backend::Auto, [8, 1024]), (Backend::Clarabel, [4, 64])] {
+        let settings = QpSettings {
+            backend,
+            ..QpSettings::default()
+        };
+        let layers: Vec<BatchLayer> = [1, 2, 3]
+            .into_iter()
+            .map(|t| BatchLayer::new(settings.clone(), t).unwrap())
+            .collect();
+        for n in sizes {
+            let problems: Vec<QpProblem> = (0..n)
+                .map(|k| random_feasible(&mut rng, 3, 1 + k % 3, k % 2 == 0, k % 3 == 0).problem())
+                .collect();
+            let grads: Vec<Vec<f64>> = (0..n)
+                .map(|_| (0..3).map(|_| rng.random_range(-1.0..1.0)).collect())
+                .collect();
+            let results: Vec<_> = layers
+                .iter()
+                .map(|l| {
+                    let s = l.solve(&problems, None).unwrap();
+                    let g = l.backward(&problems, &s, &grads);
+                    let u: Vec<Vec<u64>> = s
+                        .iter()
+                        .map(|s| s.u.iter().map(|v| v.to_bits()).collect())
+                        .collect();
+                    (u, g)
+                })
+                .collect();
+            for (t, r) in results.iter().enumerate().skip(1) {
+                assert!(
+                    r.0 == results[0].0,
+                    "{backend:?}, {n} problems, {} threads: u*",
+                    t + 1
+                );
+                assert!(
+                    r.1 == results[0].1,
+                    "{backend:?}, {n} problems, {} threads: gradients",
+                    t + 1
+                );
+            }
+        }
+    }
+}
