@@ -11,7 +11,7 @@ use amcbf_ddpg::{Method, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
-use amcbf_tape::{Activation, Mat, Tape};
+use amcbf_tape::{Mat, Tape};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use rand::rngs::StdRng;
@@ -129,26 +129,10 @@ fn batch(n: usize) -> Vec<QpProblem> {
         .collect()
 }
 
-/// The MLP 8-128-64-3 forward and backward on a kept tape (cleared, recycled), each layer one
-/// fused node: as the trainer records it.
-fn mlp_forward_backward(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>) {
-    tape.clear();
-    let v: Vec<_> = params.iter().map(|p| tape.leaf_from(p.as_ref())).collect();
-    let mut h = tape.constant_from(x.as_ref());
-    for layer in 0..3 {
-        let act = if layer < 2 {
-            Activation::Relu
-        } else {
-            Activation::Identity
-        };
-        h = tape.affine(v[2 * layer], h, v[2 * layer + 1], act);
-    }
-    let h = tape.square(h);
-    let loss = tape.mean(h);
-    let grads = tape.backward(loss);
-    black_box(grads.get(v[0]));
-    tape.recycle(grads);
-}
+/// The tape's MLP round, shared with `crates/tape/examples/mlp_bench.rs` (which runs it under
+/// the system allocator).
+#[path = "../../crates/tape/examples/mlp_bench.rs"]
+mod mlp_bench;
 
 /// Actor, critic and class-K forward+backward on a batch of 64 (the paper's sizes).
 fn nets_rows(b: &mut Bench) {
@@ -408,19 +392,13 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
             black_box(layer.backward(&large, &s, &large_grads));
         });
     }
-    let sizes = [(128, 8), (64, 128), (3, 64)];
-    let mut params = Vec::new();
-    for (k, (out, inp)) in sizes.iter().enumerate() {
-        params.push(Mat::from_fn(*out, *inp, |i, j| {
-            ((i * 31 + j * 17 + k) % 13) as f64 / 13.0 - 0.5
-        }));
-        params.push(Mat::from_fn(*out, 1, |i, _| (i % 5) as f64 * 0.01));
-    }
-    let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
+    let (params, x) = mlp_bench::inputs();
     let mut tape = Tape::new();
+    let mut sink = 0.0;
     b.row("tape.mlp_forward_backward_batch64", || {
-        mlp_forward_backward(&mut tape, &params, &x)
+        mlp_bench::round(&mut tape, &params, &x, &mut sink)
     });
+    black_box(sink);
 
     nets_rows(&mut b);
     train_rows(&mut b)?;

@@ -115,8 +115,8 @@ enum Command {
         /// Scenario file.
         #[arg(long)]
         scenario: PathBuf,
-        /// Method: amcbf, amcbf-h0, linear or nominal.
-        #[arg(long, value_parser = method_arg)]
+        /// Method.
+        #[arg(long, value_enum)]
         method: amcbf_ddpg::Method,
         /// Run seed.
         #[arg(long, default_value_t = 0)]
@@ -149,14 +149,6 @@ enum Command {
         #[arg(long)]
         only: Option<String>,
     },
-}
-
-/// A method on the command line, by its name in files ([`amcbf_ddpg::Method::name`]).
-fn method_arg(s: &str) -> Result<amcbf_ddpg::Method, String> {
-    amcbf_ddpg::Method::parse(s).ok_or_else(|| {
-        let names: Vec<&str> = amcbf_ddpg::Method::ALL.iter().map(|m| m.name()).collect();
-        format!("'{s}' is not a method (known: {})", names.join(", "))
-    })
 }
 
 /// What `reproduce` runs.

@@ -1,19 +1,25 @@
 use serde::{Deserialize, Serialize};
 
-/// The methods compared on every experiment (DESIGN 2.6).
+/// The methods compared on every experiment (DESIGN 2.6). With the `clap` feature, a clap value
+/// under the same names as in files ([`Method::name`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Method {
     /// Learned class-K, multi-step training with the scenario's horizon `H`.
     #[serde(rename = "amcbf")]
+    #[cfg_attr(feature = "clap", value(name = "amcbf"))]
     Amcbf,
     /// Learned class-K, single-step training (`H = 0`): the ablation of the multi-step idea.
     #[serde(rename = "amcbf-h0")]
+    #[cfg_attr(feature = "clap", value(name = "amcbf-h0"))]
     AmcbfH0,
     /// DDPG through the filter with the fixed linear class-K (the paper's baseline).
     #[serde(rename = "linear")]
+    #[cfg_attr(feature = "clap", value(name = "linear"))]
     Linear,
     /// No learning: the goal-seeking controller behind the linear CBF-QP.
     #[serde(rename = "nominal")]
+    #[cfg_attr(feature = "clap", value(name = "nominal"))]
     Nominal,
 }
 

@@ -80,11 +80,8 @@ impl RowArith for Plain<'_> {
     }
 }
 
-/// The terms of the group's barriers `0..count` from a flat buffer (`per` terms a barrier, the
-/// layout of [`crate::barrier_terms_on_tape`]).
-pub(crate) fn plain_terms(kind: SystemKind, flat: &[f64], count: usize) -> Terms<Vec<f64>> {
-    let per = terms_per_obstacle(kind);
-    let term = |t: usize| (0..count).map(|o| flat[o * per + t]).collect::<Vec<f64>>();
+/// The terms of a group, each made by `term(t)` from its index `t` in a barrier's terms.
+fn terms_with<V>(kind: SystemKind, mut term: impl FnMut(usize) -> V) -> Terms<V> {
     match kind {
         SystemKind::FirstOrder => Terms::First {
             h: term(0),
@@ -96,6 +93,13 @@ pub(crate) fn plain_terms(kind: SystemKind, flat: &[f64], count: usize) -> Terms
             lf2_h: term(2),
         },
     }
+}
+
+/// The terms of the group's barriers `0..count` from a flat buffer (`per` terms a barrier, the
+/// layout of [`crate::barrier_terms_on_tape`]).
+pub(crate) fn plain_terms(kind: SystemKind, flat: &[f64], count: usize) -> Terms<Vec<f64>> {
+    let per = terms_per_obstacle(kind);
+    terms_with(kind, |t| (0..count).map(|o| flat[o * per + t]).collect())
 }
 
 /// Tape arithmetic: a `1 x (count B)` row, the barriers side by side, with the group's class-K
@@ -129,21 +133,10 @@ pub(crate) fn tape_terms(
     count: usize,
 ) -> Terms<Var> {
     let per = terms_per_obstacle(kind);
-    let mut term = |t: usize| {
+    terms_with(kind, |t| {
         let rows: Vec<Var> = (0..count)
             .map(|o| tape.slice_rows(terms, o * per + t, 1))
             .collect();
         tape.concat_cols(&rows)
-    };
-    match kind {
-        SystemKind::FirstOrder => Terms::First {
-            h: term(0),
-            lf_h: term(1),
-        },
-        SystemKind::SecondOrder => Terms::Second {
-            h: term(0),
-            hdot: term(1),
-            lf2_h: term(2),
-        },
-    }
+    })
 }

@@ -7,18 +7,35 @@
 //! ```
 //!
 //! No global allocator is installed, so this is the allocator a crate user gets. Prints the
-//! median and quartiles, and last one JSON line `{"median_us": ...}`. (That the loop allocates
-//! nothing after warm-up is a test: `tests/no_allocation.rs`.)
+//! median and quartiles, and last one JSON line `{"median_us": ...}`. The same [`round`] is
+//! `cargo xtask bench`'s row `tape.mlp_forward_backward_batch64` (under mimalloc) and, in
+//! `tests/no_allocation.rs`, the loop shown to allocate nothing after warm-up; both include this
+//! file as a module.
 
 use std::hint::black_box;
 use std::time::Instant;
 
-use amcbf_tape::{Activation, Mat, Tape};
+use amcbf_tape::{Activation, Mat, Tape, Var};
 
-/// One round: bind the parameters, forward, backward, read every parameter's gradient.
-fn round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, sink: &mut f64) {
+/// The MLP's parameters `[W1, b1, W2, b2, W3, b3]` and a batch of 64 inputs (fixed values).
+pub fn inputs() -> (Vec<Mat<f64>>, Mat<f64>) {
+    let sizes = [(128, 8), (64, 128), (3, 64)];
+    let mut params = Vec::new();
+    for (k, (out, inp)) in sizes.iter().enumerate() {
+        params.push(Mat::from_fn(*out, *inp, |i, j| {
+            ((i * 31 + j * 17 + k) % 13) as f64 / 13.0 - 0.5
+        }));
+        params.push(Mat::from_fn(*out, 1, |i, _| (i % 5) as f64 * 0.01));
+    }
+    let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
+    (params, x)
+}
+
+/// One round: bind the parameters, forward, backward, read every parameter's gradient into
+/// `sink`, hand the gradients back.
+pub fn round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, sink: &mut f64) {
     tape.clear();
-    let vars: Vec<_> = params.iter().map(|p| tape.leaf_from(p.as_ref())).collect();
+    let vars: [Var; 6] = std::array::from_fn(|k| tape.leaf_from(params[k].as_ref()));
     let mut h = tape.constant_from(x.as_ref());
     for layer in 0..3 {
         let act = if layer < 2 {
@@ -37,16 +54,9 @@ fn round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, sink: &mut f64) {
     tape.recycle(grads);
 }
 
+#[allow(dead_code)] // unused where this file is included as a module
 fn main() {
-    let sizes = [(128, 8), (64, 128), (3, 64)];
-    let mut params = Vec::new();
-    for (k, (out, inp)) in sizes.iter().enumerate() {
-        params.push(Mat::from_fn(*out, *inp, |i, j| {
-            ((i * 31 + j * 17 + k) % 13) as f64 / 13.0 - 0.5
-        }));
-        params.push(Mat::from_fn(*out, 1, |i, _| (i % 5) as f64 * 0.01));
-    }
-    let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
+    let (params, x) = inputs();
     let mut tape = Tape::new();
     let mut sink = 0.0;
     for _ in 0..200 {

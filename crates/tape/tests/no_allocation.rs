@@ -1,17 +1,21 @@
 //! A tape that records the same computation again allocates nothing after its first rounds: the
-//! MLP 8-128-64-3 forward and backward at batch 64 (the round of `examples/mlp_bench.rs`, with
-//! the fused layer and with separate nodes), counted by an instrumented system allocator. One
-//! test in this binary, so that no other test allocates meanwhile.
+//! MLP 8-128-64-3 forward and backward at batch 64 (the round of `examples/mlp_bench.rs`, and the
+//! same MLP recorded as separate nodes), counted by an instrumented system allocator. One test in
+//! this binary, so that no other test allocates meanwhile.
 
 use std::alloc::System;
 
-use amcbf_tape::{Activation, Mat, Tape, Var};
+use amcbf_tape::{Mat, Tape, Var};
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
 
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
-fn round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, vars: &mut Vec<Var>, fused: bool) {
+#[path = "../examples/mlp_bench.rs"]
+mod mlp_bench;
+
+/// The MLP with each layer as three nodes (product, bias, activation).
+fn unfused_round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, vars: &mut Vec<Var>) {
     tape.clear();
     vars.clear();
     for p in params {
@@ -19,22 +23,11 @@ fn round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, vars: &mut Vec<Var>
     }
     let mut h = tape.constant_from(x.as_ref());
     for layer in 0..3 {
-        let act = if layer < 2 {
-            Activation::Relu
-        } else {
-            Activation::Identity
-        };
-        h = if fused {
-            tape.affine(vars[2 * layer], h, vars[2 * layer + 1], act)
-        } else {
-            let m = tape.matmul(vars[2 * layer], h);
-            let a = tape.add_col(m, vars[2 * layer + 1]);
-            if layer < 2 {
-                tape.relu(a)
-            } else {
-                a
-            }
-        };
+        let m = tape.matmul(vars[2 * layer], h);
+        h = tape.add_col(m, vars[2 * layer + 1]);
+        if layer < 2 {
+            h = tape.relu(h);
+        }
     }
     let sq = tape.square(h);
     let loss = tape.mean(sq);
@@ -45,26 +38,24 @@ fn round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, vars: &mut Vec<Var>
 
 #[test]
 fn a_recycled_tape_allocates_nothing_after_warm_up() {
-    let sizes = [(128, 8), (64, 128), (3, 64)];
-    let params: Vec<Mat<f64>> = sizes
-        .iter()
-        .flat_map(|&(o, i)| {
-            [
-                Mat::from_fn(o, i, |r, c| ((r * 31 + c * 17) % 13) as f64 / 13.0 - 0.5),
-                Mat::from_fn(o, 1, |r, _| (r % 5) as f64 * 0.01),
-            ]
-        })
-        .collect();
-    let x = Mat::from_fn(8, 64, |i, j| ((i + 3 * j) % 7) as f64 / 7.0 - 0.5);
+    let (params, x) = mlp_bench::inputs();
+    let mut sink = 0.0;
     for fused in [true, false] {
         let mut tape = Tape::new();
         let mut vars = Vec::with_capacity(params.len());
+        let mut round = |tape: &mut Tape| {
+            if fused {
+                mlp_bench::round(tape, &params, &x, &mut sink);
+            } else {
+                unfused_round(tape, &params, &x, &mut vars);
+            }
+        };
         for _ in 0..3 {
-            round(&mut tape, &params, &x, &mut vars, fused);
+            round(&mut tape);
         }
         let region = Region::new(GLOBAL);
         for _ in 0..10 {
-            round(&mut tape, &params, &x, &mut vars, fused);
+            round(&mut tape);
         }
         let change = region.change();
         assert!(
