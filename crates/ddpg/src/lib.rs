@@ -18,7 +18,9 @@ mod update;
 
 pub use method::Method;
 pub use noise::Exploration;
-pub use objective::{critic_loss, multi_step_objective, stack_states, td_targets, World};
+pub use objective::{
+    critic_inputs, critic_loss, multi_step_objective, stack_states, td_targets, World,
+};
 pub use replay::{ReplayBuffer, Transition};
 pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError};
 pub use trainer::Trainer;

@@ -40,3 +40,8 @@ pub use gradcheck::{check_gradients, GradCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
 pub use tape::{Gradients, Mode, Tape, Var};
+
+/// The README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
