@@ -37,7 +37,7 @@ impl Activation {
 }
 
 /// What the backward of one layer needs besides its inputs: the activation and the
-/// pre-activation `W x + b`.
+/// pre-activation `W x + b` (empty without an activation).
 pub(crate) struct Affine {
     pub(crate) w: Var,
     pub(crate) x: Var,
@@ -67,7 +67,8 @@ impl Tape {
             vb.ncols()
         );
         let (r, c) = (vw.nrows(), vx.ncols());
-        let mut pre = self.zeros(r, c);
+        // `Accum::Replace` overwrites the destination, so a recycled buffer needs no zeroing.
+        let mut pre = self.buffer(r, c);
         matmul(&mut pre, Accum::Replace, vw, vx, 1.0, Par::Seq);
         let bias = vb.col_as_slice(0);
         for j in 0..c {
@@ -76,16 +77,18 @@ impl Tape {
             }
         }
         let act = act.unary();
-        let out = match act {
-            None => self.copy_of(pre.as_ref()),
+        // Without an activation the output is the pre-activation, and the backward needs neither.
+        let (out, pre) = match act {
+            None => (pre, Mat::new()),
             Some(kind) => {
                 let mut out = self.buffer(r, c);
-                for j in 0..c {
-                    for (o, p) in out.col_as_slice_mut(j).iter_mut().zip(pre.col_as_slice(j)) {
-                        *o = kind.forward(*p);
-                    }
+                // The common activations get their own loop (the same arithmetic as
+                // `Unary::forward`, without a match per entry).
+                match kind {
+                    Unary::Relu => map_cols(&mut out, &pre, |p| p.max(0.0)),
+                    _ => map_cols(&mut out, &pre, |p| kind.forward(p)),
                 }
-                out
+                (out, pre)
             }
         };
         self.push(out, Op::Affine(Affine { w, x, b, act, pre }))
@@ -103,23 +106,20 @@ pub(crate) fn backward(
 ) {
     let (vw, vx) = (&tape.nodes[layer.w.0].value, &tape.nodes[layer.x.0].value);
     let (r, c) = (grad.nrows(), grad.ncols());
-    let g_pre = match layer.act {
-        None => tape.copy_of(grad.as_ref()),
+    let g_act = match layer.act {
+        None => None,
         Some(kind) => {
             let mut g = tape.buffer(r, c);
-            for j in 0..c {
-                let (p, y, gs) = (
-                    layer.pre.col_as_slice(j),
-                    out.col_as_slice(j),
-                    grad.col_as_slice(j),
-                );
-                for (((o, p), y), g) in g.col_as_slice_mut(j).iter_mut().zip(p).zip(y).zip(gs) {
-                    *o = g * kind.derivative(*p, *y);
-                }
+            // As `Unary::derivative`, with the common activations in their own loops.
+            match kind {
+                Unary::Relu => grad_cols(&mut g, &layer.pre, out, grad, |p, _| f64::from(p > 0.0)),
+                Unary::Tanh => grad_cols(&mut g, &layer.pre, out, grad, |_, y| 1.0 - y * y),
+                _ => grad_cols(&mut g, &layer.pre, out, grad, |p, y| kind.derivative(p, y)),
             }
-            g
+            Some(g)
         }
     };
+    let g_pre = g_act.as_ref().unwrap_or(grad);
     if tape.requires_grad(layer.b) {
         // Row sums in the order of `Iterator::sum` (from -0.0, column by column).
         let mut gb = tape.buffer(r, 1);
@@ -132,11 +132,11 @@ pub(crate) fn backward(
         accumulate(tape, grads, layer.b, gb);
     }
     if tape.requires_grad(layer.w) {
-        let mut gw = tape.zeros(vw.nrows(), vw.ncols());
+        let mut gw = tape.buffer(vw.nrows(), vw.ncols());
         matmul(
             &mut gw,
             Accum::Replace,
-            &g_pre,
+            g_pre,
             vx.transpose(),
             1.0,
             Par::Seq,
@@ -144,16 +144,49 @@ pub(crate) fn backward(
         accumulate(tape, grads, layer.w, gw);
     }
     if tape.requires_grad(layer.x) {
-        let mut gx = tape.zeros(vx.nrows(), vx.ncols());
+        let mut gx = tape.buffer(vx.nrows(), vx.ncols());
         matmul(
             &mut gx,
             Accum::Replace,
             vw.transpose(),
-            &g_pre,
+            g_pre,
             1.0,
             Par::Seq,
         );
         accumulate(tape, grads, layer.x, gx);
     }
-    tape.give(g_pre);
+    if let Some(g) = g_act {
+        tape.give(g);
+    }
+}
+
+/// `out = f(pre)`, entry by entry.
+#[inline(always)]
+fn map_cols(out: &mut Mat<f64>, pre: &Mat<f64>, f: impl Fn(f64) -> f64) {
+    for j in 0..pre.ncols() {
+        for (o, p) in out.col_as_slice_mut(j).iter_mut().zip(pre.col_as_slice(j)) {
+            *o = f(*p);
+        }
+    }
+}
+
+/// `g_pre = grad * d(pre, out)`, entry by entry.
+#[inline(always)]
+fn grad_cols(
+    g_pre: &mut Mat<f64>,
+    pre: &Mat<f64>,
+    out: &Mat<f64>,
+    grad: &Mat<f64>,
+    d: impl Fn(f64, f64) -> f64,
+) {
+    for j in 0..grad.ncols() {
+        let (p, y, gs) = (
+            pre.col_as_slice(j),
+            out.col_as_slice(j),
+            grad.col_as_slice(j),
+        );
+        for (((o, p), y), g) in g_pre.col_as_slice_mut(j).iter_mut().zip(p).zip(y).zip(gs) {
+            *o = g * d(*p, *y);
+        }
+    }
 }

@@ -17,7 +17,8 @@ impl Tape {
             vb.nrows(),
             vb.ncols()
         );
-        let mut out = self.zeros(va.nrows(), vb.ncols());
+        // `Accum::Replace` overwrites the destination: no zeroing needed.
+        let mut out = self.buffer(va.nrows(), vb.ncols());
         matmul(&mut out, Accum::Replace, va, vb, 1.0, Par::Seq);
         self.push(out, Op::MatMul(a, b))
     }
@@ -33,12 +34,12 @@ pub(crate) fn backward(
 ) {
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     if tape.requires_grad(a) {
-        let mut ga = tape.zeros(va.nrows(), va.ncols());
+        let mut ga = tape.buffer(va.nrows(), va.ncols());
         matmul(&mut ga, Accum::Replace, grad, vb.transpose(), 1.0, Par::Seq);
         accumulate(tape, grads, a, ga);
     }
     if tape.requires_grad(b) {
-        let mut gb = tape.zeros(vb.nrows(), vb.ncols());
+        let mut gb = tape.buffer(vb.nrows(), vb.ncols());
         matmul(&mut gb, Accum::Replace, va.transpose(), grad, 1.0, Par::Seq);
         accumulate(tape, grads, b, gb);
     }
