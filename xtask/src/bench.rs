@@ -208,13 +208,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
             continue;
         }
         // Fill the replay buffer without updating, then time single updates.
-        let mut sc = s.clone();
-        sc.training.warmup_steps = usize::MAX / 2;
-        let mut t = Trainer::new(RunConfig {
-            scenario: sc,
-            method,
-            seed: 0,
-        })?;
+        let mut t = trainer(&s, method, usize::MAX / 2)?;
         t.train(2, &mut |_| {});
         b.row(name, || t.update());
         if method == Method::Amcbf {
@@ -232,26 +226,33 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A trainer (seed 0) on `s` with `warmup_steps` before the first update and no evaluation
+/// episodes, so that only training is timed.
+fn trainer(s: &Scenario, method: Method, warmup_steps: usize) -> anyhow::Result<Trainer> {
+    let mut scenario = s.clone();
+    scenario.training.warmup_steps = warmup_steps;
+    scenario.training.eval_every = 0;
+    Ok(Trainer::new(RunConfig {
+        scenario,
+        method,
+        seed: 0,
+    })?)
+}
+
 /// Where an `amcbf` update's time goes: the mean of each phase over many updates (policy steps
 /// come every `policy_delay` updates, so the phases add up to the mean update).
 fn update_breakdown(b: &mut Bench, t: &mut Trainer) {
     let n = if b.quick { 20 } else { 400 };
-    let mut sum = amcbf_ddpg::UpdateTimes::default();
+    let mut sums = [0.0; 5];
     for _ in 0..n {
-        let u = t.update_timed();
-        sum.targets_us += u.targets_us;
-        sum.critics_us += u.critics_us;
-        sum.objective_forward_us += u.objective_forward_us;
-        sum.objective_backward_us += u.objective_backward_us;
-        sum.optimiser_us += u.optimiser_us;
+        for (sum, (_, us)) in sums.iter_mut().zip(t.update_timed().phases()) {
+            *sum += us;
+        }
     }
-    for (phase, total) in [
-        ("targets", sum.targets_us),
-        ("critics", sum.critics_us),
-        ("objective_forward", sum.objective_forward_us),
-        ("objective_backward", sum.objective_backward_us),
-        ("optimiser", sum.optimiser_us),
-    ] {
+    let names = amcbf_ddpg::UpdateTimes::default()
+        .phases()
+        .map(|(name, _)| name);
+    for (phase, total) in names.into_iter().zip(sums) {
         let mean = total / n as f64;
         let name = format!("train.update_amcbf.{phase}");
         println!("{name:<40} {mean:>12.3} (mean of {n} updates)");
@@ -269,15 +270,7 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer) {
 /// Environment steps per second of a real training loop with updates (one per step), after a
 /// warm-up of whole episodes: the median over several episodes.
 fn throughput(b: &mut Bench, s: &Scenario, method: Method, name: &str) -> anyhow::Result<()> {
-    let mut sc = s.clone();
-    sc.training.warmup_steps = 64;
-    // Training only: no evaluation episodes inside the timed ones.
-    sc.training.eval_every = 0;
-    let mut t = Trainer::new(RunConfig {
-        scenario: sc,
-        method,
-        seed: 0,
-    })?;
+    let mut t = trainer(s, method, 64)?;
     t.train(1, &mut |_| {});
     let episodes = if b.quick { 2 } else { 5 };
     let per_step: Vec<f64> = (0..episodes)

@@ -85,7 +85,7 @@ impl Trainer {
         let tape = &mut self.tapes.record;
         tape.clear();
         let inputs = critic_inputs(tape, &world, &batch);
-        let yv = tape.constant_from(y.as_ref());
+        let yv = tape.constant(y);
         let mut critic_grads = Vec::with_capacity(self.critics.len());
         let mut critic_ok = true;
         for critic in &self.critics {
@@ -179,4 +179,17 @@ pub struct UpdateTimes {
     pub objective_backward_us: f64,
     /// Adam on every network and the Polyak target updates.
     pub optimiser_us: f64,
+}
+
+impl UpdateTimes {
+    /// Every phase with its name, in the order of an update.
+    pub fn phases(&self) -> [(&'static str, f64); 5] {
+        [
+            ("targets", self.targets_us),
+            ("critics", self.critics_us),
+            ("objective_forward", self.objective_forward_us),
+            ("objective_backward", self.objective_backward_us),
+            ("optimiser", self.optimiser_us),
+        ]
+    }
 }

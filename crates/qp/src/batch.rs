@@ -80,11 +80,15 @@ impl BatchLayer {
     }
 
     /// Runs `run(t)` for every thread index `t`, chunk 0 on the calling thread, and concatenates
-    /// the results in thread order; below [`PARALLEL_MIN_WORK_US`] of `work_us`, every chunk on
-    /// the calling thread.
-    fn split<T: Send>(&self, work_us: f64, run: impl Fn(usize) -> Vec<T> + Sync) -> Vec<T> {
+    /// the results in thread order; below [`PARALLEL_MIN_WORK_US`] of `work_us()` (estimated only
+    /// when there is a pool), every chunk on the calling thread.
+    fn split<T: Send>(
+        &self,
+        work_us: impl FnOnce() -> f64,
+        run: impl Fn(usize) -> Vec<T> + Sync,
+    ) -> Vec<T> {
         let pool = match &self.pool {
-            Some(pool) if work_us >= PARALLEL_MIN_WORK_US => pool,
+            Some(pool) if work_us() >= PARALLEL_MIN_WORK_US => pool,
             _ => return (0..self.threads()).flat_map(run).collect(),
         };
         let mut parts: Vec<Vec<T>> = (0..self.threads()).map(|_| Vec::new()).collect();
@@ -134,19 +138,21 @@ impl BatchLayer {
                 })
                 .collect()
         };
-        let fast = |p: &QpProblem| {
-            self.settings.backend != Backend::Clarabel && crate::fast::in_scope(p).is_some()
+        let work = || -> f64 {
+            let fast = |p: &QpProblem| {
+                self.settings.backend != Backend::Clarabel && crate::fast::in_scope(p).is_some()
+            };
+            problems
+                .iter()
+                .map(|p| {
+                    if fast(p) {
+                        FAST_SOLVE_US
+                    } else {
+                        CLARABEL_SOLVE_US
+                    }
+                })
+                .sum()
         };
-        let work: f64 = problems
-            .iter()
-            .map(|p| {
-                if fast(p) {
-                    FAST_SOLVE_US
-                } else {
-                    CLARABEL_SOLVE_US
-                }
-            })
-            .sum();
         Ok(self.split(work, run))
     }
 
@@ -184,6 +190,6 @@ impl BatchLayer {
                 })
                 .collect()
         };
-        self.split(BACKWARD_US * problems.len() as f64, run)
+        self.split(|| BACKWARD_US * problems.len() as f64, run)
     }
 }

@@ -101,22 +101,17 @@ impl Tape {
     /// Forgets every recorded value, keeping the matrices for the next recording.
     pub fn clear(&mut self) {
         let pool = self.pool.get_mut();
+        let size = |m: &Mat<f64>| m.nrows() * m.ncols();
         let entries: usize = self
             .nodes
             .iter()
-            .map(|n| {
-                let extra = match &n.op {
-                    Op::Affine(layer) => layer.pre.nrows() * layer.pre.ncols(),
-                    _ => 0,
-                };
-                n.value.nrows() * n.value.ncols() + extra
-            })
+            .map(|n| size(&n.value) + n.op.kept().map_or(0, size))
             .sum();
         pool.limit = pool.limit.max(3 * entries);
         for node in self.nodes.drain(..) {
             pool.give(node.value);
-            if let Op::Affine(layer) = node.op {
-                pool.give(layer.pre);
+            if let Some(m) = node.op.into_kept() {
+                pool.give(m);
             }
         }
     }

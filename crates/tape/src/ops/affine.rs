@@ -2,11 +2,10 @@
 //! pass over the output for bias and activation, and a hand-written backward. Its values and
 //! gradients are bit for bit those of `matmul`, `add_col` and the activation recorded apart.
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, Par};
+use faer::Mat;
 
 use crate::ops::unary::Unary;
-use crate::ops::Op;
+use crate::ops::{broadcast, matmul, Op};
 use crate::tape::{accumulate, Tape, Var};
 
 /// The activation of [`Tape::affine`].
@@ -67,9 +66,7 @@ impl Tape {
             vb.ncols()
         );
         let (r, c) = (vw.nrows(), vx.ncols());
-        // `Accum::Replace` overwrites the destination, so a recycled buffer needs no zeroing.
-        let mut pre = self.buffer(r, c);
-        matmul(&mut pre, Accum::Replace, vw, vx, 1.0, Par::Seq);
+        let mut pre = matmul::product(self, vw, vx);
         let bias = vb.col_as_slice(0);
         for j in 0..c {
             for (p, b) in pre.col_as_slice_mut(j).iter_mut().zip(bias) {
@@ -104,7 +101,6 @@ pub(crate) fn backward(
     grad: &Mat<f64>,
     grads: &mut [Option<Mat<f64>>],
 ) {
-    let (vw, vx) = (&tape.nodes[layer.w.0].value, &tape.nodes[layer.x.0].value);
     let (r, c) = (grad.nrows(), grad.ncols());
     let g_act = match layer.act {
         None => None,
@@ -121,40 +117,11 @@ pub(crate) fn backward(
     };
     let g_pre = g_act.as_ref().unwrap_or(grad);
     if tape.requires_grad(layer.b) {
-        // Row sums in the order of `Iterator::sum` (from -0.0, column by column).
-        let mut gb = tape.buffer(r, 1);
-        gb.fill(-0.0);
-        for j in 0..c {
-            for (s, g) in gb.col_as_slice_mut(0).iter_mut().zip(g_pre.col_as_slice(j)) {
-                *s += g;
-            }
-        }
+        let gb = broadcast::row_sums(tape, g_pre);
         accumulate(tape, grads, layer.b, gb);
     }
-    if tape.requires_grad(layer.w) {
-        let mut gw = tape.buffer(vw.nrows(), vw.ncols());
-        matmul(
-            &mut gw,
-            Accum::Replace,
-            g_pre,
-            vx.transpose(),
-            1.0,
-            Par::Seq,
-        );
-        accumulate(tape, grads, layer.w, gw);
-    }
-    if tape.requires_grad(layer.x) {
-        let mut gx = tape.buffer(vx.nrows(), vx.ncols());
-        matmul(
-            &mut gx,
-            Accum::Replace,
-            vw.transpose(),
-            g_pre,
-            1.0,
-            Par::Seq,
-        );
-        accumulate(tape, grads, layer.x, gx);
-    }
+    // dW = g_pre x^T, dx = W^T g_pre, as the product node sends them.
+    matmul::backward(tape, layer.w, layer.x, g_pre, grads);
     if let Some(g) = g_act {
         tape.give(g);
     }

@@ -135,20 +135,15 @@ pub(crate) fn backward(
     }
     if tape.requires_grad(b) {
         // Sums in the order of `Iterator::sum` (from -0.0, index by index), column by column.
-        let gb = if kind.is_col() {
+        let gb = if kind.is_col() && !mul {
+            row_sums(tape, grad)
+        } else if kind.is_col() {
             let mut gb = tape.buffer(r, 1);
             gb.fill(-0.0);
             for j in 0..c {
                 let (g, x) = (grad.col_as_slice(j), va.col_as_slice(j));
-                let acc = gb.col_as_slice_mut(0);
-                if mul {
-                    for ((s, g), x) in acc.iter_mut().zip(g).zip(x) {
-                        *s += g * x;
-                    }
-                } else {
-                    for (s, g) in acc.iter_mut().zip(g) {
-                        *s += g;
-                    }
+                for ((s, g), x) in gb.col_as_slice_mut(0).iter_mut().zip(g).zip(x) {
+                    *s += g * x;
                 }
             }
             gb
@@ -164,4 +159,17 @@ pub(crate) fn backward(
         };
         accumulate(tape, grads, b, gb);
     }
+}
+
+/// The sum of each row of `g` (`r x 1`), in the order of `Iterator::sum` (from -0.0, column
+/// after column): the gradient of a bias added to every column.
+pub(crate) fn row_sums(tape: &Tape, g: &Mat<f64>) -> Mat<f64> {
+    let mut sums = tape.buffer(g.nrows(), 1);
+    sums.fill(-0.0);
+    for j in 0..g.ncols() {
+        for (s, v) in sums.col_as_slice_mut(0).iter_mut().zip(g.col_as_slice(j)) {
+            *s += v;
+        }
+    }
+    sums
 }

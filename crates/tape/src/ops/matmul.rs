@@ -17,11 +17,16 @@ impl Tape {
             vb.nrows(),
             vb.ncols()
         );
-        // `Accum::Replace` overwrites the destination: no zeroing needed.
-        let mut out = self.buffer(va.nrows(), vb.ncols());
-        matmul(&mut out, Accum::Replace, va, vb, 1.0, Par::Seq);
+        let out = product(self, va, vb);
         self.push(out, Op::MatMul(a, b))
     }
+}
+
+/// `a b` in a recycled matrix (`Accum::Replace` overwrites the destination: no zeroing needed).
+pub(crate) fn product(tape: &Tape, a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
+    let mut out = tape.buffer(a.nrows(), b.ncols());
+    matmul(&mut out, Accum::Replace, a, b, 1.0, Par::Seq);
+    out
 }
 
 /// `dA = dC B^T`, `dB = A^T dC`.

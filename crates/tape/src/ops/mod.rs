@@ -28,6 +28,23 @@ pub(crate) enum Op {
 }
 
 impl Op {
+    /// A matrix the operation keeps for its backward pass (the fused layer's pre-activation),
+    /// to be recycled with the node's value.
+    pub(crate) fn kept(&self) -> Option<&Mat<f64>> {
+        match self {
+            Op::Affine(layer) => Some(&layer.pre),
+            _ => None,
+        }
+    }
+
+    /// [`Op::kept`], taken.
+    pub(crate) fn into_kept(self) -> Option<Mat<f64>> {
+        match self {
+            Op::Affine(layer) => Some(layer.pre),
+            _ => None,
+        }
+    }
+
     /// Whether any input satisfies `f` (without collecting them).
     pub(crate) fn any_input(&self, mut f: impl FnMut(Var) -> bool) -> bool {
         match self {

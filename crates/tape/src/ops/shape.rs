@@ -127,7 +127,8 @@ impl Tape {
             );
             rows += pr;
         }
-        let mut out = self.zeros(rows, c);
+        // Every row is copied over below.
+        let mut out = self.buffer(rows, c);
         let mut at = 0;
         for p in parts {
             let v = &self.nodes[p.0].value;
@@ -151,7 +152,8 @@ impl Tape {
             );
             cols += pc;
         }
-        let mut out = self.zeros(r, cols);
+        // Every column is copied over below.
+        let mut out = self.buffer(r, cols);
         let mut at = 0;
         for p in parts {
             let v = &self.nodes[p.0].value;
