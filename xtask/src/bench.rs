@@ -38,8 +38,13 @@ struct Bench<'a> {
 
 impl Bench<'_> {
     fn row(&mut self, name: &str, f: impl FnMut()) {
+        self.row_per(name, 1, f);
+    }
+
+    /// [`Bench::row`] for an `f` that does `count` units of work: the row is per unit.
+    fn row_per(&mut self, name: &str, count: usize, f: impl FnMut()) {
         if name.starts_with(self.only) {
-            self.rows.push(measure(name, self.quick, f));
+            self.rows.push(measure(name, self.quick, count, f));
         }
     }
 }
@@ -65,9 +70,13 @@ impl Row {
     }
 }
 
-/// Times `f`: `runs` samples, each the mean over enough calls to last about `sample_ms`.
-fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
+/// Times `f` (which does `count` units of work): `runs` samples, each the mean per unit over
+/// enough calls to last about `sample_ms`. The number of calls is set from the third call, so
+/// that a slow first call (cold caches, first allocations) cannot leave each sample one call.
+fn measure(name: &str, quick: bool, count: usize, mut f: impl FnMut()) -> Row {
     let (runs, sample_ms) = if quick { (5, 20.0) } else { (21, 60.0) };
+    f();
+    f();
     let start = Instant::now();
     f();
     let once = start.elapsed().as_secs_f64().max(1e-9);
@@ -78,7 +87,7 @@ fn measure(name: &str, quick: bool, mut f: impl FnMut()) -> Row {
             for _ in 0..iters {
                 f();
             }
-            t.elapsed().as_secs_f64() * 1e6 / iters as f64
+            t.elapsed().as_secs_f64() * 1e6 / (iters * count.max(1)) as f64
         })
         .collect();
     Row::from_samples(name, samples)
@@ -207,10 +216,16 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         if !name.starts_with(b.only) {
             continue;
         }
-        // Fill the replay buffer without updating, then time single updates.
+        // Fill the replay buffer without updating, then time whole policy cycles (the critics
+        // update every call, the policy every `policy_delay` calls), per update.
         let mut t = trainer(&s, method, usize::MAX / 2)?;
         t.train(2, &mut |_| {});
-        b.row(name, || t.update());
+        let cycle = s.training.policy_delay;
+        b.row_per(name, cycle, || {
+            for _ in 0..cycle {
+                t.update();
+            }
+        });
         if method == Method::Amcbf {
             update_breakdown(b, &mut t);
         }
