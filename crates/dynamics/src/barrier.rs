@@ -1,6 +1,6 @@
 use serde::{Deserialize, Serialize};
 
-use crate::dubins::{rotation, rotation_derivative};
+use crate::dubins::rotation_and_derivative;
 use crate::system::{ControlAffine, MAX_CONTROL_DIM, MAX_STATE_DIM};
 use crate::DubinsSecondOrder;
 
@@ -65,41 +65,32 @@ impl CircularBarrier {
     /// Terms of the relative-degree-1 row for any system whose position is `x[0..2]`.
     pub fn rd1<S: ControlAffine + ?Sized>(&self, system: &S, x: &[f64]) -> Rd1Terms {
         let (n, m) = (system.state_dim(), system.control_dim());
-        let d = [x[0] - self.center[0], x[1] - self.center[1]];
-        let mut dh_dx = [0.0; MAX_STATE_DIM];
-        dh_dx[0] = 2.0 * d[0];
-        dh_dx[1] = 2.0 * d[1];
-        // f, its Jacobian, g and dg/dx (from the field Jacobian at unit controls).
+        let dh_dx = self.position_gradient(x);
+        // f, g, the drift's Jacobian and each column's Jacobian d(g e_j)/dx = J_F(x, e_j) - J_f.
         let mut f = [0.0; MAX_STATE_DIM];
-        let mut jf = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
         let mut g = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
-        let zero = [0.0; MAX_CONTROL_DIM];
-        system.drift(x, &mut f[..n]);
-        system.field_jacobian_x(x, &zero[..m], &mut jf[..n * n]);
-        system.input_matrix(x, &mut g[..n * m]);
-        let lf_h = (0..n).map(|i| dh_dx[i] * f[i]).sum();
+        let mut jf = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
+        let mut jg = [0.0; MAX_CONTROL_DIM * MAX_STATE_DIM * MAX_STATE_DIM];
+        system.fields_with_jacobians(
+            x,
+            &mut f[..n],
+            &mut g[..n * m],
+            &mut jf[..n * n],
+            &mut jg[..m * n * n],
+        );
+        let (lf_h, lg_h) = Self::lie_derivatives(&dh_dx, &f, &g, n, m);
         // d(L_f h)/dx = hess(h) f + J_f^T grad(h), hess(h) = 2 I on the position block.
         let mut dlf_h_dx = [0.0; MAX_STATE_DIM];
         for k in 0..n {
             let hess_f = if k < 2 { 2.0 * f[k] } else { 0.0 };
             dlf_h_dx[k] = hess_f + (0..n).map(|i| jf[i * n + k] * dh_dx[i]).sum::<f64>();
         }
-        let mut lg_h = [0.0; MAX_CONTROL_DIM];
         let mut dlg_h_dx = [[0.0; MAX_STATE_DIM]; MAX_CONTROL_DIM];
-        let mut e = [0.0; MAX_CONTROL_DIM];
-        let mut jfe = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
         for j in 0..m {
-            lg_h[j] = (0..n).map(|i| dh_dx[i] * g[i * m + j]).sum();
-            e[..m].fill(0.0);
-            e[j] = 1.0;
-            // d(g e_j)/dx = J_F(x, e_j) - J_f.
-            system.field_jacobian_x(x, &e[..m], &mut jfe[..n * n]);
+            let jge = &jg[j * n * n..(j + 1) * n * n];
             for k in 0..n {
                 let hess_g = if k < 2 { 2.0 * g[k * m + j] } else { 0.0 };
-                dlg_h_dx[j][k] = hess_g
-                    + (0..n)
-                        .map(|i| dh_dx[i] * (jfe[i * n + k] - jf[i * n + k]))
-                        .sum::<f64>();
+                dlg_h_dx[j][k] = hess_g + (0..n).map(|i| dh_dx[i] * jge[i * n + k]).sum::<f64>();
             }
         }
         Rd1Terms {
@@ -112,13 +103,53 @@ impl CircularBarrier {
         }
     }
 
+    /// The values of [`CircularBarrier::rd1`] alone, `(h, L_f h, L_g h)`, without their
+    /// gradients: the same numbers, at a fraction of the work.
+    pub fn rd1_values<S: ControlAffine + ?Sized>(
+        &self,
+        system: &S,
+        x: &[f64],
+    ) -> (f64, f64, [f64; MAX_CONTROL_DIM]) {
+        let (n, m) = (system.state_dim(), system.control_dim());
+        let dh_dx = self.position_gradient(x);
+        let mut f = [0.0; MAX_STATE_DIM];
+        let mut g = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
+        system.drift(x, &mut f[..n]);
+        system.input_matrix(x, &mut g[..n * m]);
+        let (lf_h, lg_h) = Self::lie_derivatives(&dh_dx, &f, &g, n, m);
+        (self.h(x), lf_h, lg_h)
+    }
+
+    /// `dh/dx`: `2 (p - c)` on the position, zero elsewhere.
+    fn position_gradient(&self, x: &[f64]) -> [f64; MAX_STATE_DIM] {
+        let mut dh_dx = [0.0; MAX_STATE_DIM];
+        dh_dx[0] = 2.0 * (x[0] - self.center[0]);
+        dh_dx[1] = 2.0 * (x[1] - self.center[1]);
+        dh_dx
+    }
+
+    /// `L_f h = dh/dx f` and `L_g h = dh/dx g` (row-major `g`, `n x m`).
+    fn lie_derivatives(
+        dh_dx: &[f64; MAX_STATE_DIM],
+        f: &[f64],
+        g: &[f64],
+        n: usize,
+        m: usize,
+    ) -> (f64, [f64; MAX_CONTROL_DIM]) {
+        let lf_h = (0..n).map(|i| dh_dx[i] * f[i]).sum();
+        let mut lg_h = [0.0; MAX_CONTROL_DIM];
+        for j in 0..m {
+            lg_h[j] = (0..n).map(|i| dh_dx[i] * g[i * m + j]).sum();
+        }
+        (lf_h, lg_h)
+    }
+
     /// Terms of the HOCBF row for the second-order Dubins car (state
     /// `(p_x, p_y, theta, pdot_x, pdot_y, thetadot)`).
     pub fn rd2(&self, _car: &DubinsSecondOrder, x: &[f64]) -> Rd2Terms {
         let d = [x[0] - self.center[0], x[1] - self.center[1]];
         let v = [x[3], x[4]];
-        let r = rotation(x[2]);
-        let dr = rotation_derivative(x[2]);
+        let (r, dr) = rotation_and_derivative(x[2]);
         let mut lg_lf_h = [0.0; 3];
         let mut dlg_lf_h_dx = [[0.0; 6]; 3];
         for j in 0..3 {

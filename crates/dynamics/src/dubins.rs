@@ -8,8 +8,54 @@ pub fn rotation(theta: f64) -> [[f64; 3]; 3] {
 
 /// `dR/dtheta`, row-major.
 pub fn rotation_derivative(theta: f64) -> [[f64; 3]; 3] {
+    rotation_and_derivative(theta).1
+}
+
+/// `R(theta)` and `dR/dtheta` from one `sincos`.
+pub fn rotation_and_derivative(theta: f64) -> ([[f64; 3]; 3], [[f64; 3]; 3]) {
     let (s, c) = theta.sin_cos();
-    [[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]]
+    (
+        [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+        [[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]],
+    )
+}
+
+/// Row `i` of `dR/dtheta` times `u`.
+fn turned(dr: &[[f64; 3]; 3], u: &[f64], i: usize) -> f64 {
+    dr[i][0] * u[0] + dr[i][1] * u[1] + dr[i][2] * u[2]
+}
+
+/// A Dubins car's `J_F(x, u)` given `dR/dtheta` at `x`'s heading.
+type JacobianWith = fn(&[[f64; 3]; 3], &[f64], &mut [f64]);
+
+/// The Dubins cars' [`ControlAffine::fields_with_jacobians`] from one `sincos`: the controlled
+/// rows `first..first + 3` of `g` are `R(theta)`, and `jacobian` is the car's `J_F(x, u)` from
+/// `dR/dtheta`, the same expressions as its `field_jacobian_x`.
+fn dubins_fields<S: ControlAffine>(
+    car: &S,
+    first: usize,
+    jacobian: JacobianWith,
+    x: &[f64],
+    [f, g, jf, jg]: [&mut [f64]; 4],
+) {
+    let (n, m) = (car.state_dim(), car.control_dim());
+    let (r, dr) = rotation_and_derivative(x[2]);
+    car.drift(x, f);
+    g[..n * m].fill(0.0);
+    for i in 0..3 {
+        g[(first + i) * m..(first + i) * m + 3].copy_from_slice(&r[i]);
+    }
+    jacobian(&dr, &[0.0; 3], jf);
+    let mut e = [0.0; 3];
+    for j in 0..m {
+        e.fill(0.0);
+        e[j] = 1.0;
+        let block = &mut jg[j * n * n..(j + 1) * n * n];
+        jacobian(&dr, &e, block);
+        for (b, z) in block.iter_mut().zip(&jf[..n * n]) {
+            *b -= *z;
+        }
+    }
 }
 
 /// First-order Dubins car (paper eq. 10): `x = (p_x, p_y, theta)`, `u = (v_x, v_y, omega)` in the
@@ -34,10 +80,25 @@ impl ControlAffine for DubinsFirstOrder {
         }
     }
     fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]) {
+        Self::jacobian_with(&rotation_derivative(x[2]), u, jac);
+    }
+    fn fields_with_jacobians(
+        &self,
+        x: &[f64],
+        f: &mut [f64],
+        g: &mut [f64],
+        jf: &mut [f64],
+        jg: &mut [f64],
+    ) {
+        dubins_fields(self, 0, Self::jacobian_with, x, [f, g, jf, jg]);
+    }
+}
+
+impl DubinsFirstOrder {
+    fn jacobian_with(dr: &[[f64; 3]; 3], u: &[f64], jac: &mut [f64]) {
         jac[..9].fill(0.0);
-        let dr = rotation_derivative(x[2]);
         for i in 0..3 {
-            jac[i * 3 + 2] = dr[i][0] * u[0] + dr[i][1] * u[1] + dr[i][2] * u[2];
+            jac[i * 3 + 2] = turned(dr, u, i);
         }
     }
 }
@@ -66,13 +127,28 @@ impl ControlAffine for DubinsSecondOrder {
         }
     }
     fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]) {
+        Self::jacobian_with(&rotation_derivative(x[2]), u, jac);
+    }
+    fn fields_with_jacobians(
+        &self,
+        x: &[f64],
+        f: &mut [f64],
+        g: &mut [f64],
+        jf: &mut [f64],
+        jg: &mut [f64],
+    ) {
+        dubins_fields(self, 3, Self::jacobian_with, x, [f, g, jf, jg]);
+    }
+}
+
+impl DubinsSecondOrder {
+    fn jacobian_with(dr: &[[f64; 3]; 3], u: &[f64], jac: &mut [f64]) {
         jac[..36].fill(0.0);
         for i in 0..3 {
             jac[i * 6 + i + 3] = 1.0;
         }
-        let dr = rotation_derivative(x[2]);
         for i in 0..3 {
-            jac[(i + 3) * 6 + 2] = dr[i][0] * u[0] + dr[i][1] * u[1] + dr[i][2] * u[2];
+            jac[(i + 3) * 6 + 2] = turned(dr, u, i);
         }
     }
 }

@@ -27,6 +27,8 @@ mod step;
 mod system;
 
 pub use barrier::{CircularBarrier, Rd1Terms, Rd2Terms};
-pub use dubins::{rotation, rotation_derivative, DubinsFirstOrder, DubinsSecondOrder};
+pub use dubins::{
+    rotation, rotation_and_derivative, rotation_derivative, DubinsFirstOrder, DubinsSecondOrder,
+};
 pub use step::{Integrator, Stepper};
 pub use system::{ControlAffine, MAX_CONTROL_DIM, MAX_STATE_DIM};

@@ -18,6 +18,38 @@ pub trait ControlAffine: Send + Sync {
     /// The Jacobian `d(f(x) + g(x) u)/dx`, written row-major into `jac` (length `n * n`).
     fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]);
 
+    /// What the CBF terms of a state need at once: the drift `f(x)` (length `n`), the input
+    /// matrix `g(x)` (row-major, `n * m`), the drift's Jacobian `J_f = J_F(x, 0)` (row-major,
+    /// `n * n`) and, for each control `j`, the Jacobian of the column `g(x) e_j`,
+    /// `J_F(x, e_j) - J_f` (`m` blocks of `n * n`, one after another). The default evaluates
+    /// [`ControlAffine::drift`], [`ControlAffine::input_matrix`] and
+    /// [`ControlAffine::field_jacobian_x`]; a system may share their work (the Dubins cars
+    /// evaluate one `sincos`), with the same values.
+    fn fields_with_jacobians(
+        &self,
+        x: &[f64],
+        f: &mut [f64],
+        g: &mut [f64],
+        jf: &mut [f64],
+        jg: &mut [f64],
+    ) {
+        let (n, m) = (self.state_dim(), self.control_dim());
+        let zero = [0.0; MAX_CONTROL_DIM];
+        self.drift(x, f);
+        self.field_jacobian_x(x, &zero[..m], jf);
+        self.input_matrix(x, g);
+        let mut e = [0.0; MAX_CONTROL_DIM];
+        for j in 0..m {
+            e[..m].fill(0.0);
+            e[j] = 1.0;
+            let block = &mut jg[j * n * n..(j + 1) * n * n];
+            self.field_jacobian_x(x, &e[..m], block);
+            for (b, z) in block.iter_mut().zip(&jf[..n * n]) {
+                *b -= *z;
+            }
+        }
+    }
+
     /// The vector field `F(x, u) = f(x) + g(x) u`, written into `out` (length `n`).
     fn field(&self, x: &[f64], u: &[f64], out: &mut [f64]) {
         let (n, m) = (self.state_dim(), self.control_dim());

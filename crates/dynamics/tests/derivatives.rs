@@ -58,11 +58,72 @@ fn step_jacobians_match_fd<S: ControlAffine>(
     }
 }
 
+/// A system that delegates the four required methods only, so it has the trait's default
+/// `fields_with_jacobians`.
+struct Plain<S>(S);
+
+impl<S: ControlAffine> ControlAffine for Plain<S> {
+    fn state_dim(&self) -> usize {
+        self.0.state_dim()
+    }
+    fn control_dim(&self) -> usize {
+        self.0.control_dim()
+    }
+    fn drift(&self, x: &[f64], f: &mut [f64]) {
+        self.0.drift(x, f)
+    }
+    fn input_matrix(&self, x: &[f64], g: &mut [f64]) {
+        self.0.input_matrix(x, g)
+    }
+    fn field_jacobian_x(&self, x: &[f64], u: &[f64], jac: &mut [f64]) {
+        self.0.field_jacobian_x(x, u, jac)
+    }
+}
+
+/// `fields_with_jacobians` of `sys` at `x`, as bit patterns.
+fn fields_bits(sys: &dyn ControlAffine, x: &[f64]) -> Vec<u64> {
+    let (n, m) = (sys.state_dim(), sys.control_dim());
+    let (mut f, mut g, mut jf, mut jg) = (
+        vec![f64::NAN; n],
+        vec![f64::NAN; n * m],
+        vec![f64::NAN; n * n],
+        vec![f64::NAN; m * n * n],
+    );
+    sys.fields_with_jacobians(x, &mut f, &mut g, &mut jf, &mut jg);
+    [f, g, jf, jg]
+        .concat()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
+}
+
 fn vec_in(n: usize, lim: f64) -> impl Strategy<Value = Vec<f64>> {
     prop::collection::vec(-lim..lim, n)
 }
 
 proptest! {
+    #[test]
+    fn the_cars_shared_fields_are_the_defaults_bit_for_bit(x in vec_in(6, 4.0)) {
+        prop_assert_eq!(
+            fields_bits(&DubinsFirstOrder, &x[..3]),
+            fields_bits(&Plain(DubinsFirstOrder), &x[..3])
+        );
+        prop_assert_eq!(
+            fields_bits(&DubinsSecondOrder, &x),
+            fields_bits(&Plain(DubinsSecondOrder), &x)
+        );
+    }
+
+    #[test]
+    fn rd1_values_are_rd1s_bit_for_bit(x in vec_in(3, 3.0), c in vec_in(2, 1.0)) {
+        let b = CircularBarrier { center: [c[0], c[1]], radius: 0.5 };
+        let t = b.rd1(&DubinsFirstOrder, &x);
+        let (h, lf_h, lg_h) = b.rd1_values(&DubinsFirstOrder, &x);
+        prop_assert_eq!(h.to_bits(), t.h.to_bits());
+        prop_assert_eq!(lf_h.to_bits(), t.lf_h.to_bits());
+        prop_assert_eq!(lg_h.map(f64::to_bits), t.lg_h.map(f64::to_bits));
+    }
+
     #[test]
     fn first_order_step_jacobians(x in vec_in(3, 3.0), u in vec_in(3, 2.0)) {
         step_jacobians_match_fd(&DubinsFirstOrder, &x, &u, Integrator::Rk4);

@@ -114,20 +114,11 @@ impl SafetyFilter {
     /// `-L_g L_f h u <= L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`.
     pub fn rows(&self, x: &[f64], kappa: &Kappa) -> Rows {
         let (k, nw) = (self.barriers.len(), self.walls.len());
-        let n = self.car.state_dim();
         let per = terms_per_obstacle(self.kind);
         let mut terms = vec![0.0; per * (k + nw)];
-        let mut grad = vec![0.0; per * (k + nw) * n];
         let (obstacle_terms, wall_terms) = terms.split_at_mut(per * k);
-        obstacle_terms_of_all(
-            &self.barriers,
-            self.kind,
-            self.car,
-            x,
-            obstacle_terms,
-            &mut grad,
-        );
-        Wall::terms_of_all(&self.walls, &self.car, self.kind, x, wall_terms, &mut grad);
+        obstacle_terms_of_all(&self.barriers, self.kind, self.car, x, obstacle_terms, None);
+        Wall::terms_of_all(&self.walls, &self.car, self.kind, x, wall_terms, None);
         let off = control_offset(self.kind);
         let g = Mat::from_fn(k + nw, self.controls, |r, j| -terms[r * per + off + j]);
         let mut h = rhs(&mut Plain(kappa), plain_terms(self.kind, &terms, k));

@@ -8,9 +8,10 @@ use crate::env::Car;
 use crate::features::Features;
 use crate::scenario::SystemKind;
 
-/// `f(column, out, jac)`: writes the map's value of one input column and its Jacobian
-/// (row-major, `out_dim x in_dim`).
-type ColumnFn = Box<dyn FnMut(&[f64], &mut [f64], &mut [f64]) + Send>;
+/// `f(column, out, jac)`: writes the map's value of one input column and, when `jac` is given,
+/// its Jacobian (row-major, `out_dim x in_dim`). The values must not depend on whether `jac` is
+/// given.
+type ColumnFn = Box<dyn FnMut(&[f64], &mut [f64], Option<&mut [f64]>) + Send>;
 
 struct ColumnMap {
     name: &'static str,
@@ -20,27 +21,43 @@ struct ColumnMap {
     jacobians: Vec<f64>,
 }
 
+impl ColumnMap {
+    /// The map of every column of `x`, with the Jacobians kept when `jacobians`.
+    fn apply(&mut self, x: MatRef<'_, f64>, jacobians: bool) -> Mat<f64> {
+        let (n, b) = (x.nrows(), x.ncols());
+        let per = self.out_dim * n;
+        let mut out = Mat::zeros(self.out_dim, b);
+        let mut col = [0.0; MAX_COLUMN];
+        let col = &mut col[..n];
+        self.jacobians.clear();
+        if jacobians {
+            self.jacobians.resize(per * b, 0.0);
+        }
+        for j in 0..b {
+            for (i, c) in col.iter_mut().enumerate() {
+                *c = x[(i, j)];
+            }
+            let jac = jacobians.then(|| &mut self.jacobians[j * per..(j + 1) * per]);
+            (self.f)(col, out.col_as_slice_mut(j), jac);
+        }
+        out
+    }
+}
+
+/// The most rows a column map's input has: a state, a control or a goal, stacked.
+const MAX_COLUMN: usize = MAX_STATE_DIM + MAX_CONTROL_DIM + GOAL_DIM;
+
 impl CustomOp for ColumnMap {
     fn name(&self) -> &str {
         self.name
     }
 
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
-        let x = inputs[0];
-        let (n, b) = (x.nrows(), x.ncols());
-        let per = self.out_dim * n;
-        let mut out = Mat::zeros(self.out_dim, b);
-        let mut col = vec![0.0; n];
-        self.jacobians.clear();
-        self.jacobians.resize(per * b, 0.0);
-        for j in 0..b {
-            for (i, c) in col.iter_mut().enumerate() {
-                *c = x[(i, j)];
-            }
-            let jac = &mut self.jacobians[j * per..(j + 1) * per];
-            (self.f)(&col, out.col_as_slice_mut(j), jac);
-        }
-        out
+        self.apply(inputs[0], true)
+    }
+
+    fn forward_values(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        self.apply(inputs[0], false)
     }
 
     fn backward(
@@ -81,6 +98,7 @@ pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var)
         let mut jx = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
         let mut ju = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
         stepper.step_with_jacobians(&car, &col[..n], &col[n..n + m], out, &mut jx, &mut ju);
+        let Some(jac) = jac else { return };
         for i in 0..n {
             jac[i * (n + m)..i * (n + m) + n].copy_from_slice(&jx[i * n..i * n + n]);
             jac[i * (n + m) + n..(i + 1) * (n + m)].copy_from_slice(&ju[i * m..i * m + m]);
@@ -113,23 +131,44 @@ pub(crate) fn barrier_terms_of(
 }
 
 /// The barrier terms of every obstacle at `x` into `out` (`per` terms an obstacle, the layout of
-/// [`barrier_terms_on_tape`]), with their state gradients into `jac` (row-major, one row of `n`
-/// per term).
+/// [`barrier_terms_on_tape`]), with their state gradients into `jac` when given (row-major, one
+/// row of `n` per term).
 pub(crate) fn obstacle_terms_of_all(
     barriers: &[CircularBarrier],
     kind: SystemKind,
     car: Car,
     x: &[f64],
     out: &mut [f64],
-    jac: &mut [f64],
+    jac: Option<&mut [f64]>,
 ) {
     let (n, m) = (car.state_dim(), car.control_dim());
     let per = terms_per_obstacle(kind);
+    let Some(jac) = jac else {
+        for (o, b) in barriers.iter().enumerate() {
+            let out = &mut out[o * per..(o + 1) * per];
+            match kind {
+                SystemKind::FirstOrder => {
+                    let (h, lf_h, lg_h) = b.rd1_values(&car, x);
+                    out[0] = h;
+                    out[1] = lf_h;
+                    out[2..2 + m].copy_from_slice(&lg_h[..m]);
+                }
+                SystemKind::SecondOrder => {
+                    let t = b.rd2(&amcbf_dynamics::DubinsSecondOrder, x);
+                    out[..3].copy_from_slice(&[t.h, t.hdot, t.lf2_h]);
+                    out[3..3 + m].copy_from_slice(&t.lg_lf_h[..m]);
+                }
+            }
+        }
+        return;
+    };
     for (o, b) in barriers.iter().enumerate() {
         let r = o * per;
         let mut put = |k: usize, v: f64, grad: &[f64]| {
             out[r + k] = v;
-            jac[(r + k) * n..(r + k + 1) * n].copy_from_slice(&grad[..n]);
+            for (d, g) in jac[(r + k) * n..(r + k + 1) * n].iter_mut().zip(grad) {
+                *d = *g;
+            }
         };
         match kind {
             SystemKind::FirstOrder => {
@@ -174,9 +213,12 @@ pub(crate) fn wall_terms_on_tape(
 pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var) -> Var {
     let barriers = features.barriers.clone();
     let n = features.state_dim();
-    let f: ColumnFn = Box::new(move |col, out, jac| {
+    let f: ColumnFn = Box::new(move |col, out, mut jac| {
         for (o, b) in barriers.iter().enumerate() {
             out[o] = b.h(col);
+            let Some(jac) = jac.as_deref_mut() else {
+                continue;
+            };
             let row = &mut jac[o * n..(o + 1) * n];
             row.fill(0.0);
             row[0] = 2.0 * (col[0] - b.center[0]);
@@ -204,6 +246,10 @@ pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) 
     let (n, d) = (features.state_dim(), features.obs_dim());
     let mut jx = vec![0.0; d * n];
     let f: ColumnFn = Box::new(move |col, out, jac| {
+        let Some(jac) = jac else {
+            feats.observe(&col[..n], &col[n..], out, None);
+            return;
+        };
         jx.fill(0.0);
         feats.observe(&col[..n], &col[n..], out, Some(&mut jx));
         for i in 0..d {
@@ -220,7 +266,7 @@ pub fn reward_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) -
     let feats = features.clone();
     let n = features.state_dim();
     let f: ColumnFn = Box::new(move |col, out, jac| {
-        out[0] = feats.reward(&col[..n], &col[n..], Some(&mut jac[..n]));
+        out[0] = feats.reward(&col[..n], &col[n..], jac.map(|j| &mut j[..n]));
     });
     column_map(tape, "reward", xg, 1, f)
 }

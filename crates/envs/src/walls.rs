@@ -9,7 +9,7 @@
 //! cars the controlled rows of `g` are `R(theta)` and their drift is zero, which the terms use
 //! directly (one `sincos` a state).
 
-use amcbf_dynamics::{rotation, rotation_derivative, ControlAffine};
+use amcbf_dynamics::{rotation_and_derivative, ControlAffine};
 
 use crate::env::Car;
 use crate::scenario::{Arena, SystemKind};
@@ -45,26 +45,33 @@ impl Wall {
     }
 
     /// The barrier terms of every wall at `x` (see the module docs) into `out` (`per` terms a
-    /// wall), with their state gradients into `grad` (row-major, one row of `n` per term). The
-    /// system's fields and Jacobians are evaluated once for all walls.
+    /// wall), with their state gradients into `grad` when given (row-major, one row of `n` per
+    /// term). The system's fields and Jacobians are evaluated once for all walls.
     pub fn terms_of_all(
         walls: &[Wall],
         car: &Car,
         kind: SystemKind,
         x: &[f64],
         out: &mut [f64],
-        grad: &mut [f64],
+        mut grad: Option<&mut [f64]>,
     ) {
         let n = car.state_dim();
         let per = crate::tape_ops::terms_per_obstacle(kind);
-        grad[..walls.len() * per * n].fill(0.0);
+        if let Some(grad) = grad.as_deref_mut() {
+            grad[..walls.len() * per * n].fill(0.0);
+        }
+        // A sink for the gradients when they are not wanted (one wall's rows).
+        let mut sink = [0.0; 6 * amcbf_dynamics::MAX_STATE_DIM];
         // Both cars: the controlled rows of g are R(theta) (positions for the first-order car,
         // velocities for the second-order car), and the drift of those rows is zero. One sincos
         // gives R and dR/dtheta.
-        let (r, dr) = (rotation(x[2]), rotation_derivative(x[2]));
+        let (r, dr) = rotation_and_derivative(x[2]);
         for (w, wall) in walls.iter().enumerate() {
             let out = &mut out[w * per..(w + 1) * per];
-            let grad = &mut grad[w * per * n..(w + 1) * per * n];
+            let grad = match grad.as_deref_mut() {
+                Some(g) => &mut g[w * per * n..(w + 1) * per * n],
+                None => &mut sink[..per * n],
+            };
             let (i, s) = (wall.axis, wall.sign);
             out[0] = wall.h(x);
             grad[i] = s;

@@ -91,6 +91,54 @@ fn plain_and_tape_filters_agree() {
     }
 }
 
+/// The filter, the model step, the observation and the reward on a tape that records (with the
+/// state a leaf: every Jacobian is computed) and on one that does not (values only).
+fn world_bits(s: &Scenario, mut tape: Tape, xs: &Mat<f64>, us: &Mat<f64>) -> Vec<u64> {
+    let env = Env::new(s);
+    let filter = SafetyFilter::new(s);
+    let kappa = s.class_k_networks(&mut StdRng::seed_from_u64(3)).unwrap();
+    let goal = Mat::from_fn(3, xs.ncols(), |i, j| [1.9, 2.0, 0.3][i] - 0.01 * j as f64);
+    let (x, u, g) = (
+        tape.leaf(xs.clone()),
+        tape.leaf(us.clone()),
+        tape.constant(goal),
+    );
+    let bound = amcbf_nets::Bound::frozen(&kappa, &mut tape);
+    let (u_r, _) = filter.filter_on_tape(&mut tape, x, u, &bound);
+    let x1 = step_on_tape(&mut tape, env.car(), env.stepper(), x, u_r);
+    let o = observe_on_tape(&mut tape, env.features(), x1, g);
+    let r = reward_on_tape(&mut tape, env.features(), x1, g);
+    [u_r, x1, o, r]
+        .iter()
+        .flat_map(|v| {
+            let m = tape.value(*v);
+            (0..m.ncols())
+                .flat_map(move |j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+#[test]
+fn values_without_jacobians_are_the_same_bits() {
+    for name in ["optimality", "stability", "feasibility"] {
+        let s = load(name);
+        let n = Env::new(&s).features().state_dim();
+        let mut rng = StdRng::seed_from_u64(17);
+        let cols = 32;
+        let xs: Vec<Vec<f64>> = (0..cols)
+            .map(|j| near_obstacle(&s, j % s.obstacles.len(), &mut rng))
+            .collect();
+        let xs = Mat::from_fn(n, cols, |i, j| xs[j][i]);
+        let us = Mat::from_fn(3, cols, |_, _| rng.random_range(-1.2..1.2));
+        assert_eq!(
+            world_bits(&s, Tape::new(), &xs, &us),
+            world_bits(&s, Tape::inference(), &xs, &us),
+            "{name}"
+        );
+    }
+}
+
 #[test]
 fn the_model_step_equals_the_environment_step() {
     for name in ["optimality", "stability", "feasibility"] {

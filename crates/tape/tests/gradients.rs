@@ -219,6 +219,65 @@ fn custom_operation_brings_its_own_vjp() {
     });
 }
 
+/// Counts which forward a node got (shared with the test through an `Arc`).
+struct Counted {
+    full: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    values: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl CustomOp for Counted {
+    fn name(&self) -> &str {
+        "counted"
+    }
+    fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        self.full.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        inputs[0].to_owned()
+    }
+    fn forward_values(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        self.values
+            .fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        inputs[0].to_owned()
+    }
+    fn backward(
+        &self,
+        _inputs: &[MatRef<'_, f64>],
+        _output: MatRef<'_, f64>,
+        grad: MatRef<'_, f64>,
+    ) -> Vec<Option<Mat<f64>>> {
+        vec![Some(grad.to_owned())]
+    }
+}
+
+#[test]
+fn a_custom_op_computes_values_only_where_no_gradient_can_pass() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Arc;
+    let (full, values) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
+    let op = || {
+        Box::new(Counted {
+            full: Arc::clone(&full),
+            values: Arc::clone(&values),
+        })
+    };
+    let counts = || (full.load(Ordering::SeqCst), values.load(Ordering::SeqCst));
+    let x = Mat::from_fn(2, 3, |i, j| (i + 2 * j) as f64);
+    // Recording, on a leaf: the full forward, and the gradient passes.
+    let mut tape = Tape::new();
+    let leaf = tape.leaf(x.clone());
+    let y = tape.custom(op(), &[leaf]);
+    let loss = tape.sum(y);
+    assert!(tape.backward(loss).get(leaf).is_some());
+    assert_eq!(counts(), (1, 0));
+    // Recording, on a constant, and on an inference tape: values only.
+    let c = tape.constant(x.clone());
+    tape.custom(op(), &[c]);
+    assert_eq!(counts(), (1, 1));
+    let mut inference = Tape::inference();
+    let leaf = inference.leaf(x);
+    inference.custom(op(), &[leaf]);
+    assert_eq!(counts(), (1, 2));
+}
+
 #[test]
 #[should_panic(expected = "matmul: lhs is 2x3 and rhs is 2x3")]
 fn shape_mismatch_names_both_shapes() {

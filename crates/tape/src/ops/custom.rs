@@ -13,6 +13,14 @@ pub trait CustomOp: Send {
     /// Computes the output from the input values, keeping what backward will need.
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64>;
 
+    /// [`CustomOp::forward`] for a node no gradient will pass through (on an inference tape, or
+    /// when every input is a constant): the op may skip what only `backward` needs, such as its
+    /// Jacobians. It must return the same values as `forward`, bit for bit. The default calls
+    /// `forward`.
+    fn forward_values(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
+        self.forward(inputs)
+    }
+
     /// Given `grad_output = dL/d(output)`, returns `dL/d(input)` for each input in order (same
     /// shapes as the inputs), or `None` for an input the output does not depend on.
     fn backward(
@@ -24,11 +32,18 @@ pub trait CustomOp: Send {
 }
 
 impl Tape {
-    /// Applies a custom operation to `inputs` and records it.
+    /// Applies a custom operation to `inputs` and records it. When no gradient can pass through
+    /// the node (see [`CustomOp::forward_values`]), only its values are computed.
     #[track_caller]
     pub fn custom(&mut self, mut op: Box<dyn CustomOp>, inputs: &[Var]) -> Var {
         let values: Vec<MatRef<'_, f64>> = inputs.iter().map(|v| self.value(*v)).collect();
-        let out = op.forward(&values);
+        let differentiable =
+            self.mode() == crate::Mode::Record && inputs.iter().any(|v| self.requires_grad(*v));
+        let out = if differentiable {
+            op.forward(&values)
+        } else {
+            op.forward_values(&values)
+        };
         self.push(out, Op::Custom(op, inputs.to_vec()))
     }
 }
