@@ -36,35 +36,50 @@ pub struct Tape {
     pool: RefCell<Pool>,
 }
 
-/// Matrices kept for reuse, by shape, up to a bound on the entries they hold (so that matrices
-/// of a shape no operation asks for again cannot pile up).
+/// Matrices kept for reuse, by shape. Each shape keeps at most as many matrices as one round
+/// (the work between two [`Tape::clear`]s) has asked for, so matrices of a shape that no
+/// operation asks for (outputs of custom operations, say) cannot pile up, and the pool never
+/// holds more than the busiest round needs.
 #[derive(Default)]
 struct Pool {
-    free: HashMap<(usize, usize), Vec<Mat<f64>>>,
-    /// Entries held in `free`.
-    held: usize,
-    /// At most this many entries are held: three times the largest record cleared so far (its
-    /// values, their gradients, and room for the next round).
-    limit: usize,
+    shapes: HashMap<(usize, usize), Shelf>,
     /// The gradient slots and shapes of the last backward pass, for the next one.
     slots: Vec<Option<Mat<f64>>>,
-    shapes: Vec<(usize, usize)>,
+    grad_shapes: Vec<(usize, usize)>,
+}
+
+/// The matrices of one shape.
+#[derive(Default)]
+struct Shelf {
+    free: Vec<Mat<f64>>,
+    /// Matrices of this shape asked for in the current round.
+    asked: usize,
+    /// The most asked for in one round so far: the most this shelf keeps.
+    demand: usize,
 }
 
 impl Pool {
     fn take(&mut self, r: usize, c: usize) -> Option<Mat<f64>> {
-        let m = self.free.get_mut(&(r, c))?.pop()?;
-        self.held -= r * c;
-        Some(m)
+        let shelf = self.shapes.entry((r, c)).or_default();
+        shelf.asked += 1;
+        shelf.free.pop()
     }
 
     fn give(&mut self, m: Mat<f64>) {
-        let n = m.nrows() * m.ncols();
-        if n == 0 || self.held + n > self.limit {
-            return;
+        // A shape never asked for is not kept.
+        if let Some(shelf) = self.shapes.get_mut(&(m.nrows(), m.ncols())) {
+            if shelf.free.len() < shelf.demand.max(shelf.asked) {
+                shelf.free.push(m);
+            }
         }
-        self.held += n;
-        self.free.entry((m.nrows(), m.ncols())).or_default().push(m);
+    }
+
+    /// Ends a round: what it asked for becomes part of each shape's demand.
+    fn end_round(&mut self) {
+        for shelf in self.shapes.values_mut() {
+            shelf.demand = shelf.demand.max(shelf.asked);
+            shelf.asked = 0;
+        }
     }
 }
 
@@ -101,13 +116,7 @@ impl Tape {
     /// Forgets every recorded value, keeping the matrices for the next recording.
     pub fn clear(&mut self) {
         let pool = self.pool.get_mut();
-        let size = |m: &Mat<f64>| m.nrows() * m.ncols();
-        let entries: usize = self
-            .nodes
-            .iter()
-            .map(|n| size(&n.value) + n.op.kept().map_or(0, size))
-            .sum();
-        pool.limit = pool.limit.max(3 * entries);
+        pool.end_round();
         for node in self.nodes.drain(..) {
             pool.give(node.value);
             if let Some(m) = node.op.into_kept() {
@@ -125,7 +134,7 @@ impl Tape {
             pool.give(g);
         }
         pool.slots = slots;
-        pool.shapes = gradients.shapes;
+        pool.grad_shapes = gradients.shapes;
     }
 
     /// Keeps matrices taken out of this tape's results (e.g. with [`Gradients::take`]) for its
@@ -190,6 +199,23 @@ impl Tape {
     /// Keeps `m` for reuse.
     pub(crate) fn give(&self, m: Mat<f64>) {
         self.pool.borrow_mut().give(m);
+    }
+
+    /// Entries of the matrices this tape keeps for reuse (its memory between recordings).
+    pub fn kept_entries(&self) -> usize {
+        let pool = self.pool.borrow();
+        let shelves: usize = pool
+            .shapes
+            .iter()
+            .map(|(&(r, c), shelf)| r * c * shelf.free.len())
+            .sum();
+        let slots: usize = pool
+            .slots
+            .iter()
+            .flatten()
+            .map(|m| m.nrows() * m.ncols())
+            .sum();
+        shelves + slots
     }
 
     /// Number of recorded nodes.
@@ -308,7 +334,7 @@ impl Tape {
             node.op.backward(self, &node.value, &grad, &mut grads);
             grads[i] = Some(grad);
         }
-        let mut shapes = std::mem::take(&mut self.pool.borrow_mut().shapes);
+        let mut shapes = std::mem::take(&mut self.pool.borrow_mut().grad_shapes);
         shapes.clear();
         shapes.extend(
             self.nodes

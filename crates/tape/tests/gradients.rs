@@ -279,6 +279,27 @@ fn a_custom_op_computes_values_only_where_no_gradient_can_pass() {
 }
 
 #[test]
+fn the_pool_keeps_no_more_than_a_round_asks_for() {
+    // Each round a custom op brings a fresh matrix of a shape no operation asks for; the tanh
+    // and the sum ask for theirs. What the tape keeps must not grow from round to round.
+    let x = Mat::from_fn(3, 5, |i, j| 0.1 * (i + j) as f64);
+    let a = Mat::from_fn(7, 3, |i, j| 0.2 * i as f64 - 0.1 * j as f64);
+    let mut tape = Tape::new();
+    let mut kept = Vec::new();
+    for _ in 0..6 {
+        tape.clear();
+        let xv = tape.leaf_from(x.as_ref());
+        let y = tape.custom(Box::new(FixedLinear { a: a.clone() }), &[xv]);
+        let t = tape.tanh(y);
+        let loss = tape.sum(t);
+        let grads = tape.backward(loss);
+        tape.recycle(grads);
+        kept.push(tape.kept_entries());
+    }
+    assert!(kept[2..].windows(2).all(|w| w[0] == w[1]), "{kept:?}");
+}
+
+#[test]
 #[should_panic(expected = "matmul: lhs is 2x3 and rhs is 2x3")]
 fn shape_mismatch_names_both_shapes() {
     let mut tape = Tape::new();

@@ -30,14 +30,6 @@ pub(crate) enum Op {
 impl Op {
     /// A matrix the operation keeps for its backward pass (the fused layer's pre-activation),
     /// to be recycled with the node's value.
-    pub(crate) fn kept(&self) -> Option<&Mat<f64>> {
-        match self {
-            Op::Affine(layer) => Some(&layer.pre),
-            _ => None,
-        }
-    }
-
-    /// [`Op::kept`], taken.
     pub(crate) fn into_kept(self) -> Option<Mat<f64>> {
         match self {
             Op::Affine(layer) => Some(layer.pre),
