@@ -102,14 +102,42 @@ impl Adam {
             for j in 0..p.ncols() {
                 let (pc, gc) = (p.col_as_slice_mut(j), g.col_as_slice(j));
                 let (mc, vc) = (&mut m[j * r..(j + 1) * r], &mut v[j * r..(j + 1) * r]);
-                for (((p, g), m), v) in pc.iter_mut().zip(gc).zip(mc).zip(vc) {
-                    let gi = scale * g;
-                    *m = b1 * *m + (1.0 - b1) * gi;
-                    *v = b2 * *v + (1.0 - b2) * gi * gi;
-                    *p -= lr * (*m / c1) / ((*v / c2).sqrt() + eps);
+                // Once a bias correction has reached exactly 1 (after about 350 steps for
+                // beta1 = 0.9, 36,000 for beta2 = 0.999), dividing by it is the identity: the
+                // loops without it give the same bits for a fraction of the divisions.
+                let decays = (scale, b1, b2);
+                match (c1 == 1.0, c2 == 1.0) {
+                    (true, true) => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
+                        lr * m / (v.sqrt() + eps)
+                    }),
+                    (true, false) => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
+                        lr * m / ((v / c2).sqrt() + eps)
+                    }),
+                    _ => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
+                        lr * (m / c1) / ((v / c2).sqrt() + eps)
+                    }),
                 }
             }
         }
+    }
+}
+
+/// Adam's moment updates on one column (`g` scaled by `scale`, decays `b1`, `b2`), then
+/// `p -= step(m, v)`.
+#[inline(always)]
+fn adam_column(
+    p: &mut [f64],
+    g: &[f64],
+    m: &mut [f64],
+    v: &mut [f64],
+    (scale, b1, b2): (f64, f64, f64),
+    step: impl Fn(f64, f64) -> f64,
+) {
+    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+        let gi = scale * g;
+        *m = b1 * *m + (1.0 - b1) * gi;
+        *v = b2 * *v + (1.0 - b2) * gi * gi;
+        *p -= step(*m, *v);
     }
 }
 
@@ -142,9 +170,10 @@ pub(crate) fn polyak_one(t: &mut Mat<f64>, s: &Mat<f64>, tau: f64) {
     if tau == 1.0 {
         t.copy_from(s);
     } else {
+        let keep = 1.0 - tau;
         for j in 0..t.ncols() {
-            for i in 0..t.nrows() {
-                t[(i, j)] = tau * s[(i, j)] + (1.0 - tau) * t[(i, j)];
+            for (t, s) in t.col_as_slice_mut(j).iter_mut().zip(s.col_as_slice(j)) {
+                *t = tau * s + keep * *t;
             }
         }
     }
