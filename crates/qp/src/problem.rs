@@ -164,6 +164,12 @@ fn vec_entries(v: &[f64]) -> impl Iterator<Item = (AtVec, f64)> + '_ {
 impl QpProblem {
     /// Validates and builds a problem. `G` is `m x n` (`m = 0` allowed), `h` has length `m`.
     pub fn new(Q: Mat<f64>, q: Vec<f64>, G: Mat<f64>, h: Vec<f64>) -> Result<Self, ProblemError> {
+        Self::check_q(&Q)?;
+        Self::with_checked_q(Q, q, G, h)
+    }
+
+    /// Checks that `Q` is square, non-empty, finite, symmetric and positive definite.
+    pub(crate) fn check_q(Q: &Mat<f64>) -> Result<(), ProblemError> {
         let n = Q.nrows();
         if n == 0 {
             return Err(ProblemError::Empty);
@@ -171,19 +177,7 @@ impl QpProblem {
         if Q.ncols() != n {
             return Err(shape_err("Q", (Q.nrows(), Q.ncols()), (n, n)));
         }
-        if q.len() != n {
-            return Err(shape_err("q", (q.len(), 1), (n, 1)));
-        }
-        if G.ncols() != n && G.nrows() != 0 {
-            return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
-        }
-        if h.len() != G.nrows() {
-            return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
-        }
-        check_finite("Q", mat_entries(&Q))?;
-        check_finite("q", vec_entries(&q))?;
-        check_finite("G", mat_entries(&G))?;
-        check_finite("h", vec_entries(&h))?;
+        check_finite("Q", mat_entries(Q))?;
         for i in 0..n {
             for j in i + 1..n {
                 let (a, b) = (Q[(i, j)], Q[(j, i)]);
@@ -195,6 +189,30 @@ impl QpProblem {
         if Q.llt(faer::Side::Lower).is_err() {
             return Err(ProblemError::NotPositiveDefinite);
         }
+        Ok(())
+    }
+
+    /// [`QpProblem::new`] for a `Q` that passed [`QpProblem::check_q`] (a batch's shared `Q`,
+    /// checked once): validates the rest.
+    pub(crate) fn with_checked_q(
+        Q: Mat<f64>,
+        q: Vec<f64>,
+        G: Mat<f64>,
+        h: Vec<f64>,
+    ) -> Result<Self, ProblemError> {
+        let n = Q.nrows();
+        if q.len() != n {
+            return Err(shape_err("q", (q.len(), 1), (n, 1)));
+        }
+        if G.ncols() != n && G.nrows() != 0 {
+            return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
+        }
+        if h.len() != G.nrows() {
+            return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
+        }
+        check_finite("q", vec_entries(&q))?;
+        check_finite("G", mat_entries(&G))?;
+        check_finite("h", vec_entries(&h))?;
         let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
         Ok(Self {
             Q,
@@ -246,10 +264,20 @@ impl QpProblem {
         upper: Option<Vec<f64>>,
         norm_bound: Option<f64>,
     ) -> Result<Self, ProblemError> {
-        let mut p = Self::new(Q, q, G, h)?;
-        p = match (lower, upper) {
-            (Some(l), Some(u)) => p.with_box(l, u)?,
-            (None, None) => p,
+        Self::check_q(&Q)?;
+        Self::with_checked_q(Q, q, G, h)?.with_options(lower, upper, norm_bound)
+    }
+
+    /// Adds the optional box and norm bound of [`QpProblem::from_parts`].
+    pub(crate) fn with_options(
+        self,
+        lower: Option<Vec<f64>>,
+        upper: Option<Vec<f64>>,
+        norm_bound: Option<f64>,
+    ) -> Result<Self, ProblemError> {
+        let p = match (lower, upper) {
+            (Some(l), Some(u)) => self.with_box(l, u)?,
+            (None, None) => self,
             (Some(_), None) => return Err(ProblemError::HalfBox { given: "lower" }),
             (None, Some(_)) => return Err(ProblemError::HalfBox { given: "upper" }),
         };

@@ -125,16 +125,10 @@ impl QpOp {
             )
         });
         let (lower, upper) = bounds.map_or((None, None), |(l, u)| (Some(l), Some(u)));
-        QpProblem::from_parts(
-            self.spec.Q.clone(),
-            q,
-            G,
-            h,
-            lower,
-            upper,
-            self.spec.norm_bound,
-        )
-        .ok()
+        // The shared Q was checked once for the batch (`forward`).
+        QpProblem::with_checked_q(self.spec.Q.clone(), q, G, h)
+            .and_then(|p| p.with_options(lower, upper, self.spec.norm_bound))
+            .ok()
     }
 }
 
@@ -145,7 +139,10 @@ impl CustomOp for QpOp {
 
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
         let batch = inputs[0].ncols();
-        let built: Vec<Option<QpProblem>> = (0..batch).map(|b| self.problem(inputs, b)).collect();
+        let q_valid = QpProblem::check_q(&self.spec.Q).is_ok();
+        let built: Vec<Option<QpProblem>> = (0..batch)
+            .map(|b| q_valid.then(|| self.problem(inputs, b)).flatten())
+            .collect();
         // Invalid instances are replaced by a trivially valid one and masked out below.
         let identity = Mat::from_fn(self.n, self.n, |i, j| f64::from(i == j));
         let placeholder = QpProblem::new(

@@ -43,3 +43,41 @@ fn tape_operation_differentiates_through_the_layer() {
     });
     assert!(check.max_abs_error < 1e-6, "{check:?}");
 }
+
+#[test]
+fn invalid_instances_give_nan_columns_and_no_gradient() {
+    let batch = Arc::new(BatchLayer::serial(QpSettings::default()));
+    let run = |q_shared: Mat<f64>, h_first: f64| {
+        let spec = QpSpec {
+            Q: q_shared,
+            norm_bound: None,
+            relax: None,
+        };
+        let mut t = Tape::new();
+        let q = t.leaf(Mat::from_fn(3, 2, |i, j| 0.3 * i as f64 - 0.2 * j as f64));
+        let g = t.constant(Mat::from_fn(3, 2, |i, _| if i == 0 { 1.0 } else { 0.0 }));
+        let h = t.constant(Mat::from_fn(
+            1,
+            2,
+            |_, j| if j == 0 { h_first } else { 0.5 },
+        ));
+        let inputs = QpInputs {
+            q,
+            G: g,
+            h,
+            bounds: None,
+        };
+        let (u, _) = qp_layer(&mut t, &batch, &spec, inputs);
+        let nan: Vec<bool> = (0..2).map(|j| t.value(u)[(0, j)].is_nan()).collect();
+        let seed = Mat::from_fn(3, 2, |_, _| 1.0);
+        let grads = t.backward_with(u, seed);
+        let dq = grads.wrt(q);
+        let zero = |j| (0..3).all(|i| dq[(i, j)] == 0.0);
+        (nan, zero(0), !zero(1))
+    };
+    // A non-finite h in the first column: that column alone is NaN, with a zero gradient.
+    assert_eq!(run(eye(3, 2.0), f64::NAN), (vec![true, false], true, true));
+    // A shared Q that is not positive definite: every column.
+    let (nan, first_zero, _) = run(eye(3, -1.0), 0.5);
+    assert_eq!((nan, first_zero), (vec![true, true], true));
+}
