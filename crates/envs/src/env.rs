@@ -39,6 +39,19 @@ impl ControlAffine for Car {
             SystemKind::SecondOrder => DubinsSecondOrder.field_jacobian_x(x, u, jac),
         }
     }
+    fn fields_with_jacobians(
+        &self,
+        x: &[f64],
+        f: &mut [f64],
+        g: &mut [f64],
+        jf: &mut [f64],
+        jg: &mut [f64],
+    ) {
+        match self.0 {
+            SystemKind::FirstOrder => DubinsFirstOrder.fields_with_jacobians(x, f, g, jf, jg),
+            SystemKind::SecondOrder => DubinsSecondOrder.fields_with_jacobians(x, f, g, jf, jg),
+        }
+    }
 }
 
 /// How an episode ended.
