@@ -27,6 +27,8 @@ pub(crate) trait RowArith {
     fn mul(&mut self, a: &Self::V, b: &Self::V) -> Self::V;
     /// `(alpha_i(z), alpha_i'(z))`.
     fn class_k(&mut self, i: usize, z: &Self::V) -> (Self::V, Self::V);
+    /// `alpha_i(z)` alone (the same values as the first part of `class_k`).
+    fn class_k_value(&mut self, i: usize, z: &Self::V) -> Self::V;
 }
 
 /// The terms of a group of barriers that enter the right-hand side.
@@ -41,13 +43,13 @@ pub(crate) enum Terms<V> {
 pub(crate) fn rhs<A: RowArith>(a: &mut A, terms: Terms<A::V>) -> A::V {
     match terms {
         Terms::First { h, lf_h } => {
-            let (kappa, _) = a.class_k(0, &h);
+            let kappa = a.class_k_value(0, &h);
             a.add(&lf_h, &kappa)
         }
         Terms::Second { h, hdot, lf2_h } => {
             let (a1, a1_slope) = a.class_k(0, &h);
             let psi = a.add(&hdot, &a1);
-            let (a2, _) = a.class_k(1, &psi);
+            let a2 = a.class_k_value(1, &psi);
             let damp = a.mul(&a1_slope, &hdot);
             let s = a.add(&lf2_h, &damp);
             a.add(&s, &a2)
@@ -77,6 +79,9 @@ impl RowArith for Plain<'_> {
     }
     fn class_k(&mut self, i: usize, z: &Vec<f64>) -> (Vec<f64>, Vec<f64>) {
         self.0.eval(i, z)
+    }
+    fn class_k_value(&mut self, i: usize, z: &Vec<f64>) -> Vec<f64> {
+        self.0.value(i, z)
     }
 }
 
@@ -121,6 +126,10 @@ impl RowArith for OnTape<'_, '_> {
     fn class_k(&mut self, i: usize, z: &Var) -> (Var, Var) {
         let vars = self.vars.get(i).copied().unwrap_or(&[]);
         self.kappa.get(i).eval_with_derivative(self.tape, vars, *z)
+    }
+    fn class_k_value(&mut self, i: usize, z: &Var) -> Var {
+        let vars = self.vars.get(i).copied().unwrap_or(&[]);
+        self.kappa.get(i).eval(self.tape, vars, *z)
     }
 }
 

@@ -63,6 +63,9 @@ impl ClassK for LinearClassK {
         let d = tape.constant(Mat::from_fn(1, b, |_, _| self.gain));
         (k, d)
     }
+    fn eval(&self, tape: &mut Tape, _vars: &[Var], z: Var) -> Var {
+        tape.scale(z, self.gain)
+    }
 }
 
 /// Hidden activation of the class-K network: smooth and increasing, so `kappa'` is
@@ -248,6 +251,29 @@ impl ClassKNet {
         self.eps
     }
 
+    /// `kappa(z) = c (m(z) - m(0)) + eps z` from `m(z)`, with the slope scale `c` when the
+    /// slope is bounded.
+    fn shifted(
+        &self,
+        tape: &mut Tape,
+        abs_w: &[Var],
+        vars: &[Var],
+        z: Var,
+        m_z: Var,
+    ) -> (Var, Option<Var>) {
+        let zero = tape.constant(Mat::zeros(1, 1));
+        // The same arithmetic as m(z), so that kappa(0) = 0 exactly.
+        let (m_0, _) = self.m(tape, abs_w, vars, zero, false);
+        let neg_m0 = tape.neg(m_0);
+        let mut shifted = tape.add_col(m_z, neg_m0);
+        let scale = self.slope_scale(tape, abs_w);
+        if let Some(sc) = scale {
+            shifted = tape.mul_col(shifted, sc);
+        }
+        let ez = tape.scale(z, self.eps);
+        (tape.add(shifted, ez), scale)
+    }
+
     /// `m` at `x` with `|W|`, returning the output and, with `slopes`, each hidden layer's
     /// activation slope at its pre-activation (for the chain rule of `kappa'`). The softplus
     /// network computes `softplus' = sigmoid` first and softplus from it: one exponential per
@@ -298,17 +324,7 @@ impl ClassK for ClassKNet {
         let layers = vars.len() / 2;
         let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
         let (m_z, slopes) = self.m(tape, &abs_w, vars, z, true);
-        let zero = tape.constant(Mat::zeros(1, 1));
-        // The same arithmetic as m(z), so that kappa(0) = 0 exactly.
-        let (m_0, _) = self.m(tape, &abs_w, vars, zero, false);
-        let neg_m0 = tape.neg(m_0);
-        let mut shifted = tape.add_col(m_z, neg_m0);
-        let scale = self.slope_scale(tape, &abs_w);
-        if let Some(sc) = scale {
-            shifted = tape.mul_col(shifted, sc);
-        }
-        let ez = tape.scale(z, self.eps);
-        let kappa = tape.add(shifted, ez);
+        let (kappa, scale) = self.shifted(tape, &abs_w, vars, z, m_z);
         // Chain rule through the layers: d_1 = s'(a_1) * |W_1|, d_k = s'(a_k) * (|W_k| d_{k-1}).
         let mut d = tape.mul_col(slopes[0], abs_w[0]);
         for k in 1..layers - 1 {
@@ -321,6 +337,15 @@ impl ClassK for ClassKNet {
         }
         let kappa_z = tape.offset(dm, self.eps);
         (kappa, kappa_z)
+    }
+
+    /// `kappa(z)` alone: the operations of [`ClassK::eval_with_derivative`] that make `kappa`,
+    /// without the chain rule for `kappa'` (the same values, bit for bit).
+    fn eval(&self, tape: &mut Tape, vars: &[Var], z: Var) -> Var {
+        let layers = vars.len() / 2;
+        let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
+        let (m_z, _) = self.m(tape, &abs_w, vars, z, false);
+        self.shifted(tape, &abs_w, vars, z, m_z).0
     }
 }
 

@@ -107,6 +107,14 @@ impl Kappa {
             .collect()
     }
 
+    /// `kappa_i(z)` at plain values: the first part of [`Kappa::eval`], without the slopes.
+    pub fn value(&self, i: usize, z: &[f64]) -> Vec<f64> {
+        match self {
+            Kappa::Linear(f) => z.iter().map(|z| z * f[i].gain).collect(),
+            Kappa::Network(f) => f[i].values(z),
+        }
+    }
+
     /// `(kappa_i(z), kappa_i'(z))` at plain values.
     pub fn eval(&self, i: usize, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
         if let Kappa::Linear(f) = self {

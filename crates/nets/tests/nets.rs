@@ -3,7 +3,7 @@
 
 use amcbf_nets::{
     load_params, polyak_update, save_params, ActionLimits, Actor, Adam, Checkpoint, ClassK,
-    ClassKNet, Critic, LinearClassK, MonotoneActivation, NetsError, Params,
+    ClassKNet, Critic, Kappa, LinearClassK, MonotoneActivation, NetsError, Params,
 };
 use amcbf_tape::{check_gradients, Mat, Tape};
 use proptest::prelude::*;
@@ -34,6 +34,25 @@ fn activation(k: u8) -> MonotoneActivation {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn class_k_value_alone_is_the_same_bits(seed in any::<u64>(), act in 0u8..3, bound in any::<bool>()) {
+        let mut net = random_net(seed, activation(act));
+        if bound {
+            net = net.with_max_slope(5.0).unwrap();
+        }
+        let z: Vec<f64> = (0..9).map(|j| -4.0 + j as f64).collect();
+        let mut tape = Tape::new();
+        let vars = net.bind(&mut tape);
+        let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
+        let (both, _) = net.eval_with_derivative(&mut tape, &vars, zv);
+        let alone = net.eval(&mut tape, &vars, zv);
+        for j in 0..z.len() {
+            prop_assert_eq!(tape.value(both)[(0, j)].to_bits(), tape.value(alone)[(0, j)].to_bits());
+        }
+        let linear = Kappa::linear(&[1.7]).unwrap();
+        prop_assert_eq!(linear.value(0, &z), linear.eval(0, &z).0);
+    }
 
     #[test]
     fn class_k_is_increasing_and_zero_at_zero(seed in any::<u64>(), act in 0u8..3, a in -50.0f64..50.0, b in -50.0f64..50.0) {
