@@ -34,6 +34,7 @@
 mod gradcheck;
 mod ops;
 mod tape;
+mod vector_state;
 
 pub use faer::{Mat, MatMut, MatRef};
 pub use gradcheck::{check_gradients, GradCheck};

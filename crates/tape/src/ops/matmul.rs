@@ -1,5 +1,5 @@
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::ops::Op;
 use crate::tape::{accumulate, Tape, Var};
@@ -25,8 +25,15 @@ impl Tape {
 /// `a b` in a recycled matrix (`Accum::Replace` overwrites the destination: no zeroing needed).
 pub(crate) fn product(tape: &Tape, a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
     let mut out = tape.buffer(a.nrows(), b.ncols());
-    matmul(&mut out, Accum::Replace, a, b, 1.0, Par::Seq);
+    gemm(out.as_mut(), a.as_ref(), b.as_ref());
     out
+}
+
+/// `dst = a b` (faer, on this thread), leaving the vector registers clean
+/// ([`crate::vector_state`]).
+fn gemm(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    matmul(dst, Accum::Replace, a, b, 1.0, Par::Seq);
+    crate::vector_state::after_product();
 }
 
 /// `dA = dC B^T`, `dB = A^T dC`.
@@ -40,12 +47,12 @@ pub(crate) fn backward(
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     if tape.requires_grad(a) {
         let mut ga = tape.buffer(va.nrows(), va.ncols());
-        matmul(&mut ga, Accum::Replace, grad, vb.transpose(), 1.0, Par::Seq);
+        gemm(ga.as_mut(), grad.as_ref(), vb.transpose());
         accumulate(tape, grads, a, ga);
     }
     if tape.requires_grad(b) {
         let mut gb = tape.buffer(vb.nrows(), vb.ncols());
-        matmul(&mut gb, Accum::Replace, va.transpose(), grad, 1.0, Par::Seq);
+        gemm(gb.as_mut(), va.transpose(), grad.as_ref());
         accumulate(tape, grads, b, gb);
     }
 }
