@@ -9,9 +9,15 @@ use faer::{MatMut, MatRef, Par};
 /// Systems up to this dimension are solved in stack buffers; larger ones use the heap.
 pub(crate) const STACK_DIM: usize = 40;
 
-/// Runs `f` on a zeroed scratch slice of `len` entries, on the stack when it fits.
+/// Runs `f` on a zeroed scratch slice of `len` entries, on the stack when it fits. Small systems
+/// (a filter's KKT system is 3 to 10 wide) get a small buffer: zeroing the largest one for every
+/// solve had cost more than the solve.
 pub(crate) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f64]) -> R) -> R {
-    if len <= STACK_DIM * STACK_DIM {
+    const SMALL: usize = 2 * 12 * 12;
+    if len <= SMALL {
+        let mut buf = [0.0; SMALL];
+        f(&mut buf[..len])
+    } else if len <= STACK_DIM * STACK_DIM {
         let mut buf = [0.0; STACK_DIM * STACK_DIM];
         f(&mut buf[..len])
     } else {
