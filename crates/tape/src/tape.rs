@@ -36,10 +36,10 @@ pub struct Tape {
     pool: RefCell<Pool>,
 }
 
-/// Matrices kept for reuse, by shape. Each shape keeps at most as many matrices as one round
-/// (the work between two [`Tape::clear`]s) has asked for, so matrices of a shape that no
-/// operation asks for (outputs of custom operations, say) cannot pile up, and the pool never
-/// holds more than the busiest round needs.
+/// Matrices kept for reuse, by shape. Each shape keeps at most as many free matrices as were
+/// ever out of the pool at once, so matrices of a shape that no operation asks for (outputs of
+/// custom operations, say) cannot pile up, and the pool never holds more than the busiest moment
+/// needed.
 #[derive(Default)]
 struct Pool {
     shapes: HashMap<(usize, usize), Shelf>,
@@ -52,33 +52,27 @@ struct Pool {
 #[derive(Default)]
 struct Shelf {
     free: Vec<Mat<f64>>,
-    /// Matrices of this shape asked for in the current round.
-    asked: usize,
-    /// The most asked for in one round so far: the most this shelf keeps.
-    demand: usize,
+    /// Matrices of this shape taken from the pool and not yet given back.
+    out: usize,
+    /// The most ever out at once: the most this shelf keeps.
+    peak: usize,
 }
 
 impl Pool {
     fn take(&mut self, r: usize, c: usize) -> Option<Mat<f64>> {
         let shelf = self.shapes.entry((r, c)).or_default();
-        shelf.asked += 1;
+        shelf.out += 1;
+        shelf.peak = shelf.peak.max(shelf.out);
         shelf.free.pop()
     }
 
     fn give(&mut self, m: Mat<f64>) {
         // A shape never asked for is not kept.
         if let Some(shelf) = self.shapes.get_mut(&(m.nrows(), m.ncols())) {
-            if shelf.free.len() < shelf.demand.max(shelf.asked) {
+            shelf.out = shelf.out.saturating_sub(1);
+            if shelf.free.len() < shelf.peak {
                 shelf.free.push(m);
             }
-        }
-    }
-
-    /// Ends a round: what it asked for becomes part of each shape's demand.
-    fn end_round(&mut self) {
-        for shelf in self.shapes.values_mut() {
-            shelf.demand = shelf.demand.max(shelf.asked);
-            shelf.asked = 0;
         }
     }
 }
@@ -116,7 +110,6 @@ impl Tape {
     /// Forgets every recorded value, keeping the matrices for the next recording.
     pub fn clear(&mut self) {
         let pool = self.pool.get_mut();
-        pool.end_round();
         for node in self.nodes.drain(..) {
             pool.give(node.value);
             if let Some(m) = node.op.into_kept() {
@@ -289,7 +282,15 @@ impl Tape {
     pub(crate) fn push(&mut self, value: Mat<f64>, op: Op) -> Var {
         let requires_grad =
             self.mode == Mode::Record && op.any_input(|v| self.nodes[v.0].requires_grad);
-        let op = if requires_grad { op } else { Op::Leaf };
+        let op = if requires_grad {
+            op
+        } else {
+            // The op is not kept, but a matrix it holds goes back to the pool.
+            if let Some(m) = op.into_kept() {
+                self.give(m);
+            }
+            Op::Leaf
+        };
         self.push_node(value, op, requires_grad)
     }
 
