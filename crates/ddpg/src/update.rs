@@ -15,9 +15,17 @@ use crate::objective::{
 use crate::run::RunConfig;
 use crate::trainer::Trainer;
 
+/// Whether every entry is finite (its exponent bits are not all ones), by a loop without an
+/// early exit, which vectorises.
 fn all_finite(mats: &[Mat<f64>]) -> bool {
-    mats.iter()
-        .all(|m| (0..m.ncols()).all(|j| m.col_as_slice(j).iter().all(|v| v.is_finite())))
+    const EXPONENT: u64 = 0x7ff0_0000_0000_0000;
+    mats.iter().all(|m| {
+        (0..m.ncols()).all(|j| {
+            let col = m.col_as_slice(j);
+            !col.iter()
+                .fold(false, |bad, v| bad | (v.to_bits() & EXPONENT == EXPONENT))
+        })
+    })
 }
 
 impl Trainer {
