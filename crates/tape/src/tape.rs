@@ -1,5 +1,6 @@
 use std::cell::RefCell;
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use faer::{Mat, MatRef};
 
@@ -42,10 +43,35 @@ pub struct Tape {
 /// needed.
 #[derive(Default)]
 struct Pool {
-    shapes: HashMap<(usize, usize), Shelf>,
+    shapes: HashMap<(usize, usize), Shelf, BuildHasherDefault<ShapeHasher>>,
     /// The gradient slots and shapes of the last backward pass, for the next one.
     slots: Vec<Option<Mat<f64>>>,
     grad_shapes: Vec<(usize, usize)>,
+}
+
+/// A hasher for the pool's `(rows, cols)` keys: one multiply and rotate a word (the default
+/// SipHash, made for untrusted keys, took about 1 % of a training update).
+#[derive(Default)]
+struct ShapeHasher(u64);
+
+impl Hasher for ShapeHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.write_u64(u64::from(*b));
+        }
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+
+    fn write_usize(&mut self, v: usize) {
+        self.write_u64(v as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 /// The matrices of one shape.
