@@ -16,6 +16,7 @@
 
 use faer::Mat;
 
+use crate::dense::STACK_DIM;
 use crate::kkt::{solve, ActiveSet};
 use crate::problem::QpProblem;
 use crate::solution::QpSolution;
@@ -73,8 +74,82 @@ pub(crate) fn backward(
         return restrict(p, backward(ext_p, ext_sol, &ext_grad, active_tol));
     }
     let mut out = QpGradient::zeros(p);
-    if !sol.status.has_solution() || grad_u.iter().any(|g| !g.is_finite()) {
+    let sink = Sink {
+        q: &mut out.q,
+        g: out.G.as_mut(),
+        h: &mut out.h,
+        lower: out.lower.as_deref_mut(),
+        upper: out.upper.as_deref_mut(),
+    };
+    let Some(norm) = hard_backward(p, sol, grad_u, active_tol, sink) else {
         return out;
+    };
+    let n = p.n();
+    for i in 0..n {
+        for j in 0..n {
+            out.Q[(i, j)] = out.q[i] * sol.u[j];
+        }
+    }
+    for i in 0..n {
+        for j in 0..n {
+            out.Q_sym[(i, j)] = 0.5 * (out.Q[(i, j)] + out.Q[(j, i)]);
+        }
+    }
+    if p.norm_bound.is_some() {
+        out.norm_bound = Some(norm);
+    }
+    out
+}
+
+/// Where [`backward_into`] writes the gradients of the linear data, all zeros on entry: `q`
+/// (`n`), `G` (`m x n`), `h` (`m`) and, with a box, `lower` and `upper`.
+pub(crate) struct Sink<'a> {
+    pub(crate) q: &'a mut [f64],
+    pub(crate) g: faer::MatMut<'a, f64>,
+    pub(crate) h: &'a mut [f64],
+    pub(crate) lower: Option<&'a mut [f64]>,
+    pub(crate) upper: Option<&'a mut [f64]>,
+}
+
+/// [`backward`]'s gradients of `q`, `G`, `h` and the box, written into `sink` without building
+/// a [`QpGradient`] (the batch on the tape writes them straight into its columns). The same
+/// numbers, bit for bit.
+#[cfg(feature = "tape")]
+pub(crate) fn backward_into(
+    p: &QpProblem,
+    sol: &QpSolution,
+    grad_u: &[f64],
+    active_tol: f64,
+    mut sink: Sink<'_>,
+) {
+    if sol.relaxed.is_some() {
+        // Rare (an infeasible instance): through the extended problem, as `backward` does.
+        let g = backward(p, sol, grad_u, active_tol);
+        sink.q.copy_from_slice(&g.q);
+        sink.g.copy_from(&g.G);
+        sink.h.copy_from_slice(&g.h);
+        for (to, from) in [(sink.lower, &g.lower), (sink.upper, &g.upper)] {
+            if let (Some(to), Some(from)) = (to, from) {
+                to.copy_from_slice(from);
+            }
+        }
+        return;
+    }
+    hard_backward(p, sol, grad_u, active_tol, sink);
+}
+
+/// The implicit differentiation of a hard (not relaxed) problem into `sink`; `None` when the
+/// gradient is zero (no usable point, a non-finite `grad_u`, or a singular system), else
+/// `dL/dnorm_bound` (0 when the bound is inactive or absent).
+fn hard_backward(
+    p: &QpProblem,
+    sol: &QpSolution,
+    grad_u: &[f64],
+    active_tol: f64,
+    sink: Sink<'_>,
+) -> Option<f64> {
+    if !sol.status.has_solution() || grad_u.iter().any(|g| !g.is_finite()) {
+        return None;
     }
     let n = p.n();
     let lmax = sol.lambda.iter().fold(sol.mu, |a, &l| a.max(l));
@@ -83,47 +158,52 @@ pub(crate) fn backward(
         rows: (0..p.rows()).filter(|&i| sol.lambda[i] > tol).collect(),
         norm: p.norm_bound.is_some() && sol.mu > tol,
     };
-    let mut rhs = vec![0.0; set.dim(n)];
+    let dim = set.dim(n);
+    let (mut rhs_stack, mut d_stack) = ([0.0; STACK_DIM], [0.0; STACK_DIM]);
+    let (mut rhs_heap, mut d_heap) = (Vec::new(), Vec::new());
+    let (rhs, d) = if dim <= STACK_DIM {
+        (&mut rhs_stack[..dim], &mut d_stack[..dim])
+    } else {
+        rhs_heap.resize(dim, 0.0);
+        d_heap.resize(dim, 0.0);
+        (&mut rhs_heap[..], &mut d_heap[..])
+    };
     for j in 0..n {
         rhs[j] = -grad_u[j];
     }
-    let mut d = vec![0.0; rhs.len()];
     let reg = 1e-10 * (1.0 + p.Q.norm_max());
-    if !solve(p, &set, &sol.u, sol.mu, 0.0, &rhs, &mut d)
-        && !solve(p, &set, &sol.u, sol.mu, reg, &rhs, &mut d)
+    if !solve(p, &set, &sol.u, sol.mu, 0.0, rhs, d) && !solve(p, &set, &sol.u, sol.mu, reg, rhs, d)
     {
-        return out;
+        return None;
     }
     let (d_u, d_l) = (&d[..n], &d[n..n + set.rows.len()]);
-    out.q.copy_from_slice(d_u);
-    for i in 0..n {
-        for j in 0..n {
-            out.Q[(i, j)] = d_u[i] * sol.u[j];
-        }
-    }
-    for i in 0..n {
-        for j in 0..n {
-            out.Q_sym[(i, j)] = 0.5 * (out.Q[(i, j)] + out.Q[(j, i)]);
-        }
-    }
+    let Sink {
+        q,
+        mut g,
+        h,
+        mut lower,
+        mut upper,
+    } = sink;
+    q.copy_from_slice(d_u);
     let m = p.m();
     for (a, &row) in set.rows.iter().enumerate() {
         if row < m {
-            out.h[row] = -d_l[a];
+            h[row] = -d_l[a];
             for j in 0..n {
-                out.G[(row, j)] = sol.lambda[row] * d_u[j] + d_l[a] * sol.u[j];
+                g[(row, j)] = sol.lambda[row] * d_u[j] + d_l[a] * sol.u[j];
             }
         } else if row < m + p.bounded {
-            out.upper.as_mut().expect("box rows imply a box")[row - m] = -d_l[a];
+            upper.as_deref_mut().expect("box rows imply a box")[row - m] = -d_l[a];
         } else {
-            out.lower.as_mut().expect("box rows imply a box")[row - m - p.bounded] = d_l[a];
+            lower.as_deref_mut().expect("box rows imply a box")[row - m - p.bounded] = d_l[a];
         }
     }
-    if set.norm {
+    Some(if set.norm {
         let r = p.norm_bound.expect("norm set implies a norm bound");
-        out.norm_bound = Some(-r * d[n + set.rows.len()]);
-    }
-    out
+        -r * d[n + set.rows.len()]
+    } else {
+        0.0
+    })
 }
 
 /// Maps the gradient of a relaxed (extended) problem back to the user's problem's parameters.

@@ -103,6 +103,27 @@ impl BatchLayer {
         parts.into_iter().flatten().collect()
     }
 
+    /// Runs `run` on the chunks of `0..len` that [`BatchLayer::solve`] gives each thread (in
+    /// parallel from [`PARALLEL_MIN_WORK_US`] of estimated work `work_us`), one result a chunk,
+    /// in order.
+    #[cfg(feature = "tape")]
+    pub(crate) fn for_chunks<T: Send>(
+        &self,
+        len: usize,
+        work_us: f64,
+        run: impl Fn(std::ops::Range<usize>) -> T + Sync,
+    ) -> Vec<T> {
+        let chunk = len.div_ceil(self.threads()).max(1);
+        self.split(
+            || work_us,
+            |t| {
+                let start = (t * chunk).min(len);
+                let end = ((t + 1) * chunk).min(len);
+                vec![run(start..end)]
+            },
+        )
+    }
+
     /// Number of threads.
     pub fn threads(&self) -> usize {
         self.layers.len()

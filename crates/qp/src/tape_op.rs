@@ -1,9 +1,10 @@
 use std::sync::{Arc, Mutex};
 
 use amcbf_tape::{CustomOp, Tape, Var};
-use faer::{Mat, MatRef};
+use faer::{Mat, MatMut, MatRef};
 
-use crate::batch::BatchLayer;
+use crate::adjoint::{self, Sink};
+use crate::batch::{BatchLayer, BACKWARD_US};
 use crate::problem::QpProblem;
 use crate::relax::Relaxation;
 use crate::solution::{QpSolution, QpStatus};
@@ -188,39 +189,67 @@ impl CustomOp for QpOp {
         grad: MatRef<'_, f64>,
     ) -> Vec<Option<Mat<f64>>> {
         let (n, m, batch) = (self.n, self.m, grad.ncols());
-        let grads_u: Vec<Vec<f64>> = (0..batch)
-            .map(|b| (0..n).map(|j| grad[(j, b)]).collect())
-            .collect();
-        let g = self
+        let boxed = inputs.len() == 5;
+        let tol = self.batch.settings().active_tol;
+        // Each chunk of instances writes its gradients straight into its own columns.
+        let chunks = self
             .batch
-            .backward(&self.problems, &self.solutions, &grads_u);
-        let mut dq = Mat::zeros(n, batch);
-        let mut dg = Mat::zeros(m * n, batch);
-        let mut dh = Mat::zeros(m, batch);
-        let (mut dl, mut du) = (Mat::zeros(n, batch), Mat::zeros(n, batch));
-        for (b, gb) in g.iter().enumerate() {
-            for j in 0..n {
-                dq[(j, b)] = gb.q[j];
-            }
-            if gb.G.nrows() == m {
-                for i in 0..m {
-                    dh[(i, b)] = gb.h[i];
-                    for j in 0..n {
-                        dg[(i * n + j, b)] = gb.G[(i, j)];
+            .for_chunks(batch, BACKWARD_US * batch as f64, |range| {
+                let len = range.len();
+                let side = if boxed { n } else { 0 };
+                let mut part = [
+                    Mat::zeros(n, len),
+                    Mat::zeros(m * n, len),
+                    Mat::zeros(m, len),
+                    Mat::zeros(side, len),
+                    Mat::zeros(side, len),
+                ];
+                let mut grad_u = vec![0.0; n];
+                for (k, b) in range.enumerate() {
+                    let p = &self.problems[b];
+                    // A masked instance (invalid data) has a zero gradient.
+                    if p.m() != m || p.bounds().is_some() != boxed {
+                        continue;
                     }
+                    for (j, g) in grad_u.iter_mut().enumerate() {
+                        *g = grad[(j, b)];
+                    }
+                    let [dq, dg, dh, dl, du] = &mut part;
+                    let sink = Sink {
+                        q: dq.col_as_slice_mut(k),
+                        g: MatMut::from_row_major_slice_mut(dg.col_as_slice_mut(k), m, n),
+                        h: dh.col_as_slice_mut(k),
+                        lower: boxed.then(|| dl.col_as_slice_mut(k)),
+                        upper: boxed.then(|| du.col_as_slice_mut(k)),
+                    };
+                    adjoint::backward_into(p, &self.solutions[b], &grad_u, tol, sink);
                 }
-            }
-            if let (Some(l), Some(u)) = (&gb.lower, &gb.upper) {
-                for j in 0..n {
-                    dl[(j, b)] = l[j];
-                    du[(j, b)] = u[j];
-                }
-            }
-        }
+                part
+            });
+        let [dq, dg, dh, dl, du] = join_columns(chunks);
         let mut out = vec![Some(dq), Some(dg), Some(dh)];
-        if inputs.len() == 5 {
+        if boxed {
             out.extend([Some(dl), Some(du)]);
         }
         out
     }
+}
+
+/// The chunks' matrices side by side (the one chunk of a serial batch as it is).
+fn join_columns<const K: usize>(mut chunks: Vec<[Mat<f64>; K]>) -> [Mat<f64>; K] {
+    if chunks.len() == 1 {
+        return chunks.pop().expect("one chunk");
+    }
+    std::array::from_fn(|i| {
+        let rows = chunks.first().map_or(0, |c| c[i].nrows());
+        let cols = chunks.iter().map(|c| c[i].ncols()).sum();
+        let mut joined = Mat::zeros(rows, cols);
+        let mut at = 0;
+        for c in &chunks {
+            let w = c[i].ncols();
+            joined.as_mut().subcols_mut(at, w).copy_from(&c[i]);
+            at += w;
+        }
+        joined
+    })
 }

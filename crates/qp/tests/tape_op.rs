@@ -81,3 +81,44 @@ fn invalid_instances_give_nan_columns_and_no_gradient() {
     let (nan, first_zero, _) = run(eye(3, -1.0), 0.5);
     assert_eq!((nan, first_zero), (vec![true, true], true));
 }
+
+#[test]
+fn gradients_are_the_same_bits_on_one_thread_and_on_two() {
+    // Large enough that two threads split the backward pass (see PARALLEL_MIN_WORK_US).
+    let b = 600;
+    let spec = QpSpec {
+        Q: eye(3, 2.0),
+        norm_bound: None,
+        relax: Some(Relaxation::default()),
+    };
+    let mut rng = StdRng::seed_from_u64(5);
+    let q = Mat::from_fn(3, b, |_, _| rng.random_range(-3.0..3.0));
+    let g = Mat::from_fn(3, b, |_, _| rng.random_range(-1.0..1.0));
+    let h = Mat::from_fn(1, b, |_, _| rng.random_range(-0.8..0.3));
+    let run = |threads: usize| {
+        let batch = Arc::new(BatchLayer::new(QpSettings::default(), threads).unwrap());
+        let mut t = Tape::new();
+        let vars = [t.leaf(q.clone()), t.leaf(g.clone()), t.leaf(h.clone())];
+        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
+        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
+        let inputs = QpInputs {
+            q: vars[0],
+            G: vars[1],
+            h: vars[2],
+            bounds: Some((lower, upper)),
+        };
+        let (u, _) = qp_layer(&mut t, &batch, &spec, inputs);
+        let s = t.sin(u);
+        let loss = t.sum(s);
+        let grads = t.backward(loss);
+        let mut bits = Vec::new();
+        for v in vars {
+            let m = grads.wrt(v);
+            for j in 0..m.ncols() {
+                bits.extend((0..m.nrows()).map(|i| m[(i, j)].to_bits()));
+            }
+        }
+        bits
+    };
+    assert_eq!(run(1), run(2));
+}
