@@ -211,7 +211,7 @@ impl Tape {
     /// A copy of `value` in a recycled matrix.
     pub(crate) fn copy_of(&self, value: MatRef<'_, f64>) -> Mat<f64> {
         let mut m = self.buffer(value.nrows(), value.ncols());
-        m.copy_from(value);
+        copy_into(m.as_mut(), value);
         m
     }
 
@@ -376,6 +376,26 @@ impl Tape {
     }
 }
 
+/// `dst = src` (same shapes), a column at a time where the columns are contiguous: faer's generic
+/// copy costs several times more on the tape's short columns (a `1 x B` row is `B` columns of
+/// one entry).
+pub(crate) fn copy_into(mut dst: faer::MatMut<'_, f64>, src: MatRef<'_, f64>) {
+    use faer::reborrow::ReborrowMut;
+    if src.row_stride() != 1 || dst.row_stride() != 1 {
+        dst.copy_from(src);
+        return;
+    }
+    for j in 0..src.ncols() {
+        let from = src.col(j).try_as_col_major().expect("unit row stride");
+        let mut col = dst.rb_mut().col_mut(j);
+        let to = col
+            .rb_mut()
+            .try_as_col_major_mut()
+            .expect("unit row stride");
+        to.as_slice_mut().copy_from_slice(from.as_slice());
+    }
+}
+
 /// The result of a backward pass.
 pub struct Gradients {
     grads: Vec<Option<Mat<f64>>>,
@@ -419,7 +439,15 @@ pub(crate) fn accumulate(
 ) {
     match &mut grads[var.0] {
         Some(g) => {
-            *g += &contribution;
+            for j in 0..g.ncols() {
+                for (a, b) in g
+                    .col_as_slice_mut(j)
+                    .iter_mut()
+                    .zip(contribution.col_as_slice(j))
+                {
+                    *a += b;
+                }
+            }
             tape.give(contribution);
         }
         slot @ None => *slot = Some(contribution),

@@ -1,7 +1,7 @@
 use faer::Mat;
 
 use crate::ops::Op;
-use crate::tape::{accumulate, Tape, Var};
+use crate::tape::{accumulate, copy_into, Tape, Var};
 
 /// Slices, concatenations and gathers: operations that move entries without arithmetic.
 pub(crate) enum Shape {
@@ -132,7 +132,7 @@ impl Tape {
         let mut at = 0;
         for p in parts {
             let v = &self.nodes[p.0].value;
-            out.as_mut().subrows_mut(at, v.nrows()).copy_from(v);
+            copy_into(out.as_mut().subrows_mut(at, v.nrows()), v.as_ref());
             at += v.nrows();
         }
         self.push(out, Op::Shape(Shape::ConcatRows(parts.to_vec())))
@@ -157,7 +157,7 @@ impl Tape {
         let mut at = 0;
         for p in parts {
             let v = &self.nodes[p.0].value;
-            out.as_mut().subcols_mut(at, v.ncols()).copy_from(v);
+            copy_into(out.as_mut().subcols_mut(at, v.ncols()), v.as_ref());
             at += v.ncols();
         }
         self.push(out, Op::Shape(Shape::ConcatCols(parts.to_vec())))
