@@ -23,7 +23,12 @@ pub struct BatchLayer {
     settings: QpSettings,
     layers: Vec<Mutex<QpLayer>>,
     pool: Option<rayon::ThreadPool>,
+    /// Problems of finished tape operations, refilled in place by the next ones.
+    spares: Mutex<Vec<QpProblem>>,
 }
+
+/// The most spare problems a batch layer keeps.
+const SPARES: usize = 4096;
 
 /// Estimated serial work of one call (microseconds) from which a batch is split across the pool.
 ///
@@ -50,6 +55,7 @@ impl BatchLayer {
             layers: vec![Mutex::new(QpLayer::new(settings.clone()))],
             settings,
             pool: None,
+            spares: Mutex::default(),
         }
     }
 
@@ -76,6 +82,7 @@ impl BatchLayer {
             settings,
             layers,
             pool,
+            spares: Mutex::default(),
         })
     }
 
@@ -122,6 +129,22 @@ impl BatchLayer {
                 vec![run(start..end)]
             },
         )
+    }
+
+    /// Up to `count` problems to refill (fewer when there are not enough spares).
+    #[cfg(feature = "tape")]
+    pub(crate) fn take_spares(&self, count: usize) -> Vec<QpProblem> {
+        let mut spares = self.spares.lock().unwrap_or_else(|e| e.into_inner());
+        let keep = spares.len().saturating_sub(count);
+        spares.split_off(keep)
+    }
+
+    /// Keeps `problems` for [`BatchLayer::take_spares`].
+    #[cfg(feature = "tape")]
+    pub(crate) fn give_spares(&self, problems: Vec<QpProblem>) {
+        let mut spares = self.spares.lock().unwrap_or_else(|e| e.into_inner());
+        let room = SPARES.saturating_sub(spares.len());
+        spares.extend(problems.into_iter().take(room));
     }
 
     /// Number of threads.

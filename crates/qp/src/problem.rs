@@ -225,6 +225,77 @@ impl QpProblem {
         })
     }
 
+    /// Overwrites this problem, in place (keeping its allocations), with the one
+    /// `with_checked_q(Q, q, G, h)` and then `with_options(bounds, norm_bound)` would build from
+    /// entries given by index (`G` by `(row, column)`), and validates it as they do. On an error
+    /// the problem's contents are unspecified.
+    #[allow(non_snake_case)]
+    #[cfg(feature = "tape")]
+    pub(crate) fn refill(
+        &mut self,
+        Q: &Mat<f64>,
+        (m, q, G, h): (
+            usize,
+            impl Fn(usize) -> f64,
+            impl Fn(usize, usize) -> f64,
+            impl Fn(usize) -> f64,
+        ),
+        bounds: Option<(impl Fn(usize) -> f64, impl Fn(usize) -> f64)>,
+        norm_bound: Option<f64>,
+    ) -> Result<(), ProblemError> {
+        let n = Q.nrows();
+        if self.Q.nrows() != n || self.Q.ncols() != n {
+            self.Q = Q.clone();
+        } else {
+            self.Q.copy_from(Q);
+        }
+        self.q.clear();
+        self.q.extend((0..n).map(&q));
+        if self.G.nrows() != m || self.G.ncols() != n {
+            self.G = Mat::zeros(m, n);
+        }
+        for j in 0..n {
+            for i in 0..m {
+                self.G[(i, j)] = G(i, j);
+            }
+        }
+        self.h.clear();
+        self.h.extend((0..m).map(&h));
+        check_finite("q", vec_entries(&self.q))?;
+        check_finite("G", mat_entries(&self.G))?;
+        check_finite("h", vec_entries(&self.h))?;
+        self.bounded = n;
+        self.norm_bound = None;
+        match bounds {
+            Some((lower, upper)) => {
+                let (mut l, mut u) = self.bounds.take().unwrap_or_default();
+                l.clear();
+                l.extend((0..n).map(lower));
+                u.clear();
+                u.extend((0..n).map(upper));
+                for (part, v) in [("lower", &l), ("upper", &u)] {
+                    check_finite(part, vec_entries(v))?;
+                }
+                if let Some(index) = (0..n).find(|&i| l[i] > u[i]) {
+                    return Err(ProblemError::BoundsCrossed {
+                        index,
+                        lower: l[index],
+                        upper: u[index],
+                    });
+                }
+                self.bounds = Some((l, u));
+            }
+            None => self.bounds = None,
+        }
+        if let Some(r) = norm_bound {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(ProblemError::NormBound(r));
+            }
+            self.norm_bound = Some(r);
+        }
+        Ok(())
+    }
+
     /// Adds the box `lower <= u <= upper`.
     pub fn with_box(mut self, lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, ProblemError> {
         let n = self.n();

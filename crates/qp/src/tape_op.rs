@@ -113,23 +113,27 @@ pub fn qp_layer(
 }
 
 impl QpOp {
-    #[allow(non_snake_case)]
-    fn problem(&self, inputs: &[MatRef<'_, f64>], b: usize) -> Option<QpProblem> {
-        let (n, m) = (self.n, self.m);
-        let q = (0..n).map(|j| inputs[0][(j, b)]).collect();
-        let G = Mat::from_fn(m, n, |i, j| inputs[1][(i * n + j, b)]);
-        let h = (0..m).map(|i| inputs[2][(i, b)]).collect();
-        let bounds = (inputs.len() == 5).then(|| {
-            (
-                (0..n).map(|j| inputs[3][(j, b)]).collect::<Vec<_>>(),
-                (0..n).map(|j| inputs[4][(j, b)]).collect(),
-            )
-        });
-        let (lower, upper) = bounds.map_or((None, None), |(l, u)| (Some(l), Some(u)));
+    /// Fills `p` with instance `b` of the batch; `false` when its data is not a valid problem.
+    fn fill(&self, inputs: &[MatRef<'_, f64>], b: usize, p: &mut QpProblem) -> bool {
+        let n = self.n;
+        let column = |k: usize| move |i: usize| inputs[k][(i, b)];
+        let data = (
+            self.m,
+            column(0),
+            |i: usize, j: usize| inputs[1][(i * n + j, b)],
+            column(2),
+        );
+        let bounds = (inputs.len() == 5).then(|| (column(3), column(4)));
         // The shared Q was checked once for the batch (`forward`).
-        QpProblem::with_checked_q(self.spec.Q.clone(), q, G, h)
-            .and_then(|p| p.with_options(lower, upper, self.spec.norm_bound))
-            .ok()
+        p.refill(&self.spec.Q, data, bounds, self.spec.norm_bound)
+            .is_ok()
+    }
+}
+
+/// The problems go back to the batch layer, for the next operation to refill.
+impl Drop for QpOp {
+    fn drop(&mut self) {
+        self.batch.give_spares(std::mem::take(&mut self.problems));
     }
 }
 
@@ -141,23 +145,29 @@ impl CustomOp for QpOp {
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
         let batch = inputs[0].ncols();
         let q_valid = QpProblem::check_q(&self.spec.Q).is_ok();
-        let built: Vec<Option<QpProblem>> = (0..batch)
-            .map(|b| q_valid.then(|| self.problem(inputs, b)).flatten())
-            .collect();
         // Invalid instances are replaced by a trivially valid one and masked out below.
-        let identity = Mat::from_fn(self.n, self.n, |i, j| f64::from(i == j));
-        let placeholder = QpProblem::new(
-            identity,
-            vec![0.0; self.n],
-            Mat::zeros(0, self.n),
-            Vec::new(),
-        )
-        .expect("the identity QP without constraints is valid");
-        let valid: Vec<bool> = built.iter().map(Option::is_some).collect();
-        self.problems = built
-            .into_iter()
-            .map(|p| p.unwrap_or_else(|| placeholder.clone()))
-            .collect();
+        let placeholder = || {
+            let identity = Mat::from_fn(self.n, self.n, |i, j| f64::from(i == j));
+            QpProblem::new(
+                identity,
+                vec![0.0; self.n],
+                Mat::zeros(0, self.n),
+                Vec::new(),
+            )
+            .expect("the identity QP without constraints is valid")
+        };
+        let mut problems = self.batch.take_spares(batch);
+        while problems.len() < batch {
+            problems.push(placeholder());
+        }
+        let mut valid = vec![false; batch];
+        for (b, p) in problems.iter_mut().enumerate() {
+            valid[b] = q_valid && self.fill(inputs, b, p);
+            if !valid[b] {
+                *p = placeholder();
+            }
+        }
+        self.problems = problems;
         self.solutions = self
             .batch
             .solve(&self.problems, self.spec.relax.as_ref())
