@@ -24,10 +24,12 @@ pub struct BatchLayer {
     layers: Vec<Mutex<QpLayer>>,
     pool: Option<rayon::ThreadPool>,
     /// Problems of finished tape operations, refilled in place by the next ones.
+    #[cfg_attr(not(feature = "tape"), allow(dead_code))]
     spares: Mutex<Vec<QpProblem>>,
 }
 
 /// The most spare problems a batch layer keeps.
+#[cfg(feature = "tape")]
 const SPARES: usize = 4096;
 
 /// Estimated serial work of one call (microseconds) from which a batch is split across the pool.
