@@ -76,8 +76,11 @@ impl Features {
     }
 
     /// The body-frame observation (see the module docs), with its Jacobian when asked.
-    fn observe_body(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+    fn observe_body(&self, x: &[f64], goal: &[f64], out: &mut [f64], mut jac: Option<&mut [f64]>) {
         let n = self.state_dim();
+        if let Some(jac) = jac.as_deref_mut() {
+            jac[..self.obs_dim() * n].fill(0.0);
+        }
         let inv = 1.0 / self.length_scale;
         let (s, c) = x[2].sin_cos();
         // R^T d and its derivatives: d/dtheta (a, b) = (b, -a), d/dp = -R^T (for d = q - p).
@@ -104,19 +107,34 @@ impl Features {
             put(vy, out);
             put(x[5], out);
         }
-        let mut obstacle = Vec::with_capacity(self.barriers.len());
-        for b in &self.barriers {
+        let first = if self.kind == SystemKind::SecondOrder {
+            11
+        } else {
+            8
+        };
+        for (o, b) in self.barriers.iter().enumerate() {
             let (ox, oy) = rot(b.center[0] - x[0], b.center[1] - x[1]);
             let (ex, ey) = (x[0] - b.center[0], x[1] - b.center[1]);
             let rho = (ex * ex + ey * ey).sqrt().max(1e-12);
+            let r = first + 3 * o;
             put(ox * inv, out);
             put(oy * inv, out);
             put((rho - b.radius) * inv, out);
-            obstacle.push((ox, oy, ex / rho, ey / rho));
+            // This obstacle's rows of the Jacobian.
+            if let Some(jac) = jac.as_deref_mut() {
+                let (nx, ny) = (ex / rho, ey / rho);
+                let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
+                set(r, 0, -c * inv);
+                set(r, 1, -s * inv);
+                set(r, 2, oy * inv);
+                set(r + 1, 0, s * inv);
+                set(r + 1, 1, -c * inv);
+                set(r + 1, 2, -ox * inv);
+                set(r + 2, 0, nx * inv);
+                set(r + 2, 1, ny * inv);
+            }
         }
         let Some(jac) = jac else { return };
-        let d = self.obs_dim();
-        jac[..d * n].fill(0.0);
         let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
         // Goal offset.
         set(0, 0, -c * inv);
@@ -133,27 +151,14 @@ impl Features {
         // Position.
         set(6, 0, inv);
         set(7, 1, inv);
-        let mut row = 8;
         if self.kind == SystemKind::SecondOrder {
-            set(row, 2, vy);
-            set(row, 3, c);
-            set(row, 4, s);
-            set(row + 1, 2, -vx);
-            set(row + 1, 3, -s);
-            set(row + 1, 4, c);
-            set(row + 2, 5, 1.0);
-            row += 3;
-        }
-        for &(ox, oy, nx, ny) in &obstacle {
-            set(row, 0, -c * inv);
-            set(row, 1, -s * inv);
-            set(row, 2, oy * inv);
-            set(row + 1, 0, s * inv);
-            set(row + 1, 1, -c * inv);
-            set(row + 1, 2, -ox * inv);
-            set(row + 2, 0, nx * inv);
-            set(row + 2, 1, ny * inv);
-            row += 3;
+            set(8, 2, vy);
+            set(8, 3, c);
+            set(8, 4, s);
+            set(9, 2, -vx);
+            set(9, 3, -s);
+            set(9, 4, c);
+            set(10, 5, 1.0);
         }
     }
 
