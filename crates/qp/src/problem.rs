@@ -160,6 +160,41 @@ fn vec_entries(v: &[f64]) -> impl Iterator<Item = (AtVec, f64)> + '_ {
     v.iter().enumerate().map(|(i, x)| (AtVec(i), *x))
 }
 
+/// A box of `n` entries a side: the right lengths, finite, and `lower <= upper`.
+fn check_box(n: usize, lower: &[f64], upper: &[f64]) -> Result<(), ProblemError> {
+    for (part, v) in [("lower", lower), ("upper", upper)] {
+        if v.len() != n {
+            return Err(shape_err(part, (v.len(), 1), (n, 1)));
+        }
+        check_finite(part, vec_entries(v))?;
+    }
+    match (0..n).find(|&i| lower[i] > upper[i]) {
+        Some(index) => Err(ProblemError::BoundsCrossed {
+            index,
+            lower: lower[index],
+            upper: upper[index],
+        }),
+        None => Ok(()),
+    }
+}
+
+/// `q`, `G` and `h` finite.
+#[allow(non_snake_case)]
+fn check_linear(q: &[f64], G: &Mat<f64>, h: &[f64]) -> Result<(), ProblemError> {
+    check_finite("q", vec_entries(q))?;
+    check_finite("G", mat_entries(G))?;
+    check_finite("h", vec_entries(h))
+}
+
+/// A norm bound: positive and finite.
+fn check_norm_bound(r: f64) -> Result<(), ProblemError> {
+    if r.is_finite() && r > 0.0 {
+        Ok(())
+    } else {
+        Err(ProblemError::NormBound(r))
+    }
+}
+
 #[allow(non_snake_case)]
 impl QpProblem {
     /// Validates and builds a problem. `G` is `m x n` (`m = 0` allowed), `h` has length `m`.
@@ -210,9 +245,7 @@ impl QpProblem {
         if h.len() != G.nrows() {
             return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
         }
-        check_finite("q", vec_entries(&q))?;
-        check_finite("G", mat_entries(&G))?;
-        check_finite("h", vec_entries(&h))?;
+        check_linear(&q, &G, &h)?;
         let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
         Ok(Self {
             Q,
@@ -261,9 +294,7 @@ impl QpProblem {
         }
         self.h.clear();
         self.h.extend((0..m).map(&h));
-        check_finite("q", vec_entries(&self.q))?;
-        check_finite("G", mat_entries(&self.G))?;
-        check_finite("h", vec_entries(&self.h))?;
+        check_linear(&self.q, &self.G, &self.h)?;
         self.bounded = n;
         self.norm_bound = None;
         match bounds {
@@ -273,24 +304,13 @@ impl QpProblem {
                 l.extend((0..n).map(lower));
                 u.clear();
                 u.extend((0..n).map(upper));
-                for (part, v) in [("lower", &l), ("upper", &u)] {
-                    check_finite(part, vec_entries(v))?;
-                }
-                if let Some(index) = (0..n).find(|&i| l[i] > u[i]) {
-                    return Err(ProblemError::BoundsCrossed {
-                        index,
-                        lower: l[index],
-                        upper: u[index],
-                    });
-                }
+                check_box(n, &l, &u)?;
                 self.bounds = Some((l, u));
             }
             None => self.bounds = None,
         }
         if let Some(r) = norm_bound {
-            if !(r.is_finite() && r > 0.0) {
-                return Err(ProblemError::NormBound(r));
-            }
+            check_norm_bound(r)?;
             self.norm_bound = Some(r);
         }
         Ok(())
@@ -298,29 +318,14 @@ impl QpProblem {
 
     /// Adds the box `lower <= u <= upper`.
     pub fn with_box(mut self, lower: Vec<f64>, upper: Vec<f64>) -> Result<Self, ProblemError> {
-        let n = self.n();
-        for (part, v) in [("lower", &lower), ("upper", &upper)] {
-            if v.len() != n {
-                return Err(shape_err(part, (v.len(), 1), (n, 1)));
-            }
-            check_finite(part, vec_entries(v))?;
-        }
-        if let Some(index) = (0..n).find(|&i| lower[i] > upper[i]) {
-            return Err(ProblemError::BoundsCrossed {
-                index,
-                lower: lower[index],
-                upper: upper[index],
-            });
-        }
+        check_box(self.n(), &lower, &upper)?;
         self.bounds = Some((lower, upper));
         Ok(self)
     }
 
     /// Adds the norm bound `||u||_2 <= r`.
     pub fn with_norm_bound(mut self, r: f64) -> Result<Self, ProblemError> {
-        if !(r.is_finite() && r > 0.0) {
-            return Err(ProblemError::NormBound(r));
-        }
+        check_norm_bound(r)?;
         self.norm_bound = Some(r);
         Ok(self)
     }
@@ -412,9 +417,7 @@ impl QpProblem {
         if h.len() != self.m() {
             return Err(shape_err("h", (h.len(), 1), (self.m(), 1)));
         }
-        check_finite("q", vec_entries(q))?;
-        check_finite("G", mat_entries(G))?;
-        check_finite("h", vec_entries(h))?;
+        check_linear(q, G, h)?;
         self.q.copy_from_slice(q);
         if self.m() > 0 {
             self.G.copy_from(G);
