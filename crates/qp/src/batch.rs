@@ -26,6 +26,9 @@ pub struct BatchLayer {
     /// Problems of finished tape operations, refilled in place by the next ones.
     #[cfg_attr(not(feature = "tape"), allow(dead_code))]
     spares: Mutex<Vec<QpProblem>>,
+    /// Their solutions, written over by the next ones.
+    #[cfg_attr(not(feature = "tape"), allow(dead_code))]
+    solution_spares: Mutex<Vec<QpSolution>>,
 }
 
 /// The most spare problems a batch layer keeps.
@@ -58,6 +61,7 @@ impl BatchLayer {
             settings,
             pool: None,
             spares: Mutex::default(),
+            solution_spares: Mutex::default(),
         }
     }
 
@@ -85,6 +89,7 @@ impl BatchLayer {
             layers,
             pool,
             spares: Mutex::default(),
+            solution_spares: Mutex::default(),
         })
     }
 
@@ -149,6 +154,28 @@ impl BatchLayer {
         spares.extend(problems.into_iter().take(room));
     }
 
+    /// Up to `count` solutions of earlier batches, for [`BatchLayer::solve_reusing`].
+    #[cfg(feature = "tape")]
+    pub(crate) fn take_solution_spares(&self, count: usize) -> Vec<QpSolution> {
+        let mut spares = self
+            .solution_spares
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let keep = spares.len().saturating_sub(count);
+        spares.split_off(keep)
+    }
+
+    /// Keeps `solutions` for [`BatchLayer::take_solution_spares`].
+    #[cfg(feature = "tape")]
+    pub(crate) fn give_solution_spares(&self, solutions: Vec<QpSolution>) {
+        let mut spares = self
+            .solution_spares
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let room = SPARES.saturating_sub(spares.len());
+        spares.extend(solutions.into_iter().take(room));
+    }
+
     /// Number of threads.
     pub fn threads(&self) -> usize {
         self.layers.len()
@@ -166,21 +193,46 @@ impl BatchLayer {
         problems: &[QpProblem],
         relax: Option<&Relaxation>,
     ) -> Result<Vec<QpSolution>, RelaxationError> {
+        self.solve_reusing(problems, relax, Vec::new())
+    }
+
+    /// [`BatchLayer::solve`], writing into the `spares` (solutions of earlier batches) where
+    /// there are enough of them, so that their allocations are reused.
+    pub(crate) fn solve_reusing(
+        &self,
+        problems: &[QpProblem],
+        relax: Option<&Relaxation>,
+        mut spares: Vec<QpSolution>,
+    ) -> Result<Vec<QpSolution>, RelaxationError> {
         if let Some(r) = relax {
             r.validate()?;
         }
         let chunk = problems.len().div_ceil(self.threads()).max(1);
+        // Each chunk's spares, for its thread alone.
+        let mut per_chunk: Vec<Mutex<Vec<QpSolution>>> = Vec::with_capacity(self.threads());
+        for _ in 0..self.threads() {
+            let take = chunk.min(spares.len());
+            per_chunk.push(Mutex::new(spares.split_off(spares.len() - take)));
+        }
         let run = |t: usize| -> Vec<QpSolution> {
             let start = (t * chunk).min(problems.len());
             let end = ((t + 1) * chunk).min(problems.len());
             let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
+            let mut mine =
+                std::mem::take(&mut *per_chunk[t].lock().unwrap_or_else(|e| e.into_inner()));
             problems[start..end]
                 .iter()
-                .map(|p| match relax {
-                    Some(r) => layer
-                        .solve_or_relax(p, r)
-                        .expect("relaxation validated above"),
-                    None => layer.solve(p),
+                .map(|p| {
+                    let mut sol = mine.pop().unwrap_or_else(|| {
+                        QpSolution::empty(crate::solution::QpStatus::NumericalError, 0, 0)
+                    });
+                    match relax {
+                        Some(r) => layer
+                            .solve_or_relax_into(p, r, &mut sol)
+                            .expect("relaxation validated above"),
+                        None => layer.solve_into(p, &mut sol),
+                    }
+                    sol
                 })
                 .collect()
         };

@@ -38,22 +38,28 @@ impl QpLayer {
     /// Solves the hard problem.
     pub fn solve(&mut self, p: &QpProblem) -> QpSolution {
         let mut sol = QpSolution::empty(QpStatus::NumericalError, p.n(), p.rows());
+        self.solve_into(p, &mut sol);
+        sol
+    }
+
+    /// [`QpLayer::solve`] into `sol`, reusing its allocations.
+    pub(crate) fn solve_into(&mut self, p: &QpProblem, sol: &mut QpSolution) {
+        sol.reset(QpStatus::NumericalError, p.n(), p.rows());
         if p.rows() == 0 && p.norm_bound.is_none() {
-            solve_unconstrained(p, &mut sol);
-            return sol;
+            solve_unconstrained(p, sol);
+            return;
         }
         if self.settings.backend != Backend::Clarabel {
             if let Some(c) = fast::in_scope(p) {
-                if fast::solve(p, c, &mut sol) {
+                if fast::solve(p, c, sol) {
                     // Auto confirms an infeasibility verdict with Clarabel; Fast trusts it.
                     if sol.status == QpStatus::Solved || self.settings.backend == Backend::Fast {
-                        return sol;
+                        return;
                     }
                 }
             }
         }
-        self.solve_clarabel(p, &mut sol);
-        sol
+        self.solve_clarabel(p, sol);
     }
 
     fn solve_clarabel(&mut self, p: &QpProblem, sol: &mut QpSolution) {
@@ -124,12 +130,23 @@ impl QpLayer {
         p: &QpProblem,
         relax: &Relaxation,
     ) -> Result<QpSolution, RelaxationError> {
-        let sol = self.solve(p);
+        let mut sol = QpSolution::empty(QpStatus::NumericalError, p.n(), p.rows());
+        self.solve_or_relax_into(p, relax, &mut sol)?;
+        Ok(sol)
+    }
+
+    /// [`QpLayer::solve_or_relax`] into `sol`, reusing its allocations on a hard solve.
+    pub(crate) fn solve_or_relax_into(
+        &mut self,
+        p: &QpProblem,
+        relax: &Relaxation,
+        sol: &mut QpSolution,
+    ) -> Result<(), RelaxationError> {
+        self.solve_into(p, sol);
         if sol.status == QpStatus::Infeasible {
-            self.solve_relaxed(p, relax)
-        } else {
-            Ok(sol)
+            *sol = self.solve_relaxed(p, relax)?;
         }
+        Ok(())
     }
 
     /// The gradient of a loss with respect to every parameter of `p`, given `grad_u = dL/du*` at

@@ -78,6 +78,28 @@ pub struct QpSolution {
 }
 
 impl QpSolution {
+    /// Makes this solution equal to `QpSolution::empty(status, n, rows)`, keeping its
+    /// allocations.
+    pub(crate) fn reset(&mut self, status: QpStatus, n: usize, rows: usize) {
+        let refill = |v: &mut Vec<f64>, len: usize, x: f64| {
+            v.clear();
+            v.resize(len, x);
+        };
+        self.status = status;
+        refill(&mut self.u, n, f64::NAN);
+        refill(&mut self.lambda, rows, 0.0);
+        self.mu = 0.0;
+        refill(&mut self.slack, rows, f64::NAN);
+        self.active.clear();
+        self.active.resize(rows, false);
+        self.norm_active = false;
+        self.solved_by = SolvedBy::Clarabel;
+        self.polished = false;
+        self.iterations = 0;
+        self.relax_slack.clear();
+        self.relaxed = None;
+    }
+
     pub(crate) fn empty(status: QpStatus, n: usize, rows: usize) -> Self {
         Self {
             status,

@@ -130,10 +130,12 @@ impl QpOp {
     }
 }
 
-/// The problems go back to the batch layer, for the next operation to refill.
+/// The problems and solutions go back to the batch layer, for the next operation to refill.
 impl Drop for QpOp {
     fn drop(&mut self) {
         self.batch.give_spares(std::mem::take(&mut self.problems));
+        self.batch
+            .give_solution_spares(std::mem::take(&mut self.solutions));
     }
 }
 
@@ -168,9 +170,10 @@ impl CustomOp for QpOp {
             }
         }
         self.problems = problems;
+        let spares = self.batch.take_solution_spares(batch);
         self.solutions = self
             .batch
-            .solve(&self.problems, self.spec.relax.as_ref())
+            .solve_reusing(&self.problems, self.spec.relax.as_ref(), spares)
             .expect("qp_layer validated the relaxation");
         let mut out = Mat::zeros(self.n, batch);
         let mut outcomes = Vec::with_capacity(batch);
