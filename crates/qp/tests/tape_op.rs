@@ -122,3 +122,65 @@ fn gradients_are_the_same_bits_on_one_thread_and_on_two() {
     };
     assert_eq!(run(1), run(2));
 }
+
+#[test]
+fn a_batch_layer_reusing_earlier_problems_and_solutions_gives_the_same_bits() {
+    // The second and third operations on one layer refill the problems and solutions the
+    // earlier ones gave back (different data, one infeasible instance relaxed); each must give
+    // the bits a fresh layer gives.
+    let spec = QpSpec {
+        Q: eye(3, 2.0),
+        norm_bound: None,
+        relax: Some(Relaxation::default()),
+    };
+    let data = |seed: u64| {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let b = 40;
+        let q = Mat::from_fn(3, b, |_, _| rng.random_range(-3.0..3.0));
+        let g = Mat::from_fn(6, b, |_, _| rng.random_range(-1.0..1.0));
+        // Two rows; the first instance's are contradictory (infeasible inside the box).
+        let h = Mat::from_fn(2, b, |i, j| {
+            if j == 0 {
+                [-5.0, -5.0][i]
+            } else {
+                rng.random_range(-0.8..0.3)
+            }
+        });
+        (q, g, h)
+    };
+    let run = |batch: &Arc<BatchLayer>, seed: u64| {
+        let (q, g, h) = data(seed);
+        let b = q.ncols();
+        let mut t = Tape::new();
+        let vars = [t.leaf(q), t.leaf(g), t.leaf(h)];
+        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
+        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
+        let inputs = QpInputs {
+            q: vars[0],
+            G: vars[1],
+            h: vars[2],
+            bounds: Some((lower, upper)),
+        };
+        let (u, outcomes) = qp_layer(&mut t, batch, &spec, inputs);
+        assert!(outcomes[0].relaxed, "the first instance is infeasible");
+        let s = t.sin(u);
+        let loss = t.sum(s);
+        let grads = t.backward(loss);
+        let mut bits: Vec<u64> = Vec::new();
+        for m in [
+            t.value(u).to_owned(),
+            grads.wrt(vars[0]),
+            grads.wrt(vars[1]),
+        ] {
+            for j in 0..m.ncols() {
+                bits.extend((0..m.nrows()).map(|i| m[(i, j)].to_bits()));
+            }
+        }
+        bits
+    };
+    let shared = Arc::new(BatchLayer::serial(QpSettings::default()));
+    for seed in [1, 2, 3] {
+        let fresh = Arc::new(BatchLayer::serial(QpSettings::default()));
+        assert_eq!(run(&shared, seed), run(&fresh, seed), "seed {seed}");
+    }
+}
