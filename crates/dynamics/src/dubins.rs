@@ -1,9 +1,9 @@
+use crate::system::unit_control_jacobians;
 use crate::ControlAffine;
 
 /// The planar rotation about z, `R(theta)`, as a row-major 3x3 matrix (last row and column identity).
 pub fn rotation(theta: f64) -> [[f64; 3]; 3] {
-    let (s, c) = theta.sin_cos();
-    [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    rotation_and_derivative(theta).0
 }
 
 /// `dR/dtheta`, row-major.
@@ -45,17 +45,7 @@ fn dubins_fields<S: ControlAffine>(
     for i in 0..3 {
         g[(first + i) * m..(first + i) * m + 3].copy_from_slice(&r[i]);
     }
-    jacobian(&dr, &[0.0; 3], jf);
-    let mut e = [0.0; 3];
-    for j in 0..m {
-        e.fill(0.0);
-        e[j] = 1.0;
-        let block = &mut jg[j * n * n..(j + 1) * n * n];
-        jacobian(&dr, &e, block);
-        for (b, z) in block.iter_mut().zip(&jf[..n * n]) {
-            *b -= *z;
-        }
-    }
+    unit_control_jacobians(n, m, |u, jac| jacobian(&dr, u, jac), jf, jg);
 }
 
 /// First-order Dubins car (paper eq. 10): `x = (p_x, p_y, theta)`, `u = (v_x, v_y, omega)` in the

@@ -34,20 +34,9 @@ pub trait ControlAffine: Send + Sync {
         jg: &mut [f64],
     ) {
         let (n, m) = (self.state_dim(), self.control_dim());
-        let zero = [0.0; MAX_CONTROL_DIM];
         self.drift(x, f);
-        self.field_jacobian_x(x, &zero[..m], jf);
         self.input_matrix(x, g);
-        let mut e = [0.0; MAX_CONTROL_DIM];
-        for j in 0..m {
-            e[..m].fill(0.0);
-            e[j] = 1.0;
-            let block = &mut jg[j * n * n..(j + 1) * n * n];
-            self.field_jacobian_x(x, &e[..m], block);
-            for (b, z) in block.iter_mut().zip(&jf[..n * n]) {
-                *b -= *z;
-            }
-        }
+        unit_control_jacobians(n, m, |u, jac| self.field_jacobian_x(x, u, jac), jf, jg);
     }
 
     /// The vector field `F(x, u) = f(x) + g(x) u`, written into `out` (length `n`).
@@ -58,6 +47,28 @@ pub trait ControlAffine: Send + Sync {
         self.input_matrix(x, &mut g[..n * m]);
         for i in 0..n {
             out[i] += (0..m).map(|j| g[i * m + j] * u[j]).sum::<f64>();
+        }
+    }
+}
+
+/// `jf = J_F(x, 0)` and, for each control `j`, `J_F(x, e_j) - jf` into block `j` of `jg`, from
+/// `jacobian(u, out)`, which writes `J_F(x, u)` (row-major, `n * n`).
+pub(crate) fn unit_control_jacobians(
+    n: usize,
+    m: usize,
+    mut jacobian: impl FnMut(&[f64], &mut [f64]),
+    jf: &mut [f64],
+    jg: &mut [f64],
+) {
+    let mut e = [0.0; MAX_CONTROL_DIM];
+    jacobian(&e[..m], jf);
+    for j in 0..m {
+        e[..m].fill(0.0);
+        e[j] = 1.0;
+        let block = &mut jg[j * n * n..(j + 1) * n * n];
+        jacobian(&e[..m], block);
+        for (b, z) in block.iter_mut().zip(&jf[..n * n]) {
+            *b -= *z;
         }
     }
 }
