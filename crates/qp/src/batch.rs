@@ -25,15 +25,40 @@ pub struct BatchLayer {
     pool: Option<rayon::ThreadPool>,
     /// Problems of finished tape operations, refilled in place by the next ones.
     #[cfg_attr(not(feature = "tape"), allow(dead_code))]
-    spares: Mutex<Vec<QpProblem>>,
+    pub(crate) spare_problems: Spares<QpProblem>,
     /// Their solutions, written over by the next ones.
     #[cfg_attr(not(feature = "tape"), allow(dead_code))]
-    solution_spares: Mutex<Vec<QpSolution>>,
+    pub(crate) spare_solutions: Spares<QpSolution>,
 }
 
-/// The most spare problems a batch layer keeps.
+/// Values kept for reuse (their allocations), at most 4,096.
+#[cfg_attr(not(feature = "tape"), allow(dead_code))]
+pub(crate) struct Spares<T>(Mutex<Vec<T>>);
+
+impl<T> Default for Spares<T> {
+    fn default() -> Self {
+        Self(Mutex::default())
+    }
+}
+
 #[cfg(feature = "tape")]
-const SPARES: usize = 4096;
+impl<T> Spares<T> {
+    const MOST: usize = 4096;
+
+    /// Up to `count` of them (fewer when there are not enough).
+    pub(crate) fn take(&self, count: usize) -> Vec<T> {
+        let mut spares = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let keep = spares.len().saturating_sub(count);
+        spares.split_off(keep)
+    }
+
+    /// Keeps `values`, as many as there is room for.
+    pub(crate) fn give(&self, values: Vec<T>) {
+        let mut spares = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let room = Self::MOST.saturating_sub(spares.len());
+        spares.extend(values.into_iter().take(room));
+    }
+}
 
 /// Estimated serial work of one call (microseconds) from which a batch is split across the pool.
 ///
@@ -60,8 +85,8 @@ impl BatchLayer {
             layers: vec![Mutex::new(QpLayer::new(settings.clone()))],
             settings,
             pool: None,
-            spares: Mutex::default(),
-            solution_spares: Mutex::default(),
+            spare_problems: Spares::default(),
+            spare_solutions: Spares::default(),
         }
     }
 
@@ -88,8 +113,8 @@ impl BatchLayer {
             settings,
             layers,
             pool,
-            spares: Mutex::default(),
-            solution_spares: Mutex::default(),
+            spare_problems: Spares::default(),
+            spare_solutions: Spares::default(),
         })
     }
 
@@ -136,44 +161,6 @@ impl BatchLayer {
                 vec![run(start..end)]
             },
         )
-    }
-
-    /// Up to `count` problems to refill (fewer when there are not enough spares).
-    #[cfg(feature = "tape")]
-    pub(crate) fn take_spares(&self, count: usize) -> Vec<QpProblem> {
-        let mut spares = self.spares.lock().unwrap_or_else(|e| e.into_inner());
-        let keep = spares.len().saturating_sub(count);
-        spares.split_off(keep)
-    }
-
-    /// Keeps `problems` for [`BatchLayer::take_spares`].
-    #[cfg(feature = "tape")]
-    pub(crate) fn give_spares(&self, problems: Vec<QpProblem>) {
-        let mut spares = self.spares.lock().unwrap_or_else(|e| e.into_inner());
-        let room = SPARES.saturating_sub(spares.len());
-        spares.extend(problems.into_iter().take(room));
-    }
-
-    /// Up to `count` solutions of earlier batches, for [`BatchLayer::solve_reusing`].
-    #[cfg(feature = "tape")]
-    pub(crate) fn take_solution_spares(&self, count: usize) -> Vec<QpSolution> {
-        let mut spares = self
-            .solution_spares
-            .lock()
-            .unwrap_or_else(|e| e.into_inner());
-        let keep = spares.len().saturating_sub(count);
-        spares.split_off(keep)
-    }
-
-    /// Keeps `solutions` for [`BatchLayer::take_solution_spares`].
-    #[cfg(feature = "tape")]
-    pub(crate) fn give_solution_spares(&self, solutions: Vec<QpSolution>) {
-        let mut spares = self
-            .solution_spares
-            .lock()
-            .unwrap_or_else(|e| e.into_inner());
-        let room = SPARES.saturating_sub(spares.len());
-        spares.extend(solutions.into_iter().take(room));
     }
 
     /// Number of threads.

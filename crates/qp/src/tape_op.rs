@@ -133,9 +133,12 @@ impl QpOp {
 /// The problems and solutions go back to the batch layer, for the next operation to refill.
 impl Drop for QpOp {
     fn drop(&mut self) {
-        self.batch.give_spares(std::mem::take(&mut self.problems));
         self.batch
-            .give_solution_spares(std::mem::take(&mut self.solutions));
+            .spare_problems
+            .give(std::mem::take(&mut self.problems));
+        self.batch
+            .spare_solutions
+            .give(std::mem::take(&mut self.solutions));
     }
 }
 
@@ -158,7 +161,7 @@ impl CustomOp for QpOp {
             )
             .expect("the identity QP without constraints is valid")
         };
-        let mut problems = self.batch.take_spares(batch);
+        let mut problems = self.batch.spare_problems.take(batch);
         while problems.len() < batch {
             problems.push(placeholder());
         }
@@ -170,7 +173,7 @@ impl CustomOp for QpOp {
             }
         }
         self.problems = problems;
-        let spares = self.batch.take_solution_spares(batch);
+        let spares = self.batch.spare_solutions.take(batch);
         self.solutions = self
             .batch
             .solve_reusing(&self.problems, self.spec.relax.as_ref(), spares)
@@ -219,9 +222,9 @@ impl CustomOp for QpOp {
                 ];
                 let mut grad_u = vec![0.0; n];
                 for (k, b) in range.enumerate() {
-                    let p = &self.problems[b];
-                    // A masked instance (invalid data) has a zero gradient.
-                    if p.m() != m || p.bounds().is_some() != boxed {
+                    // An instance without a usable solution (invalid data masked in the forward pass,
+                    // or a failed solve) has a zero gradient.
+                    if !self.solutions[b].status.has_solution() {
                         continue;
                     }
                     for (j, g) in grad_u.iter_mut().enumerate() {
@@ -235,7 +238,13 @@ impl CustomOp for QpOp {
                         lower: boxed.then(|| dl.col_as_slice_mut(k)),
                         upper: boxed.then(|| du.col_as_slice_mut(k)),
                     };
-                    adjoint::backward_into(p, &self.solutions[b], &grad_u, tol, sink);
+                    adjoint::backward_into(
+                        &self.problems[b],
+                        &self.solutions[b],
+                        &grad_u,
+                        tol,
+                        sink,
+                    );
                 }
                 part
             });
