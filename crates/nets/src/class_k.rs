@@ -251,6 +251,11 @@ impl ClassKNet {
         self.eps
     }
 
+    /// `|W_k|` of every layer, on the tape (`vars` holds `W_1, b_1, W_2, b_2, ...`).
+    fn abs_weights(tape: &mut Tape, vars: &[Var]) -> Vec<Var> {
+        vars.iter().step_by(2).map(|w| tape.abs(*w)).collect()
+    }
+
     /// `kappa(z) = c (m(z) - m(0)) + eps z` from `m(z)`, with the slope scale `c` when the
     /// slope is bounded.
     fn shifted(
@@ -321,8 +326,8 @@ impl Params for ClassKNet {
 
 impl ClassK for ClassKNet {
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
-        let layers = vars.len() / 2;
-        let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
+        let abs_w = Self::abs_weights(tape, vars);
+        let layers = abs_w.len();
         let (m_z, slopes) = self.m(tape, &abs_w, vars, z, true);
         let (kappa, scale) = self.shifted(tape, &abs_w, vars, z, m_z);
         // Chain rule through the layers: d_1 = s'(a_1) * |W_1|, d_k = s'(a_k) * (|W_k| d_{k-1}).
@@ -342,8 +347,7 @@ impl ClassK for ClassKNet {
     /// `kappa(z)` alone: the operations of [`ClassK::eval_with_derivative`] that make `kappa`,
     /// without the chain rule for `kappa'` (the same values, bit for bit).
     fn eval(&self, tape: &mut Tape, vars: &[Var], z: Var) -> Var {
-        let layers = vars.len() / 2;
-        let abs_w: Vec<Var> = (0..layers).map(|k| tape.abs(vars[2 * k])).collect();
+        let abs_w = Self::abs_weights(tape, vars);
         let (m_z, _) = self.m(tape, &abs_w, vars, z, false);
         self.shifted(tape, &abs_w, vars, z, m_z).0
     }

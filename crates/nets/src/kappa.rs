@@ -119,8 +119,7 @@ impl Kappa {
     pub fn eval(&self, i: usize, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
         if let Kappa::Linear(f) = self {
             // What the tape computes for `k z`, without one.
-            let k = f[i].gain;
-            return (z.iter().map(|z| z * k).collect(), vec![k; z.len()]);
+            return (self.value(i, z), vec![f[i].gain; z.len()]);
         }
         let mut tape = Tape::inference();
         let f = self.get(i);

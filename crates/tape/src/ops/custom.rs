@@ -37,9 +37,8 @@ impl Tape {
     #[track_caller]
     pub fn custom(&mut self, mut op: Box<dyn CustomOp>, inputs: &[Var]) -> Var {
         let values: Vec<MatRef<'_, f64>> = inputs.iter().map(|v| self.value(*v)).collect();
-        let differentiable =
-            self.mode() == crate::Mode::Record && inputs.iter().any(|v| self.requires_grad(*v));
-        let out = if differentiable {
+        // On an inference tape no node requires a gradient.
+        let out = if inputs.iter().any(|v| self.requires_grad(*v)) {
             op.forward(&values)
         } else {
             op.forward_values(&values)
