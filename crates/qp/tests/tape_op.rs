@@ -8,6 +8,18 @@ use faer::Mat;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
+/// `q`, `G`, `h` (`vars`, `b` instances of 3 variables) inside the box `[-1, 1]^3`.
+fn in_unit_box(t: &mut Tape, [q, g, h]: [amcbf_tape::Var; 3], b: usize) -> QpInputs {
+    let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
+    let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
+    QpInputs {
+        q,
+        G: g,
+        h,
+        bounds: Some((lower, upper)),
+    }
+}
+
 fn eye(n: usize, c: f64) -> Mat<f64> {
     Mat::from_fn(n, n, |i, j| if i == j { c } else { 0.0 })
 }
@@ -28,14 +40,7 @@ fn tape_operation_differentiates_through_the_layer() {
     let g = Mat::from_fn(3, b, |_, _| rng.random_range(-1.0..1.0));
     let h = Mat::from_fn(1, b, |_, _| rng.random_range(-0.8..-0.1));
     let check = check_gradients(&[q, g, h], 1e-6, |t: &mut Tape, v| {
-        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
-        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
-        let inputs = QpInputs {
-            q: v[0],
-            G: v[1],
-            h: v[2],
-            bounds: Some((lower, upper)),
-        };
+        let inputs = in_unit_box(t, [v[0], v[1], v[2]], b);
         let (u, outcomes) = qp_layer(t, &batch, &spec, inputs);
         assert!(outcomes.iter().all(|o| o.status == QpStatus::Solved));
         let s = t.sin(u);
@@ -99,14 +104,7 @@ fn gradients_are_the_same_bits_on_one_thread_and_on_two() {
         let batch = Arc::new(BatchLayer::new(QpSettings::default(), threads).unwrap());
         let mut t = Tape::new();
         let vars = [t.leaf(q.clone()), t.leaf(g.clone()), t.leaf(h.clone())];
-        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
-        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
-        let inputs = QpInputs {
-            q: vars[0],
-            G: vars[1],
-            h: vars[2],
-            bounds: Some((lower, upper)),
-        };
+        let inputs = in_unit_box(&mut t, vars, b);
         let (u, _) = qp_layer(&mut t, &batch, &spec, inputs);
         let s = t.sin(u);
         let loss = t.sum(s);
@@ -153,14 +151,7 @@ fn a_batch_layer_reusing_earlier_problems_and_solutions_gives_the_same_bits() {
         let b = q.ncols();
         let mut t = Tape::new();
         let vars = [t.leaf(q), t.leaf(g), t.leaf(h)];
-        let lower = t.constant(Mat::from_fn(3, b, |_, _| -1.0));
-        let upper = t.constant(Mat::from_fn(3, b, |_, _| 1.0));
-        let inputs = QpInputs {
-            q: vars[0],
-            G: vars[1],
-            h: vars[2],
-            bounds: Some((lower, upper)),
-        };
+        let inputs = in_unit_box(&mut t, vars, b);
         let (u, outcomes) = qp_layer(&mut t, batch, &spec, inputs);
         assert!(outcomes[0].relaxed, "the first instance is infeasible");
         let s = t.sin(u);
