@@ -453,3 +453,46 @@ pub(crate) fn accumulate(
         slot @ None => *slot = Some(contribution),
     }
 }
+
+/// Adds `block` into rows `row..` and columns `col..` of the gradient of `var` (of shape
+/// `shape`), starting it at zeros when it has none: what [`accumulate`] does with `block`
+/// padded by zeros to `shape`, without the padded matrix.
+pub(crate) fn accumulate_block(
+    tape: &Tape,
+    grads: &mut [Option<Mat<f64>>],
+    var: Var,
+    (rows, cols): (usize, usize),
+    (row, col): (usize, usize),
+    block: MatRef<'_, f64>,
+) {
+    let Some(g) = &mut grads[var.0] else {
+        // A first contribution: the block, copied, in zeros.
+        let mut g = if block.nrows() == rows && block.ncols() == cols {
+            tape.buffer(rows, cols)
+        } else {
+            tape.zeros(rows, cols)
+        };
+        copy_into(
+            g.as_mut()
+                .submatrix_mut(row, col, block.nrows(), block.ncols()),
+            block,
+        );
+        grads[var.0] = Some(g);
+        return;
+    };
+    for j in 0..block.ncols() {
+        let to = &mut g.col_as_slice_mut(col + j)[row..row + block.nrows()];
+        match block.col(j).try_as_col_major() {
+            Some(from) => {
+                for (a, b) in to.iter_mut().zip(from.as_slice()) {
+                    *a += b;
+                }
+            }
+            None => {
+                for (i, a) in to.iter_mut().enumerate() {
+                    *a += block[(i, j)];
+                }
+            }
+        }
+    }
+}

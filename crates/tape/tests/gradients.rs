@@ -119,6 +119,20 @@ proptest! {
         assert_close("slice_cols", std::slice::from_ref(&a), |t, v| { let y = t.slice_cols(v[0], 1, c - 1); weighted_sum(t, y) });
         assert_close("concat_rows", &[a.clone(), b.clone()], |t, v| { let y = t.concat_rows(&[v[0], v[1], v[0]]); weighted_sum(t, y) });
         assert_close("concat_cols", &[a.clone(), b], |t, v| { let y = t.concat_cols(&[v[1], v[0]]); weighted_sum(t, y) });
+        // Slices of one input whose gradients overlap and add up with a full use of it (the
+        // backward adds each slice's block into the input's gradient in place).
+        assert_close("overlapping slices", std::slice::from_ref(&a), |t, v| {
+            let top = t.slice_rows(v[0], 0, r - 1);
+            let bottom = t.slice_rows(v[0], 1, r - 1);
+            let rows = t.mul(top, bottom);
+            let left = t.slice_cols(v[0], 0, c - 1);
+            let right = t.slice_cols(v[0], 1, c - 1);
+            let cols = t.concat_cols(&[left, right]);
+            let whole = t.square(v[0]);
+            let (rows, cols, whole) = (weighted_sum(t, rows), weighted_sum(t, cols), weighted_sum(t, whole));
+            let sum = t.add(rows, cols);
+            t.add(sum, whole)
+        });
         let index: Vec<usize> = (0..c + 2).map(|k| (k * 3 + seed as usize) % c).collect();
         assert_close("gather_cols", &[a], |t, v| { let y = t.gather_cols(v[0], &index); let y = t.square(y); weighted_sum(t, y) });
     }

@@ -1,7 +1,7 @@
 use faer::Mat;
 
 use crate::ops::Op;
-use crate::tape::{accumulate, copy_into, Tape, Var};
+use crate::tape::{accumulate, accumulate_block, copy_into, Tape, Var};
 
 /// Slices, concatenations and gathers: operations that move entries without arithmetic.
 pub(crate) enum Shape {
@@ -26,33 +26,19 @@ impl Shape {
         let shape = |v: &Var| tape.shape(*v);
         match self {
             Shape::SliceRows { x, start, len } => {
-                let (r, c) = shape(x);
-                let g = tape.filled_with(r, c, |i, j| {
-                    if i >= *start && i < start + len {
-                        grad[(i - start, j)]
-                    } else {
-                        0.0
-                    }
-                });
-                accumulate(tape, grads, *x, g);
+                debug_assert_eq!(grad.nrows(), *len);
+                accumulate_block(tape, grads, *x, shape(x), (*start, 0), grad.as_ref());
             }
             Shape::SliceCols { x, start, len } => {
-                let (r, c) = shape(x);
-                let g = tape.filled_with(r, c, |i, j| {
-                    if j >= *start && j < start + len {
-                        grad[(i, j - start)]
-                    } else {
-                        0.0
-                    }
-                });
-                accumulate(tape, grads, *x, g);
+                debug_assert_eq!(grad.ncols(), *len);
+                accumulate_block(tape, grads, *x, shape(x), (0, *start), grad.as_ref());
             }
             Shape::ConcatRows(parts) => {
                 let mut at = 0;
                 for p in parts {
                     let (r, c) = shape(p);
                     if tape.requires_grad(*p) {
-                        accumulate(tape, grads, *p, tape.copy_of(grad.subrows(at, r)));
+                        accumulate_block(tape, grads, *p, (r, c), (0, 0), grad.subrows(at, r));
                     }
                     debug_assert_eq!(c, grad.ncols());
                     at += r;
@@ -61,9 +47,9 @@ impl Shape {
             Shape::ConcatCols(parts) => {
                 let mut at = 0;
                 for p in parts {
-                    let (_, c) = shape(p);
+                    let (r, c) = shape(p);
                     if tape.requires_grad(*p) {
-                        accumulate(tape, grads, *p, tape.copy_of(grad.subcols(at, c)));
+                        accumulate_block(tape, grads, *p, (r, c), (0, 0), grad.subcols(at, c));
                     }
                     at += c;
                 }
