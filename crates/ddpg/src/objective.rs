@@ -19,7 +19,7 @@ use amcbf_envs::{
     barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd, Kappa,
     SafetyFilter, GOAL_DIM,
 };
-use amcbf_nets::{Actor, Bound, Critic, Params};
+use amcbf_nets::{Actor, Bound, Critic};
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::replay::Transition;
@@ -170,8 +170,7 @@ pub fn td_targets(
     tape.clear();
     let (xv, gv) = (tape.constant(x1), tape.constant(goal));
     let o1 = observe_on_tape(tape, features, xv, gv);
-    let av = actor_t.bind_frozen(tape);
-    let mut u = actor_t.forward(tape, &av, o1);
+    let mut u = actor_t.forward_frozen(tape, o1);
     if let Some(n) = noise {
         let mut smoothed = tape.value(u).to_owned();
         let mut col = vec![0.0; smoothed.nrows()];
@@ -190,8 +189,7 @@ pub fn td_targets(
     let (u_r, _) = world.filter.filter_on_tape(tape, xv, u, &kappa_t);
     let mut qmin = vec![f64::INFINITY; batch.len()];
     for critic_t in critics_t {
-        let cv = critic_t.bind_frozen(tape);
-        let q = critic_t.forward(tape, &cv, o1, u_r);
+        let q = critic_t.forward_frozen(tape, o1, u_r);
         let qv = tape.value(q);
         for (j, m) in qmin.iter_mut().enumerate() {
             *m = m.min(qv[(0, j)]);

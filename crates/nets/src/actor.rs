@@ -150,6 +150,19 @@ impl Actor {
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], obs: Var) -> Var {
         let obs = tape.clamp(obs, -OBS_CLIP, OBS_CLIP);
         let a = self.mlp.forward(tape, vars, obs);
+        self.squash(tape, a)
+    }
+
+    /// [`Actor::forward`] with the parameters frozen and unbound ([`Mlp::forward_frozen`]):
+    /// the same actions, and on an inference tape no parameter copied.
+    pub fn forward_frozen(&self, tape: &mut Tape, obs: Var) -> Var {
+        let obs = tape.clamp(obs, -OBS_CLIP, OBS_CLIP);
+        let a = self.mlp.forward_frozen(tape, obs);
+        self.squash(tape, a)
+    }
+
+    /// The network's outputs `a` mapped into the action limits.
+    fn squash(&self, tape: &mut Tape, a: Var) -> Var {
         let (dim, _) = tape.shape(a);
         match &self.limits {
             ActionLimits::Box { lower, upper } => {
@@ -182,9 +195,8 @@ impl Actor {
     /// The action for one observation, without recording.
     pub fn act(&self, obs: &[f64]) -> Vec<f64> {
         let mut tape = Tape::inference();
-        let vars = self.bind(&mut tape);
         let o = tape.constant(Mat::from_fn(obs.len(), 1, |i, _| obs[i]));
-        let u = self.forward(&mut tape, &vars, o);
+        let u = self.forward_frozen(&mut tape, o);
         (0..self.limits.dim())
             .map(|i| tape.value(u)[(i, 0)])
             .collect()
@@ -230,6 +242,14 @@ impl Critic {
         let obs = tape.clamp(obs, -OBS_CLIP, OBS_CLIP);
         let x = tape.concat_rows(&[obs, action]);
         self.mlp.forward(tape, vars, x)
+    }
+
+    /// [`Critic::forward`] with the parameters frozen and unbound ([`Mlp::forward_frozen`]):
+    /// the same values, and on an inference tape no parameter copied.
+    pub fn forward_frozen(&self, tape: &mut Tape, obs: Var, action: Var) -> Var {
+        let obs = tape.clamp(obs, -OBS_CLIP, OBS_CLIP);
+        let x = tape.concat_rows(&[obs, action]);
+        self.mlp.forward_frozen(tape, x)
     }
 }
 

@@ -153,6 +153,24 @@ impl Mlp {
         }
         h
     }
+
+    /// The forward pass with the parameters as constants read where they are, unbound
+    /// ([`Tape::affine_frozen`]): the values of [`Mlp::forward`] on frozen variables, and on an
+    /// inference tape (or an input without a gradient) without copying a parameter.
+    pub fn forward_frozen(&self, tape: &mut Tape, x: Var) -> Var {
+        let layers = self.sizes.len() - 1;
+        let mut h = x;
+        for k in 0..layers {
+            let act = if k + 1 < layers {
+                self.activation.on_tape()
+            } else {
+                amcbf_tape::Activation::Identity
+            };
+            let (w, b) = (&self.params[2 * k], &self.params[2 * k + 1]);
+            h = tape.affine_frozen(w.as_ref(), h, b.as_ref(), act);
+        }
+        h
+    }
 }
 
 impl Params for Mlp {

@@ -225,6 +225,55 @@ fn actor_and_critic_gradients() {
 }
 
 #[test]
+fn frozen_forward_gives_the_bits_of_bound_frozen_parameters_and_their_input_gradient() {
+    let mut rng = StdRng::seed_from_u64(8);
+    let limits = ActionLimits::Box {
+        lower: vec![-1.0, -2.0],
+        upper: vec![1.0, 0.5],
+    };
+    let actor = Actor::new(4, &[16, 9], limits, &mut rng).unwrap();
+    let critic = Critic::new(4, 2, &[16, 9], &mut rng).unwrap();
+    let obs = Mat::from_fn(4, 7, |i, j| (i as f64 * 0.7 - j as f64 * 0.4).sin() * 3.0);
+    let bits = |m: amcbf_tape::MatRef<'_, f64>| -> Vec<u64> {
+        (0..m.ncols())
+            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
+            .collect()
+    };
+    // Bound as constants (the reference), then unbound, on an inference and a recording tape.
+    let mut reference = Tape::inference();
+    let (av, cv) = (
+        actor.bind_frozen(&mut reference),
+        critic.bind_frozen(&mut reference),
+    );
+    let o = reference.constant(obs.clone());
+    let u = actor.forward(&mut reference, &av, o);
+    let q = critic.forward(&mut reference, &cv, o, u);
+    for mut tape in [Tape::inference(), Tape::new()] {
+        let o = tape.constant(obs.clone());
+        let u_frozen = actor.forward_frozen(&mut tape, o);
+        let q_frozen = critic.forward_frozen(&mut tape, o, u_frozen);
+        assert_eq!(bits(tape.value(u_frozen)), bits(reference.value(u)));
+        assert_eq!(bits(tape.value(q_frozen)), bits(reference.value(q)));
+    }
+    // With a gradient through the frozen critic to its action input: the bound one's.
+    let grad_of_action = |frozen: bool| {
+        let mut tape = Tape::new();
+        let o = tape.constant(obs.clone());
+        let u = tape.leaf(Mat::from_fn(2, 7, |i, j| 0.1 * (i + j) as f64 - 0.3));
+        let q = if frozen {
+            critic.forward_frozen(&mut tape, o, u)
+        } else {
+            let cv = critic.bind_frozen(&mut tape);
+            critic.forward(&mut tape, &cv, o, u)
+        };
+        let total = tape.sum(q);
+        let grads = tape.backward(total);
+        bits(grads.wrt(u).as_ref())
+    };
+    assert_eq!(grad_of_action(true), grad_of_action(false));
+}
+
+#[test]
 fn adam_reaches_the_minimum_of_a_convex_quadratic() {
     // f(x) = sum_i a_i (x_i - c_i)^2.
     let a = [1.0, 10.0, 0.1];

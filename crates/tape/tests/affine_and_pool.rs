@@ -186,3 +186,42 @@ fn recycled_memory_gives_the_same_bits_as_a_fresh_tape() {
         round(&mut Tape::new(), &w2, &x, &b)
     );
 }
+
+#[test]
+fn a_frozen_layer_gives_the_bits_of_the_bound_one_and_its_input_gradient() {
+    let mut rng = StdRng::seed_from_u64(17);
+    let w = random(&mut rng, 5, 4);
+    let b = random(&mut rng, 5, 1);
+    // A bias read through a strided view (a row of a matrix, transposed) takes the other path.
+    let b_row = random(&mut rng, 1, 5);
+    let x = random(&mut rng, 4, 6);
+    for act in ACTIVATIONS {
+        for bias in [b.as_ref(), b_row.as_ref().transpose()] {
+            let owned = Mat::from_fn(5, 1, |i, _| bias[(i, 0)]);
+            // The reference: bound as constants, the input differentiable.
+            let mut bound = Tape::new();
+            let (wv, bv) = (bound.constant(w.clone()), bound.constant(owned));
+            let xv = bound.leaf(x.clone());
+            let y = bound.affine(wv, xv, bv, act);
+            let loss = weighted(&mut bound, y);
+            let g = bound.backward(loss);
+            // Frozen with a differentiable input, with a constant one, and on an inference tape.
+            let mut tape = Tape::new();
+            let xv2 = tape.leaf(x.clone());
+            let y2 = tape.affine_frozen(w.as_ref(), xv2, bias, act);
+            let loss2 = weighted(&mut tape, y2);
+            let g2 = tape.backward(loss2);
+            assert_eq!(bits(tape.value(y2)), bits(bound.value(y)), "{act:?}");
+            assert_eq!(
+                bits(g2.wrt(xv2).as_ref()),
+                bits(g.wrt(xv).as_ref()),
+                "{act:?}"
+            );
+            for mut t in [Tape::new(), Tape::inference()] {
+                let xc = t.constant(x.clone());
+                let y3 = t.affine_frozen(w.as_ref(), xc, bias, act);
+                assert_eq!(bits(t.value(y3)), bits(bound.value(y)), "{act:?}");
+            }
+        }
+    }
+}

@@ -2,7 +2,7 @@
 //! pass over the output for bias and activation, and a hand-written backward. Its values and
 //! gradients are bit for bit those of `matmul`, `add_col` and the activation recorded apart.
 
-use faer::Mat;
+use faer::{Mat, MatRef};
 
 use crate::ops::unary::Unary;
 use crate::ops::{broadcast, matmul, Op};
@@ -51,10 +51,46 @@ impl Tape {
     #[track_caller]
     pub fn affine(&mut self, w: Var, x: Var, b: Var, act: Activation) -> Var {
         let (vw, vx, vb) = (
-            &self.nodes[w.0].value,
-            &self.nodes[x.0].value,
-            &self.nodes[b.0].value,
+            self.nodes[w.0].value.as_ref(),
+            self.nodes[x.0].value.as_ref(),
+            self.nodes[b.0].value.as_ref(),
         );
+        let (out, pre) = self.layer(vw, vx, vb, act);
+        let act = act.unary();
+        self.push(out, Op::Affine(Affine { w, x, b, act, pre }))
+    }
+
+    /// [`Tape::affine`] with constant weights `w` and bias `b`, read where they are: no
+    /// gradient reaches them. When `x` carries no gradient either (always on an inference
+    /// tape), nothing is copied and the layer is a constant of the tape; otherwise `w` and `b`
+    /// are recorded as constants first (the backward to `x` needs `w`). The values are those of
+    /// [`Tape::affine`].
+    #[track_caller]
+    pub fn affine_frozen(
+        &mut self,
+        w: MatRef<'_, f64>,
+        x: Var,
+        b: MatRef<'_, f64>,
+        act: Activation,
+    ) -> Var {
+        if self.requires_grad(x) {
+            let (w, b) = (self.constant_from(w), self.constant_from(b));
+            return self.affine(w, x, b, act);
+        }
+        let (out, pre) = self.layer(w, self.nodes[x.0].value.as_ref(), b, act);
+        self.give(pre);
+        self.constant(out)
+    }
+
+    /// `act(W x + b)` and, with an activation, the pre-activation `W x + b` (else empty).
+    #[track_caller]
+    fn layer(
+        &self,
+        vw: MatRef<'_, f64>,
+        vx: MatRef<'_, f64>,
+        vb: MatRef<'_, f64>,
+        act: Activation,
+    ) -> (Mat<f64>, Mat<f64>) {
         assert!(
             vw.ncols() == vx.nrows() && vb.nrows() == vw.nrows() && vb.ncols() == 1,
             "affine: W is {}x{}, x is {}x{} and b is {}x{} (want W out x in, x in x batch, b out x 1)",
@@ -67,15 +103,15 @@ impl Tape {
         );
         let (r, c) = (vw.nrows(), vx.ncols());
         let mut pre = matmul::product(self, vw, vx);
-        let bias = vb.col_as_slice(0);
-        for j in 0..c {
-            for (p, b) in pre.col_as_slice_mut(j).iter_mut().zip(bias) {
-                *p += b;
+        match vb.col(0).try_as_col_major() {
+            Some(bias) => add_bias(&mut pre, bias.as_slice()),
+            None => {
+                let bias: Vec<f64> = vb.col(0).iter().copied().collect();
+                add_bias(&mut pre, &bias);
             }
         }
-        let act = act.unary();
         // Without an activation the output is the pre-activation, and the backward needs neither.
-        let (out, pre) = match act {
+        match act.unary() {
             None => (pre, Mat::new()),
             Some(kind) => {
                 let mut out = self.buffer(r, c);
@@ -87,8 +123,7 @@ impl Tape {
                 }
                 (out, pre)
             }
-        };
-        self.push(out, Op::Affine(Affine { w, x, b, act, pre }))
+        }
     }
 }
 
@@ -124,6 +159,15 @@ pub(crate) fn backward(
     matmul::backward(tape, layer.w, layer.x, g_pre, grads);
     if let Some(g) = g_act {
         tape.give(g);
+    }
+}
+
+/// `pre += bias` in every column.
+fn add_bias(pre: &mut Mat<f64>, bias: &[f64]) {
+    for j in 0..pre.ncols() {
+        for (p, b) in pre.col_as_slice_mut(j).iter_mut().zip(bias) {
+            *p += b;
+        }
     }
 }
 

@@ -17,15 +17,15 @@ impl Tape {
             vb.nrows(),
             vb.ncols()
         );
-        let out = product(self, va, vb);
+        let out = product(self, va.as_ref(), vb.as_ref());
         self.push(out, Op::MatMul(a, b))
     }
 }
 
 /// `a b` in a recycled matrix (`Accum::Replace` overwrites the destination: no zeroing needed).
-pub(crate) fn product(tape: &Tape, a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
+pub(crate) fn product(tape: &Tape, a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     let mut out = tape.buffer(a.nrows(), b.ncols());
-    gemm(out.as_mut(), a.as_ref(), b.as_ref());
+    gemm(out.as_mut(), a, b);
     out
 }
 
