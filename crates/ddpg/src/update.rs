@@ -15,15 +15,14 @@ use crate::objective::{
 use crate::run::RunConfig;
 use crate::trainer::Trainer;
 
-/// Whether every entry is finite (its exponent bits are not all ones), by a loop without an
-/// early exit, which vectorises.
+/// Whether every entry is finite: `|v| <= f64::MAX` is false exactly for infinities and NaN.
+/// A loop without an early exit, over plain float compares, which vectorises on any x86-64.
 fn all_finite(mats: &[Mat<f64>]) -> bool {
-    const EXPONENT: u64 = 0x7ff0_0000_0000_0000;
     mats.iter().all(|m| {
         (0..m.ncols()).all(|j| {
-            let col = m.col_as_slice(j);
-            !col.iter()
-                .fold(false, |bad, v| bad | (v.to_bits() & EXPONENT == EXPONENT))
+            m.col_as_slice(j)
+                .iter()
+                .fold(true, |ok, v| ok & (v.abs() <= f64::MAX))
         })
     })
 }
@@ -199,5 +198,31 @@ impl UpdateTimes {
             ("objective_backward", self.objective_backward_us),
             ("optimiser", self.optimiser_us),
         ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn all_finite_refuses_exactly_infinities_and_nan() {
+        let finite = [
+            0.0,
+            -0.0,
+            1.0,
+            -3.5,
+            f64::MAX,
+            f64::MIN,
+            f64::MIN_POSITIVE,
+            5e-324,
+        ];
+        let ok = Mat::from_fn(3, 8, |i, j| finite[(i + j) % finite.len()]);
+        assert!(all_finite(&[ok.clone(), Mat::zeros(0, 0)]));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -f64::NAN] {
+            let mut m = ok.clone();
+            m[(2, 5)] = bad;
+            assert!(!all_finite(&[ok.clone(), m]), "{bad}");
+        }
     }
 }

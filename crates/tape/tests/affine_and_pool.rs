@@ -80,11 +80,17 @@ fn affine_matches_finite_differences_for_every_activation() {
 #[test]
 fn affine_is_bit_identical_to_the_three_nodes_it_fuses() {
     let mut rng = StdRng::seed_from_u64(12);
-    for act in ACTIVATIONS {
+    // A small layer, and the shapes of the actor's and critic's layers (their products run
+    // other kernels, some with sums long enough that any reordering shows in the bits).
+    let shapes = [(6, 4), (128, 8), (64, 128), (3, 64), (1, 64)];
+    for (act, (out, inp)) in ACTIVATIONS
+        .into_iter()
+        .flat_map(|act| shapes.map(|shape| (act, shape)))
+    {
         let (w, x, b) = (
-            random(&mut rng, 6, 4),
-            random(&mut rng, 4, 64),
-            random(&mut rng, 6, 1),
+            random(&mut rng, out, inp),
+            random(&mut rng, inp, 64),
+            random(&mut rng, out, 1),
         );
         let run = |fused: bool| {
             let mut tape = Tape::new();
@@ -110,7 +116,7 @@ fn affine_is_bit_identical_to_the_three_nodes_it_fuses() {
                 bits(g.get(bv).unwrap()),
             ]
         };
-        assert_eq!(run(true), run(false), "{act:?}");
+        assert_eq!(run(true), run(false), "{act:?} {out}x{inp}");
     }
 }
 
