@@ -138,38 +138,39 @@ impl Mlp {
     }
 
     /// The forward pass on bound parameters `vars` and input `x` (`in x batch`).
-    #[track_caller]
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], x: Var) -> Var {
-        let layers = self.sizes.len() - 1;
-        let mut h = x;
         // One fused node a layer (bit-identical to matmul, add_col and the activation apart).
-        for k in 0..layers {
-            let act = if k + 1 < layers {
-                self.activation.on_tape()
-            } else {
-                amcbf_tape::Activation::Identity
-            };
-            h = tape.affine(vars[2 * k], h, vars[2 * k + 1], act);
-        }
-        h
+        self.layers(x, |k, h, act| {
+            tape.affine(vars[2 * k], h, vars[2 * k + 1], act)
+        })
     }
 
     /// The forward pass with the parameters as constants read where they are, unbound
     /// ([`Tape::affine_frozen`]): the values of [`Mlp::forward`] on frozen variables, and on an
     /// inference tape (or an input without a gradient) without copying a parameter.
     pub fn forward_frozen(&self, tape: &mut Tape, x: Var) -> Var {
+        self.layers(x, |k, h, act| {
+            let (w, b) = (&self.params[2 * k], &self.params[2 * k + 1]);
+            tape.affine_frozen(w.as_ref(), h, b.as_ref(), act)
+        })
+    }
+
+    /// `layer(k, h, act)` for every layer `k` in turn from `h = x`, with the hidden activation
+    /// on all layers but the last (linear).
+    fn layers(
+        &self,
+        x: Var,
+        mut layer: impl FnMut(usize, Var, amcbf_tape::Activation) -> Var,
+    ) -> Var {
         let layers = self.sizes.len() - 1;
-        let mut h = x;
-        for k in 0..layers {
+        (0..layers).fold(x, |h, k| {
             let act = if k + 1 < layers {
                 self.activation.on_tape()
             } else {
                 amcbf_tape::Activation::Identity
             };
-            let (w, b) = (&self.params[2 * k], &self.params[2 * k + 1]);
-            h = tape.affine_frozen(w.as_ref(), h, b.as_ref(), act);
-        }
-        h
+            layer(k, h, act)
+        })
     }
 }
 
