@@ -65,8 +65,8 @@ pub fn multi_step_objective(
     horizon: usize,
 ) -> (Var, usize) {
     let features = world.env.features();
-    let g = tape.constant(goal.clone());
-    let mut x = tape.constant(x0.clone());
+    let g = tape.constant_from(goal.as_ref());
+    let mut x = tape.constant_from(x0.as_ref());
     let mut infeasible = 0;
     let mut terms = Vec::with_capacity(horizon + 1);
     let scenario = world.env.scenario();
