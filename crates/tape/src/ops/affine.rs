@@ -103,23 +103,31 @@ impl Tape {
         );
         let (r, c) = (vw.nrows(), vx.ncols());
         let mut pre = matmul::product(self, vw, vx);
-        match vb.col(0).try_as_col_major() {
-            Some(bias) => add_bias(&mut pre, bias.as_slice()),
+        let strided;
+        let bias = match vb.col(0).try_as_col_major() {
+            Some(bias) => bias.as_slice(),
             None => {
-                let bias: Vec<f64> = vb.col(0).iter().copied().collect();
-                add_bias(&mut pre, &bias);
+                strided = vb.col(0).iter().copied().collect::<Vec<f64>>();
+                &strided
             }
-        }
+        };
         // Without an activation the output is the pre-activation, and the backward needs neither.
         match act.unary() {
-            None => (pre, Mat::new()),
+            None => {
+                add_bias(&mut pre, bias, |_, _| {});
+                (pre, Mat::new())
+            }
             Some(kind) => {
                 let mut out = self.buffer(r, c);
-                // The common activations get their own loop (the same arithmetic as
-                // `Unary::forward`, without a match per entry).
+                // The bias and the activation in one pass; the common activations get their own
+                // loop (the same arithmetic as `Unary::forward`, without a match per entry).
                 match kind {
-                    Unary::Relu => map_cols(&mut out, &pre, |p| p.max(0.0)),
-                    _ => map_cols(&mut out, &pre, |p| kind.forward(p)),
+                    Unary::Relu => add_bias(&mut pre, bias, |j, col| {
+                        map_col(out.col_as_slice_mut(j), col, |p| p.max(0.0));
+                    }),
+                    _ => add_bias(&mut pre, bias, |j, col| {
+                        map_col(out.col_as_slice_mut(j), col, |p| kind.forward(p));
+                    }),
                 }
                 (out, pre)
             }
@@ -162,22 +170,24 @@ pub(crate) fn backward(
     }
 }
 
-/// `pre += bias` in every column.
-fn add_bias(pre: &mut Mat<f64>, bias: &[f64]) {
+/// `pre += bias` in every column, handing each finished column `j` to `then(j, column)` while
+/// it is still in cache.
+#[inline(always)]
+fn add_bias(pre: &mut Mat<f64>, bias: &[f64], mut then: impl FnMut(usize, &[f64])) {
     for j in 0..pre.ncols() {
-        for (p, b) in pre.col_as_slice_mut(j).iter_mut().zip(bias) {
+        let col = pre.col_as_slice_mut(j);
+        for (p, b) in col.iter_mut().zip(bias) {
             *p += b;
         }
+        then(j, col);
     }
 }
 
-/// `out = f(pre)`, entry by entry.
+/// `out = f(pre)`, entry by entry, on one column.
 #[inline(always)]
-fn map_cols(out: &mut Mat<f64>, pre: &Mat<f64>, f: impl Fn(f64) -> f64) {
-    for j in 0..pre.ncols() {
-        for (o, p) in out.col_as_slice_mut(j).iter_mut().zip(pre.col_as_slice(j)) {
-            *o = f(*p);
-        }
+fn map_col(out: &mut [f64], pre: &[f64], f: impl Fn(f64) -> f64) {
+    for (o, p) in out.iter_mut().zip(pre) {
+        *o = f(*p);
     }
 }
 
