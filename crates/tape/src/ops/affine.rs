@@ -5,7 +5,7 @@
 use faer::{Mat, MatRef};
 
 use crate::ops::unary::Unary;
-use crate::ops::{broadcast, matmul, Op};
+use crate::ops::{matmul, Op};
 use crate::tape::{accumulate, Tape, Var};
 
 /// The activation of [`Tape::affine`].
@@ -145,23 +145,39 @@ pub(crate) fn backward(
     grads: &mut [Option<Mat<f64>>],
 ) {
     let (r, c) = (grad.nrows(), grad.ncols());
+    // The bias gradient, when it is wanted, is summed in the same pass that makes each column
+    // of g_pre (the order of `broadcast::row_sums`: from -0.0, column after column).
+    let mut gb = tape.requires_grad(layer.b).then(|| {
+        let mut sums = tape.buffer(r, 1);
+        sums.fill(-0.0);
+        sums
+    });
     let g_act = match layer.act {
         None => None,
         Some(kind) => {
             let mut g = tape.buffer(r, c);
+            let sums = gb.as_mut().map(|s| s.col_as_slice_mut(0));
             // As `Unary::derivative`, with the common activations in their own loops.
             match kind {
-                Unary::Relu => grad_cols(&mut g, &layer.pre, out, grad, |p, _| f64::from(p > 0.0)),
-                Unary::Tanh => grad_cols(&mut g, &layer.pre, out, grad, |_, y| 1.0 - y * y),
-                _ => grad_cols(&mut g, &layer.pre, out, grad, |p, y| kind.derivative(p, y)),
+                Unary::Relu => {
+                    grad_cols(&mut g, sums, &layer.pre, out, grad, |p, _| {
+                        f64::from(p > 0.0)
+                    });
+                }
+                Unary::Tanh => grad_cols(&mut g, sums, &layer.pre, out, grad, |_, y| 1.0 - y * y),
+                _ => grad_cols(&mut g, sums, &layer.pre, out, grad, |p, y| {
+                    kind.derivative(p, y)
+                }),
             }
             Some(g)
         }
     };
     let g_pre = g_act.as_ref().unwrap_or(grad);
-    if tape.requires_grad(layer.b) {
-        let gb = broadcast::row_sums(tape, g_pre);
-        accumulate(tape, grads, layer.b, gb);
+    if let Some(mut sums) = gb {
+        if layer.act.is_none() {
+            add_cols(sums.col_as_slice_mut(0), g_pre);
+        }
+        accumulate(tape, grads, layer.b, sums);
     }
     // dW = g_pre x^T, dx = W^T g_pre, as the product node sends them.
     matmul::backward(tape, layer.w, layer.x, g_pre, grads);
@@ -191,10 +207,12 @@ fn map_col(out: &mut [f64], pre: &[f64], f: impl Fn(f64) -> f64) {
     }
 }
 
-/// `g_pre = grad * d(pre, out)`, entry by entry.
+/// `g_pre = grad * d(pre, out)`, entry by entry, adding each column of `g_pre` into `sums`
+/// when given.
 #[inline(always)]
 fn grad_cols(
     g_pre: &mut Mat<f64>,
+    mut sums: Option<&mut [f64]>,
     pre: &Mat<f64>,
     out: &Mat<f64>,
     grad: &Mat<f64>,
@@ -206,8 +224,23 @@ fn grad_cols(
             out.col_as_slice(j),
             grad.col_as_slice(j),
         );
-        for (((o, p), y), g) in g_pre.col_as_slice_mut(j).iter_mut().zip(p).zip(y).zip(gs) {
+        let col = g_pre.col_as_slice_mut(j);
+        for (((o, p), y), g) in col.iter_mut().zip(p).zip(y).zip(gs) {
             *o = g * d(*p, *y);
+        }
+        if let Some(s) = sums.as_deref_mut() {
+            for (s, v) in s.iter_mut().zip(col.iter()) {
+                *s += v;
+            }
+        }
+    }
+}
+
+/// `sums += ` every column of `m`, column after column.
+fn add_cols(sums: &mut [f64], m: &Mat<f64>) {
+    for j in 0..m.ncols() {
+        for (s, v) in sums.iter_mut().zip(m.col_as_slice(j)) {
+            *s += v;
         }
     }
 }
