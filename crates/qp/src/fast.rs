@@ -29,6 +29,51 @@ struct Rows {
     b: [f64; MAX_ROWS],
 }
 
+/// The active rows of the projection, in the order they became active, on the stack (at most
+/// `n <= FAST_MAX_VARS` of them: a row joins only when it is independent of those already in).
+#[derive(Clone, Copy)]
+struct Active {
+    rows: [usize; FAST_MAX_VARS],
+    len: usize,
+}
+
+impl Active {
+    fn new() -> Self {
+        Self {
+            rows: [0; FAST_MAX_VARS],
+            len: 0,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    fn push(&mut self, row: usize) {
+        self.rows[self.len] = row;
+        self.len += 1;
+    }
+
+    /// Removes the `idx`-th active row, keeping the others' order (as `Vec::remove`).
+    fn remove(&mut self, idx: usize) {
+        self.rows.copy_within(idx + 1..self.len, idx);
+        self.len -= 1;
+    }
+}
+
+impl std::ops::Deref for Active {
+    type Target = [usize];
+    fn deref(&self) -> &[usize] {
+        &self.rows[..self.len]
+    }
+}
+
+impl std::ops::DerefMut for Active {
+    fn deref_mut(&mut self) -> &mut [usize] {
+        &mut self.rows[..self.len]
+    }
+}
+
 fn dot(x: &[f64], y: &[f64]) -> f64 {
     x.iter().zip(y).map(|(a, b)| a * b).sum()
 }
@@ -71,7 +116,7 @@ fn project(
     u0: &[f64],
     u: &mut Row,
     lam: &mut [f64; MAX_ROWS],
-    active: &mut Vec<usize>,
+    active: &mut Active,
 ) -> Projection {
     let n = rows.n;
     u[..n].copy_from_slice(&u0[..n]);
@@ -175,7 +220,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
     }
     let mut u = [0.0; FAST_MAX_VARS];
     let mut lam = [0.0; MAX_ROWS];
-    let mut active = Vec::with_capacity(n + 1);
+    let mut active = Active::new();
     let mut u0 = [0.0; FAST_MAX_VARS];
     let at_scale = |s: f64, u0: &mut Row| {
         for j in 0..n {
@@ -198,7 +243,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
             // Is the ball reachable at all? The least-norm point of the polyhedron decides.
             let mut w = [0.0; FAST_MAX_VARS];
             let mut lw = [0.0; MAX_ROWS];
-            let mut aw = Vec::with_capacity(n + 1);
+            let mut aw = Active::new();
             match project(&rows, &[0.0; FAST_MAX_VARS], &mut w, &mut lw, &mut aw) {
                 Projection::Done => {}
                 _ => return false,
@@ -247,7 +292,7 @@ fn find_mu(
     r: f64,
     u: &mut Row,
     lam: &mut [f64; MAX_ROWS],
-    active: &mut Vec<usize>,
+    active: &mut Active,
 ) -> Option<f64> {
     let n = rows.n;
     let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
@@ -286,17 +331,16 @@ fn find_mu(
         for j in 0..n {
             u0[j] = -p.q[j] / (c + mu);
         }
-        let before = active.clone();
+        let before = *active;
         if !matches!(project(rows, &u0, u, lam, active), Projection::Done) {
             return None;
         }
         let nu = dot(&u[..n], &u[..n]).sqrt();
         let same = {
-            let mut a = active.clone();
-            let mut b = before;
+            let (mut a, mut b) = (*active, before);
             a.sort_unstable();
             b.sort_unstable();
-            a == b
+            *a == *b
         };
         if (nu - r).abs() <= 1e-13 * r || (same && (nu - r).abs() <= 1e-10 * r) {
             return Some(mu);
