@@ -31,9 +31,9 @@ pub struct BatchLayer {
     pub(crate) spare_solutions: Spares<QpSolution>,
 }
 
-/// Values kept for reuse (their allocations), at most 4,096.
+/// Batches of values kept for reuse (their allocations), each kept whole: at most 64 batches.
 #[cfg_attr(not(feature = "tape"), allow(dead_code))]
-pub(crate) struct Spares<T>(Mutex<Vec<T>>);
+pub(crate) struct Spares<T>(Mutex<Vec<Vec<T>>>);
 
 impl<T> Default for Spares<T> {
     fn default() -> Self {
@@ -43,20 +43,22 @@ impl<T> Default for Spares<T> {
 
 #[cfg(feature = "tape")]
 impl<T> Spares<T> {
-    const MOST: usize = 4096;
+    const MOST: usize = 64;
 
-    /// Up to `count` of them (fewer when there are not enough).
+    /// A kept batch of at most `count` values (empty when none is kept).
     pub(crate) fn take(&self, count: usize) -> Vec<T> {
         let mut spares = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        let keep = spares.len().saturating_sub(count);
-        spares.split_off(keep)
+        let mut batch = spares.pop().unwrap_or_default();
+        batch.truncate(count);
+        batch
     }
 
-    /// Keeps `values`, as many as there is room for.
+    /// Keeps `values` as one batch, when there is room.
     pub(crate) fn give(&self, values: Vec<T>) {
         let mut spares = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        let room = Self::MOST.saturating_sub(spares.len());
-        spares.extend(values.into_iter().take(room));
+        if spares.len() < Self::MOST && values.capacity() > 0 {
+            spares.push(values);
+        }
     }
 }
 
@@ -195,6 +197,51 @@ impl BatchLayer {
             r.validate()?;
         }
         let chunk = problems.len().div_ceil(self.threads()).max(1);
+        let work = || -> f64 {
+            let fast = |p: &QpProblem| {
+                self.settings.backend != Backend::Clarabel && crate::fast::in_scope(p).is_some()
+            };
+            problems
+                .iter()
+                .map(|p| {
+                    if fast(p) {
+                        FAST_SOLVE_US
+                    } else {
+                        CLARABEL_SOLVE_US
+                    }
+                })
+                .sum()
+        };
+        let solve = |layer: &mut QpLayer, p: &QpProblem, sol: &mut QpSolution| match relax {
+            Some(r) => layer
+                .solve_or_relax_into(p, r, sol)
+                .expect("relaxation validated above"),
+            None => layer.solve_into(p, sol),
+        };
+        let parallel = self.pool.is_some() && work() >= PARALLEL_MIN_WORK_US;
+        if !parallel {
+            // On this thread, into the spares themselves: each chunk with its thread's layer,
+            // as the parallel split runs them.
+            spares.truncate(problems.len());
+            while spares.len() < problems.len() {
+                spares.push(QpSolution::empty(
+                    crate::solution::QpStatus::NumericalError,
+                    0,
+                    0,
+                ));
+            }
+            for (t, (ps, sols)) in problems
+                .chunks(chunk)
+                .zip(spares.chunks_mut(chunk))
+                .enumerate()
+            {
+                let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
+                for (p, sol) in ps.iter().zip(sols) {
+                    solve(&mut layer, p, sol);
+                }
+            }
+            return Ok(spares);
+        }
         // Each chunk's spares, for its thread alone.
         let mut per_chunk: Vec<Mutex<Vec<QpSolution>>> = Vec::with_capacity(self.threads());
         for _ in 0..self.threads() {
@@ -213,32 +260,13 @@ impl BatchLayer {
                     let mut sol = mine.pop().unwrap_or_else(|| {
                         QpSolution::empty(crate::solution::QpStatus::NumericalError, 0, 0)
                     });
-                    match relax {
-                        Some(r) => layer
-                            .solve_or_relax_into(p, r, &mut sol)
-                            .expect("relaxation validated above"),
-                        None => layer.solve_into(p, &mut sol),
-                    }
+                    solve(&mut layer, p, &mut sol);
                     sol
                 })
                 .collect()
         };
-        let work = || -> f64 {
-            let fast = |p: &QpProblem| {
-                self.settings.backend != Backend::Clarabel && crate::fast::in_scope(p).is_some()
-            };
-            problems
-                .iter()
-                .map(|p| {
-                    if fast(p) {
-                        FAST_SOLVE_US
-                    } else {
-                        CLARABEL_SOLVE_US
-                    }
-                })
-                .sum()
-        };
-        Ok(self.split(work, run))
+        // Already decided: parallel.
+        Ok(self.split(|| PARALLEL_MIN_WORK_US, run))
     }
 
     /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).
