@@ -1,7 +1,7 @@
 //! One gradient update: the critics on TD targets, then (every `policy_delay` updates) the actor
 //! and the class-K functions through the H-step objective, then the targets.
 
-use amcbf_nets::{polyak, ActionLimits, Bound, Critic};
+use amcbf_nets::{polyak, ActionLimits, Bound, Critic, Params};
 use amcbf_tape::Mat;
 use std::time::Instant;
 
@@ -95,14 +95,26 @@ impl Trainer {
         let yv = tape.constant(y);
         let mut critic_grads = Vec::with_capacity(self.critics.len());
         let mut critic_ok = true;
-        for critic in &self.critics {
-            let critic = Bound::trainable(critic, tape);
+        // The critics' parameters are lent to the tape (moved, not copied) and come back when
+        // it is cleared, before any optimiser step.
+        let mut lent = Vec::with_capacity(self.critics.len());
+        for k in 0..self.critics.len() {
+            let vars = self.critics[k].lend(tape);
+            let critic = Bound {
+                model: &self.critics[k],
+                vars,
+            };
             let loss = critic_loss(tape, critic.model, &critic.vars, inputs, yv);
             let mut grads = tape.backward(loss);
             let g = critic.take_grads(&mut grads);
             tape.recycle(grads);
             critic_ok &= tape.scalar(loss).is_finite() && all_finite(&g);
             critic_grads.push(g);
+            lent.push(critic.vars);
+        }
+        let mut values = tape.clear_returning(&lent.concat()).into_iter();
+        for (critic, vars) in self.critics.iter_mut().zip(&lent) {
+            critic.restore(values.by_ref().take(vars.len()).collect());
         }
         lap(&mut times.critics_us);
         // Actor and class-K: maximise J_H through the filter, on the delayed schedule.
@@ -113,9 +125,24 @@ impl Trainer {
             let (x0, goal) = stack_states(&batch, false);
             let tape = &mut self.tapes.record;
             tape.clear();
-            let actor = Bound::trainable(&self.actor, tape);
-            let kappa = Bound::trainable(&self.kappa, tape);
-            let critic = Bound::frozen(&self.critics[0], tape);
+            // Lent as the critics were, and back before the optimiser steps.
+            let (actor_vars, kappa_vars, critic_vars) = (
+                self.actor.lend(tape),
+                self.kappa.lend(tape),
+                self.critics[0].lend_frozen(tape),
+            );
+            let actor = Bound {
+                model: &self.actor,
+                vars: actor_vars,
+            };
+            let kappa = Bound {
+                model: &self.kappa,
+                vars: kappa_vars,
+            };
+            let critic = Bound {
+                model: &self.critics[0],
+                vars: critic_vars,
+            };
             let (j, _) = multi_step_objective(
                 tape,
                 &world,
@@ -135,6 +162,15 @@ impl Trainer {
             actor_ok =
                 tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
             policy_grads = Some((actor_grads, kappa_grads));
+            let (actor_vars, kappa_vars, critic_vars) = (actor.vars, kappa.vars, critic.vars);
+            let mut values = tape
+                .clear_returning(&[actor_vars.as_slice(), &kappa_vars, &critic_vars].concat())
+                .into_iter();
+            self.actor
+                .restore(values.by_ref().take(actor_vars.len()).collect());
+            self.kappa
+                .restore(values.by_ref().take(kappa_vars.len()).collect());
+            self.critics[0].restore(values.collect());
             lap(&mut times.objective_backward_us);
         }
         if !(critic_ok && actor_ok) {

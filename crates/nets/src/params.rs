@@ -30,6 +30,45 @@ pub trait Params {
             .map(|p| tape.constant_from(p.as_ref()))
             .collect()
     }
+
+    /// [`Params::bind`] without a copy: moves the parameters onto the tape as leaves. Until
+    /// [`Params::restore`] puts back what [`Tape::clear_returning`] hands back for these
+    /// variables, the model holds empty matrices: use it only through the variables (its
+    /// `forward` on them) meanwhile.
+    fn lend(&mut self, tape: &mut Tape) -> Vec<Var> {
+        self.tensors_mut()
+            .into_iter()
+            .map(|p| tape.leaf(std::mem::replace(p, Mat::new())))
+            .collect()
+    }
+
+    /// [`Params::lend`] as constants (no gradient is computed for them).
+    fn lend_frozen(&mut self, tape: &mut Tape) -> Vec<Var> {
+        self.tensors_mut()
+            .into_iter()
+            .map(|p| tape.constant(std::mem::replace(p, Mat::new())))
+            .collect()
+    }
+
+    /// Puts back parameters lent with [`Params::lend`] or [`Params::lend_frozen`], in their
+    /// order.
+    ///
+    /// # Panics
+    /// When `values` does not hold one matrix per parameter (a programming error).
+    #[track_caller]
+    fn restore(&mut self, values: Vec<Mat<f64>>) {
+        let slots = self.tensors_mut();
+        assert_eq!(
+            slots.len(),
+            values.len(),
+            "restore: {} parameters, {} values",
+            slots.len(),
+            values.len()
+        );
+        for (slot, value) in slots.into_iter().zip(values) {
+            *slot = value;
+        }
+    }
 }
 
 /// A model and its variables on one tape: what a recorded computation needs to use the model,

@@ -274,6 +274,46 @@ fn frozen_forward_gives_the_bits_of_bound_frozen_parameters_and_their_input_grad
 }
 
 #[test]
+fn lent_parameters_give_the_bound_ones_bits_and_come_back_unchanged() {
+    let mut rng = StdRng::seed_from_u64(9);
+    let mut critic = Critic::new(4, 2, &[16, 9], &mut rng).unwrap();
+    let original = critic.clone();
+    let obs = Mat::from_fn(4, 7, |i, j| (i as f64 * 0.3 - j as f64 * 0.2).cos());
+    let act = Mat::from_fn(2, 7, |i, j| 0.1 * (i + 2 * j) as f64 - 0.4);
+    let bits = |m: amcbf_tape::MatRef<'_, f64>| -> Vec<u64> {
+        (0..m.ncols())
+            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
+            .collect()
+    };
+    // Value and every parameter's gradient, bound (copied) or lent (moved).
+    let run = |tape: &mut Tape, critic: &Critic, vars: &[amcbf_tape::Var]| {
+        let (o, a) = (tape.constant(obs.clone()), tape.constant(act.clone()));
+        let q = critic.forward(tape, vars, o, a);
+        let total = tape.sum(q);
+        let grads = tape.backward(total);
+        let mut out = vec![bits(tape.value(q))];
+        out.extend(vars.iter().map(|v| bits(grads.wrt(*v).as_ref())));
+        out
+    };
+    let mut tape = Tape::new();
+    let vars = original.bind(&mut tape);
+    let bound = run(&mut tape, &original, &vars);
+    let mut tape = Tape::new();
+    let vars = critic.lend(&mut tape);
+    let lent = run(&mut tape, &critic, &vars);
+    assert_eq!(lent, bound);
+    critic.restore(tape.clear_returning(&vars));
+    assert_eq!(critic, original);
+    // Frozen: the same value, and the parameters come back as well.
+    let vars = critic.lend_frozen(&mut tape);
+    let (o, a) = (tape.constant(obs.clone()), tape.constant(act.clone()));
+    let q = critic.forward(&mut tape, &vars, o, a);
+    assert_eq!(bits(tape.value(q)), bound[0]);
+    critic.restore(tape.clear_returning(&vars));
+    assert_eq!(critic, original);
+}
+
+#[test]
 fn adam_reaches_the_minimum_of_a_convex_quadratic() {
     // f(x) = sum_i a_i (x_i - c_i)^2.
     let a = [1.0, 10.0, 0.1];

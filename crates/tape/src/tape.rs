@@ -144,6 +144,23 @@ impl Tape {
         }
     }
 
+    /// Clears the tape as [`Tape::clear`] does, but hands back the values of `vars` (in their
+    /// order) instead of keeping them: how values moved onto the tape without a copy (with
+    /// [`Tape::leaf`] or [`Tape::constant`], a model's parameters say) return to their owner.
+    ///
+    /// # Panics
+    /// When a variable is not on this tape (a programming error). A variable listed twice gets
+    /// an empty matrix the second time.
+    #[track_caller]
+    pub fn clear_returning(&mut self, vars: &[Var]) -> Vec<Mat<f64>> {
+        let values = vars
+            .iter()
+            .map(|v| std::mem::replace(&mut self.nodes[v.0].value, Mat::new()))
+            .collect();
+        self.clear();
+        values
+    }
+
     /// Takes back the matrices of a backward pass (after their gradients have been read), for
     /// the next pass on this tape.
     pub fn recycle(&self, gradients: Gradients) {

@@ -231,3 +231,23 @@ fn a_frozen_layer_gives_the_bits_of_the_bound_one_and_its_input_gradient() {
         }
     }
 }
+
+#[test]
+fn clear_returning_hands_back_the_values_moved_onto_the_tape() {
+    let mut rng = StdRng::seed_from_u64(21);
+    let (w, x) = (random(&mut rng, 4, 3), random(&mut rng, 3, 5));
+    let mut tape = Tape::new();
+    let wv = tape.leaf(w.clone());
+    let xv = tape.constant(x.clone());
+    let y = tape.matmul(wv, xv);
+    let loss = weighted(&mut tape, y);
+    let g = tape.backward(loss);
+    assert_eq!(g.wrt(wv).nrows(), 4);
+    tape.recycle(g);
+    let back = tape.clear_returning(&[xv, wv, xv]);
+    assert!(tape.is_empty());
+    assert_eq!(bits(back[0].as_ref()), bits(x.as_ref()));
+    assert_eq!(bits(back[1].as_ref()), bits(w.as_ref()));
+    // Listed twice: the second time there is nothing left to hand back.
+    assert_eq!((back[2].nrows(), back[2].ncols()), (0, 0));
+}
