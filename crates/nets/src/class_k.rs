@@ -296,8 +296,8 @@ impl ClassKNet {
         let mut h = x;
         let mut out = Vec::with_capacity(layers - 1);
         for k in 0..layers {
-            h = tape.matmul(abs_w[k], h);
-            h = tape.add_col(h, vars[2 * k + 1]);
+            // |W_k| h + b_k as one node (the bits of `matmul` and `add_col` apart).
+            h = tape.affine(abs_w[k], h, vars[2 * k + 1], amcbf_tape::Activation::Identity);
             if k + 1 < layers {
                 if act == Activation::Softplus {
                     let s = tape.sigmoid(h);
