@@ -297,7 +297,12 @@ impl ClassKNet {
         let mut out = Vec::with_capacity(layers - 1);
         for k in 0..layers {
             // |W_k| h + b_k as one node (the bits of `matmul` and `add_col` apart).
-            h = tape.affine(abs_w[k], h, vars[2 * k + 1], amcbf_tape::Activation::Identity);
+            h = tape.affine(
+                abs_w[k],
+                h,
+                vars[2 * k + 1],
+                amcbf_tape::Activation::Identity,
+            );
             if k + 1 < layers {
                 if act == Activation::Softplus {
                     let s = tape.sigmoid(h);

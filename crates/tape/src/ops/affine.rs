@@ -161,7 +161,11 @@ pub(crate) fn backward(
             match kind {
                 Unary::Relu => {
                     grad_cols(&mut g, sums, &layer.pre, out, grad, |p, _| {
-                        f64::from(p > 0.0)
+                        if p > 0.0 {
+                            1.0
+                        } else {
+                            0.0
+                        }
                     });
                 }
                 Unary::Tanh => grad_cols(&mut g, sums, &layer.pre, out, grad, |_, y| 1.0 - y * y),

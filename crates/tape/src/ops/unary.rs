@@ -68,7 +68,13 @@ impl Unary {
             Unary::Scale(s) => s,
             Unary::Offset(_) => 1.0,
             Unary::Neg => -1.0,
-            Unary::Relu => f64::from(x > 0.0),
+            Unary::Relu => {
+                if x > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
             Unary::Tanh => 1.0 - y * y,
             Unary::Softplus => sigmoid(x),
             Unary::Sigmoid => y * (1.0 - y),
@@ -88,7 +94,13 @@ impl Unary {
             Unary::Sqrt => 0.5 / y,
             Unary::Recip => -y * y,
             Unary::Ln => 1.0 / x,
-            Unary::Clamp(lo, hi) => f64::from(x > lo && x < hi),
+            Unary::Clamp(lo, hi) => {
+                if x > lo && x < hi {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
         }
     }
 }
