@@ -107,7 +107,19 @@ impl Unary {
 
 impl Tape {
     fn unary(&mut self, kind: Unary, a: Var) -> Var {
-        let out = map(self, &self.nodes[a.0].value, |x| kind.forward(x));
+        let x = &self.nodes[a.0].value;
+        // The cheap kinds get a loop of their own, each with its variant spelled out so that
+        // `forward` folds to one expression and the loop vectorises; the rest share one loop.
+        let out = match kind {
+            Unary::Scale(s) => map(self, x, |v| Unary::Scale(s).forward(v)),
+            Unary::Offset(c) => map(self, x, |v| Unary::Offset(c).forward(v)),
+            Unary::Neg => map(self, x, |v| Unary::Neg.forward(v)),
+            Unary::Relu => map(self, x, |v| Unary::Relu.forward(v)),
+            Unary::Abs => map(self, x, |v| Unary::Abs.forward(v)),
+            Unary::Square => map(self, x, |v| Unary::Square.forward(v)),
+            Unary::Clamp(lo, hi) => map(self, x, |v| Unary::Clamp(lo, hi).forward(v)),
+            _ => map(self, x, |v| kind.forward(v)),
+        };
         self.push(out, Op::Unary(kind, a))
     }
 
@@ -186,13 +198,47 @@ pub(crate) fn backward(
     grads: &mut [Option<Mat<f64>>],
 ) {
     let x = &tape.nodes[a.0].value;
-    // One pass: g * dy/dx, entry by entry.
+    // One pass: g * dy/dx, entry by entry; the cheap kinds with their variant spelled out, as in
+    // the forward pass.
     let mut g = tape.buffer(x.nrows(), x.ncols());
-    for j in 0..x.ncols() {
-        let (xs, ys, gs) = (x.col_as_slice(j), out.col_as_slice(j), grad.col_as_slice(j));
-        for (((o, x), y), g) in g.col_as_slice_mut(j).iter_mut().zip(xs).zip(ys).zip(gs) {
-            *o = g * kind.derivative(*x, *y);
+    match kind {
+        Unary::Scale(s) => grad_times(&mut g, x, out, grad, |x, y| {
+            Unary::Scale(s).derivative(x, y)
+        }),
+        Unary::Offset(c) => {
+            grad_times(&mut g, x, out, grad, |x, y| {
+                Unary::Offset(c).derivative(x, y)
+            });
         }
+        Unary::Neg => grad_times(&mut g, x, out, grad, |x, y| Unary::Neg.derivative(x, y)),
+        Unary::Relu => grad_times(&mut g, x, out, grad, |x, y| Unary::Relu.derivative(x, y)),
+        Unary::Abs => grad_times(&mut g, x, out, grad, |x, y| Unary::Abs.derivative(x, y)),
+        Unary::Square => grad_times(&mut g, x, out, grad, |x, y| Unary::Square.derivative(x, y)),
+        Unary::Sigmoid => grad_times(&mut g, x, out, grad, |x, y| Unary::Sigmoid.derivative(x, y)),
+        Unary::Tanh => grad_times(&mut g, x, out, grad, |x, y| Unary::Tanh.derivative(x, y)),
+        Unary::Clamp(lo, hi) => {
+            grad_times(&mut g, x, out, grad, |x, y| {
+                Unary::Clamp(lo, hi).derivative(x, y)
+            });
+        }
+        _ => grad_times(&mut g, x, out, grad, |x, y| kind.derivative(x, y)),
     }
     accumulate(tape, grads, a, g);
+}
+
+/// `g = grad * d(x, y)`, entry by entry.
+#[inline(always)]
+fn grad_times(
+    g: &mut Mat<f64>,
+    x: &Mat<f64>,
+    y: &Mat<f64>,
+    grad: &Mat<f64>,
+    d: impl Fn(f64, f64) -> f64,
+) {
+    for j in 0..x.ncols() {
+        let (xs, ys, gs) = (x.col_as_slice(j), y.col_as_slice(j), grad.col_as_slice(j));
+        for (((o, x), y), g) in g.col_as_slice_mut(j).iter_mut().zip(xs).zip(ys).zip(gs) {
+            *o = g * d(*x, *y);
+        }
+    }
 }
