@@ -143,9 +143,7 @@ pub(crate) fn tape_terms(
 ) -> Terms<Var> {
     let per = terms_per_obstacle(kind);
     terms_with(kind, |t| {
-        let rows: Vec<Var> = (0..count)
-            .map(|o| tape.slice_rows(terms, o * per + t, 1))
-            .collect();
-        tape.concat_cols(&rows)
+        let rows: Vec<usize> = (0..count).map(|o| o * per + t).collect();
+        tape.rows_side_by_side(terms, &rows)
     })
 }

@@ -133,6 +133,12 @@ proptest! {
             let sum = t.add(rows, cols);
             t.add(sum, whole)
         });
+        let rows: Vec<usize> = (0..r + 1).map(|k| (k * 5 + seed as usize) % r).collect();
+        assert_close("rows_side_by_side", std::slice::from_ref(&a), |t, v| {
+            let y = t.rows_side_by_side(v[0], &rows);
+            let y = t.square(y);
+            weighted_sum(t, y)
+        });
         let index: Vec<usize> = (0..c + 2).map(|k| (k * 3 + seed as usize) % c).collect();
         assert_close("gather_cols", &[a], |t, v| { let y = t.gather_cols(v[0], &index); let y = t.square(y); weighted_sum(t, y) });
     }
@@ -320,4 +326,34 @@ fn shape_mismatch_names_both_shapes() {
     let a = tape.leaf(Mat::zeros(2, 3));
     let b = tape.leaf(Mat::zeros(2, 3));
     tape.matmul(a, b);
+}
+
+#[test]
+fn rows_side_by_side_has_the_bits_of_slices_concatenated() {
+    let mut rng = StdRng::seed_from_u64(31);
+    let a = random(&mut rng, 5, 4);
+    let rows = [3, 0, 4, 1];
+    let bits = |m: amcbf_tape::MatRef<'_, f64>| -> Vec<u64> {
+        (0..m.ncols())
+            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
+            .collect()
+    };
+    let run = |fused: bool| {
+        let mut t = Tape::new();
+        let x = t.leaf(a.clone());
+        // Another use of x first, so that the rows' gradients add to an existing one.
+        let sq = t.square(x);
+        let y = if fused {
+            t.rows_side_by_side(x, &rows)
+        } else {
+            let parts: Vec<Var> = rows.iter().map(|&i| t.slice_rows(x, i, 1)).collect();
+            t.concat_cols(&parts)
+        };
+        let y3 = t.tanh(y);
+        let (s1, s2) = (weighted_sum(&mut t, sq), weighted_sum(&mut t, y3));
+        let loss = t.add(s1, s2);
+        let g = t.backward(loss);
+        (bits(t.value(y)), bits(g.wrt(x).as_ref()))
+    };
+    assert_eq!(run(true), run(false));
 }

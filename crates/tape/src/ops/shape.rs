@@ -10,6 +10,7 @@ pub(crate) enum Shape {
     ConcatRows(Vec<Var>),
     ConcatCols(Vec<Var>),
     GatherCols { x: Var, index: Vec<usize> },
+    RowsSideBySide { x: Var, rows: Vec<usize> },
 }
 
 impl Shape {
@@ -17,7 +18,8 @@ impl Shape {
         match self {
             Shape::SliceRows { x, .. }
             | Shape::SliceCols { x, .. }
-            | Shape::GatherCols { x, .. } => f(*x),
+            | Shape::GatherCols { x, .. }
+            | Shape::RowsSideBySide { x, .. } => f(*x),
             Shape::ConcatRows(parts) | Shape::ConcatCols(parts) => parts.iter().any(|v| f(*v)),
         }
     }
@@ -52,6 +54,14 @@ impl Shape {
                         accumulate_block(tape, grads, *p, (r, c), (0, 0), grad.subcols(at, c));
                     }
                     at += c;
+                }
+            }
+            Shape::RowsSideBySide { x, rows } => {
+                // Last row first: the order in which the slices this op stands for (one a row,
+                // recorded just before their concatenation) sent their gradients.
+                let (r, c) = shape(x);
+                for (k, &row) in rows.iter().enumerate().rev() {
+                    accumulate_block(tape, grads, *x, (r, c), (row, 0), grad.subcols(k * c, c));
                 }
             }
             Shape::GatherCols { x, index } => {
@@ -147,6 +157,30 @@ impl Tape {
             at += v.ncols();
         }
         self.push(out, Op::Shape(Shape::ConcatCols(parts.to_vec())))
+    }
+
+    /// Rows `rows[0], rows[1], ...` of `x` side by side, as one row (`1 x (rows.len() cols)`):
+    /// the values and gradients of `concat_cols` over a `slice_rows` of each, in one node.
+    #[track_caller]
+    pub fn rows_side_by_side(&mut self, x: Var, rows: &[usize]) -> Var {
+        let v = &self.nodes[x.0].value;
+        let (r, c) = (v.nrows(), v.ncols());
+        if let Some(bad) = rows.iter().find(|&&i| i >= r) {
+            panic!("rows_side_by_side: row {bad} of a {r}x{c} matrix");
+        }
+        let mut out = self.buffer(1, rows.len() * c);
+        for (k, &row) in rows.iter().enumerate() {
+            for j in 0..c {
+                out[(0, k * c + j)] = v[(row, j)];
+            }
+        }
+        self.push(
+            out,
+            Op::Shape(Shape::RowsSideBySide {
+                x,
+                rows: rows.to_vec(),
+            }),
+        )
     }
 
     /// Columns `index[0], index[1], ...` of `x` (repeats allowed; their gradients add up).
