@@ -238,10 +238,10 @@ impl SafetyFilter {
         let off = control_offset(self.kind);
         let group = tape_terms(tape, self.kind, terms, count);
         let all = rhs(&mut OnTape { tape, kappa, vars }, group);
-        for o in 0..count {
-            h_rows.push(tape.slice_cols(all, o * b, b));
-            let c = tape.slice_rows(terms, o * per + off, self.controls);
-            g_rows.push(tape.neg(c));
-        }
+        debug_assert_eq!(tape.shape(all).1, count * b);
+        h_rows.push(tape.fold_row(all, count));
+        let starts: Vec<usize> = (0..count).map(|o| o * per + off).collect();
+        let c = tape.row_blocks(terms, &starts, self.controls);
+        g_rows.push(tape.neg(c));
     }
 }

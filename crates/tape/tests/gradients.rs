@@ -139,6 +139,18 @@ proptest! {
             let y = t.square(y);
             weighted_sum(t, y)
         });
+        let starts: Vec<usize> = (0..3).map(|k| (k * 3 + seed as usize) % (r - 1)).collect();
+        assert_close("row_blocks", std::slice::from_ref(&a), |t, v| {
+            let y = t.row_blocks(v[0], &starts, 2);
+            let y = t.square(y);
+            weighted_sum(t, y)
+        });
+        let row = random(&mut rng, 1, r * c);
+        assert_close("fold_row", std::slice::from_ref(&row), |t, v| {
+            let y = t.fold_row(v[0], r);
+            let y = t.square(y);
+            weighted_sum(t, y)
+        });
         let index: Vec<usize> = (0..c + 2).map(|k| (k * 3 + seed as usize) % c).collect();
         assert_close("gather_cols", &[a], |t, v| { let y = t.gather_cols(v[0], &index); let y = t.square(y); weighted_sum(t, y) });
     }
@@ -354,6 +366,46 @@ fn rows_side_by_side_has_the_bits_of_slices_concatenated() {
         let loss = t.add(s1, s2);
         let g = t.backward(loss);
         (bits(t.value(y)), bits(g.wrt(x).as_ref()))
+    };
+    assert_eq!(run(true), run(false));
+}
+
+#[test]
+fn row_blocks_and_fold_row_have_the_bits_of_slices_concatenated() {
+    let mut rng = StdRng::seed_from_u64(32);
+    let a = random(&mut rng, 7, 4);
+    let starts = [4, 0, 2];
+    let bits = |m: amcbf_tape::MatRef<'_, f64>| -> Vec<u64> {
+        (0..m.ncols())
+            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
+            .collect()
+    };
+    let run = |fused: bool| {
+        let mut t = Tape::new();
+        let x = t.leaf(a.clone());
+        let sq = t.square(x);
+        let flat = t.rows_side_by_side(x, &[1, 5, 6]);
+        let (blocks, folded) = if fused {
+            (t.row_blocks(x, &starts, 3), t.fold_row(flat, 3))
+        } else {
+            let parts: Vec<Var> = starts.iter().map(|&s| t.slice_rows(x, s, 3)).collect();
+            let cols: Vec<Var> = (0..3).map(|o| t.slice_cols(flat, o * 4, 4)).collect();
+            (t.concat_rows(&parts), t.concat_rows(&cols))
+        };
+        let (b3, f3) = (t.tanh(blocks), t.sin(folded));
+        let (s1, s2, s3) = (
+            weighted_sum(&mut t, sq),
+            weighted_sum(&mut t, b3),
+            weighted_sum(&mut t, f3),
+        );
+        let s12 = t.add(s1, s2);
+        let loss = t.add(s12, s3);
+        let g = t.backward(loss);
+        (
+            bits(t.value(blocks)),
+            bits(t.value(folded)),
+            bits(g.wrt(x).as_ref()),
+        )
     };
     assert_eq!(run(true), run(false));
 }

@@ -5,12 +5,35 @@ use crate::tape::{accumulate, accumulate_block, copy_into, Tape, Var};
 
 /// Slices, concatenations and gathers: operations that move entries without arithmetic.
 pub(crate) enum Shape {
-    SliceRows { x: Var, start: usize, len: usize },
-    SliceCols { x: Var, start: usize, len: usize },
+    SliceRows {
+        x: Var,
+        start: usize,
+        len: usize,
+    },
+    SliceCols {
+        x: Var,
+        start: usize,
+        len: usize,
+    },
     ConcatRows(Vec<Var>),
     ConcatCols(Vec<Var>),
-    GatherCols { x: Var, index: Vec<usize> },
-    RowsSideBySide { x: Var, rows: Vec<usize> },
+    GatherCols {
+        x: Var,
+        index: Vec<usize>,
+    },
+    RowsSideBySide {
+        x: Var,
+        rows: Vec<usize>,
+    },
+    RowBlocks {
+        x: Var,
+        starts: Vec<usize>,
+        len: usize,
+    },
+    FoldRow {
+        x: Var,
+        rows: usize,
+    },
 }
 
 impl Shape {
@@ -19,7 +42,9 @@ impl Shape {
             Shape::SliceRows { x, .. }
             | Shape::SliceCols { x, .. }
             | Shape::GatherCols { x, .. }
-            | Shape::RowsSideBySide { x, .. } => f(*x),
+            | Shape::RowsSideBySide { x, .. }
+            | Shape::RowBlocks { x, .. }
+            | Shape::FoldRow { x, .. } => f(*x),
             Shape::ConcatRows(parts) | Shape::ConcatCols(parts) => parts.iter().any(|v| f(*v)),
         }
     }
@@ -62,6 +87,20 @@ impl Shape {
                 let (r, c) = shape(x);
                 for (k, &row) in rows.iter().enumerate().rev() {
                     accumulate_block(tape, grads, *x, (r, c), (row, 0), grad.subcols(k * c, c));
+                }
+            }
+            Shape::RowBlocks { x, starts, len } => {
+                // Last block first, as the slices this op stands for sent their gradients.
+                for (k, &start) in starts.iter().enumerate().rev() {
+                    let block = grad.subrows(k * len, *len);
+                    accumulate_block(tape, grads, *x, shape(x), (start, 0), block);
+                }
+            }
+            Shape::FoldRow { x, rows } => {
+                let c = grad.ncols();
+                for o in (0..*rows).rev() {
+                    let block = grad.subrows(o, 1);
+                    accumulate_block(tape, grads, *x, shape(x), (0, o * c), block);
                 }
             }
             Shape::GatherCols { x, index } => {
@@ -181,6 +220,49 @@ impl Tape {
                 rows: rows.to_vec(),
             }),
         )
+    }
+
+    /// The blocks of `len` rows of `x` starting at `starts[0], starts[1], ...`, stacked
+    /// (`starts.len() len x cols`): the values and gradients of `concat_rows` over a
+    /// `slice_rows` of each, in one node.
+    #[track_caller]
+    pub fn row_blocks(&mut self, x: Var, starts: &[usize], len: usize) -> Var {
+        let v = &self.nodes[x.0].value;
+        let (r, c) = (v.nrows(), v.ncols());
+        if let Some(bad) = starts.iter().find(|&&s| s + len > r) {
+            panic!("row_blocks: rows {bad}..{} of a {r}x{c} matrix", bad + len);
+        }
+        let mut out = self.buffer(starts.len() * len, c);
+        for (k, &start) in starts.iter().enumerate() {
+            copy_into(
+                out.as_mut().subrows_mut(k * len, len),
+                v.as_ref().subrows(start, len),
+            );
+        }
+        self.push(
+            out,
+            Op::Shape(Shape::RowBlocks {
+                x,
+                starts: starts.to_vec(),
+                len,
+            }),
+        )
+    }
+
+    /// A `1 x (rows c)` row as `rows x c`, its blocks of `c` one under another: the values and
+    /// gradients of `concat_rows` over a `slice_cols` of each block, in one node.
+    #[track_caller]
+    pub fn fold_row(&mut self, x: Var, rows: usize) -> Var {
+        let v = &self.nodes[x.0].value;
+        assert!(
+            v.nrows() == 1 && rows > 0 && v.ncols() % rows == 0,
+            "fold_row: a {}x{} matrix into {rows} rows",
+            v.nrows(),
+            v.ncols()
+        );
+        let c = v.ncols() / rows;
+        let out = self.filled_with(rows, c, |o, j| v[(0, o * c + j)]);
+        self.push(out, Op::Shape(Shape::FoldRow { x, rows }))
     }
 
     /// Columns `index[0], index[1], ...` of `x` (repeats allowed; their gradients add up).
