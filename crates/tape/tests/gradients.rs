@@ -21,6 +21,13 @@ fn random(rng: &mut StdRng, r: usize, c: usize) -> Mat<f64> {
     })
 }
 
+/// Every entry's bits, column after column.
+fn bits(m: MatRef<'_, f64>) -> Vec<u64> {
+    (0..m.ncols())
+        .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
+        .collect()
+}
+
 /// A scalar loss that weights every entry differently, so that no gradient is hidden by symmetry.
 fn weighted_sum(tape: &mut Tape, x: Var) -> Var {
     let (r, c) = tape.shape(x);
@@ -345,11 +352,6 @@ fn rows_side_by_side_has_the_bits_of_slices_concatenated() {
     let mut rng = StdRng::seed_from_u64(31);
     let a = random(&mut rng, 5, 4);
     let rows = [3, 0, 4, 1];
-    let bits = |m: amcbf_tape::MatRef<'_, f64>| -> Vec<u64> {
-        (0..m.ncols())
-            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
-            .collect()
-    };
     let run = |fused: bool| {
         let mut t = Tape::new();
         let x = t.leaf(a.clone());
@@ -375,11 +377,6 @@ fn row_blocks_and_fold_row_have_the_bits_of_slices_concatenated() {
     let mut rng = StdRng::seed_from_u64(32);
     let a = random(&mut rng, 7, 4);
     let starts = [4, 0, 2];
-    let bits = |m: amcbf_tape::MatRef<'_, f64>| -> Vec<u64> {
-        (0..m.ncols())
-            .flat_map(|j| (0..m.nrows()).map(move |i| m[(i, j)].to_bits()))
-            .collect()
-    };
     let run = |fused: bool| {
         let mut t = Tape::new();
         let x = t.leaf(a.clone());
