@@ -5,7 +5,7 @@
 use faer::{Mat, MatRef};
 
 use crate::ops::unary::Unary;
-use crate::ops::{matmul, Op};
+use crate::ops::{broadcast, grad_times, matmul, Op};
 use crate::tape::{accumulate, Tape, Var};
 
 /// The activation of [`Tape::affine`].
@@ -119,11 +119,11 @@ impl Tape {
             }
             Some(kind) => {
                 let mut out = self.buffer(r, c);
-                // The bias and the activation in one pass; the common activations get their own
-                // loop (the same arithmetic as `Unary::forward`, without a match per entry).
+                // The bias and the activation in one pass; relu gets its own loop, its variant
+                // spelled out so that `Unary::forward` folds to one expression.
                 match kind {
                     Unary::Relu => add_bias(&mut pre, bias, |j, col| {
-                        map_col(out.col_as_slice_mut(j), col, |p| p.max(0.0));
+                        map_col(out.col_as_slice_mut(j), col, |p| Unary::Relu.forward(p));
                     }),
                     _ => add_bias(&mut pre, bias, |j, col| {
                         map_col(out.col_as_slice_mut(j), col, |p| kind.forward(p));
@@ -145,42 +145,36 @@ pub(crate) fn backward(
     grads: &mut [Option<Mat<f64>>],
 ) {
     let (r, c) = (grad.nrows(), grad.ncols());
-    // The bias gradient, when it is wanted, is summed in the same pass that makes each column
-    // of g_pre (the order of `broadcast::row_sums`: from -0.0, column after column).
-    let mut gb = tape.requires_grad(layer.b).then(|| {
-        let mut sums = tape.buffer(r, 1);
-        sums.fill(-0.0);
-        sums
-    });
-    let g_act = match layer.act {
-        None => None,
+    let wants_b = tape.requires_grad(layer.b);
+    let (g_act, gb) = match layer.act {
+        None => (None, wants_b.then(|| broadcast::row_sums(tape, grad))),
         Some(kind) => {
             let mut g = tape.buffer(r, c);
+            // The bias gradient, when wanted, is summed in the pass that makes g_pre (in the
+            // order of `broadcast::row_sums`: from -0.0, column after column).
+            let mut gb = wants_b.then(|| {
+                let mut sums = tape.buffer(r, 1);
+                sums.fill(-0.0);
+                sums
+            });
             let sums = gb.as_mut().map(|s| s.col_as_slice_mut(0));
-            // As `Unary::derivative`, with the common activations in their own loops.
+            let pre = &layer.pre;
+            // The common activations with their variant spelled out, so that
+            // `Unary::derivative` folds to one expression (as in `unary`).
             match kind {
-                Unary::Relu => {
-                    grad_cols(&mut g, sums, &layer.pre, out, grad, |p, _| {
-                        if p > 0.0 {
-                            1.0
-                        } else {
-                            0.0
-                        }
-                    });
-                }
-                Unary::Tanh => grad_cols(&mut g, sums, &layer.pre, out, grad, |_, y| 1.0 - y * y),
-                _ => grad_cols(&mut g, sums, &layer.pre, out, grad, |p, y| {
-                    kind.derivative(p, y)
+                Unary::Relu => grad_times(&mut g, sums, pre, out, grad, |p, y| {
+                    Unary::Relu.derivative(p, y)
                 }),
+                Unary::Tanh => grad_times(&mut g, sums, pre, out, grad, |p, y| {
+                    Unary::Tanh.derivative(p, y)
+                }),
+                _ => grad_times(&mut g, sums, pre, out, grad, |p, y| kind.derivative(p, y)),
             }
-            Some(g)
+            (Some(g), gb)
         }
     };
     let g_pre = g_act.as_ref().unwrap_or(grad);
-    if let Some(mut sums) = gb {
-        if layer.act.is_none() {
-            add_cols(sums.col_as_slice_mut(0), g_pre);
-        }
+    if let Some(sums) = gb {
         accumulate(tape, grads, layer.b, sums);
     }
     // dW = g_pre x^T, dx = W^T g_pre, as the product node sends them.
@@ -208,43 +202,5 @@ fn add_bias(pre: &mut Mat<f64>, bias: &[f64], mut then: impl FnMut(usize, &[f64]
 fn map_col(out: &mut [f64], pre: &[f64], f: impl Fn(f64) -> f64) {
     for (o, p) in out.iter_mut().zip(pre) {
         *o = f(*p);
-    }
-}
-
-/// `g_pre = grad * d(pre, out)`, entry by entry, adding each column of `g_pre` into `sums`
-/// when given.
-#[inline(always)]
-fn grad_cols(
-    g_pre: &mut Mat<f64>,
-    mut sums: Option<&mut [f64]>,
-    pre: &Mat<f64>,
-    out: &Mat<f64>,
-    grad: &Mat<f64>,
-    d: impl Fn(f64, f64) -> f64,
-) {
-    for j in 0..grad.ncols() {
-        let (p, y, gs) = (
-            pre.col_as_slice(j),
-            out.col_as_slice(j),
-            grad.col_as_slice(j),
-        );
-        let col = g_pre.col_as_slice_mut(j);
-        for (((o, p), y), g) in col.iter_mut().zip(p).zip(y).zip(gs) {
-            *o = g * d(*p, *y);
-        }
-        if let Some(s) = sums.as_deref_mut() {
-            for (s, v) in s.iter_mut().zip(col.iter()) {
-                *s += v;
-            }
-        }
-    }
-}
-
-/// `sums += ` every column of `m`, column after column.
-fn add_cols(sums: &mut [f64], m: &Mat<f64>) {
-    for j in 0..m.ncols() {
-        for (s, v) in sums.iter_mut().zip(m.col_as_slice(j)) {
-            *s += v;
-        }
     }
 }

@@ -1,6 +1,6 @@
 use faer::Mat;
 
-use crate::ops::{map, Op};
+use crate::ops::{grad_times, map, Op};
 use crate::tape::{accumulate, Tape, Var};
 
 /// Elementwise functions of one matrix.
@@ -34,6 +34,8 @@ fn sigmoid(x: f64) -> f64 {
 }
 
 impl Unary {
+    // Inlined everywhere, so that a call on a spelled-out variant folds to its one expression.
+    #[inline(always)]
     pub(crate) fn forward(self, x: f64) -> f64 {
         match self {
             Unary::Scale(s) => s * x,
@@ -63,6 +65,7 @@ impl Unary {
     }
 
     /// `dy/dx` from the input `x` and the output `y`.
+    #[inline(always)]
     pub(crate) fn derivative(self, x: f64, y: f64) -> f64 {
         match self {
             Unary::Scale(s) => s,
@@ -202,43 +205,38 @@ pub(crate) fn backward(
     // the forward pass.
     let mut g = tape.buffer(x.nrows(), x.ncols());
     match kind {
-        Unary::Scale(s) => grad_times(&mut g, x, out, grad, |x, y| {
+        Unary::Scale(s) => grad_times(&mut g, None, x, out, grad, |x, y| {
             Unary::Scale(s).derivative(x, y)
         }),
         Unary::Offset(c) => {
-            grad_times(&mut g, x, out, grad, |x, y| {
+            grad_times(&mut g, None, x, out, grad, |x, y| {
                 Unary::Offset(c).derivative(x, y)
             });
         }
-        Unary::Neg => grad_times(&mut g, x, out, grad, |x, y| Unary::Neg.derivative(x, y)),
-        Unary::Relu => grad_times(&mut g, x, out, grad, |x, y| Unary::Relu.derivative(x, y)),
-        Unary::Abs => grad_times(&mut g, x, out, grad, |x, y| Unary::Abs.derivative(x, y)),
-        Unary::Square => grad_times(&mut g, x, out, grad, |x, y| Unary::Square.derivative(x, y)),
-        Unary::Sigmoid => grad_times(&mut g, x, out, grad, |x, y| Unary::Sigmoid.derivative(x, y)),
-        Unary::Tanh => grad_times(&mut g, x, out, grad, |x, y| Unary::Tanh.derivative(x, y)),
+        Unary::Neg => grad_times(&mut g, None, x, out, grad, |x, y| {
+            Unary::Neg.derivative(x, y)
+        }),
+        Unary::Relu => grad_times(&mut g, None, x, out, grad, |x, y| {
+            Unary::Relu.derivative(x, y)
+        }),
+        Unary::Abs => grad_times(&mut g, None, x, out, grad, |x, y| {
+            Unary::Abs.derivative(x, y)
+        }),
+        Unary::Square => grad_times(&mut g, None, x, out, grad, |x, y| {
+            Unary::Square.derivative(x, y)
+        }),
+        Unary::Sigmoid => grad_times(&mut g, None, x, out, grad, |x, y| {
+            Unary::Sigmoid.derivative(x, y)
+        }),
+        Unary::Tanh => grad_times(&mut g, None, x, out, grad, |x, y| {
+            Unary::Tanh.derivative(x, y)
+        }),
         Unary::Clamp(lo, hi) => {
-            grad_times(&mut g, x, out, grad, |x, y| {
+            grad_times(&mut g, None, x, out, grad, |x, y| {
                 Unary::Clamp(lo, hi).derivative(x, y)
             });
         }
-        _ => grad_times(&mut g, x, out, grad, |x, y| kind.derivative(x, y)),
+        _ => grad_times(&mut g, None, x, out, grad, |x, y| kind.derivative(x, y)),
     }
     accumulate(tape, grads, a, g);
-}
-
-/// `g = grad * d(x, y)`, entry by entry.
-#[inline(always)]
-fn grad_times(
-    g: &mut Mat<f64>,
-    x: &Mat<f64>,
-    y: &Mat<f64>,
-    grad: &Mat<f64>,
-    d: impl Fn(f64, f64) -> f64,
-) {
-    for j in 0..x.ncols() {
-        let (xs, ys, gs) = (x.col_as_slice(j), y.col_as_slice(j), grad.col_as_slice(j));
-        for (((o, x), y), g) in g.col_as_slice_mut(j).iter_mut().zip(xs).zip(ys).zip(gs) {
-            *o = g * d(*x, *y);
-        }
-    }
 }
