@@ -128,9 +128,17 @@ impl BatchLayer {
         work_us: impl FnOnce() -> f64,
         run: impl Fn(usize) -> Vec<T> + Sync,
     ) -> Vec<T> {
-        let pool = match &self.pool {
-            Some(pool) if work_us() >= PARALLEL_MIN_WORK_US => pool,
-            _ => return (0..self.threads()).flat_map(run).collect(),
+        self.split_on(self.pool_for(work_us), run)
+    }
+
+    /// [`BatchLayer::split`] on `pool`, or on the calling thread without one.
+    fn split_on<T: Send>(
+        &self,
+        pool: Option<&rayon::ThreadPool>,
+        run: impl Fn(usize) -> Vec<T> + Sync,
+    ) -> Vec<T> {
+        let Some(pool) = pool else {
+            return (0..self.threads()).flat_map(run).collect();
         };
         let mut parts: Vec<Vec<T>> = (0..self.threads()).map(|_| Vec::new()).collect();
         let (first, rest) = parts.split_at_mut(1);
@@ -142,6 +150,14 @@ impl BatchLayer {
             first[0] = run(0);
         });
         parts.into_iter().flatten().collect()
+    }
+
+    /// The pool to split a call across: there is one, and the call's estimated serial work
+    /// `work_us()` (estimated only then) reaches [`PARALLEL_MIN_WORK_US`].
+    fn pool_for(&self, work_us: impl FnOnce() -> f64) -> Option<&rayon::ThreadPool> {
+        self.pool
+            .as_ref()
+            .filter(|_| work_us() >= PARALLEL_MIN_WORK_US)
     }
 
     /// Runs `run` on the chunks of `0..len` that [`BatchLayer::solve`] gives each thread (in
@@ -212,61 +228,46 @@ impl BatchLayer {
                 })
                 .sum()
         };
-        let solve = |layer: &mut QpLayer, p: &QpProblem, sol: &mut QpSolution| match relax {
-            Some(r) => layer
-                .solve_or_relax_into(p, r, sol)
-                .expect("relaxation validated above"),
-            None => layer.solve_into(p, sol),
-        };
-        let parallel = self.pool.is_some() && work() >= PARALLEL_MIN_WORK_US;
-        if !parallel {
-            // On this thread, into the spares themselves: each chunk with its thread's layer,
-            // as the parallel split runs them.
-            spares.truncate(problems.len());
-            while spares.len() < problems.len() {
-                spares.push(QpSolution::empty(
-                    crate::solution::QpStatus::NumericalError,
-                    0,
-                    0,
-                ));
+        // One solution a problem, the spares first: every one is written over in place.
+        spares.truncate(problems.len());
+        spares.resize_with(problems.len(), || {
+            QpSolution::empty(crate::solution::QpStatus::NumericalError, 0, 0)
+        });
+        // Chunk `t` on thread `t`'s layer, as `split` runs them.
+        let solve_chunk = |t: usize, ps: &[QpProblem], sols: &mut [QpSolution]| {
+            let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
+            for (p, sol) in ps.iter().zip(sols) {
+                match relax {
+                    Some(r) => layer
+                        .solve_or_relax_into(p, r, sol)
+                        .expect("relaxation validated above"),
+                    None => layer.solve_into(p, sol),
+                }
             }
+        };
+        let Some(pool) = self.pool_for(work) else {
             for (t, (ps, sols)) in problems
                 .chunks(chunk)
                 .zip(spares.chunks_mut(chunk))
                 .enumerate()
             {
-                let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
-                for (p, sol) in ps.iter().zip(sols) {
-                    solve(&mut layer, p, sol);
-                }
+                solve_chunk(t, ps, sols);
             }
             return Ok(spares);
-        }
-        // Each chunk's spares, for its thread alone.
-        let mut per_chunk: Vec<Mutex<Vec<QpSolution>>> = Vec::with_capacity(self.threads());
+        };
+        // In parallel: each thread solves into its own chunk of the spares, joined in order.
+        let mut parts: Vec<Mutex<Vec<QpSolution>>> = Vec::with_capacity(self.threads());
         for _ in 0..self.threads() {
-            let take = chunk.min(spares.len());
-            per_chunk.push(Mutex::new(spares.split_off(spares.len() - take)));
+            let rest = spares.split_off(chunk.min(spares.len()));
+            parts.push(Mutex::new(std::mem::replace(&mut spares, rest)));
         }
-        let run = |t: usize| -> Vec<QpSolution> {
+        Ok(self.split_on(Some(pool), |t| {
             let start = (t * chunk).min(problems.len());
             let end = ((t + 1) * chunk).min(problems.len());
-            let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
-            let mut mine =
-                std::mem::take(&mut *per_chunk[t].lock().unwrap_or_else(|e| e.into_inner()));
-            problems[start..end]
-                .iter()
-                .map(|p| {
-                    let mut sol = mine.pop().unwrap_or_else(|| {
-                        QpSolution::empty(crate::solution::QpStatus::NumericalError, 0, 0)
-                    });
-                    solve(&mut layer, p, &mut sol);
-                    sol
-                })
-                .collect()
-        };
-        // Already decided: parallel.
-        Ok(self.split(|| PARALLEL_MIN_WORK_US, run))
+            let mut sols = std::mem::take(&mut *parts[t].lock().unwrap_or_else(|e| e.into_inner()));
+            solve_chunk(t, &problems[start..end], &mut sols);
+            sols
+        }))
     }
 
     /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).
