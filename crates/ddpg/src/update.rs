@@ -1,7 +1,7 @@
 //! One gradient update: the critics on TD targets, then (every `policy_delay` updates) the actor
 //! and the class-K functions through the H-step objective, then the targets.
 
-use amcbf_nets::{polyak, ActionLimits, Bound, Critic, Params};
+use amcbf_nets::{give_back, polyak, ActionLimits, Bound, Critic, Params};
 use amcbf_tape::Mat;
 use std::time::Instant;
 
@@ -112,10 +112,13 @@ impl Trainer {
             critic_grads.push(g);
             lent.push(critic.vars);
         }
-        let mut values = tape.clear_returning(&lent.concat()).into_iter();
-        for (critic, vars) in self.critics.iter_mut().zip(&lent) {
-            critic.restore(values.by_ref().take(vars.len()).collect());
-        }
+        give_back(
+            tape,
+            self.critics
+                .iter_mut()
+                .map(|c| c as &mut dyn Params)
+                .zip(lent),
+        );
         lap(&mut times.critics_us);
         // Actor and class-K: maximise J_H through the filter, on the delayed schedule.
         let policy_step = self.updates % t.policy_delay == 0;
@@ -162,15 +165,15 @@ impl Trainer {
             actor_ok =
                 tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
             policy_grads = Some((actor_grads, kappa_grads));
-            let (actor_vars, kappa_vars, critic_vars) = (actor.vars, kappa.vars, critic.vars);
-            let mut values = tape
-                .clear_returning(&[actor_vars.as_slice(), &kappa_vars, &critic_vars].concat())
-                .into_iter();
-            self.actor
-                .restore(values.by_ref().take(actor_vars.len()).collect());
-            self.kappa
-                .restore(values.by_ref().take(kappa_vars.len()).collect());
-            self.critics[0].restore(values.collect());
+            let lent = (actor.vars, kappa.vars, critic.vars);
+            give_back(
+                tape,
+                [
+                    (&mut self.actor as &mut dyn Params, lent.0),
+                    (&mut self.kappa, lent.1),
+                    (&mut self.critics[0], lent.2),
+                ],
+            );
             lap(&mut times.objective_backward_us);
         }
         if !(critic_ok && actor_ok) {

@@ -71,6 +71,24 @@ pub trait Params {
     }
 }
 
+/// Clears `tape` and gives each model back the parameters it lent to it ([`Params::lend`] or
+/// [`Params::lend_frozen`]; `vars` as they returned them), by [`Tape::clear_returning`].
+///
+/// # Panics
+/// When a model's variables do not match its parameters (a programming error).
+#[track_caller]
+pub fn give_back<'m>(
+    tape: &mut Tape,
+    lent: impl IntoIterator<Item = (&'m mut dyn Params, Vec<Var>)>,
+) {
+    let lent: Vec<_> = lent.into_iter().collect();
+    let vars: Vec<Var> = lent.iter().flat_map(|(_, v)| v.iter().copied()).collect();
+    let mut values = tape.clear_returning(&vars).into_iter();
+    for (model, vars) in lent {
+        model.restore(values.by_ref().take(vars.len()).collect());
+    }
+}
+
 /// A model and its variables on one tape: what a recorded computation needs to use the model,
 /// and to read its gradients back.
 pub struct Bound<'a, M: ?Sized> {
