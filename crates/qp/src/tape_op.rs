@@ -162,9 +162,7 @@ impl CustomOp for QpOp {
             .expect("the identity QP without constraints is valid")
         };
         let mut problems = self.batch.spare_problems.take(batch);
-        while problems.len() < batch {
-            problems.push(placeholder());
-        }
+        problems.resize_with(batch, placeholder);
         let mut valid = vec![false; batch];
         for (b, p) in problems.iter_mut().enumerate() {
             valid[b] = q_valid && self.fill(inputs, b, p);
