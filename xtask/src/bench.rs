@@ -208,17 +208,19 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     b.row("filter.step_learned_kappa", || {
         black_box(filter.filter(&x, &u, &learned));
     });
-    for (method, name) in [
-        (Method::Amcbf, "train.update_amcbf"),
-        (Method::Linear, "train.update_linear"),
-        (Method::AmcbfH0, "train.update_amcbf_h0"),
+    for (method, name, threads) in [
+        (Method::Amcbf, "train.update_amcbf", 1),
+        (Method::Linear, "train.update_linear", 1),
+        (Method::AmcbfH0, "train.update_amcbf_h0", 1),
+        (Method::Amcbf, "train.update_amcbf_2threads", 2),
+        (Method::Linear, "train.update_linear_2threads", 2),
     ] {
         if !name.starts_with(b.only) {
             continue;
         }
         // Fill the replay buffer without updating, then time whole policy cycles (the critics
         // update every call, the policy every `policy_delay` calls), per update.
-        let mut t = trainer(&s, method, usize::MAX / 2)?;
+        let mut t = trainer(&s, method, usize::MAX / 2)?.with_threads(threads);
         t.train(2, &mut |_| {});
         let cycle = s.training.policy_delay;
         b.row_per(name, cycle, || {
@@ -226,9 +228,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
                 t.update();
             }
         });
-        if method == Method::Amcbf {
-            update_breakdown(b, &mut t);
-        }
+        update_breakdown(b, &mut t, name);
     }
     for (method, name) in [
         (Method::Linear, "train.env_steps_per_s_linear"),
@@ -254,9 +254,10 @@ fn trainer(s: &Scenario, method: Method, warmup_steps: usize) -> anyhow::Result<
     })?)
 }
 
-/// Where an `amcbf` update's time goes: the mean of each phase over many updates (policy steps
-/// come every `policy_delay` updates, so the phases add up to the mean update).
-fn update_breakdown(b: &mut Bench, t: &mut Trainer) {
+/// Where an update's time goes, as rows `<name>.<phase>`: the mean of each phase over many
+/// updates (policy steps come every `policy_delay` updates, so the phases add up to the mean
+/// update).
+fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
     let n = if b.quick { 20 } else { 400 };
     let mut sums = [0.0; 5];
     for _ in 0..n {
@@ -269,7 +270,7 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer) {
         .map(|(name, _)| name);
     for (phase, total) in names.into_iter().zip(sums) {
         let mean = total / n as f64;
-        let name = format!("train.update_amcbf.{phase}");
+        let name = format!("{name}.{phase}");
         println!("{name:<40} {mean:>12.3} (mean of {n} updates)");
         b.rows.push(Row {
             name,

@@ -14,6 +14,7 @@ mod objective;
 mod replay;
 mod run;
 mod trainer;
+mod twin;
 mod update;
 
 pub use method::Method;

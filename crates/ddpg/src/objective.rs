@@ -16,8 +16,8 @@
 //! pointing out of it.
 
 use amcbf_envs::{
-    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd, Kappa,
-    SafetyFilter, GOAL_DIM,
+    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd,
+    Features, Kappa, SafetyFilter, GOAL_DIM,
 };
 use amcbf_nets::{Actor, Bound, Critic};
 use amcbf_tape::{Mat, Tape, Var};
@@ -165,8 +165,28 @@ pub fn td_targets(
     batch: &[&Transition],
     noise: Option<&Mat<f64>>,
 ) -> Mat<f64> {
-    let features = world.env.features();
     let (x1, goal) = stack_states(batch, true);
+    let (o1, u_r) = target_action(tape, world, actor_t, kappa_t, x1, goal, noise);
+    let mut qmin = vec![f64::INFINITY; batch.len()];
+    for critic_t in critics_t {
+        let q = critic_t.forward_frozen(tape, o1, u_r);
+        fold_min(&mut qmin, tape.value(q));
+    }
+    td_values(world, batch, &qmin)
+}
+
+/// The first half of [`td_targets`], on a cleared `tape`: the observations at the next states
+/// `x1` (`n x B`) and the filtered, smoothed target action there.
+pub(crate) fn target_action(
+    tape: &mut Tape,
+    world: &World<'_>,
+    actor_t: &Actor,
+    kappa_t: &Kappa,
+    x1: Mat<f64>,
+    goal: Mat<f64>,
+    noise: Option<&Mat<f64>>,
+) -> (Var, Var) {
+    let features = world.env.features();
     tape.clear();
     let (xv, gv) = (tape.constant(x1), tape.constant(goal));
     let o1 = observe_on_tape(tape, features, xv, gv);
@@ -187,14 +207,19 @@ pub fn td_targets(
     }
     let kappa_t = Bound::frozen(kappa_t, tape);
     let (u_r, _) = world.filter.filter_on_tape(tape, xv, u, &kappa_t);
-    let mut qmin = vec![f64::INFINITY; batch.len()];
-    for critic_t in critics_t {
-        let q = critic_t.forward_frozen(tape, o1, u_r);
-        let qv = tape.value(q);
-        for (j, m) in qmin.iter_mut().enumerate() {
-            *m = m.min(qv[(0, j)]);
-        }
+    (o1, u_r)
+}
+
+/// `qmin[j] = min(qmin[j], q[0, j])`: one target critic's values (`1 x B`) into the running
+/// minimum, critic by critic in order.
+pub(crate) fn fold_min(qmin: &mut [f64], q: amcbf_tape::MatRef<'_, f64>) {
+    for (j, m) in qmin.iter_mut().enumerate() {
+        *m = m.min(q[(0, j)]);
     }
+}
+
+/// The last step of [`td_targets`]: `r + gamma (1 - done) qmin` (`1 x B`).
+pub(crate) fn td_values(world: &World<'_>, batch: &[&Transition], qmin: &[f64]) -> Mat<f64> {
     Mat::from_fn(1, batch.len(), |_, j| {
         let t = batch[j];
         let bootstrap = if t.done { 0.0 } else { world.gamma * qmin[j] };
@@ -206,9 +231,24 @@ pub fn td_targets(
 /// (`3 x B`) of a minibatch, as constants shared by every critic.
 pub fn critic_inputs(tape: &mut Tape, world: &World<'_>, batch: &[&Transition]) -> (Var, Var) {
     let (x, goal) = stack_states(batch, false);
-    let u = Mat::from_fn(batch[0].u_r.len(), batch.len(), |i, j| batch[j].u_r[i]);
+    critic_inputs_from(tape, world.env.features(), x, goal, stack_actions(batch))
+}
+
+/// The applied actions (`m x B`) of a minibatch.
+pub(crate) fn stack_actions(batch: &[&Transition]) -> Mat<f64> {
+    Mat::from_fn(batch[0].u_r.len(), batch.len(), |i, j| batch[j].u_r[i])
+}
+
+/// [`critic_inputs`] from the stacked states, goals and applied actions.
+pub(crate) fn critic_inputs_from(
+    tape: &mut Tape,
+    features: &Features,
+    x: Mat<f64>,
+    goal: Mat<f64>,
+    u: Mat<f64>,
+) -> (Var, Var) {
     let (xv, gv) = (tape.constant(x), tape.constant(goal));
-    let o = observe_on_tape(tape, world.env.features(), xv, gv);
+    let o = observe_on_tape(tape, features, xv, gv);
     (o, tape.constant(u))
 }
 
@@ -222,6 +262,11 @@ pub fn critic_loss(
     y: Var,
 ) -> Var {
     let q = critic.forward(tape, cv, o, u);
+    td_loss(tape, q, y)
+}
+
+/// `mean((q - y)^2)`: the rest of [`critic_loss`] once the critic's values `q` are recorded.
+pub(crate) fn td_loss(tape: &mut Tape, q: Var, y: Var) -> Var {
     let e = tape.sub(q, y);
     let e2 = tape.square(e);
     tape.mean(e2)

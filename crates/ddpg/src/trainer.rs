@@ -42,6 +42,10 @@ pub struct Trainer {
     pub(crate) checkpoint: Option<std::path::PathBuf>,
     /// Tapes kept across updates, so that their memory is recycled (not part of a checkpoint).
     pub(crate) tapes: Tapes,
+    /// Threads an update may use ([`Trainer::with_threads`]).
+    pub(crate) threads: usize,
+    /// The second critic's thread, once started (see `twin`).
+    pub(crate) helper: Option<std::sync::Arc<crate::twin::Helper>>,
 }
 
 /// The update's scratch tapes.
@@ -127,6 +131,8 @@ impl Trainer {
             curve: Vec::new(),
             checkpoint: None,
             tapes: Tapes::default(),
+            threads: 1,
+            helper: None,
             cfg,
         })
     }
@@ -136,6 +142,25 @@ impl Trainer {
     pub fn with_checkpoints(mut self, path: std::path::PathBuf) -> Self {
         self.checkpoint = Some(path);
         self
+    }
+
+    /// Lets each update use up to `threads` threads (1, the default: none but the caller's).
+    /// With two critics (`training.critic = "twin"`) and 2 or more, the second critic's whole
+    /// share of an update (its target value, loss, gradient, Adam step and Polyak target) runs
+    /// on a helper thread beside the rest. The results are bit-identical for every thread
+    /// count. The helper spins while an update or training loop may need it soon, so give it a
+    /// core of its own: use 1 when runs already occupy every core (`reproduce` does).
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        if self.threads < 2 {
+            self.helper = None;
+        }
+        self
+    }
+
+    /// Threads an update may use ([`Trainer::with_threads`]).
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     pub(crate) fn checkpoint_now(&self) {

@@ -1,8 +1,9 @@
 //! One gradient update: the critics on TD targets, then (every `policy_delay` updates) the actor
 //! and the class-K functions through the H-step objective, then the targets.
 
-use amcbf_nets::{give_back, polyak, ActionLimits, Bound, Critic, Params};
+use amcbf_nets::{give_back, polyak, ActionLimits, Bound, Params};
 use amcbf_tape::Mat;
+use std::sync::Arc;
 use std::time::Instant;
 
 use rand::Rng;
@@ -10,14 +11,16 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::objective::{
-    critic_inputs, critic_loss, multi_step_objective, stack_states, td_targets, World,
+    critic_inputs_from, critic_loss, fold_min, multi_step_objective, stack_actions, stack_states,
+    target_action, td_values, World,
 };
 use crate::run::RunConfig;
 use crate::trainer::Trainer;
+use crate::twin::{CriticBatch, CriticSlot, Helper};
 
 /// Whether every entry is finite: `|v| <= f64::MAX` is false exactly for infinities and NaN.
 /// A loop without an early exit, over plain float compares, which vectorises on any x86-64.
-fn all_finite(mats: &[Mat<f64>]) -> bool {
+pub(crate) fn all_finite(mats: &[Mat<f64>]) -> bool {
     mats.iter().all(|m| {
         (0..m.ncols()).all(|j| {
             m.col_as_slice(j)
@@ -51,6 +54,26 @@ impl Trainer {
         Some(n)
     }
 
+    /// The helper thread for the second critic, started on first use, when the trainer has
+    /// [`Trainer::with_threads`] of 2 or more and two critics.
+    fn twin_helper(&mut self) -> Option<Arc<Helper>> {
+        if self.threads < 2 || self.critics.len() != 2 {
+            return None;
+        }
+        let features = self.env.features();
+        let helper = self
+            .helper
+            .get_or_insert_with(|| Arc::new(Helper::spawn(features.clone())));
+        Some(Arc::clone(helper))
+    }
+
+    /// Puts the critic lent to the helper back in its place (the last).
+    fn take_back(&mut self, slot: CriticSlot) {
+        self.critics.push(slot.critic);
+        self.critic_targets.push(slot.target);
+        self.critic_opts.push(slot.opt);
+    }
+
     /// One gradient update: the critics every call; actor, class-K and every target every
     /// `training.policy_delay` updates (TD3's delayed policy update; 1 is DDPG).
     pub fn update(&mut self) {
@@ -66,9 +89,31 @@ impl Trainer {
             *into += (now - clock).as_secs_f64() * 1e6;
             clock = now;
         };
+        // With a helper thread, the last critic (with its target and optimiser) is lent to it
+        // for this update and comes back at its end (see `twin`).
+        let helper = self.twin_helper();
+        let helper = helper.as_deref();
         let batch_size = self.cfg.scenario.training.batch_size;
         let batch = self.replay.sample(batch_size, &mut self.rng);
         let noise = Self::target_noise(&self.cfg, self.actor.limits(), &mut self.rng, batch.len());
+        let (x, goal) = stack_states(&batch, false);
+        let (x1, u) = (stack_states(&batch, true).0, stack_actions(&batch));
+        if let Some(h) = helper {
+            let slot = CriticSlot {
+                critic: self.critics.pop().expect("two critics"),
+                target: self.critic_targets.pop().expect("two critics"),
+                opt: self.critic_opts.pop().expect("two critics"),
+            };
+            h.start(
+                slot,
+                CriticBatch {
+                    x: x.clone(),
+                    goal: goal.clone(),
+                    u: u.clone(),
+                    x_next: x1.clone(),
+                },
+            );
+        }
         let t = &self.cfg.scenario.training;
         let world = World {
             env: &self.env,
@@ -77,21 +122,38 @@ impl Trainer {
             reward_scale: t.reward_scale,
         };
         // Critics: minimise (y - Q_i(s, u_R))^2 against the shared (clipped double-Q) target.
-        let targets: Vec<&Critic> = self.critic_targets.iter().collect();
-        let y = td_targets(
-            &mut self.tapes.inference,
-            &world,
-            &self.actor_target,
-            &self.kappa_target,
-            &targets,
-            &batch,
-            noise.as_ref(),
-        );
+        let y = {
+            let tape = &mut self.tapes.inference;
+            let (o1, u_r) = target_action(
+                tape,
+                &world,
+                &self.actor_target,
+                &self.kappa_target,
+                x1,
+                goal.clone(),
+                noise.as_ref(),
+            );
+            if let Some(h) = helper {
+                h.target_action(tape.value(u_r).to_owned());
+            }
+            let mut qmin = vec![f64::INFINITY; batch.len()];
+            for critic_t in &self.critic_targets {
+                let q = critic_t.forward_frozen(tape, o1, u_r);
+                fold_min(&mut qmin, tape.value(q));
+            }
+            if let Some(h) = helper {
+                fold_min(&mut qmin, h.target_values().as_ref());
+            }
+            td_values(&world, &batch, &qmin)
+        };
+        if let Some(h) = helper {
+            h.targets(y.clone());
+        }
         lap(&mut times.targets_us);
         // Every critic on one tape, over the same inputs; each loss is differentiated alone.
         let tape = &mut self.tapes.record;
         tape.clear();
-        let inputs = critic_inputs(tape, &world, &batch);
+        let inputs = critic_inputs_from(tape, self.env.features(), x, goal, u);
         let yv = tape.constant(y);
         let mut critic_grads = Vec::with_capacity(self.critics.len());
         let mut critic_ok = true;
@@ -119,6 +181,9 @@ impl Trainer {
                 .map(|c| c as &mut dyn Params)
                 .zip(lent),
         );
+        if let Some(h) = helper {
+            critic_ok &= h.loss_finite();
+        }
         lap(&mut times.critics_us);
         // Actor and class-K: maximise J_H through the filter, on the delayed schedule.
         let policy_step = self.updates % t.policy_delay == 0;
@@ -176,8 +241,15 @@ impl Trainer {
             );
             lap(&mut times.objective_backward_us);
         }
-        if !(critic_ok && actor_ok) {
+        let apply = critic_ok && actor_ok;
+        if let Some(h) = helper {
+            h.finish(apply, (apply && policy_step).then_some(t.tau));
+        }
+        if !apply {
             // A non-finite loss or gradient never reaches the weights.
+            if let Some(h) = helper {
+                self.take_back(h.slot());
+            }
             self.skipped_updates += 1;
             tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
             return times;
@@ -204,6 +276,9 @@ impl Trainer {
                 polyak(target, critic, t.tau);
             }
             polyak(&mut self.kappa_target, &self.kappa, t.tau);
+        }
+        if let Some(h) = helper {
+            self.take_back(h.slot());
         }
         self.updates += 1;
         lap(&mut times.optimiser_us);

@@ -65,6 +65,31 @@ fn same_seed_gives_identical_results() {
     assert_eq!(a.2, b.2, "training logs differ");
 }
 
+/// The second critic on a helper thread changes nothing: the same parameters of every network,
+/// evaluation and logs, bit for bit, for `amcbf` (H = 3) and `linear`, as on one thread.
+#[test]
+fn two_threads_give_results_identical_to_one() {
+    let s = tiny("optimality");
+    for method in [Method::Amcbf, Method::Linear] {
+        let run = |threads: usize| {
+            let mut t = trainer(&s, method, 6).with_threads(threads);
+            let out = t.run(Some(5), &mut |_| {});
+            assert_eq!(t.critics().len(), 2, "both critics back after the run");
+            (
+                serde_json::to_string(&t.params_json()).unwrap(),
+                serde_json::to_string(&out.eval).unwrap(),
+                out.episodes,
+                out.updates,
+            )
+        };
+        let (one, two) = (run(1), run(2));
+        assert!(one.3 > 100, "{} updates", one.3);
+        assert_eq!(one.0, two.0, "{method:?}: params differ");
+        assert_eq!(one.1, two.1, "{method:?}: metrics differ");
+        assert_eq!(one.2, two.2, "{method:?}: training logs differ");
+    }
+}
+
 #[test]
 fn a_resumed_run_ends_identical_to_the_uninterrupted_one() {
     let s = tiny("optimality");
@@ -119,8 +144,14 @@ fn linear_leaves_the_class_k_unchanged() {
 
 #[test]
 fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
+    for threads in [1, 2] {
+        non_finite_update_skipped(threads);
+    }
+}
+
+fn non_finite_update_skipped(threads: usize) {
     let s = tiny("optimality");
-    let mut t = trainer(&s, Method::Amcbf, 4);
+    let mut t = trainer(&s, Method::Amcbf, 4).with_threads(threads);
     t.train(1, &mut |_| {});
     let poisoned = Transition {
         x: vec![0.0; 3],
@@ -133,9 +164,13 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
     };
     let before = (
         t.actor().params().to_vec(),
-        t.critic().params().to_vec(),
+        t.critics()
+            .iter()
+            .map(|c| c.params().to_vec())
+            .collect::<Vec<_>>(),
         t.kappa().tensors().into_iter().cloned().collect::<Vec<_>>(),
     );
+    let good = t.replay_mut().clone();
     let mut poisoned_buffer = amcbf_ddpg::ReplayBuffer::new(10);
     poisoned_buffer.push(poisoned);
     *t.replay_mut() = poisoned_buffer;
@@ -145,11 +180,26 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
     assert_eq!(
         (
             t.actor().params().to_vec(),
-            t.critic().params().to_vec(),
+            t.critics()
+                .iter()
+                .map(|c| c.params().to_vec())
+                .collect::<Vec<_>>(),
             t.kappa().tensors().into_iter().cloned().collect::<Vec<_>>()
         ),
-        before
+        before,
+        "{threads} thread(s)"
     );
+    // The next update on good data is a normal one (a helper thread is back in step).
+    *t.replay_mut() = good;
+    t.update();
+    assert_eq!(t.skipped_updates(), skipped + 1, "{threads} thread(s)");
+    for (c, (k, b)) in t.critics().iter().zip(before.1.iter().enumerate()) {
+        assert_ne!(
+            c.params(),
+            &b[..],
+            "critic {k} not updated ({threads} thread(s))"
+        );
+    }
 }
 
 /// A short `linear` run learns the task on a small scenario: one obstacle off the straight path,
