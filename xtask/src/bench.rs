@@ -230,12 +230,14 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         });
         update_breakdown(b, &mut t, name);
     }
-    for (method, name) in [
-        (Method::Linear, "train.env_steps_per_s_linear"),
-        (Method::Amcbf, "train.env_steps_per_s_amcbf"),
+    for (method, name, threads) in [
+        (Method::Linear, "train.env_steps_per_s_linear", 1),
+        (Method::Amcbf, "train.env_steps_per_s_amcbf", 1),
+        (Method::Linear, "train.env_steps_per_s_linear_2threads", 2),
+        (Method::Amcbf, "train.env_steps_per_s_amcbf_2threads", 2),
     ] {
         if name.starts_with(b.only) {
-            throughput(b, &s, method, name)?;
+            throughput(b, &s, method, name, threads)?;
         }
     }
     Ok(())
@@ -285,8 +287,14 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
 
 /// Environment steps per second of a real training loop with updates (one per step), after a
 /// warm-up of whole episodes: the median over several episodes.
-fn throughput(b: &mut Bench, s: &Scenario, method: Method, name: &str) -> anyhow::Result<()> {
-    let mut t = trainer(s, method, 64)?;
+fn throughput(
+    b: &mut Bench,
+    s: &Scenario,
+    method: Method,
+    name: &str,
+    threads: usize,
+) -> anyhow::Result<()> {
+    let mut t = trainer(s, method, 64)?.with_threads(threads);
     t.train(1, &mut |_| {});
     let episodes = if b.quick { 2 } else { 5 };
     let per_step: Vec<f64> = (0..episodes)
