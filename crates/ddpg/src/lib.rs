@@ -8,6 +8,7 @@
 //! non-finite updates, and checkpoints from which a run resumes exactly.
 
 mod checkpoint;
+mod critics;
 mod method;
 mod noise;
 mod objective;

@@ -20,7 +20,7 @@ use amcbf_envs::{
     Features, Kappa, SafetyFilter, GOAL_DIM,
 };
 use amcbf_nets::{Actor, Bound, Critic};
-use amcbf_tape::{Mat, Tape, Var};
+use amcbf_tape::{Mat, MatRef, Tape, Var};
 
 use crate::replay::Transition;
 
@@ -121,8 +121,8 @@ pub fn multi_step_objective(
 /// running after it.
 fn step_mask(
     env: &Env,
-    x: amcbf_tape::MatRef<'_, f64>,
-    goal: amcbf_tape::MatRef<'_, f64>,
+    x: MatRef<'_, f64>,
+    goal: MatRef<'_, f64>,
     alive: &mut [f64],
 ) -> (Mat<f64>, Mat<f64>) {
     let penalty = env.scenario().reward.crash_penalty;
@@ -212,7 +212,7 @@ pub(crate) fn target_action(
 
 /// `qmin[j] = min(qmin[j], q[0, j])`: one target critic's values (`1 x B`) into the running
 /// minimum, critic by critic in order.
-pub(crate) fn fold_min(qmin: &mut [f64], q: amcbf_tape::MatRef<'_, f64>) {
+pub(crate) fn fold_min(qmin: &mut [f64], q: MatRef<'_, f64>) {
     for (j, m) in qmin.iter_mut().enumerate() {
         *m = m.min(q[(0, j)]);
     }
@@ -231,7 +231,14 @@ pub(crate) fn td_values(world: &World<'_>, batch: &[&Transition], qmin: &[f64]) 
 /// (`3 x B`) of a minibatch, as constants shared by every critic.
 pub fn critic_inputs(tape: &mut Tape, world: &World<'_>, batch: &[&Transition]) -> (Var, Var) {
     let (x, goal) = stack_states(batch, false);
-    critic_inputs_from(tape, world.env.features(), x, goal, stack_actions(batch))
+    let u = stack_actions(batch);
+    critic_inputs_from(
+        tape,
+        world.env.features(),
+        x.as_ref(),
+        goal.as_ref(),
+        u.as_ref(),
+    )
 }
 
 /// The applied actions (`m x B`) of a minibatch.
@@ -243,13 +250,13 @@ pub(crate) fn stack_actions(batch: &[&Transition]) -> Mat<f64> {
 pub(crate) fn critic_inputs_from(
     tape: &mut Tape,
     features: &Features,
-    x: Mat<f64>,
-    goal: Mat<f64>,
-    u: Mat<f64>,
+    x: MatRef<'_, f64>,
+    goal: MatRef<'_, f64>,
+    u: MatRef<'_, f64>,
 ) -> (Var, Var) {
-    let (xv, gv) = (tape.constant(x), tape.constant(goal));
+    let (xv, gv) = (tape.constant_from(x), tape.constant_from(goal));
     let o = observe_on_tape(tape, features, xv, gv);
-    (o, tape.constant(u))
+    (o, tape.constant_from(u))
 }
 
 /// Records the critic loss `mean((Q(o, u) - y)^2)` for critic variables `cv`, on the inputs of

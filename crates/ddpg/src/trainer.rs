@@ -44,7 +44,7 @@ pub struct Trainer {
     pub(crate) tapes: Tapes,
     /// Threads an update may use ([`Trainer::with_threads`]).
     pub(crate) threads: usize,
-    /// The second critic's thread, once started (see `twin`).
+    /// The critics' thread, once started (see `twin`).
     pub(crate) helper: Option<std::sync::Arc<crate::twin::Helper>>,
 }
 
@@ -145,11 +145,12 @@ impl Trainer {
     }
 
     /// Lets each update use up to `threads` threads (1, the default: none but the caller's).
-    /// With two critics (`training.critic = "twin"`) and 2 or more, the second critic's whole
-    /// share of an update (its target value, loss, gradient, Adam step and Polyak target) runs
-    /// on a helper thread beside the rest. The results are bit-identical for every thread
-    /// count. The helper spins while an update or training loop may need it soon, so give it a
-    /// core of its own: use 1 when runs already occupy every core (`reproduce` does).
+    /// With 2 or more, the critic side of every update (the critics' TD targets, losses,
+    /// gradients, Adam steps and Polyak targets) runs on a helper thread while the caller's
+    /// thread computes the target action and the policy step. The results are bit-identical for
+    /// every thread count. The helper spins while an update or training loop may need it soon,
+    /// so give it a core of its own: use 1 when runs already occupy every core (`reproduce`
+    /// does).
     pub fn with_threads(mut self, threads: usize) -> Self {
         self.threads = threads.max(1);
         if self.threads < 2 {

@@ -1,23 +1,33 @@
-//! Clipped double-Q's second critic on a thread of its own ([`Trainer::with_threads`]).
+//! The critic side of an update on a thread of its own ([`Trainer::with_threads`]).
 //!
-//! TD3's two critics meet twice in an update: their target values in `min(Q'_1, Q'_2)`, and
-//! their losses and gradients in the check that skips a non-finite update. Between those points
-//! each critic's work is its own. A helper thread does all of the second critic's: its target
-//! value, its loss forward and backward, its Adam step and its Polyak target, while the main
-//! thread does the rest of the update. For one update the helper is lent the critic, its target
-//! and its optimiser (moved, not copied) and hands them back at its end, so between updates the
-//! [`Trainer`] holds every network as usual (checkpoints and accessors see no difference).
+//! An update has two sides that meet twice. The critic side ([`CriticSide`]: every critic's
+//! values, TD targets, loss, gradient, Adam step and Polyak target) needs the target action at
+//! the next states; the policy side (the target action, the policy step through `J_H`, the
+//! actor's and class-K's Adam and Polyak steps) needs nothing of the critics but the first
+//! critic as it was before the update. Both must know whether every loss and gradient is
+//! finite before any weight moves. With a helper thread, the helper does the critic side while
+//! the update's own thread does the policy side:
 //!
-//! Only the helper touches the second critic's weights, gradients and moments, so they stay in
-//! its core's cache; what crosses between the threads is a few `n x 64` matrices an update.
-//! Every value is computed by the same code on the same data as on one thread, in the same
-//! order, so the results are bit-identical for any thread count (tested).
+//! | update's thread | helper |
+//! | --- | --- |
+//! | samples the minibatch, lends the critics | copies the first critic for the policy step, records every critic's values |
+//! | target action -> | TD targets, losses, gradients |
+//! | policy step (every `policy_delay` updates) | (waits) |
+//! | <- both sides finite? -> | |
+//! | Adam and Polyak: actor, class-K | Adam and Polyak: critics |
 //!
-//! The threads hand messages through mailboxes, spinning while they wait (a hand-over
-//! takes well under a microsecond; waking a parked thread takes tens on this kind of machine,
-//! as long as a whole critic's forward pass). A thread that has waited longer than
-//! [`SPIN`] parks, so an idle helper (during evaluation episodes, or after training) costs
-//! nothing.
+//! The helper is lent the critics, their targets and their optimisers for one update (moved, not
+//! copied) and hands them back at its end, so between updates the [`Trainer`] holds every
+//! network as usual (checkpoints and accessors see no difference). Only the helper touches the
+//! critics' weights, gradients and moments meanwhile, so they stay in its core's cache; what
+//! crosses between the threads is a few `n x 64` matrices and one copy of the first critic an
+//! update. Every value is computed by the same code on the same data as on one thread, so the
+//! results are bit-identical for any thread count (tested).
+//!
+//! The threads hand messages through mailboxes, spinning while they wait (a hand-over takes well
+//! under a microsecond; waking a parked thread takes tens on this kind of machine). A thread that
+//! has waited longer than [`SPIN`] parks, so an idle helper (during evaluation episodes, or after
+//! training) costs nothing.
 //!
 //! [`Trainer`]: crate::Trainer
 //! [`Trainer::with_threads`]: crate::Trainer::with_threads
@@ -28,54 +38,39 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::{JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
-use amcbf_envs::{observe_on_tape, Features};
-use amcbf_nets::{give_back, polyak, Adam, Bound, Critic, Params};
+use amcbf_envs::Features;
+use amcbf_nets::Critic;
 use amcbf_tape::{Mat, Tape};
 
-use crate::objective::{critic_inputs_from, td_loss};
-use crate::update::all_finite;
+use crate::critics::{CriticBatch, CriticSide, TdScales};
 
 /// How long a waiting thread spins before it parks: longer than the gaps between the messages
 /// of an update and between the updates of a training loop (an environment step), shorter than
 /// anything a user would notice.
 const SPIN: Duration = Duration::from_millis(2);
 
-/// A critic with its target and optimiser: what the helper is lent for one update.
-pub(crate) struct CriticSlot {
-    pub(crate) critic: Critic,
-    pub(crate) target: Critic,
-    pub(crate) opt: Adam,
-}
-
-/// The minibatch as a critic needs it: states, goals, applied actions and next states, stacked
-/// (`n x B`, `3 x B`, `m x B`, `n x B`).
-pub(crate) struct CriticBatch {
-    pub(crate) x: Mat<f64>,
-    pub(crate) goal: Mat<f64>,
-    pub(crate) u: Mat<f64>,
-    pub(crate) x_next: Mat<f64>,
-}
-
 /// From the main thread to the helper, in this order every update.
 enum Job {
-    /// An update starts: the lent critic, the minibatch, and the thread to reply to.
-    Start(Box<(CriticSlot, CriticBatch, Thread)>),
-    /// The target action at the next states (`m x B`): reply the target critic's values there.
-    TargetAction(Mat<f64>),
-    /// The TD targets (`1 x B`): finish the loss and its gradient, reply whether both are finite.
-    Targets(Mat<f64>),
-    /// Whether to apply the gradient, and the Polyak rate when the targets move too: then hand
-    /// the slot back.
+    /// An update starts: the lent critic side, the minibatch, the TD scales, whether the
+    /// policy steps (and needs a copy of the first critic), and the thread to reply to.
+    Start(Box<(CriticSide, CriticBatch, TdScales, bool, Thread)>),
+    /// The observations (`obs x B`) and the target action (`m x B`) at the next states.
+    TargetAction(Mat<f64>, Mat<f64>),
+    /// Whether to apply the gradients, and the Polyak rate when the targets move too; then
+    /// hand the side back.
     Finish { apply: bool, tau: Option<f64> },
     /// The trainer is gone.
     Stop,
 }
 
-/// From the helper to the main thread, one reply a job but [`Job::Start`] and [`Job::Stop`].
+/// From the helper to the main thread.
 enum Reply {
-    TargetValues(Mat<f64>),
-    LossFinite(bool),
-    Done(CriticSlot),
+    /// The first critic as it was at the start of the update (on a policy step).
+    FirstCritic(Critic),
+    /// Whether every critic's loss and gradient is finite.
+    CriticsFinite(bool),
+    /// The side, stepped or not.
+    Done(CriticSide),
 }
 
 /// A mailbox from one thread to another, first in, first out: the receiver spins on a count,
@@ -155,7 +150,7 @@ impl Helper {
             std::thread::Builder::new()
                 .name("amcbf-critic".into())
                 .spawn(move || serve(&features, &boxes))
-                .expect("spawning the second critic's thread")
+                .expect("spawning the critics' thread")
         };
         Self {
             worker: thread.thread().clone(),
@@ -164,49 +159,52 @@ impl Helper {
         }
     }
 
-    /// Lends the helper `slot` for one update on `batch`; it starts the critic's forward pass,
-    /// and replies to the calling thread until the update ends.
-    pub(crate) fn start(&self, slot: CriticSlot, batch: CriticBatch) {
-        self.send(Job::Start(Box::new((slot, batch, std::thread::current()))));
+    /// Lends the helper the critic side for one update on `batch`. It copies the first critic
+    /// (on a policy step) and records every critic's values, and replies to the calling thread
+    /// until the update ends.
+    pub(crate) fn start(
+        &self,
+        side: CriticSide,
+        batch: CriticBatch,
+        scales: TdScales,
+        policy_step: bool,
+    ) {
+        let me = std::thread::current();
+        self.send(Job::Start(Box::new((side, batch, scales, policy_step, me))));
     }
 
-    /// Hands over the target action (`m x B`).
-    pub(crate) fn target_action(&self, u_r: Mat<f64>) {
-        self.send(Job::TargetAction(u_r));
+    /// Hands over the observations and the target action at the next states.
+    pub(crate) fn target_action(&self, o1: Mat<f64>, u_r: Mat<f64>) {
+        self.send(Job::TargetAction(o1, u_r));
     }
 
-    /// The lent target critic's values at the target action (`1 x B`).
-    pub(crate) fn target_values(&self) -> Mat<f64> {
+    /// The first critic as it was when the update started (only on a policy step).
+    pub(crate) fn first_critic(&self) -> Critic {
         match self.receive() {
-            Reply::TargetValues(q) => q,
-            _ => panic!("the second critic's thread replied out of order"),
+            Reply::FirstCritic(c) => c,
+            _ => panic!("the critics' thread replied out of order"),
         }
     }
 
-    /// Hands over the TD targets (`1 x B`).
-    pub(crate) fn targets(&self, y: Mat<f64>) {
-        self.send(Job::Targets(y));
-    }
-
-    /// Whether the lent critic's loss and gradient are finite.
-    pub(crate) fn loss_finite(&self) -> bool {
+    /// Whether every critic's loss and gradient is finite.
+    pub(crate) fn critics_finite(&self) -> bool {
         match self.receive() {
-            Reply::LossFinite(ok) => ok,
-            _ => panic!("the second critic's thread replied out of order"),
+            Reply::CriticsFinite(ok) => ok,
+            _ => panic!("the critics' thread replied out of order"),
         }
     }
 
-    /// Ends the update: the gradient applied or not, the target moved with rate `tau` or not.
-    /// The helper does so while the main thread steps its own networks.
+    /// Ends the update: the gradients applied or not, the targets moved with rate `tau` or
+    /// not. The helper does so while the main thread steps its own networks.
     pub(crate) fn finish(&self, apply: bool, tau: Option<f64>) {
         self.send(Job::Finish { apply, tau });
     }
 
-    /// The slot, back after [`Helper::finish`].
-    pub(crate) fn slot(&self) -> CriticSlot {
+    /// The critic side, back after [`Helper::finish`].
+    pub(crate) fn side(&self) -> CriticSide {
         match self.receive() {
-            Reply::Done(slot) => slot,
-            _ => panic!("the second critic's thread replied out of order"),
+            Reply::Done(side) => side,
+            _ => panic!("the critics' thread replied out of order"),
         }
     }
 
@@ -223,7 +221,7 @@ impl Helper {
         // The reply may have come just before the thread ended.
         match self.boxes.replies.take(&alive) {
             Some(reply) => reply,
-            None => panic!("the second critic's thread stopped during an update"),
+            None => panic!("the critics' thread stopped during an update"),
         }
     }
 }
@@ -249,53 +247,28 @@ fn serve(features: &Features, boxes: &Mailboxes) {
         let Some(Job::Start(start)) = next() else {
             return;
         };
-        let (mut slot, batch, main) = *start;
+        let (mut side, batch, scales, policy_step, main) = *start;
         let reply = |r: Reply| boxes.replies.put(r, &main);
-        // The critic's values on the minibatch do not need the targets: they are recorded
+        if policy_step {
+            reply(Reply::FirstCritic(side.nets[0].clone()));
+        }
+        // The critics' values on the minibatch do not need the targets: they are recorded
         // while the main thread computes the target action.
-        record.clear();
-        let (o, u) =
-            critic_inputs_from(&mut record, features, batch.x, batch.goal.clone(), batch.u);
-        let vars = slot.critic.lend(&mut record);
-        let q = slot.critic.forward(&mut record, &vars, o, u);
+        let rec = side.record_values(&mut record, features, &batch);
+        let Some(Job::TargetAction(o1, u_r)) = next() else {
+            return;
+        };
         inference.clear();
-        let (x1, g1) = (
-            inference.constant(batch.x_next),
-            inference.constant(batch.goal),
-        );
-        let o1 = observe_on_tape(&mut inference, features, x1, g1);
-        let Some(Job::TargetAction(u_r)) = next() else {
-            return;
-        };
-        let u_r = inference.constant(u_r);
-        let q1 = slot.target.forward_frozen(&mut inference, o1, u_r);
-        reply(Reply::TargetValues(inference.value(q1).to_owned()));
-        let Some(Job::Targets(y)) = next() else {
-            return;
-        };
-        let yv = record.constant(y);
-        let loss = td_loss(&mut record, q, yv);
-        let mut grads = record.backward(loss);
-        let bound = Bound {
-            model: &slot.critic,
-            vars,
-        };
-        let g = bound.take_grads(&mut grads);
-        let vars = bound.vars;
-        record.recycle(grads);
-        let finite = record.scalar(loss).is_finite() && all_finite(&g);
-        give_back(&mut record, [(&mut slot.critic as &mut dyn Params, vars)]);
-        reply(Reply::LossFinite(finite));
+        let (o1, u_r) = (inference.constant(o1), inference.constant(u_r));
+        let y = side.td_targets(&mut inference, o1, u_r, &batch, scales);
+        let grads = side.gradients(&mut record, rec, y);
+        reply(Reply::CriticsFinite(grads.finite));
         let Some(Job::Finish { apply, tau }) = next() else {
             return;
         };
         if apply {
-            slot.opt.step_params(&mut slot.critic, &g);
-            if let Some(tau) = tau {
-                polyak(&mut slot.target, &slot.critic, tau);
-            }
+            side.step(&record, grads.grads, tau);
         }
-        record.recycle_matrices(g);
-        reply(Reply::Done(slot));
+        reply(Reply::Done(side));
     }
 }

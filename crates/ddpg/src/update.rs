@@ -10,13 +10,11 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::objective::{
-    critic_inputs_from, critic_loss, fold_min, multi_step_objective, stack_actions, stack_states,
-    target_action, td_values, World,
-};
+use crate::critics::{CriticBatch, CriticSide, TdScales};
+use crate::objective::{multi_step_objective, target_action, World};
 use crate::run::RunConfig;
 use crate::trainer::Trainer;
-use crate::twin::{CriticBatch, CriticSlot, Helper};
+use crate::twin::Helper;
 
 /// Whether every entry is finite: `|v| <= f64::MAX` is false exactly for infinities and NaN.
 /// A loop without an early exit, over plain float compares, which vectorises on any x86-64.
@@ -54,10 +52,10 @@ impl Trainer {
         Some(n)
     }
 
-    /// The helper thread for the second critic, started on first use, when the trainer has
-    /// [`Trainer::with_threads`] of 2 or more and two critics.
-    fn twin_helper(&mut self) -> Option<Arc<Helper>> {
-        if self.threads < 2 || self.critics.len() != 2 {
+    /// The helper thread for the critic side, started on first use, when the trainer has
+    /// [`Trainer::with_threads`] of 2 or more.
+    fn helper(&mut self) -> Option<Arc<Helper>> {
+        if self.threads < 2 {
             return None;
         }
         let features = self.env.features();
@@ -67,13 +65,6 @@ impl Trainer {
         Some(Arc::clone(helper))
     }
 
-    /// Puts the critic lent to the helper back in its place (the last).
-    fn take_back(&mut self, slot: CriticSlot) {
-        self.critics.push(slot.critic);
-        self.critic_targets.push(slot.target);
-        self.critic_opts.push(slot.opt);
-    }
-
     /// One gradient update: the critics every call; actor, class-K and every target every
     /// `training.policy_delay` updates (TD3's delayed policy update; 1 is DDPG).
     pub fn update(&mut self) {
@@ -81,6 +72,10 @@ impl Trainer {
     }
 
     /// [`Trainer::update`], timing its phases (for benchmarks: where an update's time goes).
+    ///
+    /// On one thread the phases come in the order of [`UpdateTimes::phases`]. With a helper
+    /// thread ([`Trainer::with_threads`]) the critic side runs there beside the target action
+    /// and the policy step, and `critics_us` is the time this thread waited for it.
     pub fn update_timed(&mut self) -> UpdateTimes {
         let mut times = UpdateTimes::default();
         let mut clock = Instant::now();
@@ -89,32 +84,36 @@ impl Trainer {
             *into += (now - clock).as_secs_f64() * 1e6;
             clock = now;
         };
-        // With a helper thread, the last critic (with its target and optimiser) is lent to it
-        // for this update and comes back at its end (see `twin`).
-        let helper = self.twin_helper();
+        let helper = self.helper();
         let helper = helper.as_deref();
         let batch_size = self.cfg.scenario.training.batch_size;
         let batch = self.replay.sample(batch_size, &mut self.rng);
         let noise = Self::target_noise(&self.cfg, self.actor.limits(), &mut self.rng, batch.len());
-        let (x, goal) = stack_states(&batch, false);
-        let (x1, u) = (stack_states(&batch, true).0, stack_actions(&batch));
-        if let Some(h) = helper {
-            let slot = CriticSlot {
-                critic: self.critics.pop().expect("two critics"),
-                target: self.critic_targets.pop().expect("two critics"),
-                opt: self.critic_opts.pop().expect("two critics"),
-            };
-            h.start(
-                slot,
-                CriticBatch {
-                    x: x.clone(),
-                    goal: goal.clone(),
-                    u: u.clone(),
-                    x_next: x1.clone(),
-                },
-            );
-        }
+        let critic_batch = CriticBatch::of(&batch);
         let t = &self.cfg.scenario.training;
+        let scales = TdScales {
+            gamma: t.gamma,
+            reward_scale: t.reward_scale,
+        };
+        let policy_step = self.updates % t.policy_delay == 0;
+        // The critics, their targets and optimisers are lent to the critic side for this
+        // update, on this thread or the helper's, and come back at its end.
+        let mut side = CriticSide {
+            nets: std::mem::take(&mut self.critics),
+            targets: std::mem::take(&mut self.critic_targets),
+            opts: std::mem::take(&mut self.critic_opts),
+        };
+        let (x0, goal0) = (critic_batch.x.clone(), critic_batch.goal.clone());
+        let x1 = critic_batch.x_next.clone();
+        let mut local = None;
+        match helper {
+            Some(h) => h.start(side, critic_batch, scales, policy_step),
+            None => {
+                let rec =
+                    side.record_values(&mut self.tapes.record, self.env.features(), &critic_batch);
+                local = Some((side, rec, critic_batch));
+            }
+        }
         let world = World {
             env: &self.env,
             filter: &self.filter,
@@ -122,82 +121,52 @@ impl Trainer {
             reward_scale: t.reward_scale,
         };
         // Critics: minimise (y - Q_i(s, u_R))^2 against the shared (clipped double-Q) target.
-        let y = {
-            let tape = &mut self.tapes.inference;
-            let (o1, u_r) = target_action(
-                tape,
-                &world,
-                &self.actor_target,
-                &self.kappa_target,
-                x1,
-                goal.clone(),
-                noise.as_ref(),
-            );
-            if let Some(h) = helper {
-                h.target_action(tape.value(u_r).to_owned());
+        let inference = &mut self.tapes.inference;
+        let (o1, u_r) = target_action(
+            inference,
+            &world,
+            &self.actor_target,
+            &self.kappa_target,
+            x1,
+            goal0.clone(),
+            noise.as_ref(),
+        );
+        let mut local = match local {
+            Some((mut side, rec, critic_batch)) => {
+                let y = side.td_targets(inference, o1, u_r, &critic_batch, scales);
+                lap(&mut times.targets_us);
+                let grads = side.gradients(&mut self.tapes.record, rec, y);
+                lap(&mut times.critics_us);
+                Some((side, grads))
             }
-            let mut qmin = vec![f64::INFINITY; batch.len()];
-            for critic_t in &self.critic_targets {
-                let q = critic_t.forward_frozen(tape, o1, u_r);
-                fold_min(&mut qmin, tape.value(q));
-            }
-            if let Some(h) = helper {
-                fold_min(&mut qmin, h.target_values().as_ref());
-            }
-            td_values(&world, &batch, &qmin)
+            None => None,
         };
         if let Some(h) = helper {
-            h.targets(y.clone());
+            h.target_action(
+                inference.value(o1).to_owned(),
+                inference.value(u_r).to_owned(),
+            );
+            lap(&mut times.targets_us);
         }
-        lap(&mut times.targets_us);
-        // Every critic on one tape, over the same inputs; each loss is differentiated alone.
-        let tape = &mut self.tapes.record;
-        tape.clear();
-        let inputs = critic_inputs_from(tape, self.env.features(), x, goal, u);
-        let yv = tape.constant(y);
-        let mut critic_grads = Vec::with_capacity(self.critics.len());
-        let mut critic_ok = true;
-        // The critics' parameters are lent to the tape (moved, not copied) and come back when
-        // it is cleared, before any optimiser step.
-        let mut lent = Vec::with_capacity(self.critics.len());
-        for k in 0..self.critics.len() {
-            let vars = self.critics[k].lend(tape);
-            let critic = Bound {
-                model: &self.critics[k],
-                vars,
-            };
-            let loss = critic_loss(tape, critic.model, &critic.vars, inputs, yv);
-            let mut grads = tape.backward(loss);
-            let g = critic.take_grads(&mut grads);
-            tape.recycle(grads);
-            critic_ok &= tape.scalar(loss).is_finite() && all_finite(&g);
-            critic_grads.push(g);
-            lent.push(critic.vars);
-        }
-        give_back(
-            tape,
-            self.critics
-                .iter_mut()
-                .map(|c| c as &mut dyn Params)
-                .zip(lent),
-        );
-        if let Some(h) = helper {
-            critic_ok &= h.loss_finite();
-        }
-        lap(&mut times.critics_us);
-        // Actor and class-K: maximise J_H through the filter, on the delayed schedule.
-        let policy_step = self.updates % t.policy_delay == 0;
+        // Actor and class-K: maximise J_H through the filter, on the delayed schedule, with the
+        // first critic frozen (as it was before this update's critic step: on the helper, a
+        // copy it made before).
         let mut policy_grads = None;
         let mut actor_ok = true;
         if policy_step {
-            let (x0, goal) = stack_states(&batch, false);
+            let mut copy = helper.map(Helper::first_critic);
+            let first = match (&mut local, &mut copy) {
+                (Some((side, _)), _) => &mut side.nets[0],
+                (None, Some(copy)) => copy,
+                (None, None) => unreachable!("the critics are here or on the helper"),
+            };
             let tape = &mut self.tapes.record;
             tape.clear();
             // Lent as the critics were, and back before the optimiser steps.
             let (actor_vars, kappa_vars, critic_vars) = (
                 self.actor.lend(tape),
                 self.kappa.lend(tape),
-                self.critics[0].lend_frozen(tape),
+                first.lend_frozen(tape),
             );
             let actor = Bound {
                 model: &self.actor,
@@ -208,7 +177,7 @@ impl Trainer {
                 vars: kappa_vars,
             };
             let critic = Bound {
-                model: &self.critics[0],
+                model: &*first,
                 vars: critic_vars,
             };
             let (j, _) = multi_step_objective(
@@ -218,7 +187,7 @@ impl Trainer {
                 &kappa,
                 &critic,
                 &x0,
-                &goal,
+                &goal0,
                 self.cfg.horizon(),
             );
             let neg = tape.neg(j);
@@ -236,49 +205,61 @@ impl Trainer {
                 [
                     (&mut self.actor as &mut dyn Params, lent.0),
                     (&mut self.kappa, lent.1),
-                    (&mut self.critics[0], lent.2),
+                    (first, lent.2),
                 ],
             );
             lap(&mut times.objective_backward_us);
         }
-        let apply = critic_ok && actor_ok;
-        if let Some(h) = helper {
-            h.finish(apply, (apply && policy_step).then_some(t.tau));
-        }
-        if !apply {
-            // A non-finite loss or gradient never reaches the weights.
-            if let Some(h) = helper {
-                self.take_back(h.slot());
+        let critic_ok = match (&local, helper) {
+            (Some((_, grads)), _) => grads.finite,
+            (None, Some(h)) => {
+                let ok = h.critics_finite();
+                lap(&mut times.critics_us);
+                ok
             }
-            self.skipped_updates += 1;
-            tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
-            return times;
-        }
-        for ((critic, opt), g) in self
-            .critics
-            .iter_mut()
-            .zip(&mut self.critic_opts)
-            .zip(&critic_grads)
-        {
-            opt.step_params(critic, g);
-        }
+            (None, None) => unreachable!("the critics are here or on the helper"),
+        };
+        // A non-finite loss or gradient never reaches the weights.
+        let apply = critic_ok && actor_ok;
+        let tau = (apply && policy_step).then_some(t.tau);
         let record = &self.tapes.record;
-        record.recycle_matrices(critic_grads.into_iter().flatten());
-        if let Some((actor_grads, kappa_grads)) = policy_grads {
-            // In place, no copies: Adam on the networks, then Polyak on the targets.
+        // In place, no copies: Adam on the networks, then Polyak on the targets.
+        let stepped = match local {
+            Some((mut side, grads)) => {
+                if apply {
+                    side.step(record, grads.grads, tau);
+                }
+                Some(side)
+            }
+            None => {
+                // The helper steps the critics meanwhile.
+                helper
+                    .expect("the critics are here or on the helper")
+                    .finish(apply, tau);
+                None
+            }
+        };
+        if let (true, Some((actor_grads, kappa_grads))) = (apply, policy_grads) {
             self.actor_opt.step_params(&mut self.actor, &actor_grads);
             if self.kappa.is_learned() {
                 self.kappa_opt.step_params(&mut self.kappa, &kappa_grads);
             }
             record.recycle_matrices(actor_grads.into_iter().chain(kappa_grads));
             polyak(&mut self.actor_target, &self.actor, t.tau);
-            for (target, critic) in self.critic_targets.iter_mut().zip(&self.critics) {
-                polyak(target, critic, t.tau);
-            }
             polyak(&mut self.kappa_target, &self.kappa, t.tau);
         }
-        if let Some(h) = helper {
-            self.take_back(h.slot());
+        let side = match (stepped, helper) {
+            (Some(side), _) => side,
+            (None, Some(h)) => h.side(),
+            (None, None) => unreachable!("the critics are here or on the helper"),
+        };
+        self.critics = side.nets;
+        self.critic_targets = side.targets;
+        self.critic_opts = side.opts;
+        if !apply {
+            self.skipped_updates += 1;
+            tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
+            return times;
         }
         self.updates += 1;
         lap(&mut times.optimiser_us);

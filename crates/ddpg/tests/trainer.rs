@@ -65,16 +65,23 @@ fn same_seed_gives_identical_results() {
     assert_eq!(a.2, b.2, "training logs differ");
 }
 
-/// The second critic on a helper thread changes nothing: the same parameters of every network,
-/// evaluation and logs, bit for bit, for `amcbf` (H = 3) and `linear`, as on one thread.
+/// The critic side on a helper thread changes nothing: the same parameters of every network,
+/// evaluation and logs, bit for bit, as on one thread: for `amcbf` (H = 3) and `linear` with
+/// twin critics, and `amcbf` with one.
 #[test]
 fn two_threads_give_results_identical_to_one() {
-    let s = tiny("optimality");
-    for method in [Method::Amcbf, Method::Linear] {
+    let twin = tiny("optimality");
+    let mut single = twin.clone();
+    single.training.critic = amcbf_envs::CriticKind::Single;
+    for (s, method, critics) in [
+        (&twin, Method::Amcbf, 2),
+        (&twin, Method::Linear, 2),
+        (&single, Method::Amcbf, 1),
+    ] {
         let run = |threads: usize| {
-            let mut t = trainer(&s, method, 6).with_threads(threads);
+            let mut t = trainer(s, method, 6).with_threads(threads);
             let out = t.run(Some(5), &mut |_| {});
-            assert_eq!(t.critics().len(), 2, "both critics back after the run");
+            assert_eq!(t.critics().len(), critics, "the critics back after the run");
             (
                 serde_json::to_string(&t.params_json()).unwrap(),
                 serde_json::to_string(&out.eval).unwrap(),
