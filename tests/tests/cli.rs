@@ -157,3 +157,54 @@ fn shards_merged_by_report_give_the_summary_of_one_reproduce() {
     assert!(!lone.join("summary.json").exists());
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// `train --threads 2` (the critic side on a helper thread) writes the same files, byte for
+/// byte, as one thread; a thread count of 0 is refused before anything is written.
+#[test]
+fn train_on_two_threads_writes_what_one_thread_writes() {
+    let dir = temp("threads");
+    let scenario = root().join("scenarios/optimality.toml");
+    let run = |threads: &str| {
+        let out = dir.join(format!("threads-{threads}"));
+        let status = xtask(&[
+            "train",
+            "--scenario",
+            path(&scenario),
+            "--method",
+            "amcbf",
+            "--seed",
+            "1",
+            "--episodes",
+            "3",
+            "--set",
+            "training.warmup_steps=100",
+            "--set",
+            "evaluation.episodes=2",
+            "--threads",
+            threads,
+            "--out",
+            path(&out),
+        ]);
+        (status, out)
+    };
+    let ((s1, one), (s2, two)) = (run("1"), run("2"));
+    assert_eq!((s1, s2), (0, 0));
+    let m = json(&one.join("metrics.json"));
+    assert!(m["updates"].as_u64().unwrap() > 50, "{}", m["updates"]);
+    for file in [
+        "metrics.json",
+        "returns.csv",
+        "params.json",
+        "eval_episodes.json",
+    ] {
+        assert_eq!(
+            std::fs::read(one.join(file)).unwrap(),
+            std::fs::read(two.join(file)).unwrap(),
+            "{file} differs"
+        );
+    }
+    let (status, zero) = run("0");
+    assert_eq!(status, 2, "--threads 0 is a usage error");
+    assert!(!zero.exists(), "nothing written for a refused command");
+    std::fs::remove_dir_all(dir).unwrap();
+}
