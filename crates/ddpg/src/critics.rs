@@ -22,6 +22,7 @@ pub(crate) struct CriticSide {
 
 /// A minibatch as the critics need it: states, goals, applied actions and next states,
 /// stacked (`n x B`, `3 x B`, `m x B`, `n x B`), and the rewards and terminal flags.
+#[derive(Clone)]
 pub(crate) struct CriticBatch {
     pub(crate) x: Mat<f64>,
     pub(crate) goal: Mat<f64>,
@@ -32,6 +33,18 @@ pub(crate) struct CriticBatch {
 }
 
 impl CriticBatch {
+    /// `r + gamma (1 - done) qmin` (`1 x B`), for the minimum `qmin` of the target critics.
+    pub(crate) fn td_values(&self, qmin: &[f64], scales: TdScales) -> Mat<f64> {
+        Mat::from_fn(1, qmin.len(), |_, j| {
+            let bootstrap = if self.done[j] {
+                0.0
+            } else {
+                scales.gamma * qmin[j]
+            };
+            scales.reward_scale * self.r[j] + bootstrap
+        })
+    }
+
     /// The minibatch `batch`, stacked.
     pub(crate) fn of(batch: &[&Transition]) -> Self {
         let (x, goal) = stack_states(batch, false);
@@ -108,14 +121,35 @@ impl CriticSide {
             let q = target.forward_frozen(tape, o1, u_r);
             fold_min(&mut qmin, tape.value(q));
         }
-        Mat::from_fn(1, qmin.len(), |_, j| {
-            let bootstrap = if batch.done[j] {
-                0.0
-            } else {
-                scales.gamma * qmin[j]
-            };
-            scales.reward_scale * batch.r[j] + bootstrap
-        })
+        batch.td_values(&qmin, scales)
+    }
+
+    /// Each target critic's values `Q'_i(o1, u_r)` (`1 x B`), in order: this side's share of
+    /// [`CriticSide::td_targets`] when the critics are split between two sides.
+    pub(crate) fn target_values(&self, tape: &mut Tape, o1: Var, u_r: Var) -> Vec<Mat<f64>> {
+        self.targets
+            .iter()
+            .map(|target| {
+                let q = target.forward_frozen(tape, o1, u_r);
+                tape.value(q).to_owned()
+            })
+            .collect()
+    }
+
+    /// The last critics from `at` on, with their targets and optimisers, split off.
+    pub(crate) fn split_off(&mut self, at: usize) -> CriticSide {
+        CriticSide {
+            nets: self.nets.split_off(at),
+            targets: self.targets.split_off(at),
+            opts: self.opts.split_off(at),
+        }
+    }
+
+    /// `other`'s critics after these.
+    pub(crate) fn append(&mut self, mut other: CriticSide) {
+        self.nets.append(&mut other.nets);
+        self.targets.append(&mut other.targets);
+        self.opts.append(&mut other.opts);
     }
 
     /// Each critic's loss `mean((Q_i - y)^2)` and its gradient, each differentiated alone;

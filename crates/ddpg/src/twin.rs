@@ -12,17 +12,25 @@
 //! | --- | --- |
 //! | samples the minibatch, lends the critics | copies the first critic for the policy step, records every critic's values |
 //! | target action -> | TD targets, losses, gradients |
-//! | policy step (every `policy_delay` updates) | (waits) |
+//! | policy step | (waits) |
 //! | <- both sides finite? -> | |
 //! | Adam and Polyak: actor, class-K | Adam and Polyak: critics |
 //!
+//! On the updates without a policy step (every other one, with TD3's delay of 2) the update's
+//! thread would only wait, so it keeps the first critic and the helper takes the others
+//! ([`Share::Last`]): each side records its critics' values, the sides swap their target
+//! critics' values for the shared minimum, and each differentiates and steps its own critics.
+//! On `linear` (optimality, batch 64) this took an update from 358-378 to 347-350 us on this
+//! 2-core machine, less than the work split promises: the first critic's weights and moments
+//! then move between the cores twice every two updates.
+//!
 //! The helper is lent the critics, their targets and their optimisers for one update (moved, not
 //! copied) and hands them back at its end, so between updates the [`Trainer`] holds every
-//! network as usual (checkpoints and accessors see no difference). Only the helper touches the
-//! critics' weights, gradients and moments meanwhile, so they stay in its core's cache; what
-//! crosses between the threads is a few `n x 64` matrices and one copy of the first critic an
-//! update. Every value is computed by the same code on the same data as on one thread, so the
-//! results are bit-identical for any thread count (tested).
+//! network as usual (checkpoints and accessors see no difference). What crosses between the
+//! threads is a few `n x 64` matrices, and one copy of the first critic on a policy step. Every
+//! value is computed by the same code on the same data as on one thread, and the minimum over
+//! the target critics is taken in their order, so the results are bit-identical for any thread
+//! count (tested).
 //!
 //! The threads hand messages through mailboxes, spinning while they wait (a hand-over takes well
 //! under a microsecond; waking a parked thread takes tens on this kind of machine). A thread that
@@ -49,13 +57,34 @@ use crate::critics::{CriticBatch, CriticSide, TdScales};
 /// anything a user would notice.
 const SPIN: Duration = Duration::from_millis(2);
 
+/// What the helper is lent for one update.
+pub(crate) struct Lent {
+    /// Every critic ([`Share::All`]) or the last ones ([`Share::Last`]).
+    pub(crate) side: CriticSide,
+    pub(crate) batch: CriticBatch,
+    pub(crate) scales: TdScales,
+    pub(crate) share: Share,
+}
+
+/// The helper's share of an update's critics.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Share {
+    /// Every critic; the TD targets are computed on the helper. `copy_first`: the policy steps
+    /// this update and needs a copy of the first critic.
+    All { copy_first: bool },
+    /// The last critics (the first stay with the main thread, on an update without a policy
+    /// step, when it would otherwise wait): the TD targets come from the main thread.
+    Last,
+}
+
 /// From the main thread to the helper, in this order every update.
 enum Job {
-    /// An update starts: the lent critic side, the minibatch, the TD scales, whether the
-    /// policy steps (and needs a copy of the first critic), and the thread to reply to.
-    Start(Box<(CriticSide, CriticBatch, TdScales, bool, Thread)>),
+    /// An update starts: what is lent, and the thread to reply to.
+    Start(Box<(Lent, Thread)>),
     /// The observations (`obs x B`) and the target action (`m x B`) at the next states.
     TargetAction(Mat<f64>, Mat<f64>),
+    /// The TD targets (`1 x B`), with [`Share::Last`].
+    Targets(Mat<f64>),
     /// Whether to apply the gradients, and the Polyak rate when the targets move too; then
     /// hand the side back.
     Finish { apply: bool, tau: Option<f64> },
@@ -65,6 +94,8 @@ enum Job {
 
 /// From the helper to the main thread.
 enum Reply {
+    /// Its target critics' values at the target action (`1 x B` each), with [`Share::Last`].
+    TargetValues(Vec<Mat<f64>>),
     /// The first critic as it was at the start of the update (on a policy step).
     FirstCritic(Critic),
     /// Whether every critic's loss and gradient is finite.
@@ -159,23 +190,29 @@ impl Helper {
         }
     }
 
-    /// Lends the helper the critic side for one update on `batch`. It copies the first critic
-    /// (on a policy step) and records every critic's values, and replies to the calling thread
-    /// until the update ends.
-    pub(crate) fn start(
-        &self,
-        side: CriticSide,
-        batch: CriticBatch,
-        scales: TdScales,
-        policy_step: bool,
-    ) {
-        let me = std::thread::current();
-        self.send(Job::Start(Box::new((side, batch, scales, policy_step, me))));
+    /// Lends the helper its share of the critics for one update. It copies the first critic
+    /// (when asked) and records its critics' values, and replies to the calling thread until
+    /// the update ends.
+    pub(crate) fn start(&self, lent: Lent) {
+        self.send(Job::Start(Box::new((lent, std::thread::current()))));
     }
 
     /// Hands over the observations and the target action at the next states.
     pub(crate) fn target_action(&self, o1: Mat<f64>, u_r: Mat<f64>) {
         self.send(Job::TargetAction(o1, u_r));
+    }
+
+    /// Its target critics' values (with [`Share::Last`]).
+    pub(crate) fn target_values(&self) -> Vec<Mat<f64>> {
+        match self.receive() {
+            Reply::TargetValues(q) => q,
+            _ => panic!("the critics' thread replied out of order"),
+        }
+    }
+
+    /// Hands over the TD targets (with [`Share::Last`]).
+    pub(crate) fn targets(&self, y: Mat<f64>) {
+        self.send(Job::Targets(y));
     }
 
     /// The first critic as it was when the update started (only on a policy step).
@@ -247,9 +284,15 @@ fn serve(features: &Features, boxes: &Mailboxes) {
         let Some(Job::Start(start)) = next() else {
             return;
         };
-        let (mut side, batch, scales, policy_step, main) = *start;
+        let (lent, main) = *start;
+        let Lent {
+            mut side,
+            batch,
+            scales,
+            share,
+        } = lent;
         let reply = |r: Reply| boxes.replies.put(r, &main);
-        if policy_step {
+        if share == (Share::All { copy_first: true }) {
             reply(Reply::FirstCritic(side.nets[0].clone()));
         }
         // The critics' values on the minibatch do not need the targets: they are recorded
@@ -260,7 +303,20 @@ fn serve(features: &Features, boxes: &Mailboxes) {
         };
         inference.clear();
         let (o1, u_r) = (inference.constant(o1), inference.constant(u_r));
-        let y = side.td_targets(&mut inference, o1, u_r, &batch, scales);
+        let y = match share {
+            Share::All { .. } => side.td_targets(&mut inference, o1, u_r, &batch, scales),
+            Share::Last => {
+                reply(Reply::TargetValues(side.target_values(
+                    &mut inference,
+                    o1,
+                    u_r,
+                )));
+                let Some(Job::Targets(y)) = next() else {
+                    return;
+                };
+                y
+            }
+        };
         let grads = side.gradients(&mut record, rec, y);
         reply(Reply::CriticsFinite(grads.finite));
         let Some(Job::Finish { apply, tau }) = next() else {

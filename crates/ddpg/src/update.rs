@@ -11,10 +11,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::critics::{CriticBatch, CriticSide, TdScales};
-use crate::objective::{multi_step_objective, target_action, World};
+use crate::objective::{fold_min, multi_step_objective, target_action, World};
 use crate::run::RunConfig;
 use crate::trainer::Trainer;
-use crate::twin::Helper;
+use crate::twin::{Helper, Lent, Share};
 
 /// Whether every entry is finite: `|v| <= f64::MAX` is false exactly for infinities and NaN.
 /// A loop without an early exit, over plain float compares, which vectorises on any x86-64.
@@ -96,8 +96,9 @@ impl Trainer {
             reward_scale: t.reward_scale,
         };
         let policy_step = self.updates % t.policy_delay == 0;
-        // The critics, their targets and optimisers are lent to the critic side for this
-        // update, on this thread or the helper's, and come back at its end.
+        // The critics, their targets and optimisers are lent for this update: kept on this
+        // thread, or lent to the helper (all of them; or the last ones on an update without a
+        // policy step, when this thread would otherwise only wait), and come back at its end.
         let mut side = CriticSide {
             nets: std::mem::take(&mut self.critics),
             targets: std::mem::take(&mut self.critic_targets),
@@ -105,15 +106,42 @@ impl Trainer {
         };
         let (x0, goal0) = (critic_batch.x.clone(), critic_batch.goal.clone());
         let x1 = critic_batch.x_next.clone();
-        let mut local = None;
-        match helper {
-            Some(h) => h.start(side, critic_batch, scales, policy_step),
-            None => {
-                let rec =
-                    side.record_values(&mut self.tapes.record, self.env.features(), &critic_batch);
-                local = Some((side, rec, critic_batch));
+        let share = helper.map(|_| {
+            if !policy_step && side.nets.len() > 1 {
+                Share::Last
+            } else {
+                Share::All {
+                    copy_first: policy_step,
+                }
             }
-        }
+        });
+        let mine = match (helper, share) {
+            (Some(h), Some(Share::Last)) => {
+                let theirs = side.split_off(1);
+                h.start(Lent {
+                    side: theirs,
+                    batch: critic_batch.clone(),
+                    scales,
+                    share: Share::Last,
+                });
+                Some((side, critic_batch))
+            }
+            (Some(h), Some(share)) => {
+                h.start(Lent {
+                    side,
+                    batch: critic_batch,
+                    scales,
+                    share,
+                });
+                None
+            }
+            _ => Some((side, critic_batch)),
+        };
+        let mine = mine.map(|(mut side, batch)| {
+            let rec = side.record_values(&mut self.tapes.record, self.env.features(), &batch);
+            (side, rec, batch)
+        });
+        lap(&mut times.critics_us);
         let world = World {
             env: &self.env,
             filter: &self.filter,
@@ -131,23 +159,38 @@ impl Trainer {
             goal0.clone(),
             noise.as_ref(),
         );
-        let mut local = match local {
-            Some((mut side, rec, critic_batch)) => {
-                let y = side.td_targets(inference, o1, u_r, &critic_batch, scales);
-                lap(&mut times.targets_us);
-                let grads = side.gradients(&mut self.tapes.record, rec, y);
-                lap(&mut times.critics_us);
-                Some((side, grads))
-            }
-            None => None,
-        };
         if let Some(h) = helper {
             h.target_action(
                 inference.value(o1).to_owned(),
                 inference.value(u_r).to_owned(),
             );
-            lap(&mut times.targets_us);
         }
+        let mut local = match mine {
+            Some((mut side, rec, batch)) => {
+                let y = match helper {
+                    Some(h) if share == Some(Share::Last) => {
+                        // min over the critics in order: this thread's first, the helper's after.
+                        let mut qmin = vec![f64::INFINITY; batch.r.len()];
+                        let theirs = h.target_values();
+                        for q in side.target_values(inference, o1, u_r).iter().chain(&theirs) {
+                            fold_min(&mut qmin, q.as_ref());
+                        }
+                        let y = batch.td_values(&qmin, scales);
+                        h.targets(y.clone());
+                        y
+                    }
+                    _ => side.td_targets(inference, o1, u_r, &batch, scales),
+                };
+                lap(&mut times.targets_us);
+                let grads = side.gradients(&mut self.tapes.record, rec, y);
+                lap(&mut times.critics_us);
+                Some((side, grads))
+            }
+            None => {
+                lap(&mut times.targets_us);
+                None
+            }
+        };
         // Actor and class-K: maximise J_H through the filter, on the delayed schedule, with the
         // first critic frozen (as it was before this update's critic step: on the helper, a
         // copy it made before).
@@ -210,35 +253,26 @@ impl Trainer {
             );
             lap(&mut times.objective_backward_us);
         }
-        let critic_ok = match (&local, helper) {
-            (Some((_, grads)), _) => grads.finite,
-            (None, Some(h)) => {
-                let ok = h.critics_finite();
-                lap(&mut times.critics_us);
-                ok
-            }
-            (None, None) => unreachable!("the critics are here or on the helper"),
-        };
+        let mut critic_ok = local.as_ref().is_none_or(|(_, grads)| grads.finite);
+        if let Some(h) = helper {
+            critic_ok &= h.critics_finite();
+            lap(&mut times.critics_us);
+        }
         // A non-finite loss or gradient never reaches the weights.
         let apply = critic_ok && actor_ok;
         let tau = (apply && policy_step).then_some(t.tau);
+        // In place, no copies: Adam on the networks, then Polyak on the targets (the helper's
+        // critics meanwhile on the helper).
+        if let Some(h) = helper {
+            h.finish(apply, tau);
+        }
         let record = &self.tapes.record;
-        // In place, no copies: Adam on the networks, then Polyak on the targets.
-        let stepped = match local {
-            Some((mut side, grads)) => {
-                if apply {
-                    side.step(record, grads.grads, tau);
-                }
-                Some(side)
+        let stepped = local.map(|(mut side, grads)| {
+            if apply {
+                side.step(record, grads.grads, tau);
             }
-            None => {
-                // The helper steps the critics meanwhile.
-                helper
-                    .expect("the critics are here or on the helper")
-                    .finish(apply, tau);
-                None
-            }
-        };
+            side
+        });
         if let (true, Some((actor_grads, kappa_grads))) = (apply, policy_grads) {
             self.actor_opt.step_params(&mut self.actor, &actor_grads);
             if self.kappa.is_learned() {
@@ -249,7 +283,11 @@ impl Trainer {
             polyak(&mut self.kappa_target, &self.kappa, t.tau);
         }
         let side = match (stepped, helper) {
-            (Some(side), _) => side,
+            (Some(mut side), Some(h)) => {
+                side.append(h.side());
+                side
+            }
+            (Some(side), None) => side,
             (None, Some(h)) => h.side(),
             (None, None) => unreachable!("the critics are here or on the helper"),
         };
