@@ -1,4 +1,4 @@
-use amcbf_tape::{Tape, Var};
+use amcbf_tape::{padded_copy, padded_zeros, Tape, Var};
 use faer::Mat;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -74,15 +74,38 @@ impl Activation {
 /// Initialisation (seeded by the caller's generator): every entry of `W_k` and `b_k` uniform in
 /// `[-1/sqrt(fan_in), 1/sqrt(fan_in)]` (PyTorch's default for linear layers); [`Mlp::with_final_scale`]
 /// redraws the last layer uniform in `[-s, s]` (DDPG's `3e-3`).
-#[derive(Clone, Debug, PartialEq)]
+///
+/// Every parameter matrix has zero padding ([`amcbf_tape::padded_zeros`]), clones too: stale
+/// subnormal padding would slow every product the weights enter several times over.
+#[derive(Debug, PartialEq)]
 pub struct Mlp {
     sizes: Vec<usize>,
     activation: Activation,
     params: Vec<Mat<f64>>,
 }
 
+impl Clone for Mlp {
+    fn clone(&self) -> Self {
+        Self {
+            sizes: self.sizes.clone(),
+            activation: self.activation,
+            params: self
+                .params
+                .iter()
+                .map(|p| padded_copy(p.as_ref()))
+                .collect(),
+        }
+    }
+}
+
 fn uniform(rows: usize, cols: usize, bound: f64, rng: &mut impl Rng) -> Mat<f64> {
-    Mat::from_fn(rows, cols, |_, _| rng.random_range(-bound..=bound))
+    let mut m = padded_zeros(rows, cols);
+    for j in 0..cols {
+        for v in m.col_as_slice_mut(j) {
+            *v = rng.random_range(-bound..=bound);
+        }
+    }
+    m
 }
 
 impl Mlp {

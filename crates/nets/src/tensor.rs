@@ -26,9 +26,16 @@ impl Tensor {
         }
     }
 
-    /// The matrix, when `data` has `rows * cols` entries.
+    /// The matrix (with zero padding, as parameters have), when `data` has `rows * cols`
+    /// entries.
     pub fn to_mat(&self) -> Option<Mat<f64>> {
-        (self.data.len() == self.rows * self.cols)
-            .then(|| Mat::from_fn(self.rows, self.cols, |i, j| self.data[i + j * self.rows]))
+        (self.data.len() == self.rows * self.cols).then(|| {
+            let mut m = amcbf_tape::padded_zeros(self.rows, self.cols);
+            for j in 0..self.cols {
+                m.col_as_slice_mut(j)
+                    .copy_from_slice(&self.data[j * self.rows..(j + 1) * self.rows]);
+            }
+            m
+        })
     }
 }

@@ -40,7 +40,7 @@ pub use faer::{Mat, MatMut, MatRef};
 pub use gradcheck::{check_gradients, GradCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
-pub use tape::{Gradients, Mode, Tape, Var};
+pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};
 
 /// The README's examples, compiled and run as doctests.
 #[cfg(doctest)]

@@ -103,6 +103,44 @@ impl Pool {
     }
 }
 
+/// Rows a column of `nrows` occupies in memory: faer aligns every column to 64 bytes.
+fn padded_rows(nrows: usize) -> usize {
+    nrows.next_multiple_of(8)
+}
+
+/// A matrix of zeros whose padding is zeros too.
+///
+/// faer pads each column of a matrix to 64 bytes and leaves the padding rows uninitialised:
+/// whatever the allocator's memory held before. Its product kernels load and multiply whole
+/// vectors of a column, padding included, and store only the rows that exist. When the stale
+/// padding holds subnormal numbers, every such multiply takes a microcode assist, about 100
+/// cycles: the actor's forward and backward (outputs of 3 rows) took 224 us instead of 75 us
+/// in most runs of the whole benchmark table. Zero padding keeps those lanes at full speed.
+pub fn padded_zeros(nrows: usize, ncols: usize) -> Mat<f64> {
+    let mut m = Mat::zeros(padded_rows(nrows), ncols);
+    m.truncate(nrows, ncols);
+    m
+}
+
+/// Sets the padding rows of `m` (see [`padded_zeros`]) to zero, in place: for matrices made
+/// elsewhere, before they join a tape (and later its pool).
+pub fn zero_padding(m: &mut Mat<f64>) {
+    let (r, c) = (m.nrows(), m.ncols());
+    let padded = padded_rows(r);
+    if padded > r {
+        m.resize_with(padded, c, |_, _| 0.0);
+        m.truncate(r, c);
+    }
+}
+
+/// A copy of `m` whose padding is zeros (see [`padded_zeros`]; `to_owned` and `clone` leave
+/// it uninitialised).
+pub fn padded_copy(m: MatRef<'_, f64>) -> Mat<f64> {
+    let mut out = padded_zeros(m.nrows(), m.ncols());
+    copy_into(out.as_mut(), m);
+    out
+}
+
 impl Default for Tape {
     fn default() -> Self {
         Self::new()
@@ -199,7 +237,7 @@ impl Tape {
         self.pool
             .borrow_mut()
             .take(r, c)
-            .unwrap_or_else(|| Mat::zeros(r, c))
+            .unwrap_or_else(|| padded_zeros(r, c))
     }
 
     /// A matrix of zeros.
@@ -265,13 +303,16 @@ impl Tape {
     }
 
     /// Records a differentiable input (a parameter or a data tensor whose gradient is wanted).
-    pub fn leaf(&mut self, value: Mat<f64>) -> Var {
+    pub fn leaf(&mut self, mut value: Mat<f64>) -> Var {
         let requires_grad = self.mode == Mode::Record;
+        // It joins the pool when the tape is cleared: its padding is zeroed first.
+        zero_padding(&mut value);
         self.push_node(value, Op::Leaf, requires_grad)
     }
 
     /// Records a constant: no gradient flows to it.
-    pub fn constant(&mut self, value: Mat<f64>) -> Var {
+    pub fn constant(&mut self, mut value: Mat<f64>) -> Var {
+        zero_padding(&mut value);
         self.push_node(value, Op::Leaf, false)
     }
 
