@@ -1,7 +1,7 @@
 //! One gradient update: the critics on TD targets, then (every `policy_delay` updates) the actor
 //! and the class-K functions through the H-step objective, then the targets.
 
-use amcbf_nets::{give_back, polyak, ActionLimits, Bound, Params};
+use amcbf_nets::{give_back, polyak, ActionLimits, Bound, Critic, Params};
 use amcbf_tape::Mat;
 use std::sync::Arc;
 use std::time::Instant;
@@ -65,6 +65,79 @@ impl Trainer {
         Some(Arc::clone(helper))
     }
 
+    /// The actor's and the class-K functions' gradients of `-J_H` from the states `x0` and goals
+    /// `goal`, with `first` (the first critic) frozen, and whether `J_H` and both gradients are
+    /// finite. The parameters are lent to the record tape and back before this returns.
+    fn policy_gradients(
+        &mut self,
+        first: &mut Critic,
+        x0: &Mat<f64>,
+        goal: &Mat<f64>,
+        laps: &mut Laps,
+        times: &mut UpdateTimes,
+    ) -> PolicyGrads {
+        let t = &self.cfg.scenario.training;
+        let world = World {
+            env: &self.env,
+            filter: &self.filter,
+            gamma: t.gamma,
+            reward_scale: t.reward_scale,
+        };
+        let tape = &mut self.tapes.record;
+        tape.clear();
+        // Lent as the critics were, and back before the optimiser steps.
+        let (actor_vars, kappa_vars, critic_vars) = (
+            self.actor.lend(tape),
+            self.kappa.lend(tape),
+            first.lend_frozen(tape),
+        );
+        let actor = Bound {
+            model: &self.actor,
+            vars: actor_vars,
+        };
+        let kappa = Bound {
+            model: &self.kappa,
+            vars: kappa_vars,
+        };
+        let critic = Bound {
+            model: &*first,
+            vars: critic_vars,
+        };
+        let (j, _) = multi_step_objective(
+            tape,
+            &world,
+            &actor,
+            &kappa,
+            &critic,
+            x0,
+            goal,
+            self.cfg.horizon(),
+        );
+        let neg = tape.neg(j);
+        laps.lap(&mut times.objective_forward_us);
+        let mut grads = tape.backward(neg);
+        let actor_grads = actor.take_grads(&mut grads);
+        let kappa_grads = kappa.take_grads(&mut grads);
+        tape.recycle(grads);
+        let finite =
+            tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
+        let lent = (actor.vars, kappa.vars, critic.vars);
+        give_back(
+            tape,
+            [
+                (&mut self.actor as &mut dyn Params, lent.0),
+                (&mut self.kappa, lent.1),
+                (first, lent.2),
+            ],
+        );
+        laps.lap(&mut times.objective_backward_us);
+        PolicyGrads {
+            actor: actor_grads,
+            kappa: kappa_grads,
+            finite,
+        }
+    }
+
     /// One gradient update: the critics every call; actor, class-K and every target every
     /// `training.policy_delay` updates (TD3's delayed policy update; 1 is DDPG).
     pub fn update(&mut self) {
@@ -73,17 +146,13 @@ impl Trainer {
 
     /// [`Trainer::update`], timing its phases (for benchmarks: where an update's time goes).
     ///
-    /// On one thread the phases come in the order of [`UpdateTimes::phases`]. With a helper
-    /// thread ([`Trainer::with_threads`]) the critic side runs there beside the target action
-    /// and the policy step, and `critics_us` is the time this thread waited for it.
+    /// The phases are timed on the calling thread. With a helper thread
+    /// ([`Trainer::with_threads`]) the critic side runs there beside the target action and the
+    /// policy step, and `critics_us` is this thread's own share of the critics (on updates
+    /// without a policy step) and its wait for the helper.
     pub fn update_timed(&mut self) -> UpdateTimes {
         let mut times = UpdateTimes::default();
-        let mut clock = Instant::now();
-        let mut lap = |into: &mut f64| {
-            let now = Instant::now();
-            *into += (now - clock).as_secs_f64() * 1e6;
-            clock = now;
-        };
+        let mut laps = Laps(Instant::now());
         let helper = self.helper();
         let helper = helper.as_deref();
         let batch_size = self.cfg.scenario.training.batch_size;
@@ -95,7 +164,7 @@ impl Trainer {
             gamma: t.gamma,
             reward_scale: t.reward_scale,
         };
-        let policy_step = self.updates % t.policy_delay == 0;
+        let (policy_step, rate) = (self.updates % t.policy_delay == 0, t.tau);
         // The critics, their targets and optimisers are lent for this update: kept on this
         // thread, or lent to the helper (all of them; or the last ones on an update without a
         // policy step, when this thread would otherwise only wait), and come back at its end.
@@ -141,7 +210,7 @@ impl Trainer {
             let rec = side.record_values(&mut self.tapes.record, self.env.features(), &batch);
             (side, rec, batch)
         });
-        lap(&mut times.critics_us);
+        laps.lap(&mut times.critics_us);
         let world = World {
             env: &self.env,
             filter: &self.filter,
@@ -181,13 +250,13 @@ impl Trainer {
                     }
                     _ => side.td_targets(inference, o1, u_r, &batch, scales),
                 };
-                lap(&mut times.targets_us);
+                laps.lap(&mut times.targets_us);
                 let grads = side.gradients(&mut self.tapes.record, rec, y);
-                lap(&mut times.critics_us);
+                laps.lap(&mut times.critics_us);
                 Some((side, grads))
             }
             None => {
-                lap(&mut times.targets_us);
+                laps.lap(&mut times.targets_us);
                 None
             }
         };
@@ -203,64 +272,18 @@ impl Trainer {
                 (None, Some(copy)) => copy,
                 (None, None) => unreachable!("the critics are here or on the helper"),
             };
-            let tape = &mut self.tapes.record;
-            tape.clear();
-            // Lent as the critics were, and back before the optimiser steps.
-            let (actor_vars, kappa_vars, critic_vars) = (
-                self.actor.lend(tape),
-                self.kappa.lend(tape),
-                first.lend_frozen(tape),
-            );
-            let actor = Bound {
-                model: &self.actor,
-                vars: actor_vars,
-            };
-            let kappa = Bound {
-                model: &self.kappa,
-                vars: kappa_vars,
-            };
-            let critic = Bound {
-                model: &*first,
-                vars: critic_vars,
-            };
-            let (j, _) = multi_step_objective(
-                tape,
-                &world,
-                &actor,
-                &kappa,
-                &critic,
-                &x0,
-                &goal0,
-                self.cfg.horizon(),
-            );
-            let neg = tape.neg(j);
-            lap(&mut times.objective_forward_us);
-            let mut grads = tape.backward(neg);
-            let actor_grads = actor.take_grads(&mut grads);
-            let kappa_grads = kappa.take_grads(&mut grads);
-            tape.recycle(grads);
-            actor_ok =
-                tape.scalar(j).is_finite() && all_finite(&actor_grads) && all_finite(&kappa_grads);
-            policy_grads = Some((actor_grads, kappa_grads));
-            let lent = (actor.vars, kappa.vars, critic.vars);
-            give_back(
-                tape,
-                [
-                    (&mut self.actor as &mut dyn Params, lent.0),
-                    (&mut self.kappa, lent.1),
-                    (first, lent.2),
-                ],
-            );
-            lap(&mut times.objective_backward_us);
+            let grads = self.policy_gradients(first, &x0, &goal0, &mut laps, &mut times);
+            actor_ok = grads.finite;
+            policy_grads = Some(grads);
         }
         let mut critic_ok = local.as_ref().is_none_or(|(_, grads)| grads.finite);
         if let Some(h) = helper {
             critic_ok &= h.critics_finite();
-            lap(&mut times.critics_us);
+            laps.lap(&mut times.critics_us);
         }
         // A non-finite loss or gradient never reaches the weights.
         let apply = critic_ok && actor_ok;
-        let tau = (apply && policy_step).then_some(t.tau);
+        let tau = (apply && policy_step).then_some(rate);
         // In place, no copies: Adam on the networks, then Polyak on the targets (the helper's
         // critics meanwhile on the helper).
         if let Some(h) = helper {
@@ -273,14 +296,14 @@ impl Trainer {
             }
             side
         });
-        if let (true, Some((actor_grads, kappa_grads))) = (apply, policy_grads) {
-            self.actor_opt.step_params(&mut self.actor, &actor_grads);
+        if let (true, Some(grads)) = (apply, policy_grads) {
+            self.actor_opt.step_params(&mut self.actor, &grads.actor);
             if self.kappa.is_learned() {
-                self.kappa_opt.step_params(&mut self.kappa, &kappa_grads);
+                self.kappa_opt.step_params(&mut self.kappa, &grads.kappa);
             }
-            record.recycle_matrices(actor_grads.into_iter().chain(kappa_grads));
-            polyak(&mut self.actor_target, &self.actor, t.tau);
-            polyak(&mut self.kappa_target, &self.kappa, t.tau);
+            record.recycle_matrices(grads.actor.into_iter().chain(grads.kappa));
+            polyak(&mut self.actor_target, &self.actor, rate);
+            polyak(&mut self.kappa_target, &self.kappa, rate);
         }
         let side = match (stepped, helper) {
             (Some(mut side), Some(h)) => {
@@ -300,8 +323,27 @@ impl Trainer {
             return times;
         }
         self.updates += 1;
-        lap(&mut times.optimiser_us);
+        laps.lap(&mut times.optimiser_us);
         times
+    }
+}
+
+/// The policy step's gradients, and whether `J_H` and they are finite.
+struct PolicyGrads {
+    actor: Vec<Mat<f64>>,
+    kappa: Vec<Mat<f64>>,
+    finite: bool,
+}
+
+/// A stopwatch of consecutive phases.
+struct Laps(Instant);
+
+impl Laps {
+    /// Adds the time since the last lap to `into`.
+    fn lap(&mut self, into: &mut f64) {
+        let now = Instant::now();
+        *into += (now - self.0).as_secs_f64() * 1e6;
+        self.0 = now;
     }
 }
 
