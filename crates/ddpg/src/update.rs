@@ -206,10 +206,6 @@ impl Trainer {
             }
             _ => Some((side, critic_batch)),
         };
-        let mine = mine.map(|(mut side, batch)| {
-            let rec = side.record_values(&mut self.tapes.record, self.env.features(), &batch);
-            (side, rec, batch)
-        });
         laps.lap(&mut times.critics_us);
         let world = World {
             env: &self.env,
@@ -235,7 +231,10 @@ impl Trainer {
             );
         }
         let mut local = match mine {
-            Some((mut side, rec, batch)) => {
+            Some((mut side, batch)) => {
+                // Recorded after the target action (the helper records its critics meanwhile):
+                // the values are still in cache for their backward pass.
+                let rec = side.record_values(&mut self.tapes.record, self.env.features(), &batch);
                 let y = match helper {
                     Some(h) if share == Some(Share::Last) => {
                         // min over the critics in order: this thread's first, the helper's after.
