@@ -230,11 +230,13 @@ impl Trainer {
                 inference.value(u_r).to_owned(),
             );
         }
+        laps.lap(&mut times.targets_us);
         let mut local = match mine {
             Some((mut side, batch)) => {
                 // Recorded after the target action (the helper records its critics meanwhile):
                 // the values are still in cache for their backward pass.
                 let rec = side.record_values(&mut self.tapes.record, self.env.features(), &batch);
+                laps.lap(&mut times.critics_us);
                 let y = match helper {
                     Some(h) if share == Some(Share::Last) => {
                         // min over the critics in order: this thread's first, the helper's after.
@@ -254,10 +256,7 @@ impl Trainer {
                 laps.lap(&mut times.critics_us);
                 Some((side, grads))
             }
-            None => {
-                laps.lap(&mut times.targets_us);
-                None
-            }
+            None => None,
         };
         // Actor and class-K: maximise J_H through the filter, on the delayed schedule, with the
         // first critic frozen (as it was before this update's critic step: on the helper, a
