@@ -9,7 +9,9 @@ use amcbf_envs::Features;
 use amcbf_nets::{give_back, polyak, Adam, Bound, Critic, Params};
 use amcbf_tape::{Mat, Tape, Var};
 
-use crate::objective::{critic_inputs_from, fold_min, stack_actions, stack_states, td_loss};
+use crate::objective::{
+    critic_inputs_from, fold_targets, stack_actions, stack_states, td_loss, World,
+};
 use crate::replay::Transition;
 use crate::update::all_finite;
 
@@ -66,6 +68,15 @@ pub(crate) struct TdScales {
     pub(crate) reward_scale: f64,
 }
 
+impl From<&World<'_>> for TdScales {
+    fn from(world: &World<'_>) -> Self {
+        Self {
+            gamma: world.gamma,
+            reward_scale: world.reward_scale,
+        }
+    }
+}
+
 /// Every critic's values on the minibatch, recorded with its parameters lent to the tape.
 pub(crate) struct Recorded {
     q: Vec<Var>,
@@ -117,10 +128,7 @@ impl CriticSide {
         scales: TdScales,
     ) -> Mat<f64> {
         let mut qmin = vec![f64::INFINITY; batch.r.len()];
-        for target in &self.targets {
-            let q = target.forward_frozen(tape, o1, u_r);
-            fold_min(&mut qmin, tape.value(q));
-        }
+        fold_targets(tape, &self.targets, o1, u_r, &mut qmin);
         batch.td_values(&qmin, scales)
     }
 

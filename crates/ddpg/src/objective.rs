@@ -17,11 +17,12 @@
 
 use amcbf_envs::{
     barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd,
-    Features, Kappa, SafetyFilter, GOAL_DIM,
+    Features, Kappa, SafetyFilter, Training, GOAL_DIM,
 };
 use amcbf_nets::{Actor, Bound, Critic};
 use amcbf_tape::{Mat, MatRef, Tape, Var};
 
+use crate::critics::CriticBatch;
 use crate::replay::Transition;
 
 /// What the objectives need from the world: the environment's model (car, step, observation and
@@ -35,6 +36,18 @@ pub struct World<'a> {
     pub gamma: f64,
     /// Factor on rewards inside the learner.
     pub reward_scale: f64,
+}
+
+impl<'a> World<'a> {
+    /// The world of `env` and `filter`, with the discount and reward scale of `training`.
+    pub fn new(env: &'a Env, filter: &'a SafetyFilter, training: &Training) -> Self {
+        Self {
+            env,
+            filter,
+            gamma: training.gamma,
+            reward_scale: training.reward_scale,
+        }
+    }
 }
 
 /// States (`n x B`) and goals (`3 x B`) of a minibatch.
@@ -165,14 +178,19 @@ pub fn td_targets(
     batch: &[&Transition],
     noise: Option<&Mat<f64>>,
 ) -> Mat<f64> {
-    let (x1, goal) = stack_states(batch, true);
-    let (o1, u_r) = target_action(tape, world, actor_t, kappa_t, x1, goal, noise);
-    let mut qmin = vec![f64::INFINITY; batch.len()];
-    for critic_t in critics_t {
-        let q = critic_t.forward_frozen(tape, o1, u_r);
-        fold_min(&mut qmin, tape.value(q));
-    }
-    td_values(world, batch, &qmin)
+    let batch = CriticBatch::of(batch);
+    let (o1, u_r) = target_action(
+        tape,
+        world,
+        actor_t,
+        kappa_t,
+        batch.x_next.as_ref(),
+        batch.goal.as_ref(),
+        noise,
+    );
+    let mut qmin = vec![f64::INFINITY; batch.r.len()];
+    fold_targets(tape, critics_t.iter().copied(), o1, u_r, &mut qmin);
+    batch.td_values(&qmin, world.into())
 }
 
 /// The first half of [`td_targets`], on a cleared `tape`: the observations at the next states
@@ -182,13 +200,13 @@ pub(crate) fn target_action(
     world: &World<'_>,
     actor_t: &Actor,
     kappa_t: &Kappa,
-    x1: Mat<f64>,
-    goal: Mat<f64>,
+    x1: MatRef<'_, f64>,
+    goal: MatRef<'_, f64>,
     noise: Option<&Mat<f64>>,
 ) -> (Var, Var) {
     let features = world.env.features();
     tape.clear();
-    let (xv, gv) = (tape.constant(x1), tape.constant(goal));
+    let (xv, gv) = (tape.constant_from(x1), tape.constant_from(goal));
     let o1 = observe_on_tape(tape, features, xv, gv);
     let mut u = actor_t.forward_frozen(tape, o1);
     if let Some(n) = noise {
@@ -210,21 +228,27 @@ pub(crate) fn target_action(
     (o1, u_r)
 }
 
+/// Folds the values `Q'_i(o1, u_r)` (`1 x B`) of the target critics `targets`, in order, into
+/// the running minimum `qmin` (clipped double-Q).
+pub(crate) fn fold_targets<'c>(
+    tape: &mut Tape,
+    targets: impl IntoIterator<Item = &'c Critic>,
+    o1: Var,
+    u_r: Var,
+    qmin: &mut [f64],
+) {
+    for target in targets {
+        let q = target.forward_frozen(tape, o1, u_r);
+        fold_min(qmin, tape.value(q));
+    }
+}
+
 /// `qmin[j] = min(qmin[j], q[0, j])`: one target critic's values (`1 x B`) into the running
 /// minimum, critic by critic in order.
 pub(crate) fn fold_min(qmin: &mut [f64], q: MatRef<'_, f64>) {
     for (j, m) in qmin.iter_mut().enumerate() {
         *m = m.min(q[(0, j)]);
     }
-}
-
-/// The last step of [`td_targets`]: `r + gamma (1 - done) qmin` (`1 x B`).
-pub(crate) fn td_values(world: &World<'_>, batch: &[&Transition], qmin: &[f64]) -> Mat<f64> {
-    Mat::from_fn(1, batch.len(), |_, j| {
-        let t = batch[j];
-        let bootstrap = if t.done { 0.0 } else { world.gamma * qmin[j] };
-        world.reward_scale * t.r + bootstrap
-    })
 }
 
 /// Records the inputs of the critic loss: the observations (`obs x B`) and the applied actions

@@ -76,13 +76,7 @@ impl Trainer {
         laps: &mut Laps,
         times: &mut UpdateTimes,
     ) -> PolicyGrads {
-        let t = &self.cfg.scenario.training;
-        let world = World {
-            env: &self.env,
-            filter: &self.filter,
-            gamma: t.gamma,
-            reward_scale: t.reward_scale,
-        };
+        let world = World::new(&self.env, &self.filter, &self.cfg.scenario.training);
         let tape = &mut self.tapes.record;
         tape.clear();
         // Lent as the critics were, and back before the optimiser steps.
@@ -160,59 +154,37 @@ impl Trainer {
         let noise = Self::target_noise(&self.cfg, self.actor.limits(), &mut self.rng, batch.len());
         let critic_batch = CriticBatch::of(&batch);
         let t = &self.cfg.scenario.training;
-        let scales = TdScales {
-            gamma: t.gamma,
-            reward_scale: t.reward_scale,
-        };
+        let world = World::new(&self.env, &self.filter, t);
+        let scales = TdScales::from(&world);
         let (policy_step, rate) = (self.updates % t.policy_delay == 0, t.tau);
         // The critics, their targets and optimisers are lent for this update: kept on this
         // thread, or lent to the helper (all of them; or the last ones on an update without a
         // policy step, when this thread would otherwise only wait), and come back at its end.
-        let mut side = CriticSide {
+        let mut mine = Some(CriticSide {
             nets: std::mem::take(&mut self.critics),
             targets: std::mem::take(&mut self.critic_targets),
             opts: std::mem::take(&mut self.critic_opts),
-        };
-        let (x0, goal0) = (critic_batch.x.clone(), critic_batch.goal.clone());
-        let x1 = critic_batch.x_next.clone();
-        let share = helper.map(|_| {
-            if !policy_step && side.nets.len() > 1 {
-                Share::Last
-            } else {
-                Share::All {
-                    copy_first: policy_step,
-                }
-            }
         });
-        let mine = match (helper, share) {
-            (Some(h), Some(Share::Last)) => {
-                let theirs = side.split_off(1);
-                h.start(Lent {
-                    side: theirs,
-                    batch: critic_batch.clone(),
-                    scales,
-                    share: Share::Last,
-                });
-                Some((side, critic_batch))
-            }
-            (Some(h), Some(share)) => {
-                h.start(Lent {
-                    side,
-                    batch: critic_batch,
-                    scales,
-                    share,
-                });
-                None
-            }
-            _ => Some((side, critic_batch)),
-        };
+        if let (Some(h), Some(side)) = (helper, &mut mine) {
+            let (theirs, share) = if !policy_step && side.nets.len() > 1 {
+                (side.split_off(1), Share::Last)
+            } else {
+                let all = mine.take().expect("the critics are here");
+                (
+                    all,
+                    Share::All {
+                        copy_first: policy_step,
+                    },
+                )
+            };
+            h.start(Lent {
+                side: theirs,
+                batch: critic_batch.clone(),
+                scales,
+                share,
+            });
+        }
         laps.lap(&mut times.critics_us);
-        let world = World {
-            env: &self.env,
-            filter: &self.filter,
-            gamma: t.gamma,
-            reward_scale: t.reward_scale,
-        };
         // Critics: minimise (y - Q_i(s, u_R))^2 against the shared (clipped double-Q) target.
         let inference = &mut self.tapes.inference;
         let (o1, u_r) = target_action(
@@ -220,8 +192,8 @@ impl Trainer {
             &world,
             &self.actor_target,
             &self.kappa_target,
-            x1,
-            goal0.clone(),
+            critic_batch.x_next.as_ref(),
+            critic_batch.goal.as_ref(),
             noise.as_ref(),
         );
         if let Some(h) = helper {
@@ -232,24 +204,26 @@ impl Trainer {
         }
         laps.lap(&mut times.targets_us);
         let mut local = match mine {
-            Some((mut side, batch)) => {
+            Some(mut side) => {
                 // Recorded after the target action (the helper records its critics meanwhile):
                 // the values are still in cache for their backward pass.
-                let rec = side.record_values(&mut self.tapes.record, self.env.features(), &batch);
+                let rec =
+                    side.record_values(&mut self.tapes.record, self.env.features(), &critic_batch);
                 laps.lap(&mut times.critics_us);
                 let y = match helper {
-                    Some(h) if share == Some(Share::Last) => {
-                        // min over the critics in order: this thread's first, the helper's after.
-                        let mut qmin = vec![f64::INFINITY; batch.r.len()];
+                    // The helper holds the last critics (`Share::Last`): the minimum over the
+                    // critics in order, this thread's first, the helper's after.
+                    Some(h) => {
+                        let mut qmin = vec![f64::INFINITY; critic_batch.r.len()];
                         let theirs = h.target_values();
                         for q in side.target_values(inference, o1, u_r).iter().chain(&theirs) {
                             fold_min(&mut qmin, q.as_ref());
                         }
-                        let y = batch.td_values(&qmin, scales);
+                        let y = critic_batch.td_values(&qmin, scales);
                         h.targets(y.clone());
                         y
                     }
-                    _ => side.td_targets(inference, o1, u_r, &batch, scales),
+                    None => side.td_targets(inference, o1, u_r, &critic_batch, scales),
                 };
                 laps.lap(&mut times.targets_us);
                 let grads = side.gradients(&mut self.tapes.record, rec, y);
@@ -270,7 +244,8 @@ impl Trainer {
                 (None, Some(copy)) => copy,
                 (None, None) => unreachable!("the critics are here or on the helper"),
             };
-            let grads = self.policy_gradients(first, &x0, &goal0, &mut laps, &mut times);
+            let (x0, goal) = (&critic_batch.x, &critic_batch.goal);
+            let grads = self.policy_gradients(first, x0, goal, &mut laps, &mut times);
             actor_ok = grads.finite;
             policy_grads = Some(grads);
         }
