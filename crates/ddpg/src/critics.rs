@@ -54,7 +54,9 @@ impl CriticBatch {
             x,
             goal,
             u: stack_actions(batch),
-            x_next: stack_states(batch, true).0,
+            x_next: Mat::from_fn(batch[0].x_next.len(), batch.len(), |i, j| {
+                batch[j].x_next[i]
+            }),
             r: batch.iter().map(|t| t.r).collect(),
             done: batch.iter().map(|t| t.done).collect(),
         }
