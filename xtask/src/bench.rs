@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use amcbf_ddpg::{Method, RunConfig, Trainer};
+use amcbf_ddpg::{Method, Phase, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
@@ -208,19 +208,17 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     b.row("filter.step_learned_kappa", || {
         black_box(filter.filter(&x, &u, &learned));
     });
-    for (method, name, threads) in [
-        (Method::Amcbf, "train.update_amcbf", 1),
-        (Method::Linear, "train.update_linear", 1),
-        (Method::AmcbfH0, "train.update_amcbf_h0", 1),
-        (Method::Amcbf, "train.update_amcbf_2threads", 2),
-        (Method::Linear, "train.update_linear_2threads", 2),
+    for (method, name) in [
+        (Method::Amcbf, "train.update_amcbf"),
+        (Method::Linear, "train.update_linear"),
+        (Method::AmcbfH0, "train.update_amcbf_h0"),
     ] {
         if !name.starts_with(b.only) {
             continue;
         }
         // Fill the replay buffer without updating, then time whole policy cycles (the critics
         // update every call, the policy every `policy_delay` calls), per update.
-        let mut t = trainer(&s, method, usize::MAX / 2)?.with_threads(threads);
+        let mut t = trainer(&s, method, usize::MAX / 2)?;
         t.train(2, &mut |_| {});
         let cycle = s.training.policy_delay;
         b.row_per(name, cycle, || {
@@ -230,14 +228,12 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         });
         update_breakdown(b, &mut t, name);
     }
-    for (method, name, threads) in [
-        (Method::Linear, "train.env_steps_per_s_linear", 1),
-        (Method::Amcbf, "train.env_steps_per_s_amcbf", 1),
-        (Method::Linear, "train.env_steps_per_s_linear_2threads", 2),
-        (Method::Amcbf, "train.env_steps_per_s_amcbf_2threads", 2),
+    for (method, name) in [
+        (Method::Linear, "train.env_steps_per_s_linear"),
+        (Method::Amcbf, "train.env_steps_per_s_amcbf"),
     ] {
         if name.starts_with(b.only) {
-            throughput(b, &s, method, name, threads)?;
+            throughput(b, &s, method, name)?;
         }
     }
     Ok(())
@@ -267,12 +263,9 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
             *sum += us;
         }
     }
-    let names = amcbf_ddpg::UpdateTimes::default()
-        .phases()
-        .map(|(name, _)| name);
-    for (phase, total) in names.into_iter().zip(sums) {
+    for (phase, total) in Phase::ALL.into_iter().zip(sums) {
         let mean = total / n as f64;
-        let name = format!("{name}.{phase}");
+        let name = format!("{name}.{}", phase.name());
         println!("{name:<40} {mean:>12.3} (mean of {n} updates)");
         b.rows.push(Row {
             name,
@@ -287,14 +280,8 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
 
 /// Environment steps per second of a real training loop with updates (one per step), after a
 /// warm-up of whole episodes: the median over several episodes.
-fn throughput(
-    b: &mut Bench,
-    s: &Scenario,
-    method: Method,
-    name: &str,
-    threads: usize,
-) -> anyhow::Result<()> {
-    let mut t = trainer(s, method, 64)?.with_threads(threads);
+fn throughput(b: &mut Bench, s: &Scenario, method: Method, name: &str) -> anyhow::Result<()> {
+    let mut t = trainer(s, method, 64)?;
     t.train(1, &mut |_| {});
     let episodes = if b.quick { 2 } else { 5 };
     let per_step: Vec<f64> = (0..episodes)

@@ -136,11 +136,6 @@ enum Command {
         /// `--set training.critic=single`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
-        /// Threads an update may use: 2 runs the second critic of `training.critic = "twin"`
-        /// on a thread of its own (same results, ~1.2-1.4x faster updates). It spins while it
-        /// waits, so give it an idle core.
-        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
-        threads: u64,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -280,7 +275,6 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             out,
             fresh,
             mut set,
-            threads,
         } => {
             let stem = scenario
                 .file_stem()
@@ -298,8 +292,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 set.push(format!("training.episodes={e}"));
             }
             let t0 = std::time::Instant::now();
-            let (record, outcome) =
-                train::run(&scenario, &set, method, seed, &out, fresh, threads as usize)?;
+            let (record, outcome) = train::run(&scenario, &set, method, seed, &out, fresh)?;
             let r = record.result();
             println!("{}", serde_json::to_string_pretty(&r.eval)?);
             let how = match outcome {

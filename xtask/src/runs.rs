@@ -102,9 +102,6 @@ pub(crate) struct RunSpec {
     pub(crate) seed: u64,
     /// The run folder.
     pub(crate) dir: PathBuf,
-    /// Threads the run's updates may use (`Trainer::with_threads`; 1 unless asked). Not part
-    /// of the fingerprint: the results are the same for any count.
-    pub(crate) threads: usize,
     /// FNV-1a of the scenario file's bytes when it was loaded (provenance in `run.json`).
     file_hash: String,
 }
@@ -157,7 +154,6 @@ impl RunSpec {
             method,
             seed,
             dir,
-            threads: 1,
             file_hash: fnv1a(&bytes),
         })
     }
@@ -419,7 +415,6 @@ pub(crate) fn execute(
     let ck = |resume| Checkpointing {
         path: (spec.method != Method::Nominal).then(|| checkpoint.clone()),
         resume,
-        threads: spec.threads,
     };
     let (finished, outcome) = match resume {
         Some(from) => match train(

@@ -20,24 +20,20 @@ pub(crate) struct Finished {
     pub(crate) resumed_from: Option<usize>,
 }
 
-/// Where a run keeps its checkpoint, whether it starts from one, and how many threads its
-/// updates use.
+/// Where a run keeps its checkpoint and whether it starts from one.
 pub(crate) struct Checkpointing {
     /// Written every `checkpoint_every` episodes and at the end.
     pub(crate) path: Option<std::path::PathBuf>,
     /// Resume from this checkpoint.
     pub(crate) resume: Option<std::path::PathBuf>,
-    /// Threads the updates may use (`Trainer::with_threads`).
-    pub(crate) threads: usize,
 }
 
 impl Default for Checkpointing {
-    /// No checkpoint, a fresh start, one thread.
+    /// No checkpoint, a fresh start.
     fn default() -> Self {
         Self {
             path: None,
             resume: None,
-            threads: 1,
         }
     }
 }
@@ -61,7 +57,6 @@ pub(crate) fn train(
         None => Trainer::new(cfg).with_context(|| format!("starting {}", scenario.name))?,
     };
     let resumed_from = ck.resume.as_ref().map(|_| trainer.episodes_done());
-    trainer = trainer.with_threads(ck.threads);
     if let Some(path) = &ck.path {
         trainer = trainer.with_checkpoints(path.clone());
     }
@@ -131,10 +126,8 @@ pub(crate) fn run(
     seed: u64,
     out: &Path,
     fresh: bool,
-    threads: usize,
 ) -> anyhow::Result<(Record, Outcome)> {
-    let mut spec = RunSpec::new(scenario_path, overrides, method, seed, out.to_path_buf())?;
-    spec.threads = threads;
+    let spec = RunSpec::new(scenario_path, overrides, method, seed, out.to_path_buf())?;
     let total = spec.scenario.training.episodes;
     let bar = indicatif::ProgressBar::new(if method == Method::Nominal {
         0

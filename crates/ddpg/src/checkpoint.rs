@@ -37,11 +37,11 @@ impl Trainer {
     pub fn params_json(&self) -> serde_json::Value {
         serde_json::json!({
             "run": self.cfg.name(),
-            "actor": Checkpoint::of("actor", &self.actor),
-            "critic": Checkpoint::of("critic", &self.critics[0]),
-            "critic2": self.critics.get(1).map(|c| Checkpoint::of("critic", c)),
-            "class_k": match &self.kappa {
-                Kappa::Network(_) => serde_json::to_value(Checkpoint::of("class_k", &self.kappa)).expect("serialises"),
+            "actor": Checkpoint::of("actor", &self.policy.actor),
+            "critic": Checkpoint::of("critic", &self.critics.nets[0]),
+            "critic2": self.critics.nets.get(1).map(|c| Checkpoint::of("critic", c)),
+            "class_k": match &self.policy.kappa {
+                Kappa::Network(_) => serde_json::to_value(Checkpoint::of("class_k", &self.policy.kappa)).expect("serialises"),
                 Kappa::Linear(f) => serde_json::json!({ "linear_gains": f.iter().map(|k| k.gain).collect::<Vec<_>>() }),
             },
         })
@@ -58,13 +58,13 @@ impl Trainer {
         let ck = |key: &str| -> Result<Checkpoint, TrainError> {
             serde_json::from_value(v[key].clone()).map_err(|e| bad(format!("{key}: {e}")))
         };
-        ck("actor")?.restore_params(path, "actor", &mut self.actor)?;
-        ck("critic")?.restore_params(path, "critic", &mut self.critics[0])?;
-        if let Some(c) = self.critics.get_mut(1) {
+        ck("actor")?.restore_params(path, "actor", &mut self.policy.actor)?;
+        ck("critic")?.restore_params(path, "critic", &mut self.critics.nets[0])?;
+        if let Some(c) = self.critics.nets.get_mut(1) {
             ck("critic2")?.restore_params(path, "critic", c)?;
         }
-        if self.kappa.is_learned() {
-            ck("class_k")?.restore_params(path, "class_k", &mut self.kappa)?;
+        if self.policy.kappa.is_learned() {
+            ck("class_k")?.restore_params(path, "class_k", &mut self.policy.kappa)?;
         }
         Ok(())
     }
@@ -82,19 +82,19 @@ impl Trainer {
             rng: self.rng.clone(),
             nets: {
                 let mut nets = vec![
-                    Checkpoint::of("actor", &self.actor),
-                    Checkpoint::of("class_k", &self.kappa),
-                    Checkpoint::of("actor", &self.actor_target),
-                    Checkpoint::of("class_k", &self.kappa_target),
+                    Checkpoint::of("actor", &self.policy.actor),
+                    Checkpoint::of("class_k", &self.policy.kappa),
+                    Checkpoint::of("actor", &self.policy.actor_target),
+                    Checkpoint::of("class_k", &self.policy.kappa_target),
                 ];
-                for c in self.critics.iter().chain(&self.critic_targets) {
+                for c in self.critics.nets.iter().chain(&self.critics.targets) {
                     nets.push(Checkpoint::of("critic", c));
                 }
                 nets
             },
-            optimisers: [&self.actor_opt, &self.kappa_opt]
+            optimisers: [&self.policy.actor_opt, &self.policy.kappa_opt]
                 .into_iter()
-                .chain(&self.critic_opts)
+                .chain(&self.critics.opts)
                 .cloned()
                 .collect(),
             replay: self.replay.clone(),
@@ -132,7 +132,7 @@ impl Trainer {
                 tr.cfg.name()
             )));
         }
-        let c = tr.critics.len();
+        let c = tr.critics.nets.len();
         if state.nets.len() != 4 + 2 * c || state.optimisers.len() != 2 + c {
             return Err(bad(format!(
                 "expected {} networks and {} optimisers ({c} critic(s)), got {} and {}",
@@ -144,17 +144,22 @@ impl Trainer {
         }
         let mut nets = state.nets.into_iter();
         let mut next = || nets.next().expect("count checked");
-        next().restore_params(path, "actor", &mut tr.actor)?;
-        next().restore_params(path, "class_k", &mut tr.kappa)?;
-        next().restore_params(path, "actor", &mut tr.actor_target)?;
-        next().restore_params(path, "class_k", &mut tr.kappa_target)?;
-        for critic in tr.critics.iter_mut().chain(tr.critic_targets.iter_mut()) {
+        next().restore_params(path, "actor", &mut tr.policy.actor)?;
+        next().restore_params(path, "class_k", &mut tr.policy.kappa)?;
+        next().restore_params(path, "actor", &mut tr.policy.actor_target)?;
+        next().restore_params(path, "class_k", &mut tr.policy.kappa_target)?;
+        for critic in tr
+            .critics
+            .nets
+            .iter_mut()
+            .chain(tr.critics.targets.iter_mut())
+        {
             next().restore_params(path, "critic", critic)?;
         }
         let mut opts = state.optimisers.into_iter();
-        tr.actor_opt = opts.next().expect("count checked");
-        tr.kappa_opt = opts.next().expect("count checked");
-        tr.critic_opts = opts.collect();
+        tr.policy.actor_opt = opts.next().expect("count checked");
+        tr.policy.kappa_opt = opts.next().expect("count checked");
+        tr.critics.opts = opts.collect();
         tr.curve = state.curve;
         tr.replay = state.replay;
         tr.rng = state.rng;

@@ -7,23 +7,24 @@
 //! replay, updates, Polyak targets, tracing events per episode, a progress callback, skipped
 //! non-finite updates, and checkpoints from which a run resumes exactly.
 
+mod batch;
 mod checkpoint;
 mod critics;
 mod method;
 mod noise;
 mod objective;
+mod policy;
 mod replay;
 mod run;
+mod timing;
 mod trainer;
-mod twin;
 mod update;
 
+pub use batch::stack_states;
 pub use method::Method;
 pub use noise::Exploration;
-pub use objective::{
-    critic_inputs, critic_loss, multi_step_objective, stack_states, td_targets, World,
-};
+pub use objective::{critic_inputs, critic_loss, multi_step_objective, td_targets, World};
 pub use replay::{ReplayBuffer, Transition};
 pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError};
+pub use timing::{Phase, UpdateTimes};
 pub use trainer::Trainer;
-pub use update::UpdateTimes;

@@ -22,7 +22,7 @@ use amcbf_envs::{
 use amcbf_nets::{Actor, Bound, Critic};
 use amcbf_tape::{Mat, MatRef, Tape, Var};
 
-use crate::critics::CriticBatch;
+use crate::batch::{stack_actions, stack_states, Minibatch};
 use crate::replay::Transition;
 
 /// What the objectives need from the world: the environment's model (car, step, observation and
@@ -48,20 +48,6 @@ impl<'a> World<'a> {
             reward_scale: training.reward_scale,
         }
     }
-}
-
-/// States (`n x B`) and goals (`3 x B`) of a minibatch.
-pub fn stack_states(batch: &[&Transition], next: bool) -> (Mat<f64>, Mat<f64>) {
-    let n = batch[0].x.len();
-    let x = Mat::from_fn(n, batch.len(), |i, j| {
-        if next {
-            batch[j].x_next[i]
-        } else {
-            batch[j].x[i]
-        }
-    });
-    let g = Mat::from_fn(GOAL_DIM, batch.len(), |i, j| batch[j].goal[i]);
-    (x, g)
 }
 
 /// Records `J_H` averaged over the batch, for the actor and the class-K functions as bound on
@@ -178,7 +164,7 @@ pub fn td_targets(
     batch: &[&Transition],
     noise: Option<&Mat<f64>>,
 ) -> Mat<f64> {
-    let batch = CriticBatch::of(batch);
+    let batch = Minibatch::of(batch);
     let (o1, u_r) = target_action(
         tape,
         world,
@@ -190,7 +176,7 @@ pub fn td_targets(
     );
     let mut qmin = vec![f64::INFINITY; batch.r.len()];
     fold_targets(tape, critics_t.iter().copied(), o1, u_r, &mut qmin);
-    batch.td_values(&qmin, world.into())
+    batch.td_values(&qmin, world.gamma, world.reward_scale)
 }
 
 /// The first half of [`td_targets`], on a cleared `tape`: the observations at the next states
@@ -265,11 +251,6 @@ pub fn critic_inputs(tape: &mut Tape, world: &World<'_>, batch: &[&Transition]) 
     )
 }
 
-/// The applied actions (`m x B`) of a minibatch.
-pub(crate) fn stack_actions(batch: &[&Transition]) -> Mat<f64> {
-    Mat::from_fn(batch[0].u_r.len(), batch.len(), |i, j| batch[j].u_r[i])
-}
-
 /// [`critic_inputs`] from the stacked states, goals and applied actions.
 pub(crate) fn critic_inputs_from(
     tape: &mut Tape,
@@ -301,4 +282,42 @@ pub(crate) fn td_loss(tape: &mut Tape, q: Var, y: Var) -> Var {
     let e = tape.sub(q, y);
     let e2 = tape.square(e);
     tape.mean(e2)
+}
+
+/// Whether every entry is finite: `|v| <= f64::MAX` is false exactly for infinities and NaN.
+/// A loop without an early exit, over plain float compares, which vectorises on any x86-64.
+pub(crate) fn all_finite(mats: &[Mat<f64>]) -> bool {
+    mats.iter().all(|m| {
+        (0..m.ncols()).all(|j| {
+            m.col_as_slice(j)
+                .iter()
+                .fold(true, |ok, v| ok & (v.abs() <= f64::MAX))
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn all_finite_refuses_exactly_infinities_and_nan() {
+        let finite = [
+            0.0,
+            -0.0,
+            1.0,
+            -3.5,
+            f64::MAX,
+            f64::MIN,
+            f64::MIN_POSITIVE,
+            5e-324,
+        ];
+        let ok = Mat::from_fn(3, 8, |i, j| finite[(i + j) % finite.len()]);
+        assert!(all_finite(&[ok.clone(), Mat::zeros(0, 0)]));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -f64::NAN] {
+            let mut m = ok.clone();
+            m[(2, 5)] = bad;
+            assert!(!all_finite(&[ok.clone(), m]), "{bad}");
+        }
+    }
 }

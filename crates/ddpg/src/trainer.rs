@@ -10,10 +10,13 @@ use amcbf_nets::{ActionLimits, Actor, Adam, Critic};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::critics::Critics;
 use crate::method::Method;
 use crate::noise::Exploration;
+use crate::policy::Policy;
 use crate::replay::{ReplayBuffer, Transition};
 use crate::run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError};
+use crate::timing::PhaseClock;
 
 /// A DDPG run with the safety filter in the loop.
 pub struct Trainer {
@@ -23,16 +26,8 @@ pub struct Trainer {
     pub(crate) rng: ChaCha8Rng,
     pub(crate) noise: Exploration,
     pub(crate) replay: ReplayBuffer,
-    pub(crate) actor: Actor,
-    /// One critic, or two (clipped double-Q); the first drives the actor.
-    pub(crate) critics: Vec<Critic>,
-    pub(crate) kappa: Kappa,
-    pub(crate) actor_target: Actor,
-    pub(crate) critic_targets: Vec<Critic>,
-    pub(crate) kappa_target: Kappa,
-    pub(crate) actor_opt: Adam,
-    pub(crate) critic_opts: Vec<Adam>,
-    pub(crate) kappa_opt: Adam,
+    pub(crate) policy: Policy,
+    pub(crate) critics: Critics,
     pub(crate) curve: Vec<CurvePoint>,
     pub(crate) episode: usize,
     pub(crate) total_steps: usize,
@@ -42,10 +37,8 @@ pub struct Trainer {
     pub(crate) checkpoint: Option<std::path::PathBuf>,
     /// Tapes kept across updates, so that their memory is recycled (not part of a checkpoint).
     pub(crate) tapes: Tapes,
-    /// Threads an update may use ([`Trainer::with_threads`]).
-    pub(crate) threads: usize,
-    /// The critics' thread, once started (see `twin`).
-    pub(crate) helper: Option<std::sync::Arc<crate::twin::Helper>>,
+    /// Times the update's phases when asked ([`Trainer::update_timed`]).
+    pub(crate) clock: PhaseClock,
 }
 
 /// The update's scratch tapes.
@@ -105,22 +98,13 @@ impl Trainer {
         if t.critic == CriticKind::Twin {
             critics.push(Critic::new(obs_dim, controls, &t.hidden, &mut rng)?);
         }
+        let adam = |lr| Adam::new(lr).with_clip_norm(t.grad_clip);
         Ok(Self {
             filter: SafetyFilter::new(s),
             noise: Exploration::new(t.noise.clone(), half_range, s.system.dt),
             replay: ReplayBuffer::new(t.buffer_capacity),
-            actor_target: actor.clone(),
-            critic_targets: critics.clone(),
-            kappa_target: kappa.clone(),
-            actor_opt: Adam::new(t.actor_lr).with_clip_norm(t.grad_clip),
-            critic_opts: critics
-                .iter()
-                .map(|_| Adam::new(t.critic_lr).with_clip_norm(t.grad_clip))
-                .collect(),
-            kappa_opt: Adam::new(t.class_k_lr).with_clip_norm(t.grad_clip),
-            actor,
-            critics,
-            kappa,
+            policy: Policy::new(actor, kappa, adam(t.actor_lr), adam(t.class_k_lr)),
+            critics: Critics::new(critics, &adam(t.critic_lr)),
             env,
             rng,
             episode: 0,
@@ -131,8 +115,7 @@ impl Trainer {
             curve: Vec::new(),
             checkpoint: None,
             tapes: Tapes::default(),
-            threads: 1,
-            helper: None,
+            clock: PhaseClock::default(),
             cfg,
         })
     }
@@ -142,26 +125,6 @@ impl Trainer {
     pub fn with_checkpoints(mut self, path: std::path::PathBuf) -> Self {
         self.checkpoint = Some(path);
         self
-    }
-
-    /// Lets each update use up to `threads` threads (1, the default: none but the caller's).
-    /// With 2 or more, the critic side of every update (the critics' TD targets, losses,
-    /// gradients, Adam steps and Polyak targets) runs on a helper thread while the caller's
-    /// thread computes the target action and the policy step. The results are bit-identical for
-    /// every thread count. The helper spins while an update or training loop may need it soon,
-    /// so give it a core of its own: use 1 when runs already occupy every core (`reproduce`
-    /// does).
-    pub fn with_threads(mut self, threads: usize) -> Self {
-        self.threads = threads.max(1);
-        if self.threads < 2 {
-            self.helper = None;
-        }
-        self
-    }
-
-    /// Threads an update may use ([`Trainer::with_threads`]).
-    pub fn threads(&self) -> usize {
-        self.threads
     }
 
     pub(crate) fn checkpoint_now(&self) {
@@ -178,19 +141,19 @@ impl Trainer {
     }
     /// The actor.
     pub fn actor(&self) -> &Actor {
-        &self.actor
+        &self.policy.actor
     }
     /// The (first) critic.
     pub fn critic(&self) -> &Critic {
-        &self.critics[0]
+        &self.critics.nets[0]
     }
     /// Every critic (two with clipped double-Q).
     pub fn critics(&self) -> &[Critic] {
-        &self.critics
+        &self.critics.nets
     }
     /// The class-K functions.
     pub fn kappa(&self) -> &Kappa {
-        &self.kappa
+        &self.policy.kappa
     }
     /// The replay buffer (for inspection and tests).
     pub fn replay_mut(&mut self) -> &mut ReplayBuffer {
@@ -238,6 +201,10 @@ impl Trainer {
                     eval,
                 });
             }
+            let every = self.cfg.scenario.training.checkpoint_every;
+            if every > 0 && self.episode % every == 0 && self.episode < end {
+                self.checkpoint_now();
+            }
             progress(&Progress {
                 done: self.episode,
                 total: end,
@@ -249,7 +216,7 @@ impl Trainer {
     /// One episode of Algorithm 1.
     fn train_episode(&mut self) -> EpisodeLog {
         let t = self.cfg.scenario.training.clone();
-        let limits = self.actor.limits().clone();
+        let limits = self.policy.limits().clone();
         // Initialise a random process for exploration; receive the initial observation.
         self.noise.reset();
         let mut obs = self.env.reset(self.episode_seed(self.episode));
@@ -259,14 +226,14 @@ impl Trainer {
             let mut u_rl = if self.total_steps < t.warmup_steps {
                 self.random_action(&limits)
             } else {
-                let mu = self.actor.act(&obs);
+                let mu = self.policy.actor.act(&obs);
                 let n = self.noise.sample(&mut self.rng);
                 mu.iter().zip(n).map(|(a, b)| a + b).collect()
             };
             limits.project(&mut u_rl);
             // Rectify the action with the CBF-QP for safe exploration.
             let state = self.env.state().clone();
-            let safe = self.filter.filter(&state.x, &u_rl, &self.kappa);
+            let safe = self.filter.filter(&state.x, &u_rl, &self.policy.kappa);
             infeasible += usize::from(safe.infeasible);
             // Execute u_R, observe r_t and s_{t+1}; store the transition.
             let step = self.env.step(&safe.u);
@@ -317,9 +284,13 @@ impl Trainer {
     pub fn evaluate(&self) -> (EvalMetrics, Vec<EpisodeRecord>) {
         let s = &self.cfg.scenario;
         if self.cfg.method == Method::Nominal {
-            return evaluate(s, &self.kappa, &mut |state, _| nominal_action(s, state));
+            return evaluate(s, &self.policy.kappa, &mut |state, _| {
+                nominal_action(s, state)
+            });
         }
-        evaluate(s, &self.kappa, &mut |_, obs| self.actor.act(obs))
+        evaluate(s, &self.policy.kappa, &mut |_, obs| {
+            self.policy.actor.act(obs)
+        })
     }
 
     /// Trains the scenario's episodes (or `episodes`) and evaluates.

@@ -65,38 +65,6 @@ fn same_seed_gives_identical_results() {
     assert_eq!(a.2, b.2, "training logs differ");
 }
 
-/// The critic side on a helper thread changes nothing: the same parameters of every network,
-/// evaluation and logs, bit for bit, as on one thread: for `amcbf` (H = 3) and `linear` with
-/// twin critics, and `amcbf` with one.
-#[test]
-fn two_threads_give_results_identical_to_one() {
-    let twin = tiny("optimality");
-    let mut single = twin.clone();
-    single.training.critic = amcbf_envs::CriticKind::Single;
-    for (s, method, critics) in [
-        (&twin, Method::Amcbf, 2),
-        (&twin, Method::Linear, 2),
-        (&single, Method::Amcbf, 1),
-    ] {
-        let run = |threads: usize| {
-            let mut t = trainer(s, method, 6).with_threads(threads);
-            let out = t.run(Some(5), &mut |_| {});
-            assert_eq!(t.critics().len(), critics, "the critics back after the run");
-            (
-                serde_json::to_string(&t.params_json()).unwrap(),
-                serde_json::to_string(&out.eval).unwrap(),
-                out.episodes,
-                out.updates,
-            )
-        };
-        let (one, two) = (run(1), run(2));
-        assert!(one.3 > 100, "{} updates", one.3);
-        assert_eq!(one.0, two.0, "{method:?}: params differ");
-        assert_eq!(one.1, two.1, "{method:?}: metrics differ");
-        assert_eq!(one.2, two.2, "{method:?}: training logs differ");
-    }
-}
-
 #[test]
 fn a_resumed_run_ends_identical_to_the_uninterrupted_one() {
     let s = tiny("optimality");
@@ -151,14 +119,8 @@ fn linear_leaves_the_class_k_unchanged() {
 
 #[test]
 fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
-    for threads in [1, 2] {
-        non_finite_update_skipped(threads);
-    }
-}
-
-fn non_finite_update_skipped(threads: usize) {
     let s = tiny("optimality");
-    let mut t = trainer(&s, Method::Amcbf, 4).with_threads(threads);
+    let mut t = trainer(&s, Method::Amcbf, 4);
     t.train(1, &mut |_| {});
     let poisoned = Transition {
         x: vec![0.0; 3],
@@ -193,19 +155,14 @@ fn non_finite_update_skipped(threads: usize) {
                 .collect::<Vec<_>>(),
             t.kappa().tensors().into_iter().cloned().collect::<Vec<_>>()
         ),
-        before,
-        "{threads} thread(s)"
+        before
     );
-    // The next update on good data is a normal one (a helper thread is back in step).
+    // The next update on good data is a normal one.
     *t.replay_mut() = good;
     t.update();
-    assert_eq!(t.skipped_updates(), skipped + 1, "{threads} thread(s)");
+    assert_eq!(t.skipped_updates(), skipped + 1);
     for (c, (k, b)) in t.critics().iter().zip(before.1.iter().enumerate()) {
-        assert_ne!(
-            c.params(),
-            &b[..],
-            "critic {k} not updated ({threads} thread(s))"
-        );
+        assert_ne!(c.params(), &b[..], "critic {k} not updated");
     }
 }
 

@@ -36,5 +36,5 @@ pub use error::NetsError;
 pub use kappa::{Kappa, NetworkSpec};
 pub use mlp::{Activation, Mlp};
 pub use optim::{polyak_update, Adam};
-pub use params::{give_back, polyak, Bound, Params};
+pub use params::{give_back, polyak, take_grads, Bound, Params};
 pub use tensor::Tensor;

@@ -120,11 +120,17 @@ impl<'a, M: Params + ?Sized> Bound<'a, M> {
     /// a parameter the loss does not depend on. Hand them back with [`Tape::recycle_matrices`]
     /// once used.
     pub fn take_grads(&self, grads: &mut Gradients) -> Vec<Mat<f64>> {
-        self.vars
-            .iter()
-            .map(|v| grads.take(*v).unwrap_or_else(|| grads.wrt(*v)))
-            .collect()
+        take_grads(grads, &self.vars)
     }
+}
+
+/// The gradient with respect to each of `vars`, moved out of `grads` (no copy); zeros for a
+/// variable the loss does not depend on ([`Bound::take_grads`] for variables without their
+/// model, e.g. of a model lent to the tape).
+pub fn take_grads(grads: &mut Gradients, vars: &[Var]) -> Vec<Mat<f64>> {
+    vars.iter()
+        .map(|v| grads.take(*v).unwrap_or_else(|| grads.wrt(*v)))
+        .collect()
 }
 
 impl Adam {
