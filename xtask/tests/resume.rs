@@ -111,10 +111,16 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
         line.contains("1 reused, 1 resumed, 6 trained"),
         "closing line: {line}"
     );
-    assert!(
-        line.contains("optimality/amcbf/seed-1: resumed from its checkpoint at episode"),
-        "{line}"
-    );
+    // It resumed midway through its training episodes (checkpoints every 20 of 300), not
+    // after its last one.
+    let marker = "optimality/amcbf/seed-1: resumed from its checkpoint at episode ";
+    let at: usize = line
+        .split(marker)
+        .nth(1)
+        .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no resume episode in: {line}"));
+    assert!(at > 0 && at < 300 && at % 20 == 0, "resumed at episode {at}");
     assert_eq!(
         std::fs::read(whole.join("summary.json")).unwrap(),
         std::fs::read(cut.join("summary.json")).unwrap(),

@@ -106,6 +106,47 @@ fn a_resumed_run_ends_identical_to_the_uninterrupted_one() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `with_checkpoints` writes a checkpoint every `checkpoint_every` episodes while training
+/// (not only at the end of `run`): after 5 episodes with a checkpoint every 2, the file holds
+/// episode 4, and the run resumed from it ends identical to the uninterrupted one.
+#[test]
+fn checkpoints_are_written_during_training_and_resume_exactly() {
+    let mut s = tiny("optimality");
+    s.training.checkpoint_every = 2;
+    let dir = std::env::temp_dir().join(format!("amcbf-ddpg-every-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ck = dir.join("checkpoint.json");
+    let mut written = Vec::new();
+    let mut killed = trainer(&s, Method::Amcbf, 8).with_checkpoints(ck.clone());
+    killed.train(5, &mut |p| {
+        if ck.is_file() {
+            written.push(p.done);
+        }
+        let _ = std::fs::remove_file(&ck);
+    });
+    assert_eq!(written, [2, 4], "checkpoints seen after these episodes");
+    let mut killed = trainer(&s, Method::Amcbf, 8).with_checkpoints(ck.clone());
+    killed.train(5, &mut |_| {});
+    drop(killed);
+    let cfg = RunConfig {
+        scenario: s.clone(),
+        method: Method::Amcbf,
+        seed: 8,
+    };
+    let mut resumed = Trainer::resume(cfg, &ck).unwrap();
+    assert_eq!(resumed.episodes_done(), 4);
+    resumed.train(2, &mut |_| {});
+    let mut straight = trainer(&s, Method::Amcbf, 8);
+    straight.train(6, &mut |_| {});
+    assert!(straight.output().updates > 100);
+    assert_eq!(
+        serde_json::to_string(&resumed.params_json()).unwrap(),
+        serde_json::to_string(&straight.params_json()).unwrap()
+    );
+    assert_eq!(resumed.output().episodes, straight.output().episodes);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn linear_leaves_the_class_k_unchanged() {
     let s = tiny("optimality");
