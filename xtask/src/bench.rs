@@ -375,9 +375,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     ] {
         let layer = Arc::new(BatchLayer::new(settings, threads)?);
         b.row(name, || {
-            let s = layer
-                .solve(&problems, None)
-                .expect("no relaxation to validate");
+            let s = layer.solve(&problems, None);
             black_box(layer.backward(&problems, &s, &grads));
         });
     }
@@ -390,9 +388,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     ] {
         let layer = BatchLayer::new(QpSettings::default(), threads)?;
         b.row(name, || {
-            let s = layer
-                .solve(&large, None)
-                .expect("no relaxation to validate");
+            let s = layer.solve(&large, None);
             black_box(layer.backward(&large, &s, &large_grads));
         });
     }

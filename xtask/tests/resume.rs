@@ -120,7 +120,10 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
         .and_then(|rest| rest.split(|c: char| !c.is_ascii_digit()).next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no resume episode in: {line}"));
-    assert!(at > 0 && at < 300 && at % 20 == 0, "resumed at episode {at}");
+    assert!(
+        at > 0 && at < 300 && at % 20 == 0,
+        "resumed at episode {at}"
+    );
     assert_eq!(
         std::fs::read(whole.join("summary.json")).unwrap(),
         std::fs::read(cut.join("summary.json")).unwrap(),

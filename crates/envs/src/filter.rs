@@ -152,10 +152,7 @@ impl SafetyFilter {
                 max_slack: 0.0,
             };
         };
-        let sol = self
-            .layer
-            .solve_or_relax(&p, &self.relax)
-            .expect("default relaxation is valid");
+        let sol = self.layer.solve_or_relax(&p, &self.relax);
         let usable = sol.status.has_solution();
         Filtered {
             u: if usable {

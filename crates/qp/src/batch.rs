@@ -1,8 +1,9 @@
 use std::sync::Mutex;
 
 use crate::adjoint::{self, QpGradient};
+use crate::error::ThreadPoolError;
 use crate::layer::QpLayer;
-use crate::problem::{QpProblem, RelaxationError, ThreadPoolError};
+use crate::problem::QpProblem;
 use crate::relax::Relaxation;
 use crate::settings::{Backend, QpSettings};
 use crate::solution::QpSolution;
@@ -69,16 +70,16 @@ impl<T> Spares<T> {
 /// against 364 us on one) and faster from 1,024 (1,154 against 1,349); with Clarabel they were
 /// slower at 4 problems (142 us against 77) and faster from 16 (281 against 314). The handoff to
 /// the pool costs 100-200 us there.
-pub const PARALLEL_MIN_WORK_US: f64 = 200.0;
+pub(crate) const PARALLEL_MIN_WORK_US: f64 = 200.0;
 
 /// Estimated time of one fast-path solve (microseconds), for [`PARALLEL_MIN_WORK_US`].
-pub const FAST_SOLVE_US: f64 = 0.6;
+pub(crate) const FAST_SOLVE_US: f64 = 0.6;
 
 /// Estimated time of one Clarabel solve (microseconds), for [`PARALLEL_MIN_WORK_US`].
-pub const CLARABEL_SOLVE_US: f64 = 18.0;
+pub(crate) const CLARABEL_SOLVE_US: f64 = 18.0;
 
 /// Estimated time of one backward pass (microseconds), for [`PARALLEL_MIN_WORK_US`].
-pub const BACKWARD_US: f64 = 0.7;
+pub(crate) const BACKWARD_US: f64 = 0.7;
 
 impl BatchLayer {
     /// A layer that solves every batch on the calling thread (no pool, so it cannot fail).
@@ -193,11 +194,7 @@ impl BatchLayer {
 
     /// Solves every instance; with `relax`, an infeasible instance is solved relaxed
     /// ([`QpLayer::solve_or_relax`]).
-    pub fn solve(
-        &self,
-        problems: &[QpProblem],
-        relax: Option<&Relaxation>,
-    ) -> Result<Vec<QpSolution>, RelaxationError> {
+    pub fn solve(&self, problems: &[QpProblem], relax: Option<&Relaxation>) -> Vec<QpSolution> {
         self.solve_reusing(problems, relax, Vec::new())
     }
 
@@ -208,10 +205,7 @@ impl BatchLayer {
         problems: &[QpProblem],
         relax: Option<&Relaxation>,
         mut spares: Vec<QpSolution>,
-    ) -> Result<Vec<QpSolution>, RelaxationError> {
-        if let Some(r) = relax {
-            r.validate()?;
-        }
+    ) -> Vec<QpSolution> {
         let chunk = problems.len().div_ceil(self.threads()).max(1);
         let work = || -> f64 {
             let fast = |p: &QpProblem| {
@@ -238,9 +232,7 @@ impl BatchLayer {
             let mut layer = self.layers[t].lock().unwrap_or_else(|e| e.into_inner());
             for (p, sol) in ps.iter().zip(sols) {
                 match relax {
-                    Some(r) => layer
-                        .solve_or_relax_into(p, r, sol)
-                        .expect("relaxation validated above"),
+                    Some(r) => layer.solve_or_relax_into(p, r, sol),
                     None => layer.solve_into(p, sol),
                 }
             }
@@ -253,7 +245,7 @@ impl BatchLayer {
             {
                 solve_chunk(t, ps, sols);
             }
-            return Ok(spares);
+            return spares;
         };
         // In parallel: each thread solves into its own chunk of the spares, joined in order.
         let mut parts: Vec<Mutex<Vec<QpSolution>>> = Vec::with_capacity(self.threads());
@@ -261,13 +253,13 @@ impl BatchLayer {
             let rest = spares.split_off(chunk.min(spares.len()));
             parts.push(Mutex::new(std::mem::replace(&mut spares, rest)));
         }
-        Ok(self.split_on(Some(pool), |t| {
+        self.split_on(Some(pool), |t| {
             let start = (t * chunk).min(problems.len());
             let end = ((t + 1) * chunk).min(problems.len());
             let mut sols = std::mem::take(&mut *parts[t].lock().unwrap_or_else(|e| e.into_inner()));
             solve_chunk(t, &problems[start..end], &mut sols);
             sols
-        }))
+        })
     }
 
     /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).

@@ -5,7 +5,7 @@ use crate::adjoint::{self, QpGradient};
 use crate::clarabel_backend::{ClarabelSolver, ShapeKey};
 use crate::fast;
 use crate::polish::polish;
-use crate::problem::{QpProblem, RelaxationError};
+use crate::problem::QpProblem;
 use crate::relax::Relaxation;
 use crate::settings::{Backend, Polish, QpSettings};
 use crate::solution::{QpSolution, QpStatus, SolvedBy};
@@ -88,12 +88,7 @@ impl QpLayer {
     /// Solves the relaxed problem of `relax` (slack on chosen rows of `G`, everything else hard).
     /// `u`, the multipliers of the original rows and `relax_slack` are reported; the solution
     /// differentiates like any other through [`QpLayer::backward`].
-    pub fn solve_relaxed(
-        &mut self,
-        p: &QpProblem,
-        relax: &Relaxation,
-    ) -> Result<QpSolution, RelaxationError> {
-        relax.validate()?;
+    pub fn solve_relaxed(&mut self, p: &QpProblem, relax: &Relaxation) -> QpSolution {
         let ext = relax.extend(p);
         let ext_sol = self.solve(&ext);
         let (n, m, rows) = (p.n(), p.m(), p.rows());
@@ -120,19 +115,15 @@ impl QpLayer {
             sol.norm_active = ext_sol.norm_active;
         }
         sol.relaxed = Some(Box::new((ext, ext_sol)));
-        Ok(sol)
+        sol
     }
 
     /// Solves the hard problem and, when it is infeasible, the relaxed one. The returned
     /// solution's `is_relaxed()` tells which; its `status` is that of the problem solved last.
-    pub fn solve_or_relax(
-        &mut self,
-        p: &QpProblem,
-        relax: &Relaxation,
-    ) -> Result<QpSolution, RelaxationError> {
+    pub fn solve_or_relax(&mut self, p: &QpProblem, relax: &Relaxation) -> QpSolution {
         let mut sol = QpSolution::empty(QpStatus::NumericalError, p.n(), p.rows());
-        self.solve_or_relax_into(p, relax, &mut sol)?;
-        Ok(sol)
+        self.solve_or_relax_into(p, relax, &mut sol);
+        sol
     }
 
     /// [`QpLayer::solve_or_relax`] into `sol`, reusing its allocations on a hard solve.
@@ -141,12 +132,11 @@ impl QpLayer {
         p: &QpProblem,
         relax: &Relaxation,
         sol: &mut QpSolution,
-    ) -> Result<(), RelaxationError> {
+    ) {
         self.solve_into(p, sol);
         if sol.status == QpStatus::Infeasible {
-            *sol = self.solve_relaxed(p, relax)?;
+            *sol = self.solve_relaxed(p, relax);
         }
-        Ok(())
     }
 
     /// The gradient of a loss with respect to every parameter of `p`, given `grad_u = dL/du*` at

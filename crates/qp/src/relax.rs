@@ -12,7 +12,8 @@
 use faer::Mat;
 use serde::{Deserialize, Serialize};
 
-use crate::problem::{QpProblem, RelaxationError};
+use crate::error::RelaxationError;
+use crate::problem::QpProblem;
 
 /// Which rows of `G` may be relaxed.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -25,21 +26,45 @@ pub enum RelaxRows {
     Only(Vec<usize>),
 }
 
-/// Settings of a relaxed solve.
+/// Settings of a relaxed solve, checked once when made ([`Relaxation::new`], or when read with
+/// serde), so that every solve can use them as they are.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(try_from = "RelaxationFields")]
 pub struct Relaxation {
-    /// The rows that get a slack.
-    pub rows: RelaxRows,
-    /// Weight of `sum s_i`; above the rows' multipliers the penalty is exact (no slack when
-    /// the hard problem is feasible).
-    pub linear_penalty: f64,
-    /// Weight of `1/2 sum s_i^2`; keeps the extended `Q` positive definite. The default 2 equals
-    /// the CBF filter's `Q = 2 I`, so the relaxed filter keeps `Q = c I` (and the fast path).
-    pub quadratic_penalty: f64,
+    rows: RelaxRows,
+    linear_penalty: f64,
+    quadratic_penalty: f64,
+}
+
+/// [`Relaxation`]'s fields as written in a file, before they are checked.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RelaxationFields {
+    rows: RelaxRows,
+    linear_penalty: f64,
+    quadratic_penalty: f64,
+}
+
+impl Default for RelaxationFields {
+    fn default() -> Self {
+        let d = Relaxation::default();
+        Self {
+            rows: d.rows,
+            linear_penalty: d.linear_penalty,
+            quadratic_penalty: d.quadratic_penalty,
+        }
+    }
+}
+
+impl TryFrom<RelaxationFields> for Relaxation {
+    type Error = RelaxationError;
+    fn try_from(f: RelaxationFields) -> Result<Self, RelaxationError> {
+        Relaxation::new(f.rows, f.linear_penalty, f.quadratic_penalty)
+    }
 }
 
 impl Default for Relaxation {
+    /// Every row, `linear_penalty` 1e3, `quadratic_penalty` 2.
     fn default() -> Self {
         Self {
             rows: RelaxRows::All,
@@ -50,25 +75,54 @@ impl Default for Relaxation {
 }
 
 impl Relaxation {
-    /// Checks the penalties.
-    pub fn validate(&self) -> Result<(), RelaxationError> {
-        if !(self.quadratic_penalty.is_finite() && self.quadratic_penalty > 0.0) {
-            let value = self.quadratic_penalty;
+    /// A slack on `rows`, penalised by `linear_penalty sum s_i + quadratic_penalty / 2 sum s_i^2`.
+    /// Above the rows' multipliers the linear penalty is exact (no slack when the hard problem
+    /// is feasible); the quadratic one keeps the extended `Q` positive definite, and its default
+    /// 2 equals the CBF filter's `Q = 2 I`, so that the relaxed filter keeps `Q = c I` (and the
+    /// fast path).
+    ///
+    /// # Errors
+    /// When `quadratic_penalty` is not positive and finite, or `linear_penalty` not non-negative
+    /// and finite.
+    pub fn new(
+        rows: RelaxRows,
+        linear_penalty: f64,
+        quadratic_penalty: f64,
+    ) -> Result<Self, RelaxationError> {
+        if !(quadratic_penalty.is_finite() && quadratic_penalty > 0.0) {
             return Err(RelaxationError {
                 name: "quadratic_penalty",
                 need: "positive and finite",
-                value,
+                value: quadratic_penalty,
             });
         }
-        if !(self.linear_penalty.is_finite() && self.linear_penalty >= 0.0) {
-            let value = self.linear_penalty;
+        if !(linear_penalty.is_finite() && linear_penalty >= 0.0) {
             return Err(RelaxationError {
                 name: "linear_penalty",
                 need: "non-negative and finite",
-                value,
+                value: linear_penalty,
             });
         }
-        Ok(())
+        Ok(Self {
+            rows,
+            linear_penalty,
+            quadratic_penalty,
+        })
+    }
+
+    /// The rows that get a slack.
+    pub fn rows(&self) -> &RelaxRows {
+        &self.rows
+    }
+
+    /// The weight of `sum s_i`.
+    pub fn linear_penalty(&self) -> f64 {
+        self.linear_penalty
+    }
+
+    /// The weight of `1/2 sum s_i^2`.
+    pub fn quadratic_penalty(&self) -> f64 {
+        self.quadratic_penalty
     }
 
     /// The relaxed rows of `p`, in order.

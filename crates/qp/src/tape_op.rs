@@ -58,8 +58,8 @@ struct QpOp {
 }
 
 /// Records the batched QP layer on the tape: returns `u*` (`n x B`) and how each instance was
-/// solved. Mismatched shapes or an invalid relaxation in `spec` are programming errors and panic
-/// with a message naming them. A loss then differentiates through `u*` to whatever produced `q`, `G`, `h` and the
+/// solved. Mismatched shapes in `spec` are programming errors and panic with a message naming
+/// them. A loss then differentiates through `u*` to whatever produced `q`, `G`, `h` and the
 /// bounds. An instance whose data is not a valid problem (non-finite values, crossed bounds) or
 /// that has no solution yields `NaN` in its column and a zero gradient.
 #[track_caller]
@@ -69,9 +69,6 @@ pub fn qp_layer(
     spec: &QpSpec,
     inputs: QpInputs,
 ) -> (Var, Vec<Outcome>) {
-    if let Some(Err(e)) = spec.relax.as_ref().map(Relaxation::validate) {
-        panic!("qp_layer: the spec's relaxation is invalid: {e}");
-    }
     let n = spec.Q.nrows();
     let (qr, qc) = tape.shape(inputs.q);
     assert!(qr == n, "qp_layer: q is {qr}x{qc} but Q is {n}x{n}");
@@ -174,8 +171,7 @@ impl CustomOp for QpOp {
         let spares = self.batch.spare_solutions.take(batch);
         self.solutions = self
             .batch
-            .solve_reusing(&self.problems, self.spec.relax.as_ref(), spares)
-            .expect("qp_layer validated the relaxation");
+            .solve_reusing(&self.problems, self.spec.relax.as_ref(), spares);
         let mut out = Mat::zeros(self.n, batch);
         let mut outcomes = Vec::with_capacity(batch);
         for (b, sol) in self.solutions.iter_mut().enumerate() {

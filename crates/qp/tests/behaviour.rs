@@ -37,11 +37,11 @@ fn infeasible_is_a_status_and_the_relaxed_solve_has_positive_slack() {
         });
         let p = infeasible();
         assert_eq!(layer.solve(&p).status, QpStatus::Infeasible, "{backend:?}");
-        let r = layer.solve_relaxed(&p, &Relaxation::default()).unwrap();
+        let r = layer.solve_relaxed(&p, &Relaxation::default());
         assert_eq!(r.status, QpStatus::Solved);
         assert!(r.relax_slack[0] > 0.9, "slack {:?}", r.relax_slack);
         assert!((r.u[0] - 1.0).abs() < 1e-9, "the box stays hard: {:?}", r.u);
-        let o = layer.solve_or_relax(&p, &Relaxation::default()).unwrap();
+        let o = layer.solve_or_relax(&p, &Relaxation::default());
         assert!(o.is_relaxed());
     }
     // Infeasible through the norm bound as well.
@@ -55,18 +55,14 @@ fn infeasible_is_a_status_and_the_relaxed_solve_has_positive_slack() {
     .unwrap();
     let mut layer = QpLayer::new(QpSettings::default());
     assert_eq!(layer.solve(&p).status, QpStatus::Infeasible);
-    let r = layer.solve_relaxed(&p, &Relaxation::default()).unwrap();
+    let r = layer.solve_relaxed(&p, &Relaxation::default());
     assert!(r.relax_slack[0] > 0.9);
 }
 
 #[test]
 fn relaxed_solve_is_differentiable() {
     // Gradient of w^T u* of the relaxed problem with respect to h and u_rl, by finite differences.
-    let relax = Relaxation {
-        rows: RelaxRows::All,
-        linear_penalty: 1.0,
-        quadratic_penalty: 2.0,
-    };
+    let relax = Relaxation::new(RelaxRows::All, 1.0, 2.0).unwrap();
     let build = |u_rl: &[f64], h: f64| {
         QpProblem::filter(
             u_rl,
@@ -80,12 +76,12 @@ fn relaxed_solve_is_differentiable() {
     let mut layer = QpLayer::new(QpSettings::default());
     let w = [0.7, -0.4];
     let value = |layer: &mut QpLayer, u_rl: &[f64], h: f64| {
-        let s = layer.solve_relaxed(&build(u_rl, h), &relax).unwrap();
+        let s = layer.solve_relaxed(&build(u_rl, h), &relax);
         s.u[0] * w[0] + s.u[1] * w[1]
     };
     let (u_rl, h) = ([0.3, 0.9], -2.0);
     let p = build(&u_rl, h);
-    let sol = layer.solve_relaxed(&p, &relax).unwrap();
+    let sol = layer.solve_relaxed(&p, &relax);
     assert!(sol.relax_slack[0] > 0.0);
     let g = layer.backward(&p, &sol, &w);
     let e = 1e-6;
@@ -196,29 +192,26 @@ fn each_invalid_input_has_its_typed_error() {
         None,
     );
     assert_eq!(half.unwrap_err(), ProblemError::HalfBox { given: "lower" });
-    let mut layer = QpLayer::new(QpSettings::default());
-    let bad = Relaxation {
-        quadratic_penalty: 0.0,
-        ..Relaxation::default()
-    };
-    assert!(matches!(
-        layer.solve_relaxed(&ok, &bad),
+    // A relaxation is checked once, when made.
+    assert_eq!(
+        Relaxation::new(RelaxRows::All, 1e3, 0.0),
         Err(RelaxationError {
             name: "quadratic_penalty",
-            ..
+            need: "positive and finite",
+            value: 0.0,
         })
-    ));
-    let bad = Relaxation {
-        linear_penalty: f64::NAN,
-        ..Relaxation::default()
-    };
-    assert!(matches!(
-        layer.solve_relaxed(&ok, &bad),
-        Err(RelaxationError {
-            name: "linear_penalty",
-            ..
-        })
-    ));
+    );
+    let nan = Relaxation::new(RelaxRows::All, f64::NAN, 2.0).unwrap_err();
+    assert_eq!(
+        (nan.name, nan.need),
+        ("linear_penalty", "non-negative and finite")
+    );
+    assert!(Relaxation::new(RelaxRows::Only(vec![0]), 0.0, 1.0).is_ok());
+    // Read from a file, the same checks, with the key named.
+    let err = serde_json::from_str::<Relaxation>(r#"{"quadratic_penalty": -1.0}"#).unwrap_err();
+    assert!(err.to_string().contains("quadratic_penalty"), "{err}");
+    let read: Relaxation = serde_json::from_str(r#"{"linear_penalty": 5.0}"#).unwrap();
+    assert_eq!(read, Relaxation::new(RelaxRows::All, 5.0, 2.0).unwrap());
     // Messages name the part.
     let msg = QpProblem::new(eye(2, 1.0), q, Mat::zeros(1, 2), vec![])
         .unwrap_err()
@@ -242,12 +235,9 @@ fn batch_results_are_identical_on_one_and_two_threads() {
         };
         let one = BatchLayer::new(settings.clone(), 1).unwrap();
         let two = BatchLayer::new(settings, 2).unwrap();
-        let (s1, s2) = (
-            one.solve(&problems, None).unwrap(),
-            two.solve(&problems, None).unwrap(),
-        );
+        let (s1, s2) = (one.solve(&problems, None), two.solve(&problems, None));
         // Solve twice on the two-thread layer too: reuse must not change results.
-        let s2b = two.solve(&problems, None).unwrap();
+        let s2b = two.solve(&problems, None);
         let (g1, g2) = (
             one.backward(&problems, &s1, &grads),
             two.backward(&problems, &s2, &grads),
@@ -284,7 +274,7 @@ fn batches_below_and_above_the_parallel_threshold_agree_on_every_thread_count() 
             let results: Vec<_> = layers
                 .iter()
                 .map(|l| {
-                    let s = l.solve(&problems, None).unwrap();
+                    let s = l.solve(&problems, None);
                     let g = l.backward(&problems, &s, &grads);
                     let u: Vec<Vec<u64>> = s
                         .iter()
