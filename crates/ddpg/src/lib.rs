@@ -1,3 +1,5 @@
+#![doc = include_str!("../README.md")]
+//!
 //! DDPG with AM-CBF (paper Algorithm 1): every action passes through the CBF safety filter; the
 //! critic learns `Q(s, u_R)` by TD; the actor and the class-K functions maximise the H-step
 //! objective `J_H = sum_{k<H} gamma^k R(s_k, u_R,k) + gamma^H Q(s_H, u_R,H)` through the

@@ -1,3 +1,5 @@
+#![doc = include_str!("../README.md")]
+//!
 //! Control-affine dynamics for AM-CBF: `x' = f(x) + g(x) u`.
 //!
 //! * [`ControlAffine`] is the system trait: dimensions, drift `f(x)`, input matrix `g(x)` and the

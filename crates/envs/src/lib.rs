@@ -1,3 +1,5 @@
+#![doc = include_str!("../README.md")]
+//!
 //! The worlds of AM-CBF's three experiments and the safety filter that keeps the car safe.
 //!
 //! * [`Scenario`]: one TOML file per experiment, every value validated; errors name the file, the

@@ -1,3 +1,5 @@
+#![doc = include_str!("../README.md")]
+//!
 //! The learnable parts of AM-CBF, on `amcbf-tape`.
 //!
 //! * [`ClassKNet`]: `kappa(z) = m(z) - m(0) + eps z` with `m` an MLP whose weights enter as `|W|`

@@ -14,12 +14,9 @@ use crate::solution::QpSolution;
 /// [`QpLayer`]; a layer's result depends only on the instance (its Clarabel solvers are built
 /// from the shape alone), so results are identical for any thread count.
 ///
-/// A batch whose estimated work is below [`PARALLEL_MIN_WORK_US`] runs every chunk on the calling
-/// thread, in order, with the same layers: handing work to the pool costs more than it saves
-/// there, and the results are the same bits either way.
-///
-/// The estimate is [`FAST_SOLVE_US`] or [`CLARABEL_SOLVE_US`] a problem for a solve (by the
-/// backend it will take) and [`BACKWARD_US`] a problem for a backward pass.
+/// A batch whose estimated work is small (a few hundred fast-path instances, or a handful that
+/// need Clarabel) runs every chunk on the calling thread, in order, with the same layers: handing
+/// work to the pool costs more than it saves there, and the results are the same bits either way.
 pub struct BatchLayer {
     settings: QpSettings,
     layers: Vec<Mutex<QpLayer>>,
@@ -63,13 +60,9 @@ impl<T> Spares<T> {
     }
 }
 
-/// Estimated serial work of one call (microseconds) from which a batch is split across the pool.
-///
-/// Measured on a 2-core machine (solve and backward of the filter instance, best of 15, one
-/// thread against two): with the fast path 2 threads were slower up to 256 problems (339 us
-/// against 364 us on one) and faster from 1,024 (1,154 against 1,349); with Clarabel they were
-/// slower at 4 problems (142 us against 77) and faster from 16 (281 against 314). The handoff to
-/// the pool costs 100-200 us there.
+/// Estimated serial work of one call (microseconds) from which a batch is split across the pool:
+/// about what handing a batch to the pool and back costs, so that below it the pool would lose
+/// time (the `qp.batch*` bench rows show where the crossing is on a machine).
 pub(crate) const PARALLEL_MIN_WORK_US: f64 = 200.0;
 
 /// Estimated time of one fast-path solve (microseconds), for [`PARALLEL_MIN_WORK_US`].

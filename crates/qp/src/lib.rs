@@ -1,3 +1,5 @@
+#![doc = include_str!("../README.md")]
+//!
 //! A differentiable convex QP layer, the safety filter of AM-CBF.
 //!
 //! One instance, in the layer's standard form:

@@ -1,3 +1,5 @@
+#![doc = include_str!("../README.md")]
+//!
 //! Reverse-mode automatic differentiation over dense `f64` matrices.
 //!
 //! A [`Tape`] records every operation as a node that knows its inputs and how to send a gradient
@@ -41,8 +43,3 @@ pub use gradcheck::{check_gradients, GradCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
 pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};
-
-/// The README's examples, compiled and run as doctests.
-#[cfg(doctest)]
-#[doc = include_str!("../README.md")]
-pub struct ReadmeDoctests;
