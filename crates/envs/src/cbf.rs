@@ -15,7 +15,6 @@ use amcbf_nets::Kappa;
 use amcbf_tape::{Tape, Var};
 
 use crate::scenario::SystemKind;
-use crate::tape_ops::terms_per_obstacle;
 
 /// Elementwise arithmetic on a group of barriers' values, and the group's class-K functions.
 pub(crate) trait RowArith {
@@ -146,4 +145,12 @@ pub(crate) fn tape_terms(
         let rows: Vec<usize> = (0..count).map(|o| o * per + t).collect();
         tape.rows_side_by_side(terms, &rows)
     })
+}
+
+/// Rows per obstacle of [`barrier_terms_on_tape`](crate::barrier_terms_on_tape).
+pub fn terms_per_obstacle(kind: SystemKind) -> usize {
+    match kind {
+        SystemKind::FirstOrder => 5,
+        SystemKind::SecondOrder => 6,
+    }
 }

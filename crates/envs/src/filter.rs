@@ -7,12 +7,10 @@ use amcbf_qp::{
 };
 use amcbf_tape::{Mat, Tape, Var};
 
-use crate::cbf::{control_offset, plain_terms, rhs, tape_terms, OnTape, Plain};
-use crate::env::Car;
+use crate::car::Car;
+use crate::cbf::{control_offset, plain_terms, rhs, tape_terms, terms_per_obstacle, OnTape, Plain};
 use crate::scenario::{Scenario, SystemKind};
-use crate::tape_ops::{
-    barrier_terms_of, obstacle_terms_of_all, terms_per_obstacle, wall_terms_on_tape,
-};
+use crate::tape_ops::{barrier_terms_of, obstacle_terms_of_all, wall_terms_on_tape};
 use crate::walls::Wall;
 use amcbf_nets::{Bound, Kappa, LinearClassK};
 

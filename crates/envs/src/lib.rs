@@ -13,6 +13,7 @@
 //!   filter on a batch, differentiable with respect to `u_RL`, the class-K weights and the state.
 //! * [`nominal_action`]: the goal-seeking controller; [`evaluate`]: the evaluation metrics.
 
+mod car;
 mod cbf;
 mod env;
 mod eval;
@@ -27,7 +28,9 @@ mod walls;
 
 /// The filter's class-K functions (defined in `amcbf-nets`).
 pub use amcbf_nets::Kappa;
-pub use env::{Car, Env, EnvState, EpisodeEnd, Step};
+pub use car::Car;
+pub use cbf::terms_per_obstacle;
+pub use env::{Env, EnvState, EpisodeEnd, Step};
 pub use eval::{evaluate, metrics, run_episode, EpisodeRecord, EvalMetrics};
 pub use features::{wrap_angle, Features};
 pub use filter::{Filtered, Rows, SafetyFilter};
@@ -40,6 +43,6 @@ pub use scenario::{
 };
 pub use tape_ops::{
     barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,
-    terms_per_obstacle, GOAL_DIM,
+    GOAL_DIM,
 };
 pub use walls::Wall;

@@ -4,7 +4,8 @@
 use amcbf_dynamics::{CircularBarrier, ControlAffine, Stepper, MAX_CONTROL_DIM, MAX_STATE_DIM};
 use amcbf_tape::{CustomOp, Mat, MatRef, Tape, Var};
 
-use crate::env::Car;
+use crate::car::Car;
+use crate::cbf::terms_per_obstacle;
 use crate::features::Features;
 use crate::scenario::SystemKind;
 
@@ -226,14 +227,6 @@ pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var) -> V
         }
     });
     column_map(tape, "barrier_values", x, features.barriers.len(), f)
-}
-
-/// Rows per obstacle of [`barrier_terms_on_tape`].
-pub fn terms_per_obstacle(kind: SystemKind) -> usize {
-    match kind {
-        SystemKind::FirstOrder => 5,
-        SystemKind::SecondOrder => 6,
-    }
 }
 
 /// Entries of a goal: position and heading.

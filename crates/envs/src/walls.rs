@@ -11,7 +11,7 @@
 
 use amcbf_dynamics::{rotation_and_derivative, ControlAffine};
 
-use crate::env::Car;
+use crate::car::Car;
 use crate::scenario::{Arena, SystemKind};
 
 /// One side of the arena: `h(x) = sign (x[axis] - bound) - inset >= 0`.
@@ -56,7 +56,7 @@ impl Wall {
         mut grad: Option<&mut [f64]>,
     ) {
         let n = car.state_dim();
-        let per = crate::tape_ops::terms_per_obstacle(kind);
+        let per = crate::cbf::terms_per_obstacle(kind);
         if let Some(grad) = grad.as_deref_mut() {
             grad[..walls.len() * per * n].fill(0.0);
         }

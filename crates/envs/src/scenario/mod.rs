@@ -4,15 +4,8 @@
 use amcbf_dynamics::{CircularBarrier, Integrator};
 use serde::{Deserialize, Serialize};
 
-/// The two cars of the paper.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum SystemKind {
-    /// First-order Dubins car (paper eq. 10), CBF of relative degree 1.
-    FirstOrder,
-    /// Second-order Dubins car (paper eq. 12), HOCBF of relative degree 2.
-    SecondOrder,
-}
+use crate::car::Car;
+pub use crate::car::SystemKind;
 
 /// Input limits: a box, a norm ball, or both.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -398,7 +391,7 @@ impl Scenario {
     /// Number of controls of the system.
     pub fn control_dim(&self) -> usize {
         use amcbf_dynamics::ControlAffine;
-        crate::env::Car(self.system.kind).control_dim()
+        Car(self.system.kind).control_dim()
     }
 
     /// The obstacles as barriers.
