@@ -9,13 +9,14 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use amcbf_ddpg::Method;
-use amcbf_envs::Scenario;
+use amcbf_envs::{EvalMetrics, Scenario};
 use anyhow::Context;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
-use serde_json::{json, Value};
+use serde_json::json;
 
 use crate::experiment::{self, Experiment};
+use crate::metric::Metric;
 use crate::output::write_atomic;
 use crate::summary::bootstrap_ci95;
 use crate::train::{train, Checkpointing};
@@ -137,12 +138,12 @@ const ROWS: &[Row] = &[
 /// The experiments of the study (the first-order car; the linear-gain sweep has one gain).
 const EXPERIMENTS: [Experiment; 2] = [Experiment::Optimality, Experiment::Stability];
 
-const METRICS: [&str; 5] = [
-    "success_rate",
-    "collision_rate",
-    "trapped_rate",
-    "out_of_arena_rate",
-    "mean_return",
+const METRICS: [Metric; 5] = [
+    Metric::SuccessRate,
+    Metric::CollisionRate,
+    Metric::TrappedRate,
+    Metric::OutOfArenaRate,
+    Metric::MeanReturn,
 ];
 
 /// Runs the study with `seeds` seeds per cell into `out`, on `only` experiments (default: both).
@@ -210,7 +211,7 @@ pub(crate) fn run(
     bar.set_style(crate::output::bar_style(
         "ablations [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
     ));
-    let results: Vec<anyhow::Result<Value>> = pool.install(|| {
+    let results: Vec<anyhow::Result<EvalMetrics>> = pool.install(|| {
         cells
             .par_iter()
             .map(|&(r, e, m, seed)| {
@@ -218,12 +219,12 @@ pub(crate) fn run(
                 let f = train(s, m, seed, &Checkpointing::default(), &mut |_| {})?;
                 bar.inc(1);
                 bar.set_message(format!("{} {e} {} {seed}", ROWS[r].name, m.name()));
-                Ok(serde_json::to_value(&f.output.eval)?)
+                Ok(f.output.eval)
             })
             .collect()
     });
     bar.finish_and_clear();
-    let evals: Vec<Value> = results.into_iter().collect::<anyhow::Result<_>>()?;
+    let evals: Vec<EvalMetrics> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let mut rows_json = Vec::new();
     let mut md = format!(
         "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on {}, seeds 0 to ",
@@ -238,7 +239,7 @@ pub(crate) fn run(
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
             for &m in row.methods {
-                let per: Vec<&Value> = cells
+                let per: Vec<&EvalMetrics> = cells
                     .iter()
                     .zip(&evals)
                     .filter(|((cr, ce, cm, _), _)| *cr == r && *ce == e && *cm == m)
@@ -247,7 +248,7 @@ pub(crate) fn run(
                 let mut stats = serde_json::Map::new();
                 let mut line = format!("| {} | {} | {e} | {} |", row.name, row.what, m.name());
                 for metric in METRICS {
-                    let xs: Vec<f64> = per.iter().filter_map(|v| v[metric].as_f64()).collect();
+                    let xs: Vec<f64> = per.iter().filter_map(|v| metric.of(v)).collect();
                     let mean = xs.iter().sum::<f64>() / xs.len().max(1) as f64;
                     let ci = bootstrap_ci95(&xs);
                     line.push_str(&format!(" {mean:.2} [{:.2}, {:.2}] |", ci[0], ci[1]));

@@ -5,10 +5,11 @@ use std::collections::BTreeMap;
 use amcbf_ddpg::Method::{self, Amcbf, Linear, Nominal};
 
 use crate::experiment::Experiment;
+use crate::metric::Metric;
 use crate::summary::{Claim, Generalisation, Methods, Metrics};
 
-fn mean(methods: &Methods, method: Method, metric: &str) -> Option<f64> {
-    methods[method.name()].eval[metric].mean
+fn mean(methods: &Methods, method: Method, metric: Metric) -> Option<f64> {
+    methods[&method].eval[&metric].mean
 }
 
 fn fmt(v: Option<f64>) -> String {
@@ -16,8 +17,8 @@ fn fmt(v: Option<f64>) -> String {
 }
 
 /// `mean [lo, hi]` of one metric: the mean over seeds with its 95 % bootstrap interval.
-fn with_ci(methods: &Methods, method: Method, metric: &str) -> String {
-    crate::report::cell(&methods[method.name()].eval[metric])
+fn with_ci(methods: &Methods, method: Method, metric: Metric) -> String {
+    methods[&method].eval[&metric].cell()
 }
 
 impl Claim {
@@ -57,72 +58,90 @@ pub(crate) fn evaluate(
     z: &[f64],
 ) -> Vec<Claim> {
     let mut claims = Vec::new();
-    let m = |method: Method, metric: &str| mean(methods, method, metric);
-    let ci = |method: Method, metric: &str| with_ci(methods, method, metric);
+    let m = |method: Method, metric: Metric| mean(methods, method, metric);
+    let ci = |method: Method, metric: Metric| with_ci(methods, method, metric);
     match e {
         Experiment::Optimality => {
-            let (sa, sl) = (m(Amcbf, "success_rate"), m(Linear, "success_rate"));
-            let (ca, cn) = (m(Amcbf, "collision_rate"), m(Nominal, "collision_rate"));
+            let (sa, sl) = (
+                m(Amcbf, Metric::SuccessRate),
+                m(Linear, Metric::SuccessRate),
+            );
+            let (ca, cn) = (
+                m(Amcbf, Metric::CollisionRate),
+                m(Nominal, Metric::CollisionRate),
+            );
             claims.push(Claim::new(
                 "optimality.competent",
                 "Both learners reach the goal (>= 0.9 of episodes) and AM-CBF collides no more than nominal + 0.05",
                 matches!((sa, sl, ca, cn), (Some(a), Some(l), Some(c), Some(n))
                     if a >= SUCCESS_THRESHOLD && l >= SUCCESS_THRESHOLD && c <= n + COLLISION_SLACK),
                 format!("success rate: amcbf {}, linear {}; collision rate: amcbf {}, nominal {} (mean [95 % bootstrap interval over seeds])",
-                    ci(Amcbf, "success_rate"), ci(Linear, "success_rate"), ci(Amcbf, "collision_rate"), ci(Nominal, "collision_rate")),
+                    ci(Amcbf, Metric::SuccessRate), ci(Linear, Metric::SuccessRate), ci(Amcbf, Metric::CollisionRate), ci(Nominal, Metric::CollisionRate)),
             ));
-            let (ra, rl) = (m(Amcbf, "mean_return"), m(Linear, "mean_return"));
+            let (ra, rl) = (m(Amcbf, Metric::MeanReturn), m(Linear, Metric::MeanReturn));
             claims.push(Claim::new(
                 "optimality.return",
                 "AM-CBF's evaluation return is above the linear baseline's",
                 matches!((ra, rl), (Some(a), Some(l)) if a > l),
                 format!(
                     "mean discounted return: amcbf {}, linear {}",
-                    ci(Amcbf, "mean_return"),
-                    ci(Linear, "mean_return")
+                    ci(Amcbf, Metric::MeanReturn),
+                    ci(Linear, Metric::MeanReturn)
                 ),
             ));
-            let (pa, pl) = (m(Amcbf, "path_length"), m(Linear, "path_length"));
-            let (sa, sl) = (m(Amcbf, "success_rate"), m(Linear, "success_rate"));
+            let (pa, pl) = (m(Amcbf, Metric::PathLength), m(Linear, Metric::PathLength));
+            let (sa, sl) = (
+                m(Amcbf, Metric::SuccessRate),
+                m(Linear, Metric::SuccessRate),
+            );
             claims.push(Claim::new(
                 "optimality.path",
                 "AM-CBF's successful paths are no longer than the linear baseline's",
                 matches!((pa, pl), (Some(a), Some(l)) if a <= l),
-                format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", ci(Amcbf, "path_length"), fmt(sa), ci(Linear, "path_length"), fmt(sl)),
+                format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", ci(Amcbf, Metric::PathLength), fmt(sa), ci(Linear, Metric::PathLength), fmt(sl)),
             ));
         }
         Experiment::Stability => {
-            let (kn, kl) = (m(Nominal, "trapped_rate"), m(Linear, "trapped_rate"));
+            let (kn, kl) = (
+                m(Nominal, Metric::TrappedRate),
+                m(Linear, Metric::TrappedRate),
+            );
             claims.push(Claim::new(
                 "stability.trap",
                 "The nominal CBF controller and the linear baseline get trapped",
                 matches!((kn, kl), (Some(n), Some(l)) if n >= TRAP_THRESHOLD && l >= TRAP_THRESHOLD),
-                format!("trapped rate: nominal {}, linear {} (holds when both >= 0.5)", ci(Nominal, "trapped_rate"), ci(Linear, "trapped_rate")),
+                format!("trapped rate: nominal {}, linear {} (holds when both >= 0.5)", ci(Nominal, Metric::TrappedRate), ci(Linear, Metric::TrappedRate)),
             ));
             let (sa, sl, sn) = (
-                m(Amcbf, "success_rate"),
-                m(Linear, "success_rate"),
-                m(Nominal, "success_rate"),
+                m(Amcbf, Metric::SuccessRate),
+                m(Linear, Metric::SuccessRate),
+                m(Nominal, Metric::SuccessRate),
             );
             claims.push(Claim::new(
                 "stability.escape",
                 "AM-CBF reaches the goal where they are stuck",
                 matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= ESCAPE_THRESHOLD && a > l && a > n),
                 format!("success rate: amcbf {}, linear {}, nominal {}; trapped: amcbf {}; final distance: amcbf {}, linear {}, nominal {} (holds when amcbf success >= 0.5 and above both)",
-                    ci(Amcbf, "success_rate"), ci(Linear, "success_rate"), ci(Nominal, "success_rate"), ci(Amcbf, "trapped_rate"),
-                    ci(Amcbf, "final_distance"), ci(Linear, "final_distance"), ci(Nominal, "final_distance")),
+                    ci(Amcbf, Metric::SuccessRate), ci(Linear, Metric::SuccessRate), ci(Nominal, Metric::SuccessRate), ci(Amcbf, Metric::TrappedRate),
+                    ci(Amcbf, Metric::FinalDistance), ci(Linear, Metric::FinalDistance), ci(Nominal, Metric::FinalDistance)),
             ));
         }
         Experiment::Feasibility => {
-            let (il, cl) = (m(Linear, "infeasible_rate"), m(Linear, "collision_rate"));
-            let (ia, ca) = (m(Amcbf, "infeasible_rate"), m(Amcbf, "collision_rate"));
+            let (il, cl) = (
+                m(Linear, Metric::InfeasibleRate),
+                m(Linear, Metric::CollisionRate),
+            );
+            let (ia, ca) = (
+                m(Amcbf, Metric::InfeasibleRate),
+                m(Amcbf, Metric::CollisionRate),
+            );
             let baseline_fails = matches!((il, cl), (Some(i), Some(c)) if i + c > 0.0);
             let amcbf_clean = matches!((ia, ca), (Some(i), Some(c)) if i == 0.0 && c == 0.0);
             claims.push(Claim::new(
                 "feasibility.infeasibility",
                 "The linear baseline meets infeasibility or collision where AM-CBF does not",
                 baseline_fails && amcbf_clean,
-                format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", ci(Linear, "infeasible_rate"), ci(Linear, "collision_rate"), ci(Amcbf, "infeasible_rate"), ci(Amcbf, "collision_rate")),
+                format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", ci(Linear, Metric::InfeasibleRate), ci(Linear, Metric::CollisionRate), ci(Amcbf, Metric::InfeasibleRate), ci(Amcbf, Metric::CollisionRate)),
             ));
         }
     }
@@ -165,31 +184,34 @@ pub(crate) fn adaptation(
         return None;
     }
     let variants = generalisation;
-    let own = mean(methods, Amcbf, "success_rate");
+    let own = mean(methods, Amcbf, Metric::SuccessRate);
     let at =
-        |v: &BTreeMap<String, Metrics>, method: Method, metric: &str| v[method.name()][metric].mean;
+        |v: &BTreeMap<Method, Metrics>, method: Method, metric: Metric| v[&method][&metric].mean;
     let mut holds = true;
     let mut evidence = Vec::new();
     for (name, v) in variants {
-        let (a, l) = (at(v, Amcbf, "success_rate"), at(v, Linear, "success_rate"));
+        let (a, l) = (
+            at(v, Amcbf, Metric::SuccessRate),
+            at(v, Linear, Metric::SuccessRate),
+        );
         let (ca, cn) = (
-            at(v, Amcbf, "collision_rate"),
-            at(v, Nominal, "collision_rate"),
+            at(v, Amcbf, Metric::CollisionRate),
+            at(v, Nominal, Metric::CollisionRate),
         );
         holds &= matches!((a, l, own, ca, cn), (Some(a), Some(l), Some(o), Some(ca), Some(cn))
             if a >= l && a >= o - TRANSFER_SLACK && ca <= cn + COLLISION_SLACK);
         evidence.push(format!(
             "{name}: success amcbf {}, linear {}; collision amcbf {}, nominal {}",
-            crate::report::cell(&v[Amcbf.name()]["success_rate"]),
-            crate::report::cell(&v[Linear.name()]["success_rate"]),
-            crate::report::cell(&v[Amcbf.name()]["collision_rate"]),
-            crate::report::cell(&v[Nominal.name()]["collision_rate"]),
+            v[&Amcbf][&Metric::SuccessRate].cell(),
+            v[&Linear][&Metric::SuccessRate].cell(),
+            v[&Amcbf][&Metric::CollisionRate].cell(),
+            v[&Nominal][&Metric::CollisionRate].cell(),
         ));
     }
     Some(Claim::new(
         format!("{e}.adaptation"),
         "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is at least the linear baseline's and within 0.1 of its own here, and it collides no more than nominal + 0.05",
         holds,
-        format!("{}; amcbf success on the training scenario {}", evidence.join("; "), with_ci(methods, Amcbf, "success_rate")),
+        format!("{}; amcbf success on the training scenario {}", evidence.join("; "), with_ci(methods, Amcbf, Metric::SuccessRate)),
             ))
 }

@@ -11,7 +11,8 @@ use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::summary::{Study, Summary};
+use crate::study::Study;
+use crate::summary::Summary;
 
 const COLORS: [RGBColor; 4] = [
     RGBColor(31, 119, 180),

@@ -6,13 +6,16 @@ mod ablations;
 mod bench;
 mod check_scenario;
 mod claims;
+mod commands;
 mod evaluate;
 mod experiment;
 mod figures;
+mod metric;
 mod output;
 mod report;
 mod reproduce;
 mod runs;
+mod study;
 mod summary;
 mod train;
 mod workspace;
@@ -256,7 +259,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             seed,
             out,
         } => {
-            let (eval, out) = evaluate::run(&evaluate::Options {
+            let (eval, out) = commands::evaluate(&commands::EvaluateOptions {
                 run,
                 scenario,
                 episodes,
@@ -292,7 +295,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 set.push(format!("training.episodes={e}"));
             }
             let t0 = std::time::Instant::now();
-            let (record, outcome) = train::run(&scenario, &set, method, seed, &out, fresh)?;
+            let (record, outcome) = commands::train(&scenario, &set, method, seed, &out, fresh)?;
             let r = record.result();
             println!("{}", serde_json::to_string_pretty(&r.eval)?);
             let how = match outcome {

@@ -17,3 +17,12 @@ pub(crate) fn bar_style(template: &str) -> indicatif::ProgressStyle {
         .expect("static template")
         .progress_chars("=> ")
 }
+
+/// Where `path` sits relative to `base` (the output folder, for links in the report, or the
+/// project root, for commands).
+pub(crate) fn relative(path: &Path, base: &Path) -> String {
+    path.strip_prefix(base)
+        .unwrap_or(path)
+        .display()
+        .to_string()
+}

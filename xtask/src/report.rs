@@ -5,16 +5,10 @@ use std::path::{Path, PathBuf};
 
 use amcbf_ddpg::Method;
 
-use crate::reproduce::relative;
-use crate::summary::{Aggregate, Provenance, Study, Summary, METRICS};
-
-/// `mean [lo, hi]` of one aggregated metric (`n/a` where undefined).
-pub(crate) fn cell(a: &Aggregate) -> String {
-    match (a.mean, a.ci95) {
-        (Some(m), Some([lo, hi])) => format!("{m:.3} [{lo:.3}, {hi:.3}]"),
-        _ => "n/a".to_string(),
-    }
-}
+use crate::metric::Metric;
+use crate::output::relative;
+use crate::study::{Provenance, Study};
+use crate::summary::Summary;
 
 /// The Markdown report.
 pub(crate) fn render(
@@ -96,10 +90,10 @@ pub(crate) fn render(
             &mut r,
             &format!("| --- |{}", " --- |".repeat(Method::ALL.len())),
         );
-        for metric in METRICS {
+        for metric in Metric::TABLE {
             let row: Vec<String> = Method::ALL
                 .iter()
-                .map(|&m| cell(&summary.method(e, m).eval[metric]))
+                .map(|&m| summary.method(e, m).eval[&metric].cell())
                 .collect();
             push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
         }
@@ -140,21 +134,21 @@ fn generalisation(r: &mut String, e: &str, study: &Study, summary: &Summary) {
         return;
     }
     // The table's columns (`summary.json` has more: stalled, out of arena, infeasible).
-    const COLUMNS: [&str; 4] = [
-        "success_rate",
-        "collision_rate",
-        "trapped_rate",
-        "mean_return",
+    const COLUMNS: [Metric; 4] = [
+        Metric::SuccessRate,
+        Metric::CollisionRate,
+        Metric::TrappedRate,
+        Metric::MeanReturn,
     ];
     r.push_str(&format!(
         "Generalisation: every run trained on `{e}` evaluated, unchanged, on the variant scenarios (`scenarios/variants/`, each with its own filter and evaluation episodes).\n\n| variant | method | {} |\n| --- | --- |{}\n",
-        COLUMNS.join(" | "),
+        COLUMNS.map(Metric::name).join(" | "),
         " --- |".repeat(COLUMNS.len())
     ));
     for v in names {
         for m in Method::ALL {
-            let a = &summary.experiments[e].generalisation[v][m.name()];
-            let cells: Vec<String> = COLUMNS.iter().map(|k| cell(&a[*k])).collect();
+            let a = &summary.experiments[e].generalisation[v][&m];
+            let cells: Vec<String> = COLUMNS.iter().map(|k| a[k].cell()).collect();
             r.push_str(&format!("| {v} | {} | {} |\n", m.name(), cells.join(" | ")));
         }
     }

@@ -15,9 +15,11 @@ use indicatif::{MultiProgress, ProgressBar};
 use serde_json::json;
 
 use crate::experiment::{self, Experiment};
+use crate::metric::Metric;
 use crate::output::write_atomic;
 use crate::runs::{execute, quick_overrides, Outcome, RunSpec};
-use crate::summary::{Provenance, Study};
+use crate::study::{Provenance, Study};
+use crate::summary::Summary;
 
 /// The K-th (1-based) of N deterministic slices of the plan: runs `K-1, K-1+N, K-1+2N, ...`
 /// (interleaved, so each slice gets a share of every experiment and method).
@@ -303,7 +305,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         &opts.out.join("timings.json"),
         &serde_json::to_string_pretty(&timings)?,
     )?;
-    let claims = crate::summary::write_all(
+    let claims = write_all(
         &study,
         &opts.out,
         &Provenance {
@@ -332,9 +334,9 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         .map(|p| p.display().to_string())
         .collect::<Vec<_>>()
         .join(" ");
-    let records = crate::summary::collect(from)?;
+    let records = crate::study::collect(from)?;
     let study = Study::new(records).with_context(|| format!("--from {roots}"))?;
-    let claims = crate::summary::write_all(
+    let claims = write_all(
         &study,
         out,
         &Provenance {
@@ -355,10 +357,51 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Where a path sits relative to the output folder, for links in the report.
-pub(crate) fn relative(path: &Path, base: &Path) -> String {
-    path.strip_prefix(base)
-        .unwrap_or(path)
-        .display()
-        .to_string()
+/// Writes `summary.json`, `summary.csv`, the figures and `report.md` into `out`; returns the
+/// claims as `(id, holds)`.
+pub(crate) fn write_all(
+    study: &Study,
+    out: &Path,
+    provenance: &Provenance,
+) -> anyhow::Result<Vec<(String, bool)>> {
+    let summary = study.summary();
+    write_atomic(
+        &out.join("summary.json"),
+        &serde_json::to_string_pretty(&summary)?,
+    )?;
+    write_atomic(
+        &out.join("summary.csv"),
+        &summary_csv(&summary, &study.experiments),
+    )?;
+    let figures: Vec<(String, PathBuf)> =
+        crate::figures::draw_all(&out.join("figures"), study, &summary)?;
+    let report = crate::report::render(study, &summary, &figures, out, provenance);
+    write_atomic(&out.join("report.md"), &report)?;
+    Ok(study
+        .experiments
+        .iter()
+        .flat_map(|e| &summary.experiments[e].claims)
+        .map(|c| (c.id.clone(), c.holds))
+        .collect())
+}
+
+fn summary_csv(summary: &Summary, experiments: &[String]) -> String {
+    let mut csv = String::from("experiment,method,metric,mean,std,per_seed\n");
+    let fmt = |v: &Option<f64>| v.map_or(String::new(), |x| x.to_string());
+    for e in experiments {
+        for m in Method::ALL {
+            for metric in Metric::TABLE {
+                let a = &summary.method(e, m).eval[&metric];
+                let per: Vec<String> = a.per_seed.iter().map(fmt).collect();
+                csv.push_str(&format!(
+                    "{e},{},{metric},{},{},{}\n",
+                    m.name(),
+                    fmt(&a.mean),
+                    fmt(&a.std),
+                    per.join(";")
+                ));
+            }
+        }
+    }
+    csv
 }

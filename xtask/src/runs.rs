@@ -186,7 +186,7 @@ impl RunSpec {
     /// The run as one `xtask train` command line (paths relative to `root` where they are
     /// inside it).
     pub(crate) fn train_command(&self, root: &Path) -> String {
-        let rel = |p: &Path| crate::reproduce::relative(p, root);
+        let rel = |p: &Path| crate::output::relative(p, root);
         let mut args = vec![
             "cargo xtask train".to_string(),
             format!("--scenario {}", shell_word(&rel(&self.file))),

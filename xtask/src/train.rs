@@ -1,5 +1,5 @@
-//! `cargo xtask train --scenario FILE --method METHOD --seed N [--episodes E] [--out DIR]`:
-//! one run, writing `metrics.json`, `returns.csv` and `params.json` to `DIR`.
+//! One run trained in memory (from the start or from a checkpoint), and its files written to a
+//! run folder: `metrics.json`, `returns.csv`, `params.json` and `eval_episodes.json`.
 
 use std::path::Path;
 
@@ -9,7 +9,6 @@ use anyhow::Context;
 use serde_json::json;
 
 use crate::output::write_atomic;
-use crate::runs::{execute, Outcome, Record, RunSpec};
 
 /// A finished run and its trained parameters.
 pub(crate) struct Finished {
@@ -115,37 +114,4 @@ pub(crate) fn write_run(
         &serde_json::to_string(&f.output.eval_episodes)?,
     )?;
     Ok(())
-}
-
-/// The `train` command: one run folder (see [`crate::runs`]). A complete folder of the same
-/// settings is kept and an interrupted one resumes, unless `fresh`.
-pub(crate) fn run(
-    scenario_path: &Path,
-    overrides: &[String],
-    method: Method,
-    seed: u64,
-    out: &Path,
-    fresh: bool,
-) -> anyhow::Result<(Record, Outcome)> {
-    let spec = RunSpec::new(scenario_path, overrides, method, seed, out.to_path_buf())?;
-    let total = spec.scenario.training.episodes;
-    let bar = indicatif::ProgressBar::new(if method == Method::Nominal {
-        0
-    } else {
-        total as u64
-    });
-    bar.set_style(crate::output::bar_style(
-        "{prefix} [{bar:30}] {pos}/{len} episodes {msg}",
-    ));
-    bar.set_prefix(format!(
-        "{}/{}/seed-{seed}",
-        spec.scenario.name,
-        method.name()
-    ));
-    let done = execute(&spec, fresh, &mut |p| {
-        bar.set_position(p.done as u64);
-        bar.set_message(format!("return {:.1}", p.last.ret));
-    })?;
-    bar.finish_and_clear();
-    Ok(done)
 }

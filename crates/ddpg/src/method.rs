@@ -1,8 +1,9 @@
 use serde::{Deserialize, Serialize};
 
 /// The methods compared on every experiment (DESIGN 2.6). With the `clap` feature, a clap value
-/// under the same names as in files ([`Method::name`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+/// under the same names as in files ([`Method::name`]). Declared in name order, so that maps
+/// keyed by it list the methods alphabetically.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Method {
     /// Learned class-K, multi-step training with the scenario's horizon `H`.

@@ -1,0 +1,121 @@
+//! The `train` and `evaluate` commands: one run folder, and one trained run on another
+//! scenario.
+
+use std::path::{Path, PathBuf};
+
+use amcbf_ddpg::Method;
+use amcbf_envs::{EvalMetrics, Scenario};
+use anyhow::Context;
+use serde_json::json;
+
+use crate::evaluate::{compatible, evaluate_params, hybrid};
+use crate::output::write_atomic;
+use crate::runs::{execute, Outcome, Record, RunSpec};
+use crate::Refused;
+
+/// The `train` command: one run folder (see [`crate::runs`]). A complete folder of the same
+/// settings is kept and an interrupted one resumes, unless `fresh`.
+pub(crate) fn train(
+    scenario_path: &Path,
+    overrides: &[String],
+    method: Method,
+    seed: u64,
+    out: &Path,
+    fresh: bool,
+) -> anyhow::Result<(Record, Outcome)> {
+    let spec = RunSpec::new(scenario_path, overrides, method, seed, out.to_path_buf())?;
+    let total = spec.scenario.training.episodes;
+    let bar = indicatif::ProgressBar::new(if method == Method::Nominal {
+        0
+    } else {
+        total as u64
+    });
+    bar.set_style(crate::output::bar_style(
+        "{prefix} [{bar:30}] {pos}/{len} episodes {msg}",
+    ));
+    bar.set_prefix(format!(
+        "{}/{}/seed-{seed}",
+        spec.scenario.name,
+        method.name()
+    ));
+    let done = execute(&spec, fresh, &mut |p| {
+        bar.set_position(p.done as u64);
+        bar.set_message(format!("return {:.1}", p.last.ret));
+    })?;
+    bar.finish_and_clear();
+    Ok(done)
+}
+
+/// Options of the `evaluate` command.
+pub(crate) struct EvaluateOptions {
+    pub(crate) run: PathBuf,
+    pub(crate) scenario: PathBuf,
+    pub(crate) episodes: Option<usize>,
+    pub(crate) seed: Option<u64>,
+    pub(crate) out: Option<PathBuf>,
+}
+
+/// The `evaluate` command; returns the metrics and where they were written.
+pub(crate) fn evaluate(opts: &EvaluateOptions) -> anyhow::Result<(EvalMetrics, PathBuf)> {
+    let record =
+        crate::runs::load(&opts.run).with_context(|| format!("--run {}", opts.run.display()))?;
+    let m = &record.manifest;
+    let mut target = Scenario::load(&opts.scenario).map_err(|e| Refused(e.to_string()))?;
+    if let Some(n) = opts.episodes {
+        if n == 0 {
+            return Err(Refused("--episodes must be at least 1".into()).into());
+        }
+        target.evaluation.episodes = n;
+    }
+    if let Some(seed) = opts.seed {
+        target.evaluation.seed = seed;
+    }
+    compatible(&m.scenario, &target, &opts.scenario)?;
+    let (eval, episodes) = evaluate_params(
+        &m.scenario,
+        m.method,
+        m.seed,
+        &opts.run.join("params.json"),
+        &target,
+    )?;
+    let stem = opts
+        .scenario
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("scenario");
+    let out = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| opts.run.join("evaluate").join(stem));
+    let metrics = json!({
+        "run": opts.run.display().to_string(),
+        "trained_on": m.experiment,
+        "scenario": target.name,
+        "scenario_file": opts.scenario.display().to_string(),
+        "method": m.method.name(),
+        "seed": m.seed,
+        "evaluation": { "episodes": target.evaluation.episodes, "seed": target.evaluation.seed },
+        "eval": eval,
+    });
+    write_atomic(
+        &out.join("metrics.json"),
+        &serde_json::to_string_pretty(&metrics)?,
+    )?;
+    write_atomic(
+        &out.join("eval_episodes.json"),
+        &serde_json::to_string(&episodes)?,
+    )?;
+    let world = hybrid(&m.scenario, &target);
+    crate::figures::trajectories_of(
+        &out.join("trajectories.svg"),
+        &format!(
+            "{} on {}: evaluation trajectories (seed {})",
+            m.method.name(),
+            target.name,
+            m.seed
+        ),
+        &world,
+        &[(m.method, &episodes)],
+    )?;
+    Ok((eval, out))
+}

@@ -1,0 +1,293 @@
+//! A study: every run of every experiment, method and seed, read back from run folders and
+//! checked complete, and its `summary.json`. The one path shared by `reproduce` (its own
+//! folders) and `report --from` (folders made anywhere), so both give the same `summary.json`
+//! for the same runs.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use amcbf_ddpg::Method;
+use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
+use anyhow::bail;
+
+use crate::experiment::Experiment;
+use crate::metric::Metric;
+use crate::runs::{Record, RunResult};
+use crate::summary::{
+    aggregate_evals, ClassKSummary, ExperimentSummary, Generalisation, LearningCurve,
+    MethodSummary, Methods, Summary,
+};
+
+/// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
+pub(crate) struct Study {
+    pub(crate) experiments: Vec<String>,
+    pub(crate) seeds: u64,
+    /// The scenario of each experiment (after overrides; the same for all its runs).
+    pub(crate) scenarios: BTreeMap<String, Scenario>,
+    /// The variant names of each experiment (the same for all its runs).
+    pub(crate) variants: BTreeMap<String, Vec<String>>,
+    pub(crate) runs: Vec<Record>,
+}
+
+impl Study {
+    /// Checks that `runs` form a complete study and orders them; an error names the missing,
+    /// conflicting or inconsistent run.
+    pub(crate) fn new(mut runs: Vec<Record>) -> anyhow::Result<Self> {
+        if runs.is_empty() {
+            bail!("no run folders found");
+        }
+        // The paper's experiments in report order, then scenarios of one's own by name.
+        let order = |e: &str| Experiment::of_name(e).map_or(usize::MAX, |x| x as usize);
+        let method_order = |m: Method| Method::ALL.iter().position(|x| *x == m);
+        runs.sort_by(|a, b| {
+            let (a, b) = (&a.manifest, &b.manifest);
+            (
+                order(&a.experiment),
+                &a.experiment,
+                method_order(a.method),
+                a.seed,
+            )
+                .cmp(&(
+                    order(&b.experiment),
+                    &b.experiment,
+                    method_order(b.method),
+                    b.seed,
+                ))
+        });
+        let mut unique: Vec<Record> = Vec::new();
+        for r in runs {
+            if let Some(prev) = unique.last() {
+                let (p, m) = (&prev.manifest, &r.manifest);
+                if (&p.experiment, p.method, p.seed) == (&m.experiment, m.method, m.seed) {
+                    if p.fingerprint != m.fingerprint {
+                        bail!(
+                            "two different runs of {}/{}/seed-{}: {} and {}",
+                            m.experiment,
+                            m.method.name(),
+                            m.seed,
+                            prev.dir.display(),
+                            r.dir.display()
+                        );
+                    }
+                    continue;
+                }
+            }
+            unique.push(r);
+        }
+        let runs = unique;
+        let mut experiments: Vec<String> =
+            runs.iter().map(|r| r.manifest.experiment.clone()).collect();
+        experiments.dedup();
+        let seeds = runs.iter().map(|r| r.manifest.seed).max().unwrap_or(0) + 1;
+        let mut scenarios = BTreeMap::new();
+        let mut variants = BTreeMap::new();
+        for e in &experiments {
+            let first = runs
+                .iter()
+                .find(|r| &r.manifest.experiment == e)
+                .expect("an experiment has runs");
+            let names: Vec<String> = first.variants.iter().map(|v| v.name.clone()).collect();
+            for m in Method::ALL {
+                for seed in 0..seeds {
+                    let Some(r) = runs.iter().find(|r| {
+                        &r.manifest.experiment == e
+                            && r.manifest.method == m
+                            && r.manifest.seed == seed
+                    }) else {
+                        bail!(
+                            "missing run {e}/{}/seed-{seed}: the other runs have seeds 0 to {} and every method",
+                            m.name(),
+                            seeds - 1
+                        );
+                    };
+                    if r.manifest.scenario != first.manifest.scenario {
+                        bail!(
+                            "{} and {} were made with different {e} settings",
+                            first.dir.display(),
+                            r.dir.display()
+                        );
+                    }
+                    let these: Vec<&String> = r.variants.iter().map(|v| &v.name).collect();
+                    if these != names.iter().collect::<Vec<_>>() {
+                        bail!(
+                            "{} and {} were evaluated on different variants",
+                            first.dir.display(),
+                            r.dir.display()
+                        );
+                    }
+                }
+            }
+            scenarios.insert(e.clone(), first.manifest.scenario.clone());
+            variants.insert(e.clone(), names);
+        }
+        Ok(Self {
+            experiments,
+            seeds,
+            scenarios,
+            variants,
+            runs,
+        })
+    }
+
+    /// The run of `e`, `m`, `seed` (present: the study is complete).
+    pub(crate) fn run(&self, e: &str, m: Method, seed: u64) -> &Record {
+        self.runs
+            .iter()
+            .find(|r| {
+                r.manifest.experiment == e && r.manifest.method == m && r.manifest.seed == seed
+            })
+            .expect("a study is complete")
+    }
+
+    /// The evaluation episodes of one run (for the trajectory figures).
+    pub(crate) fn episodes(&self, e: &str, m: Method, seed: u64) -> &[EpisodeRecord] {
+        &self.run(e, m, seed).eval_episodes
+    }
+
+    /// `summary.json`: no times or dates, so it is identical for repeated runs, any `--jobs`,
+    /// any sharding, and folders reused or resumed.
+    pub(crate) fn summary(&self) -> Summary {
+        let z = crate::workspace::class_k_grid();
+        let mut experiments = BTreeMap::new();
+        let mut class_k = ClassKSummary {
+            amcbf: BTreeMap::new(),
+            amcbf_all_functions: BTreeMap::new(),
+            linear: Vec::new(),
+            linear_by_experiment: BTreeMap::new(),
+            z: z.clone(),
+        };
+        let seeds = 0..self.seeds;
+        for e in &self.experiments {
+            let mut methods = Methods::new();
+            for m in Method::ALL {
+                let runs: Vec<&RunResult> =
+                    seeds.clone().map(|s| self.run(e, m, s).result()).collect();
+                let evals: Vec<&EvalMetrics> = runs.iter().map(|r| &r.eval).collect();
+                methods.insert(
+                    m,
+                    MethodSummary {
+                        eval: aggregate_evals(&evals, &Metric::TABLE),
+                        learning_curve: runs
+                            .iter()
+                            .map(|r| LearningCurve {
+                                collision_rate: r
+                                    .curve
+                                    .iter()
+                                    .map(|p| p.eval.collision_rate)
+                                    .collect(),
+                                episode: r.curve.iter().map(|p| p.episode).collect(),
+                                success_rate: r.curve.iter().map(|p| p.eval.success_rate).collect(),
+                            })
+                            .collect(),
+                        training_returns: runs
+                            .iter()
+                            .map(|r| r.episodes.iter().map(|l| l.ret).collect())
+                            .collect(),
+                    },
+                );
+            }
+            let mut generalisation = Generalisation::new();
+            for (k, v) in self.variants[e].iter().enumerate() {
+                let per_method = Method::ALL
+                    .iter()
+                    .map(|&m| {
+                        let evals: Vec<&EvalMetrics> = seeds
+                            .clone()
+                            .map(|s| &self.run(e, m, s).variants[k].eval)
+                            .collect();
+                        (m, aggregate_evals(&evals, &Metric::GENERALISATION))
+                    })
+                    .collect();
+                generalisation.insert(v.clone(), per_method);
+            }
+            let gains = &self.scenarios[e].class_k.linear_gains;
+            class_k.linear_by_experiment.insert(
+                e.clone(),
+                gains
+                    .iter()
+                    .map(|g| z.iter().map(|v| g * v).collect())
+                    .collect(),
+            );
+            let learned: Vec<Vec<Vec<f64>>> = seeds
+                .clone()
+                .map(|sd| {
+                    self.run(e, Method::Amcbf, sd)
+                        .result()
+                        .class_k_samples
+                        .clone()
+                })
+                .collect();
+            class_k.amcbf.insert(
+                e.clone(),
+                learned.iter().map(|fns| fns[0].clone()).collect(),
+            );
+            let mut claims = Vec::new();
+            if let Some(experiment) = Experiment::of_name(e) {
+                claims = crate::claims::evaluate(experiment, &methods, &learned, gains, &z);
+                claims.extend(crate::claims::adaptation(
+                    experiment,
+                    &methods,
+                    &generalisation,
+                ));
+            }
+            class_k.amcbf_all_functions.insert(e.clone(), learned);
+            experiments.insert(
+                e.clone(),
+                ExperimentSummary {
+                    claims,
+                    generalisation,
+                    methods,
+                },
+            );
+        }
+        let first_gain = self
+            .experiments
+            .first()
+            .map_or(1.0, |e| self.scenarios[e].class_k.linear_gains[0]);
+        class_k.linear = z.iter().map(|v| first_gain * v).collect();
+        Summary {
+            class_k,
+            experiments,
+            methods: Method::ALL.to_vec(),
+            seeds: self.seeds,
+        }
+    }
+}
+
+/// How the report describes where its runs came from.
+pub(crate) struct Provenance {
+    /// The command, e.g. `cargo xtask reproduce --quick`.
+    pub(crate) command: String,
+    /// Wall time and jobs of the command, when it made the runs itself.
+    pub(crate) wall: Option<(f64, usize)>,
+}
+
+/// Every run folder under `roots` (each folder holding a `run.json`, found recursively), read
+/// back; a folder with run files but no complete manifest is an error that names it.
+pub(crate) fn collect(roots: &[PathBuf]) -> anyhow::Result<Vec<Record>> {
+    let mut records = Vec::new();
+    for root in roots {
+        if !root.is_dir() {
+            bail!("--from {}: not a folder", root.display());
+        }
+        let mut stack = vec![root.clone()];
+        while let Some(dir) = stack.pop() {
+            let mut entries: Vec<PathBuf> = std::fs::read_dir(&dir)
+                .map_err(|e| anyhow::anyhow!("reading {}: {e}", dir.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .collect();
+            entries.sort();
+            let run_like = entries.iter().any(|p| {
+                p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                    ["run.json", "returns.csv", "params.json", "checkpoint.json"].contains(&n)
+                })
+            });
+            if run_like {
+                records.push(crate::runs::load(&dir)?);
+            } else {
+                stack.extend(entries.into_iter().filter(|p| p.is_dir()));
+            }
+        }
+    }
+    Ok(records)
+}
