@@ -162,9 +162,8 @@ fn expected_cost(spec: &RunSpec) -> f64 {
 }
 
 /// Runs `work` on every item on `jobs` threads, the most expensive first (longest processing
-/// time first: the long runs do not all end up in the tail; measured on the full reproduction,
-/// the tail of a run-in-plan-order schedule left one core idle for ~400 s). Results come back in
-/// the order of `items`; scheduling does not change them.
+/// time first), so that the long runs do not all end up in the tail with one core idle. Results
+/// come back in the order of `items`; scheduling does not change them.
 fn longest_first<T: Send>(
     items: &[&RunSpec],
     jobs: usize,

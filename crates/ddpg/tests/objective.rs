@@ -1,12 +1,14 @@
 //! The gradient of J_H with respect to actor and class-K weights against finite differences, on
-//! a tiny network and batch, for H = 0 and H = 3, on both cars.
+//! a tiny network and batch, for H = 0 and H = 3, on both cars, with the filter acting (checked)
+//! so that every class-K function's gradient is clearly non-zero (checked), and each function's
+//! error measured against its own largest gradient, so that no gradient passes by being small.
 
 use std::path::Path;
 
 use amcbf_ddpg::{multi_step_objective, World};
-use amcbf_envs::{Env, SafetyFilter, Scenario};
+use amcbf_envs::{observe_on_tape, step_on_tape, ClassKInit, Env, Kappa, SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, Bound, Critic, Params};
-use amcbf_tape::{check_gradients, Mat};
+use amcbf_tape::{check_gradients, Mat, Tape};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
@@ -17,8 +19,42 @@ fn load(name: &str) -> Scenario {
     .unwrap()
 }
 
+/// For each step `k <= horizon` of the rollout from `x0`, the columns where the filter moved the
+/// actor's action (`|u_R - u_RL| > 1e-3` in some input).
+fn acting_columns(
+    env: &Env,
+    filter: &SafetyFilter,
+    actor: &Actor,
+    kappa: &Kappa,
+    x0: &Mat<f64>,
+    goal: &Mat<f64>,
+    horizon: usize,
+) -> Vec<usize> {
+    let mut tape = Tape::inference();
+    let g = tape.constant(goal.clone());
+    let mut x = tape.constant(x0.clone());
+    let kappa = Bound::frozen(kappa, &mut tape);
+    let mut acting = Vec::new();
+    for _ in 0..=horizon {
+        let o = observe_on_tape(&mut tape, env.features(), x, g);
+        let u_rl = actor.forward_frozen(&mut tape, o);
+        let (u_r, _) = filter.filter_on_tape(&mut tape, x, u_rl, &kappa);
+        let (a, b) = (tape.value(u_rl), tape.value(u_r));
+        acting.push(
+            (0..a.ncols())
+                .filter(|&j| (0..a.nrows()).any(|i| (a[(i, j)] - b[(i, j)]).abs() > 1e-3))
+                .count(),
+        );
+        x = step_on_tape(&mut tape, env.car(), env.stepper(), x, u_r);
+    }
+    acting
+}
+
 fn check(name: &str, horizon: usize, x0: Mat<f64>) {
-    let s = load(name);
+    let mut s = load(name);
+    // Random (shallow) class-K functions keep the CBF and HOCBF rows active at these states; at
+    // the gain-matched initialisation the second-order car's rows have slack under any input.
+    s.class_k.init = ClassKInit::Random;
     let env = Env::new(&s);
     let filter = SafetyFilter::new(&s);
     let world = World {
@@ -36,7 +72,7 @@ fn check(name: &str, horizon: usize, x0: Mat<f64>) {
         },
     };
     let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
-    // Larger output weights, so that the actor's actions are far from zero and the filter acts.
+    // Larger output weights, so that the actor's actions are far from zero.
     let last = actor.params().len() - 2;
     for p in &mut actor.params_mut()[last..] {
         for j in 0..p.ncols() {
@@ -45,10 +81,32 @@ fn check(name: &str, horizon: usize, x0: Mat<f64>) {
             }
         }
     }
-    let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    // And a forward push (the first input is the car-frame forward velocity or acceleration),
+    // so that the cars, headed for the obstacle, drive into it.
+    actor.params_mut()[last + 1][(0, 0)] = 1.5;
+    let mut critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    // A critic that cares about the action, so that J_H's gradients are not tiny.
+    for p in critic.params_mut() {
+        for j in 0..p.ncols() {
+            for i in 0..p.nrows() {
+                p[(i, j)] *= 3.0;
+            }
+        }
+    }
     let kappa = s.class_k_networks(&mut rng).unwrap();
     let goal = Mat::from_fn(3, x0.ncols(), |i, j| [2.0, 2.2, 0.785][i] - 0.1 * j as f64);
+    let acting = acting_columns(&env, &filter, &actor, &kappa, &x0, &goal, horizon);
+    assert!(
+        acting.iter().sum::<usize>() > 0,
+        "{name}, H = {horizon}: the filter never acts along the rollout: {acting:?}"
+    );
     let na = actor.params().len();
+    // Each class-K function's tensors among the inputs.
+    let per_function: Vec<usize> = {
+        let mut t = Tape::inference();
+        let vars = kappa.bind_frozen(&mut t);
+        kappa.split(&vars).iter().map(|v| v.len()).collect()
+    };
     let mut inputs = actor.params().to_vec();
     inputs.extend(kappa.tensors().into_iter().cloned());
     let result = check_gradients(&inputs, 1e-6, |t, v| {
@@ -68,21 +126,43 @@ fn check(name: &str, horizon: usize, x0: Mat<f64>) {
         result.max_rel_error < 1e-5,
         "{name}, H = {horizon}: {result:?}"
     );
+    let (actor_err, actor_largest) = result.scaled_error(0..na);
+    eprintln!("{name}, H = {horizon}: acting {acting:?}; actor: scaled error {actor_err:.2e}, largest {actor_largest:.2e}");
+    assert!(
+        actor_largest > 1e-5 && actor_err < 1e-5,
+        "{name}, H = {horizon}: actor {actor_err:e} of {actor_largest:e}"
+    );
+    let mut at = na;
+    for (i, count) in per_function.into_iter().enumerate() {
+        let (err, largest) = result.scaled_error(at..at + count);
+        eprintln!("  class-K function {i}: scaled error {err:.2e}, largest {largest:.2e}");
+        assert!(
+            largest > 1e-6,
+            "{name}, H = {horizon}: class-K function {i} has no gradient ({largest:e})"
+        );
+        assert!(
+            err < 1e-4,
+            "{name}, H = {horizon}: class-K function {i}: error {err:e} of its largest gradient {largest:e}"
+        );
+        at += count;
+    }
 }
 
 #[test]
 fn first_order_car_h0_and_h3() {
-    let x0 = Mat::from_fn(3, 2, |i, j| [[-0.3, -0.35, 0.7], [-0.5, -0.1, 0.9]][j][i]);
+    // Near the obstacle (centre (0.5, 0.5), radius 0.7), heading for it.
+    let x0 = Mat::from_fn(3, 2, |i, j| [[-0.05, -0.05, 0.8], [-0.2, 0.1, 0.5]][j][i]);
     check("optimality", 0, x0.clone());
     check("optimality", 3, x0);
 }
 
 #[test]
 fn second_order_car_h0_and_h3() {
+    // Near the obstacle (centre (0.5, 0.5), radius 0.6), moving towards it.
     let x0 = Mat::from_fn(6, 2, |i, j| {
         [
-            [-0.3, -0.3, 0.8, 0.5, 0.5, 0.0],
-            [-0.4, -0.2, 0.7, 0.6, 0.4, 0.1],
+            [0.0, -0.05, 0.8, 0.3, 0.35, 0.0],
+            [-0.1, 0.05, 0.7, 0.35, 0.25, 0.1],
         ][j][i]
     });
     check("feasibility", 0, x0.clone());

@@ -39,7 +39,7 @@ mod tape;
 mod vector_state;
 
 pub use faer::{Mat, MatMut, MatRef};
-pub use gradcheck::{check_gradients, GradCheck};
+pub use gradcheck::{check_gradients, GradCheck, InputCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
 pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};

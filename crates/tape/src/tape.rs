@@ -113,9 +113,9 @@ fn padded_rows(nrows: usize) -> usize {
 /// faer pads each column of a matrix to 64 bytes and leaves the padding rows uninitialised:
 /// whatever the allocator's memory held before. Its product kernels load and multiply whole
 /// vectors of a column, padding included, and store only the rows that exist. When the stale
-/// padding holds subnormal numbers, every such multiply takes a microcode assist, about 100
-/// cycles: the actor's forward and backward (outputs of 3 rows) took 224 us instead of 75 us
-/// in most runs of the whole benchmark table. Zero padding keeps those lanes at full speed.
+/// padding holds subnormal numbers, every such multiply takes a microcode assist of about 100
+/// cycles, which makes products with few output rows (the actor's 3) several times slower.
+/// Zero padding keeps those lanes at full speed.
 pub fn padded_zeros(nrows: usize, ncols: usize) -> Mat<f64> {
     let mut m = Mat::zeros(padded_rows(nrows), ncols);
     m.truncate(nrows, ncols);

@@ -4,11 +4,9 @@
 //! which return with the upper halves of the vector registers still dirty: no `vzeroupper`
 //! follows them. From then on, every switch between VEX-encoded code (glibc's `__expm1_fma`,
 //! `__sincos_fma`, ...) and legacy SSE code (glibc's `tanh`, and this workspace's own scalar code,
-//! built for baseline x86-64) costs a state transition. Measured on this project's 2-core
-//! machine: `f64::tanh` takes 9.6 ns in a clean state and 161 ns after one 128x64 by 64x64
-//! product, and one AM-CBF update spent 15 % of its time in such transitions (1.51 ms against
-//! 1.29 ms with the state cleaned). [`after_product`] puts the state back, as the compiler does
-//! after its own vector code.
+//! built for baseline x86-64) costs a state transition, which makes a scalar `tanh` after a
+//! large product many times slower. [`after_product`] puts the state back, as the compiler
+//! does after its own vector code.
 
 /// Clears the upper halves of the vector registers (`vzeroupper`) when the CPU has AVX; nothing
 /// elsewhere.
