@@ -47,12 +47,17 @@ fn a_short_run_improves_the_evaluation_return() {
     );
 }
 
+/// Two runs of one seed give the same parameters, metrics and logs, bit for bit, after real
+/// updates (counted, and the parameters moved from their initial values).
 #[test]
 fn same_seed_gives_identical_results() {
-    let s = tiny("feasibility");
+    let mut s = tiny("feasibility");
+    s.training.warmup_steps = 50;
+    let initial = serde_json::to_string(&trainer(&s, Method::Amcbf, 3).params_json()).unwrap();
     let run = || {
         let mut t = trainer(&s, Method::Amcbf, 3);
         let out = t.run(Some(2), &mut |_| {});
+        assert!(out.updates >= 20, "{} updates", out.updates);
         (
             serde_json::to_string(&t.params_json()).unwrap(),
             serde_json::to_string(&out.eval).unwrap(),
@@ -60,6 +65,7 @@ fn same_seed_gives_identical_results() {
         )
     };
     let (a, b) = (run(), run());
+    assert_ne!(a.0, initial, "no update changed the parameters");
     assert_eq!(a.0, b.0, "params differ");
     assert_eq!(a.1, b.1, "metrics differ");
     assert_eq!(a.2, b.2, "training logs differ");

@@ -209,6 +209,9 @@ pub fn assert_one_step_safe(s: &Scenario, kappa: &Kappa, label: &str) {
     let mut rng = StdRng::seed_from_u64(21);
     let mut worst = f64::INFINITY;
     for k in 0..s.obstacles.len() {
+        // Safe start states with a feasible filter are tested; among them, those where the
+        // filter changed the action are the ones that say something.
+        let (mut tested, mut acted) = (0, 0);
         for _ in 0..400 {
             let x = near_obstacle(s, k, &mut rng);
             let u_rl = random_u(s, &mut rng);
@@ -224,9 +227,20 @@ pub fn assert_one_step_safe(s: &Scenario, kappa: &Kappa, label: &str) {
             if f.infeasible {
                 continue;
             }
+            tested += 1;
+            acted += usize::from(f.u.iter().zip(&u_rl).any(|(a, b)| (a - b).abs() > 1e-6));
             env.step(&f.u);
             worst = worst.min(env.min_barrier());
         }
+        eprintln!(
+            "{}/{label}, obstacle {k}: {tested} tested, filter acted in {acted}",
+            s.name
+        );
+        assert!(
+            tested >= 100 && acted >= 20,
+            "{}/{label}, obstacle {k}: only {tested} of 400 states tested, the filter acted in {acted}",
+            s.name
+        );
     }
     assert!(
         worst >= -1e-9,
