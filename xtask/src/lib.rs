@@ -22,7 +22,10 @@ mod workspace;
 
 use workspace::project_root;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+/// The override of `--tuning`: evaluate on the tuning episodes, with tuning random streams.
+const TUNING_SPLIT: &str = "evaluation.split=tuning";
 
 use clap::{Parser, Subcommand};
 
@@ -76,6 +79,12 @@ enum Command {
         /// Train every run again, ignoring complete or interrupted run folders in `--out`.
         #[arg(long)]
         fresh: bool,
+        /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
+        /// never on the reported ones (default output folder
+        /// `results/tuning`), with random streams of its own (the run seed plus
+        /// 1,000,000); the same as `--set evaluation.split=tuning`.
+        #[arg(long)]
+        tuning: bool,
     },
     /// Assembles `summary.json`, `summary.csv`, the figures and `report.md` from run folders
     /// made anywhere (shards of `reproduce`, or `train` commands of its `--plan`).
@@ -139,6 +148,11 @@ enum Command {
         /// `--set training.critic=single`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
+        /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
+        /// never on the reported ones, with random streams of its own (the run seed plus
+        /// 1,000,000); the same as `--set evaluation.split=tuning`.
+        #[arg(long)]
+        tuning: bool,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -218,7 +232,15 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             plan,
             shard,
             fresh,
+            tuning,
         } => {
+            let (mut set, mut out) = (set, out);
+            if tuning {
+                set.push(TUNING_SPLIT.to_string());
+                if out == Path::new("results") {
+                    out = PathBuf::from("results/tuning");
+                }
+            }
             if study == Study::Ablations {
                 let jobs = jobs
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
@@ -278,6 +300,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             out,
             fresh,
             mut set,
+            tuning,
         } => {
             let stem = scenario
                 .file_stem()
@@ -290,6 +313,9 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                     method.name()
                 ))
             });
+            if tuning {
+                set.push(TUNING_SPLIT.to_string());
+            }
             if let Some(e) = episodes {
                 // A budget is a setting like any other: recorded and fingerprinted.
                 set.push(format!("training.episodes={e}"));

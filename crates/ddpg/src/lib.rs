@@ -27,6 +27,6 @@ pub use method::Method;
 pub use noise::Exploration;
 pub use objective::{critic_inputs, critic_loss, multi_step_objective, td_targets, World};
 pub use replay::{ReplayBuffer, Transition};
-pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError};
+pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError, TUNING_STREAM};
 pub use timing::{Phase, UpdateTimes};
 pub use trainer::Trainer;

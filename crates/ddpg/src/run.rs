@@ -1,7 +1,7 @@
 //! What a run is (`RunConfig`), what it reports as it goes (`Progress`, `EpisodeLog`,
 //! `CurvePoint`) and at the end (`RunOutput`), and why it can fail (`TrainError`).
 
-use amcbf_envs::{EpisodeEnd, EpisodeRecord, EvalMetrics, Scenario};
+use amcbf_envs::{EpisodeEnd, EpisodeRecord, EvalMetrics, EvalSplit, Scenario};
 use amcbf_nets::NetsError;
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +24,9 @@ pub enum TrainError {
     },
 }
 
+/// What a tuning run's seed is offset by ([`RunConfig::stream_seed`]).
+pub const TUNING_STREAM: u64 = 1_000_000;
+
 /// One run: a scenario, a method and a seed. Every hyper-parameter comes from the scenario.
 #[derive(Clone, Debug)]
 pub struct RunConfig {
@@ -44,6 +47,16 @@ impl RunConfig {
             self.method.name(),
             self.seed
         )
+    }
+
+    /// The seed every random generator of the run starts from: the run seed, or on the tuning
+    /// split (`evaluation.split = "tuning"`) the run seed plus [`TUNING_STREAM`], so that a
+    /// tuning run never shares a random stream with a reported run of any seed below it.
+    pub fn stream_seed(&self) -> u64 {
+        match self.scenario.evaluation.split {
+            EvalSplit::Report => self.seed,
+            EvalSplit::Tuning => TUNING_STREAM + self.seed,
+        }
     }
 
     /// The horizon `H` of the method.

@@ -82,7 +82,7 @@ impl Trainer {
     pub fn new(cfg: RunConfig) -> Result<Self, TrainError> {
         let s = &cfg.scenario;
         let t = &s.training;
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.stream_seed());
         let env = Env::new(s);
         let obs_dim = env.obs_dim();
         let limits = action_limits(s);
@@ -172,7 +172,7 @@ impl Trainer {
 
     /// The reset seed of training episode `k` (disjoint from evaluation seeds).
     fn episode_seed(&self, k: usize) -> u64 {
-        1_000_000_000 + self.cfg.seed * 1_000_000 + k as u64
+        1_000_000_000 + self.cfg.stream_seed() * 1_000_000 + k as u64
     }
 
     /// Trains `episodes` more episodes (or none for `nominal`), calling `progress` after each.

@@ -325,3 +325,27 @@ fn more_obstacles_than_the_fast_path_takes_train_through_the_clarabel_fallback()
     assert_eq!(out.eval.collision_rate, 0.0);
     assert!(out.eval.mean_return.is_finite());
 }
+
+/// A tuning run (`evaluation.split = "tuning"`) draws from random streams of its own: the
+/// run seed plus `TUNING_STREAM`, never a reported run's.
+#[test]
+fn a_tuning_run_has_random_streams_of_its_own() {
+    let report = tiny("optimality");
+    let mut tuning = report.clone();
+    tuning.evaluation.split = amcbf_envs::EvalSplit::Tuning;
+    let cfg = |scenario: &Scenario, seed| RunConfig {
+        scenario: scenario.clone(),
+        method: Method::Linear,
+        seed,
+    };
+    assert_eq!(cfg(&report, 3).stream_seed(), 3);
+    assert_eq!(cfg(&tuning, 3).stream_seed(), amcbf_ddpg::TUNING_STREAM + 3);
+    let params = |c: RunConfig| Trainer::new(c).unwrap().actor().params().to_vec();
+    assert_ne!(params(cfg(&tuning, 0)), params(cfg(&report, 0)));
+    let mut shifted = report.clone();
+    shifted.evaluation.split = amcbf_envs::EvalSplit::Report;
+    assert_eq!(
+        params(cfg(&tuning, 0)),
+        params(cfg(&shifted, amcbf_ddpg::TUNING_STREAM))
+    );
+}

@@ -151,7 +151,8 @@ pub fn metrics(records: &[EpisodeRecord], dt: f64) -> EvalMetrics {
     }
 }
 
-/// Evaluates a policy on the scenario's fixed evaluation episodes (seeds `evaluation.seed + k`).
+/// Evaluates a policy on the scenario's fixed evaluation episodes (reset seeds
+/// `evaluation.seed + k`, or `evaluation.tuning_seed + k` on the tuning split).
 pub fn evaluate(
     scenario: &Scenario,
     kappa: &Kappa,
@@ -167,7 +168,7 @@ pub fn evaluate(
                 &mut filter,
                 kappa,
                 policy,
-                scenario.evaluation.seed + k,
+                scenario.evaluation.episode_seed(k),
                 gamma,
             )
         })

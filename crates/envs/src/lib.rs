@@ -37,9 +37,9 @@ pub use filter::{Filtered, Rows, SafetyFilter};
 pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{
-    Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, Evaluation,
-    FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region, Reward, Scenario,
-    ScenarioError, ScenarioIssue, System, SystemKind, Training, MAX_FILE_BYTES,
+    Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, EvalSplit,
+    Evaluation, FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region,
+    Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training, MAX_FILE_BYTES,
 };
 pub use tape_ops::{
     barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,

@@ -225,3 +225,69 @@ fn every_float_key_of_every_scenario_file_refuses_non_finite_values_with_a_locat
     }
     assert!(checked > 500, "{checked} mutations");
 }
+
+/// Every scenario file, the three experiments and their variants.
+fn every_scenario_file() -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    for dir in ["scenarios", "scenarios/variants"] {
+        for entry in std::fs::read_dir(root().join(dir)).unwrap() {
+            let p = entry.unwrap().path();
+            if p.extension().is_some_and(|e| e == "toml") {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// Tuning runs (`evaluation.split = "tuning"`, what `reproduce --tuning` sets) and reported runs
+/// share no evaluation episode: across every experiment and variant, the reset seeds of the
+/// (file, split) pairs are disjoint, and so are their start/goal pairs. Each variant has held-out
+/// episodes of its own, not its training scenario's.
+#[test]
+fn tuning_and_reported_runs_share_no_evaluation_episode() {
+    let files = every_scenario_file();
+    assert!(files.len() >= 9, "{files:?}");
+    let mut seen: std::collections::HashMap<Vec<u64>, String> = Default::default();
+    let mut ranges: Vec<(u64, u64, String)> = Vec::new();
+    for f in &files {
+        for split in ["report", "tuning"] {
+            let s = Scenario::load_with_overrides(f, &[format!("evaluation.split={split}")])
+                .unwrap_or_else(|e| panic!("{e}"));
+            let e = &s.evaluation;
+            let label = format!("{} ({split})", f.display());
+            let first = e.episode_seed(0);
+            ranges.push((first, first + e.episodes as u64, label.clone()));
+            let mut env = Env::new(&s);
+            for k in 0..e.episodes as u64 {
+                env.reset(e.episode_seed(k));
+                let st = env.state();
+                let key: Vec<u64> = st.x[..3]
+                    .iter()
+                    .chain(&st.goal)
+                    .map(|v| v.to_bits())
+                    .collect();
+                if let Some(other) = seen.insert(key, label.clone()) {
+                    panic!("{label}: episode {k} has the start and goal of an episode of {other}");
+                }
+            }
+        }
+    }
+    ranges.sort();
+    for w in ranges.windows(2) {
+        assert!(
+            w[0].1 <= w[1].0,
+            "{} and {} share reset seeds",
+            w[0].2,
+            w[1].2
+        );
+    }
+    // The tuning split needs a tuning seed, and one whose episodes meet the reported ones is
+    // refused, naming the key.
+    let path = root().join("scenarios/optimality.toml");
+    let err = Scenario::load_with_overrides(&path, &["evaluation.tuning_seed=1010".to_string()])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("evaluation.tuning_seed"), "{err}");
+}

@@ -323,14 +323,52 @@ fn policy_delay() -> usize {
     2
 }
 
-/// Evaluation settings.
+/// Evaluation settings: the fixed episodes every method is evaluated on (reset seeds
+/// `seed + k`), and a disjoint set for tuning (`tuning_seed + k`), so that hyper-parameters are
+/// never chosen on the episodes that are reported.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Evaluation {
     /// Number of fixed evaluation episodes.
     pub episodes: usize,
-    /// Their seed (the same for every method).
+    /// The seed of the reported episodes (the same for every method).
     pub seed: u64,
+    /// The seed of the tuning episodes; its range `tuning_seed..tuning_seed + episodes` must not
+    /// meet the reported one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuning_seed: Option<u64>,
+    /// Which episodes this run is evaluated on: `report` (the default) or `tuning`
+    /// (`cargo xtask reproduce --tuning`).
+    #[serde(default, skip_serializing_if = "EvalSplit::is_report")]
+    pub split: EvalSplit,
+}
+
+/// Which of a scenario's evaluation episodes a run uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalSplit {
+    /// The reported episodes (`evaluation.seed`).
+    #[default]
+    Report,
+    /// The tuning episodes (`evaluation.tuning_seed`).
+    Tuning,
+}
+
+impl EvalSplit {
+    fn is_report(&self) -> bool {
+        *self == EvalSplit::Report
+    }
+}
+
+impl Evaluation {
+    /// The reset seed of evaluation episode `k` of this run's split.
+    pub fn episode_seed(&self, k: u64) -> u64 {
+        match (self.split, self.tuning_seed) {
+            (EvalSplit::Tuning, Some(t)) => t + k,
+            // Validation refuses the tuning split without a tuning seed.
+            _ => self.seed + k,
+        }
+    }
 }
 
 /// Gains of the nominal goal-seeking controller.

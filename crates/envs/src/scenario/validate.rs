@@ -1,7 +1,7 @@
 //! Validation: every float finite (one walk over the serialised scenario), then the ranges and
 //! relations of each section.
 
-use super::{Noise, Scenario};
+use super::{EvalSplit, Noise, Scenario};
 
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
@@ -430,6 +430,33 @@ impl Scenario {
             bad(
                 "evaluation.episodes",
                 format!("must be in 1..=100000, got {}", self.evaluation.episodes),
+            );
+        }
+        let e = &self.evaluation;
+        let n = e.episodes as u64;
+        match e.tuning_seed {
+            Some(t) if t < e.seed.saturating_add(n) && e.seed < t.saturating_add(n) => bad(
+                "evaluation.tuning_seed",
+                format!(
+                    "its episodes {t}..{} meet the reported ones {}..{}: tuning would see the test episodes",
+                    t.saturating_add(n),
+                    e.seed,
+                    e.seed.saturating_add(n)
+                ),
+            ),
+            Some(t) if t.checked_add(n).is_none() => {
+                bad("evaluation.tuning_seed", format!("{t} + episodes overflows"))
+            }
+            None if e.split == EvalSplit::Tuning => bad(
+                "evaluation.split",
+                "is \"tuning\" but the scenario has no evaluation.tuning_seed".to_string(),
+            ),
+            _ => {}
+        }
+        if e.seed.checked_add(n).is_none() {
+            bad(
+                "evaluation.seed",
+                format!("{} + episodes overflows", e.seed),
             );
         }
     }
