@@ -1,42 +1,140 @@
-//! The paper's claims, each decided from the numbers of `summary.json` (never asserted).
+//! The paper's claims, each decided from the numbers of `summary.json` (never asserted), by
+//! intervals: a claim **holds** when its 95 % bootstrap interval clears its threshold, is
+//! **inconclusive** when the interval straddles it, and **does not hold** otherwise
+//! ([`Verdict`]). Comparisons of two methods are paired by seed ([`crate::verdict::paired`]);
+//! levels of one method use the interquartile mean over seeds.
 
 use std::collections::BTreeMap;
 
-use amcbf_ddpg::Method::{self, Amcbf, Linear, Nominal};
+use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, Nominal};
 
 use crate::experiment::Experiment;
 use crate::metric::Metric;
 use crate::summary::{Claim, Generalisation, Methods, Metrics};
+use crate::verdict::{iqm_with_interval, paired, Paired, Verdict};
 
-fn mean(methods: &Methods, method: Method, metric: Metric) -> Option<f64> {
-    methods[&method].eval[&metric].mean
-}
-
-fn fmt(v: Option<f64>) -> String {
-    v.map_or("n/a".to_string(), |x| format!("{x:.3}"))
-}
-
-/// `mean [lo, hi]` of one metric: the mean over seeds with its 95 % bootstrap interval.
-fn with_ci(methods: &Methods, method: Method, metric: Metric) -> String {
-    methods[&method].eval[&metric].cell()
-}
+/// Thresholds of the claims, fixed before the final run.
+const SUCCESS_THRESHOLD: f64 = 0.9;
+const COLLISION_SLACK: f64 = 0.05;
+const TRAP_THRESHOLD: f64 = 0.5;
+/// How far below its own training-scenario success AM-CBF may fall on a variant.
+const TRANSFER_SLACK: f64 = 0.1;
 
 impl Claim {
-    fn new(id: impl Into<String>, statement: &str, holds: bool, evidence: String) -> Self {
+    fn new(
+        id: impl Into<String>,
+        statement: &str,
+        verdict: Verdict,
+        evidence: String,
+        comparisons: Vec<(String, Paired)>,
+    ) -> Self {
         Self {
+            comparisons: comparisons.into_iter().collect(),
             evidence,
-            holds,
             id: id.into(),
             statement: statement.to_string(),
+            verdict,
         }
     }
 }
 
-/// Thresholds of the claims, fixed before the final run (issue 10).
-const SUCCESS_THRESHOLD: f64 = 0.9;
-const COLLISION_SLACK: f64 = 0.05;
-const TRAP_THRESHOLD: f64 = 0.5;
-const ESCAPE_THRESHOLD: f64 = 0.5;
+/// The per-seed values of `metric` for `method` in `metrics` (`None` where undefined).
+fn per_seed(metrics: &BTreeMap<Method, Metrics>, method: Method, metric: Metric) -> &[Option<f64>] {
+    &metrics[&method][&metric].per_seed
+}
+
+/// `a - b` paired by seed on `metric`, over the seeds where both are defined.
+fn compare(
+    metrics: &BTreeMap<Method, Metrics>,
+    a: Method,
+    b: Method,
+    metric: Metric,
+    higher_is_better: bool,
+) -> Option<Paired> {
+    let (xs, ys): (Vec<f64>, Vec<f64>) = per_seed(metrics, a, metric)
+        .iter()
+        .zip(per_seed(metrics, b, metric))
+        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+        .unzip();
+    paired(&xs, &ys, higher_is_better)
+}
+
+/// The verdict of "`a - b` on `metric` is above `threshold`" (or below it), and the comparison.
+fn difference(
+    metrics: &BTreeMap<Method, Metrics>,
+    (a, b): (Method, Method),
+    metric: Metric,
+    above: bool,
+    threshold: f64,
+) -> (Verdict, Option<Paired>) {
+    let p = compare(metrics, a, b, metric, above);
+    let v = match &p {
+        Some(p) if above => Verdict::above(p.interval, threshold),
+        Some(p) => Verdict::below(p.interval, threshold),
+        None => Verdict::Inconclusive,
+    };
+    (v, p)
+}
+
+/// The IQM of `method`'s `metric` over seeds with its interval, and the verdict of "above
+/// `threshold`" (or below it).
+fn level(
+    metrics: &BTreeMap<Method, Metrics>,
+    method: Method,
+    metric: Metric,
+    above: bool,
+    threshold: f64,
+) -> (Verdict, String) {
+    let xs: Vec<f64> = per_seed(metrics, method, metric)
+        .iter()
+        .flatten()
+        .copied()
+        .collect();
+    match iqm_with_interval(&xs) {
+        Some((m, ci)) => {
+            let v = if above {
+                Verdict::above(ci, threshold)
+            } else {
+                Verdict::below(ci, threshold)
+            };
+            (
+                v,
+                format!("{} IQM {m:.3} [{:.3}, {:.3}]", method.name(), ci[0], ci[1]),
+            )
+        }
+        None => (Verdict::Inconclusive, format!("{} n/a", method.name())),
+    }
+}
+
+/// Several verdicts that must all hold: any that does not hold decides; otherwise any
+/// inconclusive one does.
+fn all(verdicts: &[Verdict]) -> Verdict {
+    if verdicts.contains(&Verdict::DoesNotHold) {
+        Verdict::DoesNotHold
+    } else if verdicts.contains(&Verdict::Inconclusive) {
+        Verdict::Inconclusive
+    } else {
+        Verdict::Holds
+    }
+}
+
+/// `name: mean difference [lo, hi], P(improvement)` of a comparison.
+fn describe(name: &str, p: &Option<Paired>) -> String {
+    match p {
+        Some(p) => format!(
+            "{name}: {:+.3} [{:+.3}, {:+.3}], P(improvement) {:.2}",
+            p.mean_difference, p.interval[0], p.interval[1], p.probability_of_improvement
+        ),
+        None => format!("{name}: n/a"),
+    }
+}
+
+/// The comparisons that were defined, by name.
+fn named(list: Vec<(&str, Option<Paired>)>) -> Vec<(String, Paired)> {
+    list.into_iter()
+        .filter_map(|(n, p)| Some((n.to_string(), p?)))
+        .collect()
+}
 
 /// Whether sampled values increase strictly and vanish at `z = 0`.
 fn is_class_k(z: &[f64], k: &[f64]) -> bool {
@@ -48,6 +146,24 @@ fn is_class_k(z: &[f64], k: &[f64]) -> bool {
     increasing && zero
 }
 
+/// Did multi-step training help: AM-CBF (H from the scenario) against `amcbf-h0` on `metric`.
+fn multi_step(e: Experiment, m: &Methods, metric: Metric) -> Claim {
+    let evals = eval_map(m);
+    let (v, p) = difference(&evals, (Amcbf, AmcbfH0), metric, true, 0.0);
+    Claim::new(
+        format!("{e}.multi_step"),
+        &format!("Multi-step training helps: AM-CBF's {metric} is above amcbf-h0's (H = 0), paired by seed"),
+        v,
+        describe(&format!("{metric} amcbf - amcbf-h0"), &p),
+        named(vec![("amcbf - amcbf-h0", p)]),
+    )
+}
+
+/// Every method's evaluation metrics.
+fn eval_map(methods: &Methods) -> BTreeMap<Method, Metrics> {
+    methods.iter().map(|(m, s)| (*m, s.eval.clone())).collect()
+}
+
 /// The claims of experiment `e`, given the aggregated metrics of every method, the learned
 /// class-K samples (`[seed][function][z]`) and the linear gains.
 pub(crate) fn evaluate(
@@ -57,92 +173,92 @@ pub(crate) fn evaluate(
     gains: &[f64],
     z: &[f64],
 ) -> Vec<Claim> {
+    let m = eval_map(methods);
     let mut claims = Vec::new();
-    let m = |method: Method, metric: Metric| mean(methods, method, metric);
-    let ci = |method: Method, metric: Metric| with_ci(methods, method, metric);
     match e {
         Experiment::Optimality => {
-            let (sa, sl) = (
-                m(Amcbf, Metric::SuccessRate),
-                m(Linear, Metric::SuccessRate),
-            );
-            let (ca, cn) = (
-                m(Amcbf, Metric::CollisionRate),
-                m(Nominal, Metric::CollisionRate),
+            let (va, ea) = level(&m, Amcbf, Metric::SuccessRate, true, SUCCESS_THRESHOLD);
+            let (vl, el) = level(&m, Linear, Metric::SuccessRate, true, SUCCESS_THRESHOLD);
+            let (vc, pc) = difference(
+                &m,
+                (Amcbf, Nominal),
+                Metric::CollisionRate,
+                false,
+                COLLISION_SLACK,
             );
             claims.push(Claim::new(
                 "optimality.competent",
-                "Both learners reach the goal (>= 0.9 of episodes) and AM-CBF collides no more than nominal + 0.05",
-                matches!((sa, sl, ca, cn), (Some(a), Some(l), Some(c), Some(n))
-                    if a >= SUCCESS_THRESHOLD && l >= SUCCESS_THRESHOLD && c <= n + COLLISION_SLACK),
-                format!("success rate: amcbf {}, linear {}; collision rate: amcbf {}, nominal {} (mean [95 % bootstrap interval over seeds])",
-                    ci(Amcbf, Metric::SuccessRate), ci(Linear, Metric::SuccessRate), ci(Amcbf, Metric::CollisionRate), ci(Nominal, Metric::CollisionRate)),
+                "Both learners reach the goal (success IQM above 0.9) and AM-CBF collides no more than nominal + 0.05 (paired)",
+                all(&[va, vl, vc]),
+                format!("success: {ea}, {el}; {}", describe("collision amcbf - nominal", &pc)),
+                named(vec![("collision amcbf - nominal", pc)]),
             ));
-            let (ra, rl) = (m(Amcbf, Metric::MeanReturn), m(Linear, Metric::MeanReturn));
+            let (v, p) = difference(&m, (Amcbf, Linear), Metric::MeanReturn, true, 0.0);
             claims.push(Claim::new(
                 "optimality.return",
-                "AM-CBF's evaluation return is above the linear baseline's",
-                matches!((ra, rl), (Some(a), Some(l)) if a > l),
-                format!(
-                    "mean discounted return: amcbf {}, linear {}",
-                    ci(Amcbf, Metric::MeanReturn),
-                    ci(Linear, Metric::MeanReturn)
-                ),
+                "AM-CBF's evaluation return is above the linear baseline's (paired by seed)",
+                v,
+                describe("mean_return amcbf - linear", &p),
+                named(vec![("return amcbf - linear", p)]),
             ));
-            let (pa, pl) = (m(Amcbf, Metric::PathLength), m(Linear, Metric::PathLength));
-            let (sa, sl) = (
-                m(Amcbf, Metric::SuccessRate),
-                m(Linear, Metric::SuccessRate),
-            );
+            let (v, p) = difference(&m, (Amcbf, Linear), Metric::PathLength, false, 0.0);
             claims.push(Claim::new(
                 "optimality.path",
-                "AM-CBF's successful paths are no longer than the linear baseline's",
-                matches!((pa, pl), (Some(a), Some(l)) if a <= l),
-                format!("path length of successful episodes: amcbf {} (success {}), linear {} (success {}); undefined when a method never succeeds", ci(Amcbf, Metric::PathLength), fmt(sa), ci(Linear, Metric::PathLength), fmt(sl)),
+                "AM-CBF's successful paths are shorter than the linear baseline's (paired by seed, over seeds where both succeed)",
+                v,
+                describe("path_length amcbf - linear", &p),
+                named(vec![("path amcbf - linear", p)]),
             ));
+            claims.push(multi_step(e, methods, Metric::MeanReturn));
         }
         Experiment::Stability => {
-            let (kn, kl) = (
-                m(Nominal, Metric::TrappedRate),
-                m(Linear, Metric::TrappedRate),
-            );
+            let (vn, en) = level(&m, Nominal, Metric::TrappedRate, true, TRAP_THRESHOLD);
+            let (vl, el) = level(&m, Linear, Metric::TrappedRate, true, TRAP_THRESHOLD);
             claims.push(Claim::new(
                 "stability.trap",
-                "The nominal CBF controller and the linear baseline get trapped",
-                matches!((kn, kl), (Some(n), Some(l)) if n >= TRAP_THRESHOLD && l >= TRAP_THRESHOLD),
-                format!("trapped rate: nominal {}, linear {} (holds when both >= 0.5)", ci(Nominal, Metric::TrappedRate), ci(Linear, Metric::TrappedRate)),
+                "The nominal CBF controller and the linear baseline get trapped (trapped IQM above 0.5)",
+                all(&[vn, vl]),
+                format!("trapped: {en}, {el}"),
+                Vec::new(),
             ));
-            let (sa, sl, sn) = (
-                m(Amcbf, Metric::SuccessRate),
-                m(Linear, Metric::SuccessRate),
-                m(Nominal, Metric::SuccessRate),
-            );
+            let (vl, pl) = difference(&m, (Amcbf, Linear), Metric::SuccessRate, true, 0.0);
+            let (vn, pn) = difference(&m, (Amcbf, Nominal), Metric::SuccessRate, true, 0.0);
             claims.push(Claim::new(
                 "stability.escape",
-                "AM-CBF reaches the goal where they are stuck",
-                matches!((sa, sl, sn), (Some(a), Some(l), Some(n)) if a >= ESCAPE_THRESHOLD && a > l && a > n),
-                format!("success rate: amcbf {}, linear {}, nominal {}; trapped: amcbf {}; final distance: amcbf {}, linear {}, nominal {} (holds when amcbf success >= 0.5 and above both)",
-                    ci(Amcbf, Metric::SuccessRate), ci(Linear, Metric::SuccessRate), ci(Nominal, Metric::SuccessRate), ci(Amcbf, Metric::TrappedRate),
-                    ci(Amcbf, Metric::FinalDistance), ci(Linear, Metric::FinalDistance), ci(Nominal, Metric::FinalDistance)),
+                "AM-CBF reaches the goal more often than the linear baseline and nominal (paired by seed)",
+                all(&[vl, vn]),
+                format!("{}; {}", describe("success amcbf - linear", &pl), describe("success amcbf - nominal", &pn)),
+                named(vec![("success amcbf - linear", pl), ("success amcbf - nominal", pn)]),
             ));
+            claims.push(multi_step(e, methods, Metric::SuccessRate));
         }
         Experiment::Feasibility => {
-            let (il, cl) = (
-                m(Linear, Metric::InfeasibleRate),
-                m(Linear, Metric::CollisionRate),
-            );
-            let (ia, ca) = (
-                m(Amcbf, Metric::InfeasibleRate),
-                m(Amcbf, Metric::CollisionRate),
-            );
-            let baseline_fails = matches!((il, cl), (Some(i), Some(c)) if i + c > 0.0);
-            let amcbf_clean = matches!((ia, ca), (Some(i), Some(c)) if i == 0.0 && c == 0.0);
+            // Episodes that met an infeasible QP or a collision, per seed.
+            let bad = |method: Method| -> Vec<Option<f64>> {
+                per_seed(&m, method, Metric::InfeasibleRate)
+                    .iter()
+                    .zip(per_seed(&m, method, Metric::CollisionRate))
+                    .map(|(i, c)| Some((*i)? + (*c)?))
+                    .collect()
+            };
+            let (xs, ys): (Vec<f64>, Vec<f64>) = bad(Linear)
+                .into_iter()
+                .zip(bad(Amcbf))
+                .filter_map(|(x, y)| Some((x?, y?)))
+                .unzip();
+            // Higher is better here: linear's rate minus AM-CBF's, above 0.
+            let p = paired(&xs, &ys, true);
+            let v = p
+                .as_ref()
+                .map_or(Verdict::Inconclusive, |p| Verdict::above(p.interval, 0.0));
             claims.push(Claim::new(
                 "feasibility.infeasibility",
-                "The linear baseline meets infeasibility or collision where AM-CBF does not",
-                baseline_fails && amcbf_clean,
-                format!("episodes with an infeasible QP / with a collision: linear {} / {}, amcbf {} / {}", ci(Linear, Metric::InfeasibleRate), ci(Linear, Metric::CollisionRate), ci(Amcbf, Metric::InfeasibleRate), ci(Amcbf, Metric::CollisionRate)),
+                "The linear baseline meets infeasibility or collision more often than AM-CBF (infeasible + collision rate, paired by seed)",
+                v,
+                describe("infeasible + collision linear - amcbf", &p),
+                named(vec![("infeasible + collision linear - amcbf", p)]),
             ));
+            claims.push(multi_step(e, methods, Metric::SuccessRate));
         }
     }
     let all_class_k = learned
@@ -160,21 +276,22 @@ pub(crate) fn evaluate(
             })
         })
         .fold(f64::INFINITY, f64::min);
+    // Exact, not estimated: every seed's function is sampled, so there is no interval.
+    let holds = all_class_k && max_diff > 0.05 * scale;
     claims.push(Claim::new(
         format!("{e}.class_k"),
         "The learned functions are class-K and differ from the linear one",
-        all_class_k && max_diff > 0.05 * scale,
+        if holds { Verdict::Holds } else { Verdict::DoesNotHold },
         format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest (over seeds and functions) largest deviation from the linear function on z in [-1, 3]: {max_diff:.3} (threshold {:.3})", 0.05 * scale),
-            ));
+        Vec::new(),
+    ));
     claims
 }
 
-/// How far below its own training-scenario success AM-CBF may fall on a variant.
-const TRANSFER_SLACK: f64 = 0.1;
-
 /// The paper's adaptation claim ("adaptive to different or even unseen tasks"), decided on the
-/// experiment's variant scenarios (none: no claim). `generalisation` is
-/// `{variant: {method: {metric: aggregate}}}`.
+/// experiment's variant scenarios (none: no claim): on each variant, AM-CBF's success above the
+/// linear baseline's, not more than 0.1 below its own on the training scenario, and its
+/// collisions no more than nominal + 0.05, each paired by seed.
 pub(crate) fn adaptation(
     e: Experiment,
     methods: &Methods,
@@ -183,35 +300,47 @@ pub(crate) fn adaptation(
     if generalisation.is_empty() {
         return None;
     }
-    let variants = generalisation;
-    let own = mean(methods, Amcbf, Metric::SuccessRate);
-    let at =
-        |v: &BTreeMap<Method, Metrics>, method: Method, metric: Metric| v[&method][&metric].mean;
-    let mut holds = true;
+    let own = eval_map(methods);
+    let mut verdicts = Vec::new();
     let mut evidence = Vec::new();
-    for (name, v) in variants {
-        let (a, l) = (
-            at(v, Amcbf, Metric::SuccessRate),
-            at(v, Linear, Metric::SuccessRate),
+    let mut comparisons = Vec::new();
+    for (name, v) in generalisation {
+        let (vl, pl) = difference(v, (Amcbf, Linear), Metric::SuccessRate, true, 0.0);
+        let (vc, pc) = difference(
+            v,
+            (Amcbf, Nominal),
+            Metric::CollisionRate,
+            false,
+            COLLISION_SLACK,
         );
-        let (ca, cn) = (
-            at(v, Amcbf, Metric::CollisionRate),
-            at(v, Nominal, Metric::CollisionRate),
-        );
-        holds &= matches!((a, l, own, ca, cn), (Some(a), Some(l), Some(o), Some(ca), Some(cn))
-            if a >= l && a >= o - TRANSFER_SLACK && ca <= cn + COLLISION_SLACK);
+        // The variant's AM-CBF against its own training-scenario runs, seed by seed.
+        let (xs, ys): (Vec<f64>, Vec<f64>) = per_seed(v, Amcbf, Metric::SuccessRate)
+            .iter()
+            .zip(per_seed(&own, Amcbf, Metric::SuccessRate))
+            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+            .unzip();
+        let po = paired(&xs, &ys, true);
+        let vo = po.as_ref().map_or(Verdict::Inconclusive, |p| {
+            Verdict::above(p.interval, -TRANSFER_SLACK)
+        });
+        verdicts.extend([vl, vc, vo]);
         evidence.push(format!(
-            "{name}: success amcbf {}, linear {}; collision amcbf {}, nominal {}",
-            v[&Amcbf][&Metric::SuccessRate].cell(),
-            v[&Linear][&Metric::SuccessRate].cell(),
-            v[&Amcbf][&Metric::CollisionRate].cell(),
-            v[&Nominal][&Metric::CollisionRate].cell(),
+            "{name}: {}; {}; {}",
+            describe("success amcbf - linear", &pl),
+            describe("success amcbf here - on its own scenario", &po),
+            describe("collision amcbf - nominal", &pc)
         ));
+        comparisons.extend(named(vec![
+            (&format!("{name}: success amcbf - linear"), pl),
+            (&format!("{name}: success amcbf - own scenario"), po),
+            (&format!("{name}: collision amcbf - nominal"), pc),
+        ]));
     }
     Some(Claim::new(
         format!("{e}.adaptation"),
-        "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is at least the linear baseline's and within 0.1 of its own here, and it collides no more than nominal + 0.05",
-        holds,
-        format!("{}; amcbf success on the training scenario {}", evidence.join("; "), with_ci(methods, Amcbf, Metric::SuccessRate)),
-            ))
+        "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is above the linear baseline's and no more than 0.1 below its own here, and it collides no more than nominal + 0.05 (all paired by seed)",
+        all(&verdicts),
+        evidence.join("; "),
+        comparisons,
+    ))
 }

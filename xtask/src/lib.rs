@@ -18,6 +18,7 @@ mod runs;
 mod study;
 mod summary;
 mod train;
+mod verdict;
 mod workspace;
 
 use workspace::project_root;

@@ -97,14 +97,33 @@ pub(crate) fn render(
                 .collect();
             push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
         }
-        push(&mut r, "\n| claim | holds | evidence |");
+        let ends: Vec<String> = Method::ALL
+            .iter()
+            .filter(|&&m| m != Method::Nominal)
+            .map(|&m| {
+                let end = &summary.method(e, m).curve_end;
+                let flat = end.plateaued.iter().filter(|p| **p == Some(true)).count();
+                format!(
+                    "{} {} (levelled off in {flat} of {} seeds)",
+                    m.name(),
+                    end.success_last_checkpoints.cell(),
+                    end.plateaued.len()
+                )
+            })
+            .collect();
+        push(
+            &mut r,
+            &format!(
+                "\nSuccess over the last {} evaluation checkpoints (the final snapshot above can swing with one checkpoint): {}. A curve has levelled off when the mean of its last {0} checkpoints moved by less than {} per 100 episodes.",
+                crate::summary::LAST_CHECKPOINTS,
+                ends.join("; "),
+                crate::summary::PLATEAU_PER_100
+            ),
+        );
+        push(&mut r, "\n| claim | verdict | evidence |");
         push(&mut r, "| --- | --- | --- |");
         for c in &summary.experiments[e].claims {
-            let verdict = if c.holds {
-                "**holds**"
-            } else {
-                "**does not hold**"
-            };
+            let verdict = format!("**{}**", c.verdict.label());
             push(
                 &mut r,
                 &format!("| {} | {verdict} | {} |", c.statement, c.evidence),

@@ -20,6 +20,7 @@ use crate::output::write_atomic;
 use crate::runs::{execute, quick_overrides, Outcome, RunSpec};
 use crate::study::{Provenance, Study};
 use crate::summary::Summary;
+use crate::verdict::Verdict;
 
 /// The K-th (1-based) of N deterministic slices of the plan: runs `K-1, K-1+N, K-1+2N, ...`
 /// (interleaved, so each slice gets a share of every experiment and method).
@@ -312,9 +313,9 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             wall: Some((wall, jobs)),
         },
     )?;
-    let held = claims.iter().filter(|c| c.1).count();
+    let held = tally(&claims);
     println!(
-        "reproduce: {} runs ({} experiments x {} methods x {} seeds; {}) in {wall:.1} s on {jobs} jobs; {held}/{} claims hold; report: {}",
+        "reproduce: {} runs ({} experiments x {} methods x {} seeds; {}) in {wall:.1} s on {jobs} jobs; {held} of {} claims; report: {}",
         all.len(),
         study.experiments.len(),
         Method::ALL.len(),
@@ -343,9 +344,9 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
             wall: None,
         },
     )?;
-    let held = claims.iter().filter(|c| c.1).count();
+    let held = tally(&claims);
     println!(
-        "report: {} runs ({} experiments x {} methods x {} seeds); {held}/{} claims hold; report: {}",
+        "report: {} runs ({} experiments x {} methods x {} seeds); {held} of {} claims; report: {}",
         study.runs.len(),
         study.experiments.len(),
         Method::ALL.len(),
@@ -357,12 +358,12 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
 }
 
 /// Writes `summary.json`, `summary.csv`, the figures and `report.md` into `out`; returns the
-/// claims as `(id, holds)`.
+/// claims as `(id, verdict)`.
 pub(crate) fn write_all(
     study: &Study,
     out: &Path,
     provenance: &Provenance,
-) -> anyhow::Result<Vec<(String, bool)>> {
+) -> anyhow::Result<Vec<(String, Verdict)>> {
     let summary = study.summary();
     write_atomic(
         &out.join("summary.json"),
@@ -380,7 +381,7 @@ pub(crate) fn write_all(
         .experiments
         .iter()
         .flat_map(|e| &summary.experiments[e].claims)
-        .map(|c| (c.id.clone(), c.holds))
+        .map(|c| (c.id.clone(), c.verdict))
         .collect())
 }
 
@@ -403,4 +404,15 @@ fn summary_csv(summary: &Summary, experiments: &[String]) -> String {
         }
     }
     csv
+}
+
+/// `H hold, I inconclusive, N do not hold` of the claims' verdicts.
+fn tally(claims: &[(String, Verdict)]) -> String {
+    let count = |v: Verdict| claims.iter().filter(|c| c.1 == v).count();
+    format!(
+        "{} hold, {} inconclusive, {} do not hold",
+        count(Verdict::Holds),
+        count(Verdict::Inconclusive),
+        count(Verdict::DoesNotHold)
+    )
 }

@@ -14,8 +14,8 @@ use crate::experiment::Experiment;
 use crate::metric::Metric;
 use crate::runs::{Record, RunResult};
 use crate::summary::{
-    aggregate_evals, ClassKSummary, ExperimentSummary, Generalisation, LearningCurve,
-    MethodSummary, Methods, Summary,
+    aggregate, aggregate_evals, ClassKSummary, CurveEnd, ExperimentSummary, Generalisation,
+    LearningCurve, MethodSummary, Methods, Summary, LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
 
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
@@ -167,6 +167,7 @@ impl Study {
                     m,
                     MethodSummary {
                         eval: aggregate_evals(&evals, &Metric::TABLE),
+                        curve_end: curve_end(&runs, self.scenarios[e].training.eval_every),
                         learning_curve: runs
                             .iter()
                             .map(|r| LearningCurve {
@@ -251,6 +252,28 @@ impl Study {
             methods: Method::ALL.to_vec(),
             seeds: self.seeds,
         }
+    }
+}
+
+/// The end of every seed's learning curve (see [`crate::summary::MethodSummary::curve_end`]).
+fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
+    let success: Vec<Vec<f64>> = runs
+        .iter()
+        .map(|r| r.curve.iter().map(|p| p.eval.success_rate).collect())
+        .collect();
+    let last: Vec<Option<f64>> = success
+        .iter()
+        .map(|c| {
+            let tail = &c[c.len().saturating_sub(LAST_CHECKPOINTS)..];
+            (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
+        })
+        .collect();
+    CurveEnd {
+        plateaued: success
+            .iter()
+            .map(|c| crate::verdict::plateaued(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100))
+            .collect(),
+        success_last_checkpoints: aggregate(&last),
     }
 }
 

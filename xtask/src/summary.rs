@@ -8,6 +8,7 @@ use amcbf_envs::EvalMetrics;
 use serde::{Deserialize, Serialize};
 
 use crate::metric::Metric;
+use crate::verdict::{Paired, Verdict};
 
 /// One metric over seeds: `{ci95, mean, per_seed, std}` (`None` where undefined, e.g. the path
 /// length of a method that never reached the goal; the statistics are then over the seeds where
@@ -35,18 +36,40 @@ pub(crate) struct LearningCurve {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct MethodSummary {
     pub(crate) eval: Metrics,
+    /// The end of the learning curve: each seed's success averaged over its last
+    /// [`LAST_CHECKPOINTS`] evaluation checkpoints (reported beside the final snapshot in
+    /// `eval`, which one checkpoint can swing), and whether its curve had levelled off by the
+    /// plateau rule ([`crate::verdict::plateaued`]).
+    pub(crate) curve_end: CurveEnd,
     pub(crate) learning_curve: Vec<LearningCurve>,
     /// `[seed][episode]`.
     pub(crate) training_returns: Vec<Vec<f64>>,
 }
 
+/// Evaluation checkpoints a run's curve-end score averages over.
+pub(crate) const LAST_CHECKPOINTS: usize = 5;
+
+/// The plateau rule: the mean of the last [`LAST_CHECKPOINTS`] checkpoints moved by less than
+/// this much success per 100 episodes against the [`LAST_CHECKPOINTS`] before them.
+pub(crate) const PLATEAU_PER_100: f64 = 0.05;
+
+/// See [`MethodSummary::curve_end`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct CurveEnd {
+    /// Per seed: `None` when the run has fewer than two windows of checkpoints.
+    pub(crate) plateaued: Vec<Option<bool>>,
+    pub(crate) success_last_checkpoints: Aggregate,
+}
+
 /// A claim of the paper and its verdict from the numbers.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct Claim {
+    /// The paired comparisons it was decided on, by name.
+    pub(crate) comparisons: BTreeMap<String, Paired>,
     pub(crate) evidence: String,
-    pub(crate) holds: bool,
     pub(crate) id: String,
     pub(crate) statement: String,
+    pub(crate) verdict: Verdict,
 }
 
 /// Each method's summary.
@@ -118,7 +141,7 @@ pub(crate) fn bootstrap_ci95(xs: &[f64]) -> [f64; 2] {
 }
 
 /// One metric over seeds.
-fn aggregate(values: &[Option<f64>]) -> Aggregate {
+pub(crate) fn aggregate(values: &[Option<f64>]) -> Aggregate {
     let defined: Vec<f64> = values.iter().flatten().copied().collect();
     let (mean, std, ci95) = if defined.is_empty() {
         (None, None, None)

@@ -37,7 +37,10 @@ fn reproduce(out: &Path, jobs: &str) -> String {
 fn reproduce_quick_writes_every_file_and_is_repeatable() {
     let (a, b) = (temp("repro-a"), temp("repro-b"));
     let line = reproduce(&a, "2");
-    assert!(line.contains("claims hold"), "summary line: {line}");
+    assert!(
+        line.contains("hold,") && line.contains("inconclusive") && line.contains("claims"),
+        "summary line: {line}"
+    );
     for f in ["report.md", "summary.json", "summary.csv", "timings.json"] {
         assert!(a.join(f).is_file(), "{f} missing");
     }
@@ -94,7 +97,21 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
         let claims = summary["experiments"][e]["claims"].as_array().unwrap();
         assert!(!claims.is_empty());
         for c in claims {
-            assert!(c["holds"].is_boolean(), "{c}");
+            assert!(
+                ["holds", "inconclusive", "does_not_hold"]
+                    .contains(&c["verdict"].as_str().unwrap_or("")),
+                "{c}"
+            );
+            // A comparison is a paired difference with its interval and P(improvement).
+            for (_, p) in c["comparisons"].as_object().unwrap() {
+                let (lo, hi) = (
+                    p["interval"][0].as_f64().unwrap(),
+                    p["interval"][1].as_f64().unwrap(),
+                );
+                assert!(lo <= hi, "{c}");
+                let pi = p["probability_of_improvement"].as_f64().unwrap();
+                assert!((0.0..=1.0).contains(&pi), "{c}");
+            }
             assert!(c["id"].is_string() && c["statement"].is_string());
             assert!(c["evidence"].as_str().is_some_and(|s| !s.is_empty()), "{c}");
         }
@@ -128,7 +145,7 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
         );
     }
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
-    assert!(report.contains("| claim | holds | evidence |") && report.contains("figures/"));
+    assert!(report.contains("| claim | verdict | evidence |") && report.contains("figures/"));
     // The same command again, and with one job, gives the same summary.json bytes.
     reproduce(&b, "1");
     assert_eq!(
