@@ -218,10 +218,20 @@ impl Env {
             Some(EpisodeEnd::Collision)
         } else if ((x[0] - goal[0]).powi(2) + (x[1] - goal[1]).powi(2)).sqrt()
             <= self.scenario.episode.goal_tolerance
+            && self.at_rest(x)
         {
             Some(EpisodeEnd::Goal)
         } else {
             None
+        }
+    }
+
+    /// Whether `x` is slow enough to count as arrived (`episode.goal_speed`; always without one,
+    /// and for the first-order car, whose state has no speed).
+    fn at_rest(&self, x: &[f64]) -> bool {
+        match (self.scenario.episode.goal_speed, x.len() >= 5) {
+            (Some(v), true) => x[3].hypot(x[4]) <= v,
+            _ => true,
         }
     }
 

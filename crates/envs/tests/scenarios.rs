@@ -291,3 +291,40 @@ fn tuning_and_reported_runs_share_no_evaluation_episode() {
         .to_string();
     assert!(err.contains("evaluation.tuning_seed"), "{err}");
 }
+
+/// With `episode.goal_speed`, the second-order car reaches the goal only at rest: the same
+/// position is the goal at rest and not at speed; without the setting, at any speed. The
+/// first-order car, which has no speed state, refuses the setting.
+#[test]
+fn the_goal_at_rest_needs_a_low_speed() {
+    let path = root().join("scenarios/feasibility.toml");
+    let load = |o: &[&str]| {
+        Scenario::load_with_overrides(&path, &o.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+            .unwrap_or_else(|e| panic!("{e}"))
+    };
+    let goal = [2.0, 2.0, 0.0];
+    let at = |v: f64| [2.05, 2.0, 0.0, v, 0.0, 0.0];
+    let env = Env::new(&load(&["episode.goal_speed=0.1"]));
+    assert_eq!(
+        env.terminal_end(&at(0.05), &goal),
+        Some(amcbf_envs::EpisodeEnd::Goal)
+    );
+    assert_eq!(env.terminal_end(&at(0.5), &goal), None);
+    let any_speed = Env::new(&load(&[]));
+    assert_eq!(
+        any_speed.terminal_end(&at(0.5), &goal),
+        Some(amcbf_envs::EpisodeEnd::Goal)
+    );
+    let first = root().join("scenarios/optimality.toml");
+    let err = Scenario::load_with_overrides(&first, &["episode.goal_speed=0.1".to_string()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("episode.goal_speed") && err.contains("second-order"),
+        "{err}"
+    );
+    let err = Scenario::load_with_overrides(&path, &["episode.goal_speed=-1.0".to_string()])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("episode.goal_speed"), "{err}");
+}

@@ -124,6 +124,10 @@ pub struct Episode {
     /// boundary, else as stalled.
     #[serde(default = "trap_distance")]
     pub trap_distance: f64,
+    /// The second-order car reaches the goal only at rest: its speed `|pdot|` at most this
+    /// (none: at any speed). Refused for the first-order car, which has no speed state.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_speed: Option<f64>,
 }
 
 fn trap_distance() -> f64 {

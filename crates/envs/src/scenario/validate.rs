@@ -1,7 +1,7 @@
 //! Validation: every float finite (one walk over the serialised scenario), then the ranges and
 //! relations of each section.
 
-use super::{EvalSplit, Noise, Scenario};
+use super::{EvalSplit, Noise, Scenario, SystemKind};
 
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
@@ -262,6 +262,18 @@ impl Scenario {
                 "episode.max_steps",
                 format!("must be in 1..=100000, got {}", e.max_steps),
             );
+        }
+        match (e.goal_speed, self.system.kind) {
+            (Some(v), _) if !positive(v) => bad(
+                "episode.goal_speed",
+                format!("must be positive and finite, got {v}"),
+            ),
+            (Some(_), SystemKind::FirstOrder) => bad(
+                "episode.goal_speed",
+                "applies to the second-order car only (the first-order car has no speed state)"
+                    .to_string(),
+            ),
+            _ => {}
         }
         if !positive(e.goal_tolerance) {
             bad(
