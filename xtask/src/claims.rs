@@ -10,7 +10,7 @@ use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, Nominal};
 
 use crate::experiment::Experiment;
 use crate::metric::Metric;
-use crate::summary::{Claim, Generalisation, Methods, Metrics};
+use crate::summary::{Claim, Generalisation, Methods, Metrics, Shape};
 use crate::verdict::{iqm_with_interval, paired, Paired, Verdict};
 
 /// Thresholds of the claims, fixed before the final run.
@@ -19,6 +19,9 @@ const COLLISION_SLACK: f64 = 0.05;
 const TRAP_THRESHOLD: f64 = 0.5;
 /// How far below its own training-scenario success AM-CBF may fall on a variant.
 const TRANSFER_SLACK: f64 = 0.1;
+/// How far from a straight line a learned class-K function must be to count as non-linear
+/// ([`Shape::nonlinearity`]).
+const NONLINEARITY_THRESHOLD: f64 = 0.05;
 
 impl Claim {
     fn new(
@@ -264,25 +267,28 @@ pub(crate) fn evaluate(
     let all_class_k = learned
         .iter()
         .all(|fns| fns.iter().all(|k| is_class_k(z, k)));
-    let scale =
-        z.iter().fold(0.0f64, |a, v| a.max(v.abs())) * gains.iter().fold(0.0f64, |a, g| a.max(*g));
-    let max_diff = learned
+    // Exact, not estimated: every seed's function is sampled, so there is no interval. The
+    // least non-linear function decides: a learned function that is a straight line (at
+    // whatever slope) is a linear CBF.
+    let shapes: Vec<Shape> = learned
         .iter()
-        .flat_map(|fns| {
-            fns.iter().zip(gains).map(|(k, g)| {
-                z.iter()
-                    .zip(k)
-                    .fold(0.0f64, |a, (zv, kv)| a.max((kv - g * zv).abs()))
-            })
-        })
+        .flat_map(|fns| fns.iter().filter_map(|k| Shape::of(z, k)))
+        .collect();
+    let least = shapes
+        .iter()
+        .map(|s| s.nonlinearity)
         .fold(f64::INFINITY, f64::min);
-    // Exact, not estimated: every seed's function is sampled, so there is no interval.
-    let holds = all_class_k && max_diff > 0.05 * scale;
+    let slopes = shapes
+        .iter()
+        .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], s| {
+            [lo.min(s.slope_at_zero), hi.max(s.slope_at_zero)]
+        });
+    let holds = all_class_k && !shapes.is_empty() && least > NONLINEARITY_THRESHOLD;
     claims.push(Claim::new(
         format!("{e}.class_k"),
-        "The learned functions are class-K and differ from the linear one",
+        "The learned functions are class-K and not linear (non-linearity above 0.05 in every seed and function)",
         if holds { Verdict::Holds } else { Verdict::DoesNotHold },
-        format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest (over seeds and functions) largest deviation from the linear function on z in [-1, 3]: {max_diff:.3} (threshold {:.3})", 0.05 * scale),
+        format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest non-linearity over seeds and functions {least:.3} (threshold {NONLINEARITY_THRESHOLD}); slopes at 0 from {:.2} to {:.2} (linear gains {gains:?})", slopes[0], slopes[1]),
         Vec::new(),
     ));
     claims

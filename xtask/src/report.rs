@@ -139,6 +139,26 @@ pub(crate) fn render(
         }
     }
     push(&mut r, "## Class-K functions\n");
+    push(&mut r, "What AM-CBF's class-K functions learned, per seed and function: the slope at 0, the range of the slope on z in [-1, 3], and the non-linearity (largest distance from the tangent at 0, relative to the tangent's largest value there; 0 is a straight line).\n");
+    for e in &study.experiments {
+        let Some(shapes) = summary.class_k.shape.get(e) else {
+            continue;
+        };
+        let cells: Vec<String> = shapes
+            .iter()
+            .enumerate()
+            .flat_map(|(seed, fns)| {
+                fns.iter().enumerate().map(move |(i, s)| {
+                    format!(
+                        "seed {seed} function {i}: slope {:.2} at 0, {:.2} to {:.2}, non-linearity {:.3}",
+                        s.slope_at_zero, s.slope[0], s.slope[1], s.nonlinearity
+                    )
+                })
+            })
+            .collect();
+        push(&mut r, &format!("- {e}: {}", cells.join("; ")));
+    }
+    push(&mut r, "");
     for (title, path) in figures.iter().filter(|(t, _)| t.starts_with("learned")) {
         push(&mut r, &format!("![{title}]({})\n", relative(path, out)));
     }

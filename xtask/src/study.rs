@@ -15,7 +15,7 @@ use crate::metric::Metric;
 use crate::runs::{Record, RunResult};
 use crate::summary::{
     aggregate, aggregate_evals, ClassKSummary, CurveEnd, ExperimentSummary, Generalisation,
-    LearningCurve, MethodSummary, Methods, Summary, LAST_CHECKPOINTS, PLATEAU_PER_100,
+    LearningCurve, MethodSummary, Methods, Shape, Summary, LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
 
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
@@ -154,6 +154,7 @@ impl Study {
             amcbf_all_functions: BTreeMap::new(),
             linear: Vec::new(),
             linear_by_experiment: BTreeMap::new(),
+            shape: BTreeMap::new(),
             z: z.clone(),
         };
         let seeds = 0..self.seeds;
@@ -231,6 +232,13 @@ impl Study {
                     &generalisation,
                 ));
             }
+            class_k.shape.insert(
+                e.clone(),
+                learned
+                    .iter()
+                    .map(|fns| fns.iter().filter_map(|k| Shape::of(&z, k)).collect())
+                    .collect(),
+            );
             class_k.amcbf_all_functions.insert(e.clone(), learned);
             experiments.insert(
                 e.clone(),

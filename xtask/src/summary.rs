@@ -97,7 +97,67 @@ pub(crate) struct ClassKSummary {
     pub(crate) linear: Vec<f64>,
     /// Experiment to `[function][z]`.
     pub(crate) linear_by_experiment: BTreeMap<String, Vec<Vec<f64>>>,
+    /// Experiment to `[seed][function]`: how far each learned function is from a straight line
+    /// on the grid `z` ([`Shape`]).
+    pub(crate) shape: BTreeMap<String, Vec<Vec<Shape>>>,
     pub(crate) z: Vec<f64>,
+}
+
+/// How non-linear one sampled class-K function is: with `s0` its slope at 0 (the grid's
+/// central difference there), `nonlinearity` is the largest `|kappa(z) - s0 z|` relative to the
+/// largest `|s0 z|` on the grid (0 for a straight line), and `slope` the smallest and largest
+/// slope between neighbouring grid points.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Shape {
+    pub(crate) nonlinearity: f64,
+    pub(crate) slope: [f64; 2],
+    pub(crate) slope_at_zero: f64,
+}
+
+impl Shape {
+    /// The shape of the samples `k` on the grid `z` (increasing, containing 0); `None` when the
+    /// grid has no interior point at 0.
+    pub(crate) fn of(z: &[f64], k: &[f64]) -> Option<Shape> {
+        let i = z.iter().position(|v| v.abs() < 1e-12)?;
+        if i == 0 || i + 1 >= z.len() {
+            return None;
+        }
+        let s0 = (k[i + 1] - k[i - 1]) / (z[i + 1] - z[i - 1]);
+        let (dev, scale) = z.iter().zip(k).fold((0.0f64, 0.0f64), |(d, s), (zv, kv)| {
+            (d.max((kv - s0 * zv).abs()), s.max((s0 * zv).abs()))
+        });
+        let slopes = z
+            .windows(2)
+            .zip(k.windows(2))
+            .map(|(zw, kw)| (kw[1] - kw[0]) / (zw[1] - zw[0]));
+        let slope = slopes.fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], s| {
+            [lo.min(s), hi.max(s)]
+        });
+        Some(Shape {
+            nonlinearity: if scale > 0.0 { dev / scale } else { 0.0 },
+            slope,
+            slope_at_zero: s0,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_straight_line_has_no_nonlinearity_and_a_curve_has_some() {
+        let z: Vec<f64> = (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect();
+        let line: Vec<f64> = z.iter().map(|v| 5.0 * v).collect();
+        let s = Shape::of(&z, &line).unwrap();
+        assert!(s.nonlinearity < 1e-12 && (s.slope_at_zero - 5.0).abs() < 1e-9);
+        assert!((s.slope[0] - 5.0).abs() < 1e-9 && (s.slope[1] - 5.0).abs() < 1e-9);
+        // tanh saturates: far from its tangent at 0 on [-1, 3].
+        let bent: Vec<f64> = z.iter().map(|v| v.tanh()).collect();
+        let s = Shape::of(&z, &bent).unwrap();
+        assert!(s.nonlinearity > 0.5, "{s:?}");
+        assert!(s.slope[0] < 0.1 && s.slope[1] > 0.95, "{s:?}");
+    }
 }
 
 /// `summary.json`.
