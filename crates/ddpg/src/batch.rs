@@ -18,13 +18,18 @@ pub(crate) struct Minibatch {
 }
 
 impl Minibatch {
-    /// The transitions `batch`, stacked.
-    pub(crate) fn of(batch: &[&Transition]) -> Self {
+    /// The transitions `batch`, stacked, with the applied actions `u_R` (or, with `proposed`,
+    /// the actor's proposals `u_RL`) as the actions the critics score.
+    pub(crate) fn of(batch: &[&Transition], proposed: bool) -> Self {
         let (x, goal) = stack_states(batch, false);
         Self {
             x,
             goal,
-            u: stack_actions(batch),
+            u: if proposed {
+                Mat::from_fn(batch[0].u_rl.len(), batch.len(), |i, j| batch[j].u_rl[i])
+            } else {
+                stack_actions(batch)
+            },
             x_next: Mat::from_fn(batch[0].x_next.len(), batch.len(), |i, j| {
                 batch[j].x_next[i]
             }),

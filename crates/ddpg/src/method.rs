@@ -22,6 +22,17 @@ pub enum Method {
     #[serde(rename = "nominal")]
     #[cfg_attr(feature = "clap", value(name = "nominal"))]
     Nominal,
+    /// The linear class-K at the slope bound (`class_k.max_slope` for every function), the
+    /// function AM-CBF's networks can at most become; otherwise as `linear`.
+    #[serde(rename = "linear-max")]
+    #[cfg_attr(feature = "clap", value(name = "linear-max"))]
+    LinearMax,
+    /// TD3 with the filter as part of the environment, as a standard library runs it: the
+    /// critic scores the proposed action `u_RL`, the target action and the actor's objective
+    /// leave the QP out (no differentiation through it); the linear class-K of `linear`.
+    #[serde(rename = "shielded")]
+    #[cfg_attr(feature = "clap", value(name = "shielded"))]
+    Shielded,
 }
 
 impl Method {
@@ -40,12 +51,30 @@ impl Method {
             Method::AmcbfH0 => "amcbf-h0",
             Method::Linear => "linear",
             Method::Nominal => "nominal",
+            Method::LinearMax => "linear-max",
+            Method::Shielded => "shielded",
         }
     }
 
+    /// Every method there is: the study's ([`Method::ALL`]) and the baselines `train` runs.
+    pub const EVERY: [Method; 6] = [
+        Method::Amcbf,
+        Method::AmcbfH0,
+        Method::Linear,
+        Method::Nominal,
+        Method::LinearMax,
+        Method::Shielded,
+    ];
+
     /// Parses a method name.
     pub fn parse(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == name)
+        Self::EVERY.into_iter().find(|m| m.name() == name)
+    }
+
+    /// Whether the learner's model passes its actions through the filter (the critic scores
+    /// the filtered `u_R`, and targets and `J_H` go through the QP): all but `shielded`.
+    pub fn filter_in_learner(self) -> bool {
+        self != Method::Shielded
     }
 
     /// Whether the class-K functions are learned.

@@ -36,6 +36,9 @@ pub struct World<'a> {
     pub gamma: f64,
     /// Factor on rewards inside the learner.
     pub reward_scale: f64,
+    /// Whether the learner's model filters its actions ([`crate::Method::filter_in_learner`]);
+    /// without, the filter belongs to the environment and the objectives leave it out.
+    pub filtered: bool,
 }
 
 impl<'a> World<'a> {
@@ -46,7 +49,18 @@ impl<'a> World<'a> {
             filter,
             gamma: training.gamma,
             reward_scale: training.reward_scale,
+            filtered: true,
         }
+    }
+
+    /// The filter applied to `u` at `x` as the learner models it: `filter(u, kappa, x)`, or `u`
+    /// itself when the filter belongs to the environment.
+    fn rectify(&self, tape: &mut Tape, x: Var, u: Var, kappa: &Bound<'_, Kappa>) -> (Var, usize) {
+        if !self.filtered {
+            return (u, 0);
+        }
+        let (u_r, outcomes) = self.filter.filter_on_tape(tape, x, u, kappa);
+        (u_r, outcomes.iter().filter(|o| o.relaxed).count())
     }
 }
 
@@ -75,8 +89,8 @@ pub fn multi_step_objective(
     let act = |tape: &mut Tape, x: Var, infeasible: &mut usize| {
         let o = observe_on_tape(tape, features, x, g);
         let u_rl = actor.model.forward(tape, &actor.vars, o);
-        let (u_r, outcomes) = world.filter.filter_on_tape(tape, x, u_rl, kappa);
-        *infeasible += outcomes.iter().filter(|o| o.relaxed).count();
+        let (u_r, relaxed) = world.rectify(tape, x, u_rl, kappa);
+        *infeasible += relaxed;
         (o, u_r)
     };
     for k in 0..horizon {
@@ -164,7 +178,7 @@ pub fn td_targets(
     batch: &[&Transition],
     noise: Option<&Mat<f64>>,
 ) -> Mat<f64> {
-    let batch = Minibatch::of(batch);
+    let batch = Minibatch::of(batch, !world.filtered);
     let (o1, u_r) = target_action(
         tape,
         world,
@@ -210,7 +224,7 @@ pub(crate) fn target_action(
         u = tape.constant(smoothed);
     }
     let kappa_t = Bound::frozen(kappa_t, tape);
-    let (u_r, _) = world.filter.filter_on_tape(tape, xv, u, &kappa_t);
+    let (u_r, _) = world.rectify(tape, xv, u, &kappa_t);
     (o1, u_r)
 }
 

@@ -14,6 +14,14 @@ pub enum TrainError {
     /// A network could not be built or restored.
     #[error(transparent)]
     Nets(#[from] NetsError),
+    /// The scenario lacks a setting the method needs.
+    #[error("{key}: {message}")]
+    Setting {
+        /// The setting.
+        key: &'static str,
+        /// Why the method needs it.
+        message: String,
+    },
     /// A checkpoint file could not be read or written.
     #[error("{path}: {message}")]
     Checkpoint {

@@ -90,10 +90,16 @@ impl Trainer {
         let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;
         let controls = s.control_dim();
         let mut critics = vec![Critic::new(obs_dim, controls, &t.hidden, &mut rng)?];
-        let kappa = if cfg.method.learns_class_k() {
-            s.class_k_networks(&mut rng)?
-        } else {
-            s.linear_class_k()?
+        let kappa = match cfg.method {
+            m if m.learns_class_k() => s.class_k_networks(&mut rng)?,
+            Method::LinearMax => {
+                let bound = s.class_k.max_slope.ok_or_else(|| TrainError::Setting {
+                    key: "class_k.max_slope",
+                    message: "linear-max needs a slope bound".to_string(),
+                })?;
+                Kappa::linear(&vec![bound; s.class_k.linear_gains.len()])?
+            }
+            _ => s.linear_class_k()?,
         };
         if t.critic == CriticKind::Twin {
             critics.push(Critic::new(obs_dim, controls, &t.hidden, &mut rng)?);

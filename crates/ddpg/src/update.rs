@@ -15,12 +15,16 @@ impl Trainer {
     /// [`Trainer::skipped_updates`]) and never reaches the weights.
     pub fn update(&mut self) {
         let t = &self.cfg.scenario.training;
-        let world = World::new(&self.env, &self.filter, t);
+        let world = World {
+            filtered: self.cfg.method.filter_in_learner(),
+            ..World::new(&self.env, &self.filter, t)
+        };
         let (clock, tapes) = (&self.clock, &mut self.tapes);
         // Sample a minibatch; y = r + gamma (1 - done) min_i Q'_i(s', filter(mu'(s') + eps, kappa')).
         let (batch, y) = {
             let _phase = clock.phase(Phase::Targets);
-            let batch = Minibatch::of(&self.replay.sample(t.batch_size, &mut self.rng));
+            let sample = self.replay.sample(t.batch_size, &mut self.rng);
+            let batch = Minibatch::of(&sample, !world.filtered);
             let smoothing = (t.target_noise, t.target_noise_clip);
             let eps = self
                 .policy

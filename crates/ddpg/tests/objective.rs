@@ -62,6 +62,7 @@ fn check(name: &str, horizon: usize, x0: Mat<f64>) {
         filter: &filter,
         gamma: 0.99,
         reward_scale: 0.1,
+        filtered: true,
     };
     let mut rng = StdRng::seed_from_u64(2);
     let limits = match s.system.limits.norm {
@@ -167,4 +168,56 @@ fn second_order_car_h0_and_h3() {
     });
     check("feasibility", 0, x0.clone());
     check("feasibility", 3, x0);
+}
+
+/// With the filter in the environment (`shielded`), `J_0` is the critic of the actor's own
+/// proposal, `mean Q(o, mu(o))`, even where the filter would act; with it in the learner, it is
+/// the critic of the filtered action, which differs there.
+#[test]
+fn a_shielded_learner_leaves_the_filter_out_of_its_objective() {
+    let mut s = load("optimality");
+    s.class_k.init = ClassKInit::Random;
+    let env = Env::new(&s);
+    let filter = SafetyFilter::new(&s);
+    let mut rng = StdRng::seed_from_u64(2);
+    let limits = ActionLimits::Box {
+        lower: vec![-1.0; 3],
+        upper: vec![1.0; 3],
+    };
+    let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
+    let last = actor.params().len() - 1;
+    actor.params_mut()[last][(0, 0)] = 1.5;
+    let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    let kappa = s.class_k_networks(&mut rng).unwrap();
+    let x0 = Mat::from_fn(3, 2, |i, j| [[-0.05, -0.05, 0.8], [-0.2, 0.1, 0.5]][j][i]);
+    let goal = Mat::from_fn(3, 2, |i, j| [2.0, 2.2, 0.785][i] - 0.1 * j as f64);
+    assert!(acting_columns(&env, &filter, &actor, &kappa, &x0, &goal, 0)[0] > 0);
+    let j = |filtered: bool| {
+        let world = World {
+            env: &env,
+            filter: &filter,
+            gamma: 0.99,
+            reward_scale: 0.1,
+            filtered,
+        };
+        let mut t = Tape::inference();
+        let (a, k, c) = (
+            Bound::frozen(&actor, &mut t),
+            Bound::frozen(&kappa, &mut t),
+            Bound::frozen(&critic, &mut t),
+        );
+        let (j, _) = multi_step_objective(&mut t, &world, &a, &k, &c, &x0, &goal, 0);
+        t.scalar(j)
+    };
+    let direct = {
+        let mut t = Tape::inference();
+        let (x, g) = (t.constant(x0.clone()), t.constant(goal.clone()));
+        let o = observe_on_tape(&mut t, env.features(), x, g);
+        let u = actor.forward_frozen(&mut t, o);
+        let q = critic.forward_frozen(&mut t, o, u);
+        let m = t.mean(q);
+        t.scalar(m)
+    };
+    assert_eq!(j(false), direct);
+    assert_ne!(j(true), direct);
 }

@@ -349,3 +349,48 @@ fn a_tuning_run_has_random_streams_of_its_own() {
         params(cfg(&shifted, amcbf_ddpg::TUNING_STREAM))
     );
 }
+
+/// `linear-max` filters with the linear class-K at the slope bound, for every function.
+#[test]
+fn linear_max_filters_at_the_slope_bound() {
+    for name in ["optimality", "feasibility"] {
+        let s = tiny(name);
+        let bound = s.class_k.max_slope.unwrap();
+        let t = trainer(&s, Method::LinearMax, 0);
+        let gains = vec![bound; s.class_k.linear_gains.len()];
+        assert_eq!(
+            t.kappa(),
+            &amcbf_envs::Kappa::linear(&gains).unwrap(),
+            "{name}"
+        );
+        let mut none = s.clone();
+        none.class_k.max_slope = None;
+        let err = Trainer::new(RunConfig {
+            scenario: none,
+            method: Method::LinearMax,
+            seed: 0,
+        })
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(err.contains("class_k.max_slope"), "{err}");
+    }
+}
+
+/// A `shielded` run trains (counted updates), is deterministic, keeps the linear class-K, and
+/// learns something else than `linear` from the same seed: its critic scores `u_RL`.
+#[test]
+fn a_shielded_run_trains_with_the_filter_in_the_environment() {
+    let s = tiny("optimality");
+    let run = |method| {
+        let mut t = trainer(&s, method, 4);
+        let out = t.run(Some(3), &mut |_| {});
+        assert!(out.updates > 100, "{method:?}: {} updates", out.updates);
+        (t.actor().params().to_vec(), t.kappa().clone())
+    };
+    let (a, b) = (run(Method::Shielded), run(Method::Shielded));
+    assert_eq!(a.0, b.0);
+    assert_eq!(a.1, s.linear_class_k().unwrap());
+    let linear = run(Method::Linear);
+    assert_ne!(a.0, linear.0);
+}
