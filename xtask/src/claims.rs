@@ -11,17 +11,8 @@ use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, Nominal};
 use crate::experiment::Experiment;
 use crate::metric::Metric;
 use crate::summary::{Claim, Generalisation, Methods, Metrics, Shape};
+use crate::thresholds::Thresholds;
 use crate::verdict::{iqm_with_interval, paired, Paired, Verdict};
-
-/// Thresholds of the claims, fixed before the final run.
-const SUCCESS_THRESHOLD: f64 = 0.9;
-const COLLISION_SLACK: f64 = 0.05;
-const TRAP_THRESHOLD: f64 = 0.5;
-/// How far below its own training-scenario success AM-CBF may fall on a variant.
-const TRANSFER_SLACK: f64 = 0.1;
-/// How far from a straight line a learned class-K function must be to count as non-linear
-/// ([`Shape::nonlinearity`]).
-const NONLINEARITY_THRESHOLD: f64 = 0.05;
 
 impl Claim {
     fn new(
@@ -175,23 +166,24 @@ pub(crate) fn evaluate(
     learned: &[Vec<Vec<f64>>],
     gains: &[f64],
     z: &[f64],
+    th: &Thresholds,
 ) -> Vec<Claim> {
     let m = eval_map(methods);
     let mut claims = Vec::new();
     match e {
         Experiment::Optimality => {
-            let (va, ea) = level(&m, Amcbf, Metric::SuccessRate, true, SUCCESS_THRESHOLD);
-            let (vl, el) = level(&m, Linear, Metric::SuccessRate, true, SUCCESS_THRESHOLD);
+            let (va, ea) = level(&m, Amcbf, Metric::SuccessRate, true, th.success);
+            let (vl, el) = level(&m, Linear, Metric::SuccessRate, true, th.success);
             let (vc, pc) = difference(
                 &m,
                 (Amcbf, Nominal),
                 Metric::CollisionRate,
                 false,
-                COLLISION_SLACK,
+                th.collision_slack,
             );
             claims.push(Claim::new(
                 "optimality.competent",
-                "Both learners reach the goal (success IQM above 0.9) and AM-CBF collides no more than nominal + 0.05 (paired)",
+                &format!("Both learners reach the goal (success IQM above {}) and AM-CBF collides no more than nominal + {} (paired)", th.success, th.collision_slack),
                 all(&[va, vl, vc]),
                 format!("success: {ea}, {el}; {}", describe("collision amcbf - nominal", &pc)),
                 named(vec![("collision amcbf - nominal", pc)]),
@@ -215,11 +207,11 @@ pub(crate) fn evaluate(
             claims.push(multi_step(e, methods, Metric::MeanReturn));
         }
         Experiment::Stability => {
-            let (vn, en) = level(&m, Nominal, Metric::TrappedRate, true, TRAP_THRESHOLD);
-            let (vl, el) = level(&m, Linear, Metric::TrappedRate, true, TRAP_THRESHOLD);
+            let (vn, en) = level(&m, Nominal, Metric::TrappedRate, true, th.trap);
+            let (vl, el) = level(&m, Linear, Metric::TrappedRate, true, th.trap);
             claims.push(Claim::new(
                 "stability.trap",
-                "The nominal CBF controller and the linear baseline get trapped (trapped IQM above 0.5)",
+                &format!("The nominal CBF controller and the linear baseline get trapped (trapped IQM above {})", th.trap),
                 all(&[vn, vl]),
                 format!("trapped: {en}, {el}"),
                 Vec::new(),
@@ -283,12 +275,12 @@ pub(crate) fn evaluate(
         .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], s| {
             [lo.min(s.slope_at_zero), hi.max(s.slope_at_zero)]
         });
-    let holds = all_class_k && !shapes.is_empty() && least > NONLINEARITY_THRESHOLD;
+    let holds = all_class_k && !shapes.is_empty() && least > th.nonlinearity;
     claims.push(Claim::new(
         format!("{e}.class_k"),
-        "The learned functions are class-K and not linear (non-linearity above 0.05 in every seed and function)",
+        &format!("The learned functions are class-K and not linear (non-linearity above {} in every seed and function)", th.nonlinearity),
         if holds { Verdict::Holds } else { Verdict::DoesNotHold },
-        format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest non-linearity over seeds and functions {least:.3} (threshold {NONLINEARITY_THRESHOLD}); slopes at 0 from {:.2} to {:.2} (linear gains {gains:?})", slopes[0], slopes[1]),
+        format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest non-linearity over seeds and functions {least:.3} (threshold {}); slopes at 0 from {:.2} to {:.2} (linear gains {gains:?})", th.nonlinearity, slopes[0], slopes[1]),
         Vec::new(),
     ));
     claims
@@ -302,6 +294,7 @@ pub(crate) fn adaptation(
     e: Experiment,
     methods: &Methods,
     generalisation: &Generalisation,
+    th: &Thresholds,
 ) -> Option<Claim> {
     if generalisation.is_empty() {
         return None;
@@ -317,7 +310,7 @@ pub(crate) fn adaptation(
             (Amcbf, Nominal),
             Metric::CollisionRate,
             false,
-            COLLISION_SLACK,
+            th.collision_slack,
         );
         // The variant's AM-CBF against its own training-scenario runs, seed by seed.
         let (xs, ys): (Vec<f64>, Vec<f64>) = per_seed(v, Amcbf, Metric::SuccessRate)
@@ -327,7 +320,7 @@ pub(crate) fn adaptation(
             .unzip();
         let po = paired(&xs, &ys, true);
         let vo = po.as_ref().map_or(Verdict::Inconclusive, |p| {
-            Verdict::above(p.interval, -TRANSFER_SLACK)
+            Verdict::above(p.interval, -th.transfer_slack)
         });
         verdicts.extend([vl, vc, vo]);
         evidence.push(format!(
@@ -344,7 +337,7 @@ pub(crate) fn adaptation(
     }
     Some(Claim::new(
         format!("{e}.adaptation"),
-        "Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is above the linear baseline's and no more than 0.1 below its own here, and it collides no more than nominal + 0.05 (all paired by seed)",
+        &format!("Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is above the linear baseline's and no more than {} below its own here, and it collides no more than nominal + {} (all paired by seed)", th.transfer_slack, th.collision_slack),
         all(&verdicts),
         evidence.join("; "),
         comparisons,

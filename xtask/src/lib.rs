@@ -17,6 +17,7 @@ mod reproduce;
 mod runs;
 mod study;
 mod summary;
+mod thresholds;
 mod train;
 mod verdict;
 mod workspace;

@@ -40,6 +40,14 @@ pub(crate) fn render(
             study.seeds,
         ),
     );
+    let t = &summary.thresholds;
+    push(
+        &mut r,
+        &format!(
+            "Claims decided against `claims.toml` (FNV-1a {}) at commit `{}`; a claim holds when its 95 % bootstrap interval clears its threshold, is inconclusive when the interval straddles it, and does not hold otherwise.\n",
+            t.file_hash, t.commit
+        ),
+    );
     let overrides = &study.runs[0].manifest.overrides;
     if !overrides.is_empty() {
         push(

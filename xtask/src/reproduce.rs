@@ -20,6 +20,7 @@ use crate::output::write_atomic;
 use crate::runs::{execute, quick_overrides, Outcome, RunSpec};
 use crate::study::{Provenance, Study};
 use crate::summary::Summary;
+use crate::thresholds::Thresholds;
 use crate::verdict::Verdict;
 
 /// The K-th (1-based) of N deterministic slices of the plan: runs `K-1, K-1+N, K-1+2N, ...`
@@ -364,7 +365,8 @@ pub(crate) fn write_all(
     out: &Path,
     provenance: &Provenance,
 ) -> anyhow::Result<Vec<(String, Verdict)>> {
-    let summary = study.summary();
+    let thresholds = Thresholds::load(&crate::workspace::project_root().join("claims.toml"))?;
+    let summary = study.summary(&thresholds);
     write_atomic(
         &out.join("summary.json"),
         &serde_json::to_string_pretty(&summary)?,

@@ -17,6 +17,7 @@ use crate::summary::{
     aggregate, aggregate_evals, ClassKSummary, CurveEnd, ExperimentSummary, Generalisation,
     LearningCurve, MethodSummary, Methods, Shape, Summary, LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
+use crate::thresholds::ThresholdsSource;
 
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
 pub(crate) struct Study {
@@ -146,7 +147,7 @@ impl Study {
 
     /// `summary.json`: no times or dates, so it is identical for repeated runs, any `--jobs`,
     /// any sharding, and folders reused or resumed.
-    pub(crate) fn summary(&self) -> Summary {
+    pub(crate) fn summary(&self, thresholds: &ThresholdsSource) -> Summary {
         let z = crate::workspace::class_k_grid();
         let mut experiments = BTreeMap::new();
         let mut class_k = ClassKSummary {
@@ -225,11 +226,19 @@ impl Study {
             );
             let mut claims = Vec::new();
             if let Some(experiment) = Experiment::of_name(e) {
-                claims = crate::claims::evaluate(experiment, &methods, &learned, gains, &z);
+                claims = crate::claims::evaluate(
+                    experiment,
+                    &methods,
+                    &learned,
+                    gains,
+                    &z,
+                    &thresholds.thresholds,
+                );
                 claims.extend(crate::claims::adaptation(
                     experiment,
                     &methods,
                     &generalisation,
+                    &thresholds.thresholds,
                 ));
             }
             class_k.shape.insert(
@@ -259,6 +268,7 @@ impl Study {
             experiments,
             methods: Method::ALL.to_vec(),
             seeds: self.seeds,
+            thresholds: thresholds.clone(),
         }
     }
 }

@@ -8,6 +8,7 @@ use amcbf_envs::EvalMetrics;
 use serde::{Deserialize, Serialize};
 
 use crate::metric::Metric;
+use crate::thresholds::ThresholdsSource;
 use crate::verdict::{Paired, Verdict};
 
 /// One metric over seeds: `{ci95, mean, per_seed, std}` (`None` where undefined, e.g. the path
@@ -167,6 +168,8 @@ pub(crate) struct Summary {
     pub(crate) experiments: BTreeMap<String, ExperimentSummary>,
     pub(crate) methods: Vec<Method>,
     pub(crate) seeds: u64,
+    /// The claims' thresholds, the hash of `claims.toml` and the commit.
+    pub(crate) thresholds: ThresholdsSource,
 }
 
 impl Summary {
