@@ -6,7 +6,10 @@
 use std::path::Path;
 
 use amcbf_ddpg::{multi_step_objective, World};
-use amcbf_envs::{observe_on_tape, step_on_tape, ClassKInit, Env, Kappa, SafetyFilter, Scenario};
+use amcbf_envs::{
+    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, ClassKInit, Env, Kappa,
+    SafetyFilter, Scenario,
+};
 use amcbf_nets::{ActionLimits, Actor, Bound, Critic, Params};
 use amcbf_tape::{check_gradients, Mat, Tape};
 use rand::rngs::StdRng;
@@ -220,4 +223,91 @@ fn a_shielded_learner_leaves_the_filter_out_of_its_objective() {
     };
     assert_eq!(j(false), direct);
     assert_ne!(j(true), direct);
+}
+
+/// `J_H`'s value, not only its gradient, against the terms composed by hand on a rollout the
+/// filter does not stop (`shielded`: the filter is not in the learner's model): one sample
+/// that stays clear for H = 1, `J = c (r_1 - w d_1) + gamma Q(o_1, mu(o_1))`, and one that
+/// drives into the obstacle on its first step, where the rollout stops, `J = c (r_1 - w d_1 -
+/// P)` (`c` the reward scale, `w` the safety weight, `d` the depth inside the obstacle, `P` the
+/// crash penalty). Checks the discount and reward scale, the safety term, the masks and the
+/// crash cost's sign.
+#[test]
+fn j_h_has_the_value_of_its_terms() {
+    let s = load("optimality");
+    let env = Env::new(&s);
+    let filter = SafetyFilter::new(&s);
+    let mut rng = StdRng::seed_from_u64(2);
+    let limits = ActionLimits::Box {
+        lower: vec![-1.0; 3],
+        upper: vec![1.0; 3],
+    };
+    let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
+    let last = actor.params().len() - 1;
+    actor.params_mut()[last][(0, 0)] = 3.0;
+    let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    let kappa = s.linear_class_k().unwrap();
+    let world = World {
+        env: &env,
+        filter: &filter,
+        gamma: 0.9,
+        reward_scale: 0.1,
+        filtered: false,
+    };
+    let (w, penalty) = (s.training.safety_weight, s.reward.crash_penalty);
+    assert!(w > 0.0 && penalty > 0.0);
+    // Column 0 far from the obstacle (centre (0.5, 0.5), radius 0.7); column 1 just outside it,
+    // heading for its centre.
+    let x0 = Mat::from_fn(3, 1, |i, _| [-0.9, -0.5, 0.0][i]);
+    let crash = Mat::from_fn(3, 1, |i, _| [0.5 - 0.71 * 0.6, 0.5 - 0.71 * 0.8, 0.927][i]);
+    let goal = Mat::from_fn(3, 1, |i, _| [2.0, 2.2, 0.785][i]);
+    let value = |x0: &Mat<f64>, horizon: usize| {
+        let mut t = Tape::inference();
+        let (a, k, c) = (
+            Bound::frozen(&actor, &mut t),
+            Bound::frozen(&kappa, &mut t),
+            Bound::frozen(&critic, &mut t),
+        );
+        let (j, _) = multi_step_objective(&mut t, &world, &a, &k, &c, x0, &goal, horizon);
+        t.scalar(j)
+    };
+    // The terms, composed by hand: x_1, r_1, d_1 and the critic at x_1.
+    let terms = |x0: &Mat<f64>| {
+        let mut t = Tape::inference();
+        let (x, g) = (t.constant(x0.clone()), t.constant(goal.clone()));
+        let o = observe_on_tape(&mut t, env.features(), x, g);
+        let u = actor.forward_frozen(&mut t, o);
+        let x1 = step_on_tape(&mut t, env.car(), env.stepper(), x, u);
+        let r1 = reward_on_tape(&mut t, env.features(), x1, g);
+        let h1 = barrier_values_on_tape(&mut t, env.features(), x1);
+        let depth: f64 = (0..t.value(h1).nrows())
+            .map(|i| (-t.value(h1)[(i, 0)]).max(0.0))
+            .sum();
+        let o1 = observe_on_tape(&mut t, env.features(), x1, g);
+        let u1 = actor.forward_frozen(&mut t, o1);
+        let q1 = critic.forward_frozen(&mut t, o1, u1);
+        let x1v: Vec<f64> = (0..3).map(|i| t.value(x1)[(i, 0)]).collect();
+        (t.scalar(r1), depth, t.scalar(q1), x1v)
+    };
+    let (r1, d1, q1, x1) = terms(&x0);
+    assert_eq!(env.terminal_end(&x1, &[2.0, 2.2, 0.785]), None);
+    assert_eq!(d1, 0.0);
+    let want = 0.1 * r1 + 0.9 * q1;
+    assert!(
+        (value(&x0, 1) - want).abs() < 1e-12,
+        "{} vs {want}",
+        value(&x0, 1)
+    );
+    let (r1, d1, _, x1) = terms(&crash);
+    assert_eq!(
+        env.terminal_end(&x1, &[2.0, 2.2, 0.785]),
+        Some(amcbf_envs::EpisodeEnd::Collision),
+        "{x1:?}"
+    );
+    assert!(d1 > 0.0);
+    let want = 0.1 * (r1 - w * d1 - penalty);
+    for horizon in [1, 3] {
+        let got = value(&crash, horizon);
+        assert!((got - want).abs() < 1e-9, "H = {horizon}: {got} vs {want}");
+    }
 }
