@@ -298,6 +298,13 @@ fn j_h_has_the_value_of_its_terms() {
         "{} vs {want}",
         value(&x0, 1)
     );
+    // Two steps from the clear start: the second reward discounted, the critic at x_2.
+    let (r2, d2, q2, x2) = terms(&Mat::from_fn(3, 1, |i, _| x1[i]));
+    assert_eq!(env.terminal_end(&x2, &[2.0, 2.2, 0.785]), None);
+    assert_eq!(d2, 0.0);
+    let want = 0.1 * r1 + 0.1 * 0.9 * r2 + 0.9 * 0.9 * q2;
+    let got = value(&x0, 2);
+    assert!((got - want).abs() < 1e-12, "{got} vs {want}");
     let (r1, d1, _, x1) = terms(&crash);
     assert_eq!(
         env.terminal_end(&x1, &[2.0, 2.2, 0.785]),
