@@ -318,3 +318,49 @@ fn j_h_has_the_value_of_its_terms() {
         assert!((got - want).abs() < 1e-9, "H = {horizon}: {got} vs {want}");
     }
 }
+
+/// The gradient through the safety term and the crash masks, where they are not zero: a
+/// `shielded` rollout from a state that drives into the obstacle on its first step (so the
+/// barrier values' Jacobian carries the gradient of `-w d_1`), against finite differences.
+#[test]
+fn the_safety_term_differentiates_where_the_car_is_inside_the_obstacle() {
+    let s = load("optimality");
+    let env = Env::new(&s);
+    let filter = SafetyFilter::new(&s);
+    let mut rng = StdRng::seed_from_u64(2);
+    let limits = ActionLimits::Box {
+        lower: vec![-1.0; 3],
+        upper: vec![1.0; 3],
+    };
+    let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
+    let last = actor.params().len() - 1;
+    actor.params_mut()[last][(0, 0)] = 1.0;
+    let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    let kappa = s.linear_class_k().unwrap();
+    let world = World {
+        env: &env,
+        filter: &filter,
+        gamma: 0.9,
+        reward_scale: 0.1,
+        filtered: false,
+    };
+    let crash = Mat::from_fn(3, 1, |i, _| [0.5 - 0.71 * 0.6, 0.5 - 0.71 * 0.8, 0.927][i]);
+    let goal = Mat::from_fn(3, 1, |i, _| [2.0, 2.2, 0.785][i]);
+    let na = actor.params().len();
+    let result = check_gradients(actor.params(), 1e-6, |t, v| {
+        let a = Bound {
+            model: &actor,
+            vars: v[..na].to_vec(),
+        };
+        let (k, c) = (Bound::frozen(&kappa, t), Bound::frozen(&critic, t));
+        let (j, _) = multi_step_objective(t, &world, &a, &k, &c, &crash, &goal, 1);
+        j
+    });
+    let (err, largest) = result.scaled_error(0..na);
+    eprintln!("safety term: scaled error {err:.2e}, largest {largest:.2e}");
+    assert!(
+        largest > 1e-3,
+        "no gradient through the crash step: {largest:e}"
+    );
+    assert!(err < 1e-5, "{result:?}");
+}
