@@ -45,12 +45,16 @@ fn compare(
     metric: Metric,
     higher_is_better: bool,
 ) -> Option<Paired> {
-    let (xs, ys): (Vec<f64>, Vec<f64>) = per_seed(metrics, a, metric)
-        .iter()
-        .zip(per_seed(metrics, b, metric))
-        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-        .unzip();
+    let (xs, ys) = both_defined(per_seed(metrics, a, metric), per_seed(metrics, b, metric));
     paired(&xs, &ys, higher_is_better)
+}
+
+/// The seeds where both `a` and `b` are defined: their values, in seed order.
+fn both_defined(a: &[Option<f64>], b: &[Option<f64>]) -> (Vec<f64>, Vec<f64>) {
+    a.iter()
+        .zip(b)
+        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+        .unzip()
 }
 
 /// The verdict of "`a - b` on `metric` is above `threshold`" (or below it), and the comparison.
@@ -236,11 +240,7 @@ pub(crate) fn evaluate(
                     .map(|(i, c)| Some((*i)? + (*c)?))
                     .collect()
             };
-            let (xs, ys): (Vec<f64>, Vec<f64>) = bad(Linear)
-                .into_iter()
-                .zip(bad(Amcbf))
-                .filter_map(|(x, y)| Some((x?, y?)))
-                .unzip();
+            let (xs, ys) = both_defined(&bad(Linear), &bad(Amcbf));
             // Higher is better here: linear's rate minus AM-CBF's, above 0.
             let p = paired(&xs, &ys, true);
             let v = p
@@ -313,11 +313,10 @@ pub(crate) fn adaptation(
             th.collision_slack,
         );
         // The variant's AM-CBF against its own training-scenario runs, seed by seed.
-        let (xs, ys): (Vec<f64>, Vec<f64>) = per_seed(v, Amcbf, Metric::SuccessRate)
-            .iter()
-            .zip(per_seed(&own, Amcbf, Metric::SuccessRate))
-            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-            .unzip();
+        let (xs, ys) = both_defined(
+            per_seed(v, Amcbf, Metric::SuccessRate),
+            per_seed(&own, Amcbf, Metric::SuccessRate),
+        );
         let po = paired(&xs, &ys, true);
         let vo = po.as_ref().map_or(Verdict::Inconclusive, |p| {
             Verdict::above(p.interval, -th.transfer_slack)

@@ -186,21 +186,10 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
-/// Resamples of the percentile bootstrap.
-const BOOTSTRAP_RESAMPLES: usize = 2000;
-
 /// The 95 % percentile-bootstrap interval of the mean over seeds, from a generator with a fixed
 /// seed (so `summary.json` is reproducible). One seed gives the point itself.
 pub(crate) fn bootstrap_ci95(xs: &[f64]) -> [f64; 2] {
-    use rand::{Rng, SeedableRng};
-    let n = xs.len();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(0x5eed_c195);
-    let mut means: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
-        .map(|_| (0..n).map(|_| xs[rng.random_range(0..n)]).sum::<f64>() / n as f64)
-        .collect();
-    means.sort_by(f64::total_cmp);
-    let at = |q: f64| means[((q * (BOOTSTRAP_RESAMPLES - 1) as f64).round()) as usize];
-    [at(0.025), at(0.975)]
+    crate::verdict::bootstrap(xs, 0x5eed_c195, crate::verdict::mean)
 }
 
 /// One metric over seeds.

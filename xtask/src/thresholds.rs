@@ -37,10 +37,10 @@ impl Thresholds {
     /// Reads and checks `path`; an error names the file and the key.
     pub(crate) fn load(path: &Path) -> anyhow::Result<ThresholdsSource> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-        let text = String::from_utf8(bytes.clone())
+        let text = std::str::from_utf8(&bytes)
             .with_context(|| format!("{}: not UTF-8", path.display()))?;
         let t: Thresholds =
-            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            toml::from_str(text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         for (key, v, lo, hi) in [
             ("success", t.success, 0.0, 1.0),
             ("collision_slack", t.collision_slack, 0.0, 1.0),

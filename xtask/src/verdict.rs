@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 /// Resamples of every bootstrap.
 pub(crate) const RESAMPLES: usize = 2000;
 
-/// The seed of every bootstrap's generator.
+/// The seed of the verdicts' bootstraps' generator.
 const BOOTSTRAP_SEED: u64 = 0x5eed_1a7e;
 
 /// A claim's verdict from its interval.
@@ -70,10 +70,10 @@ pub(crate) fn iqm(xs: &[f64]) -> Option<f64> {
 }
 
 /// The 95 % percentile interval of `stat` over bootstrap resamples of `xs` (resampled with
-/// replacement, `RESAMPLES` times).
-fn bootstrap(xs: &[f64], stat: impl Fn(&[f64]) -> f64) -> [f64; 2] {
+/// replacement, `RESAMPLES` times, from a generator seeded with `seed`).
+pub(crate) fn bootstrap(xs: &[f64], seed: u64, stat: impl Fn(&[f64]) -> f64) -> [f64; 2] {
     let n = xs.len();
-    let mut rng = StdRng::seed_from_u64(BOOTSTRAP_SEED);
+    let mut rng = StdRng::seed_from_u64(seed);
     let mut sample = vec![0.0; n];
     let mut stats: Vec<f64> = (0..RESAMPLES)
         .map(|_| {
@@ -92,7 +92,10 @@ fn bootstrap(xs: &[f64], stat: impl Fn(&[f64]) -> f64) -> [f64; 2] {
 /// rliable's stratified bootstrap with one task). `None` for no runs.
 pub(crate) fn iqm_with_interval(xs: &[f64]) -> Option<(f64, [f64; 2])> {
     let point = iqm(xs)?;
-    Some((point, bootstrap(xs, |s| iqm(s).unwrap_or(f64::NAN))))
+    Some((
+        point,
+        bootstrap(xs, BOOTSTRAP_SEED, |s| iqm(s).unwrap_or(f64::NAN)),
+    ))
 }
 
 /// A comparison of method `a` with method `b` on the same seeds.
@@ -118,10 +121,9 @@ pub(crate) fn paired(a: &[f64], b: &[f64], higher_is_better: bool) -> Option<Pai
         return None;
     }
     let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
-    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
     Some(Paired {
         mean_difference: mean(&d),
-        interval: bootstrap(&d, mean),
+        interval: bootstrap(&d, BOOTSTRAP_SEED, mean),
         probability_of_improvement: if higher_is_better {
             probability_of_improvement(a, b)
         } else {
@@ -129,6 +131,11 @@ pub(crate) fn paired(a: &[f64], b: &[f64], higher_is_better: bool) -> Option<Pai
         },
         per_seed: d,
     })
+}
+
+/// The mean of `xs` (NaN for none).
+pub(crate) fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
 }
 
 /// `P(X > Y) + P(X = Y) / 2` for `X` drawn from `a` and `Y` from `b`.
@@ -161,7 +168,6 @@ pub(crate) fn plateaued(
     if window == 0 || curve.len() < 2 * window || eval_every == 0 {
         return None;
     }
-    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
     let last = mean(&curve[curve.len() - window..]);
     let before = mean(&curve[curve.len() - 2 * window..curve.len() - window]);
     let episodes = (window * eval_every) as f64;
