@@ -173,13 +173,19 @@ fn second_order_car_h0_and_h3() {
     check("feasibility", 3, x0);
 }
 
-/// With the filter in the environment (`shielded`), `J_0` is the critic of the actor's own
-/// proposal, `mean Q(o, mu(o))`, even where the filter would act; with it in the learner, it is
-/// the critic of the filtered action, which differs there.
-#[test]
-fn a_shielded_learner_leaves_the_filter_out_of_its_objective() {
-    let mut s = load("optimality");
-    s.class_k.init = ClassKInit::Random;
+/// The first-order car's world, a small actor pushed forward (its first output's bias set to
+/// `push`, so that it drives at the obstacle) and a critic, drawn in that order from seed 2;
+/// the generator comes back for whatever else a test draws.
+struct Small {
+    s: Scenario,
+    env: Env,
+    filter: SafetyFilter,
+    actor: Actor,
+    critic: Critic,
+    rng: StdRng,
+}
+
+fn small(s: Scenario, push: f64) -> Small {
     let env = Env::new(&s);
     let filter = SafetyFilter::new(&s);
     let mut rng = StdRng::seed_from_u64(2);
@@ -189,20 +195,51 @@ fn a_shielded_learner_leaves_the_filter_out_of_its_objective() {
     };
     let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
     let last = actor.params().len() - 1;
-    actor.params_mut()[last][(0, 0)] = 1.5;
+    actor.params_mut()[last][(0, 0)] = push;
     let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    Small {
+        s,
+        env,
+        filter,
+        actor,
+        critic,
+        rng,
+    }
+}
+
+/// The learner's world for these tests: discount 0.9, reward scale 0.1, the filter in the
+/// learner's model or (`filtered` false, as for `shielded`) in the environment.
+fn world<'a>(env: &'a Env, filter: &'a SafetyFilter, filtered: bool) -> World<'a> {
+    World {
+        env,
+        filter,
+        gamma: 0.9,
+        reward_scale: 0.1,
+        filtered,
+    }
+}
+
+/// With the filter in the environment (`shielded`), `J_0` is the critic of the actor's own
+/// proposal, `mean Q(o, mu(o))`, even where the filter would act; with it in the learner, it is
+/// the critic of the filtered action, which differs there.
+#[test]
+fn a_shielded_learner_leaves_the_filter_out_of_its_objective() {
+    let mut s = load("optimality");
+    s.class_k.init = ClassKInit::Random;
+    let Small {
+        s,
+        env,
+        filter,
+        actor,
+        critic,
+        mut rng,
+    } = small(s, 1.5);
     let kappa = s.class_k_networks(&mut rng).unwrap();
     let x0 = Mat::from_fn(3, 2, |i, j| [[-0.05, -0.05, 0.8], [-0.2, 0.1, 0.5]][j][i]);
     let goal = Mat::from_fn(3, 2, |i, j| [2.0, 2.2, 0.785][i] - 0.1 * j as f64);
     assert!(acting_columns(&env, &filter, &actor, &kappa, &x0, &goal, 0)[0] > 0);
     let j = |filtered: bool| {
-        let world = World {
-            env: &env,
-            filter: &filter,
-            gamma: 0.99,
-            reward_scale: 0.1,
-            filtered,
-        };
+        let world = world(&env, &filter, filtered);
         let mut t = Tape::inference();
         let (a, k, c) = (
             Bound::frozen(&actor, &mut t),
@@ -234,29 +271,19 @@ fn a_shielded_learner_leaves_the_filter_out_of_its_objective() {
 /// crash cost's sign.
 #[test]
 fn j_h_has_the_value_of_its_terms() {
-    let s = load("optimality");
-    let env = Env::new(&s);
-    let filter = SafetyFilter::new(&s);
-    let mut rng = StdRng::seed_from_u64(2);
-    let limits = ActionLimits::Box {
-        lower: vec![-1.0; 3],
-        upper: vec![1.0; 3],
-    };
-    let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
-    let last = actor.params().len() - 1;
-    actor.params_mut()[last][(0, 0)] = 3.0;
-    let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    let Small {
+        s,
+        env,
+        filter,
+        actor,
+        critic,
+        ..
+    } = small(load("optimality"), 3.0);
     let kappa = s.linear_class_k().unwrap();
-    let world = World {
-        env: &env,
-        filter: &filter,
-        gamma: 0.9,
-        reward_scale: 0.1,
-        filtered: false,
-    };
+    let world = world(&env, &filter, false);
     let (w, penalty) = (s.training.safety_weight, s.reward.crash_penalty);
     assert!(w > 0.0 && penalty > 0.0);
-    // Column 0 far from the obstacle (centre (0.5, 0.5), radius 0.7); column 1 just outside it,
+    // One start far from the obstacle (centre (0.5, 0.5), radius 0.7), one just outside it,
     // heading for its centre.
     let x0 = Mat::from_fn(3, 1, |i, _| [-0.9, -0.5, 0.0][i]);
     let crash = Mat::from_fn(3, 1, |i, _| [0.5 - 0.71 * 0.6, 0.5 - 0.71 * 0.8, 0.927][i]);
@@ -324,26 +351,16 @@ fn j_h_has_the_value_of_its_terms() {
 /// barrier values' Jacobian carries the gradient of `-w d_1`), against finite differences.
 #[test]
 fn the_safety_term_differentiates_where_the_car_is_inside_the_obstacle() {
-    let s = load("optimality");
-    let env = Env::new(&s);
-    let filter = SafetyFilter::new(&s);
-    let mut rng = StdRng::seed_from_u64(2);
-    let limits = ActionLimits::Box {
-        lower: vec![-1.0; 3],
-        upper: vec![1.0; 3],
-    };
-    let mut actor = Actor::new(env.obs_dim(), &[6, 5], limits, &mut rng).unwrap();
-    let last = actor.params().len() - 1;
-    actor.params_mut()[last][(0, 0)] = 1.0;
-    let critic = Critic::new(env.obs_dim(), 3, &[6, 5], &mut rng).unwrap();
+    let Small {
+        s,
+        env,
+        filter,
+        actor,
+        critic,
+        ..
+    } = small(load("optimality"), 1.0);
     let kappa = s.linear_class_k().unwrap();
-    let world = World {
-        env: &env,
-        filter: &filter,
-        gamma: 0.9,
-        reward_scale: 0.1,
-        filtered: false,
-    };
+    let world = world(&env, &filter, false);
     let crash = Mat::from_fn(3, 1, |i, _| [0.5 - 0.71 * 0.6, 0.5 - 0.71 * 0.8, 0.927][i]);
     let goal = Mat::from_fn(3, 1, |i, _| [2.0, 2.2, 0.785][i]);
     let na = actor.params().len();
