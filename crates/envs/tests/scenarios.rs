@@ -61,7 +61,11 @@ fn semantic_errors_carry_line_and_column() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    // A fixed seed: the same cases on every run (and in CI), like every other generator here.
+    #![proptest_config(ProptestConfig {
+        rng_seed: proptest::test_runner::RngSeed::Fixed(2),
+        ..ProptestConfig::with_cases(256)
+    })]
 
     #[test]
     fn no_input_panics(text in ".{0,400}") {

@@ -13,11 +13,19 @@ use rand::{Rng, SeedableRng};
 fn random_net(seed: u64, activation: MonotoneActivation) -> ClassKNet {
     let mut rng = StdRng::seed_from_u64(seed);
     let mut net = ClassKNet::new(&[7, 7], activation, 1e-3, &mut rng).unwrap();
-    // Spread the weights well beyond the initial range, signs included.
+    // Spread the weights well beyond the initial range, signs included. The network uses the
+    // weights' absolute values, whose kink at 0 a central difference of step 1e-5 straddles when
+    // a weight lies within 1e-5 of it (a drawn weight of 6.6e-6 made a gradient check fail), so
+    // every magnitude is at least 0.05.
     for p in net.params_mut() {
         for j in 0..p.ncols() {
             for i in 0..p.nrows() {
-                p[(i, j)] = rng.random_range(-3.0..3.0);
+                let magnitude = rng.random_range(0.05..3.0);
+                p[(i, j)] = if rng.random_bool(0.5) {
+                    magnitude
+                } else {
+                    -magnitude
+                };
             }
         }
     }
@@ -33,7 +41,11 @@ fn activation(k: u8) -> MonotoneActivation {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    // A fixed seed: the same cases on every run (and in CI), like every other generator here.
+    #![proptest_config(ProptestConfig {
+        rng_seed: proptest::test_runner::RngSeed::Fixed(1),
+        ..ProptestConfig::with_cases(64)
+    })]
 
     #[test]
     fn class_k_value_alone_is_the_same_bits(seed in any::<u64>(), act in 0u8..3, bound in any::<bool>()) {

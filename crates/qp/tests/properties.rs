@@ -30,7 +30,11 @@ fn close(analytic: f64, numeric: f64, what: &str) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(200))]
+    // A fixed seed: the same cases on every run (and in CI), like every other generator here.
+    #![proptest_config(ProptestConfig {
+        rng_seed: proptest::test_runner::RngSeed::Fixed(3),
+        ..ProptestConfig::with_cases(200)
+    })]
 
     #[test]
     fn kkt_residuals_are_small(seed in any::<u64>(), n in 2usize..7, m in 0usize..6, with_box in any::<bool>(), with_norm in any::<bool>()) {

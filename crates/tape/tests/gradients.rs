@@ -46,7 +46,11 @@ fn assert_close(name: &str, inputs: &[Mat<f64>], build: impl Fn(&mut Tape, &[Var
 type UnaryFn = fn(&mut Tape, Var) -> Var;
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(24))]
+    // A fixed seed: the same cases on every run (and in CI), like every other generator here.
+    #![proptest_config(ProptestConfig {
+        rng_seed: proptest::test_runner::RngSeed::Fixed(4),
+        ..ProptestConfig::with_cases(24)
+    })]
 
     #[test]
     fn unary_ops(seed in any::<u64>(), r in 1usize..5, c in 1usize..5) {
