@@ -381,3 +381,62 @@ fn the_safety_term_differentiates_where_the_car_is_inside_the_obstacle() {
     );
     assert!(err < 1e-5, "{result:?}");
 }
+
+/// The count of relaxed (infeasible) filter solves that `multi_step_objective` returns: a start
+/// at the obstacle's centre, where no action can raise the barrier (its gradient is zero there),
+/// and one far from it, counted against the filter's own report at each state of the rollout.
+#[test]
+fn j_h_counts_the_infeasible_filter_solves_along_its_rollout() {
+    let Small {
+        s,
+        env,
+        mut filter,
+        actor,
+        critic,
+        ..
+    } = small(load("optimality"), 1.0);
+    let kappa = s.linear_class_k().unwrap();
+    let x0 = Mat::from_fn(3, 2, |i, j| [[0.5, 0.5, 0.3], [-0.9, -0.5, 0.0]][j][i]);
+    let goal = Mat::from_fn(3, 2, |i, _| [2.0, 2.2, 0.785][i]);
+    let count = |filter: &SafetyFilter, horizon: usize| {
+        let world = world(&env, filter, true);
+        let mut t = Tape::inference();
+        let (a, k, c) = (
+            Bound::frozen(&actor, &mut t),
+            Bound::frozen(&kappa, &mut t),
+            Bound::frozen(&critic, &mut t),
+        );
+        multi_step_objective(&mut t, &world, &a, &k, &c, &x0, &goal, horizon).1
+    };
+    // The filter's own report, state by state, along the same rollout.
+    let mut reported = Vec::new();
+    let mut x = x0.clone();
+    for _ in 0..2 {
+        let mut relaxed = 0;
+        let mut next = x.clone();
+        for j in 0..2 {
+            let xj: Vec<f64> = (0..3).map(|i| x[(i, j)]).collect();
+            let mut t = Tape::inference();
+            let (xv, g) = (
+                t.constant(Mat::from_fn(3, 1, |i, _| xj[i])),
+                t.constant(Mat::from_fn(3, 1, |i, _| goal[(i, j)])),
+            );
+            let o = observe_on_tape(&mut t, env.features(), xv, g);
+            let u_rl = actor.forward_frozen(&mut t, o);
+            let u_rl: Vec<f64> = (0..3).map(|i| t.value(u_rl)[(i, 0)]).collect();
+            let f = filter.filter(&xj, &u_rl, &kappa);
+            relaxed += usize::from(f.infeasible);
+            let u = t.constant(Mat::from_fn(3, 1, |i, _| f.u[i]));
+            let x1 = step_on_tape(&mut t, env.car(), env.stepper(), xv, u);
+            for i in 0..3 {
+                next[(i, j)] = t.value(x1)[(i, 0)];
+            }
+        }
+        reported.push(relaxed);
+        x = next;
+    }
+    eprintln!("relaxed solves per step: {reported:?}");
+    assert_eq!(reported[0], 1, "only the start at the centre is infeasible");
+    assert_eq!(count(&filter, 0), reported[0]);
+    assert_eq!(count(&filter, 1), reported[0] + reported[1]);
+}

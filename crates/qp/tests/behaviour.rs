@@ -298,3 +298,89 @@ fn batches_below_and_above_the_parallel_threshold_agree_on_every_thread_count() 
         }
     }
 }
+
+/// `u_rl = (1, 0.5)` filtered by `u_0 <= 0` (active: `u* = (0, 0.5)`).
+fn one_active_row() -> QpProblem {
+    QpProblem::filter(
+        &[1.0, 0.5],
+        Mat::from_fn(1, 2, |_, j| if j == 0 { 1.0 } else { 0.0 }),
+        vec![0.0],
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_non_finite_upstream_gradient_or_an_unsolved_instance_gives_a_zero_gradient() {
+    let mut layer = QpLayer::new(QpSettings::default());
+    let p = one_active_row();
+    let sol = layer.solve(&p);
+    assert_eq!(sol.status, QpStatus::Solved);
+    // With a finite upstream gradient the active row carries one.
+    let g = layer.backward(&p, &sol, &[1.0, 1.0]);
+    assert!(g.h[0].abs() > 0.1 && g.q[1].abs() > 0.1, "{g:?}");
+    let is_zero = |g: &amcbf_qp::QpGradient| {
+        g.q.iter().chain(&g.h).all(|&x| x == 0.0)
+            && (0..2).all(|j| g.G[(0, j)] == 0.0 && (0..2).all(|i| g.Q[(i, j)] == 0.0))
+    };
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let g = layer.backward(&p, &sol, &[1.0, bad]);
+        assert!(is_zero(&g), "grad_u with {bad}: {g:?}");
+    }
+    // An infeasible instance solved without relaxation has no point to differentiate at.
+    let p = infeasible();
+    let sol = layer.solve(&p);
+    assert_eq!(sol.status, QpStatus::Infeasible);
+    let g = layer.backward(&p, &sol, &[1.0, 1.0]);
+    assert!(is_zero(&g), "{g:?}");
+    assert!(g
+        .lower
+        .unwrap()
+        .iter()
+        .chain(&g.upper.unwrap())
+        .all(|&x| x == 0.0));
+}
+
+#[test]
+fn dependent_active_rows_give_the_gradient_of_one_row() {
+    // The row `u_0 <= 0` twice: both are active, the KKT matrix is singular, and the backward
+    // pass solves it regularised. The gradient with respect to q equals that of the single row,
+    // and the two rows share the single row's dL/dh between them. Clarabel (an interior-point
+    // method) splits the multiplier between the two rows; the active-set backend would put it
+    // on one.
+    let mut layer = QpLayer::new(QpSettings {
+        backend: Backend::Clarabel,
+        ..QpSettings::default()
+    });
+    let single = one_active_row();
+    let double = QpProblem::filter(
+        &[1.0, 0.5],
+        Mat::from_fn(2, 2, |_, j| if j == 0 { 1.0 } else { 0.0 }),
+        vec![0.0, 0.0],
+    )
+    .unwrap();
+    let w = [0.8, -0.3];
+    let s1 = layer.solve(&single);
+    let s2 = layer.solve(&double);
+    assert!(
+        s2.lambda.iter().all(|&l| l > 1e-3),
+        "both rows active: {:?}",
+        s2.lambda
+    );
+    let g1 = layer.backward(&single, &s1, &w);
+    let g2 = layer.backward(&double, &s2, &w);
+    assert!(g1.h[0].abs() > 0.1, "{g1:?}");
+    for j in 0..2 {
+        assert!(
+            (g1.q[j] - g2.q[j]).abs() < 1e-6,
+            "dq {:?} vs {:?}",
+            g1.q,
+            g2.q
+        );
+    }
+    assert!(
+        (g2.h[0] + g2.h[1] - g1.h[0]).abs() < 1e-6,
+        "dh {:?} vs {:?}",
+        g2.h,
+        g1.h
+    );
+}
