@@ -1,17 +1,18 @@
 #![doc = include_str!("../README.md")]
 //!
-//! The compiled core of the Python package `amcbf_qp` (`amcbf_qp._core`). The package's Python
-//! side (`python/amcbf_qp/__init__.py`) checks and broadcasts the arguments and hands this module
-//! flat, C-ordered float64 buffers of a batch of `b` instances with `n` variables and `m` rows of
-//! `G`; this module builds the [`QpProblem`]s, solves and differentiates them on a
-//! [`BatchLayer`] with the GIL released, and returns flat buffers again.
+//! The compiled core of the Python package `amcbf_qp` (`amcbf_qp._core`). It takes float64
+//! numpy arrays (the package's Python side converts anything else first), checks their shapes,
+//! builds the [`QpProblem`]s of one instance or a batch (an argument with a leading batch
+//! dimension has one part per instance, one without it is shared), solves and differentiates
+//! them on a [`BatchLayer`] with the GIL released, and returns numpy arrays.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use amcbf_qp::{Backend, BatchLayer, QpProblem, QpSettings, QpSolution, RelaxRows, Relaxation};
 use faer::Mat;
-use numpy::{PyArray1, PyReadonlyArray1};
+use numpy::ndarray::{ArrayD, IxDyn};
+use numpy::{PyArray, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
@@ -24,83 +25,166 @@ create_exception!(
     "An instance has no solution to differentiate (infeasible without a relaxation, or the solver failed)."
 );
 
-/// One batch of instances as flat, C-ordered buffers (checked for length by [`Batch::read`]).
-struct Batch<'a> {
+/// One argument: its values in C order and, when it has a leading batch dimension, its size.
+struct Part {
+    values: Vec<f64>,
+    batch: Option<usize>,
+    /// Values of one instance.
+    len: usize,
+}
+
+impl Part {
+    /// Instance `k`'s values (the shared ones when the part has no batch dimension).
+    fn of(&self, k: usize) -> &[f64] {
+        let k = if self.batch.is_some() { k } else { 0 };
+        &self.values[k * self.len..(k + 1) * self.len]
+    }
+}
+
+fn dims(shape: &[usize]) -> String {
+    match shape {
+        [] => "()".to_owned(),
+        [a] => format!("({a},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+/// Reads `a` as a part of one instance's shape `want`, or of `(batch,) + want`.
+fn part(
+    name: &str,
+    a: &PyReadonlyArrayDyn<'_, f64>,
+    want: &[usize],
+    n: usize,
+    m: usize,
+) -> PyResult<Part> {
+    let shape = a.shape();
+    let batch = if shape == want {
+        None
+    } else if shape.len() == want.len() + 1 && &shape[1..] == want {
+        Some(shape[0])
+    } else {
+        let each: Vec<String> = want.iter().map(usize::to_string).collect();
+        let batched = format!("(batch, {})", each.join(", ")).replace(", )", ",)");
+        return Err(PyValueError::new_err(format!(
+            "{name} has shape {}, expected {} or {batched} (n = {n} from q, m = {m} from G)",
+            dims(shape),
+            dims(want)
+        )));
+    };
+    Ok(Part {
+        values: a.as_array().iter().copied().collect(),
+        batch,
+        len: want.iter().product(),
+    })
+}
+
+/// The arguments of one call, checked: `b` instances (1 without a batch dimension) of `n`
+/// variables and `m` rows of `G`.
+struct Batch {
+    batched: bool,
     b: usize,
     n: usize,
     m: usize,
-    q_mat: &'a [f64],
-    q: &'a [f64],
-    g: &'a [f64],
-    h: &'a [f64],
-    lower: Option<&'a [f64]>,
-    upper: Option<&'a [f64]>,
-    norm_bound: Option<&'a [f64]>,
+    parts: Vec<(&'static str, Option<Part>)>,
 }
 
-fn slice<'a>(name: &str, a: &'a PyReadonlyArray1<'_, f64>, len: usize) -> PyResult<&'a [f64]> {
-    let s = a
-        .as_slice()
-        .map_err(|e| PyValueError::new_err(format!("{name}: {e}")))?;
-    if s.len() != len {
-        return Err(PyValueError::new_err(format!(
-            "{name} has {} values, expected {len}",
-            s.len()
-        )));
-    }
-    Ok(s)
-}
+type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
 
-impl<'a> Batch<'a> {
-    #[allow(clippy::too_many_arguments, non_snake_case)]
-    fn read(
-        dims: (usize, usize, usize),
-        Q: &'a PyReadonlyArray1<'_, f64>,
-        q: &'a PyReadonlyArray1<'_, f64>,
-        G: &'a PyReadonlyArray1<'_, f64>,
-        h: &'a PyReadonlyArray1<'_, f64>,
-        lower: &'a Option<PyReadonlyArray1<'_, f64>>,
-        upper: &'a Option<PyReadonlyArray1<'_, f64>>,
-        norm_bound: &'a Option<PyReadonlyArray1<'_, f64>>,
-    ) -> PyResult<Self> {
-        let (b, n, m) = dims;
-        let opt = |name: &str, a: &'a Option<PyReadonlyArray1<'_, f64>>, len: usize| {
-            a.as_ref().map(|a| slice(name, a, len)).transpose()
+impl Batch {
+    #[allow(non_snake_case)]
+    fn read(args: [(&'static str, Option<&Array<'_>>); 8]) -> PyResult<Self> {
+        let [(_, q_mat), (_, q), (_, g), _, _, _, _, _] = args;
+        let (Some(_), Some(q)) = (q_mat, q) else {
+            return Err(PyValueError::new_err("Q and q are required"));
         };
+        let qs = q.shape();
+        if !(1..=2).contains(&qs.len()) || qs[qs.len() - 1] == 0 {
+            return Err(PyValueError::new_err(format!(
+                "q must have shape (n,) or (batch, n) with n >= 1, got {}",
+                dims(qs)
+            )));
+        }
+        let n = qs[qs.len() - 1];
+        let m = match g {
+            Some(g) if (2..=3).contains(&g.ndim()) => g.shape()[g.ndim() - 2],
+            Some(g) => {
+                return Err(PyValueError::new_err(format!(
+                    "G must have shape (m, n) or (batch, m, n), got {}",
+                    dims(g.shape())
+                )))
+            }
+            None => 0,
+        };
+        let mut parts = Vec::with_capacity(8);
+        for (name, a) in args {
+            let want: &[usize] = match name {
+                "Q" => &[n, n],
+                "G" => &[m, n],
+                "h" => &[m],
+                "norm_bound" => &[],
+                _ => &[n],
+            };
+            parts.push((name, a.map(|a| part(name, a, want, n, m)).transpose()?));
+        }
+        let sizes: Vec<(&str, usize)> = parts
+            .iter()
+            .filter_map(|(name, p)| Some((*name, p.as_ref()?.batch?)))
+            .collect();
+        if sizes.iter().any(|&(_, s)| s != sizes[0].1) {
+            let list: Vec<String> = sizes.iter().map(|(k, s)| format!("{k} has {s}")).collect();
+            return Err(PyValueError::new_err(format!(
+                "batch sizes differ: {}",
+                list.join(", ")
+            )));
+        }
         Ok(Self {
-            b,
+            batched: !sizes.is_empty(),
+            b: sizes.first().map_or(1, |s| s.1),
             n,
             m,
-            q_mat: slice("Q", Q, b * n * n)?,
-            q: slice("q", q, b * n)?,
-            g: slice("G", G, b * m * n)?,
-            h: slice("h", h, b * m)?,
-            lower: opt("lower", lower, b * n)?,
-            upper: opt("upper", upper, b * n)?,
-            norm_bound: opt("norm_bound", norm_bound, b)?,
+            parts,
         })
     }
 
+    fn get(&self, name: &str) -> Option<&Part> {
+        self.parts
+            .iter()
+            .find(|(k, _)| *k == name)
+            .and_then(|(_, p)| p.as_ref())
+    }
+
     /// The instances, each validated by [`QpProblem::from_parts`]; an error names the instance
-    /// when there is more than one.
+    /// in a batch.
     fn problems(&self) -> PyResult<Vec<QpProblem>> {
         let (n, m) = (self.n, self.m);
+        let (q_mat, q) = (
+            self.get("Q").expect("checked"),
+            self.get("q").expect("checked"),
+        );
+        let (g, h) = (self.get("G"), self.get("h"));
+        let (lower, upper, norm) = (self.get("lower"), self.get("upper"), self.get("norm_bound"));
         (0..self.b)
             .map(|k| {
-                let part = |v: &[f64], len: usize| v[k * len..(k + 1) * len].to_vec();
-                let qm = &self.q_mat[k * n * n..(k + 1) * n * n];
-                let gm = &self.g[k * m * n..(k + 1) * m * n];
+                let qk = q_mat.of(k);
+                let gk = g.map_or(&[][..], |g| g.of(k));
                 QpProblem::from_parts(
-                    Mat::from_fn(n, n, |i, j| qm[i * n + j]),
-                    part(self.q, n),
-                    Mat::from_fn(m, n, |i, j| gm[i * n + j]),
-                    part(self.h, m),
-                    self.lower.map(|v| part(v, n)),
-                    self.upper.map(|v| part(v, n)),
-                    self.norm_bound.map(|v| v[k]),
+                    Mat::from_fn(n, n, |i, j| qk[i * n + j]),
+                    q.of(k).to_vec(),
+                    Mat::from_fn(m, n, |i, j| gk[i * n + j]),
+                    h.map_or(Vec::new(), |h| h.of(k).to_vec()),
+                    lower.map(|p| p.of(k).to_vec()),
+                    upper.map(|p| p.of(k).to_vec()),
+                    norm.map(|p| p.of(k)[0]),
                 )
                 .map_err(|e| {
-                    PyValueError::new_err(if self.b > 1 {
+                    PyValueError::new_err(if self.batched {
                         format!("instance {k}: {e}")
                     } else {
                         e.to_string()
@@ -109,6 +193,33 @@ impl<'a> Batch<'a> {
             })
             .collect()
     }
+
+    /// `values` (`b` instances of `shape` each) as one numpy array, with the batch dimension
+    /// when the call had one.
+    fn array<'py>(&self, py: Python<'py>, values: Vec<f64>, shape: &[usize]) -> Bound<'py, PyAny> {
+        let full = if self.batched {
+            [&[self.b][..], shape].concat()
+        } else {
+            shape.to_vec()
+        };
+        let a =
+            ArrayD::from_shape_vec(IxDyn(&full), values).expect("lengths match by construction");
+        PyArray::from_owned_array(py, a).into_any()
+    }
+
+    /// The statuses: one word, or a list in a batch.
+    fn statuses<'py>(
+        &self,
+        py: Python<'py>,
+        solutions: &[QpSolution],
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let words: Vec<&str> = solutions.iter().map(status).collect();
+        if self.batched {
+            Ok(words.into_pyobject(py)?.into_any())
+        } else {
+            Ok(words[0].into_pyobject(py)?.into_any())
+        }
+    }
 }
 
 /// One [`BatchLayer`] per (backend, threads), built on first use and kept: its Clarabel
@@ -116,8 +227,14 @@ impl<'a> Batch<'a> {
 fn layer(backend: &str, threads: usize) -> PyResult<Arc<BatchLayer>> {
     type Layers = HashMap<(String, usize), Arc<BatchLayer>>;
     static LAYERS: OnceLock<Mutex<Layers>> = OnceLock::new();
-    let key = (backend.to_owned(), threads);
-    let backend = match backend {
+    let mut layers = LAYERS
+        .get_or_init(Mutex::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    if let Some(l) = layers.get(&(backend.to_owned(), threads)) {
+        return Ok(l.clone());
+    }
+    let kind = match backend {
         "auto" => Backend::Auto,
         "clarabel" => Backend::Clarabel,
         "fast" => Backend::Fast,
@@ -130,30 +247,22 @@ fn layer(backend: &str, threads: usize) -> PyResult<Arc<BatchLayer>> {
     if threads == 0 {
         return Err(PyValueError::new_err("threads must be at least 1, got 0"));
     }
-    let mut layers = LAYERS
-        .get_or_init(Mutex::default)
-        .lock()
-        .unwrap_or_else(|e| e.into_inner());
-    if let Some(l) = layers.get(&key) {
-        return Ok(l.clone());
-    }
     let settings = QpSettings {
-        backend,
+        backend: kind,
         ..QpSettings::default()
     };
     let l = Arc::new(
         BatchLayer::new(settings, threads).map_err(|e| PyValueError::new_err(e.to_string()))?,
     );
-    layers.insert(key, l.clone());
+    layers.insert((backend.to_owned(), threads), l.clone());
     Ok(l)
 }
 
 /// The relaxation asked for: `None`, or the penalties and (optionally) the rows of `G` that may
 /// be relaxed.
-fn relaxation(
-    relax: Option<(f64, f64, Option<Vec<usize>>)>,
-    m: usize,
-) -> PyResult<Option<Relaxation>> {
+type RelaxArg = Option<(f64, f64, Option<Vec<usize>>)>;
+
+fn relaxation(relax: RelaxArg, m: usize) -> PyResult<Option<Relaxation>> {
     let Some((linear, quadratic, rows)) = relax else {
         return Ok(None);
     };
@@ -183,8 +292,8 @@ fn status(sol: &QpSolution) -> &'static str {
     }
 }
 
-/// The minimisers, flat (`NaN` where an instance has no solution), and the statuses.
-fn minimisers(solutions: &[QpSolution], n: usize) -> (Vec<f64>, Vec<&'static str>) {
+/// The minimisers, flat (`NaN` where an instance has no solution).
+fn minimisers(solutions: &[QpSolution], n: usize) -> Vec<f64> {
     let mut u = Vec::with_capacity(solutions.len() * n);
     for s in solutions {
         if s.status.has_solution() {
@@ -193,66 +302,86 @@ fn minimisers(solutions: &[QpSolution], n: usize) -> (Vec<f64>, Vec<&'static str
             u.extend(std::iter::repeat_n(f64::NAN, n));
         }
     }
-    (u, solutions.iter().map(status).collect())
+    u
 }
 
-/// What a call returns: `u` (flat), the statuses, and its own third part.
-type Solved<'py, T> = (Bound<'py, PyArray1<f64>>, Vec<&'static str>, T);
-
-/// Solves a batch: returns `u` (flat, `b * n`; `NaN` for an instance without a solution) and
-/// one status per instance.
+/// Solves one instance or a batch: returns `(u, status)`, `u` `NaN` for an instance without a
+/// solution.
 #[pyfunction]
-#[pyo3(signature = (dims, Q, q, G, h, lower, upper, norm_bound, relax, backend, threads))]
+#[pyo3(signature = (Q, q, G, h, lower, upper, norm_bound, relax, backend, threads))]
 #[allow(clippy::too_many_arguments, non_snake_case)]
 fn solve<'py>(
     py: Python<'py>,
-    dims: (usize, usize, usize),
-    Q: PyReadonlyArray1<'py, f64>,
-    q: PyReadonlyArray1<'py, f64>,
-    G: PyReadonlyArray1<'py, f64>,
-    h: PyReadonlyArray1<'py, f64>,
-    lower: Option<PyReadonlyArray1<'py, f64>>,
-    upper: Option<PyReadonlyArray1<'py, f64>>,
-    norm_bound: Option<PyReadonlyArray1<'py, f64>>,
-    relax: Option<(f64, f64, Option<Vec<usize>>)>,
+    Q: Option<Array<'py>>,
+    q: Option<Array<'py>>,
+    G: Option<Array<'py>>,
+    h: Option<Array<'py>>,
+    lower: Option<Array<'py>>,
+    upper: Option<Array<'py>>,
+    norm_bound: Option<Array<'py>>,
+    relax: RelaxArg,
     backend: &str,
     threads: usize,
-) -> PyResult<Solved<'py, ()>> {
-    let batch = Batch::read(dims, &Q, &q, &G, &h, &lower, &upper, &norm_bound)?;
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let batch = Batch::read([
+        ("Q", Q.as_ref()),
+        ("q", q.as_ref()),
+        ("G", G.as_ref()),
+        ("h", h.as_ref()),
+        ("lower", lower.as_ref()),
+        ("upper", upper.as_ref()),
+        ("norm_bound", norm_bound.as_ref()),
+        ("grad_u", None),
+    ])?;
     let problems = batch.problems()?;
     let relax = relaxation(relax, batch.m)?;
     let layer = layer(backend, threads)?;
     let solutions = py.detach(|| layer.solve(&problems, relax.as_ref()));
-    let (u, statuses) = minimisers(&solutions, batch.n);
-    Ok((PyArray1::from_vec(py, u), statuses, ()))
+    let u = batch.array(py, minimisers(&solutions, batch.n), &[batch.n]);
+    Ok((u, batch.statuses(py, &solutions)?))
 }
 
-/// Solves a batch and differentiates `sum_k grad_u[k]^T u*_k`: returns `u`, the statuses and a
-/// dict of flat gradients with the keys of the `qp_json` example (`Q` treating every entry as
+/// Solves one instance or a batch and differentiates `sum_k grad_u[k]^T u*_k`: returns a dict
+/// of gradients with the keys of the `qp_json` example (`Q` treating every entry as
 /// independent, `Q_sym` for a symmetric parametrisation, `q`, `G`, `h`, and `lower`, `upper`,
-/// `norm_bound` where the problem has them). An instance without a solution has a zero gradient.
+/// `norm_bound`, `None` where the problem has no such part), plus `u` and `status`. An instance
+/// without a solution has a zero gradient.
 #[pyfunction]
-#[pyo3(signature = (dims, Q, q, G, h, lower, upper, norm_bound, grad_u, relax, backend, threads))]
+#[pyo3(signature = (Q, q, G, h, lower, upper, norm_bound, grad_u, relax, backend, threads))]
 #[allow(clippy::too_many_arguments, non_snake_case)]
 fn vjp<'py>(
     py: Python<'py>,
-    dims: (usize, usize, usize),
-    Q: PyReadonlyArray1<'py, f64>,
-    q: PyReadonlyArray1<'py, f64>,
-    G: PyReadonlyArray1<'py, f64>,
-    h: PyReadonlyArray1<'py, f64>,
-    lower: Option<PyReadonlyArray1<'py, f64>>,
-    upper: Option<PyReadonlyArray1<'py, f64>>,
-    norm_bound: Option<PyReadonlyArray1<'py, f64>>,
-    grad_u: PyReadonlyArray1<'py, f64>,
-    relax: Option<(f64, f64, Option<Vec<usize>>)>,
+    Q: Option<Array<'py>>,
+    q: Option<Array<'py>>,
+    G: Option<Array<'py>>,
+    h: Option<Array<'py>>,
+    lower: Option<Array<'py>>,
+    upper: Option<Array<'py>>,
+    norm_bound: Option<Array<'py>>,
+    grad_u: Array<'py>,
+    relax: RelaxArg,
     backend: &str,
     threads: usize,
-) -> PyResult<Solved<'py, Bound<'py, PyDict>>> {
-    let batch = Batch::read(dims, &Q, &q, &G, &h, &lower, &upper, &norm_bound)?;
+) -> PyResult<Bound<'py, PyDict>> {
+    let batch = Batch::read([
+        ("Q", Q.as_ref()),
+        ("q", q.as_ref()),
+        ("G", G.as_ref()),
+        ("h", h.as_ref()),
+        ("lower", lower.as_ref()),
+        ("upper", upper.as_ref()),
+        ("norm_bound", norm_bound.as_ref()),
+        ("grad_u", Some(&grad_u)),
+    ])?;
     let (b, n, m) = (batch.b, batch.n, batch.m);
-    let grad_u = slice("grad_u", &grad_u, b * n)?;
-    let grads_u: Vec<Vec<f64>> = grad_u.chunks(n).map(<[f64]>::to_vec).collect();
+    let g_u = batch.get("grad_u").expect("given");
+    if let Some(i) = g_u.values.iter().position(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err(format!(
+            "grad_u holds a non-finite value {} at flat index {i}",
+            g_u.values[i]
+        )));
+    }
+    let grads_u: Vec<Vec<f64>> = (0..b).map(|k| g_u.of(k).to_vec()).collect();
     let problems = batch.problems()?;
     let relax = relaxation(relax, m)?;
     let layer = layer(backend, threads)?;
@@ -261,7 +390,6 @@ fn vjp<'py>(
         let grads = layer.backward(&problems, &solutions, &grads_u);
         (solutions, grads)
     });
-    let (u, statuses) = minimisers(&solutions, n);
     let flat = |m: &Mat<f64>, out: &mut Vec<f64>| {
         for i in 0..m.nrows() {
             for j in 0..m.ncols() {
@@ -291,22 +419,19 @@ fn vjp<'py>(
         }
     }
     let out = PyDict::new(py);
-    out.set_item("Q", PyArray1::from_vec(py, dq_mat))?;
-    out.set_item("Q_sym", PyArray1::from_vec(py, dq_sym))?;
-    out.set_item("q", PyArray1::from_vec(py, dq))?;
-    out.set_item("G", PyArray1::from_vec(py, dg))?;
-    out.set_item("h", PyArray1::from_vec(py, dh))?;
-    let has_box = batch.lower.is_some();
-    out.set_item("lower", has_box.then(|| PyArray1::from_vec(py, dlower)))?;
-    out.set_item("upper", has_box.then(|| PyArray1::from_vec(py, dupper)))?;
-    out.set_item(
-        "norm_bound",
-        batch
-            .norm_bound
-            .is_some()
-            .then(|| PyArray1::from_vec(py, dnorm)),
-    )?;
-    Ok((PyArray1::from_vec(py, u), statuses, out))
+    out.set_item("Q", batch.array(py, dq_mat, &[n, n]))?;
+    out.set_item("Q_sym", batch.array(py, dq_sym, &[n, n]))?;
+    out.set_item("q", batch.array(py, dq, &[n]))?;
+    out.set_item("G", batch.array(py, dg, &[m, n]))?;
+    out.set_item("h", batch.array(py, dh, &[m]))?;
+    let has_box = batch.get("lower").is_some() && batch.get("upper").is_some();
+    out.set_item("lower", has_box.then(|| batch.array(py, dlower, &[n])))?;
+    out.set_item("upper", has_box.then(|| batch.array(py, dupper, &[n])))?;
+    let has_norm = batch.get("norm_bound").is_some();
+    out.set_item("norm_bound", has_norm.then(|| batch.array(py, dnorm, &[])))?;
+    out.set_item("u", batch.array(py, minimisers(&solutions, n), &[n]))?;
+    out.set_item("status", batch.statuses(py, &solutions)?)?;
+    Ok(out)
 }
 
 /// The module `amcbf_qp._core`.

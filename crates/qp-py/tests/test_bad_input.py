@@ -38,7 +38,7 @@ def test_bad_options_and_bounds_are_refused():
         amcbf_qp.solve(Q, q, G, h, lower=[-1.0, -1.0])
     with pytest.raises(ValueError, match="norm_bound must be positive"):
         amcbf_qp.solve(Q, q, G, h, norm_bound=-1.0)
-    with pytest.raises(ValueError, match="norm_bound has shape \\(2, 2\\), expected \\(\\) or \\(batch\\)"):
+    with pytest.raises(ValueError, match="norm_bound has shape \\(2, 2\\), expected \\(\\) or \\(batch,\\)"):
         amcbf_qp.solve(Q, q, G, h, norm_bound=np.ones((2, 2)))
     with pytest.raises(ValueError, match="backend must be 'auto', 'clarabel' or 'fast'"):
         amcbf_qp.solve(Q, q, G, h, backend="osqp")

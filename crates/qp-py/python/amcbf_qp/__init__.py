@@ -42,76 +42,14 @@ def _array(name, value):
     return np.asarray(a, dtype=np.float64, order="C")
 
 
-class _Batch:
-    """The arguments checked and broadcast to one batch of ``b`` instances (``n`` variables,
-    ``m`` rows of ``G``); ``batched`` tells whether the caller gave a batch dimension."""
-
-    def __init__(self, Q, q, G, h, lower, upper, norm_bound, grad_u=None):
-        given = {"Q": Q, "q": q, "G": G, "h": h, "lower": lower, "upper": upper,
-                 "norm_bound": norm_bound}
-        parts = {name: None if given[name] is None else _array(name, given[name])
-                 for name, _ in _PARTS}
-        if parts["Q"] is None or parts["q"] is None:
-            raise ValueError("Q and q are required")
-        q_arr = parts["q"]
-        if q_arr.ndim not in (1, 2) or q_arr.shape[-1] == 0:
-            raise ValueError(f"q must have shape (n,) or (batch, n) with n >= 1, got {q_arr.shape}")
-        n = q_arr.shape[-1]
-        if (parts["G"] is None) != (parts["h"] is None):
-            raise ValueError("G and h come together: give both or neither")
-        if parts["G"] is None:
-            parts["G"], parts["h"] = np.zeros((0, n)), np.zeros(0)
-        g_arr = parts["G"]
-        if g_arr.ndim not in (2, 3):
-            raise ValueError(f"G must have shape (m, n) or (batch, m, n), got {g_arr.shape}")
-        m = g_arr.shape[-2]
-        if grad_u is not None:
-            parts["grad_u"] = _array("grad_u", grad_u)
-        expected = {"Q": (n, n), "q": (n,), "G": (m, n), "h": (m,), "lower": (n,),
-                    "upper": (n,), "norm_bound": (), "grad_u": (n,)}
-        sizes = {}
-        for name, a in parts.items():
-            if a is None:
-                continue
-            want = expected[name]
-            if a.shape == want:
-                continue
-            if a.ndim == len(want) + 1 and a.shape[1:] == want:
-                sizes[name] = a.shape[0]
-                continue
-            raise ValueError(
-                f"{name} has shape {a.shape}, expected {want} or (batch, {', '.join(map(str, want))})"
-                .replace(", )", ")")
-                + f" (n = {n} from q, m = {m} from G)"
-            )
-        if len(set(sizes.values())) > 1:
-            raise ValueError("batch sizes differ: "
-                             + ", ".join(f"{k} has {v}" for k, v in sizes.items()))
-        self.batched = bool(sizes)
-        self.b = next(iter(sizes.values())) if sizes else 1
-        self.n, self.m = n, m
-        self.shared = {name for name, a in parts.items() if a is not None and name not in sizes}
-        if "grad_u" in parts:
-            bad = np.flatnonzero(~np.isfinite(parts["grad_u"]))
-            if bad.size:
-                raise ValueError(f"grad_u holds a non-finite value at flat index {bad[0]}")
-        self.flat = {}
-        for name, a in parts.items():
-            if a is not None:
-                full = np.broadcast_to(a, (self.b,) + expected[name])
-                self.flat[name] = np.ascontiguousarray(full).reshape(-1)
-            else:
-                self.flat[name] = None
-
-    def args(self):
-        f = self.flat
-        return ((self.b, self.n, self.m), f["Q"], f["q"], f["G"], f["h"], f["lower"],
-                f["upper"], f["norm_bound"])
-
-    def shape(self, flat, part_shape):
-        """A flat result as one array per instance (batched) or one array."""
-        a = flat.reshape((self.b,) + part_shape)
-        return a if self.batched else a[0]
+def _arrays(Q, q, G, h, lower, upper, norm_bound):
+    """The arguments as float64 arrays (``None`` kept), each refused by name if it is not real;
+    arrays that already are float64 pass through untouched."""
+    if (G is None) != (h is None):
+        raise ValueError("G and h come together: give both or neither")
+    return tuple(a if a is None or (type(a) is np.ndarray and a.dtype == np.float64)
+                 else _array(name, a)
+                 for (name, _), a in zip(_PARTS, (Q, q, G, h, lower, upper, norm_bound)))
 
 
 def _relax(relax):
@@ -131,8 +69,7 @@ def _relax(relax):
             None if rows is None else [int(r) for r in rows])
 
 
-def _threads(threads):
-    return (os.cpu_count() or 1) if threads is None else int(threads)
+_ALL_CORES = os.cpu_count() or 1
 
 
 def solve(Q, q, G, h, lower=None, upper=None, norm_bound=None, *, relax=None, backend="auto",
@@ -149,9 +86,8 @@ def solve(Q, q, G, h, lower=None, upper=None, norm_bound=None, *, relax=None, ba
     Invalid data (shapes, non-finite values, a ``Q`` that is not symmetric positive definite)
     raises ``ValueError`` or ``TypeError`` naming the argument.
     """
-    batch = _Batch(Q, q, G, h, lower, upper, norm_bound)
-    u, status, _ = _core.solve(*batch.args(), _relax(relax), backend, _threads(threads))
-    return batch.shape(u, (batch.n,)), status if batch.batched else status[0]
+    return _core.solve(*_arrays(Q, q, G, h, lower, upper, norm_bound), _relax(relax), backend,
+                       _ALL_CORES if threads is None else threads)
 
 
 def vjp(Q, q, G, h, lower, upper, norm_bound, grad_u, *, relax=None, backend="auto",
@@ -165,13 +101,7 @@ def vjp(Q, q, G, h, lower, upper, norm_bound, grad_u, *, relax=None, backend="au
     arguments included (sum over it for a shared argument's total). An instance without a
     solution has a zero gradient; check ``status``.
     """
-    batch = _Batch(Q, q, G, h, lower, upper, norm_bound, grad_u)
-    u, status, flat = _core.vjp(*batch.args(), batch.flat["grad_u"], _relax(relax), backend,
-                                _threads(threads))
-    n, m = batch.n, batch.m
-    shapes = {"Q": (n, n), "Q_sym": (n, n), "q": (n,), "G": (m, n), "h": (m,), "lower": (n,),
-              "upper": (n,), "norm_bound": ()}
-    out = {k: None if flat[k] is None else batch.shape(flat[k], s) for k, s in shapes.items()}
-    out["u"] = batch.shape(u, (n,))
-    out["status"] = status if batch.batched else status[0]
-    return out
+    if not (type(grad_u) is np.ndarray and grad_u.dtype == np.float64):
+        grad_u = _array("grad_u", grad_u)
+    return _core.vjp(*_arrays(Q, q, G, h, lower, upper, norm_bound), grad_u, _relax(relax),
+                     backend, _ALL_CORES if threads is None else threads)
