@@ -1,12 +1,12 @@
 """amcbf_qp against cvxpylayers, in one run, on the same CBF-QP instances.
 
-    python bench.py [--repeats 7]
+    python bench.py [--repeats 15]
 
 Times forward+backward (u* and the gradient of w^T u* with respect to q, G and h) of one
 instance and of a batch of 64, through the numpy API (one ``vjp`` call, which returns both)
 and through the JAX adapter (jitted ``value_and_grad``: its forward solves, its backward
 solves again and differentiates), and the same
-through cvxpylayers (JAX, its default solver), and prints each median with the ratio. The
+through cvxpylayers (JAX, its default solver), and prints each one's best round with the ratio. The
 instances are the reference vectors' (crates/qp/tests/data/cbf_qp_cvxpylayers.json): Q = 2 I,
 one CBF row, a box or a norm bound; the batch perturbs q and h. The single instances' gradients are
 compared before anything is timed (ours to 1e-12 between numpy and JAX, to the peer to 1e-3:
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
@@ -30,9 +29,11 @@ DATA = Path(__file__).resolve().parent.parent / "qp" / "tests" / "data" / "cbf_q
 BATCH = 64
 
 
-def median_us(fn, repeats, min_time=1.0):
-    """Median over ``repeats`` rounds of the time of one call (microseconds); each round runs
-    ``fn`` enough times to take about ``min_time / repeats`` seconds."""
+def best_us(fn, repeats, min_time=1.0):
+    """The fastest of ``repeats`` rounds' mean time of one call (microseconds), as ``timeit``
+    advises: on a shared machine the slower rounds measure the neighbours, and this machine
+    kind's rounds of the same call spread by 2-3x. Each round runs ``fn`` enough times to take
+    about ``min_time / repeats`` seconds."""
     fn()
     t0 = time.perf_counter()
     fn()
@@ -44,7 +45,7 @@ def median_us(fn, repeats, min_time=1.0):
         for _ in range(calls):
             fn()
         rounds.append((time.perf_counter() - t0) / calls * 1e6)
-    return statistics.median(rounds)
+    return min(rounds)
 
 
 def instances():
@@ -84,7 +85,7 @@ def cvxpylayers_layer(inst):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
     import jax
     import jax.numpy as jnp
@@ -97,7 +98,8 @@ def main():
     for inst in instances():
         Q, G = np.asarray(inst["Q"], float), np.asarray(inst["G"], float)
         q, h = np.asarray(inst["q"], float), np.asarray(inst["h"], float)
-        lo, up, r = inst["lower"], inst["upper"], inst["norm_bound"]
+        lo, up, r = (None if inst[k] is None else np.asarray(inst[k], float)
+                     for k in ("lower", "upper", "norm_bound"))
         w = np.asarray(inst["grad_u"], float)
         qb, hb = batch_of(inst, rng)
         wb = np.tile(w, (BATCH, 1))
@@ -141,19 +143,19 @@ def main():
 
         block = lambda out: jax.block_until_ready(out)  # noqa: E731
         t = {
-            "amcbf_qp numpy, one": median_us(ours_numpy, args.repeats),
-            "amcbf_qp jax, one": median_us(lambda: block(ours_jax(q, G, h)), args.repeats),
-            "cvxpylayers, one": median_us(lambda: block(peer(q, G, h)), args.repeats, 2.0),
-            "amcbf_qp numpy, batch": median_us(ours_numpy_batch, args.repeats) / BATCH,
-            "amcbf_qp jax, batch": median_us(lambda: block(ours_jax_batch(qb, G, hb)),
+            "amcbf_qp numpy, one": best_us(ours_numpy, args.repeats),
+            "amcbf_qp jax, one": best_us(lambda: block(ours_jax(q, G, h)), args.repeats),
+            "cvxpylayers, one": best_us(lambda: block(peer(q, G, h)), args.repeats, 2.0),
+            "amcbf_qp numpy, batch": best_us(ours_numpy_batch, args.repeats) / BATCH,
+            "amcbf_qp jax, batch": best_us(lambda: block(ours_jax_batch(qb, G, hb)),
                                              args.repeats) / BATCH,
-            "cvxpylayers, batch": median_us(lambda: block(peer_batch(qb, Gb, hb)), args.repeats,
+            "cvxpylayers, batch": best_us(lambda: block(peer_batch(qb, Gb, hb)), args.repeats,
                                             4.0) / BATCH,
         }
         rows.append((inst["name"], t))
 
-    print(f"forward+backward, microseconds (per instance for the batch of {BATCH}); median of "
-          f"{args.repeats}")
+    print(f"forward+backward, microseconds (per instance for the batch of {BATCH}); best of "
+          f"{args.repeats} rounds")
     print(f"{'instance':<14}{'path':<8}{'numpy':>10}{'jax':>10}{'cvxpylayers':>13}"
           f"{'ratio numpy':>13}{'ratio jax':>11}")
     for name, t in rows:

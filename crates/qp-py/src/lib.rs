@@ -170,28 +170,54 @@ impl Batch {
         );
         let (g, h) = (self.get("G"), self.get("h"));
         let (lower, upper, norm) = (self.get("lower"), self.get("upper"), self.get("norm_bound"));
-        (0..self.b)
-            .map(|k| {
-                let qk = q_mat.of(k);
-                let gk = g.map_or(&[][..], |g| g.of(k));
-                QpProblem::from_parts(
-                    Mat::from_fn(n, n, |i, j| qk[i * n + j]),
-                    q.of(k).to_vec(),
-                    Mat::from_fn(m, n, |i, j| gk[i * n + j]),
-                    h.map_or(Vec::new(), |h| h.of(k).to_vec()),
-                    lower.map(|p| p.of(k).to_vec()),
-                    upper.map(|p| p.of(k).to_vec()),
-                    norm.map(|p| p.of(k)[0]),
-                )
-                .map_err(|e| {
-                    PyValueError::new_err(if self.batched {
-                        format!("instance {k}: {e}")
-                    } else {
-                        e.to_string()
-                    })
-                })
+        let named = |k: usize, e: amcbf_qp::ProblemError| {
+            PyValueError::new_err(if self.batched {
+                format!("instance {k}: {e}")
+            } else {
+                e.to_string()
             })
+        };
+        let shared = [Some(q_mat), lower, upper, norm]
+            .iter()
+            .all(|p| p.is_none_or(|p| p.batch.is_none()));
+        if shared && self.b > 1 {
+            // Q, the box and the norm bound are the same for every instance: check them (and
+            // factor Q) once, then give each instance its own linear part.
+            let first = self.problem(0).map_err(|e| named(0, e))?;
+            let mut problems = vec![first; self.b];
+            for (k, p) in problems.iter_mut().enumerate().skip(1) {
+                let gk = g.map_or(&[][..], |g| g.of(k));
+                let h = h.map_or(&[][..], |h| h.of(k));
+                p.set_linear(q.of(k), &Mat::from_fn(m, n, |i, j| gk[i * n + j]), h)
+                    .map_err(|e| named(k, e))?;
+            }
+            return Ok(problems);
+        }
+        (0..self.b)
+            .map(|k| self.problem(k).map_err(|e| named(k, e)))
             .collect()
+    }
+
+    /// Instance `k`, validated by [`QpProblem::from_parts`].
+    fn problem(&self, k: usize) -> Result<QpProblem, amcbf_qp::ProblemError> {
+        let (n, m) = (self.n, self.m);
+        let (q_mat, q) = (
+            self.get("Q").expect("checked"),
+            self.get("q").expect("checked"),
+        );
+        let (g, h) = (self.get("G"), self.get("h"));
+        let (lower, upper, norm) = (self.get("lower"), self.get("upper"), self.get("norm_bound"));
+        let qk = q_mat.of(k);
+        let gk = g.map_or(&[][..], |g| g.of(k));
+        QpProblem::from_parts(
+            Mat::from_fn(n, n, |i, j| qk[i * n + j]),
+            q.of(k).to_vec(),
+            Mat::from_fn(m, n, |i, j| gk[i * n + j]),
+            h.map_or(Vec::new(), |h| h.of(k).to_vec()),
+            lower.map(|p| p.of(k).to_vec()),
+            upper.map(|p| p.of(k).to_vec()),
+            norm.map(|p| p.of(k)[0]),
+        )
     }
 
     /// `values` (`b` instances of `shape` each) as one numpy array, with the batch dimension
