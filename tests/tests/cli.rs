@@ -34,7 +34,7 @@ fn train_then_evaluate_then_report() {
     let dir = temp("chain");
     let scenario = root().join("scenarios/stability.toml");
     let runs = dir.join("runs");
-    for method in ["amcbf", "amcbf-h0", "linear", "nominal"] {
+    for method in ["amcbf", "amcbf-h0", "linear", "linear-max", "shielded", "nominal"] {
         let out = runs.join(method);
         let status = xtask(&[
             "train",
@@ -87,14 +87,14 @@ fn train_then_evaluate_then_report() {
     ]);
     assert_eq!(status, 2, "one obstacle for a two-obstacle policy");
 
-    // The four runs form one seed of one experiment: a report of them.
+    // The six runs form one seed of one experiment: a report of them.
     let report = dir.join("report");
     let status = xtask(&["report", "--from", path(&runs), "--out", path(&report)]);
     assert_eq!(status, 0);
     let summary = json(&report.join("summary.json"));
     assert_eq!(summary["seeds"], 1);
     let e = &summary["experiments"]["stability"];
-    for method in ["amcbf", "amcbf-h0", "linear", "nominal"] {
+    for method in ["amcbf", "amcbf-h0", "linear", "linear-max", "shielded", "nominal"] {
         let trained = json(&runs.join(method).join("metrics.json"));
         assert_eq!(
             e["methods"][method]["eval"]["success_rate"]["per_seed"][0],

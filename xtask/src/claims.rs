@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, Nominal};
+use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, LinearMax, Nominal, Shielded};
 
 use crate::experiment::Experiment;
 use crate::metric::Metric;
@@ -157,6 +157,45 @@ fn multi_step(e: Experiment, m: &Methods, metric: Metric) -> Claim {
     )
 }
 
+/// Does learning the class-K function beat the best a linear one can be: AM-CBF against
+/// `linear-max`, the linear class-K at the slope bound (the function AM-CBF's networks can at
+/// most become), on `metric`, paired by seed.
+fn learned_against_bound(e: Experiment, m: &Methods, metric: Metric) -> Claim {
+    let evals = eval_map(m);
+    let (v, p) = difference(&evals, (Amcbf, LinearMax), metric, true, 0.0);
+    Claim::new(
+        format!("{e}.learned_kappa"),
+        &format!("Learning the class-K function helps: AM-CBF's {metric} is above that of the linear CBF at the slope bound (linear-max), paired by seed"),
+        v,
+        describe(&format!("{metric} amcbf - linear-max"), &p),
+        named(vec![("amcbf - linear-max", p)]),
+    )
+}
+
+/// Does differentiating through the filter help: AM-CBF against `shielded`, TD3 with the filter
+/// in the environment as a standard library runs it, on `metric`, paired by seed.
+fn through_the_filter(e: Experiment, m: &Methods, metric: Metric) -> Claim {
+    let evals = eval_map(m);
+    let (v, p) = difference(&evals, (Amcbf, Shielded), metric, true, 0.0);
+    Claim::new(
+        format!("{e}.through_filter"),
+        &format!("Training through the filter helps: AM-CBF's {metric} is above that of TD3 with the filter in the environment (shielded), paired by seed"),
+        v,
+        describe(&format!("{metric} amcbf - shielded"), &p),
+        named(vec![("amcbf - shielded", p)]),
+    )
+}
+
+/// The claims every experiment makes on its main metric: multi-step training, the learned
+/// class-K function against the linear one at the bound, and training through the filter.
+fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 3] {
+    [
+        multi_step(e, methods, metric),
+        learned_against_bound(e, methods, metric),
+        through_the_filter(e, methods, metric),
+    ]
+}
+
 /// Every method's evaluation metrics.
 fn eval_map(methods: &Methods) -> BTreeMap<Method, Metrics> {
     methods.iter().map(|(m, s)| (*m, s.eval.clone())).collect()
@@ -208,7 +247,7 @@ pub(crate) fn evaluate(
                 describe("path_length amcbf - linear", &p),
                 named(vec![("path amcbf - linear", p)]),
             ));
-            claims.push(multi_step(e, methods, Metric::MeanReturn));
+            claims.extend(the_ideas(e, methods, Metric::MeanReturn));
         }
         Experiment::Stability => {
             let (vn, en) = level(&m, Nominal, Metric::TrappedRate, true, th.trap);
@@ -229,7 +268,7 @@ pub(crate) fn evaluate(
                 format!("{}; {}", describe("success amcbf - linear", &pl), describe("success amcbf - nominal", &pn)),
                 named(vec![("success amcbf - linear", pl), ("success amcbf - nominal", pn)]),
             ));
-            claims.push(multi_step(e, methods, Metric::SuccessRate));
+            claims.extend(the_ideas(e, methods, Metric::SuccessRate));
         }
         Experiment::Feasibility => {
             // Episodes that met an infeasible QP or a collision, per seed.
@@ -253,7 +292,7 @@ pub(crate) fn evaluate(
                 describe("infeasible + collision linear - amcbf", &p),
                 named(vec![("infeasible + collision linear - amcbf", p)]),
             ));
-            claims.push(multi_step(e, methods, Metric::SuccessRate));
+            claims.extend(the_ideas(e, methods, Metric::SuccessRate));
         }
     }
     let all_class_k = learned

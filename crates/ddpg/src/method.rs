@@ -36,11 +36,15 @@ pub enum Method {
 }
 
 impl Method {
-    /// Every method, in report order.
-    pub const ALL: [Method; 4] = [
+    /// Every method, in report order: AM-CBF and its single-step ablation, the linear
+    /// baselines (the paper's gain, and the slope bound AM-CBF's networks can at most reach),
+    /// TD3 with the filter in the environment, and the nominal controller.
+    pub const ALL: [Method; 6] = [
         Method::Amcbf,
         Method::AmcbfH0,
         Method::Linear,
+        Method::LinearMax,
+        Method::Shielded,
         Method::Nominal,
     ];
 
@@ -56,19 +60,9 @@ impl Method {
         }
     }
 
-    /// Every method there is: the study's ([`Method::ALL`]) and the baselines `train` runs.
-    pub const EVERY: [Method; 6] = [
-        Method::Amcbf,
-        Method::AmcbfH0,
-        Method::Linear,
-        Method::Nominal,
-        Method::LinearMax,
-        Method::Shielded,
-    ];
-
     /// Parses a method name.
     pub fn parse(name: &str) -> Option<Self> {
-        Self::EVERY.into_iter().find(|m| m.name() == name)
+        Self::ALL.into_iter().find(|m| m.name() == name)
     }
 
     /// Whether the learner's model passes its actions through the filter (the critic scores
