@@ -29,12 +29,22 @@ fn json(p: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
+/// Every method of the study (`reproduce` and `report` need them all).
+const METHODS: [&str; 6] = [
+    "amcbf",
+    "amcbf-h0",
+    "linear",
+    "linear-max",
+    "shielded",
+    "nominal",
+];
+
 #[test]
 fn train_then_evaluate_then_report() {
     let dir = temp("chain");
     let scenario = root().join("scenarios/stability.toml");
     let runs = dir.join("runs");
-    for method in ["amcbf", "amcbf-h0", "linear", "linear-max", "shielded", "nominal"] {
+    for method in METHODS {
         let out = runs.join(method);
         let status = xtask(&[
             "train",
@@ -94,7 +104,7 @@ fn train_then_evaluate_then_report() {
     let summary = json(&report.join("summary.json"));
     assert_eq!(summary["seeds"], 1);
     let e = &summary["experiments"]["stability"];
-    for method in ["amcbf", "amcbf-h0", "linear", "linear-max", "shielded", "nominal"] {
+    for method in METHODS {
         let trained = json(&runs.join(method).join("metrics.json"));
         assert_eq!(
             e["methods"][method]["eval"]["success_rate"]["per_seed"][0],
