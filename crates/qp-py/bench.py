@@ -18,12 +18,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
-import numpy as np
+# numpy's OpenBLAS threads spin after a call and take a core from whatever runs next (seen in a
+# callgrind profile of this script); none of the timed work needs them.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import amcbf_qp
+import numpy as np  # noqa: E402
+
+import amcbf_qp  # noqa: E402
 
 DATA = Path(__file__).resolve().parent.parent / "qp" / "tests" / "data" / "cbf_qp_cvxpylayers.json"
 BATCH = 64
@@ -94,7 +99,7 @@ def main():
     from amcbf_qp.jax import qp
 
     rng = np.random.default_rng(0)
-    rows, agreement = [], []
+    cases = []
     for inst in instances():
         Q, G = np.asarray(inst["Q"], float), np.asarray(inst["G"], float)
         q, h = np.asarray(inst["q"], float), np.asarray(inst["h"], float)
@@ -102,9 +107,19 @@ def main():
                      for k in ("lower", "upper", "norm_bound"))
         w = np.asarray(inst["grad_u"], float)
         qb, hb = batch_of(inst, rng)
-        wb = np.tile(w, (BATCH, 1))
+        cases.append((inst, Q, G, q, h, lo, up, r, w, qb, hb, np.tile(w, (BATCH, 1))))
 
-        # One vjp call solves and differentiates (it returns u* with the gradients).
+    # This package through numpy first, before JAX has started the thread pool of its CPU
+    # client. One vjp call solves and differentiates (it returns u* with the gradients).
+    numpy_us = {}
+    for inst, Q, G, q, h, lo, up, r, w, qb, hb, wb in cases:
+        numpy_us[inst["name"]] = (
+            best_us(lambda: amcbf_qp.vjp(Q, q, G, h, lo, up, r, w), args.repeats),
+            best_us(lambda: amcbf_qp.vjp(Q, qb, G, hb, lo, up, r, wb), args.repeats) / BATCH,
+        )
+
+    rows, agreement = [], []
+    for inst, Q, G, q, h, lo, up, r, w, qb, hb, wb in cases:
         def ours_numpy():
             return amcbf_qp.vjp(Q, q, G, h, lo, up, r, w)
 
@@ -143,10 +158,10 @@ def main():
 
         block = lambda out: jax.block_until_ready(out)  # noqa: E731
         t = {
-            "amcbf_qp numpy, one": best_us(ours_numpy, args.repeats),
+            "amcbf_qp numpy, one": numpy_us[inst["name"]][0],
             "amcbf_qp jax, one": best_us(lambda: block(ours_jax(q, G, h)), args.repeats),
             "cvxpylayers, one": best_us(lambda: block(peer(q, G, h)), args.repeats, 2.0),
-            "amcbf_qp numpy, batch": best_us(ours_numpy_batch, args.repeats) / BATCH,
+            "amcbf_qp numpy, batch": numpy_us[inst["name"]][1],
             "amcbf_qp jax, batch": best_us(lambda: block(ours_jax_batch(qb, G, hb)),
                                              args.repeats) / BATCH,
             "cvxpylayers, batch": best_us(lambda: block(peer_batch(qb, Gb, hb)), args.repeats,
