@@ -28,6 +28,11 @@ fn color(m: Method) -> RGBColor {
     COLORS[Method::ALL.iter().position(|x| *x == m).unwrap_or(0)]
 }
 
+/// Every method that trains (all but the nominal controller), in report order.
+fn learners() -> impl Iterator<Item = Method> {
+    Method::ALL.into_iter().filter(|m| *m != Method::Nominal)
+}
+
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
 fn err<E: std::fmt::Display>(e: E) -> anyhow::Error {
@@ -223,7 +228,7 @@ fn returns(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
-    for m in [Method::Amcbf, Method::AmcbfH0, Method::Linear] {
+    for m in learners() {
         let per_seed = &summary.method(e, m).training_returns;
         let len = per_seed.iter().map(Vec::len).min().unwrap_or(0);
         if len == 0 {
@@ -281,7 +286,7 @@ fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
     let mut last = 1.0f64;
-    for m in [Method::Amcbf, Method::AmcbfH0, Method::Linear] {
+    for m in learners() {
         let per_seed = &summary.method(e, m).learning_curve;
         let episodes: Vec<f64> = per_seed
             .first()
