@@ -122,9 +122,21 @@ const ROWS: &[Row] = &[
         methods: &[Method::Linear],
     },
     Row {
+        name: "linear-gain-2",
+        what: "the linear baseline with kappa = 2 h",
+        overrides: &["class_k.linear_gains=[2.0]"],
+        methods: &[Method::Linear],
+    },
+    Row {
         name: "linear-gain-3",
         what: "the linear baseline with kappa = 3 h",
         overrides: &["class_k.linear_gains=[3.0]"],
+        methods: &[Method::Linear],
+    },
+    Row {
+        name: "linear-gain-5",
+        what: "the linear baseline with kappa = 5 h (the class-K slope bound: linear-max)",
+        overrides: &["class_k.linear_gains=[5.0]"],
         methods: &[Method::Linear],
     },
     Row {
