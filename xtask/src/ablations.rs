@@ -136,7 +136,9 @@ const ROWS: &[Row] = &[
     Row {
         name: "linear-gain-5",
         what: "the linear baseline with kappa = 5 h (the class-K slope bound: linear-max)",
-        overrides: &["class_k.linear_gains=[5.0]"],
+        // A scenario's gains must lie below the networks' slope bound, which `linear` has no
+        // networks to apply to.
+        overrides: &["class_k.linear_gains=[5.0]", "class_k.max_slope=none"],
         methods: &[Method::Linear],
     },
     Row {
