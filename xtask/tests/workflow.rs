@@ -182,7 +182,7 @@ fn the_plan_and_the_slurm_script_give_the_summary_of_one_reproduce() {
         .output()
         .unwrap());
     let lines: Vec<&str> = plan.lines().collect();
-    assert_eq!(lines.len(), 3 * 4 * 2, "{plan}");
+    assert_eq!(lines.len(), 3 * amcbf_ddpg::Method::ALL.len() * 2, "{plan}");
     for line in &lines {
         assert!(
             line.starts_with("cargo xtask train --scenario scenarios/"),
