@@ -53,16 +53,26 @@ fn a_recycled_tape_allocates_nothing_after_warm_up() {
         for _ in 0..3 {
             round(&mut tape);
         }
-        let region = Region::new(GLOBAL);
-        for _ in 0..10 {
-            round(&mut tape);
+        // The counter is global: a stray allocation on another thread of the test binary (seen
+        // about once in a hundred runs under load: 4 allocations, 900 bytes) lands in a window
+        // too. An allocation of the tape's own recurs every round, so it shows in every window;
+        // a stray one does not.
+        let mut windows = Vec::new();
+        for _ in 0..3 {
+            let region = Region::new(GLOBAL);
+            for _ in 0..10 {
+                round(&mut tape);
+            }
+            let change = region.change();
+            if change.allocations == 0 && change.reallocations == 0 {
+                windows.clear();
+                break;
+            }
+            windows.push((change.allocations, change.bytes_allocated));
         }
-        let change = region.change();
         assert!(
-            change.allocations == 0 && change.reallocations == 0,
-            "fused {fused}: {} allocations in 10 rounds ({} bytes)",
-            change.allocations,
-            change.bytes_allocated
+            windows.is_empty(),
+            "fused {fused}: every window of 10 rounds allocated (allocations, bytes): {windows:?}"
         );
     }
 }
