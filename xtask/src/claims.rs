@@ -144,45 +144,33 @@ fn is_class_k(z: &[f64], k: &[f64]) -> bool {
     increasing && zero
 }
 
-/// Did multi-step training help: AM-CBF (H from the scenario) against `amcbf-h0` on `metric`.
-fn multi_step(e: Experiment, m: &Methods, metric: Metric) -> Claim {
+/// "AM-CBF's `metric` is above `other`'s, paired by seed": the claim `{e}.{id}`, its statement
+/// opening with `idea`.
+fn amcbf_above(
+    e: Experiment,
+    m: &Methods,
+    metric: Metric,
+    other: Method,
+    id: &str,
+    idea: &str,
+) -> Claim {
     let evals = eval_map(m);
-    let (v, p) = difference(&evals, (Amcbf, AmcbfH0), metric, true, 0.0);
+    let (v, p) = difference(&evals, (Amcbf, other), metric, true, 0.0);
+    let pair = format!("amcbf - {}", other.name());
     Claim::new(
-        format!("{e}.multi_step"),
-        &format!("Multi-step training helps: AM-CBF's {metric} is above amcbf-h0's (H = 0), paired by seed"),
+        format!("{e}.{id}"),
+        &format!(
+            "{idea}: AM-CBF's {metric} is above {}, paired by seed",
+            match other {
+                AmcbfH0 => "amcbf-h0's (H = 0)".to_string(),
+                LinearMax => "that of the linear CBF at the slope bound (linear-max)".to_string(),
+                Shielded => "that of TD3 with the filter in the environment (shielded)".to_string(),
+                _ => format!("{}'s", other.name()),
+            }
+        ),
         v,
-        describe(&format!("{metric} amcbf - amcbf-h0"), &p),
-        named(vec![("amcbf - amcbf-h0", p)]),
-    )
-}
-
-/// Does learning the class-K function beat the best a linear one can be: AM-CBF against
-/// `linear-max`, the linear class-K at the slope bound (the function AM-CBF's networks can at
-/// most become), on `metric`, paired by seed.
-fn learned_against_bound(e: Experiment, m: &Methods, metric: Metric) -> Claim {
-    let evals = eval_map(m);
-    let (v, p) = difference(&evals, (Amcbf, LinearMax), metric, true, 0.0);
-    Claim::new(
-        format!("{e}.learned_kappa"),
-        &format!("Learning the class-K function helps: AM-CBF's {metric} is above that of the linear CBF at the slope bound (linear-max), paired by seed"),
-        v,
-        describe(&format!("{metric} amcbf - linear-max"), &p),
-        named(vec![("amcbf - linear-max", p)]),
-    )
-}
-
-/// Does differentiating through the filter help: AM-CBF against `shielded`, TD3 with the filter
-/// in the environment as a standard library runs it, on `metric`, paired by seed.
-fn through_the_filter(e: Experiment, m: &Methods, metric: Metric) -> Claim {
-    let evals = eval_map(m);
-    let (v, p) = difference(&evals, (Amcbf, Shielded), metric, true, 0.0);
-    Claim::new(
-        format!("{e}.through_filter"),
-        &format!("Training through the filter helps: AM-CBF's {metric} is above that of TD3 with the filter in the environment (shielded), paired by seed"),
-        v,
-        describe(&format!("{metric} amcbf - shielded"), &p),
-        named(vec![("amcbf - shielded", p)]),
+        describe(&format!("{metric} {pair}"), &p),
+        named(vec![(&pair, p)]),
     )
 }
 
@@ -190,9 +178,34 @@ fn through_the_filter(e: Experiment, m: &Methods, metric: Metric) -> Claim {
 /// class-K function against the linear one at the bound, and training through the filter.
 fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 3] {
     [
-        multi_step(e, methods, metric),
-        learned_against_bound(e, methods, metric),
-        through_the_filter(e, methods, metric),
+        // Multi-step training: AM-CBF (H from the scenario) against single-step training.
+        amcbf_above(
+            e,
+            methods,
+            metric,
+            AmcbfH0,
+            "multi_step",
+            "Multi-step training helps",
+        ),
+        // The learned class-K function against the most a linear one at the bound can do (the
+        // function AM-CBF's networks can at most become).
+        amcbf_above(
+            e,
+            methods,
+            metric,
+            LinearMax,
+            "learned_kappa",
+            "Learning the class-K function helps",
+        ),
+        // Training through the filter against TD3 with the filter in the environment.
+        amcbf_above(
+            e,
+            methods,
+            metric,
+            Shielded,
+            "through_filter",
+            "Training through the filter helps",
+        ),
     ]
 }
 
