@@ -97,10 +97,14 @@ struct Batch {
 
 type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
 
+/// The parts of a call, in the order the Python functions take them.
+const PARTS: [&str; 8] = ["Q", "q", "G", "h", "lower", "upper", "norm_bound", "grad_u"];
+
 impl Batch {
     #[allow(non_snake_case)]
-    fn read(args: [(&'static str, Option<&Array<'_>>); 8]) -> PyResult<Self> {
-        let [(_, q_mat), (_, q), (_, g), _, _, _, _, _] = args;
+    /// Reads the arguments, in the order of [`PARTS`].
+    fn read(args: [Option<&Array<'_>>; 8]) -> PyResult<Self> {
+        let [q_mat, q, g, ..] = args;
         let (Some(_), Some(q)) = (q_mat, q) else {
             return Err(PyValueError::new_err("Q and q are required"));
         };
@@ -123,7 +127,7 @@ impl Batch {
             None => 0,
         };
         let mut parts = Vec::with_capacity(8);
-        for (name, a) in args {
+        for (name, a) in PARTS.into_iter().zip(args) {
             let want: &[usize] = match name {
                 "Q" => &[n, n],
                 "G" => &[m, n],
@@ -350,14 +354,14 @@ fn solve<'py>(
     threads: usize,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
     let batch = Batch::read([
-        ("Q", Q.as_ref()),
-        ("q", q.as_ref()),
-        ("G", G.as_ref()),
-        ("h", h.as_ref()),
-        ("lower", lower.as_ref()),
-        ("upper", upper.as_ref()),
-        ("norm_bound", norm_bound.as_ref()),
-        ("grad_u", None),
+        Q.as_ref(),
+        q.as_ref(),
+        G.as_ref(),
+        h.as_ref(),
+        lower.as_ref(),
+        upper.as_ref(),
+        norm_bound.as_ref(),
+        None,
     ])?;
     let problems = batch.problems()?;
     let relax = relaxation(relax, batch.m)?;
@@ -390,14 +394,14 @@ fn vjp<'py>(
     threads: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let batch = Batch::read([
-        ("Q", Q.as_ref()),
-        ("q", q.as_ref()),
-        ("G", G.as_ref()),
-        ("h", h.as_ref()),
-        ("lower", lower.as_ref()),
-        ("upper", upper.as_ref()),
-        ("norm_bound", norm_bound.as_ref()),
-        ("grad_u", Some(&grad_u)),
+        Q.as_ref(),
+        q.as_ref(),
+        G.as_ref(),
+        h.as_ref(),
+        lower.as_ref(),
+        upper.as_ref(),
+        norm_bound.as_ref(),
+        Some(&grad_u),
     ])?;
     let (b, n, m) = (batch.b, batch.n, batch.m);
     let g_u = batch.get("grad_u").expect("given");
