@@ -38,6 +38,19 @@ def well_posed(parts, u):
     return not np.any((d > 1e-7) & (d < 1e-3))
 
 
+def well_posed_instances(rng, kind, tries):
+    """Of ``tries`` random instances of ``kind``, those on which a finite difference stays on one
+    active set (``well_posed`` at their solution)."""
+    import amcbf_qp
+
+    for _ in range(tries):
+        parts = random_instance(rng, kind=kind)
+        u, _ = amcbf_qp.solve(*(parts[k] for k in ("Q", "q", "G", "h", "lower", "upper",
+                                                   "norm_bound")))
+        if well_posed(parts, u):
+            yield parts
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(7)

@@ -10,7 +10,7 @@ from jax.test_util import check_grads  # noqa: E402
 
 import amcbf_qp  # noqa: E402
 from amcbf_qp.jax import qp  # noqa: E402
-from conftest import random_instance, well_posed  # noqa: E402
+from conftest import random_instance, well_posed_instances  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 PARTS = ("Q", "q", "G", "h", "lower", "upper", "norm_bound")
@@ -19,11 +19,7 @@ PARTS = ("Q", "q", "G", "h", "lower", "upper", "norm_bound")
 @pytest.mark.parametrize("kind", ["box", "norm", "plain"])
 def test_gradients_match_finite_differences(rng, kind):
     checked = 0
-    for _ in range(10):
-        parts = random_instance(rng, kind=kind)
-        u, _ = amcbf_qp.solve(*(parts[k] for k in PARTS))
-        if not well_posed(parts, u):
-            continue
+    for parts in well_posed_instances(rng, kind, 10):
         names = [k for k in PARTS if parts[k] is not None]
         w = jnp.asarray(rng.normal(size=3))
 

@@ -8,7 +8,7 @@ torch = pytest.importorskip("torch")
 
 import amcbf_qp  # noqa: E402
 from amcbf_qp.torch import qp  # noqa: E402
-from conftest import random_instance, well_posed  # noqa: E402
+from conftest import random_instance, well_posed_instances  # noqa: E402
 
 PARTS = ("Q", "q", "G", "h", "lower", "upper", "norm_bound")
 
@@ -21,11 +21,7 @@ def tensors(parts):
 @pytest.mark.parametrize("kind", ["box", "norm", "plain"])
 def test_gradcheck(rng, kind):
     checked = 0
-    for _ in range(10):
-        parts = random_instance(rng, kind=kind)
-        u, _ = amcbf_qp.solve(*(parts[k] for k in PARTS))
-        if not well_posed(parts, u):
-            continue
+    for parts in well_posed_instances(rng, kind, 10):
         t = tensors(parts)
         names = list(t)
         assert torch.autograd.gradcheck(lambda *xs: qp(**dict(zip(names, xs))),
