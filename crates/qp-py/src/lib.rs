@@ -9,8 +9,8 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
-use amcbf_qp::{Backend, BatchLayer, QpProblem, QpSettings, QpSolution, RelaxRows, Relaxation};
-use faer::Mat;
+use amcbf_qp::{Backend, BatchGradients, BatchLayer, QpProblem, QpSettings, QpSolution, RelaxRows, Relaxation};
+use faer::MatRef;
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{PyArray, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
@@ -164,16 +164,15 @@ impl Batch {
             .and_then(|(_, p)| p.as_ref())
     }
 
-    /// The instances, each validated by [`QpProblem::from_parts`]; an error names the instance
-    /// in a batch.
-    fn problems(&self) -> PyResult<Vec<QpProblem>> {
+    /// Makes `problems` the call's instances, each validated as [`QpProblem::from_parts`]
+    /// validates it; an error names the instance in a batch. The problems of an earlier call are
+    /// refilled in place, and a `Q` equal to the one a problem holds is not checked again (so a
+    /// batch's shared `Q` is checked and factored once).
+    fn fill(&self, problems: &mut Vec<QpProblem>) -> PyResult<()> {
         let (n, m) = (self.n, self.m);
-        let (q_mat, q) = (
-            self.get("Q").expect("checked"),
-            self.get("q").expect("checked"),
-        );
-        let (g, h) = (self.get("G"), self.get("h"));
-        let (lower, upper, norm) = (self.get("lower"), self.get("upper"), self.get("norm_bound"));
+        let [q_mat, q, g, h, lower, upper, norm] =
+            ["Q", "q", "G", "h", "lower", "upper", "norm_bound"].map(|k| self.get(k));
+        let (q_mat, q) = (q_mat.expect("checked"), q.expect("checked"));
         let named = |k: usize, e: amcbf_qp::ProblemError| {
             PyValueError::new_err(if self.batched {
                 format!("instance {k}: {e}")
@@ -181,47 +180,41 @@ impl Batch {
                 e.to_string()
             })
         };
-        let shared = [Some(q_mat), lower, upper, norm]
-            .iter()
-            .all(|p| p.is_none_or(|p| p.batch.is_none()));
-        if shared && self.b > 1 {
-            // Q, the box and the norm bound are the same for every instance: check them (and
-            // factor Q) once, then give each instance its own linear part.
-            let first = self.problem(0).map_err(|e| named(0, e))?;
-            let mut problems = vec![first; self.b];
-            for (k, p) in problems.iter_mut().enumerate().skip(1) {
-                let gk = g.map_or(&[][..], |g| g.of(k));
-                let h = h.map_or(&[][..], |h| h.of(k));
-                p.set_linear(q.of(k), &Mat::from_fn(m, n, |i, j| gk[i * n + j]), h)
-                    .map_err(|e| named(k, e))?;
+        problems.truncate(self.b);
+        for k in 0..self.b {
+            let gk = g.map_or(&[][..], |g| g.of(k));
+            let parts = (
+                MatRef::from_row_major_slice(q_mat.of(k), n, n),
+                q.of(k),
+                MatRef::from_row_major_slice(gk, m, n),
+                h.map_or(&[][..], |h| h.of(k)),
+                lower.map(|p| p.of(k)),
+                upper.map(|p| p.of(k)),
+                norm.map(|p| p.of(k)[0]),
+            );
+            let (qm, qv, gm, hv, lo, up, r) = parts;
+            if k == problems.len() {
+                let p = match problems.last() {
+                    // A copy of the previous instance, refilled below (its Q already checked).
+                    Some(prev) => prev.clone(),
+                    None => QpProblem::from_parts(
+                        qm.to_owned(),
+                        qv.to_vec(),
+                        gm.to_owned(),
+                        hv.to_vec(),
+                        lo.map(<[f64]>::to_vec),
+                        up.map(<[f64]>::to_vec),
+                        r,
+                    )
+                    .map_err(|e| named(k, e))?,
+                };
+                problems.push(p);
             }
-            return Ok(problems);
+            problems[k]
+                .set_parts(qm, qv, gm, hv, lo, up, r)
+                .map_err(|e| named(k, e))?;
         }
-        (0..self.b)
-            .map(|k| self.problem(k).map_err(|e| named(k, e)))
-            .collect()
-    }
-
-    /// Instance `k`, validated by [`QpProblem::from_parts`].
-    fn problem(&self, k: usize) -> Result<QpProblem, amcbf_qp::ProblemError> {
-        let (n, m) = (self.n, self.m);
-        let (q_mat, q) = (
-            self.get("Q").expect("checked"),
-            self.get("q").expect("checked"),
-        );
-        let (g, h) = (self.get("G"), self.get("h"));
-        let (lower, upper, norm) = (self.get("lower"), self.get("upper"), self.get("norm_bound"));
-        let qk = q_mat.of(k);
-        let gk = g.map_or(&[][..], |g| g.of(k));
-        QpProblem::from_parts(
-            Mat::from_fn(n, n, |i, j| qk[i * n + j]),
-            q.of(k).to_vec(),
-            Mat::from_fn(m, n, |i, j| gk[i * n + j]),
-            h.map_or(Vec::new(), |h| h.of(k).to_vec()),
-            lower.map(|p| p.of(k).to_vec()),
-            upper.map(|p| p.of(k).to_vec()),
-            norm.map(|p| p.of(k)[0]),
-        )
+        Ok(())
     }
 
     /// `values` (`b` instances of `shape` each) as one numpy array, with the batch dimension
@@ -249,6 +242,31 @@ impl Batch {
         } else {
             Ok(words[0].into_pyobject(py)?.into_any())
         }
+    }
+}
+
+/// The problems and solutions of the last call, refilled by the next one (their allocations
+/// kept): a call takes them, and gives them back when it is done.
+#[derive(Default)]
+struct Spares {
+    problems: Vec<QpProblem>,
+    solutions: Vec<QpSolution>,
+}
+
+static SPARES: Mutex<Spares> = Mutex::new(Spares {
+    problems: Vec::new(),
+    solutions: Vec::new(),
+});
+
+impl Spares {
+    /// The kept problems and solutions (empty when another call holds them).
+    fn take() -> Self {
+        std::mem::take(&mut *SPARES.lock().unwrap_or_else(|e| e.into_inner()))
+    }
+
+    /// Keeps them for the next call.
+    fn give(self) {
+        *SPARES.lock().unwrap_or_else(|e| e.into_inner()) = self;
     }
 }
 
@@ -363,12 +381,26 @@ fn solve<'py>(
         norm_bound.as_ref(),
         None,
     ])?;
-    let problems = batch.problems()?;
     let relax = relaxation(relax, batch.m)?;
     let layer = layer(backend, threads)?;
-    let solutions = py.detach(|| layer.solve(&problems, relax.as_ref()));
+    let mut spares = Spares::take();
+    batch.fill(&mut spares.problems)?;
+    let Spares {
+        problems,
+        mut solutions,
+    } = spares;
+    let (problems, solutions) = py.detach(|| {
+        layer.solve_into(&problems, relax.as_ref(), &mut solutions);
+        (problems, solutions)
+    });
     let u = batch.array(py, minimisers(&solutions, batch.n), &[batch.n]);
-    Ok((u, batch.statuses(py, &solutions)?))
+    let statuses = batch.statuses(py, &solutions);
+    Spares {
+        problems,
+        solutions,
+    }
+    .give();
+    Ok((u, statuses?))
 }
 
 /// Solves one instance or a batch and differentiates `sum_k grad_u[k]^T u*_k`: returns a dict
@@ -411,41 +443,50 @@ fn vjp<'py>(
             g_u.values[i]
         )));
     }
-    let grads_u: Vec<Vec<f64>> = (0..b).map(|k| g_u.of(k).to_vec()).collect();
-    let problems = batch.problems()?;
+    let grads_u: Vec<f64> = (0..b).flat_map(|k| g_u.of(k)).copied().collect();
     let relax = relaxation(relax, m)?;
     let layer = layer(backend, threads)?;
-    let (solutions, grads) = py.detach(|| {
-        let solutions = layer.solve(&problems, relax.as_ref());
-        let grads = layer.backward(&problems, &solutions, &grads_u);
-        (solutions, grads)
+    let mut spares = Spares::take();
+    batch.fill(&mut spares.problems)?;
+    let Spares {
+        problems,
+        mut solutions,
+    } = spares;
+    let has_box = batch.get("lower").is_some() && batch.get("upper").is_some();
+    let has_norm = batch.get("norm_bound").is_some();
+    let (mut dq, mut dg, mut dh) = (vec![0.0; b * n], vec![0.0; b * m * n], vec![0.0; b * m]);
+    let side = if has_box { b * n } else { 0 };
+    let (mut dlower, mut dupper) = (vec![0.0; side], vec![0.0; side]);
+    let mut dnorm = vec![0.0; if has_norm { b } else { 0 }];
+    let (problems, solutions) = py.detach(|| {
+        layer.solve_into(&problems, relax.as_ref(), &mut solutions);
+        let out = BatchGradients {
+            q: &mut dq,
+            G: &mut dg,
+            h: &mut dh,
+            lower: has_box.then_some(&mut dlower[..]),
+            upper: has_box.then_some(&mut dupper[..]),
+            norm_bound: has_norm.then_some(&mut dnorm[..]),
+        };
+        layer.backward_into(&problems, &solutions, &grads_u, out);
+        (problems, solutions)
     });
-    let flat = |m: &Mat<f64>, out: &mut Vec<f64>| {
-        for i in 0..m.nrows() {
-            for j in 0..m.ncols() {
-                out.push(m[(i, j)]);
+    // dL/dQ = d_u u^T with d_u = dL/dq (zero for an instance without a solution).
+    let (mut dq_mat, mut dq_sym) = (vec![0.0; b * n * n], vec![0.0; b * n * n]);
+    for (k, sol) in solutions.iter().enumerate() {
+        if !sol.status.has_solution() {
+            continue;
+        }
+        let (d_u, at) = (&dq[k * n..(k + 1) * n], k * n * n);
+        for i in 0..n {
+            for j in 0..n {
+                dq_mat[at + i * n + j] = d_u[i] * sol.u[j];
             }
         }
-    };
-    let (mut dq_mat, mut dq_sym, mut dg) = (
-        Vec::with_capacity(b * n * n),
-        Vec::with_capacity(b * n * n),
-        Vec::with_capacity(b * m * n),
-    );
-    let (mut dq, mut dh) = (Vec::with_capacity(b * n), Vec::with_capacity(b * m));
-    let (mut dlower, mut dupper, mut dnorm) = (Vec::new(), Vec::new(), Vec::new());
-    for g in &grads {
-        flat(&g.Q, &mut dq_mat);
-        flat(&g.Q_sym, &mut dq_sym);
-        flat(&g.G, &mut dg);
-        dq.extend_from_slice(&g.q);
-        dh.extend_from_slice(&g.h);
-        if let (Some(l), Some(u)) = (&g.lower, &g.upper) {
-            dlower.extend_from_slice(l);
-            dupper.extend_from_slice(u);
-        }
-        if let Some(r) = g.norm_bound {
-            dnorm.push(r);
+        for i in 0..n {
+            for j in 0..n {
+                dq_sym[at + i * n + j] = 0.5 * (dq_mat[at + i * n + j] + dq_mat[at + j * n + i]);
+            }
         }
     }
     let out = PyDict::new(py);
@@ -454,13 +495,17 @@ fn vjp<'py>(
     out.set_item("q", batch.array(py, dq, &[n]))?;
     out.set_item("G", batch.array(py, dg, &[m, n]))?;
     out.set_item("h", batch.array(py, dh, &[m]))?;
-    let has_box = batch.get("lower").is_some() && batch.get("upper").is_some();
     out.set_item("lower", has_box.then(|| batch.array(py, dlower, &[n])))?;
     out.set_item("upper", has_box.then(|| batch.array(py, dupper, &[n])))?;
-    let has_norm = batch.get("norm_bound").is_some();
     out.set_item("norm_bound", has_norm.then(|| batch.array(py, dnorm, &[])))?;
     out.set_item("u", batch.array(py, minimisers(&solutions, n), &[n]))?;
-    out.set_item("status", batch.statuses(py, &solutions)?)?;
+    let statuses = batch.statuses(py, &solutions);
+    Spares {
+        problems,
+        solutions,
+    }
+    .give();
+    out.set_item("status", statuses?)?;
     Ok(out)
 }
 

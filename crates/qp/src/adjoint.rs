@@ -80,6 +80,7 @@ pub(crate) fn backward(
         h: &mut out.h,
         lower: out.lower.as_deref_mut(),
         upper: out.upper.as_deref_mut(),
+        norm_bound: None,
     };
     let Some(norm) = hard_backward(p, sol, grad_u, active_tol, sink) else {
         return out;
@@ -102,19 +103,20 @@ pub(crate) fn backward(
 }
 
 /// Where [`backward_into`] writes the gradients of the linear data, all zeros on entry: `q`
-/// (`n`), `G` (`m x n`), `h` (`m`) and, with a box, `lower` and `upper`.
+/// (`n`), `G` (`m x n`), `h` (`m`) and, with a box, `lower` and `upper`; with `norm_bound`,
+/// also `dL/dnorm_bound` (0 without a norm bound).
 pub(crate) struct Sink<'a> {
     pub(crate) q: &'a mut [f64],
     pub(crate) g: faer::MatMut<'a, f64>,
     pub(crate) h: &'a mut [f64],
     pub(crate) lower: Option<&'a mut [f64]>,
     pub(crate) upper: Option<&'a mut [f64]>,
+    pub(crate) norm_bound: Option<&'a mut f64>,
 }
 
 /// [`backward`]'s gradients of `q`, `G`, `h` and the box, written into `sink` without building
-/// a [`QpGradient`] (the batch on the tape writes them straight into its columns). The same
-/// numbers, bit for bit.
-#[cfg(feature = "tape")]
+/// a [`QpGradient`] (the batch on the tape writes them straight into its columns, a batch of
+/// flat arrays into its slices). The same numbers, bit for bit.
 pub(crate) fn backward_into(
     p: &QpProblem,
     sol: &QpSolution,
@@ -132,6 +134,9 @@ pub(crate) fn backward_into(
             if let (Some(to), Some(from)) = (to, from) {
                 to.copy_from_slice(from);
             }
+        }
+        if let Some(to) = sink.norm_bound {
+            *to = g.norm_bound.unwrap_or(0.0);
         }
         return;
     }
@@ -183,6 +188,7 @@ fn hard_backward(
         h,
         mut lower,
         mut upper,
+        norm_bound,
     } = sink;
     q.copy_from_slice(d_u);
     let m = p.m();
@@ -198,12 +204,16 @@ fn hard_backward(
             lower.as_deref_mut().expect("box rows imply a box")[row - m - p.bounded] = d_l[a];
         }
     }
-    Some(if set.norm {
+    let d_norm = if set.norm {
         let r = p.norm_bound.expect("norm set implies a norm bound");
         -r * d[n + set.rows.len()]
     } else {
         0.0
-    })
+    };
+    if let Some(to) = norm_bound {
+        *to = d_norm;
+    }
+    Some(d_norm)
 }
 
 /// Maps the gradient of a relaxed (extended) problem back to the user's problem's parameters.

@@ -1,6 +1,6 @@
 use std::sync::Mutex;
 
-use crate::adjoint::{self, QpGradient};
+use crate::adjoint::{self, QpGradient, Sink};
 use crate::error::ThreadPoolError;
 use crate::layer::QpLayer;
 use crate::problem::QpProblem;
@@ -191,6 +191,18 @@ impl BatchLayer {
         self.solve_reusing(problems, relax, Vec::new())
     }
 
+    /// [`BatchLayer::solve`] into `solutions`: the solutions of an earlier batch are written
+    /// over in place (keeping their allocations), and `solutions` ends with one per problem.
+    /// The same results as `solve`, bit for bit.
+    pub fn solve_into(
+        &self,
+        problems: &[QpProblem],
+        relax: Option<&Relaxation>,
+        solutions: &mut Vec<QpSolution>,
+    ) {
+        *solutions = self.solve_reusing(problems, relax, std::mem::take(solutions));
+    }
+
     /// [`BatchLayer::solve`], writing into the `spares` (solutions of earlier batches) where
     /// there are enough of them, so that their allocations are reused.
     pub(crate) fn solve_reusing(
@@ -255,6 +267,91 @@ impl BatchLayer {
         })
     }
 
+    /// [`BatchLayer::backward`] for a batch of one shape (every problem `n` variables and `m` rows
+    /// of `G`), written into the flat arrays of `out` instead of one [`QpGradient`] an instance;
+    /// `grads_u` holds instance `k`'s `dL/du*` at `k n .. (k + 1) n`. The same numbers, bit for
+    /// bit; `dL/dQ` is `d_u u^T` with `d_u` the gradient of `q` (see [`QpGradient`]).
+    ///
+    /// # Panics
+    /// When the lengths do not fit the batch: a problem of another shape, a slice of `out` or
+    /// `grads_u` of the wrong length, or `lower`/`upper`/`norm_bound` given or missing against
+    /// the problems' box and norm bound.
+    #[track_caller]
+    pub fn backward_into(
+        &self,
+        problems: &[QpProblem],
+        solutions: &[QpSolution],
+        grads_u: &[f64],
+        out: BatchGradients<'_>,
+    ) {
+        let len = problems.len();
+        let (n, m) = problems.first().map_or((0, 0), |p| (p.n(), p.m()));
+        let boxed = problems.first().is_some_and(|p| p.bounds.is_some());
+        let normed = problems.first().is_some_and(|p| p.norm_bound.is_some());
+        assert!(
+            solutions.len() == len
+                && grads_u.len() == len * n
+                && problems.iter().all(|p| p.n() == n
+                    && p.m() == m
+                    && p.bounds.is_some() == boxed
+                    && p.norm_bound.is_some() == normed),
+            "backward_into: {len} problems of {n} variables and {m} rows, {} solutions and {} \
+             entries of grad_u, or problems of different shapes",
+            solutions.len(),
+            grads_u.len(),
+        );
+        let mut out = out;
+        out.check_and_zero(len, n, m, boxed, normed);
+        let tol = self.settings.active_tol;
+        let chunk = len.div_ceil(self.threads()).max(1);
+        let mut parts = Vec::with_capacity(self.threads());
+        let mut rest = Some(out);
+        for _ in 0..self.threads() {
+            let (head, tail) = rest.take().expect("one part a thread").split(chunk, n, m);
+            parts.push(Mutex::new(Some(head)));
+            rest = Some(tail);
+        }
+        self.split(
+            || BACKWARD_US * len as f64,
+            |t| {
+                let Some(mut part) = parts[t].lock().unwrap_or_else(|e| e.into_inner()).take()
+                else {
+                    return Vec::<()>::new();
+                };
+                let start = (t * chunk).min(len);
+                let end = ((t + 1) * chunk).min(len);
+                for (i, k) in (start..end).enumerate() {
+                    let sink = Sink {
+                        q: &mut part.q[i * n..(i + 1) * n],
+                        g: faer::MatMut::from_row_major_slice_mut(
+                            &mut part.G[i * m * n..(i + 1) * m * n],
+                            m,
+                            n,
+                        ),
+                        h: &mut part.h[i * m..(i + 1) * m],
+                        lower: part
+                            .lower
+                            .as_deref_mut()
+                            .map(|l| &mut l[i * n..(i + 1) * n]),
+                        upper: part
+                            .upper
+                            .as_deref_mut()
+                            .map(|u| &mut u[i * n..(i + 1) * n]),
+                        norm_bound: part.norm_bound.as_deref_mut().map(|r| &mut r[i]),
+                    };
+                    adjoint::backward_into(
+                        &problems[k],
+                        &solutions[k],
+                        &grads_u[k * n..(k + 1) * n],
+                        tol,
+                        sink,
+                    );
+                }
+                Vec::new()
+            },
+        );
+    }
+
     /// The gradient of every instance given its `dL/du*` (one `Vec` per instance).
     ///
     /// # Panics
@@ -290,5 +387,94 @@ impl BatchLayer {
                 .collect()
         };
         self.split(|| BACKWARD_US * problems.len() as f64, run)
+    }
+}
+
+/// Where [`BatchLayer::backward_into`] writes the gradients of a batch of `B` problems with `n`
+/// variables and `m` rows of `G`: instance after instance, each instance's part contiguous.
+/// Every slice is overwritten whole (an instance without a solution gets zeros).
+#[allow(non_snake_case)]
+pub struct BatchGradients<'a> {
+    /// `dL/dq`, `B n`.
+    pub q: &'a mut [f64],
+    /// `dL/dG`, `B m n`: instance `k`'s `m x n` matrix row-major from `k m n`.
+    pub G: &'a mut [f64],
+    /// `dL/dh`, `B m`.
+    pub h: &'a mut [f64],
+    /// `dL/dlower`, `B n`: given exactly when the problems have a box.
+    pub lower: Option<&'a mut [f64]>,
+    /// `dL/dupper`, `B n`: given exactly when the problems have a box.
+    pub upper: Option<&'a mut [f64]>,
+    /// `dL/dnorm_bound`, `B`: given exactly when the problems have a norm bound.
+    pub norm_bound: Option<&'a mut [f64]>,
+}
+
+impl<'a> BatchGradients<'a> {
+    /// Asserts the lengths for `len` instances, and zeros every slice.
+    #[track_caller]
+    fn check_and_zero(&mut self, len: usize, n: usize, m: usize, boxed: bool, normed: bool) {
+        let sized = |s: Option<&[f64]>, want: Option<usize>| match (s, want) {
+            (Some(s), Some(w)) => s.len() == w,
+            (None, None) => true,
+            _ => false,
+        };
+        let side = |b: bool| b.then_some(len * n);
+        assert!(
+            self.q.len() == len * n
+                && self.G.len() == len * m * n
+                && self.h.len() == len * m
+                && sized(self.lower.as_deref(), side(boxed))
+                && sized(self.upper.as_deref(), side(boxed))
+                && sized(self.norm_bound.as_deref(), normed.then_some(len)),
+            "backward_into: the gradient slices do not fit {len} problems of {n} variables and \
+             {m} rows (box: {boxed}, norm bound: {normed})"
+        );
+        for s in [Some(&mut *self.q), Some(&mut *self.G), Some(&mut *self.h)]
+            .into_iter()
+            .chain([
+                self.lower.as_deref_mut(),
+                self.upper.as_deref_mut(),
+                self.norm_bound.as_deref_mut(),
+            ])
+            .flatten()
+        {
+            s.fill(0.0);
+        }
+    }
+
+    /// The first `count` instances' parts, and the rest.
+    fn split(self, count: usize, n: usize, m: usize) -> (Self, Self) {
+        let count = count.min(self.q.len() / n.max(1));
+        let (q, q_rest) = self.q.split_at_mut(count * n);
+        let (g, g_rest) = self.G.split_at_mut(count * m * n);
+        let (h, h_rest) = self.h.split_at_mut(count * m);
+        let halves = |s: Option<&'a mut [f64]>, at: usize| match s {
+            Some(s) => {
+                let (a, b) = s.split_at_mut(at);
+                (Some(a), Some(b))
+            }
+            None => (None, None),
+        };
+        let (lower, lower_rest) = halves(self.lower, count * n);
+        let (upper, upper_rest) = halves(self.upper, count * n);
+        let (norm_bound, norm_rest) = halves(self.norm_bound, count);
+        (
+            Self {
+                q,
+                G: g,
+                h,
+                lower,
+                upper,
+                norm_bound,
+            },
+            Self {
+                q: q_rest,
+                G: g_rest,
+                h: h_rest,
+                lower: lower_rest,
+                upper: upper_rest,
+                norm_bound: norm_rest,
+            },
+        )
     }
 }

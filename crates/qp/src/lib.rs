@@ -63,7 +63,7 @@ mod solution;
 mod tape_op;
 
 pub use adjoint::QpGradient;
-pub use batch::BatchLayer;
+pub use batch::{BatchGradients, BatchLayer};
 pub use error::{ProblemError, RelaxationError, ThreadPoolError};
 pub use layer::QpLayer;
 pub use problem::QpProblem;

@@ -1,4 +1,4 @@
-use faer::Mat;
+use faer::{Mat, MatRef};
 
 use crate::error::ProblemError;
 
@@ -67,7 +67,7 @@ fn shape_err(part: &'static str, got: (usize, usize), expected: (usize, usize)) 
     }
 }
 
-fn mat_entries(m: &Mat<f64>) -> impl Iterator<Item = (At, f64)> + '_ {
+fn mat_entries(m: MatRef<'_, f64>) -> impl Iterator<Item = (At, f64)> + '_ {
     (0..m.nrows()).flat_map(move |i| (0..m.ncols()).map(move |j| (At(i, j), m[(i, j)])))
 }
 
@@ -95,7 +95,7 @@ fn check_box(n: usize, lower: &[f64], upper: &[f64]) -> Result<(), ProblemError>
 
 /// `q`, `G` and `h` finite.
 #[allow(non_snake_case)]
-fn check_linear(q: &[f64], G: &Mat<f64>, h: &[f64]) -> Result<(), ProblemError> {
+fn check_linear(q: &[f64], G: MatRef<'_, f64>, h: &[f64]) -> Result<(), ProblemError> {
     check_finite("q", vec_entries(q))?;
     check_finite("G", mat_entries(G))?;
     check_finite("h", vec_entries(h))
@@ -114,12 +114,12 @@ fn check_norm_bound(r: f64) -> Result<(), ProblemError> {
 impl QpProblem {
     /// Validates and builds a problem. `G` is `m x n` (`m = 0` allowed), `h` has length `m`.
     pub fn new(Q: Mat<f64>, q: Vec<f64>, G: Mat<f64>, h: Vec<f64>) -> Result<Self, ProblemError> {
-        Self::check_q(&Q)?;
+        Self::check_q(Q.as_ref())?;
         Self::with_checked_q(Q, q, G, h)
     }
 
     /// Checks that `Q` is square, non-empty, finite, symmetric and positive definite.
-    pub(crate) fn check_q(Q: &Mat<f64>) -> Result<(), ProblemError> {
+    pub(crate) fn check_q(Q: MatRef<'_, f64>) -> Result<(), ProblemError> {
         let n = Q.nrows();
         if n == 0 {
             return Err(ProblemError::Empty);
@@ -160,7 +160,7 @@ impl QpProblem {
         if h.len() != G.nrows() {
             return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
         }
-        check_linear(&q, &G, &h)?;
+        check_linear(&q, G.as_ref(), &h)?;
         let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
         Ok(Self {
             Q,
@@ -209,7 +209,7 @@ impl QpProblem {
         }
         self.h.clear();
         self.h.extend((0..m).map(&h));
-        check_linear(&self.q, &self.G, &self.h)?;
+        check_linear(&self.q, self.G.as_ref(), &self.h)?;
         self.bounded = n;
         self.norm_bound = None;
         match bounds {
@@ -255,7 +255,7 @@ impl QpProblem {
         upper: Option<Vec<f64>>,
         norm_bound: Option<f64>,
     ) -> Result<Self, ProblemError> {
-        Self::check_q(&Q)?;
+        Self::check_q(Q.as_ref())?;
         Self::with_checked_q(Q, q, G, h)?.with_options(lower, upper, norm_bound)
     }
 
@@ -332,12 +332,84 @@ impl QpProblem {
         if h.len() != self.m() {
             return Err(shape_err("h", (h.len(), 1), (self.m(), 1)));
         }
-        check_linear(q, G, h)?;
+        check_linear(q, G.as_ref(), h)?;
         self.q.copy_from_slice(q);
         if self.m() > 0 {
             self.G.copy_from(G);
         }
         self.h.copy_from_slice(h);
+        Ok(())
+    }
+
+    /// Makes this problem the one [`QpProblem::from_parts`] would build from these parts, in
+    /// place: a batch refills the problems of its previous call instead of allocating new ones.
+    /// Everything is validated first, as `from_parts` does, so on an error the problem is
+    /// unchanged; `Q` is checked (its Cholesky factor included) only when it differs from the
+    /// problem's own, which passed the check already.
+    #[allow(clippy::too_many_arguments)]
+    pub fn set_parts(
+        &mut self,
+        Q: MatRef<'_, f64>,
+        q: &[f64],
+        G: MatRef<'_, f64>,
+        h: &[f64],
+        lower: Option<&[f64]>,
+        upper: Option<&[f64]>,
+        norm_bound: Option<f64>,
+    ) -> Result<(), ProblemError> {
+        let n = Q.nrows();
+        let same_q = self.Q.nrows() == n
+            && self.Q.ncols() == Q.ncols()
+            && (0..n).all(|j| (0..n).all(|i| self.Q[(i, j)].to_bits() == Q[(i, j)].to_bits()));
+        if !same_q {
+            Self::check_q(Q)?;
+        }
+        if q.len() != n {
+            return Err(shape_err("q", (q.len(), 1), (n, 1)));
+        }
+        if G.ncols() != n && G.nrows() != 0 {
+            return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
+        }
+        if h.len() != G.nrows() {
+            return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
+        }
+        check_linear(q, G, h)?;
+        match (lower, upper) {
+            (Some(l), Some(u)) => check_box(n, l, u)?,
+            (None, None) => {}
+            (Some(_), None) => return Err(ProblemError::HalfBox { given: "lower" }),
+            (None, Some(_)) => return Err(ProblemError::HalfBox { given: "upper" }),
+        }
+        if let Some(r) = norm_bound {
+            check_norm_bound(r)?;
+        }
+        if !same_q {
+            self.Q = Q.to_owned();
+        }
+        self.q.clear();
+        self.q.extend_from_slice(q);
+        let m = G.nrows();
+        if self.G.nrows() != m || self.G.ncols() != n {
+            self.G = Mat::zeros(m, n);
+        }
+        if m > 0 {
+            self.G.copy_from(G);
+        }
+        self.h.clear();
+        self.h.extend_from_slice(h);
+        self.bounds = match (lower, upper, self.bounds.take()) {
+            (Some(l), Some(u), kept) => {
+                let (mut kl, mut ku) = kept.unwrap_or_default();
+                kl.clear();
+                kl.extend_from_slice(l);
+                ku.clear();
+                ku.extend_from_slice(u);
+                Some((kl, ku))
+            }
+            _ => None,
+        };
+        self.norm_bound = norm_bound;
+        self.bounded = n;
         Ok(())
     }
 

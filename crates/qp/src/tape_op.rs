@@ -146,7 +146,7 @@ impl CustomOp for QpOp {
 
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
         let batch = inputs[0].ncols();
-        let q_valid = QpProblem::check_q(&self.spec.Q).is_ok();
+        let q_valid = QpProblem::check_q(self.spec.Q.as_ref()).is_ok();
         // Invalid instances are replaced by a trivially valid one and masked out below.
         let placeholder = || {
             let identity = Mat::from_fn(self.n, self.n, |i, j| f64::from(i == j));
@@ -231,6 +231,7 @@ impl CustomOp for QpOp {
                         h: dh.col_as_slice_mut(k),
                         lower: boxed.then(|| dl.col_as_slice_mut(k)),
                         upper: boxed.then(|| du.col_as_slice_mut(k)),
+                        norm_bound: None,
                     };
                     adjoint::backward_into(
                         &self.problems[b],

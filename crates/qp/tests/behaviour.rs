@@ -384,3 +384,253 @@ fn dependent_active_rows_give_the_gradient_of_one_row() {
         g1.h
     );
 }
+
+/// `BatchLayer::solve_into` and `BatchLayer::backward_into` give what `solve` and `backward`
+/// give, bit for bit, on a batch of one shape with a box and a norm bound (fast path and
+/// Clarabel, one and two threads, over an earlier batch's solutions), an infeasible instance
+/// among them (zero gradient) and a relaxed one.
+#[test]
+fn flat_batch_gradients_match_the_per_instance_ones_bit_for_bit() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let (n, m, len) = (3, 2, 300);
+    let mut parts: Vec<_> = (0..len)
+        .map(|_| random_feasible(&mut rng, n, m, true, true))
+        .collect();
+    // Q = 2 I for half of them (the fast path), and one instance made infeasible: row 0 asks
+    // for more than the box allows.
+    for p in parts.iter_mut().step_by(2) {
+        p.Q = eye(n, 2.0);
+    }
+    parts[7].G = Mat::from_fn(m, n, |i, j| if i == 0 && j == 0 { -1.0 } else { 0.0 });
+    parts[7].h = vec![-5.0, 1.0];
+    let problems: Vec<QpProblem> = parts.iter().map(|p| p.problem()).collect();
+    let grads_u: Vec<f64> = (0..len * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let per_instance: Vec<Vec<f64>> = grads_u.chunks(n).map(<[f64]>::to_vec).collect();
+    let relax = Relaxation::new(RelaxRows::All, 10.0, 1.0).unwrap();
+    for (backend, threads, relaxed) in [
+        (Backend::Auto, 1, None),
+        (Backend::Auto, 2, Some(&relax)),
+        (Backend::Clarabel, 2, None),
+    ] {
+        let settings = QpSettings {
+            backend,
+            ..QpSettings::default()
+        };
+        let layer = BatchLayer::new(settings, threads).unwrap();
+        let solutions = layer.solve(&problems, relaxed);
+        // Over the solutions of another batch (shorter, then longer): written over whole.
+        let mut reused = layer.solve(&problems[..5], None);
+        layer.solve_into(&problems, relaxed, &mut reused);
+        assert_eq!(reused.len(), len);
+        let grads = layer.backward(&problems, &solutions, &per_instance);
+        let (mut dq, mut dg, mut dh) = (
+            vec![1.0; len * n],
+            vec![1.0; len * m * n],
+            vec![1.0; len * m],
+        );
+        let (mut dl, mut du, mut dr) = (vec![1.0; len * n], vec![1.0; len * n], vec![1.0; len]);
+        layer.backward_into(
+            &problems,
+            &reused,
+            &grads_u,
+            amcbf_qp::BatchGradients {
+                q: &mut dq,
+                G: &mut dg,
+                h: &mut dh,
+                lower: Some(&mut dl),
+                upper: Some(&mut du),
+                norm_bound: Some(&mut dr),
+            },
+        );
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for k in 0..len {
+            let (s, g) = (&solutions[k], &grads[k]);
+            let at = format!("{backend:?}, {threads} threads, instance {k}");
+            assert_eq!(bits(&s.u), bits(&reused[k].u), "{at}: u");
+            assert_eq!(s.status, reused[k].status, "{at}: status");
+            assert_eq!(bits(&g.q), bits(&dq[k * n..(k + 1) * n]), "{at}: q");
+            let g_rows: Vec<f64> = (0..m)
+                .flat_map(|i| (0..n).map(move |j| (i, j)))
+                .map(|(i, j)| g.G[(i, j)])
+                .collect();
+            assert_eq!(
+                bits(&g_rows),
+                bits(&dg[k * m * n..(k + 1) * m * n]),
+                "{at}: G"
+            );
+            assert_eq!(bits(&g.h), bits(&dh[k * m..(k + 1) * m]), "{at}: h");
+            assert_eq!(
+                bits(g.lower.as_ref().unwrap()),
+                bits(&dl[k * n..(k + 1) * n]),
+                "{at}: lower"
+            );
+            assert_eq!(
+                bits(g.upper.as_ref().unwrap()),
+                bits(&du[k * n..(k + 1) * n]),
+                "{at}: upper"
+            );
+            assert_eq!(
+                g.norm_bound.unwrap().to_bits(),
+                dr[k].to_bits(),
+                "{at}: norm bound"
+            );
+        }
+        let infeasible = &reused[7];
+        match relaxed {
+            None => {
+                assert!(!infeasible.status.has_solution());
+                assert!(dq[7 * n..8 * n].iter().all(|v| *v == 0.0), "zero gradient");
+            }
+            Some(_) => assert!(infeasible.is_relaxed(), "instance 7 solved relaxed"),
+        }
+        assert!(dq.iter().any(|v| *v != 0.0) && dr.iter().any(|v| *v != 0.0));
+    }
+}
+
+/// `QpProblem::set_parts` makes the problem `from_parts` builds from the same parts, over a
+/// problem of another shape; on bad parts it names them and leaves the problem unchanged.
+#[test]
+fn set_parts_refills_a_problem_and_leaves_it_unchanged_on_bad_parts() {
+    let mut rng = StdRng::seed_from_u64(6);
+    let small = random_feasible(&mut rng, 2, 1, false, false);
+    let big = random_feasible(&mut rng, 4, 3, true, true);
+    let mut p = small.problem();
+    let (l, u) = big.bounds.clone().unwrap();
+    p.set_parts(
+        big.Q.as_ref(),
+        &big.q,
+        big.G.as_ref(),
+        &big.h,
+        Some(&l),
+        Some(&u),
+        big.r,
+    )
+    .unwrap();
+    let want = big.problem();
+    assert_eq!(
+        (p.Q(), p.q(), p.G(), p.h()),
+        (want.Q(), want.q(), want.G(), want.h())
+    );
+    assert_eq!(
+        (p.bounds(), p.norm_bound()),
+        (want.bounds(), want.norm_bound())
+    );
+    // And back to the small one: the box and the norm bound go.
+    p.set_parts(
+        small.Q.as_ref(),
+        &small.q,
+        small.G.as_ref(),
+        &small.h,
+        None,
+        None,
+        None,
+    )
+    .unwrap();
+    assert_eq!(
+        (p.n(), p.m(), p.bounds(), p.norm_bound()),
+        (2, 1, None, None)
+    );
+    let before = p.clone();
+    let mut bad_q = small.Q.clone();
+    bad_q[(0, 0)] = -3.0;
+    let nan_q = [f64::NAN, 0.0];
+    let crossed = ([1.0, 0.0], [0.0, 1.0]);
+    let cases: [(Result<(), ProblemError>, &str); 5] = [
+        (
+            p.clone().set_parts(
+                bad_q.as_ref(),
+                &small.q,
+                small.G.as_ref(),
+                &small.h,
+                None,
+                None,
+                None,
+            ),
+            "positive definite",
+        ),
+        (
+            p.clone().set_parts(
+                small.Q.as_ref(),
+                &nan_q,
+                small.G.as_ref(),
+                &small.h,
+                None,
+                None,
+                None,
+            ),
+            "q",
+        ),
+        (
+            p.clone().set_parts(
+                small.Q.as_ref(),
+                &small.q,
+                small.G.as_ref(),
+                &[0.0, 1.0],
+                None,
+                None,
+                None,
+            ),
+            "h",
+        ),
+        (
+            p.clone().set_parts(
+                small.Q.as_ref(),
+                &small.q,
+                small.G.as_ref(),
+                &small.h,
+                Some(&crossed.0),
+                Some(&crossed.1),
+                None,
+            ),
+            "lower",
+        ),
+        (
+            p.clone().set_parts(
+                small.Q.as_ref(),
+                &small.q,
+                small.G.as_ref(),
+                &small.h,
+                Some(&[0.0, 0.0]),
+                None,
+                None,
+            ),
+            "lower",
+        ),
+    ];
+    for (result, names) in cases {
+        let e = result.expect_err(names).to_string();
+        assert!(e.contains(names), "{e:?} should name {names}");
+    }
+    for (q, r) in [(&nan_q[..], None), (&small.q[..], Some(-1.0))] {
+        let mut after = p.clone();
+        assert!(after
+            .set_parts(
+                small.Q.as_ref(),
+                q,
+                small.G.as_ref(),
+                &small.h,
+                None,
+                None,
+                r
+            )
+            .is_err());
+        assert_eq!(
+            (after.q(), after.norm_bound()),
+            (before.q(), before.norm_bound()),
+            "unchanged"
+        );
+    }
+    // A Q that is not positive definite is refused even when the rest is the problem's own.
+    assert!(p
+        .set_parts(
+            bad_q.as_ref(),
+            &small.q,
+            small.G.as_ref(),
+            &small.h,
+            None,
+            None,
+            None
+        )
+        .is_err());
+    assert_eq!(p.Q(), before.Q());
+}
