@@ -114,3 +114,29 @@ def test_threads_do_not_change_the_bits(rng):
     two = amcbf_qp.vjp(*stack, None, w, threads=2)
     for key in ("u", "q", "G", "h", "Q", "lower", "upper"):
         np.testing.assert_array_equal(one[key], two[key], err_msg=key)
+
+
+def test_a_call_after_calls_of_other_shapes_and_a_refused_batch_gives_the_same_bits(rng):
+    """A call refills the problems and solutions of the last one: results must not depend on
+    what came before (other sizes, a box or a norm bound or neither, a batch refused half way)."""
+    first = [random_instance(rng, kind="box") for _ in range(8)]
+    stack = {k: None if first[0][k] is None else np.stack([p[k] for p in first]) for k in PARTS}
+    w = rng.normal(size=(8, 3))
+
+    def batch_call():
+        return amcbf_qp.vjp(*(stack[k] for k in PARTS), grad_u=w)
+
+    before = batch_call()
+    for kind, n, m in [("norm", 2, 1), ("plain", 5, 4), ("box", 3, 2)]:
+        p = random_instance(rng, n=n, m=m, kind=kind)
+        amcbf_qp.vjp(*(p[k] for k in PARTS), grad_u=np.ones(n))
+    refused = dict(stack, q=stack["q"].copy())
+    refused["q"][5, 1] = np.nan
+    with pytest.raises(ValueError, match="instance 5"):
+        amcbf_qp.vjp(*(refused[k] for k in PARTS), grad_u=w)
+    after = batch_call()
+    for key, value in before.items():
+        if isinstance(value, np.ndarray):
+            assert np.array_equal(value, after[key]), key
+        else:
+            assert value == after[key], key
