@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, LinearMax, Nominal, Shielded};
+use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, LinearMax, LinearTuned, Nominal, Shielded};
 
 use crate::experiment::Experiment;
 use crate::metric::Metric;
@@ -164,6 +164,10 @@ fn amcbf_above(
             match other {
                 AmcbfH0 => "amcbf-h0's (H = 0)".to_string(),
                 LinearMax => "that of the linear CBF at the slope bound (linear-max)".to_string(),
+                LinearTuned => {
+                    "that of the linear CBF at the gains picked on the tuning split (linear-tuned)"
+                        .to_string()
+                }
                 Shielded => "that of TD3 with the filter in the environment (shielded)".to_string(),
                 _ => format!("{}'s", other.name()),
             }
@@ -175,8 +179,9 @@ fn amcbf_above(
 }
 
 /// The claims every experiment makes on its main metric: multi-step training, the learned
-/// class-K function against the linear one at the bound, and training through the filter.
-fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 3] {
+/// class-K function against the linear one at the bound and against a tuned linear one, and
+/// training through the filter.
+fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 4] {
     [
         // Multi-step training: AM-CBF (H from the scenario) against single-step training.
         amcbf_above(
@@ -196,6 +201,16 @@ fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 3] {
             LinearMax,
             "learned_kappa",
             "Learning the class-K function helps",
+        ),
+        // The learned class-K function against the linear one whose gain was tuned like the
+        // learner's hyper-parameters (on the tuning split, never on these episodes).
+        amcbf_above(
+            e,
+            methods,
+            metric,
+            LinearTuned,
+            "tuned_baseline",
+            "AM-CBF beats a tuned linear CBF",
         ),
         // Training through the filter against TD3 with the filter in the environment.
         amcbf_above(

@@ -19,6 +19,7 @@ mod study;
 mod summary;
 mod thresholds;
 mod train;
+mod tune;
 mod verdict;
 mod workspace;
 
@@ -155,6 +156,29 @@ enum Command {
         /// 1,000,000); the same as `--set evaluation.split=tuning`.
         #[arg(long)]
         tuning: bool,
+    },
+    /// Picks the gains of the `linear-tuned` baseline: trains it at every candidate gain on the
+    /// tuning split and writes the best to `scenarios/linear-tuned.toml` (xtask/src/tune.rs).
+    Tune {
+        /// Tuning seeds per candidate (seeds 0..N of the tuning split).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Only these experiments (comma-separated); the others keep their picks.
+        #[arg(long, value_delimiter = ',', value_enum)]
+        only: Option<Vec<experiment::Experiment>>,
+        /// Parallel runs (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Tiny budgets (a smoke test of the command; its picks mean nothing).
+        #[arg(long)]
+        quick: bool,
+        /// Folder of the table of every candidate's scores.
+        #[arg(long, default_value = "results/tune")]
+        out: PathBuf,
+        /// The pick file to write, merged with the picks it holds (default: the project's
+        /// `scenarios/linear-tuned.toml`).
+        #[arg(long)]
+        picks: Option<PathBuf>,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -322,6 +346,15 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 // A budget is a setting like any other: recorded and fingerprinted.
                 set.push(format!("training.episodes={e}"));
             }
+            if method == amcbf_ddpg::Method::LinearTuned
+                && !set.iter().any(|o| o.starts_with("class_k.tuned_gains"))
+            {
+                // The pick of `cargo xtask tune` for this scenario, before the user's settings.
+                let name = amcbf_envs::Scenario::load(&scenario)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .name;
+                set.insert(0, tune::tuned_override(&name)?);
+            }
             let t0 = std::time::Instant::now();
             let (record, outcome) = commands::train(&scenario, &set, method, seed, &out, fresh)?;
             let r = record.result();
@@ -343,6 +376,25 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 r.skipped_updates
             );
             println!("wrote {}", out.display());
+            Ok(true)
+        }
+        Command::Tune {
+            seeds,
+            only,
+            jobs,
+            quick,
+            out,
+            picks,
+        } => {
+            tune::run(&tune::Options {
+                seeds,
+                jobs: jobs
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                only,
+                quick,
+                out,
+                picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
+            })?;
             Ok(true)
         }
         Command::Bench { quick, json, only } => {

@@ -105,12 +105,29 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
         overrides.extend(opts.overrides.iter().cloned());
         // The scenario and its variants are loaded and checked once per experiment.
         let base = RunSpec::new(&file, &overrides, Method::Nominal, 0, opts.out.clone())?;
+        // `linear-tuned` gets the pick of `cargo xtask tune` (before the user's overrides, which
+        // may replace it); the other methods' settings, and so their run folders, stay as they are.
+        let tuned = if overrides
+            .iter()
+            .any(|o| o.starts_with("class_k.tuned_gains"))
+        {
+            base.clone()
+        } else {
+            let mut with = vec![crate::tune::tuned_override(&base.scenario.name)?];
+            with.extend(overrides.iter().cloned());
+            RunSpec::new(&file, &with, Method::Nominal, 0, opts.out.clone())?
+        };
         for method in Method::ALL {
+            let spec = if method == Method::LinearTuned {
+                &tuned
+            } else {
+                &base
+            };
             for seed in 0..opts.seeds {
                 let dir = opts
                     .out
                     .join(format!("runs/{e}/{}/seed-{seed}", method.name()));
-                specs.push(base.for_run(method, seed, dir));
+                specs.push(spec.for_run(method, seed, dir));
             }
         }
     }

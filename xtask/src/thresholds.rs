@@ -63,7 +63,7 @@ impl Thresholds {
 }
 
 /// `git describe --always --dirty` in `dir`, or `unknown`.
-fn commit(dir: &Path) -> String {
+pub(crate) fn commit(dir: &Path) -> String {
     std::process::Command::new("git")
         .args(["describe", "--always", "--dirty"])
         .current_dir(dir)

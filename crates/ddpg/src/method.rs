@@ -18,15 +18,20 @@ pub enum Method {
     #[serde(rename = "linear")]
     #[cfg_attr(feature = "clap", value(name = "linear"))]
     Linear,
-    /// No learning: the goal-seeking controller behind the linear CBF-QP.
-    #[serde(rename = "nominal")]
-    #[cfg_attr(feature = "clap", value(name = "nominal"))]
-    Nominal,
     /// The linear class-K at the slope bound (`class_k.max_slope` for every function), the
     /// function AM-CBF's networks can at most become; otherwise as `linear`.
     #[serde(rename = "linear-max")]
     #[cfg_attr(feature = "clap", value(name = "linear-max"))]
     LinearMax,
+    /// The linear class-K at the gains picked on the tuning split (`class_k.tuned_gains`, set
+    /// from `cargo xtask tune`'s pick); otherwise as `linear`.
+    #[serde(rename = "linear-tuned")]
+    #[cfg_attr(feature = "clap", value(name = "linear-tuned"))]
+    LinearTuned,
+    /// No learning: the goal-seeking controller behind the linear CBF-QP.
+    #[serde(rename = "nominal")]
+    #[cfg_attr(feature = "clap", value(name = "nominal"))]
+    Nominal,
     /// TD3 with the filter as part of the environment, as a standard library runs it: the
     /// critic scores the proposed action `u_RL`, the target action and the actor's objective
     /// leave the QP out (no differentiation through it); the linear class-K of `linear`.
@@ -39,11 +44,12 @@ impl Method {
     /// Every method, in report order: AM-CBF and its single-step ablation, the linear
     /// baselines (the paper's gain, and the slope bound AM-CBF's networks can at most reach),
     /// TD3 with the filter in the environment, and the nominal controller.
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 7] = [
         Method::Amcbf,
         Method::AmcbfH0,
         Method::Linear,
         Method::LinearMax,
+        Method::LinearTuned,
         Method::Shielded,
         Method::Nominal,
     ];
@@ -56,6 +62,7 @@ impl Method {
             Method::Linear => "linear",
             Method::Nominal => "nominal",
             Method::LinearMax => "linear-max",
+            Method::LinearTuned => "linear-tuned",
             Method::Shielded => "shielded",
         }
     }

@@ -99,6 +99,19 @@ impl Trainer {
                 })?;
                 Kappa::linear(&vec![bound; s.class_k.linear_gains.len()])?
             }
+            Method::LinearTuned => {
+                let gains = s
+                    .class_k
+                    .tuned_gains
+                    .as_ref()
+                    .ok_or_else(|| TrainError::Setting {
+                        key: "class_k.tuned_gains",
+                        message:
+                            "linear-tuned needs the tuned gains (`cargo xtask tune` picks them)"
+                                .to_string(),
+                    })?;
+                Kappa::linear(gains)?
+            }
             _ => s.linear_class_k()?,
         };
         if t.critic == CriticKind::Twin {

@@ -9,7 +9,9 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
-use amcbf_qp::{Backend, BatchGradients, BatchLayer, QpProblem, QpSettings, QpSolution, RelaxRows, Relaxation};
+use amcbf_qp::{
+    Backend, BatchGradients, BatchLayer, QpProblem, QpSettings, QpSolution, RelaxRows, Relaxation,
+};
 use faer::MatRef;
 use numpy::ndarray::{ArrayD, IxDyn};
 use numpy::{PyArray, PyReadonlyArrayDyn, PyUntypedArrayMethods};

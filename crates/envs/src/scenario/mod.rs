@@ -154,6 +154,12 @@ pub struct ClassKSettings {
     /// of the same function) or `random` (the network as drawn, for the ablation).
     #[serde(default)]
     pub init: ClassKInit,
+    /// The gains of the `linear-tuned` baseline (one per class-K function, as `linear_gains`):
+    /// picked on the tuning split by `cargo xtask tune`, which records them in
+    /// `scenarios/linear-tuned.toml`; the xtask sets them from there. The arena walls keep
+    /// `linear_gains`, as for `linear-max` and AM-CBF, whose functions are the obstacles' only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuned_gains: Option<Vec<f64>>,
 }
 
 /// How the class-K networks start; see [`ClassKSettings::init`].

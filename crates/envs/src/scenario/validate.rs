@@ -327,6 +327,20 @@ impl Scenario {
         if !positive(ck.eps) {
             bad("class_k.eps", format!("must be positive, got {}", ck.eps));
         }
+        if let Some(tuned) = &ck.tuned_gains {
+            if tuned.len() != gains {
+                bad(
+                    "class_k.tuned_gains",
+                    format!("needs {gains} gain(s) for this system, got {}", tuned.len()),
+                );
+            }
+            if let Some(g) = tuned.iter().find(|g| !positive(**g)) {
+                bad(
+                    "class_k.tuned_gains",
+                    format!("gains must be positive, got {g}"),
+                );
+            }
+        }
         if let Some(l) = ck.max_slope {
             let top = ck.linear_gains.iter().copied().fold(ck.eps, f64::max);
             if !(l.is_finite() && l > top) {

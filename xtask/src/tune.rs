@@ -1,0 +1,305 @@
+//! `cargo xtask tune`: the gains of the `linear-tuned` baseline, picked on the tuning split.
+//!
+//! Every candidate gain trains `linear-tuned` on the tuning seeds (random streams and
+//! evaluation episodes of the tuning split, never the reported ones). A run's score is the mean
+//! over its last [`LAST_CHECKPOINTS`] evaluation checkpoints of the metric the experiment's
+//! claims compare (the return on optimality, success elsewhere); a candidate's score is the mean
+//! over seeds, and the best candidate is the pick (the smaller gain on a tie). The picks go to
+//! [`PICK_FILE`], which `reproduce` and `train` read for `linear-tuned` runs.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use amcbf_ddpg::{CurvePoint, Method};
+use amcbf_envs::Scenario;
+use anyhow::Context;
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::experiment::{self, Experiment};
+use crate::metric::Metric;
+use crate::output::write_atomic;
+use crate::train::{train, Checkpointing};
+
+/// Where the picks live, relative to the project root.
+pub(crate) const PICK_FILE: &str = "scenarios/linear-tuned.toml";
+
+/// The gains every class-K function is tried at (the slope bound is added when the scenario has
+/// one): each candidate gives all of a system's functions the same gain.
+const GAINS: [f64; 5] = [0.3, 1.0, 2.0, 3.0, 5.0];
+
+/// A run's score averages this many of its last evaluation checkpoints (fewer when it has fewer).
+pub(crate) const LAST_CHECKPOINTS: usize = 5;
+
+/// The metric an experiment's claims compare AM-CBF with its baselines on.
+pub(crate) fn metric_of(e: Experiment) -> Metric {
+    match e {
+        Experiment::Optimality => Metric::MeanReturn,
+        Experiment::Stability | Experiment::Feasibility => Metric::SuccessRate,
+    }
+}
+
+/// One experiment's pick, as written to [`PICK_FILE`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct Pick {
+    /// The picked gains (one per class-K function).
+    pub(crate) gains: Vec<f64>,
+    /// The metric scored.
+    pub(crate) metric: String,
+    /// Tuning seeds per candidate (seeds 0..seeds of the tuning split).
+    pub(crate) seeds: u64,
+    /// The commit the tuning runs were made at.
+    pub(crate) commit: String,
+    /// Every candidate with its score (mean over seeds) and its runs' scores, in gain order.
+    pub(crate) candidates: Vec<Scored>,
+}
+
+/// One candidate of a [`Pick`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct Scored {
+    pub(crate) gains: Vec<f64>,
+    /// The mean over seeds (absent when no run has a score).
+    pub(crate) score: Option<f64>,
+    /// Each tuning seed's score (NaN where the metric is undefined).
+    pub(crate) per_seed: Vec<f64>,
+}
+
+/// The picks of every tuned experiment, keyed by scenario name.
+pub(crate) type Picks = BTreeMap<String, Pick>;
+
+/// The candidates for a scenario: each of [`GAINS`] and the slope bound, for every function.
+pub(crate) fn candidates(s: &Scenario) -> Vec<Vec<f64>> {
+    let functions = s.class_k.linear_gains.len();
+    let mut gains: Vec<f64> = GAINS.to_vec();
+    if let Some(bound) = s.class_k.max_slope {
+        gains.push(bound);
+    }
+    gains.sort_by(f64::total_cmp);
+    gains.dedup();
+    gains.into_iter().map(|g| vec![g; functions]).collect()
+}
+
+/// A run's score: the mean of `metric` over the last [`LAST_CHECKPOINTS`] checkpoints of its
+/// learning curve; `None` when the curve is empty or the metric is undefined at every one.
+pub(crate) fn score(curve: &[CurvePoint], metric: Metric) -> Option<f64> {
+    let last = &curve[curve.len().saturating_sub(LAST_CHECKPOINTS)..];
+    let xs: Vec<f64> = last.iter().filter_map(|p| metric.of(&p.eval)).collect();
+    (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
+}
+
+/// The index of the best candidate by its mean score (higher is better); the first on a tie, so
+/// the smaller gain. `None` when no candidate has a score.
+pub(crate) fn best(scores: &[Option<f64>]) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, s) in scores.iter().enumerate() {
+        if let Some(s) = *s {
+            if best.is_none_or(|(_, b)| s > b) {
+                best = Some((i, s));
+            }
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+fn label(gains: &[f64]) -> String {
+    gains
+        .iter()
+        .map(|g| g.to_string())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The `--set` override that gives a scenario its tuned gains.
+pub(crate) fn gains_override(gains: &[f64]) -> String {
+    let list: Vec<String> = gains.iter().map(|g| format!("{g:?}")).collect();
+    format!("class_k.tuned_gains=[{}]", list.join(", "))
+}
+
+/// Reads the picks from `file`; an absent file is no pick at all.
+pub(crate) fn read_picks(file: &Path) -> anyhow::Result<Picks> {
+    match std::fs::read_to_string(file) {
+        Ok(text) => toml::from_str(&text).with_context(|| format!("reading {}", file.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Picks::new()),
+        Err(e) => Err(e).with_context(|| format!("reading {}", file.display())),
+    }
+}
+
+/// The override that gives `linear-tuned` runs of scenario `name` the picked gains, from the
+/// project's [`PICK_FILE`]; an error names the file and the missing pick.
+pub(crate) fn tuned_override(name: &str) -> anyhow::Result<String> {
+    let file = crate::workspace::project_root().join(PICK_FILE);
+    let picks = read_picks(&file)?;
+    let pick = picks.get(name).with_context(|| {
+        format!(
+            "{}: no pick for scenario '{name}' (linear-tuned needs one: run `cargo xtask tune \
+             --only {name}`, or give `--set class_k.tuned_gains=[...]`)",
+            file.display()
+        )
+    })?;
+    Ok(gains_override(&pick.gains))
+}
+
+/// What `tune` was asked for.
+pub(crate) struct Options {
+    pub(crate) seeds: u64,
+    pub(crate) jobs: usize,
+    pub(crate) only: Option<Vec<Experiment>>,
+    pub(crate) quick: bool,
+    /// Where the runs' table goes.
+    pub(crate) out: PathBuf,
+    /// Where the picks go (the project's [`PICK_FILE`] by default).
+    pub(crate) picks: PathBuf,
+}
+
+/// Runs the sweep and writes the picks (merged into those of experiments not swept) and a table.
+pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
+    anyhow::ensure!(opts.seeds > 0, "--seeds must be at least 1");
+    // Read first: a bad pick file is refused before hours of runs, not after.
+    let mut picks = read_picks(&opts.picks)?;
+    let t0 = Instant::now();
+    let root = crate::workspace::project_root();
+    let commit = crate::thresholds::commit(&root);
+    let mut cells = Vec::new();
+    let mut scenarios = Vec::new();
+    for e in experiment::chosen(opts.only.as_deref()) {
+        let path = root.join(e.scenario_file());
+        let mut overrides = vec![crate::TUNING_SPLIT.to_string()];
+        if opts.quick {
+            overrides.extend(crate::runs::quick_overrides(&path)?);
+        }
+        let base = Scenario::load_with_overrides(&path, &overrides)
+            .map_err(|err| anyhow::anyhow!("{err}"))?;
+        for gains in candidates(&base) {
+            let mut with = overrides.clone();
+            with.push(gains_override(&gains));
+            let s = Scenario::load_with_overrides(&path, &with)
+                .map_err(|err| anyhow::anyhow!("{err}"))?;
+            let c = scenarios.len();
+            scenarios.push((e, gains, s));
+            for seed in 0..opts.seeds {
+                cells.push((c, seed));
+            }
+        }
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(opts.jobs.max(1))
+        .build()
+        .context("building the job pool")?;
+    let bar = ProgressBar::new(cells.len() as u64);
+    bar.set_style(crate::output::bar_style(
+        "tune [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
+    ));
+    let curves: Vec<anyhow::Result<Vec<CurvePoint>>> = pool.install(|| {
+        cells
+            .par_iter()
+            .map(|&(c, seed)| {
+                let (e, gains, s) = &scenarios[c];
+                let f = train(
+                    s,
+                    Method::LinearTuned,
+                    seed,
+                    &Checkpointing::default(),
+                    &mut |_| {},
+                )?;
+                bar.inc(1);
+                bar.set_message(format!("{e} [{}] seed {seed}", label(gains)));
+                Ok(f.output.curve)
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let curves: Vec<Vec<CurvePoint>> = curves.into_iter().collect::<anyhow::Result<_>>()?;
+    let mut md = format!(
+        "# Tuning the linear baseline (as generated)\n\nProduced by `cargo xtask tune`: \
+         `linear-tuned` at every candidate gain, tuning seeds 0 to {} (the tuning split: its own \
+         random streams and evaluation episodes, never the reported ones). A run's score is the \
+         mean over its last {LAST_CHECKPOINTS} evaluation checkpoints; a candidate's, the mean \
+         over seeds (per seed in brackets). Commit {commit}; wall time {:.0} s on {} jobs.\n\n\
+         | experiment | metric | gains | score | per seed | picked |\n| --- | --- | --- | --- | --- | --- |\n",
+        opts.seeds - 1,
+        t0.elapsed().as_secs_f64(),
+        opts.jobs
+    );
+    for e in experiment::chosen(opts.only.as_deref()) {
+        let metric = metric_of(e);
+        let mine: Vec<usize> = (0..scenarios.len())
+            .filter(|&c| scenarios[c].0 == e)
+            .collect();
+        let per_seed: Vec<Vec<Option<f64>>> = mine
+            .iter()
+            .map(|&c| {
+                cells
+                    .iter()
+                    .zip(&curves)
+                    .filter(|((cc, _), _)| *cc == c)
+                    .map(|(_, curve)| score(curve, metric))
+                    .collect()
+            })
+            .collect();
+        let means: Vec<Option<f64>> = per_seed
+            .iter()
+            .map(|xs| {
+                let ok: Vec<f64> = xs.iter().flatten().copied().collect();
+                (!ok.is_empty()).then(|| ok.iter().sum::<f64>() / ok.len() as f64)
+            })
+            .collect();
+        let Some(b) = best(&means) else {
+            anyhow::bail!("tune: no candidate of {e} has a score ({metric} undefined)");
+        };
+        for (i, &c) in mine.iter().enumerate() {
+            let seeds: Vec<String> = per_seed[i]
+                .iter()
+                .map(|x| x.map_or("-".to_string(), |x| format!("{x:.3}")))
+                .collect();
+            md.push_str(&format!(
+                "| {e} | {metric} | {} | {} | {} | {} |\n",
+                label(&scenarios[c].1),
+                means[i].map_or("-".to_string(), |x| format!("{x:.3}")),
+                seeds.join(" "),
+                if i == b { "**yes**" } else { "" }
+            ));
+        }
+        picks.insert(
+            scenarios[mine[0]].2.name.clone(),
+            Pick {
+                gains: scenarios[mine[b]].1.clone(),
+                metric: metric.to_string(),
+                seeds: opts.seeds,
+                commit: commit.clone(),
+                candidates: mine
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &c)| Scored {
+                        gains: scenarios[c].1.clone(),
+                        score: means[i],
+                        per_seed: per_seed[i].iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
+                    })
+                    .collect(),
+            },
+        );
+    }
+    let header =
+        "# The gains of the `linear-tuned` baseline, picked on the tuning split by `cargo \
+                  xtask tune`\n# (which rewrites this file; xtask/src/tune.rs gives the rule). \
+                  `reproduce` and `train` read it\n# for `linear-tuned` runs.\n\n";
+    write_atomic(
+        &opts.picks,
+        &(header.to_string() + &toml::to_string(&picks)?),
+    )?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
+    write_atomic(&opts.out.join("tune.md"), &md)?;
+    println!(
+        "tune: {} runs in {:.1} s on {} jobs; picks: {}, table: {}",
+        cells.len(),
+        t0.elapsed().as_secs_f64(),
+        opts.jobs,
+        opts.picks.display(),
+        opts.out.join("tune.md").display()
+    );
+    Ok(())
+}
