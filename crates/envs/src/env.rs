@@ -101,6 +101,7 @@ impl Env {
                 0.5 * (scenario.arena.x[1] - scenario.arena.x[0])
                     .max(scenario.arena.y[1] - scenario.arena.y[0]),
             ),
+            arena: [scenario.arena.x, scenario.arena.y],
         };
         let n = car.state_dim();
         Self {

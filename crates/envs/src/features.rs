@@ -12,6 +12,13 @@
 //! per obstacle `R^T (c - p) / L` (2) and the clearance `(||p - c|| - r) / L` (1). Every input is
 //! informative and of order one; the actions are in the same frame.
 //!
+//! [`Frame::Egocentric`] sees nothing of the world frame, so a state and its task rotated and
+//! translated together (the arena too) give the same observation: the goal offset and the
+//! relative heading as in the body frame, then [`RAYS`] range readings: the distance to the
+//! arena's boundary along rays at body-frame angles `2 pi k / RAYS`, clipped at `L`, over `L`
+//! (as egocentric safe-RL benchmarks, e.g. Safety-Gymnasium's goal tasks, see walls), then the
+//! velocities and the obstacles as in the body frame.
+//!
 //! [`Frame::World`] is the earlier observation, kept for the ablation: `p_f - p` (2),
 //! `cos theta, sin theta` (2), `cos theta_f, sin theta_f` (2), the velocities (3, second-order
 //! car), and per obstacle `c - p` (2) and `h = ||p - c||^2 - r^2`.
@@ -32,6 +39,9 @@ pub fn wrap_angle(a: f64) -> f64 {
     }
 }
 
+/// Range readings of the egocentric observation ([`Frame::Egocentric`]).
+pub const RAYS: usize = 8;
+
 /// What the observation and reward need to know besides the state.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Features {
@@ -51,6 +61,8 @@ pub struct Features {
     pub centre: [f64; 2],
     /// Length scale `L` of the body-frame observation.
     pub length_scale: f64,
+    /// The arena, `[x_min, x_max]` and `[y_min, y_max]` (the egocentric range readings).
+    pub arena: [[f64; 2]; 2],
 }
 
 impl Features {
@@ -67,6 +79,7 @@ impl Features {
         let base = match self.frame {
             Frame::Body => 8,
             Frame::World => 6,
+            Frame::Egocentric => 4 + RAYS,
         };
         base + if self.kind == SystemKind::SecondOrder {
             3
@@ -96,10 +109,19 @@ impl Features {
         put(gy * inv, out);
         put(hc, out);
         put(hs, out);
-        put(c, out);
-        put(s, out);
-        put((x[0] - self.centre[0]) * inv, out);
-        put((x[1] - self.centre[1]) * inv, out);
+        let ego = self.frame == Frame::Egocentric;
+        let mut rays = [(0.0, [0.0; 3]); RAYS];
+        if ego {
+            for (k, ray) in rays.iter_mut().enumerate() {
+                *ray = self.range(x, 2.0 * PI * k as f64 / RAYS as f64);
+                put(ray.0 * inv, out);
+            }
+        } else {
+            put(c, out);
+            put(s, out);
+            put((x[0] - self.centre[0]) * inv, out);
+            put((x[1] - self.centre[1]) * inv, out);
+        }
         let (mut vx, mut vy) = (0.0, 0.0);
         if self.kind == SystemKind::SecondOrder {
             (vx, vy) = rot(x[3], x[4]);
@@ -107,11 +129,14 @@ impl Features {
             put(vy, out);
             put(x[5], out);
         }
-        let first = if self.kind == SystemKind::SecondOrder {
-            11
-        } else {
-            8
-        };
+        // The velocities follow the frame's own rows.
+        let own = if ego { 4 + RAYS } else { 8 };
+        let first = own
+            + if self.kind == SystemKind::SecondOrder {
+                3
+            } else {
+                0
+            };
         for (o, b) in self.barriers.iter().enumerate() {
             let (ox, oy) = rot(b.center[0] - x[0], b.center[1] - x[1]);
             let (ex, ey) = (x[0] - b.center[0], x[1] - b.center[1]);
@@ -143,29 +168,70 @@ impl Features {
         set(1, 0, s * inv);
         set(1, 1, -c * inv);
         set(1, 2, -gx * inv);
-        // Relative heading and heading.
+        // Relative heading.
         set(2, 2, hs);
         set(3, 2, -hc);
-        set(4, 2, -s);
-        set(5, 2, c);
-        // Position.
-        set(6, 0, inv);
-        set(7, 1, inv);
+        if ego {
+            for (k, (_, d)) in rays.iter().enumerate() {
+                for (col, v) in d.iter().enumerate() {
+                    set(4 + k, col, v * inv);
+                }
+            }
+        } else {
+            // Heading and position.
+            set(4, 2, -s);
+            set(5, 2, c);
+            set(6, 0, inv);
+            set(7, 1, inv);
+        }
         if self.kind == SystemKind::SecondOrder {
-            set(8, 2, vy);
-            set(8, 3, c);
-            set(8, 4, s);
-            set(9, 2, -vx);
-            set(9, 3, -s);
-            set(9, 4, c);
-            set(10, 5, 1.0);
+            let v = own;
+            set(v, 2, vy);
+            set(v, 3, c);
+            set(v, 4, s);
+            set(v + 1, 2, -vx);
+            set(v + 1, 3, -s);
+            set(v + 1, 4, c);
+            set(v + 2, 5, 1.0);
+        }
+    }
+
+    /// The distance from the car's position to the arena's boundary along the ray at body-frame
+    /// angle `phi`, clipped to `[0, L]`, with its derivative with respect to `(p_x, p_y, theta)`
+    /// (zero where clipped). A ray leaves the rectangle through the nearest side it points to.
+    fn range(&self, x: &[f64], phi: f64) -> (f64, [f64; 3]) {
+        let (dy, dx) = (x[2] + phi).sin_cos();
+        let mut best = (f64::INFINITY, [0.0; 3]);
+        for (axis, dir, tan) in [(0, dx, dy), (1, dy, -dx)] {
+            if dir.abs() < 1e-12 {
+                continue;
+            }
+            // The side the ray points to along this axis.
+            let side = self.arena[axis][usize::from(dir > 0.0)];
+            let t = (side - x[axis]) / dir;
+            if t < best.0 {
+                // dt/dp_axis = -1 / dir; dt/dtheta = t * tan / dir (d dir / d theta = -tan for
+                // x, where tan = sin; +cos for y, written -(-cos)).
+                let mut d = [0.0; 3];
+                d[axis] = -1.0 / dir;
+                d[2] = t * tan / dir;
+                best = (t, d);
+            }
+        }
+        let top = self.length_scale;
+        if best.0 >= top {
+            (top, [0.0; 3])
+        } else if best.0 <= 0.0 {
+            (0.0, [0.0; 3])
+        } else {
+            best
         }
     }
 
     /// The observation of `x` for goal `goal`, written into `out`; with `jac`, also its
     /// Jacobian `d obs / d x`, row-major (`obs_dim x state_dim`).
     pub fn observe(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
-        if self.frame == Frame::Body {
+        if self.frame != Frame::World {
             return self.observe_body(x, goal, out, jac);
         }
         let n = self.state_dim();

@@ -258,3 +258,117 @@ fn one_filtered_step_keeps_safe_states_safe() {
         }
     }
 }
+
+/// The egocentric observation's Jacobian (goal, relative heading, the range readings of the
+/// walls, velocities, obstacles) against finite differences, on all three scenarios, at states
+/// spread over the arena (some rays clipped, some not).
+#[test]
+fn egocentric_observation_jacobian_is_exact() {
+    for name in ["optimality", "stability", "feasibility"] {
+        let mut s = load(name);
+        s.observation.frame = Frame::Egocentric;
+        let env = Env::new(&s);
+        let n = env.features().state_dim();
+        let cols = 12;
+        let x = Mat::from_fn(n, cols, |i, j| match i {
+            0 => -2.7 + 0.55 * j as f64,
+            1 => 3.6 - 0.5 * j as f64,
+            2 => 0.37 + 0.91 * j as f64,
+            _ => 0.2 * (i as f64) - 0.1 * j as f64,
+        });
+        let goal = Mat::from_fn(3, cols, |i, j| [2.0, 2.1, 0.7][i] + 0.1 * j as f64);
+        let readings = (0..cols).flat_map(|j| {
+            let xj: Vec<f64> = (0..n).map(|i| x[(i, j)]).collect();
+            let gj: Vec<f64> = (0..3).map(|i| goal[(i, j)]).collect();
+            let mut o = vec![0.0; env.obs_dim()];
+            env.features().observe(&xj, &gj, &mut o, None);
+            o[4..4 + amcbf_envs::RAYS].to_vec()
+        });
+        let (clipped, seen): (Vec<f64>, Vec<f64>) = readings.partition(|r| *r >= 1.0);
+        assert!(
+            !clipped.is_empty() && !seen.is_empty(),
+            "{name}: both kinds of ray"
+        );
+        let check = check_gradients(&[x], 1e-6, |t, v| {
+            let g = t.constant(goal.clone());
+            let o = observe_on_tape(t, env.features(), v[0], g);
+            let w = t.constant(Mat::from_fn(env.obs_dim(), cols, |i, j| {
+                1.0 + 0.1 * i as f64 - 0.3 * j as f64
+            }));
+            let p = t.mul(o, w);
+            t.sum(p)
+        });
+        assert!(check.max_rel_error < 1e-6, "{name}: {check:?}");
+    }
+}
+
+/// Rotating a state together with its task about the arena's centre by a quarter, half and
+/// three-quarter turn (the square arena maps onto itself), and translating both with the arena,
+/// leaves the egocentric observation unchanged to 1e-12; the body frame, which sees the heading
+/// and the arena-centred position, changes.
+#[test]
+fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
+    for name in ["optimality", "stability", "feasibility"] {
+        let mut s = load(name);
+        let centre = [
+            0.5 * (s.arena.x[0] + s.arena.x[1]),
+            0.5 * (s.arena.y[0] + s.arena.y[1]),
+        ];
+        assert_eq!(
+            s.arena.x[1] - s.arena.x[0],
+            s.arena.y[1] - s.arena.y[0],
+            "{name}: square"
+        );
+        let mut rng = StdRng::seed_from_u64(31);
+        for frame in [Frame::Egocentric, Frame::Body] {
+            s.observation.frame = frame;
+            let mut largest: f64 = 0.0;
+            for quarter in 1..4 {
+                let psi = quarter as f64 * std::f64::consts::FRAC_PI_2;
+                let shift = [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)];
+                let (sp, cp) = psi.sin_cos();
+                let map = |p: [f64; 2]| {
+                    let (dx, dy) = (p[0] - centre[0], p[1] - centre[1]);
+                    [
+                        centre[0] + cp * dx - sp * dy + shift[0],
+                        centre[1] + sp * dx + cp * dy + shift[1],
+                    ]
+                };
+                let mut moved = s.clone();
+                for o in &mut moved.obstacles {
+                    o.center = map(o.center);
+                }
+                // The arena's image: the same square, translated.
+                moved.arena.x = [s.arena.x[0] + shift[0], s.arena.x[1] + shift[0]];
+                moved.arena.y = [s.arena.y[0] + shift[1], s.arena.y[1] + shift[1]];
+                let (a, b) = (Env::new(&s), Env::new(&moved));
+                for k in 0..50 {
+                    let mut x = near_obstacle(&s, k % s.obstacles.len(), &mut rng);
+                    let goal = [rng.random_range(1.5..2.5), rng.random_range(1.5..2.5), 0.7];
+                    let p = map([x[0], x[1]]);
+                    let g = map([goal[0], goal[1]]);
+                    let mut y = x.clone();
+                    (y[0], y[1], y[2]) = (p[0], p[1], x[2] + psi);
+                    if x.len() == 6 {
+                        (y[3], y[4]) = (cp * x[3] - sp * x[4], sp * x[3] + cp * x[4]);
+                    }
+                    x[2] = amcbf_envs::wrap_angle(x[2]);
+                    let (mut oa, mut ob) = (vec![0.0; a.obs_dim()], vec![0.0; b.obs_dim()]);
+                    a.features().observe(&x, &goal, &mut oa, None);
+                    b.features()
+                        .observe(&y, &[g[0], g[1], goal[2] + psi], &mut ob, None);
+                    for (u, v) in oa.iter().zip(&ob) {
+                        largest = largest.max((u - v).abs());
+                    }
+                }
+            }
+            match frame {
+                Frame::Egocentric => assert!(largest < 1e-12, "{name}: {largest:e}"),
+                _ => assert!(
+                    largest > 0.1,
+                    "{name}: the body frame sees the world ({largest})"
+                ),
+            }
+        }
+    }
+}

@@ -110,8 +110,10 @@ fn overrides_apply_and_are_validated_like_the_file() {
         "class_k.max_slope=none",
         "training.noise={kind=\"ou\",sigma=0.3,theta=0.15}",
         "class_k.linear_gains=[3.0]",
+        "class_k.tuned_gains=[2.5]",
     ])
     .unwrap();
+    assert_eq!(s.class_k.tuned_gains, Some(vec![2.5]));
     assert_eq!(s.training.critic, amcbf_envs::CriticKind::Single);
     assert_eq!(s.training.critic_lr, 0.01);
     assert_eq!(s.class_k.max_slope, None);
@@ -127,6 +129,8 @@ fn overrides_apply_and_are_validated_like_the_file() {
         ("training", "key=value"),
         ("training..tau=0.1", "dotted"),
         ("class_k.linear_gains=[1.0, 2.0]", "class_k.linear_gains"),
+        ("class_k.tuned_gains=[1.0, 2.0]", "class_k.tuned_gains"),
+        ("class_k.tuned_gains=[0.0]", "class_k.tuned_gains"),
         ("filter.margin=-1.0", "filter.margin"),
     ] {
         let err = set(&[bad]).expect_err(bad).to_string();

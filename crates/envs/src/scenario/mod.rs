@@ -182,6 +182,10 @@ pub enum Frame {
     Body,
     /// World-frame offsets, unscaled (the earlier observation, for the ablation).
     World,
+    /// The car's own view, the same for congruent tasks: the body frame without the absolute
+    /// heading and the arena-centred position, and the arena's walls as a ring of range
+    /// readings in the car's frame instead.
+    Egocentric,
 }
 
 /// Safety-filter settings (ours; the paper's filter has no margin).
