@@ -30,11 +30,12 @@ fn json(p: &Path) -> Value {
 }
 
 /// Every method of the study (`reproduce` and `report` need them all).
-const METHODS: [&str; 6] = [
+const METHODS: [&str; 7] = [
     "amcbf",
     "amcbf-h0",
     "linear",
     "linear-max",
+    "linear-tuned",
     "shielded",
     "nominal",
 ];
@@ -66,6 +67,22 @@ fn train_then_evaluate_then_report() {
         assert_eq!(m["method"], method);
         assert_eq!(m["episodes"], if method == "nominal" { 0 } else { 2 });
     }
+    // `linear-tuned` trained with the pick of `scenarios/linear-tuned.toml`, and `linear` without.
+    let picks: toml::Value = toml::from_str(
+        &std::fs::read_to_string(root().join("scenarios/linear-tuned.toml")).unwrap(),
+    )
+    .unwrap();
+    let picked = picks["stability"]["gains"].clone();
+    let config = |m: &str| json(&runs.join(m).join("run.json"));
+    let tuned = config("linear-tuned");
+    assert_eq!(
+        tuned["scenario"]["class_k"]["tuned_gains"],
+        serde_json::to_value(&picked).unwrap(),
+        "{tuned}"
+    );
+    assert!(config("linear")["scenario"]["class_k"]
+        .get("tuned_gains")
+        .is_none());
 
     // The trained AM-CBF run on the unseen variant, and on a scenario it cannot run on.
     let variant = root().join("scenarios/variants/stability-moved.toml");
@@ -97,7 +114,7 @@ fn train_then_evaluate_then_report() {
     ]);
     assert_eq!(status, 2, "one obstacle for a two-obstacle policy");
 
-    // The six runs form one seed of one experiment: a report of them.
+    // The seven runs form one seed of one experiment: a report of them.
     let report = dir.join("report");
     let status = xtask(&["report", "--from", path(&runs), "--out", path(&report)]);
     assert_eq!(status, 0);

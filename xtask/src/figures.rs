@@ -15,11 +15,12 @@ use crate::study::Study;
 use crate::summary::Summary;
 
 /// One colour per method of [`Method::ALL`], in its order.
-const COLORS: [RGBColor; 6] = [
+const COLORS: [RGBColor; 7] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
     RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
     RGBColor(214, 39, 40),
     RGBColor(127, 127, 127),
 ];

@@ -59,7 +59,7 @@ pub(crate) fn render(
         );
     }
     push(&mut r, "## Set-up\n");
-    push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (TD3 through the filter with the fixed linear class-K at the scenario's gains), `linear-max` (the same with the linear class-K at the slope bound, the most AM-CBF's networks can become), `shielded` (TD3 with the filter as part of the environment: the critic scores the proposed action and nothing is differentiated through the QP; linear gains), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
+    push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (TD3 through the filter with the fixed linear class-K at the scenario's gains), `linear-max` (the same with the linear class-K at the slope bound, the most AM-CBF's networks can become), `linear-tuned` (the same at the gains `cargo xtask tune` picked on the tuning split, `scenarios/linear-tuned.toml`), `shielded` (TD3 with the filter as part of the environment: the critic scores the proposed action and nothing is differentiated through the QP; linear gains), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
     push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | eval episodes |");
     push(
         &mut r,

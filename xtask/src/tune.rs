@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::experiment::{self, Experiment};
 use crate::metric::Metric;
 use crate::output::write_atomic;
+use crate::summary::{LAST_CHECKPOINTS, PLATEAU_PER_100};
 use crate::train::{train, Checkpointing};
 
 /// Where the picks live, relative to the project root.
@@ -29,9 +30,6 @@ pub(crate) const PICK_FILE: &str = "scenarios/linear-tuned.toml";
 /// The gains every class-K function is tried at (the slope bound is added when the scenario has
 /// one): each candidate gives all of a system's functions the same gain.
 const GAINS: [f64; 5] = [0.3, 1.0, 2.0, 3.0, 5.0];
-
-/// A run's score averages this many of its last evaluation checkpoints (fewer when it has fewer).
-pub(crate) const LAST_CHECKPOINTS: usize = 5;
 
 /// The metric an experiment's claims compare AM-CBF with its baselines on.
 pub(crate) fn metric_of(e: Experiment) -> Metric {
@@ -218,9 +216,13 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
          `linear-tuned` at every candidate gain, tuning seeds 0 to {} (the tuning split: its own \
          random streams and evaluation episodes, never the reported ones). A run's score is the \
          mean over its last {LAST_CHECKPOINTS} evaluation checkpoints; a candidate's, the mean \
-         over seeds (per seed in brackets). Commit {commit}; wall time {:.0} s on {} jobs.\n\n\
-         | experiment | metric | gains | score | per seed | picked |\n| --- | --- | --- | --- | --- | --- |\n",
+         over seeds (per seed after it). `plateau`: the episode at which each seed's success \
+         curve levelled off for good by the study's plateau rule (its last-5 mean moving by less \
+         than {} per 100 episodes against the 5 before, from then on), `-` where it had not by the end of the budget. \
+         Commit {commit}; wall time {:.0} s on {} jobs.\n\n\
+         | experiment | metric | gains | score | per seed | plateau | picked |\n| --- | --- | --- | --- | --- | --- | --- |\n",
         opts.seeds - 1,
+        PLATEAU_PER_100,
         t0.elapsed().as_secs_f64(),
         opts.jobs
     );
@@ -240,6 +242,28 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                     .collect()
             })
             .collect();
+        let plateaus: Vec<String> = mine
+            .iter()
+            .map(|&c| {
+                let at: Vec<String> = cells
+                    .iter()
+                    .zip(&curves)
+                    .filter(|((cc, _), _)| *cc == c)
+                    .map(|(_, curve)| {
+                        let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
+                        let every = scenarios[c].2.training.eval_every;
+                        crate::verdict::plateau_episode(
+                            &success,
+                            every,
+                            LAST_CHECKPOINTS,
+                            PLATEAU_PER_100,
+                        )
+                        .map_or("-".to_string(), |e| e.to_string())
+                    })
+                    .collect();
+                at.join(" ")
+            })
+            .collect();
         let means: Vec<Option<f64>> = per_seed
             .iter()
             .map(|xs| {
@@ -256,10 +280,11 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                 .map(|x| x.map_or("-".to_string(), |x| format!("{x:.3}")))
                 .collect();
             md.push_str(&format!(
-                "| {e} | {metric} | {} | {} | {} | {} |\n",
+                "| {e} | {metric} | {} | {} | {} | {} | {} |\n",
                 label(&scenarios[c].1),
                 means[i].map_or("-".to_string(), |x| format!("{x:.3}")),
                 seeds.join(" "),
+                plateaus[i],
                 if i == b { "**yes**" } else { "" }
             ));
         }
@@ -302,4 +327,137 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         opts.out.join("tune.md").display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use amcbf_envs::EvalMetrics;
+
+    fn point(episode: usize, success: f64, path: Option<f64>) -> CurvePoint {
+        CurvePoint {
+            episode,
+            eval: EvalMetrics {
+                success_rate: success,
+                collision_rate: 0.0,
+                out_of_arena_rate: 0.0,
+                stuck_rate: 0.0,
+                trapped_rate: 0.0,
+                stalled_rate: 0.0,
+                timeout_rate: 0.0,
+                infeasible_rate: 0.0,
+                infeasible_steps: 0.0,
+                mean_return: -success,
+                path_length: path,
+                time_to_goal: None,
+                min_barrier: 0.0,
+                final_distance: 0.0,
+            },
+        }
+    }
+
+    /// The score is the mean of the last five checkpoints, of fewer when the curve is shorter,
+    /// and of those where the metric is defined.
+    #[test]
+    fn a_run_scores_the_mean_of_its_last_five_checkpoints() {
+        let curve: Vec<CurvePoint> = [0.0, 0.9, 0.2, 0.4, 0.6, 0.8, 1.0]
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| point(20 * i, s, None))
+            .collect();
+        let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
+        let got = score(&curve, Metric::SuccessRate).unwrap();
+        assert!(
+            (got - mean(&[0.2, 0.4, 0.6, 0.8, 1.0])).abs() < 1e-15,
+            "{got}"
+        );
+        let got = score(&curve[..2], Metric::SuccessRate).unwrap();
+        assert!((got - 0.45).abs() < 1e-15, "{got}");
+        assert_eq!(score(&[], Metric::SuccessRate), None);
+        assert_eq!(score(&curve, Metric::PathLength), None);
+        let mixed = [
+            point(0, 0.0, Some(3.0)),
+            point(20, 0.0, None),
+            point(40, 0.0, Some(5.0)),
+        ];
+        assert_eq!(score(&mixed, Metric::PathLength), Some(4.0));
+    }
+
+    /// The best mean wins; a tie goes to the first candidate (the smaller gain); candidates
+    /// without a score are passed over.
+    #[test]
+    fn the_pick_is_the_best_mean_and_a_tie_goes_to_the_smaller_gain() {
+        assert_eq!(best(&[Some(0.2), Some(0.7), Some(0.5)]), Some(1));
+        assert_eq!(best(&[Some(0.7), Some(0.7)]), Some(0));
+        assert_eq!(best(&[None, Some(-3.0), Some(-4.0)]), Some(1));
+        assert_eq!(best(&[None, None]), None);
+    }
+
+    /// Every committed scenario's candidates: the sweep's gains and the slope bound, sorted,
+    /// once each, one gain for every class-K function of the system.
+    #[test]
+    fn candidates_hold_the_sweep_and_the_slope_bound_for_every_function() {
+        let root = crate::workspace::project_root();
+        for e in Experiment::ALL {
+            let s = Scenario::load(&root.join(e.scenario_file())).unwrap();
+            let c = candidates(&s);
+            let firsts: Vec<f64> = c.iter().map(|g| g[0]).collect();
+            let mut want: Vec<f64> = GAINS.to_vec();
+            want.extend(s.class_k.max_slope);
+            want.sort_by(f64::total_cmp);
+            want.dedup();
+            assert_eq!(firsts, want, "{e}");
+            for g in &c {
+                assert_eq!(g.len(), s.class_k.linear_gains.len(), "{e}");
+                assert!(g.iter().all(|x| *x == g[0]), "{e}");
+                // Each candidate is a valid override of the scenario.
+                let over = gains_override(g);
+                let t =
+                    Scenario::load_with_overrides(&root.join(e.scenario_file()), &[over]).unwrap();
+                assert_eq!(t.class_k.tuned_gains.as_deref(), Some(&g[..]), "{e}");
+            }
+        }
+    }
+
+    /// The committed pick file has a pick for every experiment, among its candidates, and it is
+    /// the best of its recorded scores; a bad file is refused naming the file and the field.
+    #[test]
+    fn the_committed_picks_are_the_best_of_their_candidates_and_bad_files_are_named() {
+        let root = crate::workspace::project_root();
+        let picks = read_picks(&root.join(PICK_FILE)).unwrap();
+        for e in Experiment::ALL {
+            let s = Scenario::load(&root.join(e.scenario_file())).unwrap();
+            let pick = &picks[&s.name];
+            assert_eq!(pick.metric, metric_of(e).to_string(), "{e}");
+            let scores: Vec<Option<f64>> = pick.candidates.iter().map(|c| c.score).collect();
+            let b = best(&scores).unwrap();
+            assert_eq!(pick.candidates[b].gains, pick.gains, "{e}");
+            let tried: Vec<Vec<f64>> = pick.candidates.iter().map(|c| c.gains.clone()).collect();
+            assert_eq!(
+                tried,
+                candidates(&s),
+                "{e}: the candidates of today's scenario"
+            );
+            assert_eq!(
+                tuned_override(&s.name).unwrap(),
+                gains_override(&pick.gains)
+            );
+        }
+        let dir = std::env::temp_dir().join(format!("amcbf-tune-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("picks.toml");
+        std::fs::write(&bad, "[optimality]\ngains = [1.0]\nmetric = 3\n").unwrap();
+        let err = format!("{:#}", read_picks(&bad).unwrap_err());
+        assert!(
+            err.contains("picks.toml") && err.contains("metric"),
+            "{err}"
+        );
+        assert!(read_picks(&dir.join("absent.toml")).unwrap().is_empty());
+        let err = tuned_override("no-such-scenario").unwrap_err().to_string();
+        assert!(
+            err.contains(PICK_FILE) && err.contains("no-such-scenario"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -174,9 +174,51 @@ pub(crate) fn plateaued(
     Some((last - before).abs() / episodes * 100.0 < per_100)
 }
 
+/// The episode from which a learning curve stays levelled off by [`plateaued`]: the end of the
+/// shortest prefix that has plateaued while every longer prefix has too (what a budget must
+/// reach); `None` when the whole curve has not.
+pub(crate) fn plateau_episode(
+    curve: &[f64],
+    eval_every: usize,
+    window: usize,
+    per_100: f64,
+) -> Option<usize> {
+    let mut from = None;
+    for end in 1..=curve.len() {
+        match plateaued(&curve[..end], eval_every, window, per_100) {
+            Some(true) => {
+                from.get_or_insert(end * eval_every);
+            }
+            Some(false) => from = None,
+            None => {}
+        }
+    }
+    from
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// On made-up curves (a point every 20 episodes, windows of 5): a curve that rises and then
+    /// holds levels off where its window means stop moving; one that keeps rising, or collapses
+    /// late, has not; a flat one has from the first two windows on.
+    #[test]
+    fn the_plateau_episode_on_made_up_curves() {
+        let rule = |c: &[f64]| plateau_episode(c, 20, 5, 0.05);
+        // 0.1 to 0.8 in steps of 0.1 (episodes 20-160), then 0.8: the window means are 0.74 and
+        // 0.8 at 200 and 300 (0.06 apart), 0.78 and 0.8 at 220 and 320 (0.02).
+        let mut rising = vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8];
+        rising.extend([0.8; 12]);
+        assert_eq!(rule(&rising), Some(320));
+        let steady: Vec<f64> = (0..20).map(|i| 0.02 * f64::from(i)).collect();
+        assert_eq!(rule(&steady), None, "0.1 per 100 episodes");
+        let mut late = vec![0.9; 15];
+        late.extend([0.2; 5]);
+        assert_eq!(rule(&late), None, "a late collapse undoes the plateau");
+        assert_eq!(rule(&[0.5; 12]), Some(200));
+        assert_eq!(rule(&[0.5; 9]), None, "shorter than two windows");
+    }
 
     #[test]
     fn iqm_trims_a_quarter_from_each_end() {

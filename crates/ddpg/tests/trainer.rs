@@ -377,6 +377,32 @@ fn linear_max_filters_at_the_slope_bound() {
     }
 }
 
+/// `linear-tuned` filters with the linear class-K at `class_k.tuned_gains` (the walls keep the
+/// scenario's linear gains), and refuses to start without them, naming the key.
+#[test]
+fn linear_tuned_filters_at_the_tuned_gains() {
+    for (name, gains) in [("optimality", vec![2.5]), ("feasibility", vec![3.0, 0.7])] {
+        let mut s = tiny(name);
+        s.class_k.tuned_gains = Some(gains.clone());
+        let t = trainer(&s, Method::LinearTuned, 0);
+        assert_eq!(
+            t.kappa(),
+            &amcbf_envs::Kappa::linear(&gains).unwrap(),
+            "{name}"
+        );
+        s.class_k.tuned_gains = None;
+        let err = Trainer::new(RunConfig {
+            scenario: s,
+            method: Method::LinearTuned,
+            seed: 0,
+        })
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(err.contains("class_k.tuned_gains"), "{err}");
+    }
+}
+
 /// A `shielded` run trains (counted updates), is deterministic, keeps the linear class-K, and
 /// learns something else than `linear` from the same seed: its critic scores `u_RL`.
 #[test]
