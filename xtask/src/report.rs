@@ -60,10 +60,10 @@ pub(crate) fn render(
     }
     push(&mut r, "## Set-up\n");
     push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (TD3 through the filter with the fixed linear class-K at the scenario's gains), `linear-max` (the same with the linear class-K at the slope bound, the most AM-CBF's networks can become), `linear-tuned` (the same at the gains `cargo xtask tune` picked on the tuning split, `scenarios/linear-tuned.toml`), `shielded` (TD3 with the filter as part of the environment: the critic scores the proposed action and nothing is differentiated through the QP; linear gains), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
-    push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | eval episodes |");
+    push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | tuned gains | eval episodes |");
     push(
         &mut r,
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     );
     for &e in &experiments {
         let s = &scenarios[e];
@@ -75,9 +75,11 @@ pub(crate) fn render(
             (None, None) => "none".into(),
         };
         push(&mut r, &format!(
-            "| {e} | {:?} | {} | {limits} | {} | {} | {} | {} | {}/{}/{} | {} | {} | {} | {:?} | {} |",
+            "| {e} | {:?} | {} | {limits} | {} | {} | {} | {} | {}/{}/{} | {} | {} | {} | {:?} | {} | {} |",
             s.system.kind, s.system.dt, s.obstacles.len(), t.episodes, t.horizon, t.batch_size, t.actor_lr, t.critic_lr, t.class_k_lr,
-            t.tau, t.gamma, t.reward_scale, s.class_k.linear_gains, s.evaluation.episodes
+            t.tau, t.gamma, t.reward_scale, s.class_k.linear_gains,
+            s.class_k.tuned_gains.as_ref().map_or("-".to_string(), |g| format!("{g:?}")),
+            s.evaluation.episodes
         ));
     }
     push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): twin critics with clipped double-Q, target policy smoothing and a policy delay of 2 (TD3) instead of DDPG's single critic, because the single critic overestimated (Q > 0 on most replay states although every reward is negative); the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged; Gaussian exploration noise of 0.1 of the action range instead of OU noise; observations in the car's frame, scaled; a `J_H` rollout that stops at the goal, a collision or an arena exit, with a differentiable safety term; class-K networks initialised at the linear gain and with a built-in slope bound; a filter margin on `h`; a constant crash cost; rewards scaled by the learner (`reward_scale`); episode rules, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");

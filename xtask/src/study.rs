@@ -101,10 +101,30 @@ impl Study {
                             seeds - 1
                         );
                     };
-                    if r.manifest.scenario != first.manifest.scenario {
+                    // Every run of an experiment has the same settings but the tuned gains,
+                    // which only `linear-tuned` reads; its runs share theirs.
+                    let shared = |s: &Scenario| Scenario {
+                        class_k: amcbf_envs::ClassKSettings {
+                            tuned_gains: None,
+                            ..s.class_k.clone()
+                        },
+                        ..s.clone()
+                    };
+                    let first_of_method = runs
+                        .iter()
+                        .find(|x| &x.manifest.experiment == e && x.manifest.method == m)
+                        .expect("r is one");
+                    let other = if shared(&r.manifest.scenario) != shared(&first.manifest.scenario)
+                    {
+                        Some(first)
+                    } else {
+                        (r.manifest.scenario != first_of_method.manifest.scenario)
+                            .then_some(first_of_method)
+                    };
+                    if let Some(other) = other {
                         bail!(
                             "{} and {} were made with different {e} settings",
-                            first.dir.display(),
+                            other.dir.display(),
                             r.dir.display()
                         );
                     }
@@ -118,7 +138,13 @@ impl Study {
                     }
                 }
             }
-            scenarios.insert(e.clone(), first.manifest.scenario.clone());
+            // The experiment's settings, with the gains its `linear-tuned` runs had.
+            let mut settings = first.manifest.scenario.clone();
+            settings.class_k.tuned_gains = runs
+                .iter()
+                .find(|r| &r.manifest.experiment == e && r.manifest.method == Method::LinearTuned)
+                .and_then(|r| r.manifest.scenario.class_k.tuned_gains.clone());
+            scenarios.insert(e.clone(), settings);
             variants.insert(e.clone(), names);
         }
         Ok(Self {
