@@ -67,11 +67,10 @@ fn train_then_evaluate_then_report() {
         assert_eq!(m["method"], method);
         assert_eq!(m["episodes"], if method == "nominal" { 0 } else { 2 });
     }
-    // `linear-tuned` trained with the pick of `scenarios/linear-tuned.toml`, and `linear` without.
-    let picks: toml::Value = toml::from_str(
-        &std::fs::read_to_string(root().join("scenarios/linear-tuned.toml")).unwrap(),
-    )
-    .unwrap();
+    // `linear-tuned` trained with the pick of `linear-tuned.toml`, and `linear` without.
+    let picks: toml::Value =
+        toml::from_str(&std::fs::read_to_string(root().join("linear-tuned.toml")).unwrap())
+            .unwrap();
     let picked = picks["stability"]["gains"].clone();
     let config = |m: &str| json(&runs.join(m).join("run.json"));
     let tuned = config("linear-tuned");

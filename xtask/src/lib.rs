@@ -158,7 +158,7 @@ enum Command {
         tuning: bool,
     },
     /// Picks the gains of the `linear-tuned` baseline: trains it at every candidate gain on the
-    /// tuning split and writes the best to `scenarios/linear-tuned.toml` (xtask/src/tune.rs).
+    /// tuning split and writes the best to `linear-tuned.toml` (xtask/src/tune.rs).
     Tune {
         /// Tuning seeds per candidate (seeds 0..N of the tuning split).
         #[arg(long, default_value_t = 3)]
@@ -176,7 +176,7 @@ enum Command {
         #[arg(long, default_value = "results/tune")]
         out: PathBuf,
         /// The pick file to write, merged with the picks it holds (default: the project's
-        /// `scenarios/linear-tuned.toml`).
+        /// `linear-tuned.toml`).
         #[arg(long)]
         picks: Option<PathBuf>,
     },

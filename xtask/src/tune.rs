@@ -25,7 +25,7 @@ use crate::summary::{LAST_CHECKPOINTS, PLATEAU_PER_100};
 use crate::train::{train, Checkpointing};
 
 /// Where the picks live, relative to the project root.
-pub(crate) const PICK_FILE: &str = "scenarios/linear-tuned.toml";
+pub(crate) const PICK_FILE: &str = "linear-tuned.toml";
 
 /// The gains every class-K function is tried at (the slope bound is added when the scenario has
 /// one): each candidate gives all of a system's functions the same gain.

@@ -156,7 +156,7 @@ pub struct ClassKSettings {
     pub init: ClassKInit,
     /// The gains of the `linear-tuned` baseline (one per class-K function, as `linear_gains`):
     /// picked on the tuning split by `cargo xtask tune`, which records them in
-    /// `scenarios/linear-tuned.toml`; the xtask sets them from there. The arena walls keep
+    /// `linear-tuned.toml` at the project root; the xtask sets them from there. The arena walls keep
     /// `linear_gains`, as for `linear-max` and AM-CBF, whose functions are the obstacles' only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tuned_gains: Option<Vec<f64>>,
