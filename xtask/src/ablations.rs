@@ -18,7 +18,7 @@ use serde_json::json;
 use crate::experiment::{self, Experiment};
 use crate::metric::Metric;
 use crate::output::write_atomic;
-use crate::summary::bootstrap_ci95;
+use crate::summary::{bootstrap_ci95, Shape};
 use crate::train::{train, Checkpointing};
 
 /// One row of the study: a name, what it changes, and the methods it trains.
@@ -30,6 +30,9 @@ struct Row {
 }
 
 const BOTH: &[Method] = &[Method::Linear, Method::Amcbf];
+
+/// The slope-bound sweep: does AM-CBF's learned function only track its bound?
+const SLOPE: &[Method] = &[Method::Amcbf, Method::LinearMax];
 
 const ROWS: &[Row] = &[
     Row {
@@ -142,12 +145,58 @@ const ROWS: &[Row] = &[
         methods: &[Method::Linear],
     },
     Row {
+        name: "slope-bound-2",
+        what: "the class-K slope bound at 2 (AM-CBF, and linear-max at that bound)",
+        overrides: &["class_k.max_slope=2.0"],
+        methods: SLOPE,
+    },
+    Row {
+        name: "slope-bound-5",
+        what: "linear-max at the scenario's bound 5 (AM-CBF at it: the default row)",
+        overrides: &[],
+        methods: &[Method::LinearMax],
+    },
+    Row {
+        name: "slope-bound-10",
+        what: "the class-K slope bound at 10 (AM-CBF, and linear-max at that bound)",
+        overrides: &["class_k.max_slope=10.0"],
+        methods: SLOPE,
+    },
+    Row {
+        name: "slope-bound-20",
+        what: "the class-K slope bound at 20 (AM-CBF, and linear-max at that bound)",
+        overrides: &["class_k.max_slope=20.0"],
+        methods: SLOPE,
+    },
+    Row {
         name: "h0",
         what: "AM-CBF with H = 0 (amcbf-h0)",
         overrides: &[],
         methods: &[Method::AmcbfH0],
     },
 ];
+
+/// `kappa'(0) mean [min, max]; non-linearity mean [min, max]` of learned functions, `-` for none.
+fn shape_cell(shapes: &[&Shape]) -> String {
+    if shapes.is_empty() {
+        return "-".to_string();
+    }
+    let stat = |f: fn(&Shape) -> f64| {
+        let xs: Vec<f64> = shapes.iter().map(|s| f(s)).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let (lo, hi) = xs
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| {
+                (l.min(*x), h.max(*x))
+            });
+        format!("{mean:.2} [{lo:.2}, {hi:.2}]")
+    };
+    format!(
+        "{}; {}",
+        stat(|s| s.slope_at_zero),
+        stat(|s| s.nonlinearity)
+    )
+}
 
 /// The experiments of the study (the first-order car; the linear-gain sweep has one gain).
 const EXPERIMENTS: [Experiment; 2] = [Experiment::Optimality, Experiment::Stability];
@@ -225,7 +274,7 @@ pub(crate) fn run(
     bar.set_style(crate::output::bar_style(
         "ablations [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
     ));
-    let results: Vec<anyhow::Result<EvalMetrics>> = pool.install(|| {
+    let results: Vec<anyhow::Result<(EvalMetrics, Vec<Shape>)>> = pool.install(|| {
         cells
             .par_iter()
             .map(|&(r, e, m, seed)| {
@@ -233,12 +282,26 @@ pub(crate) fn run(
                 let f = train(s, m, seed, &Checkpointing::default(), &mut |_| {})?;
                 bar.inc(1);
                 bar.set_message(format!("{} {e} {} {seed}", ROWS[r].name, m.name()));
-                Ok(f.output.eval)
+                // The learned functions' shapes (none for a fixed class-K function).
+                let z = crate::workspace::class_k_grid();
+                let shapes = if m.learns_class_k() {
+                    f.class_k_samples
+                        .iter()
+                        .filter_map(|k| Shape::of(&z, k))
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                Ok((f.output.eval, shapes))
             })
             .collect()
     });
     bar.finish_and_clear();
-    let evals: Vec<EvalMetrics> = results.into_iter().collect::<anyhow::Result<_>>()?;
+    let (evals, shapes): (Vec<EvalMetrics>, Vec<Vec<Shape>>) = results
+        .into_iter()
+        .collect::<anyhow::Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
     let mut rows_json = Vec::new();
     let mut md = format!(
         "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on {}, seeds 0 to ",
@@ -249,15 +312,25 @@ pub(crate) fn run(
         seeds - 1,
         t0.elapsed().as_secs_f64()
     ));
-    md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
+    md.push_str("The last column gives, for a learned class-K function, its slope at 0 and its non-linearity (the largest `|kappa(z) - kappa'(0) z|` relative to the largest `|kappa'(0) z|` on the class-K grid), mean over seeds and functions [smallest, largest].\n\n");
+    md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return | learned kappa'(0); non-linearity |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
             for &m in row.methods {
+                let mine = |(cr, ce, cm, _): &&(usize, Experiment, Method, u64)| {
+                    *cr == r && *ce == e && *cm == m
+                };
                 let per: Vec<&EvalMetrics> = cells
                     .iter()
                     .zip(&evals)
-                    .filter(|((cr, ce, cm, _), _)| *cr == r && *ce == e && *cm == m)
+                    .filter(|(c, _)| mine(c))
                     .map(|(_, v)| v)
+                    .collect();
+                let learned: Vec<&Shape> = cells
+                    .iter()
+                    .zip(&shapes)
+                    .filter(|(c, _)| mine(c))
+                    .flat_map(|(_, v)| v)
                     .collect();
                 let mut stats = serde_json::Map::new();
                 let mut line = format!("| {} | {} | {e} | {} |", row.name, row.what, m.name());
@@ -271,11 +344,13 @@ pub(crate) fn run(
                         json!({ "mean": mean, "ci95": ci, "per_seed": xs }),
                     );
                 }
+                line.push_str(&format!(" {} |", shape_cell(&learned)));
                 md.push_str(&line);
                 md.push('\n');
                 rows_json.push(json!({
                     "row": row.name, "what": row.what, "overrides": row.overrides,
                     "experiment": e.name(), "method": m.name(), "eval": stats,
+                    "class_k": learned,
                 }));
             }
         }
