@@ -1,16 +1,17 @@
-//! A minibatch stacked for the networks: states, goals, applied actions and next states as
+//! A minibatch stacked for the networks: states, tasks, applied actions and next states as
 //! columns, and the rewards and terminal flags.
 
-use amcbf_envs::GOAL_DIM;
+use amcbf_envs::{task_dim, GOAL_DIM, OBSTACLE_ROWS};
 use amcbf_tape::Mat;
 
 use crate::replay::Transition;
 
-/// A minibatch as the update needs it: states, goals, applied actions and next states, stacked
-/// (`n x B`, `3 x B`, `m x B`, `n x B`), and the rewards and terminal flags.
+/// A minibatch as the update needs it: states, tasks (goal and obstacles, see
+/// [`amcbf_envs::task_rows`]), applied actions and next states, stacked (`n x B`,
+/// `task_dim x B`, `m x B`, `n x B`), and the rewards and terminal flags.
 pub(crate) struct Minibatch {
     pub(crate) x: Mat<f64>,
-    pub(crate) goal: Mat<f64>,
+    pub(crate) task: Mat<f64>,
     pub(crate) u: Mat<f64>,
     pub(crate) x_next: Mat<f64>,
     pub(crate) r: Vec<f64>,
@@ -21,10 +22,10 @@ impl Minibatch {
     /// The transitions `batch`, stacked, with the applied actions `u_R` (or, with `proposed`,
     /// the actor's proposals `u_RL`) as the actions the critics score.
     pub(crate) fn of(batch: &[&Transition], proposed: bool) -> Self {
-        let (x, goal) = stack_states(batch, false);
+        let (x, task) = stack_states(batch, false);
         Self {
             x,
-            goal,
+            task,
             u: if proposed {
                 Mat::from_fn(batch[0].u_rl.len(), batch.len(), |i, j| batch[j].u_rl[i])
             } else {
@@ -48,8 +49,8 @@ impl Minibatch {
     }
 }
 
-/// States (`n x B`) and goals (`3 x B`) of a minibatch: the states before the step, or after it
-/// with `next`.
+/// States (`n x B`) and tasks (`task_dim x B`: goal, then obstacles) of a minibatch: the states
+/// before the step, or after it with `next`.
 pub fn stack_states(batch: &[&Transition], next: bool) -> (Mat<f64>, Mat<f64>) {
     let n = batch[0].x.len();
     let x = Mat::from_fn(n, batch.len(), |i, j| {
@@ -59,8 +60,16 @@ pub fn stack_states(batch: &[&Transition], next: bool) -> (Mat<f64>, Mat<f64>) {
             batch[j].x[i]
         }
     });
-    let g = Mat::from_fn(GOAL_DIM, batch.len(), |i, j| batch[j].goal[i]);
-    (x, g)
+    let rows = task_dim(batch[0].obstacles.len() / OBSTACLE_ROWS);
+    let task = Mat::from_fn(rows, batch.len(), |i, j| {
+        let t = batch[j];
+        if i < GOAL_DIM {
+            t.goal[i]
+        } else {
+            t.obstacles[i - GOAL_DIM]
+        }
+    });
+    (x, task)
 }
 
 /// The applied actions (`m x B`) of a minibatch.

@@ -61,7 +61,7 @@ impl Critics {
             tape,
             features,
             batch.x.as_ref(),
-            batch.goal.as_ref(),
+            batch.task.as_ref(),
             batch.u.as_ref(),
         );
         let bound: Vec<(Var, Vec<Var>)> = self

@@ -16,8 +16,8 @@
 //! pointing out of it.
 
 use amcbf_envs::{
-    barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape, Env, EpisodeEnd,
-    Features, Kappa, SafetyFilter, Training, GOAL_DIM,
+    barrier_values_on_tape, observe_on_tape, obstacles_of, reward_on_tape, step_on_tape, Env,
+    EpisodeEnd, Features, Kappa, SafetyFilter, Training, GOAL_DIM,
 };
 use amcbf_nets::{Actor, Bound, Critic};
 use amcbf_tape::{Mat, MatRef, Tape, Var};
@@ -53,20 +53,30 @@ impl<'a> World<'a> {
         }
     }
 
-    /// The filter applied to `u` at `x` as the learner models it: `filter(u, kappa, x)`, or `u`
-    /// itself when the filter belongs to the environment.
-    fn rectify(&self, tape: &mut Tape, x: Var, u: Var, kappa: &Bound<'_, Kappa>) -> (Var, usize) {
+    /// The filter applied to `u` at `x` in the tasks `task` as the learner models it:
+    /// `filter(u, kappa, x)` with each column's obstacles, or `u` itself when the filter belongs
+    /// to the environment.
+    fn rectify(
+        &self,
+        tape: &mut Tape,
+        x: Var,
+        task: Var,
+        u: Var,
+        kappa: &Bound<'_, Kappa>,
+    ) -> (Var, usize) {
         if !self.filtered {
             return (u, 0);
         }
-        let (u_r, outcomes) = self.filter.filter_on_tape(tape, x, u, kappa);
+        let (u_r, outcomes) = self.filter.filter_on_tape_in(tape, x, Some(task), u, kappa);
         (u_r, outcomes.iter().filter(|o| o.relaxed).count())
     }
 }
 
 /// Records `J_H` averaged over the batch, for the actor and the class-K functions as bound on
-/// `tape` (trainable, to differentiate `J_H` with respect to them; the critic enters frozen). Returns `J_H` (`1 x 1`) and the number of infeasible
-/// filter solves along the rollout.
+/// `tape` (trainable, to differentiate `J_H` with respect to them; the critic enters frozen),
+/// from the states `x0` (`n x B`) in their tasks `task` (`task_dim x B`: goal and obstacles,
+/// see [`amcbf_envs::task_rows`]). Returns `J_H` (`1 x 1`) and the number of infeasible filter
+/// solves along the rollout.
 pub fn multi_step_objective(
     tape: &mut Tape,
     world: &World<'_>,
@@ -74,11 +84,11 @@ pub fn multi_step_objective(
     kappa: &Bound<'_, Kappa>,
     critic: &Bound<'_, Critic>,
     x0: &Mat<f64>,
-    goal: &Mat<f64>,
+    task: &Mat<f64>,
     horizon: usize,
 ) -> (Var, usize) {
     let features = world.env.features();
-    let g = tape.constant_from(goal.as_ref());
+    let g = tape.constant_from(task.as_ref());
     let mut x = tape.constant_from(x0.as_ref());
     let mut infeasible = 0;
     let mut terms = Vec::with_capacity(horizon + 1);
@@ -89,7 +99,7 @@ pub fn multi_step_objective(
     let act = |tape: &mut Tape, x: Var, infeasible: &mut usize| {
         let o = observe_on_tape(tape, features, x, g);
         let u_rl = actor.model.forward(tape, &actor.vars, o);
-        let (u_r, relaxed) = world.rectify(tape, x, u_rl, kappa);
+        let (u_r, relaxed) = world.rectify(tape, x, g, u_rl, kappa);
         *infeasible += relaxed;
         (o, u_r)
     };
@@ -98,7 +108,7 @@ pub fn multi_step_objective(
         x = step_on_tape(tape, world.env.car(), world.env.stepper(), x, u_r);
         let mut r = reward_on_tape(tape, features, x, g);
         if training.safety_weight > 0.0 && !features.barriers.is_empty() {
-            let h = barrier_values_on_tape(tape, features, x);
+            let h = barrier_values_on_tape(tape, features, x, g);
             let depth = tape.neg(h);
             let violation = tape.relu(depth);
             let total = tape.sum_cols(violation);
@@ -130,19 +140,20 @@ pub fn multi_step_objective(
 
 /// The masks of one rollout step: for each sample, the weight of its reward (1: alive before
 /// the step) and its crash cost (`-crash_penalty` when the step ended in a collision, an arena
-/// exit or a non-finite state, by [`Env::terminal_end`]); `alive` becomes the samples still
-/// running after it.
+/// exit or a non-finite state, by [`Env::terminal_end_among`] in each sample's task); `alive`
+/// becomes the samples still running after it.
 fn step_mask(
     env: &Env,
     x: MatRef<'_, f64>,
-    goal: MatRef<'_, f64>,
+    task: MatRef<'_, f64>,
     alive: &mut [f64],
 ) -> (Mat<f64>, Mat<f64>) {
     let penalty = env.scenario().reward.crash_penalty;
     let mask = Mat::from_fn(1, alive.len(), |_, j| alive[j]);
     let mut crash_cost = Mat::zeros(1, alive.len());
     let mut col = vec![0.0; x.nrows()];
-    let mut g = [0.0; GOAL_DIM];
+    let mut rows = vec![0.0; task.nrows()];
+    let mut obstacles = Vec::new();
     for j in 0..alive.len() {
         if alive[j] == 0.0 {
             continue;
@@ -150,10 +161,11 @@ fn step_mask(
         for i in 0..x.nrows() {
             col[i] = x[(i, j)];
         }
-        for i in 0..GOAL_DIM {
-            g[i] = goal[(i, j)];
+        for i in 0..rows.len() {
+            rows[i] = task[(i, j)];
         }
-        match env.terminal_end(&col, &g) {
+        obstacles_of(&rows, env.obstacles(), None, &mut obstacles);
+        match env.terminal_end_among(&col, &rows[..GOAL_DIM], &obstacles) {
             Some(EpisodeEnd::Collision | EpisodeEnd::OutOfArena) => {
                 crash_cost[(0, j)] = -penalty;
                 alive[j] = 0.0;
@@ -185,7 +197,7 @@ pub fn td_targets(
         actor_t,
         kappa_t,
         batch.x_next.as_ref(),
-        batch.goal.as_ref(),
+        batch.task.as_ref(),
         noise,
     );
     let mut qmin = vec![f64::INFINITY; batch.r.len()];
@@ -201,12 +213,12 @@ pub(crate) fn target_action(
     actor_t: &Actor,
     kappa_t: &Kappa,
     x1: MatRef<'_, f64>,
-    goal: MatRef<'_, f64>,
+    task: MatRef<'_, f64>,
     noise: Option<&Mat<f64>>,
 ) -> (Var, Var) {
     let features = world.env.features();
     tape.clear();
-    let (xv, gv) = (tape.constant_from(x1), tape.constant_from(goal));
+    let (xv, gv) = (tape.constant_from(x1), tape.constant_from(task));
     let o1 = observe_on_tape(tape, features, xv, gv);
     let mut u = actor_t.forward_frozen(tape, o1);
     if let Some(n) = noise {
@@ -224,7 +236,7 @@ pub(crate) fn target_action(
         u = tape.constant(smoothed);
     }
     let kappa_t = Bound::frozen(kappa_t, tape);
-    let (u_r, _) = world.rectify(tape, xv, u, &kappa_t);
+    let (u_r, _) = world.rectify(tape, xv, gv, u, &kappa_t);
     (o1, u_r)
 }
 
@@ -254,26 +266,26 @@ pub(crate) fn fold_min(qmin: &mut [f64], q: MatRef<'_, f64>) {
 /// Records the inputs of the critic loss: the observations (`obs x B`) and the applied actions
 /// (`3 x B`) of a minibatch, as constants shared by every critic.
 pub fn critic_inputs(tape: &mut Tape, world: &World<'_>, batch: &[&Transition]) -> (Var, Var) {
-    let (x, goal) = stack_states(batch, false);
+    let (x, task) = stack_states(batch, false);
     let u = stack_actions(batch);
     critic_inputs_from(
         tape,
         world.env.features(),
         x.as_ref(),
-        goal.as_ref(),
+        task.as_ref(),
         u.as_ref(),
     )
 }
 
-/// [`critic_inputs`] from the stacked states, goals and applied actions.
+/// [`critic_inputs`] from the stacked states, tasks and applied actions.
 pub(crate) fn critic_inputs_from(
     tape: &mut Tape,
     features: &Features,
     x: MatRef<'_, f64>,
-    goal: MatRef<'_, f64>,
+    task: MatRef<'_, f64>,
     u: MatRef<'_, f64>,
 ) -> (Var, Var) {
-    let (xv, gv) = (tape.constant_from(x), tape.constant_from(goal));
+    let (xv, gv) = (tape.constant_from(x), tape.constant_from(task));
     let o = observe_on_tape(tape, features, xv, gv);
     (o, tape.constant_from(u))
 }

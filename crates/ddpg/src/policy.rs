@@ -87,7 +87,7 @@ impl Policy {
             &self.actor_target,
             &self.kappa_target,
             batch.x_next.as_ref(),
-            batch.goal.as_ref(),
+            batch.task.as_ref(),
             noise,
         )
     }
@@ -122,7 +122,7 @@ impl Policy {
             &kappa,
             &frozen,
             &batch.x,
-            &batch.goal,
+            &batch.task,
             horizon,
         );
         Objective {

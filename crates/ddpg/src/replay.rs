@@ -1,13 +1,16 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-/// One stored transition `(s, u_RL, u_R, r, s', done)`; the state includes the episode's goal.
+/// One stored transition `(s, u_RL, u_R, r, s', done)`; the state includes the episode's task
+/// (its goal and obstacles), so that the update sees each transition in its own task.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Transition {
     /// System state `s`.
     pub x: Vec<f64>,
     /// Goal of the episode.
     pub goal: Vec<f64>,
+    /// Obstacles of the episode, `(c_x, c_y, r)` each, one after another.
+    pub obstacles: Vec<f64>,
     /// Proposed action `u_RL` (with exploration noise).
     pub u_rl: Vec<f64>,
     /// Applied (filtered) action `u_R`.

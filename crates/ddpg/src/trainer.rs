@@ -4,7 +4,7 @@
 
 use amcbf_envs::{
     evaluate, nominal_action, CriticKind, Env, EpisodeEnd, EpisodeRecord, EvalMetrics, Kappa,
-    SafetyFilter, Scenario,
+    SafetyFilter, Scenario, GOAL_DIM,
 };
 use amcbf_nets::{ActionLimits, Actor, Adam, Critic};
 use rand::{Rng, SeedableRng};
@@ -239,6 +239,9 @@ impl Trainer {
         // Initialise a random process for exploration; receive the initial observation.
         self.noise.reset();
         let mut obs = self.env.reset(self.episode_seed(self.episode));
+        // The episode's task: the filter guards its obstacles, and every transition keeps them.
+        self.filter.set_obstacles(self.env.obstacles());
+        let obstacles: Vec<f64> = self.env.task_rows()[GOAL_DIM..].to_vec();
         let (mut ret, mut discounted, mut discount, mut infeasible) = (0.0, 0.0, 1.0, 0);
         loop {
             // Select a_t = mu(s_t) + N_t (uniform random actions during warm-up).
@@ -259,6 +262,7 @@ impl Trainer {
             self.replay.push(Transition {
                 x: state.x,
                 goal: state.goal,
+                obstacles: obstacles.clone(),
                 u_rl,
                 u_r: safe.u,
                 r: step.reward,

@@ -306,7 +306,7 @@ fn j_h_has_the_value_of_its_terms() {
         let u = actor.forward_frozen(&mut t, o);
         let x1 = step_on_tape(&mut t, env.car(), env.stepper(), x, u);
         let r1 = reward_on_tape(&mut t, env.features(), x1, g);
-        let h1 = barrier_values_on_tape(&mut t, env.features(), x1);
+        let h1 = barrier_values_on_tape(&mut t, env.features(), x1, g);
         let depth: f64 = (0..t.value(h1).nrows())
             .map(|i| (-t.value(h1)[(i, 0)]).max(0.0))
             .sum();

@@ -172,6 +172,7 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
     let poisoned = Transition {
         x: vec![0.0; 3],
         goal: vec![2.0, 2.0, 0.7],
+        obstacles: vec![0.5, 0.5, 0.7],
         u_rl: vec![0.0; 3],
         u_r: vec![0.0; 3],
         r: f64::NAN,

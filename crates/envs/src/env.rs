@@ -1,12 +1,13 @@
 use std::collections::VecDeque;
 
-use amcbf_dynamics::{ControlAffine, Stepper};
+use amcbf_dynamics::{CircularBarrier, ControlAffine, Stepper};
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
 use crate::car::Car;
 use crate::features::Features;
-use crate::scenario::{CrashCost, Region, Scenario};
+use crate::scenario::{CrashCost, Scenario};
+use crate::task::task_rows;
 
 /// How an episode ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -71,17 +72,6 @@ pub struct Env {
     distances: VecDeque<f64>,
 }
 
-fn sample(region: &Region, rng: &mut StdRng) -> [f64; 3] {
-    let u = |r: [f64; 2], rng: &mut StdRng| {
-        if r[1] > r[0] {
-            rng.random_range(r[0]..r[1])
-        } else {
-            r[0]
-        }
-    };
-    [u(region.x, rng), u(region.y, rng), region.theta]
-}
-
 impl Env {
     /// The world of a (validated) scenario.
     pub fn new(scenario: &Scenario) -> Self {
@@ -141,20 +131,29 @@ impl Env {
     pub fn state(&self) -> &EnvState {
         &self.state
     }
+    /// The current episode's obstacles (the scenario's, or its task's with a `[tasks]` family).
+    pub fn obstacles(&self) -> &[CircularBarrier] {
+        &self.features.barriers
+    }
+    /// The current episode's task as rows: goal, then obstacles (see [`crate::task_rows`]).
+    pub fn task_rows(&self) -> Vec<f64> {
+        task_rows(&self.state.goal, &self.features.barriers)
+    }
     /// Observation dimension.
     pub fn obs_dim(&self) -> usize {
         self.features.obs_dim()
     }
 
-    /// Starts an episode: start and goal drawn from the scenario's regions with a generator
-    /// seeded by `seed`. Returns the first observation.
+    /// Starts an episode: its task drawn with a generator seeded by `seed` (start and goal from
+    /// the scenario's regions; with a `[tasks]` family, the whole task moved and its obstacles
+    /// jittered, see [`Scenario::draw_task`]). Returns the first observation.
     pub fn reset(&mut self, seed: u64) -> Vec<f64> {
         let mut rng = StdRng::seed_from_u64(seed);
-        let start = sample(&self.scenario.start, &mut rng);
-        let goal = sample(&self.scenario.goal, &mut rng);
+        let task = self.scenario.draw_task(&mut rng);
+        self.features.barriers = task.obstacles;
         self.state.x.fill(0.0);
-        self.state.x[..3].copy_from_slice(&start);
-        self.state.goal.copy_from_slice(&goal);
+        self.state.x[..3].copy_from_slice(&task.start);
+        self.state.goal.copy_from_slice(&task.goal);
         self.state.t = 0;
         self.distances.clear();
         self.distances.push_back(self.position_error());
@@ -211,11 +210,21 @@ impl Env {
     /// The terminal end of state `x` with goal `goal`, if it is one: out of the arena (or not
     /// finite), a collision, or the goal. The one test of both `Env::step` and the `J_H` rollout.
     pub fn terminal_end(&self, x: &[f64], goal: &[f64]) -> Option<EpisodeEnd> {
+        self.terminal_end_among(x, goal, &self.features.barriers)
+    }
+
+    /// [`Env::terminal_end`] among the obstacles `barriers` (a task's own).
+    pub fn terminal_end_among(
+        &self,
+        x: &[f64],
+        goal: &[f64],
+        barriers: &[CircularBarrier],
+    ) -> Option<EpisodeEnd> {
         let a = &self.scenario.arena;
         let finite = x.iter().all(|v| v.is_finite());
         if !finite || x[0] < a.x[0] || x[0] > a.x[1] || x[1] < a.y[0] || x[1] > a.y[1] {
             Some(EpisodeEnd::OutOfArena)
-        } else if self.features.barriers.iter().any(|b| b.h(x) < 0.0) {
+        } else if barriers.iter().any(|b| b.h(x) < 0.0) {
             Some(EpisodeEnd::Collision)
         } else if ((x[0] - goal[0]).powi(2) + (x[1] - goal[1]).powi(2)).sqrt()
             <= self.scenario.episode.goal_tolerance

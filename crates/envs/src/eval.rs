@@ -28,6 +28,10 @@ pub struct EpisodeRecord {
     pub goal: [f64; 2],
     /// Distance from the goal position at the end.
     pub final_distance: f64,
+    /// The episode's obstacles `(c_x, c_y, r)` when its task was drawn from a `[tasks]` family
+    /// (otherwise they are the scenario's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacles: Option<Vec<[f64; 3]>>,
 }
 
 /// The evaluation metrics of DESIGN 2.6 over a set of episodes.
@@ -74,6 +78,15 @@ pub fn run_episode(
     gamma: f64,
 ) -> EpisodeRecord {
     let mut obs = env.reset(seed);
+    // The filter guards the episode's own obstacles (its task's, with a `[tasks]` family).
+    filter.set_obstacles(env.obstacles());
+    let family = env.scenario().tasks.as_ref().is_some_and(|t| t.enabled);
+    let obstacles = family.then(|| {
+        env.obstacles()
+            .iter()
+            .map(|o| [o.center[0], o.center[1], o.radius])
+            .collect()
+    });
     let s = env.state();
     let goal = [s.goal[0], s.goal[1]];
     let mut path = vec![[s.x[0], s.x[1]]];
@@ -108,6 +121,7 @@ pub fn run_episode(
                 min_barrier,
                 goal,
                 final_distance: env.goal_distance(),
+                obstacles,
             };
         }
     }

@@ -89,7 +89,14 @@ impl Features {
     }
 
     /// The body-frame observation (see the module docs), with its Jacobian when asked.
-    fn observe_body(&self, x: &[f64], goal: &[f64], out: &mut [f64], mut jac: Option<&mut [f64]>) {
+    fn observe_body(
+        &self,
+        x: &[f64],
+        goal: &[f64],
+        barriers: &[CircularBarrier],
+        out: &mut [f64],
+        mut jac: Option<&mut [f64]>,
+    ) {
         let n = self.state_dim();
         if let Some(jac) = jac.as_deref_mut() {
             jac[..self.obs_dim() * n].fill(0.0);
@@ -137,7 +144,7 @@ impl Features {
             } else {
                 0
             };
-        for (o, b) in self.barriers.iter().enumerate() {
+        for (o, b) in barriers.iter().enumerate() {
             let (ox, oy) = rot(b.center[0] - x[0], b.center[1] - x[1]);
             let (ex, ey) = (x[0] - b.center[0], x[1] - b.center[1]);
             let rho = (ex * ex + ey * ey).sqrt().max(1e-12);
@@ -231,8 +238,22 @@ impl Features {
     /// The observation of `x` for goal `goal`, written into `out`; with `jac`, also its
     /// Jacobian `d obs / d x`, row-major (`obs_dim x state_dim`).
     pub fn observe(&self, x: &[f64], goal: &[f64], out: &mut [f64], jac: Option<&mut [f64]>) {
+        self.observe_among(x, goal, &self.barriers, out, jac);
+    }
+
+    /// [`Features::observe`] among the obstacles `barriers` (a task's own, as many as
+    /// [`Features::barriers`]) instead of [`Features::barriers`].
+    pub fn observe_among(
+        &self,
+        x: &[f64],
+        goal: &[f64],
+        barriers: &[CircularBarrier],
+        out: &mut [f64],
+        jac: Option<&mut [f64]>,
+    ) {
+        debug_assert_eq!(barriers.len(), self.barriers.len());
         if self.frame != Frame::World {
-            return self.observe_body(x, goal, out, jac);
+            return self.observe_body(x, goal, barriers, out, jac);
         }
         let n = self.state_dim();
         let (s, c) = x[2].sin_cos();
@@ -247,7 +268,7 @@ impl Features {
         if self.kind == SystemKind::SecondOrder {
             vals.extend_from_slice(&x[3..6]);
         }
-        for b in &self.barriers {
+        for b in barriers {
             vals.extend([b.center[0] - x[0], b.center[1] - x[1], b.h(x)]);
         }
         out[..vals.len()].copy_from_slice(&vals);
@@ -265,7 +286,7 @@ impl Features {
                 }
                 row += 3;
             }
-            for b in &self.barriers {
+            for b in barriers {
                 set(row, 0, -1.0);
                 set(row + 1, 1, -1.0);
                 set(row + 2, 0, 2.0 * (x[0] - b.center[0]));

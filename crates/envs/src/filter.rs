@@ -10,7 +10,7 @@ use amcbf_tape::{Mat, Tape, Var};
 use crate::car::Car;
 use crate::cbf::{control_offset, plain_terms, rhs, tape_terms, terms_per_obstacle, OnTape, Plain};
 use crate::scenario::{Scenario, SystemKind};
-use crate::tape_ops::{barrier_terms_of, obstacle_terms_of_all, wall_terms_on_tape};
+use crate::tape_ops::{barrier_terms_of, obstacle_terms_of_all, wall_terms_on_tape, Obstacles};
 use crate::walls::Wall;
 use amcbf_nets::{Bound, Kappa, LinearClassK};
 
@@ -34,6 +34,8 @@ pub struct SafetyFilter {
     kind: SystemKind,
     car: Car,
     barriers: Vec<CircularBarrier>,
+    /// The scenario's margin on every barrier: `h_f = h - margin`.
+    margin: f64,
     walls: Vec<Wall>,
     /// The walls' fixed linear class-K functions.
     wall_kappa: Kappa,
@@ -72,6 +74,7 @@ impl SafetyFilter {
                     radius: (o.radius * o.radius + scenario.filter.margin).sqrt(),
                 })
                 .collect(),
+            margin: scenario.filter.margin,
             walls: if scenario.filter.arena_walls {
                 Wall::of_arena(&scenario.arena, scenario.filter.wall_inset)
             } else {
@@ -106,6 +109,18 @@ impl SafetyFilter {
     pub fn with_batch_layer(mut self, layer: Arc<BatchLayer>) -> Self {
         self.batch = layer;
         self
+    }
+
+    /// The filter of the obstacles `obstacles` (an episode's task; as many as the scenario's),
+    /// with the scenario's margin.
+    pub fn set_obstacles(&mut self, obstacles: &[CircularBarrier]) {
+        let margin = self.margin;
+        self.barriers.clear();
+        self.barriers
+            .extend(obstacles.iter().map(|o| CircularBarrier {
+                center: o.center,
+                radius: (o.radius * o.radius + margin).sqrt(),
+            }));
     }
 
     /// The CBF rows at state `x`: first order `-L_g h u <= L_f h + kappa(h)`; second order
@@ -174,6 +189,20 @@ impl SafetyFilter {
         u_rl: Var,
         kappa: &Bound<'_, Kappa>,
     ) -> (Var, Vec<Outcome>) {
+        self.filter_on_tape_in(tape, x, None, u_rl, kappa)
+    }
+
+    /// [`SafetyFilter::filter_on_tape`] with each column's obstacles from its task's rows
+    /// (`task`, `task_dim x B`, see [`crate::task_rows`]; the filter's margin is applied), or the
+    /// filter's own obstacles without `task`.
+    pub fn filter_on_tape_in(
+        &self,
+        tape: &mut Tape,
+        x: Var,
+        task: Option<Var>,
+        u_rl: Var,
+        kappa: &Bound<'_, Kappa>,
+    ) -> (Var, Vec<Outcome>) {
         let (_, b) = tape.shape(x);
         let k = self.barriers.len();
         let q = tape.scale(u_rl, -2.0);
@@ -200,7 +229,15 @@ impl SafetyFilter {
         }
         let (mut g_rows, mut h_rows) = (Vec::new(), Vec::new());
         if k > 0 {
-            let terms = barrier_terms_of(tape, &self.barriers, self.kind, self.car, x);
+            let obstacles = match task {
+                Some(task) => Obstacles::Task {
+                    task,
+                    fallback: &self.barriers,
+                    margin: self.margin,
+                },
+                None => Obstacles::Fixed(&self.barriers),
+            };
+            let terms = barrier_terms_of(tape, obstacles, self.kind, self.car, x);
             let vars = kappa.model.split(&kappa.vars);
             self.group_rows_on_tape(tape, terms, k, kappa.model, &vars, &mut g_rows, &mut h_rows);
         }

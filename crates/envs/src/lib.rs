@@ -24,6 +24,7 @@ mod locate;
 mod nominal;
 mod scenario;
 mod tape_ops;
+mod task;
 mod walls;
 
 /// The filter's class-K functions (defined in `amcbf-nets`).
@@ -39,10 +40,12 @@ pub use nominal::nominal_action;
 pub use scenario::{
     Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, EvalSplit,
     Evaluation, FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region,
-    Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Training, MAX_FILE_BYTES,
+    Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Tasks, Training,
+    MAX_FILE_BYTES,
 };
 pub use tape_ops::{
     barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,
     GOAL_DIM,
 };
+pub use task::{obstacles_of, task_dim, task_rows, DrawnTask, OBSTACLE_ROWS};
 pub use walls::Wall;

@@ -8,11 +8,13 @@ use crate::car::Car;
 use crate::cbf::terms_per_obstacle;
 use crate::features::Features;
 use crate::scenario::SystemKind;
+use crate::task::{obstacles_of, OBSTACLE_ROWS};
 
-/// `f(column, out, jac)`: writes the map's value of one input column and, when `jac` is given,
-/// its Jacobian (row-major, `out_dim x in_dim`). The values must not depend on whether `jac` is
-/// given.
-type ColumnFn = Box<dyn FnMut(&[f64], &mut [f64], Option<&mut [f64]>) + Send>;
+/// `f(column, context, out, jac)`: writes the map's value of one input column (with its column
+/// of the constant context rows, empty without a context) and, when `jac` is given, its Jacobian
+/// with respect to the input column (row-major, `out_dim x in_dim`). The values must not depend
+/// on whether `jac` is given.
+type ColumnFn = Box<dyn FnMut(&[f64], &[f64], &mut [f64], Option<&mut [f64]>) + Send>;
 
 struct ColumnMap {
     name: &'static str,
@@ -20,16 +22,25 @@ struct ColumnMap {
     f: ColumnFn,
     /// Every column's Jacobian (`out_dim x in_dim`, row-major), one after another.
     jacobians: Vec<f64>,
+    /// One column of the context (reused).
+    context: Vec<f64>,
 }
 
 impl ColumnMap {
-    /// The map of every column of `x`, with the Jacobians kept when `jacobians`.
-    fn apply(&mut self, x: MatRef<'_, f64>, jacobians: bool) -> Mat<f64> {
+    /// The map of every column of `x` (with the same column of `context`, if given), with the
+    /// Jacobians kept when `jacobians`.
+    fn apply(
+        &mut self,
+        x: MatRef<'_, f64>,
+        context: Option<MatRef<'_, f64>>,
+        jacobians: bool,
+    ) -> Mat<f64> {
         let (n, b) = (x.nrows(), x.ncols());
         let per = self.out_dim * n;
         let mut out = Mat::zeros(self.out_dim, b);
         let mut col = [0.0; MAX_COLUMN];
         let col = &mut col[..n];
+        self.context.resize(context.map_or(0, |c| c.nrows()), 0.0);
         self.jacobians.clear();
         if jacobians {
             self.jacobians.resize(per * b, 0.0);
@@ -38,15 +49,20 @@ impl ColumnMap {
             for (i, c) in col.iter_mut().enumerate() {
                 *c = x[(i, j)];
             }
+            if let Some(ctx) = context {
+                for (i, c) in self.context.iter_mut().enumerate() {
+                    *c = ctx[(i, j)];
+                }
+            }
             let jac = jacobians.then(|| &mut self.jacobians[j * per..(j + 1) * per]);
-            (self.f)(col, out.col_as_slice_mut(j), jac);
+            (self.f)(col, &self.context, out.col_as_slice_mut(j), jac);
         }
         out
     }
 }
 
-/// The most rows a column map's input has: a state, a control or a goal, stacked.
-const MAX_COLUMN: usize = MAX_STATE_DIM + MAX_CONTROL_DIM + GOAL_DIM;
+/// The most rows a column map's differentiated input has: a state and a control, stacked.
+const MAX_COLUMN: usize = MAX_STATE_DIM + MAX_CONTROL_DIM;
 
 impl CustomOp for ColumnMap {
     fn name(&self) -> &str {
@@ -54,11 +70,11 @@ impl CustomOp for ColumnMap {
     }
 
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
-        self.apply(inputs[0], true)
+        self.apply(inputs[0], inputs.get(1).copied(), true)
     }
 
     fn forward_values(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
-        self.apply(inputs[0], false)
+        self.apply(inputs[0], inputs.get(1).copied(), false)
     }
 
     fn backward(
@@ -75,27 +91,40 @@ impl CustomOp for ColumnMap {
                 .map(|i| jac[i * n + k] * grad[(i, j)])
                 .sum()
         });
-        vec![Some(g)]
+        // The context is a constant of the map: no gradient flows to it.
+        let mut grads = vec![Some(g)];
+        grads.extend((1..inputs.len()).map(|_| None));
+        grads
     }
 }
 
-fn column_map(tape: &mut Tape, name: &'static str, input: Var, out_dim: usize, f: ColumnFn) -> Var {
-    tape.custom(
-        Box::new(ColumnMap {
-            name,
-            out_dim,
-            f,
-            jacobians: Vec::new(),
-        }),
-        &[input],
-    )
+/// Records the column map `f` of `input`, with the constant rows `context` beside each column.
+fn column_map(
+    tape: &mut Tape,
+    name: &'static str,
+    input: Var,
+    context: Option<Var>,
+    out_dim: usize,
+    f: ColumnFn,
+) -> Var {
+    let op = Box::new(ColumnMap {
+        name,
+        out_dim,
+        f,
+        jacobians: Vec::new(),
+        context: Vec::new(),
+    });
+    match context {
+        Some(c) => tape.custom(op, &[input, c]),
+        None => tape.custom(op, &[input]),
+    }
 }
 
 /// `x_{k+1}` (`n x B`) from `x` (`n x B`) and `u` (`3 x B`), differentiable in both.
 pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var) -> Var {
     let xu = tape.concat_rows(&[x, u]);
     let (n, m) = (car.state_dim(), car.control_dim());
-    let f: ColumnFn = Box::new(move |col, out, jac| {
+    let f: ColumnFn = Box::new(move |col, _, out, jac| {
         let mut jx = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
         let mut ju = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
         stepper.step_with_jacobians(&car, &col[..n], &col[n..n + m], out, &mut jx, &mut ju);
@@ -105,30 +134,79 @@ pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var)
             jac[i * (n + m) + n..(i + 1) * (n + m)].copy_from_slice(&ju[i * m..i * m + m]);
         }
     });
-    column_map(tape, "dynamics_step", xu, n, f)
+    column_map(tape, "dynamics_step", xu, None, n, f)
 }
 
 /// Rows of barrier terms per obstacle, from `x` (`n x B`): for the first-order car
 /// `[h, L_f h, L_g h (3)]`, for the second-order car `[h, hdot, L_f^2 h, L_g L_f h (3)]`.
 pub fn barrier_terms_on_tape(tape: &mut Tape, features: &Features, car: Car, x: Var) -> Var {
-    barrier_terms_of(tape, &features.barriers, features.kind, car, x)
+    barrier_terms_of(
+        tape,
+        Obstacles::Fixed(&features.barriers),
+        features.kind,
+        car,
+        x,
+    )
+}
+
+/// Where a column map finds the obstacles of each column.
+#[derive(Clone, Copy)]
+pub(crate) enum Obstacles<'a> {
+    /// The same obstacles for every column.
+    Fixed(&'a [CircularBarrier]),
+    /// Each column's own, from the rows of its task (see [`crate::task`]), with the filter's
+    /// `margin` on every radius; `fallback` for a task of the goal alone.
+    Task {
+        task: Var,
+        fallback: &'a [CircularBarrier],
+        margin: f64,
+    },
 }
 
 /// [`barrier_terms_on_tape`] for the given barriers (the filter's, which may carry a margin).
 pub(crate) fn barrier_terms_of(
     tape: &mut Tape,
-    barriers: &[CircularBarrier],
+    obstacles: Obstacles<'_>,
     kind: SystemKind,
     car: Car,
     x: Var,
 ) -> Var {
-    let count = barriers.len();
-    let barriers = barriers.to_vec();
     let per = terms_per_obstacle(kind);
-    let f: ColumnFn = Box::new(move |col, out, jac| {
-        obstacle_terms_of_all(&barriers, kind, car, col, out, jac);
-    });
-    column_map(tape, "barrier_terms", x, per * count, f)
+    match obstacles {
+        Obstacles::Fixed(barriers) => {
+            let count = barriers.len();
+            let barriers = barriers.to_vec();
+            let f: ColumnFn = Box::new(move |col, _, out, jac| {
+                obstacle_terms_of_all(&barriers, kind, car, col, out, jac);
+            });
+            column_map(tape, "barrier_terms", x, None, per * count, f)
+        }
+        Obstacles::Task {
+            task,
+            fallback,
+            margin,
+        } => {
+            let count = obstacle_count(tape, task, fallback);
+            let fallback = fallback.to_vec();
+            let mut barriers = Vec::with_capacity(count);
+            let f: ColumnFn = Box::new(move |col, rows, out, jac| {
+                obstacles_of(rows, &fallback, Some(margin), &mut barriers);
+                obstacle_terms_of_all(&barriers, kind, car, col, out, jac);
+            });
+            column_map(tape, "barrier_terms", x, Some(task), per * count, f)
+        }
+    }
+}
+
+/// The number of obstacles of the tasks `task` (`task_dim x B`): their rows', or `fallback`'s
+/// for tasks of the goal alone.
+fn obstacle_count(tape: &Tape, task: Var, fallback: &[CircularBarrier]) -> usize {
+    let rows = tape.shape(task).0;
+    if rows <= GOAL_DIM {
+        fallback.len()
+    } else {
+        (rows - GOAL_DIM) / OBSTACLE_ROWS
+    }
 }
 
 /// The barrier terms of every obstacle at `x` into `out` (`per` terms an obstacle, the layout of
@@ -204,17 +282,22 @@ pub(crate) fn wall_terms_on_tape(
     let per = terms_per_obstacle(kind);
     let walls = walls.to_vec();
     let count = walls.len();
-    let f: ColumnFn = Box::new(move |col, out, jac| {
+    let f: ColumnFn = Box::new(move |col, _, out, jac| {
         crate::walls::Wall::terms_of_all(&walls, &car, kind, col, out, jac);
     });
-    column_map(tape, "wall_terms", x, per * count, f)
+    column_map(tape, "wall_terms", x, None, per * count, f)
 }
 
-/// The barrier values `h_i = ||p - c_i||^2 - r_i^2` (`obstacles x B`) of `x` (`n x B`).
-pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var) -> Var {
-    let barriers = features.barriers.clone();
+/// The barrier values `h_i = ||p - c_i||^2 - r_i^2` (`obstacles x B`) of `x` (`n x B`) in the
+/// tasks `task` (`task_dim x B`, see [`crate::task`]; a task of the goal alone has the
+/// scenario's obstacles).
+pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var, task: Var) -> Var {
+    let fallback = features.barriers.clone();
+    let count = obstacle_count(tape, task, &fallback);
     let n = features.state_dim();
-    let f: ColumnFn = Box::new(move |col, out, mut jac| {
+    let mut barriers = Vec::with_capacity(count);
+    let f: ColumnFn = Box::new(move |col, rows, out, mut jac| {
+        obstacles_of(rows, &fallback, None, &mut barriers);
         for (o, b) in barriers.iter().enumerate() {
             out[o] = b.h(col);
             let Some(jac) = jac.as_deref_mut() else {
@@ -226,40 +309,33 @@ pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var) -> V
             row[1] = 2.0 * (col[1] - b.center[1]);
         }
     });
-    column_map(tape, "barrier_values", x, features.barriers.len(), f)
+    column_map(tape, "barrier_values", x, Some(task), count, f)
 }
 
 /// Entries of a goal: position and heading.
 pub const GOAL_DIM: usize = 3;
 
-/// The observation (`obs_dim x B`) of `x` (`n x B`) for goals `goal` (`3 x B`).
-pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) -> Var {
-    let xg = tape.concat_rows(&[x, goal]);
+/// The observation (`obs_dim x B`) of `x` (`n x B`) in the tasks `task` (`task_dim x B`: the
+/// goals, then each column's obstacles, see [`crate::task`]; the goals alone (`3 x B`) stand
+/// for tasks with the scenario's obstacles).
+pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, task: Var) -> Var {
     let feats = features.clone();
-    let (n, d) = (features.state_dim(), features.obs_dim());
-    let mut jx = vec![0.0; d * n];
-    let f: ColumnFn = Box::new(move |col, out, jac| {
-        let Some(jac) = jac else {
-            feats.observe(&col[..n], &col[n..], out, None);
-            return;
-        };
-        jx.fill(0.0);
-        feats.observe(&col[..n], &col[n..], out, Some(&mut jx));
-        for i in 0..d {
-            jac[i * (n + GOAL_DIM)..i * (n + GOAL_DIM) + n]
-                .copy_from_slice(&jx[i * n..(i + 1) * n]);
-        }
+    let count = obstacle_count(tape, task, &features.barriers);
+    let d = features.obs_dim();
+    let mut barriers = Vec::with_capacity(count);
+    let f: ColumnFn = Box::new(move |col, rows, out, jac| {
+        obstacles_of(rows, &feats.barriers, None, &mut barriers);
+        feats.observe_among(col, &rows[..GOAL_DIM], &barriers, out, jac);
     });
-    column_map(tape, "observe", xg, d, f)
+    column_map(tape, "observe", x, Some(task), d, f)
 }
 
-/// The per-step reward (`1 x B`) of `x` (`n x B`) for goals `goal` (`3 x B`).
-pub fn reward_on_tape(tape: &mut Tape, features: &Features, x: Var, goal: Var) -> Var {
-    let xg = tape.concat_rows(&[x, goal]);
+/// The per-step reward (`1 x B`) of `x` (`n x B`) in the tasks `task` (`task_dim x B`; the
+/// reward reads their goals).
+pub fn reward_on_tape(tape: &mut Tape, features: &Features, x: Var, task: Var) -> Var {
     let feats = features.clone();
-    let n = features.state_dim();
-    let f: ColumnFn = Box::new(move |col, out, jac| {
-        out[0] = feats.reward(&col[..n], &col[n..], jac.map(|j| &mut j[..n]));
+    let f: ColumnFn = Box::new(move |col, rows, out, jac| {
+        out[0] = feats.reward(col, &rows[..GOAL_DIM], jac);
     });
-    column_map(tape, "reward", xg, 1, f)
+    column_map(tape, "reward", x, Some(task), 1, f)
 }

@@ -224,6 +224,56 @@ pub struct Observation {
     pub length_scale: Option<f64>,
 }
 
+/// A family of tasks around the scenario's own (the optional `[tasks]` section): with it
+/// enabled, every reset draws a task. Drawn in this order from the episode's generator, after
+/// the start and goal positions of the scenario's regions: the whole task's turn about the
+/// arena's centre and its shift, then each obstacle's centre shift and radius factor, then the
+/// start and goal heading offsets. The turn and shift move the obstacles (after their own
+/// jitter), the start and goal and their headings alike; the arena stays, and the walls are
+/// rows of the filter and, in the egocentric observation, its range readings. A draw whose
+/// start or goal is not clear of every obstacle and wall by `clearance` is drawn again.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tasks {
+    /// Whether resets draw from the family (`false`: the scenario's own task, the paper's).
+    #[serde(default = "enabled")]
+    pub enabled: bool,
+    /// `[low, high]` of the whole task's turn about the arena's centre, in degrees.
+    #[serde(default)]
+    pub rotation_degrees: [f64; 2],
+    /// `[[low, high], [low, high]]` of the whole task's shift in `x` and `y`.
+    #[serde(default)]
+    pub translation: [[f64; 2]; 2],
+    /// Each obstacle's centre moves by up to this in `x` and in `y` (uniform), before the turn.
+    #[serde(default)]
+    pub obstacle_shift: f64,
+    /// `[low, high]` of the factor on each obstacle's radius.
+    #[serde(default = "unit_range")]
+    pub obstacle_scale: [f64; 2],
+    /// `[low, high]` of the offset of the start heading (after the turn), in degrees.
+    #[serde(default)]
+    pub start_heading_degrees: [f64; 2],
+    /// `[low, high]` of the offset of the goal heading (after the turn), in degrees.
+    #[serde(default)]
+    pub goal_heading_degrees: [f64; 2],
+    /// How far a drawn start and goal must be from every obstacle's boundary (with the filter's
+    /// margin) and inside the filter's walls.
+    #[serde(default = "clearance")]
+    pub clearance: f64,
+}
+
+fn enabled() -> bool {
+    true
+}
+
+fn unit_range() -> [f64; 2] {
+    [1.0, 1.0]
+}
+
+fn clearance() -> f64 {
+    0.1
+}
+
 /// Exploration noise.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase", tag = "kind", deny_unknown_fields)]
@@ -432,6 +482,9 @@ pub struct Scenario {
     pub evaluation: Evaluation,
     /// Nominal controller gains.
     pub nominal: Nominal,
+    /// A family of tasks to draw one from at every reset (none: the scenario is one task).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tasks: Option<Tasks>,
 }
 
 mod load;

@@ -77,7 +77,71 @@ impl Scenario {
         self.check_training(&mut p);
         self.check_evaluation(&mut p);
         self.check_nominal(&mut p);
+        self.check_tasks(&mut p);
         p
+    }
+
+    /// Ranges of the `[tasks]` family, and that it keeps enough of its draws.
+    fn check_tasks(&self, p: &mut Vec<(String, String)>) {
+        let Some(t) = &self.tasks else { return };
+        let mut bad = |key: &str, msg: String| p.push((format!("tasks.{key}"), msg));
+        let ordered = |r: &[f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
+        for (key, r, limit) in [
+            ("rotation_degrees", &t.rotation_degrees, 360.0),
+            ("start_heading_degrees", &t.start_heading_degrees, 360.0),
+            ("goal_heading_degrees", &t.goal_heading_degrees, 360.0),
+        ] {
+            if !(ordered(r) && r[0] >= -limit && r[1] <= limit) {
+                bad(
+                    key,
+                    format!("needs [low, high] with -{limit} <= low <= high <= {limit}, got {r:?}"),
+                );
+            }
+        }
+        for (axis, r) in ["x", "y"].iter().zip(&t.translation) {
+            if !ordered(r) {
+                bad(
+                    "translation",
+                    format!("{axis}: needs [low, high] with low <= high, got {r:?}"),
+                );
+            }
+        }
+        if !nonneg(t.obstacle_shift) {
+            bad(
+                "obstacle_shift",
+                format!("must be non-negative and finite, got {}", t.obstacle_shift),
+            );
+        }
+        if !(ordered(&t.obstacle_scale) && t.obstacle_scale[0] > 0.0) {
+            bad(
+                "obstacle_scale",
+                format!(
+                    "needs [low, high] with 0 < low <= high, got {:?}",
+                    t.obstacle_scale
+                ),
+            );
+        }
+        if !nonneg(t.clearance) {
+            bad(
+                "clearance",
+                format!("must be non-negative and finite, got {}", t.clearance),
+            );
+        }
+        // The draws are only meaningful in an otherwise valid scenario.
+        if p.is_empty() {
+            let share = self.accepted_share();
+            if share < crate::task::MIN_ACCEPTED {
+                p.push((
+                    "tasks".to_string(),
+                    format!(
+                        "keeps {:.0} % of its draws (start and goal clear of the obstacles and \
+                         walls by tasks.clearance); needs at least {:.0} %: narrow the ranges",
+                        100.0 * share,
+                        100.0 * crate::task::MIN_ACCEPTED
+                    ),
+                ));
+            }
+        }
     }
 
     /// Ranges and relations of the system section.
