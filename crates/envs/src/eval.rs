@@ -80,7 +80,7 @@ pub fn run_episode(
     let mut obs = env.reset(seed);
     // The filter guards the episode's own obstacles (its task's, with a `[tasks]` family).
     filter.set_obstacles(env.obstacles());
-    let family = env.scenario().tasks.as_ref().is_some_and(|t| t.enabled);
+    let family = env.scenario().tasks.as_ref().is_some_and(|t| t.draws());
     let obstacles = family.then(|| {
         env.obstacles()
             .iter()

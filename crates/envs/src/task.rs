@@ -99,7 +99,7 @@ impl Scenario {
             goal: sample(&self.goal, rng),
             obstacles: self.barriers(),
         };
-        let Some(family) = self.tasks.as_ref().filter(|t| t.enabled) else {
+        let Some(family) = self.tasks.as_ref().filter(|t| t.draws()) else {
             return own(rng);
         };
         for _ in 0..MAX_DRAWS {

@@ -262,6 +262,27 @@ pub struct Tasks {
     pub clearance: f64,
 }
 
+impl Tasks {
+    /// Whether every draw is the scenario's own task: no turn, shift, jitter or heading offset
+    /// (such a family, e.g. one that `--set tasks.enabled=true` makes on a file without
+    /// `[tasks]`, leaves the resets exactly as without it).
+    pub fn moves_nothing(&self) -> bool {
+        let point = |r: [f64; 2]| r[0] == 0.0 && r[1] == 0.0;
+        point(self.rotation_degrees)
+            && point(self.translation[0])
+            && point(self.translation[1])
+            && self.obstacle_shift == 0.0
+            && self.obstacle_scale == [1.0, 1.0]
+            && point(self.start_heading_degrees)
+            && point(self.goal_heading_degrees)
+    }
+
+    /// Whether resets draw from the family: enabled, and it moves something.
+    pub fn draws(&self) -> bool {
+        self.enabled && !self.moves_nothing()
+    }
+}
+
 fn enabled() -> bool {
     true
 }

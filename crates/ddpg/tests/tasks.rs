@@ -1,0 +1,236 @@
+//! A batch that mixes two tasks gives, column by column, what each task gives alone: the
+//! observations, the filtered actions, the TD targets, and `J_H` with its gradients with
+//! respect to the actor and the class-K functions (the update reads each transition's own task).
+
+use std::path::Path;
+
+use amcbf_ddpg::{multi_step_objective, td_targets, Transition, World};
+use amcbf_envs::{observe_on_tape, ClassKInit, Env, Kappa, Obstacle, SafetyFilter, Scenario};
+use amcbf_nets::{ActionLimits, Actor, Bound, Critic};
+use amcbf_tape::{Mat, Tape};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+
+/// Task A is the optimality scenario's own obstacle; task B another obstacle and goal.
+const OBSTACLES: [[f64; 3]; 2] = [[0.5, 0.5, 0.7], [1.5, -0.5, 0.9]];
+const GOALS: [[f64; 3]; 2] = [[2.0, 2.2, 0.785], [-1.0, 2.0, 2.0]];
+/// Two states per task, close to its obstacle and headed for it.
+const STATES: [[[f64; 3]; 2]; 2] = [
+    [[-0.05, -0.05, 0.8], [-0.2, 0.1, 0.5]],
+    [[0.45, -0.6, 0.0], [0.5, -0.3, -0.2]],
+];
+
+fn scenario(task: Option<usize>) -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/optimality.toml");
+    let mut s = Scenario::load(&path).unwrap();
+    // Random (shallow) class-K functions keep the CBF rows active at these states.
+    s.class_k.init = ClassKInit::Random;
+    if let Some(k) = task {
+        let [cx, cy, r] = OBSTACLES[k];
+        s.obstacles = vec![Obstacle {
+            center: [cx, cy],
+            radius: r,
+        }];
+    }
+    s
+}
+
+struct Nets {
+    actor: Actor,
+    critic: Critic,
+    kappa: Kappa,
+}
+
+fn nets(s: &Scenario, obs_dim: usize) -> Nets {
+    let mut rng = StdRng::seed_from_u64(4);
+    let limits = ActionLimits::Box {
+        lower: vec![-1.0; 3],
+        upper: vec![1.0; 3],
+    };
+    let mut actor = Actor::new(obs_dim, &[6, 5], limits, &mut rng).unwrap();
+    // A forward push, so that the cars drive at their obstacles and the filter acts.
+    let last = actor.params().len() - 1;
+    actor.params_mut()[last][(0, 0)] = 1.5;
+    let critic = Critic::new(obs_dim, 3, &[6, 5], &mut rng).unwrap();
+    let kappa = s.class_k_networks(&mut rng).unwrap();
+    Nets {
+        actor,
+        critic,
+        kappa,
+    }
+}
+
+/// The states (`3 x B`) and tasks of the columns `cols` (task index, state index); the tasks as
+/// full rows (goal and obstacle) or, with `goal_only`, the goals alone.
+fn batch(cols: &[(usize, usize)], goal_only: bool) -> (Mat<f64>, Mat<f64>) {
+    let x = Mat::from_fn(3, cols.len(), |i, j| STATES[cols[j].0][cols[j].1][i]);
+    let rows = if goal_only { 3 } else { 6 };
+    let task = Mat::from_fn(rows, cols.len(), |i, j| {
+        let k = cols[j].0;
+        if i < 3 {
+            GOALS[k][i]
+        } else {
+            OBSTACLES[k][i - 3]
+        }
+    });
+    (x, task)
+}
+
+/// What one pass gives: observations and filtered actions at the first states, `J_H` over
+/// `H = 2` and its gradients (actor, then class-K), and the TD targets.
+struct Pass {
+    obs: Mat<f64>,
+    u_r: Mat<f64>,
+    j: f64,
+    grads: Vec<Mat<f64>>,
+    targets: Mat<f64>,
+}
+
+fn pass(s: &Scenario, n: &Nets, x: &Mat<f64>, task: &Mat<f64>) -> Pass {
+    let env = Env::new(s);
+    let filter = SafetyFilter::new(s);
+    let world = World {
+        env: &env,
+        filter: &filter,
+        gamma: 0.99,
+        reward_scale: 0.1,
+        filtered: true,
+    };
+    let mut tape = Tape::new();
+    let (xv, tv) = (tape.constant(x.clone()), tape.constant(task.clone()));
+    let o = observe_on_tape(&mut tape, env.features(), xv, tv);
+    let u_rl = n.actor.forward_frozen(&mut tape, o);
+    let kf = Bound::frozen(&n.kappa, &mut tape);
+    let obstacles = (task.nrows() > 3).then_some(tv);
+    let (u_r, _) = filter.filter_on_tape_in(&mut tape, xv, obstacles, u_rl, &kf);
+    let (obs, u_r) = (tape.value(o).to_owned(), tape.value(u_r).to_owned());
+
+    tape.clear();
+    let actor = Bound::trainable(&n.actor, &mut tape);
+    let kappa = Bound::trainable(&n.kappa, &mut tape);
+    let critic = Bound::frozen(&n.critic, &mut tape);
+    let (j, _) = multi_step_objective(&mut tape, &world, &actor, &kappa, &critic, x, task, 2);
+    let g = tape.backward(j);
+    let mut grads = actor.grads(&g);
+    grads.extend(kappa.grads(&g));
+    let j = tape.value(j)[(0, 0)];
+
+    // Transitions from these states: the next state is the state itself (what matters is that
+    // both passes see the same one), with each column's task.
+    let transitions: Vec<Transition> = (0..x.ncols())
+        .map(|c| Transition {
+            x: (0..3).map(|i| x[(i, c)]).collect(),
+            goal: (0..3).map(|i| task[(i, c)]).collect(),
+            obstacles: (3..task.nrows()).map(|i| task[(i, c)]).collect(),
+            u_rl: vec![0.1, 0.0, 0.0],
+            u_r: vec![0.1, 0.0, 0.0],
+            r: -1.0,
+            x_next: (0..3).map(|i| x[(i, c)]).collect(),
+            done: false,
+        })
+        .collect();
+    let refs: Vec<&Transition> = transitions.iter().collect();
+    let mut t = Tape::new();
+    let targets = td_targets(
+        &mut t,
+        &world,
+        &n.actor,
+        &n.kappa,
+        &[&n.critic],
+        &refs,
+        None,
+    );
+    Pass {
+        obs,
+        u_r,
+        j,
+        grads,
+        targets,
+    }
+}
+
+fn max_diff(a: &Mat<f64>, b: &Mat<f64>) -> f64 {
+    assert_eq!((a.nrows(), a.ncols()), (b.nrows(), b.ncols()));
+    let mut m: f64 = 0.0;
+    for j in 0..a.ncols() {
+        for i in 0..a.nrows() {
+            m = m.max((a[(i, j)] - b[(i, j)]).abs());
+        }
+    }
+    m
+}
+
+/// Columns `from..from + count` of `m`.
+fn cols(m: &Mat<f64>, from: usize, count: usize) -> Mat<f64> {
+    Mat::from_fn(m.nrows(), count, |i, j| m[(i, from + j)])
+}
+
+#[test]
+fn a_batch_of_two_tasks_gives_what_each_task_gives_alone() {
+    let mixed_cols = [(0, 0), (1, 0), (0, 1), (1, 1)];
+    let s = scenario(None);
+    let obs_dim = Env::new(&s).obs_dim();
+    let n = nets(&s, obs_dim);
+    let (x, task) = batch(&mixed_cols, false);
+    let mixed = pass(&s, &n, &x, &task);
+    let mut alone = Vec::new();
+    for k in 0..2 {
+        // Task k alone: a scenario whose own obstacle is task k's, the goals alone as rows.
+        let (xk, tk) = batch(&[(k, 0), (k, 1)], true);
+        alone.push(pass(&scenario(Some(k)), &n, &xk, &tk));
+    }
+    // Column c of the mixed batch is column c / 2 of task c % 2 alone.
+    for (c, &(k, i)) in mixed_cols.iter().enumerate() {
+        let a = &alone[k];
+        for (what, m, o) in [
+            ("observation", &mixed.obs, &a.obs),
+            ("filtered action", &mixed.u_r, &a.u_r),
+            ("TD target", &mixed.targets, &a.targets),
+        ] {
+            let d = max_diff(&cols(m, c, 1), &cols(o, i, 1));
+            assert!(d <= 1e-12, "column {c} (task {k}): {what} differs by {d:e}");
+        }
+    }
+    // The filter acts in every column, so the obstacle each column sees matters.
+    let (x0, t0) = batch(&mixed_cols, false);
+    let free = {
+        let mut t = Tape::inference();
+        let (xv, tv) = (t.constant(x0.clone()), t.constant(t0.clone()));
+        let o = observe_on_tape(&mut t, Env::new(&s).features(), xv, tv);
+        let u = n.actor.forward_frozen(&mut t, o);
+        t.value(u).to_owned()
+    };
+    for c in 0..4 {
+        let moved = (0..3).any(|i| (free[(i, c)] - mixed.u_r[(i, c)]).abs() > 1e-3);
+        assert!(moved, "column {c}: the filter does not act");
+    }
+    // J_H is the mean over columns: the mixed batch's is the mean of the two tasks' (two
+    // columns each), and so are its gradients.
+    let j = 0.5 * (alone[0].j + alone[1].j);
+    assert!((mixed.j - j).abs() <= 1e-12, "J_H {} against {j}", mixed.j);
+    for (p, g) in mixed.grads.iter().enumerate() {
+        let mean = Mat::from_fn(g.nrows(), g.ncols(), |i, jj| {
+            0.5 * (alone[0].grads[p][(i, jj)] + alone[1].grads[p][(i, jj)])
+        });
+        let d = max_diff(g, &mean);
+        assert!(d <= 1e-12, "gradient of tensor {p} differs by {d:e}");
+    }
+    let largest = mixed
+        .grads
+        .iter()
+        .flat_map(|g| {
+            (0..g.ncols()).flat_map(move |j| (0..g.nrows()).map(move |i| g[(i, j)].abs()))
+        })
+        .fold(0.0, f64::max);
+    assert!(largest > 1e-6, "J_H has no gradient ({largest:e})");
+    // And the task rows are read: the mixed batch with task A's obstacle in every column
+    // filters task B's columns differently.
+    let (xa, mut ta) = batch(&mixed_cols, false);
+    for c in [1, 3] {
+        for i in 3..6 {
+            ta[(i, c)] = OBSTACLES[0][i - 3];
+        }
+    }
+    let wrong = pass(&s, &n, &xa, &ta);
+    assert!(max_diff(&cols(&wrong.u_r, 1, 1), &cols(&mixed.u_r, 1, 1)) > 1e-3);
+}
