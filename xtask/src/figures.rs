@@ -154,7 +154,29 @@ pub(crate) fn trajectories_of(
     let area = SVGBackend::new(path, (720, 720)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut chart = plane(&area, s, caption)?;
-    draw_world(&mut chart, s)?;
+    // Tasks drawn from a family: each episode's obstacles (the same five tasks for every
+    // method, which share their evaluation episodes) instead of the scenario's.
+    let drawn: Vec<&Vec<[f64; 3]>> = per_method
+        .first()
+        .map(|(_, eps)| {
+            eps.iter()
+                .take(5)
+                .filter_map(|e| e.obstacles.as_ref())
+                .collect()
+        })
+        .unwrap_or_default();
+    if drawn.is_empty() {
+        draw_world(&mut chart, s)?;
+    } else {
+        for o in drawn.iter().flat_map(|t| t.iter()) {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    circle([o[0], o[1]], o[2]),
+                    RGBColor(160, 30, 30).mix(0.6),
+                )))
+                .map_err(err)?;
+        }
+    }
     for &(m, episodes) in per_method {
         let c = color(m);
         for (k, ep) in episodes.iter().enumerate().take(5) {

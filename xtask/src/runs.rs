@@ -142,6 +142,22 @@ impl RunSpec {
                 })
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
+        let mut variants = variants;
+        if scenario.tasks.as_ref().is_some_and(|t| t.draws()) {
+            // Trained on a family of tasks: also evaluated on the scenario's own task (the
+            // paper's), beside the held-out tasks of its own evaluation.
+            let mut own = overrides.to_vec();
+            own.push("tasks.enabled=false".to_string());
+            variants.insert(
+                0,
+                Variant {
+                    name: format!("{}-own-task", stem(file)),
+                    file: file.to_path_buf(),
+                    scenario: Scenario::load_with_overrides(file, &own)
+                        .map_err(|e| anyhow::anyhow!("{e}"))?,
+                },
+            );
+        }
         for v in &variants {
             crate::evaluate::compatible(&scenario, &v.scenario, &v.file)?;
         }
@@ -539,4 +555,47 @@ fn refresh_variants(spec: &RunSpec, mut rec: Record) -> anyhow::Result<Record> {
         rec.variants = write_variants(spec)?;
     }
     Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_on_a_family_is_also_evaluated_on_the_scenarios_own_task() {
+        let file = crate::workspace::project_root().join("scenarios/optimality.toml");
+        let spec = |o: &[&str]| {
+            let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
+            RunSpec::new(&file, &o, Method::Amcbf, 0, PathBuf::from("unused")).unwrap()
+        };
+        let names = |s: &RunSpec| {
+            s.variants
+                .iter()
+                .map(|v| v.name.clone())
+                .collect::<Vec<_>>()
+        };
+        let single = spec(&[]);
+        assert_eq!(names(&single), ["optimality-moved", "optimality-rotated"]);
+        let family = spec(&["tasks.enabled=true"]);
+        assert_eq!(
+            names(&family),
+            [
+                "optimality-own-task",
+                "optimality-moved",
+                "optimality-rotated"
+            ]
+        );
+        let own = &family.variants[0].scenario;
+        assert!(!own.tasks.as_ref().unwrap().draws());
+        // The own task is the scenario itself with the family off.
+        let mut off = family.scenario.clone();
+        off.tasks.as_mut().unwrap().enabled = false;
+        assert_eq!(own, &off);
+        // The variants' files have no family: under the override they are single tasks still.
+        assert!(family.variants[1..].iter().all(|v| v
+            .scenario
+            .tasks
+            .as_ref()
+            .is_none_or(|t| !t.draws())));
+    }
 }
