@@ -128,6 +128,16 @@ fn train_then_evaluate_then_report() {
             "{method}: the report reads the run's own numbers"
         );
     }
+    // The filter without the learned policy: every method but nominal, whose runs it is.
+    let alone = e["filter_alone"].as_object().unwrap();
+    for method in METHODS {
+        assert_eq!(alone.contains_key(method), method != "nominal", "{method}");
+    }
+    let nominal = &e["methods"]["nominal"]["eval"]["success_rate"]["per_seed"][0];
+    assert_eq!(
+        &alone["linear"]["success_rate"]["per_seed"][0], nominal,
+        "behind linear's gains (the scenario's) the filter alone is the nominal run"
+    );
     let variants = e["generalisation"].as_object().unwrap();
     assert!(variants.contains_key("stability-moved") && variants.contains_key("stability-rotated"));
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();

@@ -59,6 +59,31 @@ pub(crate) fn evaluate_params(
     params: &Path,
     target: &Scenario,
 ) -> anyhow::Result<(EvalMetrics, Vec<EpisodeRecord>)> {
+    Ok(trained(run, method, seed, params, target)?.evaluate())
+}
+
+/// The nominal controller behind the run's class-K functions (its `params.json`) on `target`'s
+/// evaluation episodes: the filter without the learned policy.
+pub(crate) fn evaluate_filter_alone(
+    run: &Scenario,
+    method: Method,
+    seed: u64,
+    params: &Path,
+    target: &Scenario,
+) -> anyhow::Result<EvalMetrics> {
+    Ok(trained(run, method, seed, params, target)?
+        .evaluate_filter_alone()
+        .0)
+}
+
+/// The run's trained networks (its `params.json`) in `target`'s world.
+fn trained(
+    run: &Scenario,
+    method: Method,
+    seed: u64,
+    params: &Path,
+    target: &Scenario,
+) -> anyhow::Result<Trainer> {
     let cfg = RunConfig {
         scenario: hybrid(run, target),
         method,
@@ -70,5 +95,5 @@ pub(crate) fn evaluate_params(
             .load_params(params)
             .with_context(|| format!("loading {}", params.display()))?;
     }
-    Ok(trainer.evaluate())
+    Ok(trainer)
 }

@@ -140,6 +140,7 @@ pub(crate) fn render(
             );
         }
         push(&mut r, "");
+        filter_alone(&mut r, e, summary);
         generalisation(&mut r, e, study, summary);
         for (title, path) in figures
             .iter()
@@ -174,6 +175,36 @@ pub(crate) fn render(
     }
     push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are the mean over seeds with its 95 % bootstrap interval over seeds in brackets; `summary.json` holds the standard deviation and the per-seed values.");
     r
+}
+
+/// The filter without the learned policy: each run's class-K functions behind the nominal
+/// controller, beside the run itself.
+fn filter_alone(r: &mut String, e: &str, summary: &Summary) {
+    let x = &summary.experiments[e];
+    if x.filter_alone.is_empty() {
+        return;
+    }
+    const COLUMNS: [Metric; 4] = [
+        Metric::SuccessRate,
+        Metric::CollisionRate,
+        Metric::InfeasibleRate,
+        Metric::TrappedRate,
+    ];
+    r.push_str(&format!(
+        "The filter without the learned policy: the nominal controller behind each run's class-K functions (learned, or the method's linear gains), on the same evaluation episodes, beside the run with its policy.\n\n| method | {} | success with the policy |\n| --- |{} --- |\n",
+        COLUMNS.map(Metric::name).join(" | "),
+        " --- |".repeat(COLUMNS.len())
+    ));
+    for (m, a) in &x.filter_alone {
+        let cells: Vec<String> = COLUMNS.iter().map(|k| a[k].cell()).collect();
+        let with = x.methods[m].eval[&Metric::SuccessRate].cell();
+        r.push_str(&format!(
+            "| {} | {} | {with} |\n",
+            m.name(),
+            cells.join(" | ")
+        ));
+    }
+    r.push('\n');
 }
 
 /// The generalisation table of experiment `e`: each trained run evaluated on each variant.

@@ -196,7 +196,8 @@ impl RunSpec {
             .iter()
             .map(|v| serde_json::json!({ "name": v.name, "scenario": v.scenario }))
             .collect();
-        fnv1a(serde_json::Value::from(v).to_string().as_bytes())
+        let v = serde_json::json!({ "variants": v, "filter_alone": true });
+        fnv1a(v.to_string().as_bytes())
     }
 
     /// The run as one `xtask train` command line (paths relative to `root` where they are
@@ -293,6 +294,10 @@ pub(crate) struct VariantEval {
 struct Variants {
     fingerprint: String,
     evals: Vec<VariantEval>,
+    /// The nominal controller behind the run's class-K functions on the run's own evaluation
+    /// episodes (the filter without the learned policy); none for `nominal` itself.
+    #[serde(default)]
+    filter_alone: Option<EvalMetrics>,
 }
 
 /// A complete run folder, read back.
@@ -302,6 +307,8 @@ pub(crate) struct Record {
     pub(crate) manifest: Manifest,
     pub(crate) eval_episodes: Vec<EpisodeRecord>,
     pub(crate) variants: Vec<VariantEval>,
+    /// See `Variants::filter_alone`.
+    pub(crate) filter_alone: Option<EvalMetrics>,
 }
 
 impl Record {
@@ -381,6 +388,7 @@ pub(crate) fn load(dir: &Path) -> anyhow::Result<Record> {
         manifest,
         eval_episodes,
         variants: variants.evals,
+        filter_alone: variants.filter_alone,
     })
 }
 
@@ -516,8 +524,9 @@ fn write_manifest(
     )
 }
 
-/// Evaluates the run's trained policy (from its `params.json`) on every variant.
-fn write_variants(spec: &RunSpec) -> anyhow::Result<Vec<VariantEval>> {
+/// Evaluates the run's trained policy (from its `params.json`) on every variant, and the
+/// nominal controller behind its class-K functions on its own scenario.
+fn write_variants(spec: &RunSpec) -> anyhow::Result<(Vec<VariantEval>, Option<EvalMetrics>)> {
     let evals = spec
         .variants
         .iter()
@@ -536,15 +545,28 @@ fn write_variants(spec: &RunSpec) -> anyhow::Result<Vec<VariantEval>> {
             })
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let filter_alone = (spec.method != Method::Nominal)
+        .then(|| {
+            crate::evaluate::evaluate_filter_alone(
+                &spec.scenario,
+                spec.method,
+                spec.seed,
+                &spec.dir.join("params.json"),
+                &spec.scenario,
+            )
+            .context("evaluating the filter alone")
+        })
+        .transpose()?;
     let file = Variants {
         fingerprint: spec.variants_fingerprint(),
         evals: evals.clone(),
+        filter_alone: filter_alone.clone(),
     };
     write_atomic(
         &spec.dir.join("variants.json"),
         &serde_json::to_string_pretty(&file)?,
     )?;
-    Ok(evals)
+    Ok((evals, filter_alone))
 }
 
 /// A reused run keeps its training; its variant evaluations are redone when the variant
@@ -552,7 +574,7 @@ fn write_variants(spec: &RunSpec) -> anyhow::Result<Vec<VariantEval>> {
 fn refresh_variants(spec: &RunSpec, mut rec: Record) -> anyhow::Result<Record> {
     let current: Variants = read_json(&spec.dir.join("variants.json"))?;
     if current.fingerprint != spec.variants_fingerprint() {
-        rec.variants = write_variants(spec)?;
+        (rec.variants, rec.filter_alone) = write_variants(spec)?;
     }
     Ok(rec)
 }

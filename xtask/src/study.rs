@@ -229,6 +229,16 @@ impl Study {
                     .collect();
                 generalisation.insert(v.clone(), per_method);
             }
+            let filter_alone = Method::ALL
+                .iter()
+                .filter_map(|&m| {
+                    let evals: Option<Vec<&EvalMetrics>> = seeds
+                        .clone()
+                        .map(|s| self.run(e, m, s).filter_alone.as_ref())
+                        .collect();
+                    Some((m, aggregate_evals(&evals?, &Metric::GENERALISATION)))
+                })
+                .collect();
             let gains = &self.scenarios[e].class_k.linear_gains;
             class_k.linear_by_experiment.insert(
                 e.clone(),
@@ -279,6 +289,7 @@ impl Study {
                 e.clone(),
                 ExperimentSummary {
                     claims,
+                    filter_alone,
                     generalisation,
                     methods,
                 },

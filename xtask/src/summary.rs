@@ -83,6 +83,10 @@ pub(crate) type Generalisation = BTreeMap<String, BTreeMap<Method, Metrics>>;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct ExperimentSummary {
     pub(crate) claims: Vec<Claim>,
+    /// Each learning method's nominal controller behind the run's class-K functions, on the
+    /// run's own evaluation episodes: the filter without the learned policy.
+    #[serde(default)]
+    pub(crate) filter_alone: BTreeMap<Method, Metrics>,
     pub(crate) generalisation: Generalisation,
     pub(crate) methods: Methods,
 }

@@ -316,6 +316,16 @@ impl Trainer {
         })
     }
 
+    /// The filter without the learned policy: the nominal controller behind this run's class-K
+    /// functions (learned, or the method's linear gains) on the scenario's evaluation episodes,
+    /// so a success or a safety gain can be split between the filter and the policy.
+    pub fn evaluate_filter_alone(&self) -> (EvalMetrics, Vec<EpisodeRecord>) {
+        let s = &self.cfg.scenario;
+        evaluate(s, &self.policy.kappa, &mut |state, _| {
+            nominal_action(s, state)
+        })
+    }
+
     /// Trains the scenario's episodes (or `episodes`) and evaluates.
     pub fn run(
         &mut self,
