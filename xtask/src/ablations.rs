@@ -174,6 +174,18 @@ const ROWS: &[Row] = &[
         overrides: &[],
         methods: &[Method::AmcbfH0],
     },
+    Row {
+        name: "horizon-1",
+        what: "AM-CBF with H = 1 (the horizon sweep: H = 0 is `h0`, 3 the default row)",
+        overrides: &["training.horizon=1"],
+        methods: &[Method::Amcbf],
+    },
+    Row {
+        name: "horizon-10",
+        what: "AM-CBF with H = 10",
+        overrides: &["training.horizon=10"],
+        methods: &[Method::Amcbf],
+    },
 ];
 
 /// `kappa'(0) mean [min, max]; non-linearity mean [min, max]` of learned functions, `-` for none.

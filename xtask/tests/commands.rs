@@ -273,7 +273,13 @@ fn the_ablation_study_writes_every_row() {
         "paper-exact",
         "linear-gain-0.3",
         "linear-gain-3",
+        "slope-bound-2",
+        "slope-bound-5",
+        "slope-bound-10",
+        "slope-bound-20",
         "h0",
+        "horizon-1",
+        "horizon-10",
     ] {
         assert!(table.contains(&format!("| {name} |")), "{name} missing");
         let r = rows.iter().find(|r| r["row"] == name).unwrap();
