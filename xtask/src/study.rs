@@ -102,12 +102,15 @@ impl Study {
                         );
                     };
                     // Every run of an experiment has the same settings but the tuned gains,
-                    // which only `linear-tuned` reads; its runs share theirs.
+                    // which only `linear-tuned` reads; its runs share theirs. A task family
+                    // that draws nothing (off, or moving nothing) is the scenario's one task,
+                    // the same as no family.
                     let shared = |s: &Scenario| Scenario {
                         class_k: amcbf_envs::ClassKSettings {
                             tuned_gains: None,
                             ..s.class_k.clone()
                         },
+                        tasks: s.tasks.clone().filter(|t| t.draws()),
                         ..s.clone()
                     };
                     let first_of_method = runs
@@ -118,7 +121,9 @@ impl Study {
                     {
                         Some(first)
                     } else {
-                        (r.manifest.scenario != first_of_method.manifest.scenario)
+                        (shared(&r.manifest.scenario) != shared(&first_of_method.manifest.scenario)
+                            || r.manifest.scenario.class_k.tuned_gains
+                                != first_of_method.manifest.scenario.class_k.tuned_gains)
                             .then_some(first_of_method)
                     };
                     if let Some(other) = other {
