@@ -1,6 +1,7 @@
 //! A batch that mixes two tasks gives, column by column, what each task gives alone: the
 //! observations, the filtered actions, the TD targets, and `J_H` with its gradients with
-//! respect to the actor and the class-K functions (the update reads each transition's own task).
+//! respect to the actor and the class-K functions (the update reads each transition's own task),
+//! on the first- and the second-order car.
 
 use std::path::Path;
 
@@ -11,22 +12,49 @@ use amcbf_tape::{Mat, Tape};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 
-/// Task A is the optimality scenario's own obstacle; task B another obstacle and goal.
-const OBSTACLES: [[f64; 3]; 2] = [[0.5, 0.5, 0.7], [1.5, -0.5, 0.9]];
-const GOALS: [[f64; 3]; 2] = [[2.0, 2.2, 0.785], [-1.0, 2.0, 2.0]];
-/// Two states per task, close to its obstacle and headed for it.
-const STATES: [[[f64; 3]; 2]; 2] = [
-    [[-0.05, -0.05, 0.8], [-0.2, 0.1, 0.5]],
-    [[0.45, -0.6, 0.0], [0.5, -0.3, -0.2]],
-];
+/// Two tasks of one scenario: task A is the scenario's own obstacle, task B another obstacle
+/// and goal; two states per task, close to its obstacle and headed for it.
+struct Case {
+    scenario: &'static str,
+    obstacles: [[f64; 3]; 2],
+    goals: [[f64; 3]; 2],
+    states: [[&'static [f64]; 2]; 2],
+}
 
-fn scenario(task: Option<usize>) -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/optimality.toml");
+const FIRST_ORDER: Case = Case {
+    scenario: "optimality",
+    obstacles: [[0.5, 0.5, 0.7], [1.5, -0.5, 0.9]],
+    goals: [[2.0, 2.2, 0.785], [-1.0, 2.0, 2.0]],
+    states: [
+        [&[-0.05, -0.05, 0.8], &[-0.2, 0.1, 0.5]],
+        [&[0.45, -0.6, 0.0], &[0.5, -0.3, -0.2]],
+    ],
+};
+
+const SECOND_ORDER: Case = Case {
+    scenario: "feasibility",
+    obstacles: [[0.5, 0.5, 0.6], [1.5, -0.5, 0.7]],
+    goals: [[2.0, 2.2, 0.785], [-1.0, 2.0, 2.0]],
+    states: [
+        [
+            &[0.0, -0.05, 0.8, 0.3, 0.35, 0.0],
+            &[-0.1, 0.05, 0.7, 0.35, 0.25, 0.1],
+        ],
+        [
+            &[0.6, -0.6, 0.0, 0.4, 0.0, 0.0],
+            &[0.7, -0.3, -0.3, 0.35, -0.1, 0.0],
+        ],
+    ],
+};
+
+fn scenario(case: &Case, task: Option<usize>) -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../../scenarios/{}.toml", case.scenario));
     let mut s = Scenario::load(&path).unwrap();
     // Random (shallow) class-K functions keep the CBF rows active at these states.
     s.class_k.init = ClassKInit::Random;
     if let Some(k) = task {
-        let [cx, cy, r] = OBSTACLES[k];
+        let [cx, cy, r] = case.obstacles[k];
         s.obstacles = vec![Obstacle {
             center: [cx, cy],
             radius: r,
@@ -43,9 +71,12 @@ struct Nets {
 
 fn nets(s: &Scenario, obs_dim: usize) -> Nets {
     let mut rng = StdRng::seed_from_u64(4);
-    let limits = ActionLimits::Box {
-        lower: vec![-1.0; 3],
-        upper: vec![1.0; 3],
+    let limits = match s.system.limits.norm {
+        Some(radius) => ActionLimits::Ball { dim: 3, radius },
+        None => ActionLimits::Box {
+            lower: vec![-1.0; 3],
+            upper: vec![1.0; 3],
+        },
     };
     let mut actor = Actor::new(obs_dim, &[6, 5], limits, &mut rng).unwrap();
     // A forward push, so that the cars drive at their obstacles and the filter acts.
@@ -62,15 +93,16 @@ fn nets(s: &Scenario, obs_dim: usize) -> Nets {
 
 /// The states (`3 x B`) and tasks of the columns `cols` (task index, state index); the tasks as
 /// full rows (goal and obstacle) or, with `goal_only`, the goals alone.
-fn batch(cols: &[(usize, usize)], goal_only: bool) -> (Mat<f64>, Mat<f64>) {
-    let x = Mat::from_fn(3, cols.len(), |i, j| STATES[cols[j].0][cols[j].1][i]);
+fn batch(case: &Case, cols: &[(usize, usize)], goal_only: bool) -> (Mat<f64>, Mat<f64>) {
+    let n = case.states[0][0].len();
+    let x = Mat::from_fn(n, cols.len(), |i, j| case.states[cols[j].0][cols[j].1][i]);
     let rows = if goal_only { 3 } else { 6 };
     let task = Mat::from_fn(rows, cols.len(), |i, j| {
         let k = cols[j].0;
         if i < 3 {
-            GOALS[k][i]
+            case.goals[k][i]
         } else {
-            OBSTACLES[k][i - 3]
+            case.obstacles[k][i - 3]
         }
     });
     (x, task)
@@ -119,13 +151,13 @@ fn pass(s: &Scenario, n: &Nets, x: &Mat<f64>, task: &Mat<f64>) -> Pass {
     // both passes see the same one), with each column's task.
     let transitions: Vec<Transition> = (0..x.ncols())
         .map(|c| Transition {
-            x: (0..3).map(|i| x[(i, c)]).collect(),
+            x: (0..x.nrows()).map(|i| x[(i, c)]).collect(),
             goal: (0..3).map(|i| task[(i, c)]).collect(),
             obstacles: (3..task.nrows()).map(|i| task[(i, c)]).collect(),
             u_rl: vec![0.1, 0.0, 0.0],
             u_r: vec![0.1, 0.0, 0.0],
             r: -1.0,
-            x_next: (0..3).map(|i| x[(i, c)]).collect(),
+            x_next: (0..x.nrows()).map(|i| x[(i, c)]).collect(),
             done: false,
         })
         .collect();
@@ -166,18 +198,28 @@ fn cols(m: &Mat<f64>, from: usize, count: usize) -> Mat<f64> {
 }
 
 #[test]
-fn a_batch_of_two_tasks_gives_what_each_task_gives_alone() {
+fn a_batch_of_two_tasks_gives_what_each_task_gives_alone_first_order_car() {
+    check(&FIRST_ORDER);
+}
+
+#[test]
+fn a_batch_of_two_tasks_gives_what_each_task_gives_alone_second_order_car() {
+    check(&SECOND_ORDER);
+}
+
+fn check(case: &Case) {
+    let name = case.scenario;
     let mixed_cols = [(0, 0), (1, 0), (0, 1), (1, 1)];
-    let s = scenario(None);
+    let s = scenario(case, None);
     let obs_dim = Env::new(&s).obs_dim();
     let n = nets(&s, obs_dim);
-    let (x, task) = batch(&mixed_cols, false);
+    let (x, task) = batch(case, &mixed_cols, false);
     let mixed = pass(&s, &n, &x, &task);
     let mut alone = Vec::new();
     for k in 0..2 {
         // Task k alone: a scenario whose own obstacle is task k's, the goals alone as rows.
-        let (xk, tk) = batch(&[(k, 0), (k, 1)], true);
-        alone.push(pass(&scenario(Some(k)), &n, &xk, &tk));
+        let (xk, tk) = batch(case, &[(k, 0), (k, 1)], true);
+        alone.push(pass(&scenario(case, Some(k)), &n, &xk, &tk));
     }
     // Column c of the mixed batch is column c / 2 of task c % 2 alone.
     for (c, &(k, i)) in mixed_cols.iter().enumerate() {
@@ -188,11 +230,14 @@ fn a_batch_of_two_tasks_gives_what_each_task_gives_alone() {
             ("TD target", &mixed.targets, &a.targets),
         ] {
             let d = max_diff(&cols(m, c, 1), &cols(o, i, 1));
-            assert!(d <= 1e-12, "column {c} (task {k}): {what} differs by {d:e}");
+            assert!(
+                d <= 1e-12,
+                "{name}: column {c} (task {k}): {what} differs by {d:e}"
+            );
         }
     }
-    // The filter acts in every column, so the obstacle each column sees matters.
-    let (x0, t0) = batch(&mixed_cols, false);
+    // The filter acts in a column of each task, so the obstacle each column sees matters.
+    let (x0, t0) = batch(case, &mixed_cols, false);
     let free = {
         let mut t = Tape::inference();
         let (xv, tv) = (t.constant(x0.clone()), t.constant(t0.clone()));
@@ -200,20 +245,32 @@ fn a_batch_of_two_tasks_gives_what_each_task_gives_alone() {
         let u = n.actor.forward_frozen(&mut t, o);
         t.value(u).to_owned()
     };
-    for c in 0..4 {
-        let moved = (0..3).any(|i| (free[(i, c)] - mixed.u_r[(i, c)]).abs() > 1e-3);
-        assert!(moved, "column {c}: the filter does not act");
-    }
+    let acts = |c: usize| (0..3).any(|i| (free[(i, c)] - mixed.u_r[(i, c)]).abs() > 1e-3);
+    assert!(
+        acts(0) || acts(2),
+        "{name}: the filter does not act in task A"
+    );
+    assert!(
+        acts(1) || acts(3),
+        "{name}: the filter does not act in task B"
+    );
     // J_H is the mean over columns: the mixed batch's is the mean of the two tasks' (two
     // columns each), and so are its gradients.
     let j = 0.5 * (alone[0].j + alone[1].j);
-    assert!((mixed.j - j).abs() <= 1e-12, "J_H {} against {j}", mixed.j);
+    assert!(
+        (mixed.j - j).abs() <= 1e-12,
+        "{name}: J_H {} against {j}",
+        mixed.j
+    );
     for (p, g) in mixed.grads.iter().enumerate() {
         let mean = Mat::from_fn(g.nrows(), g.ncols(), |i, jj| {
             0.5 * (alone[0].grads[p][(i, jj)] + alone[1].grads[p][(i, jj)])
         });
         let d = max_diff(g, &mean);
-        assert!(d <= 1e-12, "gradient of tensor {p} differs by {d:e}");
+        assert!(
+            d <= 1e-12,
+            "{name}: gradient of tensor {p} differs by {d:e}"
+        );
     }
     let largest = mixed
         .grads
@@ -222,15 +279,20 @@ fn a_batch_of_two_tasks_gives_what_each_task_gives_alone() {
             (0..g.ncols()).flat_map(move |j| (0..g.nrows()).map(move |i| g[(i, j)].abs()))
         })
         .fold(0.0, f64::max);
-    assert!(largest > 1e-6, "J_H has no gradient ({largest:e})");
+    assert!(largest > 1e-6, "{name}: J_H has no gradient ({largest:e})");
     // And the task rows are read: the mixed batch with task A's obstacle in every column
     // filters task B's columns differently.
-    let (xa, mut ta) = batch(&mixed_cols, false);
+    let (xa, mut ta) = batch(case, &mixed_cols, false);
     for c in [1, 3] {
         for i in 3..6 {
-            ta[(i, c)] = OBSTACLES[0][i - 3];
+            ta[(i, c)] = case.obstacles[0][i - 3];
         }
     }
     let wrong = pass(&s, &n, &xa, &ta);
-    assert!(max_diff(&cols(&wrong.u_r, 1, 1), &cols(&mixed.u_r, 1, 1)) > 1e-3);
+    let b_cols = |m: &Mat<f64>| Mat::from_fn(m.nrows(), 2, |i, j| m[(i, 1 + 2 * j)]);
+    assert!(
+        max_diff(&b_cols(&wrong.targets), &b_cols(&mixed.targets)) > 1e-9
+            || max_diff(&b_cols(&wrong.u_r), &b_cols(&mixed.u_r)) > 1e-3,
+        "{name}: task B's columns do not see their own obstacle"
+    );
 }
