@@ -45,7 +45,6 @@ pub use scenario::{
 };
 pub use tape_ops::{
     barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,
-    GOAL_DIM,
 };
-pub use task::{obstacles_of, task_dim, task_rows, DrawnTask, OBSTACLE_ROWS};
+pub use task::{obstacles_of, task_dim, task_rows, DrawnTask, GOAL_DIM, OBSTACLE_ROWS};
 pub use walls::Wall;

@@ -8,7 +8,7 @@ use crate::car::Car;
 use crate::cbf::terms_per_obstacle;
 use crate::features::Features;
 use crate::scenario::SystemKind;
-use crate::task::{obstacles_of, OBSTACLE_ROWS};
+use crate::task::{obstacles_of, GOAL_DIM, OBSTACLE_ROWS};
 
 /// `f(column, context, out, jac)`: writes the map's value of one input column (with its column
 /// of the constant context rows, empty without a context) and, when `jac` is given, its Jacobian
@@ -311,9 +311,6 @@ pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var, task
     });
     column_map(tape, "barrier_values", x, Some(task), count, f)
 }
-
-/// Entries of a goal: position and heading.
-pub const GOAL_DIM: usize = 3;
 
 /// The observation (`obs_dim x B`) of `x` (`n x B`) in the tasks `task` (`task_dim x B`: the
 /// goals, then each column's obstacles, see [`crate::task`]; the goals alone (`3 x B`) stand

@@ -11,7 +11,8 @@ use rand::{Rng, SeedableRng};
 
 use crate::features::wrap_angle;
 use crate::scenario::{Region, Scenario, Tasks};
-use crate::tape_ops::GOAL_DIM;
+/// Entries of a goal: position and heading.
+pub const GOAL_DIM: usize = 3;
 
 /// Rows of one obstacle in a task column: centre and radius.
 pub const OBSTACLE_ROWS: usize = 3;
