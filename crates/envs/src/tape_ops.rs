@@ -154,7 +154,7 @@ pub fn barrier_terms_on_tape(tape: &mut Tape, features: &Features, car: Car, x: 
 pub(crate) enum Obstacles<'a> {
     /// The same obstacles for every column.
     Fixed(&'a [CircularBarrier]),
-    /// Each column's own, from the rows of its task (see [`crate::task`]), with the filter's
+    /// Each column's own, from the rows of its task (see [`crate::task_rows`]), with the filter's
     /// `margin` on every radius; `fallback` for a task of the goal alone.
     Task {
         task: Var,
@@ -289,7 +289,7 @@ pub(crate) fn wall_terms_on_tape(
 }
 
 /// The barrier values `h_i = ||p - c_i||^2 - r_i^2` (`obstacles x B`) of `x` (`n x B`) in the
-/// tasks `task` (`task_dim x B`, see [`crate::task`]; a task of the goal alone has the
+/// tasks `task` (`task_dim x B`, see [`crate::task_rows`]; a task of the goal alone has the
 /// scenario's obstacles).
 pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var, task: Var) -> Var {
     let fallback = features.barriers.clone();
@@ -313,7 +313,7 @@ pub fn barrier_values_on_tape(tape: &mut Tape, features: &Features, x: Var, task
 }
 
 /// The observation (`obs_dim x B`) of `x` (`n x B`) in the tasks `task` (`task_dim x B`: the
-/// goals, then each column's obstacles, see [`crate::task`]; the goals alone (`3 x B`) stand
+/// goals, then each column's obstacles, see [`crate::task_rows`]; the goals alone (`3 x B`) stand
 /// for tasks with the scenario's obstacles).
 pub fn observe_on_tape(tape: &mut Tape, features: &Features, x: Var, task: Var) -> Var {
     let feats = features.clone();
