@@ -130,7 +130,7 @@ impl RunSpec {
         let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
         let scenario =
             Scenario::load_with_overrides(file, overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let variants = variant_files(file)?
+        let mut variants = variant_files(file)?
             .into_iter()
             .map(|f| {
                 let scenario = Scenario::load_with_overrides(&f, overrides)
@@ -142,7 +142,6 @@ impl RunSpec {
                 })
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let mut variants = variants;
         if scenario.tasks.as_ref().is_some_and(|t| t.draws()) {
             // Trained on a family of tasks: also evaluated on the scenario's own task (the
             // paper's), beside the held-out tasks of its own evaluation.

@@ -105,13 +105,16 @@ impl Study {
                     // which only `linear-tuned` reads; its runs share theirs. A task family
                     // that draws nothing (off, or moving nothing) is the scenario's one task,
                     // the same as no family.
+                    let one_task = |s: &Scenario| Scenario {
+                        tasks: s.tasks.clone().filter(|t| t.draws()),
+                        ..s.clone()
+                    };
                     let shared = |s: &Scenario| Scenario {
                         class_k: amcbf_envs::ClassKSettings {
                             tuned_gains: None,
                             ..s.class_k.clone()
                         },
-                        tasks: s.tasks.clone().filter(|t| t.draws()),
-                        ..s.clone()
+                        ..one_task(s)
                     };
                     let first_of_method = runs
                         .iter()
@@ -121,10 +124,9 @@ impl Study {
                     {
                         Some(first)
                     } else {
-                        (shared(&r.manifest.scenario) != shared(&first_of_method.manifest.scenario)
-                            || r.manifest.scenario.class_k.tuned_gains
-                                != first_of_method.manifest.scenario.class_k.tuned_gains)
-                            .then_some(first_of_method)
+                        (one_task(&r.manifest.scenario)
+                            != one_task(&first_of_method.manifest.scenario))
+                        .then_some(first_of_method)
                     };
                     if let Some(other) = other {
                         bail!(

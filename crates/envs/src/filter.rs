@@ -11,6 +11,7 @@ use crate::car::Car;
 use crate::cbf::{control_offset, plain_terms, rhs, tape_terms, terms_per_obstacle, OnTape, Plain};
 use crate::scenario::{Scenario, SystemKind};
 use crate::tape_ops::{barrier_terms_of, obstacle_terms_of_all, wall_terms_on_tape, Obstacles};
+use crate::task::with_margin;
 use crate::walls::Wall;
 use amcbf_nets::{Bound, Kappa, LinearClassK};
 
@@ -67,12 +68,9 @@ impl SafetyFilter {
             car: Car(scenario.system.kind),
             // The filter's barriers carry the scenario's margin: h_f = h - margin.
             barriers: scenario
-                .obstacles
+                .barriers()
                 .iter()
-                .map(|o| CircularBarrier {
-                    center: o.center,
-                    radius: (o.radius * o.radius + scenario.filter.margin).sqrt(),
-                })
+                .map(|b| with_margin(b, scenario.filter.margin))
                 .collect(),
             margin: scenario.filter.margin,
             walls: if scenario.filter.arena_walls {
@@ -117,10 +115,7 @@ impl SafetyFilter {
         let margin = self.margin;
         self.barriers.clear();
         self.barriers
-            .extend(obstacles.iter().map(|o| CircularBarrier {
-                center: o.center,
-                radius: (o.radius * o.radius + margin).sqrt(),
-            }));
+            .extend(obstacles.iter().map(|b| with_margin(b, margin)));
     }
 
     /// The CBF rows at state `x`: first order `-L_g h u <= L_f h + kappa(h)`; second order

@@ -44,17 +44,22 @@ pub fn obstacles_of(
         out.extend_from_slice(fallback);
         return;
     }
-    out.extend(
-        rows[GOAL_DIM..]
-            .chunks_exact(OBSTACLE_ROWS)
-            .map(|o| CircularBarrier {
-                center: [o[0], o[1]],
-                radius: match margin {
-                    Some(m) => (o[2] * o[2] + m).sqrt(),
-                    None => o[2],
-                },
-            }),
-    );
+    out.extend(rows[GOAL_DIM..].chunks_exact(OBSTACLE_ROWS).map(|o| {
+        let b = CircularBarrier {
+            center: [o[0], o[1]],
+            radius: o[2],
+        };
+        margin.map_or(b, |m| with_margin(&b, m))
+    }));
+}
+
+/// The filter's barrier of obstacle `b` with the scenario's `margin`: `h_f = h - margin`, a
+/// circle of radius `sqrt(r^2 + margin)`.
+pub(crate) fn with_margin(b: &CircularBarrier, margin: f64) -> CircularBarrier {
+    CircularBarrier {
+        center: b.center,
+        radius: (b.radius * b.radius + margin).sqrt(),
+    }
 }
 
 /// The draws a reset makes before it gives up on a family and takes the scenario's own task
@@ -95,21 +100,25 @@ impl Scenario {
     /// and, with an enabled `[tasks]` family, the whole task moved and its obstacles jittered as
     /// [`Tasks`] says.
     pub fn draw_task(&self, rng: &mut StdRng) -> DrawnTask {
-        let own = |rng: &mut StdRng| DrawnTask {
-            start: sample(&self.start, rng),
-            goal: sample(&self.goal, rng),
-            obstacles: self.barriers(),
-        };
         let Some(family) = self.tasks.as_ref().filter(|t| t.draws()) else {
-            return own(rng);
+            return self.own_task(rng);
         };
         for _ in 0..MAX_DRAWS {
-            let task = self.draw_from(family, own(rng), rng);
+            let task = self.draw_from(family, self.own_task(rng), rng);
             if self.is_clear(family, &task) {
                 return task;
             }
         }
-        own(rng)
+        self.own_task(rng)
+    }
+
+    /// The scenario's own task: start and goal drawn from their regions.
+    fn own_task(&self, rng: &mut StdRng) -> DrawnTask {
+        DrawnTask {
+            start: sample(&self.start, rng),
+            goal: sample(&self.goal, rng),
+            obstacles: self.barriers(),
+        }
     }
 
     /// `task` (the scenario's own, drawn) moved by a draw of `family`.
@@ -177,12 +186,7 @@ impl Scenario {
         let mut rng = StdRng::seed_from_u64(0);
         let kept = (0..CHECK_DRAWS)
             .filter(|_| {
-                let own = DrawnTask {
-                    start: sample(&self.start, &mut rng),
-                    goal: sample(&self.goal, &mut rng),
-                    obstacles: self.barriers(),
-                };
-                let task = self.draw_from(family, own, &mut rng);
+                let task = self.draw_from(family, self.own_task(&mut rng), &mut rng);
                 self.is_clear(family, &task)
             })
             .count();

@@ -266,6 +266,13 @@ impl Spares {
         std::mem::take(&mut *SPARES.lock().unwrap_or_else(|e| e.into_inner()))
     }
 
+    /// The kept problems refilled with `batch`'s instances, and the kept solutions.
+    fn for_batch(batch: &Batch) -> PyResult<Self> {
+        let mut spares = Self::take();
+        batch.fill(&mut spares.problems)?;
+        Ok(spares)
+    }
+
     /// Keeps them for the next call.
     fn give(self) {
         *SPARES.lock().unwrap_or_else(|e| e.into_inner()) = self;
@@ -385,12 +392,10 @@ fn solve<'py>(
     ])?;
     let relax = relaxation(relax, batch.m)?;
     let layer = layer(backend, threads)?;
-    let mut spares = Spares::take();
-    batch.fill(&mut spares.problems)?;
     let Spares {
         problems,
         mut solutions,
-    } = spares;
+    } = Spares::for_batch(&batch)?;
     let (problems, solutions) = py.detach(|| {
         layer.solve_into(&problems, relax.as_ref(), &mut solutions);
         (problems, solutions)
@@ -448,12 +453,10 @@ fn vjp<'py>(
     let grads_u: Vec<f64> = (0..b).flat_map(|k| g_u.of(k)).copied().collect();
     let relax = relaxation(relax, m)?;
     let layer = layer(backend, threads)?;
-    let mut spares = Spares::take();
-    batch.fill(&mut spares.problems)?;
     let Spares {
         problems,
         mut solutions,
-    } = spares;
+    } = Spares::for_batch(&batch)?;
     let has_box = batch.get("lower").is_some() && batch.get("upper").is_some();
     let has_norm = batch.get("norm_bound").is_some();
     let (mut dq, mut dg, mut dh) = (vec![0.0; b * n], vec![0.0; b * m * n], vec![0.0; b * m]);

@@ -93,6 +93,26 @@ fn check_box(n: usize, lower: &[f64], upper: &[f64]) -> Result<(), ProblemError>
     }
 }
 
+/// `q` of length `n`, `G` with `n` columns (or no rows), `h` one entry per row of `G`.
+#[allow(non_snake_case)]
+fn check_linear_shapes(
+    n: usize,
+    q: &[f64],
+    G: MatRef<'_, f64>,
+    h: &[f64],
+) -> Result<(), ProblemError> {
+    if q.len() != n {
+        return Err(shape_err("q", (q.len(), 1), (n, 1)));
+    }
+    if G.ncols() != n && G.nrows() != 0 {
+        return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
+    }
+    if h.len() != G.nrows() {
+        return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
+    }
+    Ok(())
+}
+
 /// `q`, `G` and `h` finite.
 #[allow(non_snake_case)]
 fn check_linear(q: &[f64], G: MatRef<'_, f64>, h: &[f64]) -> Result<(), ProblemError> {
@@ -151,15 +171,7 @@ impl QpProblem {
         h: Vec<f64>,
     ) -> Result<Self, ProblemError> {
         let n = Q.nrows();
-        if q.len() != n {
-            return Err(shape_err("q", (q.len(), 1), (n, 1)));
-        }
-        if G.ncols() != n && G.nrows() != 0 {
-            return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
-        }
-        if h.len() != G.nrows() {
-            return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
-        }
+        check_linear_shapes(n, &q, G.as_ref(), &h)?;
         check_linear(&q, G.as_ref(), &h)?;
         let G = if G.nrows() == 0 { Mat::zeros(0, n) } else { G };
         Ok(Self {
@@ -364,15 +376,7 @@ impl QpProblem {
         if !same_q {
             Self::check_q(Q)?;
         }
-        if q.len() != n {
-            return Err(shape_err("q", (q.len(), 1), (n, 1)));
-        }
-        if G.ncols() != n && G.nrows() != 0 {
-            return Err(shape_err("G", (G.nrows(), G.ncols()), (G.nrows(), n)));
-        }
-        if h.len() != G.nrows() {
-            return Err(shape_err("h", (h.len(), 1), (G.nrows(), 1)));
-        }
+        check_linear_shapes(n, q, G, h)?;
         check_linear(q, G, h)?;
         match (lower, upper) {
             (Some(l), Some(u)) => check_box(n, l, u)?,
