@@ -27,6 +27,13 @@ use workspace::project_root;
 
 use std::path::{Path, PathBuf};
 
+/// Seeds per method of the default study (issue 22's protocol).
+const STUDY_SEEDS: u64 = 10;
+/// Seeds per method of `reproduce --quick` (tiny budgets: a check of the pipeline, not a study).
+const QUICK_SEEDS: u64 = 5;
+/// Seeds per row of `reproduce --study ablations`.
+const ABLATION_SEEDS: u64 = 3;
+
 /// The override of `--tuning`: evaluate on the tuning episodes, with tuning random streams.
 const TUNING_SPLIT: &str = "evaluation.split=tuning";
 
@@ -46,9 +53,11 @@ enum Command {
         /// Tiny budgets: the whole pipeline in well under a minute.
         #[arg(long)]
         quick: bool,
-        /// Seeds per experiment and method (seeds 0..N; tuning used seeds 100 and up).
-        #[arg(long, default_value_t = 5)]
-        seeds: u64,
+        /// Seeds per experiment and method (seeds 0..N; tuning runs have streams of their own).
+        /// Default: 10 (the study protocol); 5 with `--quick`, whose tiny budgets only check the
+        /// pipeline; 3 with `--study ablations`.
+        #[arg(long)]
+        seeds: Option<u64>,
         /// Only these experiments (comma-separated: optimality, stability, feasibility).
         #[arg(long, value_delimiter = ',', value_enum)]
         only: Option<Vec<experiment::Experiment>>,
@@ -267,6 +276,11 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                     out = PathBuf::from("results/tuning");
                 }
             }
+            let seeds = seeds.unwrap_or(match (study, quick) {
+                (Study::Ablations, _) => ABLATION_SEEDS,
+                (Study::Main, true) => QUICK_SEEDS,
+                (Study::Main, false) => STUDY_SEEDS,
+            });
             if study == Study::Ablations {
                 let jobs = jobs
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))

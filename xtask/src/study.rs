@@ -335,6 +335,12 @@ fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
             .iter()
             .map(|c| crate::verdict::plateaued(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100))
             .collect(),
+        plateau_episode: success
+            .iter()
+            .map(|c| {
+                crate::verdict::plateau_episode(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
+            })
+            .collect(),
         success_last_checkpoints: aggregate(&last),
     }
 }

@@ -59,6 +59,11 @@ pub(crate) const PLATEAU_PER_100: f64 = 0.05;
 pub(crate) struct CurveEnd {
     /// Per seed: `None` when the run has fewer than two windows of checkpoints.
     pub(crate) plateaued: Vec<Option<bool>>,
+    /// Per seed: the episode from which its curve stayed levelled off
+    /// ([`crate::verdict::plateau_episode`]; what a budget must reach), `None` when it had not
+    /// by the end.
+    #[serde(default)]
+    pub(crate) plateau_episode: Vec<Option<usize>>,
     pub(crate) success_last_checkpoints: Aggregate,
 }
 

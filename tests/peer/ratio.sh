@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# Training throughput against the peer, measured side by side in one sitting: SBX's TD3
+# (stable-baselines3 on JAX) on the Python mirror of `scenarios/optimality.toml`, and
+# `xtask train` for `linear` and `amcbf` on the scenario itself, same seed, one thread each,
+# interleaved, REPS times; prints each run's env steps per second, the medians and the ratios.
+#
+#   bash tests/peer/ratio.sh PEER_DIR [PYTHON] [REPS]
+#
+# PEER_DIR is the mirror (the shared `peers/rl/` folder: `train.py`, `cbfenv.py`); PYTHON the
+# interpreter of its venv (default PEER_DIR/venv/bin/python; its README says how to make it).
+# The project never depends on the mirror: this script is a measurement, not a test, and is not
+# in CI. Run it on an idle machine (it prints `uptime` before and after).
+#
+# Both sides count env steps over the whole training budget (220 episodes, one update per step
+# after the 500-step warm-up). SBX's wall time excludes its checkpoint evaluations; ours is the
+# whole `train` run with the learning curve switched off (`training.eval_every=0`), so it still
+# includes one 20-episode evaluation at the end: the ratio is, if anything, low.
+set -euo pipefail
+
+peer=${1:?usage: ratio.sh PEER_DIR [PYTHON] [REPS]}
+py=${2:-$peer/venv/bin/python}
+reps=${3:-3}
+root=$(cd "$(dirname "$0")/../.." && pwd)
+[ -f "$peer/train.py" ] || { echo "ratio.sh: $peer/train.py not found (PEER_DIR is the mirror)" >&2; exit 1; }
+[ -x "$py" ] || { echo "ratio.sh: $py is not an executable Python (make the mirror's venv)" >&2; exit 1; }
+
+cd "$root"
+cargo build --release -p xtask --quiet
+xtask=$root/target/release/xtask
+work=$(mktemp -d /tmp/amcbf-peer.XXXXXX)
+trap 'rm -rf "$work"' EXIT
+
+lscpu | grep "Model name" | sed 's/  */ /g'
+echo "cores: $(nproc); before: $(uptime)"
+
+export JAX_PLATFORMS=cpu OMP_NUM_THREADS=1 \
+  XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1" \
+  RAYON_NUM_THREADS=1
+
+
+ours() { # method rep -> steps/s
+  local dir=$work/$1-$2
+  "$xtask" train --scenario scenarios/optimality.toml --method "$1" --seed 0 \
+    --set training.eval_every=0 --out "$dir" >/dev/null 2>&1
+  python3 - "$dir/run.json" <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))["result"]
+print(f'{sum(e["steps"] for e in r["episodes"]) / r["seconds"]:.1f}')
+PY
+}
+
+peer_run() { # rep -> steps/s
+  local out=$work/sbx-$1.json
+  (cd "$peer" && "$py" train.py --scenario optimality --seed 0 --out "$out" >/dev/null 2>&1)
+  python3 - "$out" <<'PY'
+import json, sys
+d = json.load(open(sys.argv[1]))["meta"]
+print(f'{d["env_steps"] / d["total_train_wall_s"]:.1f}')
+PY
+}
+
+declare -a L A S
+for rep in $(seq 1 "$reps"); do
+  S+=("$(peer_run "$rep")")
+  L+=("$(ours linear "$rep")")
+  A+=("$(ours amcbf "$rep")")
+  echo "sitting $rep: SBX ${S[-1]} steps/s, linear ${L[-1]}, amcbf ${A[-1]}"
+done
+
+python3 - "${S[*]}" "${L[*]}" "${A[*]}" <<'PY'
+import statistics as st, sys
+s, l, a = ([float(x) for x in arg.split()] for arg in sys.argv[1:4])
+ms, ml, ma = st.median(s), st.median(l), st.median(a)
+print(f"medians (env steps/s): SBX {ms:.0f}, linear {ml:.0f}, amcbf {ma:.0f}")
+print(f"linear / SBX = {ml / ms:.2f}x; amcbf / SBX = {ma / ms:.2f}x; amcbf / linear = {ma / ml:.2f}")
+PY
+echo "after: $(uptime)"
