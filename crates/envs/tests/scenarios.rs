@@ -318,7 +318,11 @@ fn the_goal_at_rest_needs_a_low_speed() {
         Some(amcbf_envs::EpisodeEnd::Goal)
     );
     assert_eq!(env.terminal_end(&at(0.5), &goal), None);
-    let any_speed = Env::new(&load(&[]));
+    // The committed file sets the goal at rest (0.2); without the setting, any speed arrives.
+    assert_eq!(load(&[]).episode.goal_speed, Some(0.2));
+    let mut without = load(&[]);
+    without.episode.goal_speed = None;
+    let any_speed = Env::new(&without);
     assert_eq!(
         any_speed.terminal_end(&at(0.5), &goal),
         Some(amcbf_envs::EpisodeEnd::Goal)
