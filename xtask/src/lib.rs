@@ -4,6 +4,7 @@
 
 mod ablations;
 mod bench;
+mod budgets;
 mod check_scenario;
 mod claims;
 mod commands;
@@ -188,6 +189,29 @@ enum Command {
         /// `linear-tuned.toml`).
         #[arg(long)]
         picks: Option<PathBuf>,
+    },
+    /// Measures each experiment's training budget by the study's plateau rule: `amcbf`,
+    /// `linear-tuned` and `shielded` at a long budget on the tuning split, and the episode from
+    /// which each success curve stayed levelled off (xtask/src/budgets.rs).
+    Budgets {
+        /// Tuning seeds per method (seeds 0..N of the tuning split).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Only these experiments (comma-separated).
+        #[arg(long, value_delimiter = ',', value_enum)]
+        only: Option<Vec<experiment::Experiment>>,
+        /// Episodes every run trains (default: twice each scenario's budget).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Parallel runs (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Tiny budgets (a smoke test of the command; its numbers mean nothing).
+        #[arg(long)]
+        quick: bool,
+        /// Folder of the table (`budgets.md`, `budgets.json`).
+        #[arg(long, default_value = "results/budgets")]
+        out: PathBuf,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -408,6 +432,25 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 quick,
                 out,
                 picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
+            })?;
+            Ok(true)
+        }
+        Command::Budgets {
+            seeds,
+            only,
+            episodes,
+            jobs,
+            quick,
+            out,
+        } => {
+            budgets::run(&budgets::Options {
+                seeds,
+                jobs: jobs
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                only,
+                quick,
+                episodes,
+                out,
             })?;
             Ok(true)
         }

@@ -141,6 +141,35 @@ pub(crate) fn tuned_override(name: &str) -> anyhow::Result<String> {
     Ok(gains_override(&pick.gains))
 }
 
+/// Trains every run of `runs` (scenario, method, seed, a label for the progress bar) on `jobs`
+/// threads, nothing written, and returns each one's learning curve, in order.
+pub(crate) fn learning_curves(
+    command: &str,
+    jobs: usize,
+    runs: &[(&Scenario, Method, u64, String)],
+) -> anyhow::Result<Vec<Vec<CurvePoint>>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .context("building the job pool")?;
+    let bar = ProgressBar::new(runs.len() as u64);
+    bar.set_style(crate::output::bar_style(&format!(
+        "{command} [{{bar:30}}] {{pos}}/{{len}} runs, {{elapsed}} {{msg}}"
+    )));
+    let curves: Vec<anyhow::Result<Vec<CurvePoint>>> = pool.install(|| {
+        runs.par_iter()
+            .map(|(s, method, seed, what)| {
+                let f = train(s, *method, *seed, &Checkpointing::default(), &mut |_| {})?;
+                bar.inc(1);
+                bar.set_message(what.clone());
+                Ok(f.output.curve)
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    curves.into_iter().collect()
+}
+
 /// What `tune` was asked for.
 pub(crate) struct Options {
     pub(crate) seeds: u64,
@@ -183,34 +212,19 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             }
         }
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(opts.jobs.max(1))
-        .build()
-        .context("building the job pool")?;
-    let bar = ProgressBar::new(cells.len() as u64);
-    bar.set_style(crate::output::bar_style(
-        "tune [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
-    ));
-    let curves: Vec<anyhow::Result<Vec<CurvePoint>>> = pool.install(|| {
-        cells
-            .par_iter()
-            .map(|&(c, seed)| {
-                let (e, gains, s) = &scenarios[c];
-                let f = train(
-                    s,
-                    Method::LinearTuned,
-                    seed,
-                    &Checkpointing::default(),
-                    &mut |_| {},
-                )?;
-                bar.inc(1);
-                bar.set_message(format!("{e} [{}] seed {seed}", label(gains)));
-                Ok(f.output.curve)
-            })
-            .collect()
-    });
-    bar.finish_and_clear();
-    let curves: Vec<Vec<CurvePoint>> = curves.into_iter().collect::<anyhow::Result<_>>()?;
+    let runs: Vec<(&Scenario, Method, u64, String)> = cells
+        .iter()
+        .map(|&(c, seed)| {
+            let (e, gains, s) = &scenarios[c];
+            (
+                s,
+                Method::LinearTuned,
+                seed,
+                format!("{e} [{}] seed {seed}", label(gains)),
+            )
+        })
+        .collect();
+    let curves = learning_curves("tune", opts.jobs, &runs)?;
     let mut md = format!(
         "# Tuning the linear baseline (as generated)\n\nProduced by `cargo xtask tune`: \
          `linear-tuned` at every candidate gain, tuning seeds 0 to {} (the tuning split: its own \

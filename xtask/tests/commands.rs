@@ -236,6 +236,61 @@ fn check_scenario_accepts_the_real_files_and_refuses_bad_ones_without_panicking(
     }
 }
 
+/// `budgets` trains every learner that decides a budget on the tuning seeds of each chosen
+/// experiment, and writes one row per method with each seed's plateau episode, and the
+/// experiment's suggested budget; a zero `--episodes` is refused by name.
+#[test]
+fn budgets_measures_every_learner_on_every_chosen_experiment() {
+    let out = temp("budgets");
+    let o = xtask()
+        .args([
+            "budgets",
+            "--quick",
+            "--only",
+            "optimality,stability",
+            "--seeds",
+            "2",
+            "--episodes",
+            "4",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("budgets.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    for e in ["optimality", "stability"] {
+        for m in ["amcbf", "linear-tuned", "shielded"] {
+            let row = rows
+                .iter()
+                .find(|r| r["experiment"] == e && r["method"] == m)
+                .unwrap_or_else(|| panic!("no row for {e}/{m}: {rows:?}"));
+            assert_eq!(row["episodes"], 4, "{row}");
+            assert_eq!(row["plateau_episode"].as_array().unwrap().len(), 2, "{row}");
+        }
+        let pick = rows
+            .iter()
+            .find(|r| r["experiment"] == e && r.get("suggested").is_some())
+            .unwrap();
+        // Four checkpoints (`--quick` evaluates after every episode) are fewer than the rule's
+        // two windows of five: no run can have levelled off.
+        assert_eq!(pick["never_levelled"], 6, "{pick}");
+        assert!(pick["suggested"].is_null(), "{pick}");
+    }
+    assert!(!rows.iter().any(|r| r["experiment"] == "feasibility"));
+    let table = std::fs::read_to_string(out.join("budgets.md")).unwrap();
+    assert!(table.contains("| stability | 4 | shielded |"), "{table}");
+    let o = xtask()
+        .args(["budgets", "--quick", "--episodes", "0", "--out"])
+        .arg(out.join("zero"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--episodes"));
+}
+
 #[test]
 fn the_ablation_study_writes_every_row() {
     let out = temp("ablations");
