@@ -52,17 +52,20 @@ fn load(path: &std::path::Path, overrides: &[String]) -> anyhow::Result<Scenario
     Scenario::load_with_overrides(path, overrides).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
-/// Trains every learner of [`METHODS`] on the tuning seeds of each chosen experiment and writes
-/// the table.
-pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
-    anyhow::ensure!(opts.seeds > 0, "--seeds must be at least 1");
-    if let Some(n) = opts.episodes {
-        anyhow::ensure!(n > 0, "--episodes must be at least 1");
-    }
-    let t0 = Instant::now();
-    let root = crate::workspace::project_root();
-    let commit = crate::thresholds::commit(&root);
-    let mut plans: Vec<(Experiment, usize, usize, Scenario)> = Vec::new();
+/// One tuning run's success curve.
+struct Measured {
+    experiment: Experiment,
+    method: Method,
+    seed: u64,
+    /// Episodes it trained.
+    episodes: usize,
+    eval_every: usize,
+    success: Vec<f64>,
+}
+
+/// Trains every learner of [`METHODS`] on the tuning seeds of each chosen experiment.
+fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measured>> {
+    let mut plans: Vec<(Experiment, Scenario)> = Vec::new();
     for e in experiment::chosen(opts.only.as_deref()) {
         let path = root.join(e.scenario_file());
         let name = load(&path, &[])?.name;
@@ -76,16 +79,11 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         let base = load(&path, &overrides)?;
         let episodes = opts.episodes.unwrap_or(2 * base.training.episodes);
         overrides.push(format!("training.episodes={episodes}"));
-        plans.push((
-            e,
-            base.training.episodes,
-            episodes,
-            load(&path, &overrides)?,
-        ));
+        plans.push((e, load(&path, &overrides)?));
     }
     let runs: Vec<(&Scenario, Method, u64, String)> = plans
         .iter()
-        .flat_map(|(e, _, _, s)| {
+        .flat_map(|(e, s)| {
             METHODS.into_iter().flat_map(move |m| {
                 (0..opts.seeds)
                     .map(move |seed| (s, m, seed, format!("{e} {} seed {seed}", m.name())))
@@ -93,84 +91,190 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         })
         .collect();
     let curves = crate::tune::learning_curves("budgets", opts.jobs, &runs)?;
+    Ok(runs
+        .iter()
+        .zip(curves)
+        .map(|((s, method, seed, _), curve)| Measured {
+            experiment: Experiment::of_name(&s.name).expect("a committed experiment"),
+            method: *method,
+            seed: *seed,
+            episodes: s.training.episodes,
+            eval_every: s.training.eval_every,
+            success: curve.iter().map(|p| p.eval.success_rate).collect(),
+        })
+        .collect())
+}
+
+/// The tuning runs of [`METHODS`] in the run folders under `from` (as `train --tuning` or
+/// `reproduce --tuning` wrote them); a run on the reported split is refused by its folder.
+fn read_all(opts: &Options, from: &[PathBuf]) -> anyhow::Result<Vec<Measured>> {
+    let mut out = Vec::new();
+    for r in crate::study::collect(from)? {
+        let m = &r.manifest;
+        if !METHODS.contains(&m.method) {
+            continue;
+        }
+        let Some(e) = Experiment::of_name(&m.experiment) else {
+            continue;
+        };
+        if !experiment::chosen(opts.only.as_deref()).contains(&e) {
+            continue;
+        }
+        anyhow::ensure!(
+            m.scenario.evaluation.split == amcbf_envs::EvalSplit::Tuning,
+            "{}: not a tuning run (budgets are measured on the tuning split only)",
+            r.dir.display()
+        );
+        out.push(Measured {
+            experiment: e,
+            method: m.method,
+            seed: m.seed,
+            episodes: m.scenario.training.episodes,
+            eval_every: m.scenario.training.eval_every,
+            success: r
+                .result()
+                .curve
+                .iter()
+                .map(|p| p.eval.success_rate)
+                .collect(),
+        });
+    }
+    anyhow::ensure!(
+        !out.is_empty(),
+        "budgets --from: no tuning run of {} found",
+        { METHODS.map(|m| m.name()).join(", ") }
+    );
+    out.sort_by_key(|r| {
+        (
+            r.experiment,
+            METHODS.iter().position(|m| *m == r.method),
+            r.seed,
+        )
+    });
+    Ok(out)
+}
+
+/// Measures (or, with `from`, reads) the runs and writes the table.
+pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()> {
+    anyhow::ensure!(opts.seeds > 0, "--seeds must be at least 1");
+    if let Some(n) = opts.episodes {
+        anyhow::ensure!(n > 0, "--episodes must be at least 1");
+    }
+    let t0 = Instant::now();
+    let root = crate::workspace::project_root();
+    let commit = crate::thresholds::commit(&root);
+    let runs = match from {
+        Some(dirs) => read_all(opts, dirs)?,
+        None => train_all(opts, &root)?,
+    };
+    let source = match from {
+        Some(dirs) => format!(
+            "the tuning runs in {}",
+            dirs.iter()
+                .map(|d| format!("`{}`", d.display()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        None => format!(
+            "tuning seeds 0 to {}, trained by this command",
+            opts.seeds - 1
+        ),
+    };
     let mut md = format!(
         "# Training budgets from the plateau rule (as generated)\n\nProduced by `cargo xtask \
-         budgets`: {} on tuning seeds 0 to {} (the tuning split: random streams and evaluation \
-         episodes of their own), each at a long budget. `plateau from`: the episode from which \
-         each seed's success curve stayed levelled off (the mean of its last {LAST_CHECKPOINTS} \
-         checkpoints moving by less than {PLATEAU_PER_100} per 100 episodes against the \
-         {LAST_CHECKPOINTS} before), `-` where it never did. The suggested budget is the \
-         smallest multiple of 100 at or above the latest plateau of the experiment's runs. \
-         Commit {commit}; wall time {:.0} s on {} jobs.\n\n\
-         | experiment | trained | method | plateau from | last-5 success | scenario budget | suggested |\n\
-         | --- | --- | --- | --- | --- | --- | --- |\n",
+         budgets`: {} on {source} (the tuning split: random streams and evaluation episodes of \
+         their own), each at a long budget. `plateau from`: the episode from which each seed's \
+         success curve stayed levelled off (the mean of its last {LAST_CHECKPOINTS} checkpoints \
+         moving by less than {PLATEAU_PER_100} per 100 episodes against the {LAST_CHECKPOINTS} \
+         before), `-` where it never did. The suggested budget is the smallest multiple of 100 \
+         at or above the latest plateau of the experiment's runs. `scenario budget`: the \
+         committed file's `training.episodes`. Commit {commit}; wall time {:.0} s.\n\n\
+         | experiment | trained | method | seeds | plateau from | last-5 success | scenario budget | suggested |\n\
+         | --- | --- | --- | --- | --- | --- | --- | --- |\n",
         METHODS.map(|m| format!("`{}`", m.name())).join(", "),
-        opts.seeds - 1,
         t0.elapsed().as_secs_f64(),
-        opts.jobs
     );
     let mut table = Vec::new();
-    let mut k = 0;
-    for (e, budget, episodes, s) in &plans {
-        let every = s.training.eval_every;
-        let mut all = Vec::new();
-        let mut rows = Vec::new();
-        for m in METHODS {
-            let mut plateaus = Vec::new();
-            let mut last = Vec::new();
-            for _ in 0..opts.seeds {
-                let success: Vec<f64> = curves[k].iter().map(|p| p.eval.success_rate).collect();
-                k += 1;
-                plateaus.push(crate::verdict::plateau_episode(
-                    &success,
-                    every,
-                    LAST_CHECKPOINTS,
-                    PLATEAU_PER_100,
-                ));
-                let tail = &success[success.len().saturating_sub(LAST_CHECKPOINTS)..];
-                last.push((!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64));
-            }
-            all.extend(plateaus.iter().copied());
-            rows.push((m, plateaus, last));
+    for e in Experiment::ALL {
+        let mine: Vec<&Measured> = runs.iter().filter(|r| r.experiment == e).collect();
+        if mine.is_empty() {
+            continue;
         }
+        let budget = load(&root.join(e.scenario_file()), &[])?.training.episodes;
+        let plateau = |r: &Measured| {
+            crate::verdict::plateau_episode(
+                &r.success,
+                r.eval_every,
+                LAST_CHECKPOINTS,
+                PLATEAU_PER_100,
+            )
+        };
+        let all: Vec<Option<usize>> = mine.iter().map(|r| plateau(r)).collect();
         let pick = suggested(&all);
         let never = all.iter().filter(|p| p.is_none()).count();
+        let trained: Vec<usize> = {
+            let mut t: Vec<usize> = mine.iter().map(|r| r.episodes).collect();
+            t.dedup();
+            t
+        };
+        let trained = trained
+            .iter()
+            .map(|t| t.to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
         let pick_cell = match pick {
             Some(p) if never == 0 => p.to_string(),
-            Some(p) => format!("{p} ({never} of {} runs never levelled off)", all.len()),
-            None => format!("- (no run levelled off within {episodes})"),
+            Some(p) => format!(
+                "at least {p} ({never} of {} runs never levelled off)",
+                all.len()
+            ),
+            None => format!("- (no run levelled off within {trained})"),
         };
-        for (i, (m, plateaus, last)) in rows.iter().enumerate() {
-            let cell = |xs: Vec<String>| xs.join(" ");
+        let mut first = true;
+        for m in METHODS {
+            let rows: Vec<&&Measured> = mine.iter().filter(|r| r.method == m).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let plateaus: Vec<Option<usize>> = rows.iter().map(|r| plateau(r)).collect();
+            let last: Vec<Option<f64>> = rows
+                .iter()
+                .map(|r| {
+                    let tail = &r.success[r.success.len().saturating_sub(LAST_CHECKPOINTS)..];
+                    (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
+                })
+                .collect();
+            let seeds: Vec<String> = rows.iter().map(|r| r.seed.to_string()).collect();
             md.push_str(&format!(
-                "| {e} | {episodes} | {} | {} | {} | {} | {} |\n",
+                "| {e} | {trained} | {} | {} | {} | {} | {} | {} |\n",
                 m.name(),
-                cell(
-                    plateaus
-                        .iter()
-                        .map(|p| p.map_or("-".into(), |p| p.to_string()))
-                        .collect()
-                ),
-                cell(
-                    last.iter()
-                        .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
-                        .collect()
-                ),
-                if i == 0 {
+                seeds.join(" "),
+                plateaus
+                    .iter()
+                    .map(|p| p.map_or("-".into(), |p| p.to_string()))
+                    .collect::<Vec<String>>()
+                    .join(" "),
+                last.iter()
+                    .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
+                    .collect::<Vec<String>>()
+                    .join(" "),
+                if first {
                     budget.to_string()
                 } else {
                     String::new()
                 },
-                if i == 0 {
+                if first {
                     pick_cell.clone()
                 } else {
                     String::new()
                 },
             ));
+            first = false;
             table.push(json!({
                 "experiment": e.to_string(),
                 "method": m.name(),
-                "episodes": episodes,
+                "episodes": rows.iter().map(|r| r.episodes).collect::<Vec<_>>(),
+                "seeds": rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
                 "plateau_episode": plateaus,
                 "last_checkpoints_success": last,
             }));
@@ -185,16 +289,15 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
     write_atomic(&opts.out.join("budgets.md"), &md)?;
-    let doc = json!({ "commit": commit, "seeds": opts.seeds, "quick": opts.quick, "rows": table });
+    let doc = json!({ "commit": commit, "quick": opts.quick, "rows": table });
     write_atomic(
         &opts.out.join("budgets.json"),
         &(serde_json::to_string_pretty(&doc)? + "\n"),
     )?;
     println!(
-        "budgets: {} runs in {:.1} s on {} jobs; table: {}",
+        "budgets: {} runs in {:.1} s; table: {}",
         runs.len(),
         t0.elapsed().as_secs_f64(),
-        opts.jobs,
         opts.out.join("budgets.md").display()
     );
     Ok(())

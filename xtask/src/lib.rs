@@ -212,6 +212,10 @@ enum Command {
         /// Folder of the table (`budgets.md`, `budgets.json`).
         #[arg(long, default_value = "results/budgets")]
         out: PathBuf,
+        /// Read the tuning runs in these folders (as `train --tuning` or `reproduce --tuning`
+        /// wrote them) instead of training (repeatable).
+        #[arg(long)]
+        from: Vec<PathBuf>,
     },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
@@ -442,16 +446,22 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             jobs,
             quick,
             out,
+            from,
         } => {
-            budgets::run(&budgets::Options {
-                seeds,
-                jobs: jobs
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
-                only,
-                quick,
-                episodes,
-                out,
-            })?;
+            let from = (!from.is_empty()).then_some(from);
+            budgets::run(
+                &budgets::Options {
+                    seeds,
+                    jobs: jobs.unwrap_or_else(|| {
+                        std::thread::available_parallelism().map_or(1, |n| n.get())
+                    }),
+                    only,
+                    quick,
+                    episodes,
+                    out,
+                },
+                from.as_deref(),
+            )?;
             Ok(true)
         }
         Command::Bench { quick, json, only } => {

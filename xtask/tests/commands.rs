@@ -267,7 +267,7 @@ fn budgets_measures_every_learner_on_every_chosen_experiment() {
                 .iter()
                 .find(|r| r["experiment"] == e && r["method"] == m)
                 .unwrap_or_else(|| panic!("no row for {e}/{m}: {rows:?}"));
-            assert_eq!(row["episodes"], 4, "{row}");
+            assert_eq!(row["episodes"], serde_json::json!([4, 4]), "{row}");
             assert_eq!(row["plateau_episode"].as_array().unwrap().len(), 2, "{row}");
         }
         let pick = rows
@@ -289,6 +289,57 @@ fn budgets_measures_every_learner_on_every_chosen_experiment() {
         .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--episodes"));
+    // `--from` reads tuning runs that `train --tuning` wrote, the same table as from its own
+    // runs, and refuses a run on the reported split by its folder.
+    let train = |dir: &Path, tuning: bool| {
+        let mut c = xtask();
+        c.args(["train", "--scenario"])
+            .arg(root().join("scenarios/optimality.toml"))
+            .args(["--method", "shielded", "--episodes", "3"])
+            .args([
+                "--set",
+                "training.warmup_steps=20",
+                "--set",
+                "training.eval_every=1",
+            ])
+            .args(["--set", "evaluation.episodes=2", "--out"])
+            .arg(dir);
+        if tuning {
+            c.arg("--tuning");
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let runs = out.join("runs");
+    train(&runs.join("shielded-0"), true);
+    let o = xtask()
+        .args(["budgets", "--from"])
+        .arg(&runs)
+        .arg("--out")
+        .arg(out.join("from"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = std::fs::read_to_string(out.join("from/budgets.md")).unwrap();
+    assert!(
+        table.contains("| optimality | 3 | shielded | 0 | - |"),
+        "{table}"
+    );
+    train(&runs.join("reported"), false);
+    let o = xtask()
+        .args(["budgets", "--from"])
+        .arg(&runs)
+        .arg("--out")
+        .arg(out.join("from2"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("reported") && err.contains("not a tuning run"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
