@@ -186,6 +186,12 @@ const ROWS: &[Row] = &[
         overrides: &["training.horizon=10"],
         methods: &[Method::Amcbf],
     },
+    Row {
+        name: "discrete",
+        what: "AM-CBF with the discrete-time CBF condition (kappa(h) = gamma(h) h / dt, gamma in (0, 1): the limit 1/dt is the definition, not a tuned bound; compare slope-bound-10's linear-max at dt = 0.1)",
+        overrides: &["class_k.form=\"discrete\""],
+        methods: &[Method::Amcbf],
+    },
 ];
 
 /// `kappa'(0) mean [min, max]; non-linearity mean [min, max]` of learned functions, `-` for none.

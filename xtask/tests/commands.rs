@@ -386,6 +386,7 @@ fn the_ablation_study_writes_every_row() {
         "h0",
         "horizon-1",
         "horizon-10",
+        "discrete",
     ] {
         assert!(table.contains(&format!("| {name} |")), "{name} missing");
         let r = rows.iter().find(|r| r["row"] == name).unwrap();

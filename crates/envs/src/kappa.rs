@@ -4,7 +4,7 @@
 use amcbf_nets::{Kappa, NetsError, NetworkSpec};
 use rand::Rng;
 
-use crate::scenario::{ClassKInit, Scenario, SystemKind};
+use crate::scenario::{ClassKForm, ClassKInit, Scenario, SystemKind};
 
 impl Scenario {
     /// Number of class-K functions of the filter: one per order of the system's CBF (`kappa`
@@ -21,15 +21,19 @@ impl Scenario {
         Kappa::linear(&self.class_k.linear_gains)
     }
 
-    /// Fresh class-K networks (seeded by `rng`) with the scenario's sizes, slope bound and
+    /// Fresh class-K networks (seeded by `rng`) with the scenario's form, sizes, slope bound and
     /// initialisation.
     pub fn class_k_networks(&self, rng: &mut impl Rng) -> Result<Kappa, NetsError> {
         let ck = &self.class_k;
+        let start = (ck.init == ClassKInit::Gain).then_some(ck.linear_gains.as_slice());
+        if ck.form == ClassKForm::Discrete {
+            return Kappa::discrete(self.class_k_count(), &ck.hidden, self.system.dt, start, rng);
+        }
         let spec = NetworkSpec {
             hidden: &ck.hidden,
             eps: ck.eps,
             max_slope: ck.max_slope,
-            start_gains: (ck.init == ClassKInit::Gain).then_some(ck.linear_gains.as_slice()),
+            start_gains: start,
         };
         Kappa::networks(self.class_k_count(), &spec, rng)
     }

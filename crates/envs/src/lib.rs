@@ -38,9 +38,9 @@ pub use filter::{Filtered, Rows, SafetyFilter};
 pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{
-    Arena, BoxLimits, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode, EvalSplit,
-    Evaluation, FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle, Region,
-    Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Tasks, Training,
+    Arena, BoxLimits, ClassKForm, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode,
+    EvalSplit, Evaluation, FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle,
+    Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Tasks, Training,
     MAX_FILE_BYTES,
 };
 pub use tape_ops::{

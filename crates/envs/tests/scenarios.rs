@@ -340,3 +340,45 @@ fn the_goal_at_rest_needs_a_low_speed() {
         .to_string();
     assert!(err.contains("episode.goal_speed"), "{err}");
 }
+
+/// `class_k.form = "discrete"` builds the discrete-time functions, started at the linear gain;
+/// it is refused for the second-order car and for a gain at or beyond `1 / dt`, by key.
+#[test]
+fn the_discrete_form_is_built_for_the_first_order_car_only() {
+    let opt = root().join("scenarios/optimality.toml");
+    let s = Scenario::load_with_overrides(&opt, &["class_k.form=\"discrete\"".to_string()])
+        .unwrap_or_else(|e| panic!("{e}"));
+    let kappa = s
+        .class_k_networks(&mut <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(0))
+        .unwrap();
+    assert!(matches!(kappa, amcbf_nets::Kappa::Discrete(_)));
+    let gain = s.class_k.linear_gains[0];
+    let (v, _) = kappa.eval(0, &[-0.5, 0.0, 0.25]);
+    for (z, v) in [-0.5, 0.0, 0.25].iter().zip(v) {
+        assert!((v - gain * z).abs() < 1e-12, "kappa({z}) = {v}");
+    }
+    // The default form is left out of the serialised scenario (fingerprints stay as they were).
+    let plain = Scenario::load(&opt).unwrap();
+    assert!(!toml::to_string(&plain).unwrap().contains("form"));
+    let feas = root().join("scenarios/feasibility.toml");
+    let err = Scenario::load_with_overrides(&feas, &["class_k.form=\"discrete\"".to_string()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("class_k.form") && err.contains("first-order"),
+        "{err}"
+    );
+    let err = Scenario::load_with_overrides(
+        &opt,
+        &[
+            "class_k.form=\"discrete\"".to_string(),
+            "class_k.linear_gains=[10.0]".to_string(),
+        ],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("class_k.linear_gains") && err.contains("1/dt"),
+        "{err}"
+    );
+}

@@ -7,8 +7,9 @@ use crate::error::NetsError;
 use crate::mlp::{Activation, Mlp};
 use crate::params::Params;
 
-/// An extended class-K function `kappa`: strictly increasing with `kappa(0) = 0`, evaluated on the
-/// tape on a `1 x batch` input, with its exact input derivative `kappa'(z)` (the HOCBF row needs
+/// An extended class-K function `kappa`: strictly increasing with `kappa(0) = 0` (the
+/// discrete-time form [`crate::DiscreteClassK`] is instead sector-bounded, `0 < kappa(z) / z <
+/// 1 / dt`, and need not increase), evaluated on the tape on a `1 x batch` input, with its exact input derivative `kappa'(z)` (the HOCBF row needs
 /// `alpha_1'(h)`), both differentiable with respect to the function's parameters.
 pub trait ClassK: Params + Send + Sync {
     /// `(kappa(z), kappa'(z))` for `z` of shape `1 x batch`.

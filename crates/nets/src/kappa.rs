@@ -6,6 +6,7 @@ use amcbf_tape::{Mat, Tape, Var};
 use rand::Rng;
 
 use crate::class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
+use crate::discrete::DiscreteClassK;
 use crate::error::NetsError;
 use crate::params::Params;
 
@@ -16,6 +17,8 @@ pub enum Kappa {
     Linear(Vec<LinearClassK>),
     /// Class-K networks.
     Network(Vec<ClassKNet>),
+    /// The learned functions of the discrete-time CBF condition, `gamma(z) z / dt`.
+    Discrete(Vec<DiscreteClassK>),
 }
 
 /// How the networks of [`Kappa::networks`] are built.
@@ -64,11 +67,34 @@ impl Kappa {
         Ok(Kappa::Network(fns))
     }
 
+    /// `count` fresh discrete-time functions for a system sampled every `dt`, seeded by `rng`;
+    /// function `i` starts at `start_gains[i] z` when given (see
+    /// [`DiscreteClassK::starting_at`]).
+    pub fn discrete(
+        count: usize,
+        hidden: &[usize],
+        dt: f64,
+        start_gains: Option<&[f64]>,
+        rng: &mut impl Rng,
+    ) -> Result<Self, NetsError> {
+        let fns = (0..count)
+            .map(|i| {
+                let f = DiscreteClassK::new(hidden, dt, rng)?;
+                match start_gains.and_then(|g| g.get(i)) {
+                    Some(&g) => f.starting_at(g),
+                    None => Ok(f),
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Kappa::Discrete(fns))
+    }
+
     /// Number of functions.
     pub fn len(&self) -> usize {
         match self {
             Kappa::Linear(f) => f.len(),
             Kappa::Network(f) => f.len(),
+            Kappa::Discrete(f) => f.len(),
         }
     }
 
@@ -79,7 +105,7 @@ impl Kappa {
 
     /// Whether the functions have parameters to learn.
     pub fn is_learned(&self) -> bool {
-        matches!(self, Kappa::Network(_))
+        matches!(self, Kappa::Network(_) | Kappa::Discrete(_))
     }
 
     /// Function `i`.
@@ -87,6 +113,7 @@ impl Kappa {
         match self {
             Kappa::Linear(f) => &f[i],
             Kappa::Network(f) => &f[i],
+            Kappa::Discrete(f) => &f[i],
         }
     }
 
@@ -99,6 +126,7 @@ impl Kappa {
                 let n = match self {
                     Kappa::Linear(_) => 0,
                     Kappa::Network(f) => f[i].params().len(),
+                    Kappa::Discrete(f) => f[i].params().len(),
                 };
                 let part = &vars[at..at + n];
                 at += n;
@@ -112,6 +140,7 @@ impl Kappa {
         match self {
             Kappa::Linear(f) => z.iter().map(|z| z * f[i].gain).collect(),
             Kappa::Network(f) => f[i].values(z),
+            Kappa::Discrete(f) => f[i].values(z),
         }
     }
 
@@ -141,12 +170,14 @@ impl Params for Kappa {
         match self {
             Kappa::Linear(_) => Vec::new(),
             Kappa::Network(f) => f.iter().flat_map(|n| n.tensors()).collect(),
+            Kappa::Discrete(f) => f.iter().flat_map(|n| n.tensors()).collect(),
         }
     }
     fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
         match self {
             Kappa::Linear(_) => Vec::new(),
             Kappa::Network(f) => f.iter_mut().flat_map(|n| n.tensors_mut()).collect(),
+            Kappa::Discrete(f) => f.iter_mut().flat_map(|n| n.tensors_mut()).collect(),
         }
     }
 }

@@ -7,6 +7,9 @@
 //!   weight value (an extended class-K function by construction). Its exact input derivative
 //!   `kappa'(z)` is a tape computation, differentiable with respect to the weights.
 //!   [`LinearClassK`] is the classic `k z`; both implement [`ClassK`].
+//! * [`DiscreteClassK`]: `kappa(z) = gamma(z) z / dt` with `gamma = sigmoid(m(z))` in `(0, 1)`,
+//!   the discrete-time CBF condition `h(x_{k+1}) >= (1 - gamma) h(x_k)` to first order in `dt`:
+//!   `0 < kappa(z) / z < 1 / dt` by construction, a limit that is the condition's definition.
 //! * [`Actor`] `o -> u` inside the input limits (box through a scaled `tanh`, ball through a radial
 //!   squashing) and [`Critic`] `(o, u) -> Q`, hidden (128, 64) in the paper.
 //! * [`Adam`] (bias-corrected, optional global-norm clipping) and [`polyak_update`].
@@ -24,6 +27,7 @@
 mod actor;
 mod checkpoint;
 mod class_k;
+mod discrete;
 mod error;
 mod kappa;
 mod mlp;
@@ -34,6 +38,7 @@ mod tensor;
 pub use actor::{ActionLimits, Actor, Critic, OBS_CLIP};
 pub use checkpoint::{load_params, save_params, write_atomic, Checkpoint, FORMAT_VERSION};
 pub use class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
+pub use discrete::DiscreteClassK;
 pub use error::NetsError;
 pub use kappa::{Kappa, NetworkSpec};
 pub use mlp::{Activation, Mlp};

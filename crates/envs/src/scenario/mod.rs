@@ -160,6 +160,32 @@ pub struct ClassKSettings {
     /// `linear_gains`, as for `linear-max` and AM-CBF, whose functions are the obstacles' only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tuned_gains: Option<Vec<f64>>,
+    /// The learned functions' form: `monotone` (the default: class-K networks, their slope
+    /// bounded by `max_slope`) or `discrete` (the discrete-time CBF condition
+    /// `h(x_{k+1}) >= (1 - gamma(h)) h(x_k)` to first order, `kappa(h) = gamma(h) h / dt` with
+    /// `gamma` in `(0, 1)`: the limit `1 / dt` is the condition's definition and `max_slope`
+    /// does not apply). `discrete` needs the first-order car.
+    #[serde(default, skip_serializing_if = "ClassKForm::is_monotone")]
+    pub form: ClassKForm,
+}
+
+/// The form of the learned functions; see [`ClassKSettings::form`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClassKForm {
+    /// [`amcbf_nets::ClassKNet`]: increasing by construction, slope-bounded by `max_slope`.
+    #[default]
+    Monotone,
+    /// [`amcbf_nets::DiscreteClassK`]: `gamma(h) h / dt`, `gamma` in `(0, 1)`.
+    Discrete,
+}
+
+impl ClassKForm {
+    /// Whether this is the default form (left out of a serialised scenario, so that scenarios
+    /// without the setting keep their fingerprints).
+    pub fn is_monotone(&self) -> bool {
+        *self == ClassKForm::Monotone
+    }
 }
 
 /// How the class-K networks start; see [`ClassKSettings::init`].

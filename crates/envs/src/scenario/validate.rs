@@ -1,7 +1,7 @@
 //! Validation: every float finite (one walk over the serialised scenario), then the ranges and
 //! relations of each section.
 
-use super::{EvalSplit, Noise, Scenario, SystemKind};
+use super::{ClassKForm, ClassKInit, EvalSplit, Noise, Scenario, SystemKind};
 
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
@@ -403,6 +403,29 @@ impl Scenario {
                     "class_k.tuned_gains",
                     format!("gains must be positive, got {g}"),
                 );
+            }
+        }
+        if ck.form == ClassKForm::Discrete {
+            if self.system.kind != SystemKind::FirstOrder {
+                bad(
+                    "class_k.form",
+                    "`discrete` needs the first-order car (a HOCBF's functions must be class-K; \
+                     the discrete form need not increase)"
+                        .to_string(),
+                );
+            }
+            let dt = self.system.dt;
+            if ck.init == ClassKInit::Gain {
+                if let Some(g) = ck.linear_gains.iter().find(|g| **g * dt >= 1.0) {
+                    bad(
+                        "class_k.linear_gains",
+                        format!(
+                            "with class_k.form = \"discrete\" each gain times system.dt must be \
+                             below 1 (the limit 1/dt = {}), got {g}",
+                            1.0 / dt
+                        ),
+                    );
+                }
             }
         }
         if let Some(l) = ck.max_slope {
