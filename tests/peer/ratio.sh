@@ -11,7 +11,7 @@
 # The project never depends on the mirror: this script is a measurement, not a test, and is not
 # in CI. Run it on an idle machine (it prints `uptime` before and after).
 #
-# Both sides count env steps over the whole training budget (220 episodes, one update per step
+# Both sides count env steps over 220 training episodes (the mirror's budget; one update per step
 # after the 500-step warm-up). SBX's wall time excludes its checkpoint evaluations; ours is the
 # whole `train` run with the learning curve switched off (`training.eval_every=0`), so it still
 # includes one 20-episode evaluation at the end: the ratio is, if anything, low.
@@ -20,6 +20,9 @@ set -euo pipefail
 peer=${1:?usage: ratio.sh PEER_DIR [PYTHON] [REPS]}
 py=${2:-$peer/venv/bin/python}
 reps=${3:-3}
+# The mirror's budget (its copy of the scenario from before the plateau-rule budgets), on both
+# sides: equal settings.
+episodes=220
 root=$(cd "$(dirname "$0")/../.." && pwd)
 [ -f "$peer/train.py" ] || { echo "ratio.sh: $peer/train.py not found (PEER_DIR is the mirror)" >&2; exit 1; }
 [ -x "$py" ] || { echo "ratio.sh: $py is not an executable Python (make the mirror's venv)" >&2; exit 1; }
@@ -41,7 +44,8 @@ export JAX_PLATFORMS=cpu OMP_NUM_THREADS=1 \
 ours() { # method rep -> steps/s
   local dir=$work/$1-$2
   "$xtask" train --scenario scenarios/optimality.toml --method "$1" --seed 0 \
-    --set training.eval_every=0 --out "$dir" >/dev/null 2>&1
+    --episodes "$episodes" --set training.eval_every=0 --set evaluation.episodes=20 \
+    --out "$dir" >/dev/null 2>&1
   python3 - "$dir/run.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))["result"]
@@ -51,7 +55,8 @@ PY
 
 peer_run() { # rep -> steps/s
   local out=$work/sbx-$1.json
-  (cd "$peer" && "$py" train.py --scenario optimality --seed 0 --out "$out" >/dev/null 2>&1)
+  (cd "$peer" && "$py" train.py --scenario optimality --seed 0 --episodes "$episodes" \
+    --out "$out" >/dev/null 2>&1)
   python3 - "$out" <<'PY'
 import json, sys
 d = json.load(open(sys.argv[1]))["meta"]
