@@ -28,6 +28,33 @@ pub trait ClassK: Params + Send + Sync {
     }
 }
 
+/// The layer sizes `1, hidden..., 1` of a network of one input and one output (`what` names it
+/// in the error on empty or zero hidden sizes).
+pub(crate) fn scalar_sizes(what: &str, hidden: &[usize]) -> Result<Vec<usize>, NetsError> {
+    if hidden.is_empty() || hidden.contains(&0) {
+        return Err(NetsError::Config(format!(
+            "{what} hidden sizes must be non-empty and positive, got {hidden:?}"
+        )));
+    }
+    let mut sizes = vec![1];
+    sizes.extend_from_slice(hidden);
+    sizes.push(1);
+    Ok(sizes)
+}
+
+/// `m'(z)` of a scalar MLP by the chain rule through its layers, from each layer's weights (as
+/// the network uses them) and each hidden layer's activation slope at its pre-activation:
+/// `d_1 = s'(a_1) * W_1`, `d_k = s'(a_k) * (W_k d_{k-1})`, `m' = W_L d_{L-1}`.
+pub(crate) fn input_slope(tape: &mut Tape, weights: &[Var], slopes: &[Var]) -> Var {
+    let layers = weights.len();
+    let mut d = tape.mul_col(slopes[0], weights[0]);
+    for k in 1..layers - 1 {
+        let wd = tape.matmul(weights[k], d);
+        d = tape.mul(slopes[k], wd);
+    }
+    tape.matmul(weights[layers - 1], d)
+}
+
 /// The linear class-K function `kappa(z) = k z` of the classic CBF (a fixed gain, no parameters).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LinearClassK {
@@ -119,19 +146,12 @@ impl ClassKNet {
         eps: f64,
         rng: &mut impl Rng,
     ) -> Result<Self, NetsError> {
-        if hidden.is_empty() || hidden.contains(&0) {
-            return Err(NetsError::Config(format!(
-                "class-K hidden sizes must be non-empty and positive, got {hidden:?}"
-            )));
-        }
+        let sizes = scalar_sizes("class-K", hidden)?;
         if !(eps.is_finite() && eps > 0.0) {
             return Err(NetsError::Config(format!(
                 "class-K eps must be positive and finite, got {eps}"
             )));
         }
-        let mut sizes = vec![1];
-        sizes.extend_from_slice(hidden);
-        sizes.push(1);
         Ok(Self {
             mlp: Mlp::new(&sizes, activation.into(), rng),
             eps,
@@ -333,16 +353,9 @@ impl Params for ClassKNet {
 impl ClassK for ClassKNet {
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
         let abs_w = Self::abs_weights(tape, vars);
-        let layers = abs_w.len();
         let (m_z, slopes) = self.m(tape, &abs_w, vars, z, true);
         let (kappa, scale) = self.shifted(tape, &abs_w, vars, z, m_z);
-        // Chain rule through the layers: d_1 = s'(a_1) * |W_1|, d_k = s'(a_k) * (|W_k| d_{k-1}).
-        let mut d = tape.mul_col(slopes[0], abs_w[0]);
-        for k in 1..layers - 1 {
-            let wd = tape.matmul(abs_w[k], d);
-            d = tape.mul(slopes[k], wd);
-        }
-        let mut dm = tape.matmul(abs_w[layers - 1], d);
+        let mut dm = input_slope(tape, &abs_w, &slopes);
         if let Some(sc) = scale {
             dm = tape.mul_col(dm, sc);
         }

@@ -12,7 +12,7 @@ use amcbf_tape::{Tape, Var};
 use faer::Mat;
 use rand::Rng;
 
-use crate::class_k::ClassK;
+use crate::class_k::{input_slope, scalar_sizes, ClassK};
 use crate::error::NetsError;
 use crate::mlp::{Activation, Mlp};
 use crate::params::Params;
@@ -27,19 +27,12 @@ pub struct DiscreteClassK {
 impl DiscreteClassK {
     /// A network with hidden sizes `hidden` for a system sampled every `dt > 0`, as drawn.
     pub fn new(hidden: &[usize], dt: f64, rng: &mut impl Rng) -> Result<Self, NetsError> {
-        if hidden.is_empty() || hidden.contains(&0) {
-            return Err(NetsError::Config(format!(
-                "discrete class-K hidden sizes must be non-empty and positive, got {hidden:?}"
-            )));
-        }
+        let sizes = scalar_sizes("discrete class-K", hidden)?;
         if !(dt.is_finite() && dt > 0.0) {
             return Err(NetsError::Config(format!(
                 "discrete class-K step dt must be positive and finite, got {dt}"
             )));
         }
-        let mut sizes = vec![1];
-        sizes.extend_from_slice(hidden);
-        sizes.push(1);
         Ok(Self {
             mlp: Mlp::new(&sizes, Activation::Tanh, rng),
             dt,
@@ -130,16 +123,10 @@ impl Params for DiscreteClassK {
 
 impl ClassK for DiscreteClassK {
     fn eval_with_derivative(&self, tape: &mut Tape, vars: &[Var], z: Var) -> (Var, Var) {
-        let layers = vars.len() / 2;
         let (m, slopes) = self.m(tape, vars, z, true);
         let (kappa, gamma) = self.kappa(tape, z, m);
-        // m'(z): d_1 = s'(a_1) * W_1, d_k = s'(a_k) * (W_k d_{k-1}), m' = W_L d_{L-1}.
-        let mut d = tape.mul_col(slopes[0], vars[0]);
-        for k in 1..layers - 1 {
-            let wd = tape.matmul(vars[2 * k], d);
-            d = tape.mul(slopes[k], wd);
-        }
-        let dm = tape.matmul(vars[2 * (layers - 1)], d);
+        let weights: Vec<Var> = vars.iter().step_by(2).copied().collect();
+        let dm = input_slope(tape, &weights, &slopes);
         // kappa' = (gamma + z gamma (1 - gamma) m') / dt.
         let g2 = tape.square(gamma);
         let spread = tape.sub(gamma, g2);
