@@ -15,14 +15,16 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use amcbf_ddpg::Method;
+use amcbf_ddpg::{CurvePoint, Method};
 use amcbf_envs::Scenario;
 use anyhow::Context;
 use serde_json::json;
 
 use crate::experiment::{self, Experiment};
 use crate::output::write_atomic;
-use crate::summary::{LAST_CHECKPOINTS, PLATEAU_PER_100};
+use crate::summary::{
+    last_checkpoints_mean, plateau_cell, plateau_from, LAST_CHECKPOINTS, PLATEAU_PER_100,
+};
 
 /// The learners whose curves decide a budget: AM-CBF and the two strongest baselines.
 pub(crate) const METHODS: [Method; 3] = [Method::Amcbf, Method::LinearTuned, Method::Shielded];
@@ -63,6 +65,31 @@ struct Measured {
     success: Vec<f64>,
 }
 
+impl Measured {
+    /// The run of `method` and `seed` on `experiment`, from its scenario and learning curve.
+    fn new(
+        experiment: Experiment,
+        method: Method,
+        seed: u64,
+        s: &Scenario,
+        curve: &[CurvePoint],
+    ) -> Self {
+        Self {
+            experiment,
+            method,
+            seed,
+            episodes: s.training.episodes,
+            eval_every: s.training.eval_every,
+            success: curve.iter().map(|p| p.eval.success_rate).collect(),
+        }
+    }
+
+    /// The episode from which its curve stayed levelled off.
+    fn plateau(&self) -> Option<usize> {
+        plateau_from(&self.success, self.eval_every)
+    }
+}
+
 /// Trains every learner of [`METHODS`] on the tuning seeds of each chosen experiment.
 fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measured>> {
     let mut plans: Vec<(Experiment, Scenario)> = Vec::new();
@@ -94,13 +121,9 @@ fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measu
     Ok(runs
         .iter()
         .zip(curves)
-        .map(|((s, method, seed, _), curve)| Measured {
-            experiment: Experiment::of_name(&s.name).expect("a committed experiment"),
-            method: *method,
-            seed: *seed,
-            episodes: s.training.episodes,
-            eval_every: s.training.eval_every,
-            success: curve.iter().map(|p| p.eval.success_rate).collect(),
+        .map(|((s, method, seed, _), curve)| {
+            let e = Experiment::of_name(&s.name).expect("a committed experiment");
+            Measured::new(e, *method, *seed, s, &curve)
         })
         .collect())
 }
@@ -125,19 +148,13 @@ fn read_all(opts: &Options, from: &[PathBuf]) -> anyhow::Result<Vec<Measured>> {
             "{}: not a tuning run (budgets are measured on the tuning split only)",
             r.dir.display()
         );
-        out.push(Measured {
-            experiment: e,
-            method: m.method,
-            seed: m.seed,
-            episodes: m.scenario.training.episodes,
-            eval_every: m.scenario.training.eval_every,
-            success: r
-                .result()
-                .curve
-                .iter()
-                .map(|p| p.eval.success_rate)
-                .collect(),
-        });
+        out.push(Measured::new(
+            e,
+            m.method,
+            m.seed,
+            &m.scenario,
+            &r.result().curve,
+        ));
     }
     anyhow::ensure!(
         !out.is_empty(),
@@ -201,22 +218,12 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
             continue;
         }
         let budget = load(&root.join(e.scenario_file()), &[])?.training.episodes;
-        let plateau = |r: &Measured| {
-            crate::verdict::plateau_episode(
-                &r.success,
-                r.eval_every,
-                LAST_CHECKPOINTS,
-                PLATEAU_PER_100,
-            )
-        };
-        let all: Vec<Option<usize>> = mine.iter().map(|r| plateau(r)).collect();
+        let all: Vec<Option<usize>> = mine.iter().map(|r| r.plateau()).collect();
         let pick = suggested(&all);
         let never = all.iter().filter(|p| p.is_none()).count();
-        let trained: Vec<usize> = {
-            let mut t: Vec<usize> = mine.iter().map(|r| r.episodes).collect();
-            t.dedup();
-            t
-        };
+        let mut trained: Vec<usize> = mine.iter().map(|r| r.episodes).collect();
+        trained.sort_unstable();
+        trained.dedup();
         let trained = trained
             .iter()
             .map(|t| t.to_string())
@@ -236,24 +243,17 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
             if rows.is_empty() {
                 continue;
             }
-            let plateaus: Vec<Option<usize>> = rows.iter().map(|r| plateau(r)).collect();
+            let plateaus: Vec<Option<usize>> = rows.iter().map(|r| r.plateau()).collect();
             let last: Vec<Option<f64>> = rows
                 .iter()
-                .map(|r| {
-                    let tail = &r.success[r.success.len().saturating_sub(LAST_CHECKPOINTS)..];
-                    (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
-                })
+                .map(|r| last_checkpoints_mean(&r.success))
                 .collect();
             let seeds: Vec<String> = rows.iter().map(|r| r.seed.to_string()).collect();
             md.push_str(&format!(
                 "| {e} | {trained} | {} | {} | {} | {} | {} | {} |\n",
                 m.name(),
                 seeds.join(" "),
-                plateaus
-                    .iter()
-                    .map(|p| p.map_or("-".into(), |p| p.to_string()))
-                    .collect::<Vec<String>>()
-                    .join(" "),
+                plateau_cell(&plateaus),
                 last.iter()
                     .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
                     .collect::<Vec<String>>()

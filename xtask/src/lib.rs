@@ -28,6 +28,12 @@ use workspace::project_root;
 
 use std::path::{Path, PathBuf};
 
+/// `--jobs`, or every core when it is not given; at least 1.
+pub(crate) fn jobs_or_cores(jobs: Option<usize>) -> usize {
+    jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1)
+}
+
 /// Seeds per method of the default study (issue 22's protocol).
 const STUDY_SEEDS: u64 = 10;
 /// Seeds per method of `reproduce --quick` (tiny budgets: a check of the pipeline, not a study).
@@ -310,9 +316,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 (Study::Main, false) => STUDY_SEEDS,
             });
             if study == Study::Ablations {
-                let jobs = jobs
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-                    .max(1);
+                let jobs = jobs_or_cores(jobs);
                 anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
                 ablations::run(
                     seeds,
@@ -430,8 +434,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         } => {
             tune::run(&tune::Options {
                 seeds,
-                jobs: jobs
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                jobs: jobs_or_cores(jobs),
                 only,
                 quick,
                 out,
@@ -452,9 +455,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             budgets::run(
                 &budgets::Options {
                     seeds,
-                    jobs: jobs.unwrap_or_else(|| {
-                        std::thread::available_parallelism().map_or(1, |n| n.get())
-                    }),
+                    jobs: jobs_or_cores(jobs),
                     only,
                     quick,
                     episodes,

@@ -113,17 +113,12 @@ pub(crate) fn render(
             .map(|&m| {
                 let end = &summary.method(e, m).curve_end;
                 let flat = end.plateaued.iter().filter(|p| **p == Some(true)).count();
-                let from: Vec<String> = end
-                    .plateau_episode
-                    .iter()
-                    .map(|p| p.map_or("-".to_string(), |e| e.to_string()))
-                    .collect();
                 format!(
                     "{} {} (levelled off in {flat} of {} seeds; for good from episode {})",
                     m.name(),
                     end.success_last_checkpoints.cell(),
                     end.plateaued.len(),
-                    from.join(" ")
+                    crate::summary::plateau_cell(&end.plateau_episode)
                 )
             })
             .collect();

@@ -229,10 +229,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    let jobs = opts
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .max(1);
+    let jobs = crate::jobs_or_cores(opts.jobs);
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(chosen.len() as u64));
     overall.set_style(crate::output::bar_style(

@@ -14,8 +14,9 @@ use crate::experiment::Experiment;
 use crate::metric::Metric;
 use crate::runs::{Record, RunResult};
 use crate::summary::{
-    aggregate, aggregate_evals, ClassKSummary, CurveEnd, ExperimentSummary, Generalisation,
-    LearningCurve, MethodSummary, Methods, Shape, Summary, LAST_CHECKPOINTS, PLATEAU_PER_100,
+    aggregate, aggregate_evals, last_checkpoints_mean, plateau_from, ClassKSummary, CurveEnd,
+    ExperimentSummary, Generalisation, LearningCurve, MethodSummary, Methods, Shape, Summary,
+    LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
 use crate::thresholds::ThresholdsSource;
 
@@ -323,13 +324,7 @@ fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
         .iter()
         .map(|r| r.curve.iter().map(|p| p.eval.success_rate).collect())
         .collect();
-    let last: Vec<Option<f64>> = success
-        .iter()
-        .map(|c| {
-            let tail = &c[c.len().saturating_sub(LAST_CHECKPOINTS)..];
-            (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
-        })
-        .collect();
+    let last: Vec<Option<f64>> = success.iter().map(|c| last_checkpoints_mean(c)).collect();
     CurveEnd {
         plateaued: success
             .iter()
@@ -337,9 +332,7 @@ fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
             .collect(),
         plateau_episode: success
             .iter()
-            .map(|c| {
-                crate::verdict::plateau_episode(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
-            })
+            .map(|c| plateau_from(c, eval_every))
             .collect(),
         success_last_checkpoints: aggregate(&last),
     }

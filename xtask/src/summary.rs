@@ -54,6 +54,28 @@ pub(crate) const LAST_CHECKPOINTS: usize = 5;
 /// this much success per 100 episodes against the [`LAST_CHECKPOINTS`] before them.
 pub(crate) const PLATEAU_PER_100: f64 = 0.05;
 
+/// The study's plateau rule on one success curve (evaluation every `eval_every` episodes): the
+/// episode from which it stayed levelled off ([`crate::verdict::plateau_episode`]).
+pub(crate) fn plateau_from(success: &[f64], eval_every: usize) -> Option<usize> {
+    crate::verdict::plateau_episode(success, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
+}
+
+/// The mean of a curve's last [`LAST_CHECKPOINTS`] points; `None` for an empty curve.
+pub(crate) fn last_checkpoints_mean(curve: &[f64]) -> Option<f64> {
+    let tail = &curve[curve.len().saturating_sub(LAST_CHECKPOINTS)..];
+    (!tail.is_empty()).then(|| tail.iter().sum::<f64>() / tail.len() as f64)
+}
+
+/// Per-seed plateau episodes as one table cell: space-separated, `-` where a curve never
+/// levelled off.
+pub(crate) fn plateau_cell(plateaus: &[Option<usize>]) -> String {
+    plateaus
+        .iter()
+        .map(|p| p.map_or("-".to_string(), |e| e.to_string()))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// See [`MethodSummary::curve_end`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct CurveEnd {

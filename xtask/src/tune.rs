@@ -259,23 +259,16 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         let plateaus: Vec<String> = mine
             .iter()
             .map(|&c| {
-                let at: Vec<String> = cells
+                let at: Vec<Option<usize>> = cells
                     .iter()
                     .zip(&curves)
                     .filter(|((cc, _), _)| *cc == c)
                     .map(|(_, curve)| {
                         let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
-                        let every = scenarios[c].2.training.eval_every;
-                        crate::verdict::plateau_episode(
-                            &success,
-                            every,
-                            LAST_CHECKPOINTS,
-                            PLATEAU_PER_100,
-                        )
-                        .map_or("-".to_string(), |e| e.to_string())
+                        crate::summary::plateau_from(&success, scenarios[c].2.training.eval_every)
                     })
                     .collect();
-                at.join(" ")
+                crate::summary::plateau_cell(&at)
             })
             .collect();
         let means: Vec<Option<f64>> = per_seed
