@@ -1,6 +1,7 @@
 //! `cargo xtask reproduce --study ablations`: every change of the learning work switched off one
 //! at a time (plain `--set` overrides of the scenarios), the paper-exact configuration, a sweep
-//! of the linear baseline's gain and the horizon ablation, on optimality and stability. Writes
+//! of the linear baseline's gain, the slope-bound and horizon sweeps, on optimality and
+//! stability; with `--only feasibility` the sweeps' rows on the second-order car too. Writes
 //! `ablations.json` and `ablations.md` (success, collision, trapped and return, each as the mean
 //! over seeds with its 95 % bootstrap interval).
 
@@ -21,12 +22,35 @@ use crate::output::write_atomic;
 use crate::summary::{bootstrap_ci95, Shape};
 use crate::train::{train, Checkpointing};
 
-/// One row of the study: a name, what it changes, and the methods it trains.
+/// One row of the study: a name, what it changes, and the methods it trains; on the
+/// second-order car (feasibility, HOCBF with two class-K functions) its own plan or none.
 struct Row {
     name: &'static str,
     what: &'static str,
     overrides: &'static [&'static str],
     methods: &'static [Method],
+    hocbf: Option<Plan>,
+}
+
+/// A row's overrides and methods on one experiment.
+#[derive(Clone, Copy)]
+struct Plan {
+    overrides: &'static [&'static str],
+    methods: &'static [Method],
+}
+
+impl Row {
+    /// What the row runs on `e`: the first-order rows on optimality and stability, its `hocbf`
+    /// plan (if any) on feasibility.
+    fn plan(&self, e: Experiment) -> Option<Plan> {
+        match e {
+            Experiment::Feasibility => self.hocbf,
+            _ => Some(Plan {
+                overrides: self.overrides,
+                methods: self.methods,
+            }),
+        }
+    }
 }
 
 const BOTH: &[Method] = &[Method::Linear, Method::Amcbf];
@@ -40,18 +64,21 @@ const ROWS: &[Row] = &[
         what: "every change on (the scenario files as committed)",
         overrides: &[],
         methods: BOTH,
+        hocbf: Some(Plan { overrides: &[], methods: BOTH }),
     },
     Row {
         name: "crash-time-to-go",
         what: "the earlier crash cost: 50 plus the crash point's step cost until the time limit",
         overrides: &["reward.crash_cost=time_to_go", "reward.crash_penalty=50.0"],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "no-walls",
         what: "no arena-wall CBF rows",
         overrides: &["filter.arena_walls=false"],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "single-critic",
@@ -62,48 +89,56 @@ const ROWS: &[Row] = &[
             "training.policy_delay=1",
         ],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "unmasked-rollout",
         what: "the paper's J_H rollout: no termination masks, no safety term",
         overrides: &["training.rollout_masks=false", "training.safety_weight=0.0"],
         methods: &[Method::Amcbf],
+        hocbf: None,
     },
     Row {
         name: "no-slope-bound",
         what: "class-K networks without the slope bound",
         overrides: &["class_k.max_slope=none"],
         methods: &[Method::Amcbf],
+        hocbf: None,
     },
     Row {
         name: "random-class-k-init",
         what: "class-K networks as drawn (not matched to the linear gain)",
         overrides: &["class_k.init=random"],
         methods: &[Method::Amcbf],
+        hocbf: None,
     },
     Row {
         name: "no-filter-margin",
         what: "the filter enforces h >= 0 (no margin)",
         overrides: &["filter.margin=0.0"],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "world-frame",
         what: "world-frame, unscaled observations",
         overrides: &["observation.frame=world"],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "ou-noise",
         what: "OU exploration noise (sigma 0.3, theta 0.15)",
         overrides: &["training.noise={kind=\"ou\",sigma=0.3,theta=0.15}"],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "update-every-2",
         what: "one update every 2 environment steps",
         overrides: &["training.update_every=2"],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "paper-exact",
@@ -117,24 +152,28 @@ const ROWS: &[Row] = &[
             "training.noise={kind=\"ou\",sigma=0.3,theta=0.15}",
         ],
         methods: BOTH,
+        hocbf: None,
     },
     Row {
         name: "linear-gain-0.3",
         what: "the linear baseline with kappa = 0.3 h",
         overrides: &["class_k.linear_gains=[0.3]"],
         methods: &[Method::Linear],
+        hocbf: None,
     },
     Row {
         name: "linear-gain-2",
         what: "the linear baseline with kappa = 2 h",
         overrides: &["class_k.linear_gains=[2.0]"],
         methods: &[Method::Linear],
+        hocbf: None,
     },
     Row {
         name: "linear-gain-3",
         what: "the linear baseline with kappa = 3 h",
         overrides: &["class_k.linear_gains=[3.0]"],
         methods: &[Method::Linear],
+        hocbf: None,
     },
     Row {
         name: "linear-gain-5",
@@ -143,54 +182,84 @@ const ROWS: &[Row] = &[
         // networks to apply to.
         overrides: &["class_k.linear_gains=[5.0]", "class_k.max_slope=none"],
         methods: &[Method::Linear],
+        hocbf: None,
     },
     Row {
         name: "slope-bound-2",
-        what: "the class-K slope bound at 2 (AM-CBF, and linear-max at that bound)",
+        what: "the class-K slope bound at 2 (AM-CBF, and linear-max at that bound; on feasibility the networks start at gains (1, 1), below the bound)",
         overrides: &["class_k.max_slope=2.0"],
         methods: SLOPE,
+        hocbf: Some(Plan {
+            overrides: &["class_k.max_slope=2.0", "class_k.linear_gains=[1.0, 1.0]"],
+            methods: SLOPE,
+        }),
     },
     Row {
         name: "slope-bound-5",
-        what: "linear-max at the scenario's bound 5 (AM-CBF at it: the default row)",
+        what: "linear-max at the bound 5 (AM-CBF at it: the default row of the first-order car; on feasibility, whose bound is 10, AM-CBF too, its networks starting at gains (1, 1))",
         overrides: &[],
         methods: &[Method::LinearMax],
+        hocbf: Some(Plan {
+            overrides: &["class_k.max_slope=5.0", "class_k.linear_gains=[1.0, 1.0]"],
+            methods: SLOPE,
+        }),
     },
     Row {
         name: "slope-bound-10",
-        what: "the class-K slope bound at 10 (AM-CBF, and linear-max at that bound)",
+        what: "the class-K slope bound at 10 (AM-CBF, and linear-max at that bound; on feasibility the scenario's bound: linear-max only, AM-CBF at it is the default row)",
         overrides: &["class_k.max_slope=10.0"],
         methods: SLOPE,
+        hocbf: Some(Plan {
+            overrides: &[],
+            methods: &[Method::LinearMax],
+        }),
     },
     Row {
         name: "slope-bound-20",
         what: "the class-K slope bound at 20 (AM-CBF, and linear-max at that bound)",
         overrides: &["class_k.max_slope=20.0"],
         methods: SLOPE,
+        hocbf: Some(Plan {
+            overrides: &["class_k.max_slope=20.0"],
+            methods: SLOPE,
+        }),
     },
     Row {
         name: "h0",
         what: "AM-CBF with H = 0 (amcbf-h0)",
         overrides: &[],
         methods: &[Method::AmcbfH0],
+        hocbf: Some(Plan {
+            overrides: &[],
+            methods: &[Method::AmcbfH0],
+        }),
     },
     Row {
         name: "horizon-1",
         what: "AM-CBF with H = 1 (the horizon sweep: H = 0 is `h0`, 3 the default row)",
         overrides: &["training.horizon=1"],
         methods: &[Method::Amcbf],
+        hocbf: Some(Plan {
+            overrides: &["training.horizon=1"],
+            methods: &[Method::Amcbf],
+        }),
     },
     Row {
         name: "horizon-10",
         what: "AM-CBF with H = 10",
         overrides: &["training.horizon=10"],
         methods: &[Method::Amcbf],
+        hocbf: Some(Plan {
+            overrides: &["training.horizon=10"],
+            methods: &[Method::Amcbf],
+        }),
     },
     Row {
         name: "discrete",
         what: "AM-CBF with the discrete-time CBF condition (kappa(h) = gamma(h) h / dt, gamma in (0, 1): the limit 1/dt is the definition, not a tuned bound; compare slope-bound-10's linear-max at dt = 0.1)",
         overrides: &["class_k.form=\"discrete\""],
         methods: &[Method::Amcbf],
+        hocbf: None,
     },
 ];
 
@@ -216,8 +285,9 @@ fn shape_cell(shapes: &[&Shape]) -> String {
     )
 }
 
-/// The experiments of the study (the first-order car; the linear-gain sweep has one gain).
-const EXPERIMENTS: [Experiment; 2] = [Experiment::Optimality, Experiment::Stability];
+/// The experiments of the study unless `--only` names others: the first-order car's (the
+/// linear-gain sweep has one gain). On feasibility only the rows with a `hocbf` plan run.
+const DEFAULT_EXPERIMENTS: [Experiment; 2] = [Experiment::Optimality, Experiment::Stability];
 
 const METRICS: [Metric; 5] = [
     Metric::SuccessRate,
@@ -251,25 +321,37 @@ pub(crate) fn run(
     }
     let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
     let t0 = Instant::now();
-    if let Some(e) = only
-        .into_iter()
-        .flatten()
-        .find(|e| !EXPERIMENTS.contains(e))
-    {
-        anyhow::bail!("--only: the ablation study runs on optimality and stability, not '{e}'");
+    let experiments: Vec<Experiment> = match only {
+        Some(list) => experiment::chosen(Some(list)),
+        None => DEFAULT_EXPERIMENTS.to_vec(),
+    };
+    // A row named on an experiment it has no plan for is refused, with the rows that run there.
+    for &e in &experiments {
+        let named = ROWS
+            .iter()
+            .filter(|row| rows.is_some() && chosen(row.name) && row.plan(e).is_none())
+            .map(|row| row.name)
+            .collect::<Vec<_>>();
+        anyhow::ensure!(
+            named.is_empty(),
+            "--rows: {} not defined on {e} (rows there: {})",
+            named.join(", "),
+            ROWS.iter()
+                .filter(|row| row.plan(e).is_some())
+                .map(|row| row.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
     }
-    let experiments: Vec<Experiment> = experiment::chosen(only)
-        .into_iter()
-        .filter(|e| EXPERIMENTS.contains(e))
-        .collect();
     let root = crate::workspace::project_root();
     let mut cells = Vec::new();
     let mut scenarios: BTreeMap<(usize, Experiment), Scenario> = BTreeMap::new();
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
+            let Some(plan) = row.plan(e) else { continue };
             let path = root.join(e.scenario_file());
             let mut overrides: Vec<String> = base_overrides.to_vec();
-            overrides.extend(row.overrides.iter().map(|s| s.to_string()));
+            overrides.extend(plan.overrides.iter().map(|s| s.to_string()));
             if quick {
                 // Last, so that the budgets of a smoke run win over a row's.
                 overrides.extend(crate::runs::quick_overrides(&path)?);
@@ -277,7 +359,7 @@ pub(crate) fn run(
             let s = Scenario::load_with_overrides(&path, &overrides)
                 .map_err(|err| anyhow::anyhow!("ablation {}: {err}", row.name))?;
             scenarios.insert((r, e), s);
-            for &m in row.methods {
+            for &m in plan.methods {
                 for seed in 0..seeds {
                     cells.push((r, e, m, seed));
                 }
@@ -334,7 +416,8 @@ pub(crate) fn run(
     md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return | learned kappa'(0); non-linearity |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
         for &e in &experiments {
-            for &m in row.methods {
+            let Some(plan) = row.plan(e) else { continue };
+            for &m in plan.methods {
                 let mine = |(cr, ce, cm, _): &&(usize, Experiment, Method, u64)| {
                     *cr == r && *ce == e && *cm == m
                 };
@@ -366,7 +449,7 @@ pub(crate) fn run(
                 md.push_str(&line);
                 md.push('\n');
                 rows_json.push(json!({
-                    "row": row.name, "what": row.what, "overrides": row.overrides,
+                    "row": row.name, "what": row.what, "overrides": plan.overrides,
                     "experiment": e.name(), "method": m.name(), "eval": stats,
                     "class_k": learned,
                 }));

@@ -79,8 +79,9 @@ enum Command {
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
         /// `main` (the three experiments, every method) or `ablations` (each change switched
-        /// off, the paper-exact learner, the linear-gain sweep and H = 0, on optimality and
-        /// stability; `ablations.md` and `ablations.json` in the output folder).
+        /// off, the paper-exact learner, the linear-gain, slope-bound and horizon sweeps, on
+        /// optimality and stability, and with `--only feasibility` the two sweeps on the
+        /// second-order car; `ablations.md` and `ablations.json` in the output folder).
         #[arg(long, value_enum, default_value = "main")]
         study: Study,
         /// With `--study ablations`: only these rows (comma-separated names, e.g.

@@ -398,7 +398,51 @@ fn the_ablation_study_writes_every_row() {
             2
         );
     }
-    // An experiment outside the study is refused with its name.
+    // On feasibility the sweeps run; a row without a plan for the second-order car is refused,
+    // naming it and the rows that run there.
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--study",
+            "ablations",
+            "--quick",
+            "--seeds",
+            "1",
+            "--only",
+            "feasibility",
+            "--rows",
+            "slope-bound-2,slope-bound-10,horizon-1",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("ablations.json")).unwrap())
+            .unwrap();
+    let cells: Vec<(String, String)> = json["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            assert_eq!(r["experiment"], "feasibility");
+            (
+                r["row"].as_str().unwrap().to_string(),
+                r["method"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let want = [
+        ("slope-bound-2", "amcbf"),
+        ("slope-bound-2", "linear-max"),
+        ("slope-bound-10", "linear-max"),
+        ("horizon-1", "amcbf"),
+    ];
+    assert_eq!(
+        cells,
+        want.map(|(r, m)| (r.to_string(), m.to_string())).to_vec()
+    );
     let o = xtask()
         .args([
             "reproduce",
@@ -407,13 +451,20 @@ fn the_ablation_study_writes_every_row() {
             "--quick",
             "--only",
             "feasibility",
+            "--rows",
+            "h0,no-walls",
             "--out",
         ])
         .arg(&out)
         .output()
         .unwrap();
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("feasibility"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("no-walls not defined on feasibility") && err.contains("slope-bound-20"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
 }
 
 /// `--only` takes the experiments' names; another is refused, naming it and the known ones.
