@@ -87,6 +87,50 @@ impl Adam {
         let (b1, b2) = (self.beta1, self.beta2);
         let c1 = 1.0 - b1.powi(self.t as i32);
         let c2 = 1.0 - b2.powi(self.t as i32);
+        let (lr, eps) = (self.lr, self.eps);
+        // The loops compiled for the widest vector unit this CPU has (pulp's run-time
+        // dispatch): the operations are IEEE's, so the bits are those of the plain loop.
+        pulp::Arch::new().dispatch(AdamLoops {
+            params,
+            grads,
+            moments: (&mut self.m, &mut self.v),
+            scale,
+            decays: (b1, b2),
+            corrections: (c1, c2),
+            lr,
+            eps,
+        });
+    }
+}
+
+/// One Adam step's loops over every tensor, as a [`pulp::WithSimd`] operation: `with_simd` is
+/// compiled once per instruction set and inlined into the target-feature function pulp picks.
+struct AdamLoops<'a, 'p> {
+    params: &'a mut [&'p mut Mat<f64>],
+    grads: &'a [Mat<f64>],
+    moments: (&'a mut Vec<Tensor>, &'a mut Vec<Tensor>),
+    scale: f64,
+    decays: (f64, f64),
+    corrections: (f64, f64),
+    lr: f64,
+    eps: f64,
+}
+
+impl pulp::WithSimd for AdamLoops<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self {
+            params,
+            grads,
+            moments: (m, v),
+            scale,
+            decays: (b1, b2),
+            corrections: (c1, c2),
+            lr,
+            eps,
+        } = self;
         for (k, (p, g)) in params.iter_mut().zip(grads).enumerate() {
             assert!(
                 p.nrows() == g.nrows() && p.ncols() == g.ncols(),
@@ -96,9 +140,8 @@ impl Adam {
                 g.nrows(),
                 g.ncols()
             );
-            let (m, v) = (&mut self.m[k].data, &mut self.v[k].data);
+            let (m, v) = (&mut m[k].data, &mut v[k].data);
             let r = p.nrows();
-            let (lr, eps) = (self.lr, self.eps);
             for j in 0..p.ncols() {
                 let (pc, gc) = (p.col_as_slice_mut(j), g.col_as_slice(j));
                 let (mc, vc) = (&mut m[j * r..(j + 1) * r], &mut v[j * r..(j + 1) * r]);
@@ -171,6 +214,25 @@ pub(crate) fn polyak_one(t: &mut Mat<f64>, s: &Mat<f64>, tau: f64) {
         t.copy_from(s);
     } else {
         let keep = 1.0 - tau;
+        // As in Adam: pulp's run-time dispatch to the CPU's vector width, the same bits.
+        pulp::Arch::new().dispatch(PolyakLoop { t, s, tau, keep });
+    }
+}
+
+/// [`polyak_one`]'s loop as a [`pulp::WithSimd`] operation (see [`AdamLoops`]).
+struct PolyakLoop<'a> {
+    t: &'a mut Mat<f64>,
+    s: &'a Mat<f64>,
+    tau: f64,
+    keep: f64,
+}
+
+impl pulp::WithSimd for PolyakLoop<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self { t, s, tau, keep } = self;
         for j in 0..t.ncols() {
             for (t, s) in t.col_as_slice_mut(j).iter_mut().zip(s.col_as_slice(j)) {
                 *t = tau * s + keep * *t;

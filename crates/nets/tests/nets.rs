@@ -350,19 +350,20 @@ fn adam_reaches_the_minimum_of_a_convex_quadratic() {
 #[test]
 fn adam_is_the_textbook_update_bit_for_bit_through_its_bias_corrections() {
     // Written out as Kingma and Ba give it, every step dividing by both bias corrections; the
-    // optimiser skips a division once its correction is exactly 1, which must not change a bit.
+    // optimiser skips a division once its correction is exactly 1, which must not change a bit,
+    // and runs its loops at the CPU's vector width (columns of 7: full vectors and a tail).
     let (lr, b1, b2, eps): (f64, f64, f64, f64) = (0.01, 0.9, 0.999, 1e-8);
     let mut rng = StdRng::seed_from_u64(4);
-    let mut x = vec![Mat::from_fn(4, 3, |_, _| rng.random_range(-1.0..1.0))];
+    let mut x = vec![Mat::from_fn(7, 3, |_, _| rng.random_range(-1.0..1.0))];
     let mut reference = x[0].clone();
-    let (mut m, mut v) = (Mat::<f64>::zeros(4, 3), Mat::<f64>::zeros(4, 3));
+    let (mut m, mut v) = (Mat::<f64>::zeros(7, 3), Mat::<f64>::zeros(7, 3));
     let mut adam = Adam::new(lr);
     for t in 1..=40_000 {
-        let g = Mat::from_fn(4, 3, |i, j| (t as f64 * 0.37 + (i * 3 + j) as f64).sin());
+        let g = Mat::from_fn(7, 3, |i, j| (t as f64 * 0.37 + (i * 3 + j) as f64).sin());
         adam.step(&mut x, std::slice::from_ref(&g));
         let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
         for j in 0..3 {
-            for i in 0..4 {
+            for i in 0..7 {
                 let gi = 1.0 * g[(i, j)];
                 m[(i, j)] = b1 * m[(i, j)] + (1.0 - b1) * gi;
                 v[(i, j)] = b2 * v[(i, j)] + (1.0 - b2) * gi * gi;
