@@ -198,6 +198,9 @@ fn nets_rows(b: &mut Bench) {
 fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     let path = crate::workspace::project_root().join("scenarios/optimality.toml");
     let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The same scenario with the learner's products in f32 (`training.products = "f32"`).
+    let mut s32 = s.clone();
+    s32.training.products = amcbf_envs::Products::F32;
     let mut filter = SafetyFilter::new(&s);
     let linear = s.linear_class_k()?;
     let learned = s.class_k_networks(&mut StdRng::seed_from_u64(0))?;
@@ -208,17 +211,19 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     b.row("filter.step_learned_kappa", || {
         black_box(filter.filter(&x, &u, &learned));
     });
-    for (method, name) in [
-        (Method::Amcbf, "train.update_amcbf"),
-        (Method::Linear, "train.update_linear"),
-        (Method::AmcbfH0, "train.update_amcbf_h0"),
+    for (s, method, name) in [
+        (&s, Method::Amcbf, "train.update_amcbf"),
+        (&s, Method::Linear, "train.update_linear"),
+        (&s, Method::AmcbfH0, "train.update_amcbf_h0"),
+        (&s32, Method::Amcbf, "train.update_amcbf_f32"),
+        (&s32, Method::Linear, "train.update_linear_f32"),
     ] {
         if !name.starts_with(b.only) {
             continue;
         }
         // Fill the replay buffer without updating, then time whole policy cycles (the critics
         // update every call, the policy every `policy_delay` calls), per update.
-        let mut t = trainer(&s, method, usize::MAX / 2)?;
+        let mut t = trainer(s, method, usize::MAX / 2)?;
         t.train(2, &mut |_| {});
         let cycle = s.training.policy_delay;
         b.row_per(name, cycle, || {
@@ -228,12 +233,14 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         });
         update_breakdown(b, &mut t, name);
     }
-    for (method, name) in [
-        (Method::Linear, "train.env_steps_per_s_linear"),
-        (Method::Amcbf, "train.env_steps_per_s_amcbf"),
+    for (s, method, name) in [
+        (&s, Method::Linear, "train.env_steps_per_s_linear"),
+        (&s, Method::Amcbf, "train.env_steps_per_s_amcbf"),
+        (&s32, Method::Linear, "train.env_steps_per_s_linear_f32"),
+        (&s32, Method::Amcbf, "train.env_steps_per_s_amcbf_f32"),
     ] {
         if name.starts_with(b.only) {
-            throughput(b, &s, method, name)?;
+            throughput(b, s, method, name)?;
         }
     }
     Ok(())
@@ -397,6 +404,10 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     let mut sink = 0.0;
     b.row("tape.mlp_forward_backward_batch64", || {
         mlp_bench::round(&mut tape, &params, &x, &mut sink)
+    });
+    let mut tape32 = Tape::new().with_products(amcbf_tape::Products::F32);
+    b.row("tape.mlp_forward_backward_batch64_f32", || {
+        mlp_bench::round(&mut tape32, &params, &x, &mut sink)
     });
     black_box(sink);
 

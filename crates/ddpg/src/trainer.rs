@@ -49,11 +49,12 @@ pub(crate) struct Tapes {
     pub(crate) inference: amcbf_tape::Tape,
 }
 
-impl Default for Tapes {
-    fn default() -> Self {
+impl Tapes {
+    /// Both tapes with their matrix products in `products`' precision.
+    fn new(products: amcbf_tape::Products) -> Self {
         Self {
-            record: amcbf_tape::Tape::new(),
-            inference: amcbf_tape::Tape::inference(),
+            record: amcbf_tape::Tape::new().with_products(products),
+            inference: amcbf_tape::Tape::inference().with_products(products),
         }
     }
 }
@@ -133,7 +134,7 @@ impl Trainer {
             episodes: Vec::new(),
             curve: Vec::new(),
             checkpoint: None,
-            tapes: Tapes::default(),
+            tapes: Tapes::new(t.products.on_tape()),
             clock: PhaseClock::default(),
             cfg,
         })

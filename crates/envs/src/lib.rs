@@ -40,8 +40,8 @@ pub use nominal::nominal_action;
 pub use scenario::{
     Arena, BoxLimits, ClassKForm, ClassKInit, ClassKSettings, CrashCost, CriticKind, Episode,
     EvalSplit, Evaluation, FilterSettings, Frame, Limits, Noise, Nominal, Observation, Obstacle,
-    Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Tasks, Training,
-    MAX_FILE_BYTES,
+    Products, Region, Reward, Scenario, ScenarioError, ScenarioIssue, System, SystemKind, Tasks,
+    Training, MAX_FILE_BYTES,
 };
 pub use tape_ops::{
     barrier_terms_on_tape, barrier_values_on_tape, observe_on_tape, reward_on_tape, step_on_tape,

@@ -20,6 +20,8 @@
 //! any operation that implements [`CustomOp`] (its own forward and vector-Jacobian product).
 //!
 //! A tape made with [`Tape::inference`] computes values and records nothing to differentiate.
+//! [`Tape::with_products`] sets the precision of its matrix products ([`Products`]: `f64`, or
+//! factors rounded to `f32` for speed).
 //! Shape mismatches are programming errors: they panic, naming both shapes, at the caller's line.
 //!
 //! ```
@@ -35,6 +37,7 @@
 
 mod gradcheck;
 mod ops;
+mod products;
 mod tape;
 mod vector_state;
 
@@ -42,4 +45,5 @@ pub use faer::{Mat, MatMut, MatRef};
 pub use gradcheck::{check_gradients, GradCheck, InputCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
+pub use products::{Products, F32_MIN_MACS};
 pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};

@@ -5,6 +5,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use faer::{Mat, MatRef};
 
 use crate::ops::Op;
+use crate::products::{Products, Scratch32};
 
 /// A handle to a value recorded on a [`Tape`]. Cheap to copy; valid for the tape that made it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -35,6 +36,8 @@ pub struct Tape {
     pub(crate) nodes: Vec<Node>,
     mode: Mode,
     pool: RefCell<Pool>,
+    products: Products,
+    pub(crate) scratch32: Scratch32,
 }
 
 /// Matrices kept for reuse, by shape. Each shape keeps at most as many free matrices as were
@@ -154,21 +157,33 @@ impl Tape {
             nodes: Vec::new(),
             mode: Mode::Record,
             pool: RefCell::default(),
+            products: Products::default(),
+            scratch32: Scratch32::default(),
         }
     }
 
     /// A tape that only computes values (for acting and evaluation).
     pub fn inference() -> Self {
         Self {
-            nodes: Vec::new(),
             mode: Mode::Inference,
-            pool: RefCell::default(),
+            ..Self::new()
         }
+    }
+
+    /// The same tape with its matrix products in `products`' precision (see [`Products`]).
+    pub fn with_products(mut self, products: Products) -> Self {
+        self.products = products;
+        self
     }
 
     /// This tape's mode.
     pub fn mode(&self) -> Mode {
         self.mode
+    }
+
+    /// The precision of this tape's matrix products.
+    pub fn products(&self) -> Products {
+        self.products
     }
 
     /// Forgets every recorded value, keeping the matrices for the next recording.

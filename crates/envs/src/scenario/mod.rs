@@ -416,6 +416,38 @@ pub struct Training {
     /// curve (0: only at the end).
     #[serde(default)]
     pub eval_every: usize,
+    /// The precision of the learner's matrix products: `f64` (the default) or `f32` (each
+    /// product's factors rounded to `f32`, the result widened back; values, gradients, Adam and
+    /// the filter stay `f64`). Acting and evaluation multiply in `f64` either way.
+    #[serde(default, skip_serializing_if = "Products::is_f64")]
+    pub products: Products,
+}
+
+/// The precision of the learner's matrix products; see [`Training::products`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Products {
+    /// `f64`.
+    #[default]
+    F64,
+    /// Factors rounded to `f32`, products in `f32`.
+    F32,
+}
+
+impl Products {
+    /// Whether this is the default (left out of a serialised scenario, so that scenarios without
+    /// the setting keep their fingerprints).
+    pub fn is_f64(&self) -> bool {
+        *self == Products::F64
+    }
+
+    /// The same precision as the tape takes it.
+    pub fn on_tape(self) -> amcbf_tape::Products {
+        match self {
+            Products::F64 => amcbf_tape::Products::F64,
+            Products::F32 => amcbf_tape::Products::F32,
+        }
+    }
 }
 
 fn one() -> f64 {

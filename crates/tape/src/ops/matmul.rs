@@ -2,6 +2,7 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::ops::Op;
+use crate::products::{Products, F32_MIN_MACS};
 use crate::tape::{accumulate, Tape, Var};
 
 impl Tape {
@@ -25,14 +26,18 @@ impl Tape {
 /// `a b` in a recycled matrix (`Accum::Replace` overwrites the destination: no zeroing needed).
 pub(crate) fn product(tape: &Tape, a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
     let mut out = tape.buffer(a.nrows(), b.ncols());
-    gemm(out.as_mut(), a, b);
+    gemm(tape, out.as_mut(), a, b);
     out
 }
 
-/// `dst = a b` (faer, on this thread), leaving the vector registers clean
-/// ([`crate::vector_state`]).
-fn gemm(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
-    matmul(dst, Accum::Replace, a, b, 1.0, Par::Seq);
+/// `dst = a b` (faer, on this thread) in the tape's precision of products, leaving the vector
+/// registers clean ([`crate::vector_state`]).
+fn gemm(tape: &Tape, dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    let macs = a.nrows() * a.ncols() * b.ncols();
+    match tape.products() {
+        Products::F32 if macs >= F32_MIN_MACS => tape.scratch32.product(dst, a, b),
+        _ => matmul(dst, Accum::Replace, a, b, 1.0, Par::Seq),
+    }
     crate::vector_state::after_product();
 }
 
@@ -47,12 +52,12 @@ pub(crate) fn backward(
     let (va, vb) = (&tape.nodes[a.0].value, &tape.nodes[b.0].value);
     if tape.requires_grad(a) {
         let mut ga = tape.buffer(va.nrows(), va.ncols());
-        gemm(ga.as_mut(), grad.as_ref(), vb.transpose());
+        gemm(tape, ga.as_mut(), grad.as_ref(), vb.transpose());
         accumulate(tape, grads, a, ga);
     }
     if tape.requires_grad(b) {
         let mut gb = tape.buffer(vb.nrows(), vb.ncols());
-        gemm(gb.as_mut(), va.transpose(), grad.as_ref());
+        gemm(tape, gb.as_mut(), va.transpose(), grad.as_ref());
         accumulate(tape, grads, b, gb);
     }
 }

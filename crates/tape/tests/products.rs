@@ -1,0 +1,108 @@
+//! `Products::F32`: large products in `f32` (within `f32`'s rounding of the `f64` result),
+//! small ones exactly `f64`, and the default exactly `f64`.
+
+use amcbf_tape::{Activation, Mat, Products, Tape, F32_MIN_MACS};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+fn random(rng: &mut StdRng, r: usize, c: usize) -> Mat<f64> {
+    Mat::from_fn(r, c, |_, _| rng.random_range(-1.0..1.0))
+}
+
+/// A layer `tanh(W x + b)` and a weighted sum of it, its value and the gradients with respect
+/// to `W`, `x` and `b`, on a tape with `products`.
+fn layer(products: Products, w: &Mat<f64>, x: &Mat<f64>, b: &Mat<f64>) -> [Mat<f64>; 4] {
+    let mut tape = Tape::new().with_products(products);
+    let (vw, vx, vb) = (
+        tape.leaf_from(w.as_ref()),
+        tape.leaf_from(x.as_ref()),
+        tape.leaf_from(b.as_ref()),
+    );
+    let y = tape.affine(vw, vx, vb, Activation::Tanh);
+    // A second product with y as its right factor: its backward takes y's transpose.
+    let r = Mat::from_fn(1, w.nrows(), |_, i| 1.0 + 0.01 * i as f64);
+    let vr = tape.constant(r);
+    let z = tape.matmul(vr, y);
+    let loss = tape.sum(z);
+    let value = tape.value(y).to_owned();
+    let g = tape.backward(loss);
+    [
+        value,
+        g.wrt(vw).to_owned(),
+        g.wrt(vx).to_owned(),
+        g.wrt(vb).to_owned(),
+    ]
+}
+
+fn largest_gap(a: &Mat<f64>, b: &Mat<f64>) -> (f64, f64) {
+    let mut gap: f64 = 0.0;
+    let mut scale: f64 = 0.0;
+    for j in 0..a.ncols() {
+        for i in 0..a.nrows() {
+            gap = gap.max((a[(i, j)] - b[(i, j)]).abs());
+            scale = scale.max(a[(i, j)].abs());
+        }
+    }
+    (gap, scale)
+}
+
+#[test]
+fn large_products_in_f32_agree_with_f64_to_f32_rounding() {
+    let mut rng = StdRng::seed_from_u64(3);
+    // 128 x 64 weights on a batch of 64: 524,288 multiply-adds, above the threshold.
+    let (w, x, b) = (
+        random(&mut rng, 128, 64),
+        random(&mut rng, 64, 64),
+        random(&mut rng, 128, 1),
+    );
+    const { assert!(128 * 64 * 64 >= F32_MIN_MACS) };
+    let exact = layer(Products::F64, &w, &x, &b);
+    let rounded = layer(Products::F32, &w, &x, &b);
+    for (k, (e, r)) in exact.iter().zip(&rounded).enumerate() {
+        let (gap, scale) = largest_gap(e, r);
+        // A 64-term dot product of factors each rounded by 2^-24 relative: a few 1e-7 of
+        // the terms' size (at most 64 here), far below 1e-4.
+        assert!(gap <= 1e-4 * scale.max(1.0), "output {k}: gap {gap}");
+        // And rounding happened: the f32 path is not the f64 one.
+        if k < 2 {
+            assert!(gap > 0.0, "output {k} is bit-identical to f64");
+        }
+    }
+}
+
+#[test]
+fn small_products_and_the_default_stay_f64_bit_for_bit() {
+    let mut rng = StdRng::seed_from_u64(5);
+    // 16 x 16 weights on a batch of 64: 16,384 multiply-adds, below the threshold.
+    let (w, x, b) = (
+        random(&mut rng, 16, 16),
+        random(&mut rng, 16, 64),
+        random(&mut rng, 16, 1),
+    );
+    const { assert!(16 * 16 * 64 < F32_MIN_MACS) };
+    let exact = layer(Products::F64, &w, &x, &b);
+    assert_eq!(exact, layer(Products::F32, &w, &x, &b));
+    assert_eq!(Tape::new().products(), Products::F64);
+    assert_eq!(Tape::inference().products(), Products::F64);
+}
+
+#[test]
+fn f32_products_give_the_same_bits_on_a_recycled_tape() {
+    let mut rng = StdRng::seed_from_u64(8);
+    let (w, x) = (random(&mut rng, 128, 64), random(&mut rng, 64, 64));
+    let mut tape = Tape::inference().with_products(Products::F32);
+    let mut first = None;
+    for _ in 0..3 {
+        tape.clear();
+        let (vw, vx) = (
+            tape.constant_from(w.as_ref()),
+            tape.constant_from(x.as_ref()),
+        );
+        let y = tape.matmul(vw, vx);
+        let v = tape.value(y).to_owned();
+        match &first {
+            None => first = Some(v),
+            Some(f) => assert_eq!(f, &v),
+        }
+    }
+}
