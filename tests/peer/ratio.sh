@@ -3,6 +3,8 @@
 # (stable-baselines3 on JAX) on the Python mirror of `scenarios/optimality.toml`, and
 # `xtask train` for `linear` and `amcbf` on the scenario itself, same seed, one thread each,
 # interleaved, REPS times; prints each run's env steps per second, the medians and the ratios.
+# Ours runs twice per method: as committed (f64) and with the learner's large products in f32
+# (`training.products=f32`, the mixed-precision setting).
 #
 #   bash tests/peer/ratio.sh PEER_DIR [PYTHON] [REPS]
 #
@@ -41,11 +43,11 @@ export JAX_PLATFORMS=cpu OMP_NUM_THREADS=1 \
   RAYON_NUM_THREADS=1
 
 
-ours() { # method rep -> steps/s
-  local dir=$work/$1-$2
+ours() { # method rep products -> steps/s
+  local dir=$work/$1-$2-$3
   "$xtask" train --scenario scenarios/optimality.toml --method "$1" --seed 0 \
     --episodes "$episodes" --set training.eval_every=0 --set evaluation.episodes=20 \
-    --out "$dir" >/dev/null 2>&1
+    --set training.products="$3" --out "$dir" >/dev/null 2>&1
   python3 - "$dir/run.json" <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))["result"]
@@ -64,19 +66,22 @@ print(f'{d["env_steps"] / d["total_train_wall_s"]:.1f}')
 PY
 }
 
-declare -a L A S
+declare -a L A S L32 A32
 for rep in $(seq 1 "$reps"); do
   S+=("$(peer_run "$rep")")
-  L+=("$(ours linear "$rep")")
-  A+=("$(ours amcbf "$rep")")
-  echo "sitting $rep: SBX ${S[-1]} steps/s, linear ${L[-1]}, amcbf ${A[-1]}"
+  L+=("$(ours linear "$rep" f64)")
+  A+=("$(ours amcbf "$rep" f64)")
+  L32+=("$(ours linear "$rep" f32)")
+  A32+=("$(ours amcbf "$rep" f32)")
+  echo "sitting $rep: SBX ${S[-1]} steps/s, linear ${L[-1]}, amcbf ${A[-1]}, linear-f32 ${L32[-1]}, amcbf-f32 ${A32[-1]}"
 done
 
-python3 - "${S[*]}" "${L[*]}" "${A[*]}" <<'PY'
+python3 - "${S[*]}" "${L[*]}" "${A[*]}" "${L32[*]}" "${A32[*]}" <<'PY'
 import statistics as st, sys
-s, l, a = ([float(x) for x in arg.split()] for arg in sys.argv[1:4])
-ms, ml, ma = st.median(s), st.median(l), st.median(a)
-print(f"medians (env steps/s): SBX {ms:.0f}, linear {ml:.0f}, amcbf {ma:.0f}")
+s, l, a, l32, a32 = ([float(x) for x in arg.split()] for arg in sys.argv[1:6])
+ms, ml, ma, ml32, ma32 = (st.median(v) for v in (s, l, a, l32, a32))
+print(f"medians (env steps/s): SBX {ms:.0f}, linear {ml:.0f}, amcbf {ma:.0f}, linear-f32 {ml32:.0f}, amcbf-f32 {ma32:.0f}")
 print(f"linear / SBX = {ml / ms:.2f}x; amcbf / SBX = {ma / ms:.2f}x; amcbf / linear = {ma / ml:.2f}")
+print(f"f32 products: linear / SBX = {ml32 / ms:.2f}x; amcbf / SBX = {ma32 / ms:.2f}x; amcbf / linear = {ma32 / ml32:.2f}")
 PY
 echo "after: $(uptime)"
