@@ -421,3 +421,55 @@ fn a_shielded_run_trains_with_the_filter_in_the_environment() {
     let linear = run(Method::Linear);
     assert_ne!(a.0, linear.0);
 }
+
+/// `training.products = "f32"` reaches the learner: with layers wide enough for the `f32`
+/// products ([`amcbf_tape::F32_MIN_MACS`]) the parameters after real updates differ from the
+/// `f64` run's, stay within `f32` rounding's reach of them, and two `f32` runs agree bit for bit.
+#[test]
+fn f32_products_change_the_learner_deterministically() {
+    let mut s = tiny("optimality");
+    s.training.hidden = vec![128, 64];
+    s.training.batch_size = 64;
+    s.training.warmup_steps = 64;
+    s.training.update_every = 1;
+    let params = |products| {
+        let mut s = s.clone();
+        s.training.products = products;
+        let mut t = trainer(&s, Method::Linear, 2);
+        // A few updates: enough to move the weights, few enough that the rounding has not yet
+        // sent the two runs apart.
+        t.train(1, &mut |_| {});
+        for _ in 0..5 {
+            t.update();
+        }
+        serde_json::to_value(t.params_json()).unwrap()
+    };
+    let exact = params(amcbf_envs::Products::F64);
+    let (a, b) = (
+        params(amcbf_envs::Products::F32),
+        params(amcbf_envs::Products::F32),
+    );
+    assert_eq!(a, b, "two f32 runs differ");
+    assert_ne!(a, exact, "f32 products changed nothing");
+    let flat = |v: &serde_json::Value| -> Vec<f64> {
+        let mut out = Vec::new();
+        let mut stack = vec![v.clone()];
+        while let Some(v) = stack.pop() {
+            match v {
+                serde_json::Value::Number(n) => out.push(n.as_f64().unwrap()),
+                serde_json::Value::Array(a) => stack.extend(a),
+                serde_json::Value::Object(o) => stack.extend(o.into_iter().map(|(_, v)| v)),
+                _ => {}
+            }
+        }
+        out
+    };
+    let (fa, fe) = (flat(&a), flat(&exact));
+    assert_eq!(fa.len(), fe.len());
+    let gap = fa
+        .iter()
+        .zip(&fe)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-3, "f32 run {gap} away from the f64 run");
+}
