@@ -114,7 +114,7 @@ impl Tape {
         // Without an activation the output is the pre-activation, and the backward needs neither.
         match act.unary() {
             None => {
-                add_bias(&mut pre, bias, |_, _| {});
+                add_bias(&mut pre, bias, None, |p| p);
                 (pre, Mat::new())
             }
             Some(kind) => {
@@ -122,12 +122,10 @@ impl Tape {
                 // The bias and the activation in one pass; relu gets its own loop, its variant
                 // spelled out so that `Unary::forward` folds to one expression.
                 match kind {
-                    Unary::Relu => add_bias(&mut pre, bias, |j, col| {
-                        map_col(out.col_as_slice_mut(j), col, |p| Unary::Relu.forward(p));
-                    }),
-                    _ => add_bias(&mut pre, bias, |j, col| {
-                        map_col(out.col_as_slice_mut(j), col, |p| kind.forward(p));
-                    }),
+                    Unary::Relu => {
+                        add_bias(&mut pre, bias, Some(&mut out), |p| Unary::Relu.forward(p))
+                    }
+                    _ => add_bias(&mut pre, bias, Some(&mut out), |p| kind.forward(p)),
                 }
                 (out, pre)
             }
@@ -184,23 +182,42 @@ pub(crate) fn backward(
     }
 }
 
-/// `pre += bias` in every column, handing each finished column `j` to `then(j, column)` while
-/// it is still in cache.
-#[inline(always)]
-fn add_bias(pre: &mut Mat<f64>, bias: &[f64], mut then: impl FnMut(usize, &[f64])) {
-    for j in 0..pre.ncols() {
-        let col = pre.col_as_slice_mut(j);
-        for (p, b) in col.iter_mut().zip(bias) {
-            *p += b;
-        }
-        then(j, col);
-    }
+/// `pre += bias` in every column and, with `out`, `out = f(pre)` on each finished column while
+/// it is still in cache; at the CPU's vector width (pulp's run-time dispatch; IEEE arithmetic,
+/// so the bits of the plain loop).
+fn add_bias(pre: &mut Mat<f64>, bias: &[f64], out: Option<&mut Mat<f64>>, f: impl Fn(f64) -> f64) {
+    pulp::Arch::new().dispatch(BiasThen { pre, bias, out, f });
 }
 
-/// `out = f(pre)`, entry by entry, on one column.
-#[inline(always)]
-fn map_col(out: &mut [f64], pre: &[f64], f: impl Fn(f64) -> f64) {
-    for (o, p) in out.iter_mut().zip(pre) {
-        *o = f(*p);
+/// [`add_bias`]'s loops as a [`pulp::WithSimd`] operation.
+struct BiasThen<'a, F> {
+    pre: &'a mut Mat<f64>,
+    bias: &'a [f64],
+    out: Option<&'a mut Mat<f64>>,
+    f: F,
+}
+
+impl<F: Fn(f64) -> f64> pulp::WithSimd for BiasThen<'_, F> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self {
+            pre,
+            bias,
+            mut out,
+            f,
+        } = self;
+        for j in 0..pre.ncols() {
+            let col = pre.col_as_slice_mut(j);
+            for (p, b) in col.iter_mut().zip(bias) {
+                *p += b;
+            }
+            if let Some(out) = out.as_deref_mut() {
+                for (o, p) in out.col_as_slice_mut(j).iter_mut().zip(col.iter()) {
+                    *o = f(*p);
+                }
+            }
+        }
     }
 }

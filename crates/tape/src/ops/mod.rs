@@ -84,25 +84,59 @@ pub(crate) fn map(tape: &Tape, x: &Mat<f64>, f: impl Fn(f64) -> f64) -> Mat<f64>
 
 /// `g = grad * d(x, y)` entry by entry, for an elementwise function with input `x` and output
 /// `y`; with `sums`, each finished column of `g` is also added into it (the order of
-/// `broadcast::row_sums`), while it is in cache.
-#[inline(always)]
+/// `broadcast::row_sums`), while it is in cache. At the CPU's vector width (pulp's run-time
+/// dispatch; IEEE arithmetic, so the bits of the plain loop).
 pub(crate) fn grad_times(
     g: &mut Mat<f64>,
-    mut sums: Option<&mut [f64]>,
+    sums: Option<&mut [f64]>,
     x: &Mat<f64>,
     y: &Mat<f64>,
     grad: &Mat<f64>,
     d: impl Fn(f64, f64) -> f64,
 ) {
-    for j in 0..grad.ncols() {
-        let (xs, ys, gs) = (x.col_as_slice(j), y.col_as_slice(j), grad.col_as_slice(j));
-        let col = g.col_as_slice_mut(j);
-        for (((o, x), y), g) in col.iter_mut().zip(xs).zip(ys).zip(gs) {
-            *o = g * d(*x, *y);
-        }
-        if let Some(s) = sums.as_deref_mut() {
-            for (s, v) in s.iter_mut().zip(col.iter()) {
-                *s += v;
+    pulp::Arch::new().dispatch(GradTimes {
+        g,
+        sums,
+        x,
+        y,
+        grad,
+        d,
+    });
+}
+
+/// [`grad_times`]' loops as a [`pulp::WithSimd`] operation.
+struct GradTimes<'a, D> {
+    g: &'a mut Mat<f64>,
+    sums: Option<&'a mut [f64]>,
+    x: &'a Mat<f64>,
+    y: &'a Mat<f64>,
+    grad: &'a Mat<f64>,
+    d: D,
+}
+
+impl<D: Fn(f64, f64) -> f64> pulp::WithSimd for GradTimes<'_, D> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self {
+            g,
+            mut sums,
+            x,
+            y,
+            grad,
+            d,
+        } = self;
+        for j in 0..grad.ncols() {
+            let (xs, ys, gs) = (x.col_as_slice(j), y.col_as_slice(j), grad.col_as_slice(j));
+            let col = g.col_as_slice_mut(j);
+            for (((o, x), y), g) in col.iter_mut().zip(xs).zip(ys).zip(gs) {
+                *o = g * d(*x, *y);
+            }
+            if let Some(s) = sums.as_deref_mut() {
+                for (s, v) in s.iter_mut().zip(col.iter()) {
+                    *s += v;
+                }
             }
         }
     }
