@@ -29,7 +29,18 @@ struct Row {
     what: &'static str,
     overrides: &'static [&'static str],
     methods: &'static [Method],
-    hocbf: Option<Plan>,
+    hocbf: OnHocbf,
+}
+
+/// What a row runs on the second-order car.
+#[derive(Clone, Copy)]
+enum OnHocbf {
+    /// The first-order car's overrides and methods.
+    Same,
+    /// Its own.
+    Own(Plan),
+    /// Nothing: the row is not defined there.
+    Skip,
 }
 
 /// A row's overrides and methods on one experiment.
@@ -40,15 +51,17 @@ struct Plan {
 }
 
 impl Row {
-    /// What the row runs on `e`: the first-order rows on optimality and stability, its `hocbf`
-    /// plan (if any) on feasibility.
+    /// What the row runs on `e`: its overrides and methods on optimality and stability, on
+    /// feasibility as its `hocbf` says.
     fn plan(&self, e: Experiment) -> Option<Plan> {
-        match e {
-            Experiment::Feasibility => self.hocbf,
-            _ => Some(Plan {
-                overrides: self.overrides,
-                methods: self.methods,
-            }),
+        let first = Plan {
+            overrides: self.overrides,
+            methods: self.methods,
+        };
+        match (e, self.hocbf) {
+            (Experiment::Feasibility, OnHocbf::Own(plan)) => Some(plan),
+            (Experiment::Feasibility, OnHocbf::Skip) => None,
+            _ => Some(first),
         }
     }
 }
@@ -64,21 +77,21 @@ const ROWS: &[Row] = &[
         what: "every change on (the scenario files as committed)",
         overrides: &[],
         methods: BOTH,
-        hocbf: Some(Plan { overrides: &[], methods: BOTH }),
+        hocbf: OnHocbf::Same,
     },
     Row {
         name: "crash-time-to-go",
         what: "the earlier crash cost: 50 plus the crash point's step cost until the time limit",
         overrides: &["reward.crash_cost=time_to_go", "reward.crash_penalty=50.0"],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "no-walls",
         what: "no arena-wall CBF rows",
         overrides: &["filter.arena_walls=false"],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "single-critic",
@@ -89,56 +102,56 @@ const ROWS: &[Row] = &[
             "training.policy_delay=1",
         ],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "unmasked-rollout",
         what: "the paper's J_H rollout: no termination masks, no safety term",
         overrides: &["training.rollout_masks=false", "training.safety_weight=0.0"],
         methods: &[Method::Amcbf],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "no-slope-bound",
         what: "class-K networks without the slope bound",
         overrides: &["class_k.max_slope=none"],
         methods: &[Method::Amcbf],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "random-class-k-init",
         what: "class-K networks as drawn (not matched to the linear gain)",
         overrides: &["class_k.init=random"],
         methods: &[Method::Amcbf],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "no-filter-margin",
         what: "the filter enforces h >= 0 (no margin)",
         overrides: &["filter.margin=0.0"],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "world-frame",
         what: "world-frame, unscaled observations",
         overrides: &["observation.frame=world"],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "ou-noise",
         what: "OU exploration noise (sigma 0.3, theta 0.15)",
         overrides: &["training.noise={kind=\"ou\",sigma=0.3,theta=0.15}"],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "update-every-2",
         what: "one update every 2 environment steps",
         overrides: &["training.update_every=2"],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "paper-exact",
@@ -152,28 +165,28 @@ const ROWS: &[Row] = &[
             "training.noise={kind=\"ou\",sigma=0.3,theta=0.15}",
         ],
         methods: BOTH,
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "linear-gain-0.3",
         what: "the linear baseline with kappa = 0.3 h",
         overrides: &["class_k.linear_gains=[0.3]"],
         methods: &[Method::Linear],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "linear-gain-2",
         what: "the linear baseline with kappa = 2 h",
         overrides: &["class_k.linear_gains=[2.0]"],
         methods: &[Method::Linear],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "linear-gain-3",
         what: "the linear baseline with kappa = 3 h",
         overrides: &["class_k.linear_gains=[3.0]"],
         methods: &[Method::Linear],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "linear-gain-5",
@@ -182,14 +195,14 @@ const ROWS: &[Row] = &[
         // networks to apply to.
         overrides: &["class_k.linear_gains=[5.0]", "class_k.max_slope=none"],
         methods: &[Method::Linear],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
     Row {
         name: "slope-bound-2",
         what: "the class-K slope bound at 2 (AM-CBF, and linear-max at that bound; on feasibility the networks start at gains (1, 1), below the bound)",
         overrides: &["class_k.max_slope=2.0"],
         methods: SLOPE,
-        hocbf: Some(Plan {
+        hocbf: OnHocbf::Own(Plan {
             overrides: &["class_k.max_slope=2.0", "class_k.linear_gains=[1.0, 1.0]"],
             methods: SLOPE,
         }),
@@ -199,7 +212,7 @@ const ROWS: &[Row] = &[
         what: "linear-max at the bound 5 (AM-CBF at it: the default row of the first-order car; on feasibility, whose bound is 10, AM-CBF too, its networks starting at gains (1, 1))",
         overrides: &[],
         methods: &[Method::LinearMax],
-        hocbf: Some(Plan {
+        hocbf: OnHocbf::Own(Plan {
             overrides: &["class_k.max_slope=5.0", "class_k.linear_gains=[1.0, 1.0]"],
             methods: SLOPE,
         }),
@@ -209,7 +222,7 @@ const ROWS: &[Row] = &[
         what: "the class-K slope bound at 10 (AM-CBF, and linear-max at that bound; on feasibility the scenario's bound: linear-max only, AM-CBF at it is the default row)",
         overrides: &["class_k.max_slope=10.0"],
         methods: SLOPE,
-        hocbf: Some(Plan {
+        hocbf: OnHocbf::Own(Plan {
             overrides: &[],
             methods: &[Method::LinearMax],
         }),
@@ -219,47 +232,35 @@ const ROWS: &[Row] = &[
         what: "the class-K slope bound at 20 (AM-CBF, and linear-max at that bound)",
         overrides: &["class_k.max_slope=20.0"],
         methods: SLOPE,
-        hocbf: Some(Plan {
-            overrides: &["class_k.max_slope=20.0"],
-            methods: SLOPE,
-        }),
+        hocbf: OnHocbf::Same,
     },
     Row {
         name: "h0",
         what: "AM-CBF with H = 0 (amcbf-h0)",
         overrides: &[],
         methods: &[Method::AmcbfH0],
-        hocbf: Some(Plan {
-            overrides: &[],
-            methods: &[Method::AmcbfH0],
-        }),
+        hocbf: OnHocbf::Same,
     },
     Row {
         name: "horizon-1",
         what: "AM-CBF with H = 1 (the horizon sweep: H = 0 is `h0`, 3 the default row)",
         overrides: &["training.horizon=1"],
         methods: &[Method::Amcbf],
-        hocbf: Some(Plan {
-            overrides: &["training.horizon=1"],
-            methods: &[Method::Amcbf],
-        }),
+        hocbf: OnHocbf::Same,
     },
     Row {
         name: "horizon-10",
         what: "AM-CBF with H = 10",
         overrides: &["training.horizon=10"],
         methods: &[Method::Amcbf],
-        hocbf: Some(Plan {
-            overrides: &["training.horizon=10"],
-            methods: &[Method::Amcbf],
-        }),
+        hocbf: OnHocbf::Same,
     },
     Row {
         name: "discrete",
         what: "AM-CBF with the discrete-time CBF condition (kappa(h) = gamma(h) h / dt, gamma in (0, 1): the limit 1/dt is the definition, not a tuned bound; compare slope-bound-10's linear-max at dt = 0.1)",
         overrides: &["class_k.form=\"discrete\""],
         methods: &[Method::Amcbf],
-        hocbf: None,
+        hocbf: OnHocbf::Skip,
     },
 ];
 
