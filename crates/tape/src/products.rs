@@ -55,7 +55,7 @@ impl Scratch32 {
             mats.remove(&(role, r, c))
                 .unwrap_or_else(|| padded_zeros32(r, c))
         };
-        let (ta, tb) = (stored(a), stored(b));
+        let ((ta, a_t), (tb, b_t)) = (stored(a), stored(b));
         let (mut sa, mut sb) = (
             take(Role::Lhs, ta.nrows(), ta.ncols()),
             take(Role::Rhs, tb.nrows(), tb.ncols()),
@@ -64,16 +64,7 @@ impl Scratch32 {
         narrow(sa.as_mut(), ta);
         narrow(sb.as_mut(), tb);
         // The stored matrix or its transpose, as the factor was given.
-        let fa = if col_major(a) {
-            sa.as_ref()
-        } else {
-            sa.as_ref().transpose()
-        };
-        let fb = if col_major(b) {
-            sb.as_ref()
-        } else {
-            sb.as_ref().transpose()
-        };
+        let (fa, fb) = (as_given(sa.as_ref(), a_t), as_given(sb.as_ref(), b_t));
         matmul(out.as_mut(), Accum::Replace, fa, fb, 1.0f32, Par::Seq);
         for j in 0..dst.ncols() {
             let src = out.col_as_slice(j);
@@ -87,18 +78,23 @@ impl Scratch32 {
     }
 }
 
-/// Whether `m` is stored column by column (unit row stride).
-fn col_major(m: MatRef<'_, f64>) -> bool {
-    m.row_stride() == 1 || m.nrows() <= 1
+/// The matrix as it lies in memory and whether `m` is its transpose: `m` itself when stored
+/// column by column (unit row stride), else its transpose (a transposed view of a column-major
+/// matrix, as the backward products pass them).
+fn stored(m: MatRef<'_, f64>) -> (MatRef<'_, f64>, bool) {
+    if m.row_stride() == 1 || m.nrows() <= 1 {
+        (m, false)
+    } else {
+        (m.transpose(), true)
+    }
 }
 
-/// The matrix as it lies in memory: `m` itself when column-major, else its transpose (a
-/// transposed view of a column-major matrix, as the backward products pass them).
-fn stored(m: MatRef<'_, f64>) -> MatRef<'_, f64> {
-    if col_major(m) {
-        m
-    } else {
+/// `m`, or its transpose when the factor was given transposed.
+fn as_given(m: MatRef<'_, f32>, transposed: bool) -> MatRef<'_, f32> {
+    if transposed {
         m.transpose()
+    } else {
+        m
     }
 }
 
