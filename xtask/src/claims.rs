@@ -6,7 +6,9 @@
 
 use std::collections::BTreeMap;
 
-use amcbf_ddpg::Method::{self, Amcbf, AmcbfH0, Linear, LinearMax, LinearTuned, Nominal, Shielded};
+use amcbf_ddpg::Method::{
+    self, Amcbf, AmcbfCtx, AmcbfH0, Linear, LinearMax, LinearTuned, Nominal, Shielded,
+};
 
 use crate::experiment::Experiment;
 use crate::metric::Metric;
@@ -224,6 +226,27 @@ fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 4] {
     ]
 }
 
+/// With `amcbf-ctx` in the study: "the contextual class-K function helps", its `metric` above
+/// AM-CBF's, paired by seed (the claim `{e}.context`).
+fn context_helps(e: Experiment, m: &Methods, metric: Metric) -> Option<Claim> {
+    if !m.contains_key(&AmcbfCtx) {
+        return None;
+    }
+    let evals = eval_map(m);
+    let (v, p) = difference(&evals, (AmcbfCtx, Amcbf), metric, true, 0.0);
+    let pair = "amcbf-ctx - amcbf";
+    Some(Claim::new(
+        format!("{e}.context"),
+        &format!(
+            "A context helps the class-K function: the {metric} of amcbf-ctx (its last function \
+             gated by the approach speed) is above AM-CBF's, paired by seed"
+        ),
+        v,
+        describe(&format!("{metric} {pair}"), &p),
+        named(vec![(pair, p)]),
+    ))
+}
+
 /// Every method's evaluation metrics.
 fn eval_map(methods: &Methods) -> BTreeMap<Method, Metrics> {
     methods.iter().map(|(m, s)| (*m, s.eval.clone())).collect()
@@ -276,6 +299,7 @@ pub(crate) fn evaluate(
                 named(vec![("path amcbf - linear", p)]),
             ));
             claims.extend(the_ideas(e, methods, Metric::MeanReturn));
+            claims.extend(context_helps(e, methods, Metric::MeanReturn));
         }
         Experiment::Stability => {
             let (vn, en) = level(&m, Nominal, Metric::TrappedRate, true, th.trap);
@@ -297,6 +321,7 @@ pub(crate) fn evaluate(
                 named(vec![("success amcbf - linear", pl), ("success amcbf - nominal", pn)]),
             ));
             claims.extend(the_ideas(e, methods, Metric::SuccessRate));
+            claims.extend(context_helps(e, methods, Metric::SuccessRate));
         }
         Experiment::Feasibility => {
             // Episodes that met an infeasible QP or a collision, per seed.
@@ -321,6 +346,7 @@ pub(crate) fn evaluate(
                 named(vec![("infeasible + collision linear - amcbf", p)]),
             ));
             claims.extend(the_ideas(e, methods, Metric::SuccessRate));
+            claims.extend(context_helps(e, methods, Metric::SuccessRate));
         }
     }
     let all_class_k = learned

@@ -14,8 +14,8 @@ use plotters::prelude::*;
 use crate::study::Study;
 use crate::summary::Summary;
 
-/// One colour per method of [`Method::ALL`], in its order.
-const COLORS: [RGBColor; 7] = [
+/// One colour per method of [`Method::every`], in its order.
+const COLORS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
@@ -23,15 +23,20 @@ const COLORS: [RGBColor; 7] = [
     RGBColor(140, 86, 75),
     RGBColor(214, 39, 40),
     RGBColor(127, 127, 127),
+    RGBColor(23, 190, 207),
 ];
 
 fn color(m: Method) -> RGBColor {
-    COLORS[Method::ALL.iter().position(|x| *x == m).unwrap_or(0)]
+    COLORS[Method::every().position(|x| x == m).unwrap_or(0)]
 }
 
-/// Every method that trains (all but the nominal controller), in report order.
-fn learners() -> impl Iterator<Item = Method> {
-    Method::ALL.into_iter().filter(|m| *m != Method::Nominal)
+/// Every method of the study that trains (all but the nominal controller), in report order.
+fn learners(summary: &Summary) -> impl Iterator<Item = Method> + '_ {
+    summary
+        .methods
+        .iter()
+        .copied()
+        .filter(|m| *m != Method::Nominal)
 }
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
@@ -131,7 +136,8 @@ fn plane<'a, 'b>(area: &'a Area<'b>, s: &Scenario, caption: &str) -> anyhow::Res
 
 /// Evaluation trajectories of every method (seed 0), with infeasible steps and collisions marked.
 fn trajectories(path: &Path, e: &str, s: &Scenario, study: &Study) -> anyhow::Result<()> {
-    let per: Vec<(Method, &[EpisodeRecord])> = Method::ALL
+    let per: Vec<(Method, &[EpisodeRecord])> = study
+        .methods
         .iter()
         .map(|&m| (m, study.episodes(e, m, 0)))
         .collect();
@@ -251,7 +257,7 @@ fn returns(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
-    for m in learners() {
+    for m in learners(summary) {
         let per_seed = &summary.method(e, m).training_returns;
         let len = per_seed.iter().map(Vec::len).min().unwrap_or(0);
         if len == 0 {
@@ -309,7 +315,7 @@ fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     area.fill(&WHITE).map_err(err)?;
     let mut curves = Vec::new();
     let mut last = 1.0f64;
-    for m in learners() {
+    for m in learners(summary) {
         let per_seed = &summary.method(e, m).learning_curve;
         let episodes: Vec<f64> = per_seed
             .first()

@@ -68,6 +68,10 @@ enum Command {
         /// Only these experiments (comma-separated: optimality, stability, feasibility).
         #[arg(long, value_delimiter = ',', value_enum)]
         only: Option<Vec<experiment::Experiment>>,
+        /// Methods beyond the study's seven to run beside them (comma-separated; today
+        /// `amcbf-ctx`, the contextual class-K function), with their rows in the report.
+        #[arg(long, value_delimiter = ',', value_parser = extra_method)]
+        with: Vec<amcbf_ddpg::Method>,
         /// Parallel runs (default: all cores).
         #[arg(long)]
         jobs: Option<usize>,
@@ -282,6 +286,26 @@ where
 #[error("{0}")]
 pub struct Refused(pub String);
 
+/// A method of [`amcbf_ddpg::Method::EXTRA`] by name (the value of `reproduce --with`).
+fn extra_method(name: &str) -> Result<amcbf_ddpg::Method, String> {
+    use amcbf_ddpg::Method;
+    let extra = || {
+        Method::EXTRA
+            .iter()
+            .map(|m| m.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match Method::parse(name) {
+        Some(m) if Method::EXTRA.contains(&m) => Ok(m),
+        Some(_) => Err(format!(
+            "`{name}` is one of the study's methods already; --with takes {}",
+            extra()
+        )),
+        None => Err(format!("unknown method `{name}`; --with takes {}", extra())),
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<bool> {
     // Tracing events (one per training episode) go to stderr when RUST_LOG asks for them.
     let _ = tracing_subscriber::fmt()
@@ -294,6 +318,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             quick,
             seeds,
             only,
+            with,
             jobs,
             out,
             set,
@@ -334,6 +359,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 quick,
                 seeds,
                 only,
+                with,
                 jobs,
                 out,
                 overrides: set,

@@ -36,7 +36,7 @@ pub(crate) fn render(
             provenance.command,
             env!("CARGO_PKG_VERSION"),
             experiments.len(),
-            Method::ALL.len(),
+            study.methods.len(),
             study.seeds,
         ),
     );
@@ -60,6 +60,9 @@ pub(crate) fn render(
     }
     push(&mut r, "## Set-up\n");
     push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (TD3 through the filter with the fixed linear class-K at the scenario's gains), `linear-max` (the same with the linear class-K at the slope bound, the most AM-CBF's networks can become), `linear-tuned` (the same at the gains `cargo xtask tune` picked on the tuning split, `linear-tuned.toml`), `shielded` (TD3 with the filter as part of the environment: the critic scores the proposed action and nothing is differentiated through the QP; linear gains), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
+    if study.methods.contains(&Method::AmcbfCtx) {
+        push(&mut r, "Beyond the paper, asked for with `--with amcbf-ctx`: `amcbf-ctx`, AM-CBF whose last class-K function (`kappa`, or `alpha_2` of the HOCBF) is `g(c) k(h)`, a learned gate `g` in (0, 1) of the obstacle's approach speed `c` along the barrier's normal (on the first-order car that of the proposed action, on the second-order car the car's own) times a class-K network; monotone in `h` with `kappa(0; c) = 0` for every `c` by construction.\n");
+    }
     push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | tuned gains | eval episodes |");
     push(
         &mut r,
@@ -89,7 +92,8 @@ pub(crate) fn render(
             &mut r,
             &format!(
                 "| metric | {} |",
-                Method::ALL
+                study
+                    .methods
                     .iter()
                     .map(|m| m.name())
                     .collect::<Vec<_>>()
@@ -98,16 +102,18 @@ pub(crate) fn render(
         );
         push(
             &mut r,
-            &format!("| --- |{}", " --- |".repeat(Method::ALL.len())),
+            &format!("| --- |{}", " --- |".repeat(study.methods.len())),
         );
         for metric in Metric::TABLE {
-            let row: Vec<String> = Method::ALL
+            let row: Vec<String> = study
+                .methods
                 .iter()
                 .map(|&m| summary.method(e, m).eval[&metric].cell())
                 .collect();
             push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
         }
-        let ends: Vec<String> = Method::ALL
+        let ends: Vec<String> = study
+            .methods
             .iter()
             .filter(|&&m| m != Method::Nominal)
             .map(|&m| {
@@ -227,7 +233,7 @@ fn generalisation(r: &mut String, e: &str, study: &Study, summary: &Summary) {
         " --- |".repeat(COLUMNS.len())
     ));
     for v in names {
-        for m in Method::ALL {
+        for &m in &study.methods {
             let a = &summary.experiments[e].generalisation[v][&m];
             let cells: Vec<String> = COLUMNS.iter().map(|k| a[k].cell()).collect();
             r.push_str(&format!("| {v} | {} | {} |\n", m.name(), cells.join(" | ")));

@@ -58,6 +58,8 @@ pub(crate) struct Options {
     pub(crate) quick: bool,
     pub(crate) seeds: u64,
     pub(crate) only: Option<Vec<Experiment>>,
+    /// Methods of [`Method::EXTRA`] run beside [`Method::ALL`].
+    pub(crate) with: Vec<Method>,
     pub(crate) jobs: Option<usize>,
     pub(crate) out: PathBuf,
     /// Scenario overrides `key=value`, applied to every experiment.
@@ -80,6 +82,10 @@ impl Options {
         if let Some(only) = &self.only {
             let names: Vec<&str> = only.iter().map(|e| e.name()).collect();
             c.push_str(&format!(" --only {}", names.join(",")));
+        }
+        if !self.with.is_empty() {
+            let names: Vec<&str> = self.with.iter().map(|m| m.name()).collect();
+            c.push_str(&format!(" --with {}", names.join(",")));
         }
         for o in &self.overrides {
             c.push_str(&format!(" --set {o}"));
@@ -117,7 +123,7 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
             with.extend(overrides.iter().cloned());
             RunSpec::new(&file, &with, Method::Nominal, 0, opts.out.clone())?
         };
-        for method in Method::ALL {
+        for method in Method::ALL.into_iter().chain(opts.with.iter().copied()) {
             let spec = if method == Method::LinearTuned {
                 &tuned
             } else {
@@ -172,7 +178,7 @@ fn expected_cost(spec: &RunSpec) -> f64 {
         return 0.0;
     }
     let steps = (t.episodes * s.episode.max_steps) as f64 / t.update_every.max(1) as f64;
-    let horizon = if spec.method == Method::Amcbf {
+    let horizon = if spec.method.multi_step() {
         t.horizon
     } else {
         0
@@ -333,7 +339,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         "reproduce: {} runs ({} experiments x {} methods x {} seeds; {}) in {wall:.1} s on {jobs} jobs; {held} of {} claims; report: {}",
         all.len(),
         study.experiments.len(),
-        Method::ALL.len(),
+        study.methods.len(),
         opts.seeds,
         counts.line(),
         claims.len(),
@@ -364,7 +370,7 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         "report: {} runs ({} experiments x {} methods x {} seeds); {held} of {} claims; report: {}",
         study.runs.len(),
         study.experiments.len(),
-        Method::ALL.len(),
+        study.methods.len(),
         study.seeds,
         claims.len(),
         out.join("report.md").display()
@@ -405,7 +411,7 @@ fn summary_csv(summary: &Summary, experiments: &[String]) -> String {
     let mut csv = String::from("experiment,method,metric,mean,std,per_seed\n");
     let fmt = |v: &Option<f64>| v.map_or(String::new(), |x| x.to_string());
     for e in experiments {
-        for m in Method::ALL {
+        for &m in &summary.methods {
             for metric in Metric::TABLE {
                 let a = &summary.method(e, m).eval[&metric];
                 let per: Vec<String> = a.per_seed.iter().map(fmt).collect();

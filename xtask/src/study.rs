@@ -23,6 +23,9 @@ use crate::thresholds::ThresholdsSource;
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
 pub(crate) struct Study {
     pub(crate) experiments: Vec<String>,
+    /// [`Method::ALL`], and the methods of [`Method::EXTRA`] the runs hold (every experiment
+    /// must then have them).
+    pub(crate) methods: Vec<Method>,
     pub(crate) seeds: u64,
     /// The scenario of each experiment (after overrides; the same for all its runs).
     pub(crate) scenarios: BTreeMap<String, Scenario>,
@@ -40,7 +43,7 @@ impl Study {
         }
         // The paper's experiments in report order, then scenarios of one's own by name.
         let order = |e: &str| Experiment::of_name(e).map_or(usize::MAX, |x| x as usize);
-        let method_order = |m: Method| Method::ALL.iter().position(|x| *x == m);
+        let method_order = |m: Method| Method::every().position(|x| x == m);
         runs.sort_by(|a, b| {
             let (a, b) = (&a.manifest, &b.manifest);
             (
@@ -81,6 +84,9 @@ impl Study {
             runs.iter().map(|r| r.manifest.experiment.clone()).collect();
         experiments.dedup();
         let seeds = runs.iter().map(|r| r.manifest.seed).max().unwrap_or(0) + 1;
+        let methods: Vec<Method> = Method::every()
+            .filter(|m| Method::ALL.contains(m) || runs.iter().any(|r| r.manifest.method == *m))
+            .collect();
         let mut scenarios = BTreeMap::new();
         let mut variants = BTreeMap::new();
         for e in &experiments {
@@ -89,7 +95,7 @@ impl Study {
                 .find(|r| &r.manifest.experiment == e)
                 .expect("an experiment has runs");
             let names: Vec<String> = first.variants.iter().map(|v| v.name.clone()).collect();
-            for m in Method::ALL {
+            for &m in &methods {
                 for seed in 0..seeds {
                     let Some(r) = runs.iter().find(|r| {
                         &r.manifest.experiment == e
@@ -157,6 +163,7 @@ impl Study {
         }
         Ok(Self {
             experiments,
+            methods,
             seeds,
             scenarios,
             variants,
@@ -195,7 +202,7 @@ impl Study {
         let seeds = 0..self.seeds;
         for e in &self.experiments {
             let mut methods = Methods::new();
-            for m in Method::ALL {
+            for &m in &self.methods {
                 let runs: Vec<&RunResult> =
                     seeds.clone().map(|s| self.run(e, m, s).result()).collect();
                 let evals: Vec<&EvalMetrics> = runs.iter().map(|r| &r.eval).collect();
@@ -225,7 +232,8 @@ impl Study {
             }
             let mut generalisation = Generalisation::new();
             for (k, v) in self.variants[e].iter().enumerate() {
-                let per_method = Method::ALL
+                let per_method = self
+                    .methods
                     .iter()
                     .map(|&m| {
                         let evals: Vec<&EvalMetrics> = seeds
@@ -237,7 +245,8 @@ impl Study {
                     .collect();
                 generalisation.insert(v.clone(), per_method);
             }
-            let filter_alone = Method::ALL
+            let filter_alone = self
+                .methods
                 .iter()
                 .filter_map(|&m| {
                     let evals: Option<Vec<&EvalMetrics>> = seeds
@@ -311,7 +320,7 @@ impl Study {
         Summary {
             class_k,
             experiments,
-            methods: Method::ALL.to_vec(),
+            methods: self.methods.clone(),
             seeds: self.seeds,
             thresholds: thresholds.clone(),
         }

@@ -499,3 +499,64 @@ fn an_unknown_experiment_is_refused_with_the_known_ones() {
     assert!(plan.find("optimality").unwrap() < first_stability, "{plan}");
     assert!(!plan.contains("feasibility"), "{plan}");
 }
+
+/// `reproduce --with amcbf-ctx` runs the contextual method beside the study's seven: its runs,
+/// its column in the report's tables and its entry in `summary.json`; a study's own method
+/// or an unknown name is refused by name.
+#[test]
+fn reproduce_with_the_contextual_method_adds_its_runs_and_rows() {
+    let out = temp("with-ctx");
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--quick",
+            "--only",
+            "optimality",
+            "--seeds",
+            "2",
+        ])
+        .args(["--with", "amcbf-ctx", "--jobs", "2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let line = String::from_utf8_lossy(&o.stdout);
+    assert!(line.contains("x 8 methods x 2 seeds"), "{line}");
+    for seed in 0..2 {
+        let run = out.join(format!("runs/optimality/amcbf-ctx/seed-{seed}"));
+        assert!(run.join("params.json").is_file(), "{}", run.display());
+    }
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let methods: Vec<&str> = summary["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m.as_str().unwrap())
+        .collect();
+    assert_eq!(methods.last(), Some(&"amcbf-ctx"), "{methods:?}");
+    let optimality = &summary["experiments"]["optimality"];
+    assert!(optimality["methods"]["amcbf-ctx"].is_object());
+    let claims = optimality["claims"].as_array().unwrap();
+    assert!(
+        claims.iter().any(|c| c["id"] == "optimality.context"),
+        "no context claim"
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("| nominal | amcbf-ctx |"),
+        "the method table has no amcbf-ctx column"
+    );
+    for (bad, says) in [("amcbf", "already"), ("amcbf-x", "unknown method")] {
+        let o = xtask()
+            .args(["reproduce", "--quick", "--with", bad, "--plan"])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(says) && err.contains("amcbf-ctx"),
+            "{bad}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}

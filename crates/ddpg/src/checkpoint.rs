@@ -41,7 +41,7 @@ impl Trainer {
             "critic": Checkpoint::of("critic", &self.critics.nets[0]),
             "critic2": self.critics.nets.get(1).map(|c| Checkpoint::of("critic", c)),
             "class_k": match &self.policy.kappa {
-                Kappa::Network(_) | Kappa::Discrete(_) => serde_json::to_value(Checkpoint::of("class_k", &self.policy.kappa)).expect("serialises"),
+                Kappa::Network(_) | Kappa::Discrete(_) | Kappa::Contextual { .. } => serde_json::to_value(Checkpoint::of("class_k", &self.policy.kappa)).expect("serialises"),
                 Kappa::Linear(f) => serde_json::json!({ "linear_gains": f.iter().map(|k| k.gain).collect::<Vec<_>>() }),
             },
         })

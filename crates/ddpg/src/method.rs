@@ -10,6 +10,13 @@ pub enum Method {
     #[serde(rename = "amcbf")]
     #[cfg_attr(feature = "clap", value(name = "amcbf"))]
     Amcbf,
+    /// AM-CBF with a contextual class-K function (beyond the paper, issue 23): the last function
+    /// is `g(c) k(h)`, `g` in `(0, 1)` a learned gate of the obstacle's approach speed `c`;
+    /// otherwise as `amcbf`. Not in [`Method::ALL`]: a study runs it when asked
+    /// (`reproduce --with amcbf-ctx`).
+    #[serde(rename = "amcbf-ctx")]
+    #[cfg_attr(feature = "clap", value(name = "amcbf-ctx"))]
+    AmcbfCtx,
     /// Learned class-K, single-step training (`H = 0`): the ablation of the multi-step idea.
     #[serde(rename = "amcbf-h0")]
     #[cfg_attr(feature = "clap", value(name = "amcbf-h0"))]
@@ -54,10 +61,20 @@ impl Method {
         Method::Nominal,
     ];
 
+    /// The methods a study may add to [`Method::ALL`] on request.
+    pub const EXTRA: [Method; 1] = [Method::AmcbfCtx];
+
+    /// Every method there is: [`Method::ALL`], then [`Method::EXTRA`] (the order of reports and
+    /// figures).
+    pub fn every() -> impl Iterator<Item = Method> {
+        Self::ALL.into_iter().chain(Self::EXTRA)
+    }
+
     /// The method's name in files and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Method::Amcbf => "amcbf",
+            Method::AmcbfCtx => "amcbf-ctx",
             Method::AmcbfH0 => "amcbf-h0",
             Method::Linear => "linear",
             Method::Nominal => "nominal",
@@ -69,7 +86,7 @@ impl Method {
 
     /// Parses a method name.
     pub fn parse(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|m| m.name() == name)
+        Self::every().find(|m| m.name() == name)
     }
 
     /// Whether the learner's model passes its actions through the filter (the critic scores
@@ -80,6 +97,17 @@ impl Method {
 
     /// Whether the class-K functions are learned.
     pub fn learns_class_k(self) -> bool {
-        matches!(self, Method::Amcbf | Method::AmcbfH0)
+        matches!(self, Method::Amcbf | Method::AmcbfCtx | Method::AmcbfH0)
+    }
+
+    /// Whether the method trains with the scenario's multi-step horizon `H` (`J_H`); the others
+    /// use `H = 0`.
+    pub fn multi_step(self) -> bool {
+        matches!(self, Method::Amcbf | Method::AmcbfCtx)
+    }
+
+    /// Whether the last class-K function takes a context (`amcbf-ctx`).
+    pub fn contextual(self) -> bool {
+        self == Method::AmcbfCtx
     }
 }

@@ -69,9 +69,10 @@ impl RunConfig {
 
     /// The horizon `H` of the method.
     pub fn horizon(&self) -> usize {
-        match self.method {
-            Method::Amcbf => self.scenario.training.horizon,
-            _ => 0,
+        if self.method.multi_step() {
+            self.scenario.training.horizon
+        } else {
+            0
         }
     }
 }

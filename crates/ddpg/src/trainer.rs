@@ -92,6 +92,7 @@ impl Trainer {
         let controls = s.control_dim();
         let mut critics = vec![Critic::new(obs_dim, controls, &t.hidden, &mut rng)?];
         let kappa = match cfg.method {
+            m if m.contextual() => s.class_k_contextual(&mut rng)?,
             m if m.learns_class_k() => s.class_k_networks(&mut rng)?,
             Method::LinearMax => {
                 let bound = s.class_k.max_slope.ok_or_else(|| TrainError::Setting {

@@ -473,3 +473,50 @@ fn f32_products_change_the_learner_deterministically() {
         .fold(0.0, f64::max);
     assert!(gap < 1e-3, "f32 run {gap} away from the f64 run");
 }
+
+/// `amcbf-ctx` on both cars: its gate is trained (its weights move from the constant start, so
+/// the context reaches the gradient through the filter and `J_H`), the run is the same bit for
+/// bit twice, and a run resumed from a checkpoint ends identical to the uninterrupted one.
+#[test]
+fn the_contextual_gate_learns_deterministically_and_resumes_exactly() {
+    let dir = std::env::temp_dir().join(format!("amcbf-ddpg-ctx-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for name in ["optimality", "feasibility"] {
+        let mut s = tiny(name);
+        s.training.warmup_steps = 100;
+        let start = trainer(&s, Method::AmcbfCtx, 7);
+        let gate = |t: &Trainer| t.kappa().gate().expect("a gate").params().to_vec();
+        let gate0 = gate(&start);
+        let mut straight = trainer(&s, Method::AmcbfCtx, 7);
+        straight.train(4, &mut |_| {});
+        assert!(
+            straight.output().updates > 50,
+            "{name}: {}",
+            straight.output().updates
+        );
+        assert_ne!(gate(&straight), gate0, "{name}: the gate did not move");
+        let ck = dir.join(format!("{name}.json"));
+        let mut first = trainer(&s, Method::AmcbfCtx, 7);
+        first.train(2, &mut |_| {});
+        first.save_checkpoint(&ck).unwrap();
+        drop(first);
+        let cfg = RunConfig {
+            scenario: s.clone(),
+            method: Method::AmcbfCtx,
+            seed: 7,
+        };
+        let mut resumed = Trainer::resume(cfg, &ck).unwrap();
+        resumed.train(2, &mut |_| {});
+        assert_eq!(
+            serde_json::to_string(&resumed.params_json()).unwrap(),
+            serde_json::to_string(&straight.params_json()).unwrap(),
+            "{name}"
+        );
+        assert_eq!(
+            resumed.output().episodes,
+            straight.output().episodes,
+            "{name}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

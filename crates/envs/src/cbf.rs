@@ -28,6 +28,8 @@ pub(crate) trait RowArith {
     fn class_k(&mut self, i: usize, z: &Self::V) -> (Self::V, Self::V);
     /// `alpha_i(z)` alone (the same values as the first part of `class_k`).
     fn class_k_value(&mut self, i: usize, z: &Self::V) -> Self::V;
+    /// The last function's context gate `g(c)`, or `None` when the functions take no context.
+    fn gate(&mut self, c: &Self::V) -> Option<Self::V>;
 }
 
 /// The terms of a group of barriers that enter the right-hand side.
@@ -38,17 +40,25 @@ pub(crate) enum Terms<V> {
     Second { h: V, hdot: V, lf2_h: V },
 }
 
-/// The right-hand sides of a group of CBF rows (see the module docs).
-pub(crate) fn rhs<A: RowArith>(a: &mut A, terms: Terms<A::V>) -> A::V {
+/// The right-hand sides of a group of CBF rows (see the module docs). With a context `c` (one
+/// value a barrier) and contextual functions, the last function (`kappa`, or `alpha_2`) is
+/// `g(c)` times its network: `kappa(h; c) = g(c) k(h)`.
+pub(crate) fn rhs<A: RowArith>(a: &mut A, terms: Terms<A::V>, c: Option<&A::V>) -> A::V {
+    let gated = |a: &mut A, k: A::V| match c.and_then(|c| a.gate(c)) {
+        Some(g) => a.mul(&g, &k),
+        None => k,
+    };
     match terms {
         Terms::First { h, lf_h } => {
             let kappa = a.class_k_value(0, &h);
+            let kappa = gated(a, kappa);
             a.add(&lf_h, &kappa)
         }
         Terms::Second { h, hdot, lf2_h } => {
             let (a1, a1_slope) = a.class_k(0, &h);
             let psi = a.add(&hdot, &a1);
             let a2 = a.class_k_value(1, &psi);
+            let a2 = gated(a, a2);
             let damp = a.mul(&a1_slope, &hdot);
             let s = a.add(&lf2_h, &damp);
             a.add(&s, &a2)
@@ -82,6 +92,9 @@ impl RowArith for Plain<'_> {
     fn class_k_value(&mut self, i: usize, z: &Vec<f64>) -> Vec<f64> {
         self.0.value(i, z)
     }
+    fn gate(&mut self, c: &Vec<f64>) -> Option<Vec<f64>> {
+        self.0.gate().map(|g| g.values(c))
+    }
 }
 
 /// The terms of a group, each made by `term(t)` from its index `t` in a barrier's terms.
@@ -107,11 +120,13 @@ pub(crate) fn plain_terms(kind: SystemKind, flat: &[f64], count: usize) -> Terms
 }
 
 /// Tape arithmetic: a `1 x (count B)` row, the barriers side by side, with the group's class-K
-/// functions and their variables (one slice a function, see [`Kappa::split`]).
+/// functions and their variables (one slice a function, see [`Kappa::split`], and the gate's,
+/// see [`Kappa::gate_vars`]).
 pub(crate) struct OnTape<'t, 'a> {
     pub tape: &'t mut Tape,
     pub kappa: &'a Kappa,
     pub vars: &'a [&'a [Var]],
+    pub gate_vars: &'a [Var],
 }
 
 impl RowArith for OnTape<'_, '_> {
@@ -129,6 +144,10 @@ impl RowArith for OnTape<'_, '_> {
     fn class_k_value(&mut self, i: usize, z: &Var) -> Var {
         let vars = self.vars.get(i).copied().unwrap_or(&[]);
         self.kappa.get(i).eval(self.tape, vars, *z)
+    }
+    fn gate(&mut self, c: &Var) -> Option<Var> {
+        let gate = self.kappa.gate()?;
+        Some(gate.on_tape(self.tape, self.gate_vars, *c))
     }
 }
 

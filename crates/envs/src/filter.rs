@@ -50,6 +50,21 @@ pub struct SafetyFilter {
     relax: Relaxation,
 }
 
+/// The smallest barrier-gradient norm an approach speed divides by (the gradient vanishes only
+/// at an obstacle's centre, far inside it).
+const NORMAL_FLOOR: f64 = 1e-9;
+
+/// A group of barriers on the tape: their terms (`per count x B`), class-K functions and
+/// variables, and the context of contextual functions (`1 x (count B)`).
+struct Group<'a> {
+    terms: Var,
+    count: usize,
+    kappa: &'a Kappa,
+    vars: &'a [&'a [Var]],
+    gate_vars: &'a [Var],
+    context: Option<Var>,
+}
+
 /// The filter's constraint rows at one state: `G u <= h`.
 #[allow(non_snake_case)]
 pub struct Rows {
@@ -119,8 +134,10 @@ impl SafetyFilter {
     }
 
     /// The CBF rows at state `x`: first order `-L_g h u <= L_f h + kappa(h)`; second order
-    /// `-L_g L_f h u <= L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`.
-    pub fn rows(&self, x: &[f64], kappa: &Kappa) -> Rows {
+    /// `-L_g L_f h u <= L_f^2 h + alpha_1'(h) hdot + alpha_2(hdot + alpha_1(h))`. Contextual
+    /// functions ([`Kappa::Contextual`]) see each obstacle's approach speed (see
+    /// [`SafetyFilter::filter`]), which on the first-order car is that of the proposed `u_rl`.
+    pub fn rows(&self, x: &[f64], u_rl: &[f64], kappa: &Kappa) -> Rows {
         let (k, nw) = (self.barriers.len(), self.walls.len());
         let per = terms_per_obstacle(self.kind);
         let mut terms = vec![0.0; per * (k + nw)];
@@ -129,12 +146,82 @@ impl SafetyFilter {
         Wall::terms_of_all(&self.walls, &self.car, self.kind, x, wall_terms, None);
         let off = control_offset(self.kind);
         let g = Mat::from_fn(k + nw, self.controls, |r, j| -terms[r * per + off + j]);
-        let mut h = rhs(&mut Plain(kappa), plain_terms(self.kind, &terms, k));
+        let context = kappa
+            .gate()
+            .map(|_| self.approach_speeds(&terms[..per * k], u_rl));
+        let mut h = rhs(
+            &mut Plain(kappa),
+            plain_terms(self.kind, &terms, k),
+            context.as_ref(),
+        );
         h.extend(rhs(
             &mut Plain(&self.wall_kappa),
             plain_terms(self.kind, &terms[per * k..], nw),
+            None,
         ));
         Rows { G: g, h }
+    }
+
+    /// Each obstacle's approach speed along its barrier's normal, from its terms (`per` a
+    /// barrier): `-c . u_rl / |c|` on the first-order car (`c = L_g h`, whose norm is `|grad_p
+    /// h|`: the speed at which the proposed action closes on the obstacle), `-hdot / |c|` on the
+    /// second-order car (`c = L_g L_f h`: the speed at which the car closes on it now). Scalars
+    /// of the car relative to the obstacle: the same for congruent tasks.
+    fn approach_speeds(&self, terms: &[f64], u_rl: &[f64]) -> Vec<f64> {
+        let per = terms_per_obstacle(self.kind);
+        let off = control_offset(self.kind);
+        terms
+            .chunks(per)
+            .map(|t| {
+                let c = &t[off..off + self.controls];
+                let norm = c
+                    .iter()
+                    .map(|v| v * v)
+                    .sum::<f64>()
+                    .sqrt()
+                    .max(NORMAL_FLOOR);
+                let closing = match self.kind {
+                    SystemKind::FirstOrder => -c.iter().zip(u_rl).map(|(c, u)| c * u).sum::<f64>(),
+                    SystemKind::SecondOrder => -t[1],
+                };
+                closing / norm
+            })
+            .collect()
+    }
+
+    /// [`SafetyFilter::approach_speeds`] on the tape: `1 x (k B)`, the obstacles side by side
+    /// as [`tape_terms`] lays them out.
+    fn approach_speeds_on_tape(&self, tape: &mut Tape, terms: Var, u_rl: Var, k: usize) -> Var {
+        let per = terms_per_obstacle(self.kind);
+        let off = control_offset(self.kind);
+        let rows = |j: usize| (0..k).map(|o| o * per + j).collect::<Vec<usize>>();
+        let mut closing = None;
+        let mut norm2 = None;
+        for j in 0..self.controls {
+            let c = tape.rows_side_by_side(terms, &rows(off + j));
+            let c2 = tape.square(c);
+            norm2 = Some(match norm2 {
+                Some(n) => tape.add(n, c2),
+                None => c2,
+            });
+            if self.kind == SystemKind::FirstOrder {
+                let u = tape.rows_side_by_side(u_rl, &vec![j; k]);
+                let cu = tape.mul(c, u);
+                closing = Some(match closing {
+                    Some(s) => tape.add(s, cu),
+                    None => cu,
+                });
+            }
+        }
+        let closing = match closing {
+            Some(s) => s,
+            None => tape.rows_side_by_side(terms, &rows(1)),
+        };
+        let closing = tape.neg(closing);
+        let norm = tape.sqrt(norm2.expect("the car has controls"));
+        let norm = tape.clamp(norm, NORMAL_FLOOR, f64::INFINITY);
+        let inv = tape.recip(norm);
+        tape.mul(closing, inv)
     }
 
     fn problem(&self, u_rl: &[f64], rows: Rows) -> Option<QpProblem> {
@@ -151,7 +238,7 @@ impl SafetyFilter {
     /// Filters one action at state `x`. A state or action that makes the problem invalid
     /// (non-finite values) gives the zero action with status `numerical_error`.
     pub fn filter(&mut self, x: &[f64], u_rl: &[f64], kappa: &Kappa) -> Filtered {
-        let rows = self.rows(x, kappa);
+        let rows = self.rows(x, u_rl, kappa);
         let Some(p) = self.problem(u_rl, rows) else {
             return Filtered {
                 u: vec![0.0; self.controls],
@@ -234,37 +321,66 @@ impl SafetyFilter {
             };
             let terms = barrier_terms_of(tape, obstacles, self.kind, self.car, x);
             let vars = kappa.model.split(&kappa.vars);
-            self.group_rows_on_tape(tape, terms, k, kappa.model, &vars, &mut g_rows, &mut h_rows);
+            let gate_vars = kappa.model.gate_vars(&kappa.vars).unwrap_or(&[]);
+            let context = kappa
+                .model
+                .gate()
+                .map(|_| self.approach_speeds_on_tape(tape, terms, u_rl, k));
+            let group = Group {
+                terms,
+                count: k,
+                kappa: kappa.model,
+                vars: &vars,
+                gate_vars,
+                context,
+            };
+            self.group_rows_on_tape(tape, group, &mut g_rows, &mut h_rows);
         }
         if !self.walls.is_empty() {
             let terms = wall_terms_on_tape(tape, &self.walls, self.kind, self.car, x);
-            let nw = self.walls.len();
-            let kappa = &self.wall_kappa;
-            self.group_rows_on_tape(tape, terms, nw, kappa, &[], &mut g_rows, &mut h_rows);
+            let group = Group {
+                terms,
+                count: self.walls.len(),
+                kappa: &self.wall_kappa,
+                vars: &[],
+                gate_vars: &[],
+                context: None,
+            };
+            self.group_rows_on_tape(tape, group, &mut g_rows, &mut h_rows);
         }
         let g = tape.concat_rows(&g_rows);
         let h = tape.concat_rows(&h_rows);
         qp_layer(tape, &self.batch, &spec, QpInputs { q, G: g, h, bounds })
     }
 
-    /// The CBF rows on the tape of a group of `count` barriers (the obstacles, or the walls)
-    /// from their terms (`per count x B`), appended to `g_rows` and `h_rows`.
-    #[allow(clippy::too_many_arguments)]
+    /// The CBF rows on the tape of a group of barriers (the obstacles, or the walls), appended
+    /// to `g_rows` and `h_rows`.
     fn group_rows_on_tape(
         &self,
         tape: &mut Tape,
-        terms: Var,
-        count: usize,
-        kappa: &Kappa,
-        vars: &[&[Var]],
+        group: Group<'_>,
         g_rows: &mut Vec<Var>,
         h_rows: &mut Vec<Var>,
     ) {
+        let Group {
+            terms,
+            count,
+            kappa,
+            vars,
+            gate_vars,
+            context,
+        } = group;
         let b = tape.shape(terms).1;
         let per = terms_per_obstacle(self.kind);
         let off = control_offset(self.kind);
         let group = tape_terms(tape, self.kind, terms, count);
-        let all = rhs(&mut OnTape { tape, kappa, vars }, group);
+        let mut arith = OnTape {
+            tape,
+            kappa,
+            vars,
+            gate_vars,
+        };
+        let all = rhs(&mut arith, group, context.as_ref());
         debug_assert_eq!(tape.shape(all).1, count * b);
         h_rows.push(tape.fold_row(all, count));
         let starts: Vec<usize> = (0..count).map(|o| o * per + off).collect();

@@ -37,4 +37,31 @@ impl Scenario {
         };
         Kappa::networks(self.class_k_count(), &spec, rng)
     }
+
+    /// Fresh class-K networks as [`Scenario::class_k_networks`] (the `monotone` form), the last
+    /// gated by a context ([`Kappa::contextual`], the `amcbf-ctx` method), its gate of the same
+    /// hidden sizes starting at [`GATE_START`].
+    pub fn class_k_contextual(&self, rng: &mut impl Rng) -> Result<Kappa, NetsError> {
+        let ck = &self.class_k;
+        if ck.form != ClassKForm::Monotone {
+            return Err(NetsError::Config(
+                "class_k.form: the contextual class-K function gates monotone networks; \
+                 amcbf-ctx needs form = \"monotone\""
+                    .to_string(),
+            ));
+        }
+        let start = (ck.init == ClassKInit::Gain).then_some(ck.linear_gains.as_slice());
+        let spec = NetworkSpec {
+            hidden: &ck.hidden,
+            eps: ck.eps,
+            max_slope: ck.max_slope,
+            start_gains: start,
+        };
+        Kappa::contextual(self.class_k_count(), &spec, GATE_START, rng)
+    }
 }
+
+/// Where the context gate of `amcbf-ctx` starts, `g = 0.75` for every context: the gated
+/// network then starts at `k'(0) = gain / 0.75`, room left below the slope bound on every
+/// experiment (feasibility: 6.7 under 10), and the gate can move both ways.
+pub const GATE_START: f64 = 0.75;

@@ -9,7 +9,7 @@ use amcbf_nets::{Bound, Params};
 use amcbf_qp::QpStatus;
 use amcbf_tape::{check_gradients, Mat, Tape};
 use rand::rngs::StdRng;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 
 fn load(name: &str) -> Scenario {
     Scenario::load(
@@ -19,6 +19,14 @@ fn load(name: &str) -> Scenario {
 }
 
 fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
+    check_filter_with(name, x.clone(), u_rl.clone(), false);
+    check_filter_with(name, x, u_rl, true);
+}
+
+/// [`check_filter`] with class-K networks, or (`contextual`) with the contextual functions of
+/// `amcbf-ctx` and their gate's weights redrawn, so that the approach speed (a function of
+/// `x` and, on the first-order car, of `u_RL`) enters every gradient.
+fn check_filter_with(name: &str, x: Mat<f64>, u_rl: Mat<f64>, contextual: bool) {
     let mut s = load(name);
     if s.system.kind == amcbf_envs::SystemKind::SecondOrder {
         // Random (shallow) class-K functions keep the HOCBF rows active at these states; at
@@ -26,7 +34,23 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
         s.class_k.init = amcbf_envs::ClassKInit::Random;
     }
     let filter = SafetyFilter::new(&s);
-    let kappa = s.class_k_networks(&mut StdRng::seed_from_u64(4)).unwrap();
+    let mut rng = StdRng::seed_from_u64(4);
+    let kappa = if contextual {
+        let mut kappa = s.class_k_contextual(&mut rng).unwrap();
+        let gate = kappa.gate().unwrap().params().len();
+        let all = kappa.tensors_mut();
+        let first = all.len() - gate;
+        for p in all.into_iter().skip(first) {
+            for j in 0..p.ncols() {
+                for i in 0..p.nrows() {
+                    p[(i, j)] = rng.random_range(-1.5..1.5);
+                }
+            }
+        }
+        kappa
+    } else {
+        s.class_k_networks(&mut rng).unwrap()
+    };
     let mut inputs = vec![x.clone(), u_rl.clone()];
     inputs.extend(kappa.tensors().into_iter().cloned());
     // The filter must be active (otherwise u_R = u_RL and the test says little).
@@ -56,7 +80,10 @@ fn check_filter(name: &str, x: Mat<f64>, u_rl: Mat<f64>) {
         let p = t.mul(s, w);
         t.sum(p)
     });
-    assert!(check.max_abs_error < 1e-5, "{name}: {check:?}");
+    assert!(
+        check.max_abs_error < 1e-5,
+        "{name} (contextual: {contextual}): {check:?}"
+    );
 }
 
 #[test]
@@ -112,7 +139,8 @@ fn first_order_wall_rows_gradients() {
     // Near the arena's right side (x = 4, its wall row 0.05 inside), driving out of it.
     let x = Mat::from_fn(3, 2, |i, j| [[3.9, 0.2, 0.3], [3.88, -0.5, -0.4]][j][i]);
     let u_rl = Mat::from_fn(3, 2, |i, j| [[1.0, 0.2, 0.1], [0.9, -0.3, 0.2]][j][i]);
-    check_filter("optimality", x, u_rl);
+    // The walls take no context: the class-K networks alone.
+    check_filter_with("optimality", x, u_rl, false);
 }
 
 #[test]
@@ -125,5 +153,6 @@ fn second_order_wall_rows_gradients() {
         ][j][i]
     });
     let u_rl = Mat::from_fn(3, 2, |i, j| [[0.6, 0.5, 0.1], [0.5, 0.6, 0.2]][j][i]);
-    check_filter("feasibility", x, u_rl);
+    // The walls take no context: the class-K networks alone.
+    check_filter_with("feasibility", x, u_rl, false);
 }

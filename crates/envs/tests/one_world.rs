@@ -50,7 +50,27 @@ fn kappas(s: &Scenario) -> Vec<(&'static str, Kappa)> {
             "network",
             s.class_k_networks(&mut StdRng::seed_from_u64(11)).unwrap(),
         ),
+        ("contextual", scrambled_gate(s, 12)),
     ]
+}
+
+/// The contextual functions of `amcbf-ctx` with their gate's weights redrawn (at its start the
+/// gate is constant and the context would not show).
+fn scrambled_gate(s: &Scenario, seed: u64) -> Kappa {
+    use amcbf_nets::Params;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut kappa = s.class_k_contextual(&mut rng).unwrap();
+    let gate = kappa.gate().unwrap().params().len();
+    let all = kappa.tensors_mut();
+    let first = all.len() - gate;
+    for p in all.into_iter().skip(first) {
+        for j in 0..p.ncols() {
+            for i in 0..p.nrows() {
+                p[(i, j)] = rng.random_range(-1.5..1.5);
+            }
+        }
+    }
+    kappa
 }
 
 #[test]
@@ -305,7 +325,9 @@ fn egocentric_observation_jacobian_is_exact() {
 /// Rotating a state together with its task about the arena's centre by a quarter, half and
 /// three-quarter turn (the square arena maps onto itself), and translating both with the arena,
 /// leaves the egocentric observation unchanged to 1e-12; the body frame, which sees the heading
-/// and the arena-centred position, changes.
+/// and the arena-centred position, changes. So are the obstacles' CBF right-hand sides under the
+/// contextual functions of `amcbf-ctx` (their context, the approach speed, is a scalar of the car
+/// relative to the obstacle; the action is in the car's frame on the first-order car).
 #[test]
 fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
     for name in ["optimality", "stability", "feasibility"] {
@@ -323,6 +345,7 @@ fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
         for frame in [Frame::Egocentric, Frame::Body] {
             s.observation.frame = frame;
             let mut largest: f64 = 0.0;
+            let mut rows_largest: f64 = 0.0;
             for quarter in 1..4 {
                 let psi = quarter as f64 * std::f64::consts::FRAC_PI_2;
                 let shift = [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)];
@@ -342,6 +365,8 @@ fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
                 moved.arena.x = [s.arena.x[0] + shift[0], s.arena.x[1] + shift[0]];
                 moved.arena.y = [s.arena.y[0] + shift[1], s.arena.y[1] + shift[1]];
                 let (a, b) = (Env::new(&s), Env::new(&moved));
+                let (fa, fb) = (SafetyFilter::new(&s), SafetyFilter::new(&moved));
+                let kappa = scrambled_gate(&s, 13);
                 for k in 0..50 {
                     let mut x = near_obstacle(&s, k % s.obstacles.len(), &mut rng);
                     let goal = [rng.random_range(1.5..2.5), rng.random_range(1.5..2.5), 0.7];
@@ -360,10 +385,21 @@ fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
                     for (u, v) in oa.iter().zip(&ob) {
                         largest = largest.max((u - v).abs());
                     }
+                    if frame == Frame::Egocentric {
+                        let u = random_u(&s, &mut rng);
+                        let (ra, rb) = (fa.rows(&x, &u, &kappa), fb.rows(&y, &u, &kappa));
+                        for o in 0..s.obstacles.len() {
+                            let (ha, hb) = (ra.h[o], rb.h[o]);
+                            rows_largest = rows_largest.max((ha - hb).abs() / (1.0 + ha.abs()));
+                        }
+                    }
                 }
             }
             match frame {
-                Frame::Egocentric => assert!(largest < 1e-12, "{name}: {largest:e}"),
+                Frame::Egocentric => {
+                    assert!(largest < 1e-12, "{name}: {largest:e}");
+                    assert!(rows_largest < 1e-12, "{name}: CBF rows {rows_largest:e}");
+                }
                 _ => assert!(
                     largest > 0.1,
                     "{name}: the body frame sees the world ({largest})"

@@ -1,11 +1,12 @@
 //! The class-K functions of one safety filter, as a set: `kappa` for a CBF of relative degree 1,
 //! `(alpha_1, alpha_2)` for a HOCBF of relative degree 2; fixed linear gains (the baseline) or
-//! learned networks (AM-CBF).
+//! learned networks (AM-CBF), the last of them gated by a context in `amcbf-ctx`.
 
 use amcbf_tape::{Mat, Tape, Var};
 use rand::Rng;
 
 use crate::class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
+use crate::context::ContextGate;
 use crate::discrete::DiscreteClassK;
 use crate::error::NetsError;
 use crate::params::Params;
@@ -19,6 +20,17 @@ pub enum Kappa {
     Network(Vec<ClassKNet>),
     /// The learned functions of the discrete-time CBF condition, `gamma(z) z / dt`.
     Discrete(Vec<DiscreteClassK>),
+    /// Class-K networks whose last function is gated by a context (`amcbf-ctx`):
+    /// `kappa_last(z; c) = g(c) k_last(z)` with `g` in `(0, 1)` ([`ContextGate`]). Only the last
+    /// function of a CBF condition may depend on the state beyond `h`: the inner one of a HOCBF
+    /// (`alpha_1`) is differentiated along trajectories to make the row, the outer one is not, and
+    /// `kappa(0; c) = 0` for every `c` keeps the boundary's condition `hdot >= 0` unchanged.
+    Contextual {
+        /// The networks `k_i`, one per CBF order.
+        networks: Vec<ClassKNet>,
+        /// The gate of the last one.
+        gate: ContextGate,
+    },
 }
 
 /// How the networks of [`Kappa::networks`] are built.
@@ -67,6 +79,49 @@ impl Kappa {
         Ok(Kappa::Network(fns))
     }
 
+    /// `count` fresh networks (as [`Kappa::networks`]) with a context gate of hidden sizes
+    /// `spec.hidden` on the last, which starts constant at `gate_start`; the last network then
+    /// starts with `k'(0) = start_gains[last] / gate_start`, so that `kappa'(0; c)` starts at the
+    /// given gain for every context.
+    pub fn contextual(
+        count: usize,
+        spec: &NetworkSpec<'_>,
+        gate_start: f64,
+        rng: &mut impl Rng,
+    ) -> Result<Self, NetsError> {
+        let gate = ContextGate::new(spec.hidden, gate_start, rng)?;
+        let gains = spec.start_gains.map(|g| {
+            let mut g = g.to_vec();
+            if let Some(last) = g.get_mut(count.saturating_sub(1)) {
+                *last /= gate_start;
+            }
+            g
+        });
+        let spec = NetworkSpec {
+            start_gains: gains.as_deref(),
+            ..spec.clone()
+        };
+        match Self::networks(count, &spec, rng)? {
+            Kappa::Network(networks) => Ok(Kappa::Contextual { networks, gate }),
+            _ => unreachable!("Kappa::networks builds networks"),
+        }
+    }
+
+    /// The context gate of the last function, if the set has one.
+    pub fn gate(&self) -> Option<&ContextGate> {
+        match self {
+            Kappa::Contextual { gate, .. } => Some(gate),
+            _ => None,
+        }
+    }
+
+    /// The gate's variables, from the set's variables (as [`Kappa::split`] takes them): the
+    /// last of [`Params::tensors`].
+    pub fn gate_vars<'v>(&self, vars: &'v [Var]) -> Option<&'v [Var]> {
+        let gate = self.gate()?;
+        Some(&vars[vars.len() - gate.params().len()..])
+    }
+
     /// `count` fresh discrete-time functions for a system sampled every `dt`, seeded by `rng`;
     /// function `i` starts at `start_gains[i] z` when given (see
     /// [`DiscreteClassK::starting_at`]).
@@ -95,6 +150,7 @@ impl Kappa {
             Kappa::Linear(f) => f.len(),
             Kappa::Network(f) => f.len(),
             Kappa::Discrete(f) => f.len(),
+            Kappa::Contextual { networks, .. } => networks.len(),
         }
     }
 
@@ -105,15 +161,16 @@ impl Kappa {
 
     /// Whether the functions have parameters to learn.
     pub fn is_learned(&self) -> bool {
-        matches!(self, Kappa::Network(_) | Kappa::Discrete(_))
+        !matches!(self, Kappa::Linear(_))
     }
 
-    /// Function `i`.
+    /// Function `i` (for a contextual set, the ungated network `k_i`).
     pub fn get(&self, i: usize) -> &dyn ClassK {
         match self {
             Kappa::Linear(f) => &f[i],
             Kappa::Network(f) => &f[i],
             Kappa::Discrete(f) => &f[i],
+            Kappa::Contextual { networks, .. } => &networks[i],
         }
     }
 
@@ -127,6 +184,7 @@ impl Kappa {
                     Kappa::Linear(_) => 0,
                     Kappa::Network(f) => f[i].params().len(),
                     Kappa::Discrete(f) => f[i].params().len(),
+                    Kappa::Contextual { networks, .. } => networks[i].params().len(),
                 };
                 let part = &vars[at..at + n];
                 at += n;
@@ -135,12 +193,26 @@ impl Kappa {
             .collect()
     }
 
-    /// `kappa_i(z)` at plain values: the first part of [`Kappa::eval`], without the slopes.
+    /// `kappa_i(z)` at plain values: the first part of [`Kappa::eval`], without the slopes (for a
+    /// contextual set, the ungated `k_i`; [`Kappa::value_in`] gates it).
     pub fn value(&self, i: usize, z: &[f64]) -> Vec<f64> {
         match self {
             Kappa::Linear(f) => z.iter().map(|z| z * f[i].gain).collect(),
             Kappa::Network(f) => f[i].values(z),
             Kappa::Discrete(f) => f[i].values(z),
+            Kappa::Contextual { networks, .. } => networks[i].values(z),
+        }
+    }
+
+    /// `kappa_i(z; c)` at plain values: [`Kappa::value`], times the gate at the contexts `c` (one
+    /// per `z`) when function `i` is the gated last one of a contextual set.
+    pub fn value_in(&self, i: usize, z: &[f64], c: &[f64]) -> Vec<f64> {
+        let k = self.value(i, z);
+        match self.gate() {
+            Some(gate) if i + 1 == self.len() => {
+                k.iter().zip(gate.values(c)).map(|(k, g)| g * k).collect()
+            }
+            _ => k,
         }
     }
 
@@ -171,6 +243,11 @@ impl Params for Kappa {
             Kappa::Linear(_) => Vec::new(),
             Kappa::Network(f) => f.iter().flat_map(|n| n.tensors()).collect(),
             Kappa::Discrete(f) => f.iter().flat_map(|n| n.tensors()).collect(),
+            Kappa::Contextual { networks, gate } => networks
+                .iter()
+                .flat_map(|n| n.tensors())
+                .chain(gate.tensors())
+                .collect(),
         }
     }
     fn tensors_mut(&mut self) -> Vec<&mut Mat<f64>> {
@@ -178,6 +255,11 @@ impl Params for Kappa {
             Kappa::Linear(_) => Vec::new(),
             Kappa::Network(f) => f.iter_mut().flat_map(|n| n.tensors_mut()).collect(),
             Kappa::Discrete(f) => f.iter_mut().flat_map(|n| n.tensors_mut()).collect(),
+            Kappa::Contextual { networks, gate } => networks
+                .iter_mut()
+                .flat_map(|n| n.tensors_mut())
+                .chain(gate.tensors_mut())
+                .collect(),
         }
     }
 }

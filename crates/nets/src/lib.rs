@@ -10,6 +10,9 @@
 //! * [`DiscreteClassK`]: `kappa(z) = gamma(z) z / dt` with `gamma = sigmoid(m(z))` in `(0, 1)`,
 //!   the discrete-time CBF condition `h(x_{k+1}) >= (1 - gamma) h(x_k)` to first order in `dt`:
 //!   `0 < kappa(z) / z < 1 / dt` by construction, a limit that is the condition's definition.
+//! * [`ContextGate`]: `kappa(z; c) = g(c) k(z)` with `g = sigmoid(n(c))` in `(0, 1)` and `k` a
+//!   class-K network: increasing in `z` with `kappa(0; c) = 0` for every context `c`
+//!   ([`Kappa::Contextual`], the `amcbf-ctx` method).
 //! * [`Actor`] `o -> u` inside the input limits (box through a scaled `tanh`, ball through a radial
 //!   squashing) and [`Critic`] `(o, u) -> Q`, hidden (128, 64) in the paper.
 //! * [`Adam`] (bias-corrected, optional global-norm clipping) and [`polyak_update`].
@@ -27,6 +30,7 @@
 mod actor;
 mod checkpoint;
 mod class_k;
+mod context;
 mod discrete;
 mod error;
 mod kappa;
@@ -38,6 +42,7 @@ mod tensor;
 pub use actor::{ActionLimits, Actor, Critic, OBS_CLIP};
 pub use checkpoint::{load_params, save_params, write_atomic, Checkpoint, FORMAT_VERSION};
 pub use class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
+pub use context::ContextGate;
 pub use discrete::DiscreteClassK;
 pub use error::NetsError;
 pub use kappa::{Kappa, NetworkSpec};
