@@ -76,6 +76,22 @@ pub(crate) fn evaluate_filter_alone(
         .0)
 }
 
+/// The context gate of a run's contextual class-K function (its `params.json`) at the contexts
+/// `c`; `None` for a method without one.
+pub(crate) fn gate_samples(
+    run: &Scenario,
+    method: Method,
+    seed: u64,
+    params: &Path,
+    c: &[f64],
+) -> anyhow::Result<Option<Vec<f64>>> {
+    if !method.contextual() {
+        return Ok(None);
+    }
+    let t = trained(run, method, seed, params, run)?;
+    Ok(t.kappa().gate().map(|g| g.values(c)))
+}
+
 /// The run's trained networks (its `params.json`) in `target`'s world.
 fn trained(
     run: &Scenario,

@@ -177,11 +177,54 @@ pub(crate) fn render(
         push(&mut r, &format!("- {e}: {}", cells.join("; ")));
     }
     push(&mut r, "");
+    context_gates(&mut r, summary);
     for (title, path) in figures.iter().filter(|(t, _)| t.starts_with("learned")) {
         push(&mut r, &format!("![{title}]({})\n", relative(path, out)));
     }
     push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are the mean over seeds with its 95 % bootstrap interval over seeds in brackets; `summary.json` holds the standard deviation and the per-seed values.");
     r
+}
+
+/// What `amcbf-ctx`'s context gates learned, when the study has it: per experiment and seed,
+/// `g` at approach speeds -1, 0 and 1, and its range on the grid.
+fn context_gates(r: &mut String, summary: &Summary) {
+    let ck = &summary.class_k;
+    if ck.context_gate.is_empty() {
+        return;
+    }
+    let at = |g: &[f64], c: f64| {
+        ck.context
+            .iter()
+            .position(|x| (x - c).abs() < 1e-12)
+            .map_or(f64::NAN, |i| g[i])
+    };
+    r.push_str(&format!(
+        "`amcbf-ctx`'s gate `g(c)` (its last class-K function is `g(c) k(h)`; `c` is the approach speed along the barrier's normal, positive towards the obstacle; the gate starts at {} for every `c`), per seed: `g` at c = -1, 0, 1, and its range on c in [{}, {}]. A gate that falls with `c` makes the filter careful when the car closes in fast and permissive when it moves away.\n\n",
+        amcbf_envs::GATE_START,
+        ck.context.first().copied().unwrap_or(f64::NAN),
+        ck.context.last().copied().unwrap_or(f64::NAN),
+    ));
+    for (e, gates) in &ck.context_gate {
+        let cells: Vec<String> = gates
+            .iter()
+            .enumerate()
+            .map(|(seed, g)| {
+                let (lo, hi) = g
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                        (a.min(*v), b.max(*v))
+                    });
+                format!(
+                    "seed {seed}: {:.3}, {:.3}, {:.3} ({lo:.3} to {hi:.3})",
+                    at(g, -1.0),
+                    at(g, 0.0),
+                    at(g, 1.0)
+                )
+            })
+            .collect();
+        r.push_str(&format!("- {e}: {}\n", cells.join("; ")));
+    }
+    r.push('\n');
 }
 
 /// The filter without the learned policy: each run's class-K functions behind the nominal

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use amcbf_ddpg::Method;
 use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
-use anyhow::bail;
+use anyhow::{bail, Context};
 
 use crate::experiment::Experiment;
 use crate::metric::Metric;
@@ -27,6 +27,9 @@ pub(crate) struct Study {
     /// must then have them).
     pub(crate) methods: Vec<Method>,
     pub(crate) seeds: u64,
+    /// With `amcbf-ctx`: experiment to `[seed][c]`, its trained context gate on
+    /// [`crate::workspace::context_grid`] (read from each run's `params.json`).
+    pub(crate) context_gates: BTreeMap<String, Vec<Vec<f64>>>,
     /// The scenario of each experiment (after overrides; the same for all its runs).
     pub(crate) scenarios: BTreeMap<String, Scenario>,
     /// The variant names of each experiment (the same for all its runs).
@@ -161,10 +164,23 @@ impl Study {
             scenarios.insert(e.clone(), settings);
             variants.insert(e.clone(), names);
         }
+        let mut context_gates: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
+        let grid = crate::workspace::context_grid();
+        for r in runs.iter().filter(|r| r.manifest.method.contextual()) {
+            let m = &r.manifest;
+            let params = r.dir.join("params.json");
+            let g = crate::evaluate::gate_samples(&m.scenario, m.method, m.seed, &params, &grid)
+                .with_context(|| format!("the context gate of {}", r.dir.display()))?;
+            context_gates
+                .entry(m.experiment.clone())
+                .or_default()
+                .extend(g);
+        }
         Ok(Self {
             experiments,
             methods,
             seeds,
+            context_gates,
             scenarios,
             variants,
             runs,
@@ -198,6 +214,12 @@ impl Study {
             linear_by_experiment: BTreeMap::new(),
             shape: BTreeMap::new(),
             z: z.clone(),
+            context_gate: self.context_gates.clone(),
+            context: if self.context_gates.is_empty() {
+                Vec::new()
+            } else {
+                crate::workspace::context_grid()
+            },
         };
         let seeds = 0..self.seeds;
         for e in &self.experiments {

@@ -133,6 +133,13 @@ pub(crate) struct ClassKSummary {
     /// on the grid `z` ([`Shape`]).
     pub(crate) shape: BTreeMap<String, Vec<Vec<Shape>>>,
     pub(crate) z: Vec<f64>,
+    /// With `amcbf-ctx` in the study: experiment to `[seed][c]`, its context gate `g(c)` on
+    /// [`ClassKSummary::context`] (absent otherwise).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub(crate) context_gate: BTreeMap<String, Vec<Vec<f64>>>,
+    /// The approach speeds of [`ClassKSummary::context_gate`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub(crate) context: Vec<f64>,
 }
 
 /// How non-linear one sampled class-K function is: with `s0` its slope at 0 (the grid's

@@ -14,3 +14,10 @@ pub(crate) fn project_root() -> PathBuf {
 pub(crate) fn class_k_grid() -> Vec<f64> {
     (0..=40).map(|k| -1.0 + 0.1 * k as f64).collect()
 }
+
+/// The approach speeds (along a barrier's normal, towards the obstacle when positive) at which
+/// `amcbf-ctx`'s context gate is sampled for the report: -1.5 to 1.5 in steps of 0.25, the
+/// range of the cars' speeds.
+pub(crate) fn context_grid() -> Vec<f64> {
+    (0..=12).map(|k| -1.5 + 0.25 * k as f64).collect()
+}

@@ -46,6 +46,9 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
     }
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    // Without `--with`, the study's seven methods and no context gate.
+    assert_eq!(summary["methods"].as_array().unwrap().len(), 7);
+    assert!(summary["class_k"].get("context_gate").is_none());
     let metrics = [
         "success_rate",
         "collision_rate",
@@ -542,11 +545,26 @@ fn reproduce_with_the_contextual_method_adds_its_runs_and_rows() {
         claims.iter().any(|c| c["id"] == "optimality.context"),
         "no context claim"
     );
+    // What the gate learned: one row of g(c) in (0, 1) a seed, on the context grid.
+    let gates = summary["class_k"]["context_gate"]["optimality"]
+        .as_array()
+        .unwrap();
+    let grid = summary["class_k"]["context"].as_array().unwrap().len();
+    assert_eq!(gates.len(), 2);
+    for g in gates {
+        let g = g.as_array().unwrap();
+        assert_eq!(g.len(), grid);
+        assert!(
+            g.iter().all(|v| (0.0..1.0).contains(&v.as_f64().unwrap())),
+            "{g:?}"
+        );
+    }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
         report.contains("| nominal | amcbf-ctx |"),
         "the method table has no amcbf-ctx column"
     );
+    assert!(report.contains("`amcbf-ctx`'s gate"), "no gate paragraph");
     for (bad, says) in [("amcbf", "already"), ("amcbf-x", "unknown method")] {
         let o = xtask()
             .args(["reproduce", "--quick", "--with", bad, "--plan"])

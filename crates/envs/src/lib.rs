@@ -34,8 +34,8 @@ pub use cbf::terms_per_obstacle;
 pub use env::{Env, EnvState, EpisodeEnd, Step};
 pub use eval::{evaluate, metrics, run_episode, EpisodeRecord, EvalMetrics};
 pub use features::{wrap_angle, Features, RAYS};
-pub use kappa::GATE_START;
 pub use filter::{Filtered, Rows, SafetyFilter};
+pub use kappa::GATE_START;
 pub use locate::Location;
 pub use nominal::nominal_action;
 pub use scenario::{
