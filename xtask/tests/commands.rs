@@ -565,6 +565,23 @@ fn reproduce_with_the_contextual_method_adds_its_runs_and_rows() {
         "the method table has no amcbf-ctx column"
     );
     assert!(report.contains("`amcbf-ctx`'s gate"), "no gate paragraph");
+    // The plan holds its train commands, which make the same folders.
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--quick",
+            "--only",
+            "optimality",
+            "--seeds",
+            "2",
+        ])
+        .args(["--with", "amcbf-ctx", "--plan", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let plan = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(plan.lines().count(), 16, "{plan}");
+    assert_eq!(plan.matches("--method amcbf-ctx").count(), 2, "{plan}");
     for (bad, says) in [("amcbf", "already"), ("amcbf-x", "unknown method")] {
         let o = xtask()
             .args(["reproduce", "--quick", "--with", bad, "--plan"])
