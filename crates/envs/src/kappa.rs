@@ -25,17 +25,11 @@ impl Scenario {
     /// initialisation.
     pub fn class_k_networks(&self, rng: &mut impl Rng) -> Result<Kappa, NetsError> {
         let ck = &self.class_k;
-        let start = (ck.init == ClassKInit::Gain).then_some(ck.linear_gains.as_slice());
         if ck.form == ClassKForm::Discrete {
+            let start = self.network_spec().start_gains;
             return Kappa::discrete(self.class_k_count(), &ck.hidden, self.system.dt, start, rng);
         }
-        let spec = NetworkSpec {
-            hidden: &ck.hidden,
-            eps: ck.eps,
-            max_slope: ck.max_slope,
-            start_gains: start,
-        };
-        Kappa::networks(self.class_k_count(), &spec, rng)
+        Kappa::networks(self.class_k_count(), &self.network_spec(), rng)
     }
 
     /// Fresh class-K networks as [`Scenario::class_k_networks`] (the `monotone` form), the last
@@ -50,14 +44,19 @@ impl Scenario {
                     .to_string(),
             ));
         }
-        let start = (ck.init == ClassKInit::Gain).then_some(ck.linear_gains.as_slice());
-        let spec = NetworkSpec {
+        Kappa::contextual(self.class_k_count(), &self.network_spec(), GATE_START, rng)
+    }
+
+    /// The class-K networks' sizes, slope bound and start (`kappa'(0)` at the linear gains
+    /// with `init = "gain"`).
+    fn network_spec(&self) -> NetworkSpec<'_> {
+        let ck = &self.class_k;
+        NetworkSpec {
             hidden: &ck.hidden,
             eps: ck.eps,
             max_slope: ck.max_slope,
-            start_gains: start,
-        };
-        Kappa::contextual(self.class_k_count(), &spec, GATE_START, rng)
+            start_gains: (ck.init == ClassKInit::Gain).then_some(ck.linear_gains.as_slice()),
+        }
     }
 }
 

@@ -2,14 +2,17 @@
 //! terms, class-K functions, QP layer), with respect to the state, u_RL and the class-K weights,
 //! for both cars; and a two-step rollout through dynamics, observation and reward.
 
+mod common;
+
 use std::path::Path;
 
 use amcbf_envs::{observe_on_tape, reward_on_tape, step_on_tape, Env, SafetyFilter, Scenario};
 use amcbf_nets::{Bound, Params};
 use amcbf_qp::QpStatus;
 use amcbf_tape::{check_gradients, Mat, Tape};
+use common::scrambled_gate;
 use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
 fn load(name: &str) -> Scenario {
     Scenario::load(
@@ -36,18 +39,7 @@ fn check_filter_with(name: &str, x: Mat<f64>, u_rl: Mat<f64>, contextual: bool) 
     let filter = SafetyFilter::new(&s);
     let mut rng = StdRng::seed_from_u64(4);
     let kappa = if contextual {
-        let mut kappa = s.class_k_contextual(&mut rng).unwrap();
-        let gate = kappa.gate().unwrap().params().len();
-        let all = kappa.tensors_mut();
-        let first = all.len() - gate;
-        for p in all.into_iter().skip(first) {
-            for j in 0..p.ncols() {
-                for i in 0..p.nrows() {
-                    p[(i, j)] = rng.random_range(-1.5..1.5);
-                }
-            }
-        }
-        kappa
+        scrambled_gate(&s, &mut rng)
     } else {
         s.class_k_networks(&mut rng).unwrap()
     };

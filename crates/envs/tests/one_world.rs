@@ -3,6 +3,8 @@
 //! Jacobian is exact, and one filtered RK4 step from a safe state near an obstacle stays safe
 //! at the scenario's `dt` (the sampled system, not only the continuous-time condition).
 
+mod common;
+
 use std::path::Path;
 
 use amcbf_envs::{
@@ -10,6 +12,7 @@ use amcbf_envs::{
     Scenario,
 };
 use amcbf_tape::{check_gradients, Mat, Tape};
+use common::scrambled_gate;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -50,27 +53,11 @@ fn kappas(s: &Scenario) -> Vec<(&'static str, Kappa)> {
             "network",
             s.class_k_networks(&mut StdRng::seed_from_u64(11)).unwrap(),
         ),
-        ("contextual", scrambled_gate(s, 12)),
+        (
+            "contextual",
+            scrambled_gate(s, &mut StdRng::seed_from_u64(12)),
+        ),
     ]
-}
-
-/// The contextual functions of `amcbf-ctx` with their gate's weights redrawn (at its start the
-/// gate is constant and the context would not show).
-fn scrambled_gate(s: &Scenario, seed: u64) -> Kappa {
-    use amcbf_nets::Params;
-    let mut rng = StdRng::seed_from_u64(seed);
-    let mut kappa = s.class_k_contextual(&mut rng).unwrap();
-    let gate = kappa.gate().unwrap().params().len();
-    let all = kappa.tensors_mut();
-    let first = all.len() - gate;
-    for p in all.into_iter().skip(first) {
-        for j in 0..p.ncols() {
-            for i in 0..p.nrows() {
-                p[(i, j)] = rng.random_range(-1.5..1.5);
-            }
-        }
-    }
-    kappa
 }
 
 #[test]
@@ -366,7 +353,7 @@ fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
                 moved.arena.y = [s.arena.y[0] + shift[1], s.arena.y[1] + shift[1]];
                 let (a, b) = (Env::new(&s), Env::new(&moved));
                 let (fa, fb) = (SafetyFilter::new(&s), SafetyFilter::new(&moved));
-                let kappa = scrambled_gate(&s, 13);
+                let kappa = scrambled_gate(&s, &mut StdRng::seed_from_u64(13));
                 for k in 0..50 {
                     let mut x = near_obstacle(&s, k % s.obstacles.len(), &mut rng);
                     let goal = [rng.random_range(1.5..2.5), rng.random_range(1.5..2.5), 0.7];

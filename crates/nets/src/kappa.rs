@@ -63,20 +63,7 @@ impl Kappa {
         spec: &NetworkSpec<'_>,
         rng: &mut impl Rng,
     ) -> Result<Self, NetsError> {
-        let fns = (0..count)
-            .map(|i| {
-                let mut net =
-                    ClassKNet::new(spec.hidden, MonotoneActivation::Softplus, spec.eps, rng)?;
-                if let Some(l) = spec.max_slope {
-                    net = net.with_max_slope(l)?;
-                }
-                match spec.start_gains.and_then(|g| g.get(i)) {
-                    Some(&g) => net.match_slope_at_zero(g),
-                    None => Ok(net),
-                }
-            })
-            .collect::<Result<_, _>>()?;
-        Ok(Kappa::Network(fns))
+        Ok(Kappa::Network(monotone_networks(count, spec, rng)?))
     }
 
     /// `count` fresh networks (as [`Kappa::networks`]) with a context gate of hidden sizes
@@ -101,10 +88,8 @@ impl Kappa {
             start_gains: gains.as_deref(),
             ..spec.clone()
         };
-        match Self::networks(count, &spec, rng)? {
-            Kappa::Network(networks) => Ok(Kappa::Contextual { networks, gate }),
-            _ => unreachable!("Kappa::networks builds networks"),
-        }
+        let networks = monotone_networks(count, &spec, rng)?;
+        Ok(Kappa::Contextual { networks, gate })
     }
 
     /// The context gate of the last function, if the set has one.
@@ -234,6 +219,27 @@ impl Kappa {
         };
         (row(k), row(d))
     }
+}
+
+/// `count` fresh class-K networks of `spec`, seeded by `rng` (those of [`Kappa::networks`] and
+/// [`Kappa::contextual`]).
+fn monotone_networks(
+    count: usize,
+    spec: &NetworkSpec<'_>,
+    rng: &mut impl Rng,
+) -> Result<Vec<ClassKNet>, NetsError> {
+    (0..count)
+        .map(|i| {
+            let mut net = ClassKNet::new(spec.hidden, MonotoneActivation::Softplus, spec.eps, rng)?;
+            if let Some(l) = spec.max_slope {
+                net = net.with_max_slope(l)?;
+            }
+            match spec.start_gains.and_then(|g| g.get(i)) {
+                Some(&g) => net.match_slope_at_zero(g),
+                None => Ok(net),
+            }
+        })
+        .collect()
 }
 
 /// Every function's parameters, function after function (none for linear functions).
