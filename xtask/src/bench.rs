@@ -233,6 +233,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         });
         update_breakdown(b, &mut t, name);
     }
+    trained_in_rows(b)?;
     for (s, method, name) in [
         (&s, Method::Linear, "train.env_steps_per_s_linear"),
         (&s, Method::Amcbf, "train.env_steps_per_s_amcbf"),
@@ -241,6 +242,33 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     ] {
         if name.starts_with(b.only) {
             throughput(b, s, method, name)?;
+        }
+    }
+    Ok(())
+}
+
+/// The update on stability and feasibility, the experiments that take most of a study's time:
+/// after some episodes of real training (the actor no longer random, so the filter's rows are
+/// active as they are in a run), whole policy cycles per update, and where they go.
+fn trained_in_rows(b: &mut Bench) -> anyhow::Result<()> {
+    for experiment in ["stability", "feasibility"] {
+        for (method, tag) in [(Method::Amcbf, "amcbf"), (Method::Linear, "linear")] {
+            let name = format!("train.update_{tag}_{experiment}");
+            if !name.starts_with(b.only) {
+                continue;
+            }
+            let path =
+                crate::workspace::project_root().join(format!("scenarios/{experiment}.toml"));
+            let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut t = trainer(&s, method, s.training.warmup_steps)?;
+            t.train(if b.quick { 8 } else { 30 }, &mut |_| {});
+            let cycle = s.training.policy_delay;
+            b.row_per(&name, cycle, || {
+                for _ in 0..cycle {
+                    t.update();
+                }
+            });
+            update_breakdown(b, &mut t, &name);
         }
     }
     Ok(())

@@ -38,7 +38,7 @@ pub(crate) fn train(
         spec.scenario.name,
         method.name()
     ));
-    let done = execute(&spec, fresh, &mut |p| {
+    let done = execute(&spec, None, fresh, &mut |p| {
         bar.set_position(p.done as u64);
         bar.set_message(format!("return {:.1}", p.last.ret));
     })?;

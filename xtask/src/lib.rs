@@ -441,6 +441,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                     format!("trained again, because {why}")
                 }
                 runs::Outcome::Trained { why: None } => "trained".to_string(),
+                runs::Outcome::Copied { from } => format!("copied from {}", from.name()),
             };
             println!(
                 "{how}; wall time {:.1} s, {} updates ({} skipped)",

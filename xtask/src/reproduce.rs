@@ -150,23 +150,44 @@ fn say(multi: &MultiProgress, line: &str) {
     }
 }
 
-/// Runs done, kept and continued by one command.
+/// Runs done, kept, continued and copied by one command.
 #[derive(Default)]
 struct Counts {
     reused: AtomicUsize,
     resumed: AtomicUsize,
     trained: AtomicUsize,
+    copied: AtomicUsize,
 }
 
 impl Counts {
     fn line(&self) -> String {
         format!(
-            "{} reused, {} resumed, {} trained",
+            "{} reused, {} resumed, {} trained, {} copied",
             self.reused.load(Ordering::Relaxed),
             self.resumed.load(Ordering::Relaxed),
-            self.trained.load(Ordering::Relaxed)
+            self.trained.load(Ordering::Relaxed),
+            self.copied.load(Ordering::Relaxed)
         )
     }
+}
+
+/// For each run, the index of the first earlier run of `specs` that trains the same
+/// ([`RunSpec::twin_key`]), if any.
+fn twins(specs: &[&RunSpec]) -> anyhow::Result<Vec<Option<usize>>> {
+    let mut first = std::collections::HashMap::new();
+    specs
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            Ok(s.twin_key()?.and_then(|key| match first.entry(key) {
+                std::collections::hash_map::Entry::Occupied(e) => Some(*e.get()),
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    e.insert(i);
+                    None
+                }
+            }))
+        })
+        .collect()
 }
 
 /// The expected cost of a run, for ordering only: environment steps times updates per step,
@@ -243,7 +264,10 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     ));
     let style = crate::output::bar_style("  {prefix:32} [{bar:20}] {pos}/{len} {msg}");
     let counts = Counts::default();
-    let results: Vec<anyhow::Result<(f64, Outcome)>> = longest_first(&chosen, jobs, |spec| {
+    // A run that trains exactly as an earlier one of this command (`RunSpec::twin_key`) is
+    // trained once and copied after it: `linear-tuned` at the gains of `linear` or `linear-max`.
+    let twin_of = twins(&chosen)?;
+    let work = |spec: &RunSpec, twin: Option<&RunSpec>| -> anyhow::Result<(f64, Outcome)> {
         let name = format!(
             "{}/{}/seed-{}",
             spec.experiment,
@@ -261,7 +285,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         bar.set_style(style.clone());
         bar.set_prefix(name.clone());
         let t = Instant::now();
-        let (_, outcome) = execute(spec, opts.fresh, &mut |p| {
+        let (_, outcome) = execute(spec, twin, opts.fresh, &mut |p| {
             bar.set_position(p.done as u64);
             bar.set_message(format!("return {:.0}", p.last.ret));
         })
@@ -280,13 +304,33 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                 &counts.trained
             }
             Outcome::Trained { why: None } => &counts.trained,
+            Outcome::Copied { .. } => &counts.copied,
         };
         counter.fetch_add(1, Ordering::Relaxed);
         bar.finish_and_clear();
         overall.inc(1);
         overall.set_message(counts.line());
         Ok((t.elapsed().as_secs_f64(), outcome))
-    });
+    };
+    let firsts: Vec<&RunSpec> = chosen
+        .iter()
+        .zip(&twin_of)
+        .filter(|(_, t)| t.is_none())
+        .map(|(s, _)| *s)
+        .collect();
+    let mut trained = longest_first(&firsts, jobs, |spec| work(spec, None)).into_iter();
+    let mut results: Vec<anyhow::Result<(f64, Outcome)>> = Vec::with_capacity(chosen.len());
+    for (spec, twin) in chosen.iter().zip(&twin_of) {
+        let r = match *twin {
+            None => trained.next().expect("one result per first run"),
+            // The run copied comes earlier: its result is in.
+            Some(i) => match &results[i] {
+                Ok(_) => work(spec, Some(chosen[i])),
+                Err(e) => Err(anyhow::anyhow!("the run it copies failed: {e:#}")),
+            },
+        };
+        results.push(r);
+    }
     overall.finish_and_clear();
     let done: Vec<(f64, Outcome)> = results.into_iter().collect::<anyhow::Result<_>>()?;
     let wall = t0.elapsed().as_secs_f64();
@@ -318,6 +362,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                 Outcome::Reused => "reused",
                 Outcome::Resumed { .. } => "resumed",
                 Outcome::Trained { .. } => "trained",
+                Outcome::Copied { .. } => "copied",
             },
             "updates": rec.result().updates,
         })).collect::<Vec<_>>(),

@@ -4,7 +4,8 @@
 //! A run folder holds `run.json` (the manifest: what the run was made from, its fingerprint, its
 //! status and, once complete, its results), `metrics.json`, `returns.csv`, `params.json`,
 //! `eval_episodes.json`, `variants.json` (its evaluation on the experiment's variant scenarios)
-//! and, for learners, `checkpoint.json`. `run.json` is written first with status `started` and
+//! and, for learners, `checkpoint.json` (not for a run copied from its twin, see
+//! [`RunSpec::twin_key`]: that one is complete). `run.json` is written first with status `started` and
 //! last with status `complete`, so a folder whose manifest says `complete` has every file.
 //! Everything `reproduce` and `report` summarise is read back from these folders, so a summary
 //! does not depend on where or in how many pieces its runs were made.
@@ -12,7 +13,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use amcbf_ddpg::{CurvePoint, EpisodeLog, Method, Progress};
+use amcbf_ddpg::{CurvePoint, EpisodeLog, Method, Progress, RunConfig};
 use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
@@ -188,6 +189,37 @@ impl RunSpec {
         fingerprint(&self.scenario, self.method, self.seed)
     }
 
+    /// What the run trains, when another method's run of the same scenario and seed can train
+    /// exactly the same: the methods that pass their actions through the filter with fixed
+    /// linear class-K functions (`linear`, `linear-max`, `linear-tuned`) differ only in their
+    /// gains, so two of them at the same gains make the same run, bit for bit, under two names
+    /// (`linear-tuned` = `linear-max` on optimality and = `linear` on feasibility, at the
+    /// committed picks). `None` for every other method. The scenario's `class_k.tuned_gains`
+    /// is left out: only `linear-tuned` reads it, through its gains.
+    pub(crate) fn twin_key(&self) -> anyhow::Result<Option<String>> {
+        let m = self.method;
+        if m == Method::Nominal || !m.filter_in_learner() || m.learns_class_k() {
+            return Ok(None);
+        }
+        let cfg = RunConfig {
+            scenario: self.scenario.clone(),
+            method: m,
+            seed: self.seed,
+        };
+        let Some(gains) = cfg.fixed_gains()? else {
+            return Ok(None);
+        };
+        let mut scenario = self.scenario.clone();
+        scenario.class_k.tuned_gains = None;
+        let v = serde_json::json!({
+            "format": RUN_FORMAT,
+            "scenario": scenario,
+            "gains": gains,
+            "seed": self.seed,
+        });
+        Ok(Some(fnv1a(v.to_string().as_bytes())))
+    }
+
     /// The fingerprint of the variant evaluations (their scenarios after overrides).
     fn variants_fingerprint(&self) -> String {
         let v: Vec<_> = self
@@ -329,6 +361,9 @@ pub(crate) enum Outcome {
     Resumed { from_episode: usize },
     /// Trained from the start; `why` says what was wrong with an earlier folder, if any.
     Trained { why: Option<String> },
+    /// Made from the run of `from` that trains the same ([`RunSpec::twin_key`]): its files
+    /// under this run's name, its variants evaluated again.
+    Copied { from: Method },
 }
 
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
@@ -405,9 +440,11 @@ const RUN_FILES: [&str; 8] = [
 
 /// Does the run of `spec` in its folder, or reuses what is there: a complete folder with the
 /// same fingerprint is kept, an interrupted one resumes from its checkpoint, anything else is
-/// trained again (`fresh` ignores what is there). Returns the folder read back.
+/// trained again (`fresh` ignores what is there), or, with `twin` (a finished run that trains
+/// the same, [`RunSpec::twin_key`]), copied from it. Returns the folder read back.
 pub(crate) fn execute(
     spec: &RunSpec,
+    twin: Option<&RunSpec>,
     fresh: bool,
     progress: &mut dyn FnMut(&Progress),
 ) -> anyhow::Result<(Record, Outcome)> {
@@ -434,6 +471,9 @@ pub(crate) fn execute(
             Err(e) => Some(format!("damaged ({e:#})")),
         }
     };
+    if let Some(source) = twin {
+        return copy_twin(spec, &fp, source);
+    }
     let t0 = Instant::now();
     let ck = |resume| Checkpointing {
         path: (spec.method != Method::Nominal).then(|| checkpoint.clone()),
@@ -479,6 +519,58 @@ pub(crate) fn execute(
     };
     write_manifest(spec, &fp, Status::Complete, Some(result))?;
     Ok((load(dir)?, outcome))
+}
+
+/// The run of `spec` made from `source`'s finished folder (the same training under another
+/// method's name): `metrics.json` and `params.json` renamed, `returns.csv` and
+/// `eval_episodes.json` as they are, the variants evaluated again for `spec`, and the manifest
+/// with `source`'s results and this copy's wall time. There is no checkpoint: the run is
+/// complete.
+fn copy_twin(spec: &RunSpec, fp: &str, source: &RunSpec) -> anyhow::Result<(Record, Outcome)> {
+    let t0 = Instant::now();
+    let from = load(&source.dir).with_context(|| format!("copying {}", source.dir.display()))?;
+    if from.manifest.fingerprint != source.fingerprint() {
+        bail!(
+            "{}: not the run {} trains (its settings changed)",
+            source.dir.display(),
+            source.method.name()
+        );
+    }
+    clear(&spec.dir)?;
+    begin(spec, fp)?;
+    let mut metrics: serde_json::Value = read_json(&source.dir.join("metrics.json"))?;
+    metrics["method"] = serde_json::json!(spec.method.name());
+    write_atomic(
+        &spec.dir.join("metrics.json"),
+        &serde_json::to_string_pretty(&metrics)?,
+    )?;
+    let mut params: serde_json::Value = read_json(&source.dir.join("params.json"))?;
+    let cfg = RunConfig {
+        scenario: spec.scenario.clone(),
+        method: spec.method,
+        seed: spec.seed,
+    };
+    params["run"] = serde_json::json!(cfg.name());
+    write_atomic(
+        &spec.dir.join("params.json"),
+        &serde_json::to_string(&params)?,
+    )?;
+    for f in ["returns.csv", "eval_episodes.json"] {
+        let (a, b) = (source.dir.join(f), spec.dir.join(f));
+        let text =
+            std::fs::read_to_string(&a).with_context(|| format!("reading {}", a.display()))?;
+        write_atomic(&b, &text)?;
+    }
+    write_variants(spec)?;
+    let mut result = from.result().clone();
+    result.seconds = t0.elapsed().as_secs_f64();
+    write_manifest(spec, fp, Status::Complete, Some(result))?;
+    Ok((
+        load(&spec.dir)?,
+        Outcome::Copied {
+            from: source.method,
+        },
+    ))
 }
 
 /// Removes the files of an earlier run from `dir` (nothing else).

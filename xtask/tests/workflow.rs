@@ -223,3 +223,100 @@ fn the_plan_and_the_slurm_script_give_the_summary_of_one_reproduce() {
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn a_run_that_trains_as_another_is_copied_and_is_the_run_its_train_command_makes() {
+    // `linear-tuned` at `linear`'s gains (as at the committed pick on feasibility): `reproduce`
+    // trains `linear` and copies it under `linear-tuned`'s name.
+    let same = [
+        "--set",
+        "class_k.linear_gains=[2, 2]",
+        "--set",
+        "class_k.tuned_gains=[2, 2]",
+    ];
+    let dir = temp("twins");
+    let whole = dir.join("whole");
+    let line = ok(Command::new(bin())
+        .args([
+            "reproduce",
+            "--quick",
+            "--only",
+            "feasibility",
+            "--seeds",
+            "1",
+            "--out",
+        ])
+        .arg(&whole)
+        .args(same)
+        .output()
+        .unwrap());
+    assert!(line.contains("1 copied"), "{line}");
+    let timings = json(&whole.join("timings.json"));
+    let outcome = |m: &str| {
+        timings["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["method"] == m)
+            .map(|r| r["outcome"].as_str().unwrap().to_string())
+    };
+    assert_eq!(outcome("linear").as_deref(), Some("trained"));
+    assert_eq!(outcome("linear-tuned").as_deref(), Some("copied"));
+    // `linear-max` has other gains; `shielded` has the same but trains otherwise.
+    assert_eq!(outcome("linear-max").as_deref(), Some("trained"));
+    assert_eq!(outcome("shielded").as_deref(), Some("trained"));
+
+    // The copy is byte for byte what its own train command (from the plan) makes.
+    let planned = dir.join("planned");
+    let plan = ok(Command::new(bin())
+        .args([
+            "reproduce",
+            "--quick",
+            "--only",
+            "feasibility",
+            "--seeds",
+            "1",
+            "--plan",
+            "--out",
+        ])
+        .arg(&planned)
+        .args(same)
+        .output()
+        .unwrap());
+    let command = plan
+        .lines()
+        .find(|l| l.contains("--method linear-tuned"))
+        .expect("the plan has the linear-tuned run")
+        .replacen("cargo xtask", bin(), 1);
+    ok(Command::new("sh")
+        .args(["-c", &command])
+        .current_dir(root())
+        .output()
+        .unwrap());
+    let (copied, trained) = (
+        whole.join("runs/feasibility/linear-tuned/seed-0"),
+        planned.join("runs/feasibility/linear-tuned/seed-0"),
+    );
+    for f in [
+        "metrics.json",
+        "params.json",
+        "returns.csv",
+        "eval_episodes.json",
+        "variants.json",
+    ] {
+        assert_eq!(
+            std::fs::read(copied.join(f)).unwrap(),
+            std::fs::read(trained.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    let (a, b) = (
+        json(&copied.join("run.json")),
+        json(&trained.join("run.json")),
+    );
+    assert_eq!(a["fingerprint"], b["fingerprint"]);
+    assert_eq!(a["result"]["eval"], b["result"]["eval"]);
+    assert_eq!(a["result"]["episodes"], b["result"]["episodes"]);
+    assert_eq!(a["result"]["curve"], b["result"]["curve"]);
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -57,6 +57,33 @@ impl RunConfig {
         )
     }
 
+    /// The gains of the run's fixed linear class-K functions: the scenario's
+    /// `class_k.linear_gains` (`linear`, `shielded`, `nominal`), the slope bound (`linear-max`)
+    /// or the tuned pick `class_k.tuned_gains` (`linear-tuned`); `None` for the methods that
+    /// learn theirs. Runs of two methods that train alike (see [`Method::filter_in_learner`])
+    /// with the same gains, scenario and seed are the same run.
+    pub fn fixed_gains(&self) -> Result<Option<Vec<f64>>, TrainError> {
+        let ck = &self.scenario.class_k;
+        Ok(match self.method {
+            m if m.learns_class_k() => None,
+            Method::LinearMax => {
+                let bound = ck.max_slope.ok_or_else(|| TrainError::Setting {
+                    key: "class_k.max_slope",
+                    message: "linear-max needs a slope bound".to_string(),
+                })?;
+                Some(vec![bound; ck.linear_gains.len()])
+            }
+            Method::LinearTuned => Some(ck.tuned_gains.clone().ok_or_else(|| {
+                TrainError::Setting {
+                    key: "class_k.tuned_gains",
+                    message: "linear-tuned needs the tuned gains (`cargo xtask tune` picks them)"
+                        .to_string(),
+                }
+            })?),
+            _ => Some(ck.linear_gains.clone()),
+        })
+    }
+
     /// The seed every random generator of the run starts from: the run seed, or on the tuning
     /// split (`evaluation.split = "tuning"`) the run seed plus [`TUNING_STREAM`], so that a
     /// tuning run never shares a random stream with a reported run of any seed below it.

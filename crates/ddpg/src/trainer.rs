@@ -91,30 +91,10 @@ impl Trainer {
         let actor = Actor::new(obs_dim, &t.hidden, limits, &mut rng)?;
         let controls = s.control_dim();
         let mut critics = vec![Critic::new(obs_dim, controls, &t.hidden, &mut rng)?];
-        let kappa = match cfg.method {
-            m if m.contextual() => s.class_k_contextual(&mut rng)?,
-            m if m.learns_class_k() => s.class_k_networks(&mut rng)?,
-            Method::LinearMax => {
-                let bound = s.class_k.max_slope.ok_or_else(|| TrainError::Setting {
-                    key: "class_k.max_slope",
-                    message: "linear-max needs a slope bound".to_string(),
-                })?;
-                Kappa::linear(&vec![bound; s.class_k.linear_gains.len()])?
-            }
-            Method::LinearTuned => {
-                let gains = s
-                    .class_k
-                    .tuned_gains
-                    .as_ref()
-                    .ok_or_else(|| TrainError::Setting {
-                        key: "class_k.tuned_gains",
-                        message:
-                            "linear-tuned needs the tuned gains (`cargo xtask tune` picks them)"
-                                .to_string(),
-                    })?;
-                Kappa::linear(gains)?
-            }
-            _ => s.linear_class_k()?,
+        let kappa = match cfg.fixed_gains()? {
+            Some(gains) => Kappa::linear(&gains)?,
+            None if cfg.method.contextual() => s.class_k_contextual(&mut rng)?,
+            None => s.class_k_networks(&mut rng)?,
         };
         if t.critic == CriticKind::Twin {
             critics.push(Critic::new(obs_dim, controls, &t.hidden, &mut rng)?);

@@ -194,12 +194,13 @@ impl Actor {
 
     /// The action for one observation, without recording.
     pub fn act(&self, obs: &[f64]) -> Vec<f64> {
-        let mut tape = Tape::inference();
-        let o = tape.constant(Mat::from_fn(obs.len(), 1, |i, _| obs[i]));
-        let u = self.forward_frozen(&mut tape, o);
-        (0..self.limits.dim())
-            .map(|i| tape.value(u)[(i, 0)])
-            .collect()
+        Tape::with_inference(|tape| {
+            let o = tape.constant(Mat::from_fn(obs.len(), 1, |i, _| obs[i]));
+            let u = self.forward_frozen(tape, o);
+            (0..self.limits.dim())
+                .map(|i| tape.value(u)[(i, 0)])
+                .collect()
+        })
     }
 }
 

@@ -20,11 +20,12 @@ pub trait ClassK: Params + Send + Sync {
     }
     /// `kappa` at plain values (no recording), e.g. for plots.
     fn values(&self, z: &[f64]) -> Vec<f64> {
-        let mut tape = Tape::inference();
-        let vars = self.bind(&mut tape);
-        let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
-        let k = self.eval(&mut tape, &vars, zv);
-        (0..z.len()).map(|j| tape.value(k)[(0, j)]).collect()
+        Tape::with_inference(|tape| {
+            let vars = self.bind(tape);
+            let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
+            let k = self.eval(tape, &vars, zv);
+            (0..z.len()).map(|j| tape.value(k)[(0, j)]).collect()
+        })
     }
 }
 
@@ -220,11 +221,12 @@ impl ClassKNet {
 
     /// `kappa'(0)` at plain values.
     pub fn slope_at_zero(&self) -> f64 {
-        let mut tape = Tape::inference();
-        let vars = self.bind(&mut tape);
-        let z = tape.constant(Mat::zeros(1, 1));
-        let (_, d) = self.eval_with_derivative(&mut tape, &vars, z);
-        tape.scalar(d)
+        Tape::with_inference(|tape| {
+            let vars = self.bind(tape);
+            let z = tape.constant(Mat::zeros(1, 1));
+            let (_, d) = self.eval_with_derivative(tape, &vars, z);
+            tape.scalar(d)
+        })
     }
 
     /// The scale `s` of the slope bound (`1 x 1`), or `None` without a bound.

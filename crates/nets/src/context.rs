@@ -45,11 +45,12 @@ impl ContextGate {
 
     /// `g(c)` at plain values.
     pub fn values(&self, c: &[f64]) -> Vec<f64> {
-        let mut tape = Tape::inference();
-        let vars = self.bind(&mut tape);
-        let cv = tape.constant(Mat::from_fn(1, c.len(), |_, j| c[j]));
-        let g = self.on_tape(&mut tape, &vars, cv);
-        (0..c.len()).map(|j| tape.value(g)[(0, j)]).collect()
+        Tape::with_inference(|tape| {
+            let vars = self.bind(tape);
+            let cv = tape.constant(Mat::from_fn(1, c.len(), |_, j| c[j]));
+            let g = self.on_tape(tape, &vars, cv);
+            (0..c.len()).map(|j| tape.value(g)[(0, j)]).collect()
+        })
     }
 
     /// The parameters, `W_1, b_1, W_2, b_2, ...`.

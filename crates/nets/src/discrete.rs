@@ -64,12 +64,13 @@ impl DiscreteClassK {
 
     /// `gamma(z)` at plain values.
     pub fn gamma(&self, z: &[f64]) -> Vec<f64> {
-        let mut tape = Tape::inference();
-        let vars = self.bind(&mut tape);
-        let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
-        let (m, _) = self.m(&mut tape, &vars, zv, false);
-        let g = tape.sigmoid(m);
-        (0..z.len()).map(|j| tape.value(g)[(0, j)]).collect()
+        Tape::with_inference(|tape| {
+            let vars = self.bind(tape);
+            let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
+            let (m, _) = self.m(tape, &vars, zv, false);
+            let g = tape.sigmoid(m);
+            (0..z.len()).map(|j| tape.value(g)[(0, j)]).collect()
+        })
     }
 
     /// The parameters, `W_1, b_1, W_2, b_2, ...`.

@@ -207,17 +207,18 @@ impl Kappa {
             // What the tape computes for `k z`, without one.
             return (self.value(i, z), vec![f[i].gain; z.len()]);
         }
-        let mut tape = Tape::inference();
-        let f = self.get(i);
-        let vars = f.bind(&mut tape);
-        let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
-        let (k, d) = f.eval_with_derivative(&mut tape, &vars, zv);
-        let row = |v: Var| {
-            (0..z.len())
-                .map(|j| tape.value(v)[(0, j)])
-                .collect::<Vec<f64>>()
-        };
-        (row(k), row(d))
+        Tape::with_inference(|tape| {
+            let f = self.get(i);
+            let vars = f.bind(tape);
+            let zv = tape.constant(Mat::from_fn(1, z.len(), |_, j| z[j]));
+            let (k, d) = f.eval_with_derivative(tape, &vars, zv);
+            let row = |v: Var| {
+                (0..z.len())
+                    .map(|j| tape.value(v)[(0, j)])
+                    .collect::<Vec<f64>>()
+            };
+            (row(k), row(d))
+        })
     }
 }
 

@@ -170,6 +170,26 @@ impl Tape {
         }
     }
 
+    /// Runs `f` on this thread's inference tape ([`Tape::inference`], `f64` products), which
+    /// keeps its matrices between calls: the plain evaluations that run at every environment step
+    /// (acting, a class-K function at a state's barrier values) allocate nothing after their first
+    /// round. The values are those of a fresh inference tape. The tape is cleared before and
+    /// after `f`; a call inside `f` gets a fresh tape of its own.
+    pub fn with_inference<R>(f: impl FnOnce(&mut Tape) -> R) -> R {
+        thread_local! {
+            static INFERENCE: RefCell<Tape> = RefCell::new(Tape::inference());
+        }
+        INFERENCE.with(|cell| match cell.try_borrow_mut() {
+            Ok(mut tape) => {
+                tape.clear();
+                let r = f(&mut tape);
+                tape.clear();
+                r
+            }
+            Err(_) => f(&mut Tape::inference()),
+        })
+    }
+
     /// The same tape with its matrix products in `products`' precision (see [`Products`]).
     pub fn with_products(mut self, products: Products) -> Self {
         self.products = products;

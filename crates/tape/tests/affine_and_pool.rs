@@ -271,3 +271,33 @@ fn padded_matrices_keep_their_visible_entries() {
         assert_eq!(bits(scrubbed.as_ref()), bits(m.as_ref()), "{r}x{c}");
     }
 }
+
+#[test]
+fn the_threads_inference_tape_gives_the_bits_of_a_fresh_one_round_after_round() {
+    let mut rng = StdRng::seed_from_u64(23);
+    let w = random(&mut rng, 6, 3);
+    let b = random(&mut rng, 6, 1);
+    // A small network's forward at plain values, as acting and the plain filter run it.
+    let forward = |tape: &mut Tape, x: &Mat<f64>| {
+        let xv = tape.constant(x.clone());
+        let h = tape.affine_frozen(w.as_ref(), xv, b.as_ref(), Activation::Softplus);
+        let y = tape.tanh(h);
+        bits(tape.value(y))
+    };
+    for round in 0..4 {
+        // Inputs of two batch widths in turn, so the kept matrices are of several shapes.
+        let x = random(&mut rng, 3, 1 + round % 2);
+        let fresh = forward(&mut Tape::inference(), &x);
+        assert_eq!(
+            Tape::with_inference(|t| forward(t, &x)),
+            fresh,
+            "round {round}"
+        );
+        // A call inside another gets a tape of its own, with the same values.
+        let (outer, inner) = Tape::with_inference(|t| {
+            let inner = Tape::with_inference(|t2| forward(t2, &x));
+            (forward(t, &x), inner)
+        });
+        assert_eq!((outer, inner), (fresh.clone(), fresh), "round {round}");
+    }
+}
