@@ -274,6 +274,100 @@ impl ClassKNet {
         self.eps
     }
 
+    /// `kappa(z)` and, with `derivative`, `kappa'(z)` at plain values without a tape: the
+    /// operations of [`ClassK::eval_with_derivative`] in their order, on the same kernels
+    /// (faer's product on this thread, the tape's elementwise formulas), so the values are a
+    /// tape's bit for bit (tested) at a fraction of the cost; the plain filter evaluates the
+    /// class-K functions at every environment step. `None` for an activation other than
+    /// softplus (the default), which stays on the tape.
+    pub fn plain(&self, z: &[f64], derivative: bool) -> Option<(Vec<f64>, Option<Vec<f64>>)> {
+        if self.mlp.activation() != Activation::Softplus {
+            return None;
+        }
+        let params = self.mlp.params();
+        let layers = params.len() / 2;
+        let abs_w: Vec<Mat<f64>> = params
+            .iter()
+            .step_by(2)
+            .map(|w| Mat::from_fn(w.nrows(), w.ncols(), |i, j| w[(i, j)].abs()))
+            .collect();
+        let bias = |k: usize| params[2 * k + 1].col(0);
+        // m at x (`1 x b`), with each hidden layer's sigmoid (softplus' slope).
+        let m = |x: Mat<f64>| {
+            let mut h = x;
+            let mut slopes = Vec::with_capacity(layers - 1);
+            for (k, w) in abs_w.iter().enumerate() {
+                let mut pre = product(w, &h);
+                let b = bias(k);
+                for j in 0..pre.ncols() {
+                    for i in 0..pre.nrows() {
+                        pre[(i, j)] += b[i];
+                    }
+                }
+                h = pre;
+                if k + 1 < layers {
+                    let s = Mat::from_fn(h.nrows(), h.ncols(), |i, j| sigmoid(h[(i, j)]));
+                    h = Mat::from_fn(h.nrows(), h.ncols(), |i, j| {
+                        softplus_given_sigmoid(h[(i, j)], s[(i, j)])
+                    });
+                    slopes.push(s);
+                }
+            }
+            (h, slopes)
+        };
+        let (m_z, slopes) = m(Mat::from_fn(1, z.len(), |_, j| z[j]));
+        let (m_0, _) = m(Mat::zeros(1, 1));
+        let neg_m0 = -m_0[(0, 0)];
+        // The slope scale: c / max(|W_L| ... |W_1|, c) (softplus' slope is at most 1).
+        let scale = self.max_slope.map(|limit| {
+            let mut lip = abs_w[0].clone();
+            for w in &abs_w[1..] {
+                lip = product(w, &lip);
+            }
+            let c = limit - self.eps;
+            let lip = 1.0_f64.powi(layers as i32 - 1) * lip[(0, 0)];
+            let floor = if lip.is_nan() {
+                0.0
+            } else {
+                lip.clamp(c, f64::INFINITY)
+            };
+            c * (1.0 / floor)
+        });
+        let kappa = (0..z.len())
+            .map(|j| {
+                let mut shifted = m_z[(0, j)] + neg_m0;
+                if let Some(sc) = scale {
+                    shifted *= sc;
+                }
+                shifted + self.eps * z[j]
+            })
+            .collect();
+        let slope = derivative.then(|| {
+            // The chain rule of `input_slope`.
+            let w0 = &abs_w[0];
+            let mut d = Mat::from_fn(slopes[0].nrows(), z.len(), |i, j| {
+                slopes[0][(i, j)] * w0[(i, 0)]
+            });
+            for k in 1..layers - 1 {
+                let wd = product(&abs_w[k], &d);
+                d = Mat::from_fn(wd.nrows(), wd.ncols(), |i, j| {
+                    slopes[k][(i, j)] * wd[(i, j)]
+                });
+            }
+            let dm = product(&abs_w[layers - 1], &d);
+            (0..z.len())
+                .map(|j| {
+                    let mut v = dm[(0, j)];
+                    if let Some(sc) = scale {
+                        v *= sc;
+                    }
+                    v + self.eps
+                })
+                .collect()
+        });
+        Some((kappa, slope))
+    }
+
     /// `|W_k|` of every layer, on the tape (`vars` holds `W_1, b_1, W_2, b_2, ...`).
     fn abs_weights(tape: &mut Tape, vars: &[Var]) -> Vec<Var> {
         vars.iter().step_by(2).map(|w| tape.abs(*w)).collect()
@@ -374,6 +468,39 @@ impl ClassK for ClassKNet {
     }
 }
 
+/// `a b` as the tape's products compute it in `f64` (faer, on this thread).
+fn product(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
+    let mut out = Mat::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(
+        out.as_mut(),
+        faer::Accum::Replace,
+        a.as_ref(),
+        b.as_ref(),
+        1.0,
+        faer::Par::Seq,
+    );
+    out
+}
+
+/// The tape's sigmoid.
+fn sigmoid(x: f64) -> f64 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+/// [`SoftplusGivenSigmoid`]'s value.
+fn softplus_given_sigmoid(x: f64, s: f64) -> f64 {
+    if x >= 0.0 {
+        x - s.ln()
+    } else {
+        -(-s).ln_1p()
+    }
+}
+
 /// `softplus(x)` computed from `x` and `s = sigmoid(x)` (already on the tape): `x - ln s` for
 /// `x >= 0`, `-ln(1 - s)` below, both accurate to rounding. Its backward is `s`, the exact
 /// derivative; `s` gets no gradient of its own, which is right because the output depends on `x`
@@ -388,12 +515,7 @@ impl CustomOp for SoftplusGivenSigmoid {
     fn forward(&mut self, inputs: &[MatRef<'_, f64>]) -> Mat<f64> {
         let (x, s) = (inputs[0], inputs[1]);
         Mat::from_fn(x.nrows(), x.ncols(), |i, j| {
-            let (x, s) = (x[(i, j)], s[(i, j)]);
-            if x >= 0.0 {
-                x - s.ln()
-            } else {
-                -(-s).ln_1p()
-            }
+            softplus_given_sigmoid(x[(i, j)], s[(i, j)])
         })
     }
 

@@ -183,9 +183,9 @@ impl Kappa {
     pub fn value(&self, i: usize, z: &[f64]) -> Vec<f64> {
         match self {
             Kappa::Linear(f) => z.iter().map(|z| z * f[i].gain).collect(),
-            Kappa::Network(f) => f[i].values(z),
+            Kappa::Network(f) => plain_or_tape(&f[i], z),
             Kappa::Discrete(f) => f[i].values(z),
-            Kappa::Contextual { networks, .. } => networks[i].values(z),
+            Kappa::Contextual { networks, .. } => plain_or_tape(&networks[i], z),
         }
     }
 
@@ -203,9 +203,20 @@ impl Kappa {
 
     /// `(kappa_i(z), kappa_i'(z))` at plain values.
     pub fn eval(&self, i: usize, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        if let Kappa::Linear(f) = self {
+        match self {
             // What the tape computes for `k z`, without one.
-            return (self.value(i, z), vec![f[i].gain; z.len()]);
+            Kappa::Linear(f) => return (self.value(i, z), vec![f[i].gain; z.len()]),
+            Kappa::Network(f) => {
+                if let Some((k, Some(d))) = f[i].plain(z, true) {
+                    return (k, d);
+                }
+            }
+            Kappa::Contextual { networks, .. } => {
+                if let Some((k, Some(d))) = networks[i].plain(z, true) {
+                    return (k, d);
+                }
+            }
+            Kappa::Discrete(_) => {}
         }
         Tape::with_inference(|tape| {
             let f = self.get(i);
@@ -219,6 +230,15 @@ impl Kappa {
             };
             (row(k), row(d))
         })
+    }
+}
+
+/// `kappa(z)` of a monotone network without a tape where it has a plain path
+/// ([`ClassKNet::plain`]), on the tape otherwise: the same values.
+fn plain_or_tape(f: &ClassKNet, z: &[f64]) -> Vec<f64> {
+    match f.plain(z, false) {
+        Some((k, _)) => k,
+        None => f.values(z),
     }
 }
 

@@ -472,3 +472,71 @@ fn checkpoints_round_trip_bit_exactly_and_refuse_bad_files() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_plain_class_k_path_gives_the_tapes_bits() {
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let mut rng = StdRng::seed_from_u64(31);
+    for (seed, hidden, limit) in [
+        (0, vec![7, 7], Some(5.0)),
+        (1, vec![7, 7], Some(10.0)),
+        (2, vec![7, 7], None),
+        (3, vec![4], Some(2.0)),
+        (4, vec![5, 3, 6], Some(20.0)),
+        (5, vec![16, 16], None),
+    ] {
+        let mut net = ClassKNet::new(
+            &hidden,
+            MonotoneActivation::Softplus,
+            1e-3,
+            &mut StdRng::seed_from_u64(seed),
+        )
+        .unwrap();
+        if let Some(l) = limit {
+            net = net.with_max_slope(l).unwrap();
+        }
+        // Weights spread beyond their initial range, so the slope bound binds in some nets.
+        for p in net.params_mut() {
+            for j in 0..p.ncols() {
+                for i in 0..p.nrows() {
+                    p[(i, j)] *= rng.random_range(0.2..4.0);
+                }
+            }
+        }
+        for len in [1, 2, 3, 7] {
+            let mut z: Vec<f64> = (0..len).map(|_| rng.random_range(-3.0..8.0)).collect();
+            z[0] = if len == 1 { 0.0 } else { 1e-9 };
+            let mut tape = Tape::inference();
+            let vars = net.bind(&mut tape);
+            let zv = tape.constant(Mat::from_fn(1, len, |_, j| z[j]));
+            let (k, d) = net.eval_with_derivative(&mut tape, &vars, zv);
+            let row = |v| {
+                (0..len)
+                    .map(|j| tape.value(v)[(0, j)])
+                    .collect::<Vec<f64>>()
+            };
+            let (plain_k, plain_d) = net.plain(&z, true).expect("softplus has a plain path");
+            assert_eq!(bits(&plain_k), bits(&row(k)), "seed {seed}, z {z:?}");
+            assert_eq!(
+                bits(&plain_d.unwrap()),
+                bits(&row(d)),
+                "seed {seed}, z {z:?}"
+            );
+            assert_eq!(net.plain(&z, false).unwrap().1, None);
+            // Through the kappa set, as the plain filter calls it.
+            let kappa = Kappa::Network(vec![net.clone()]);
+            assert_eq!(bits(&kappa.value(0, &z)), bits(&row(k)));
+            let (ek, ed) = kappa.eval(0, &z);
+            assert_eq!((bits(&ek), bits(&ed)), (bits(&row(k)), bits(&row(d))));
+        }
+    }
+    // Other activations stay on the tape.
+    let tanh = ClassKNet::new(
+        &[7, 7],
+        MonotoneActivation::Tanh,
+        1e-3,
+        &mut StdRng::seed_from_u64(9),
+    )
+    .unwrap();
+    assert!(tanh.plain(&[0.5], true).is_none());
+}
