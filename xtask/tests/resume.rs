@@ -67,7 +67,10 @@ fn status(run: &Path) -> Option<String> {
 fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
     let (whole, cut) = (temp("whole"), temp("cut"));
     let line = reproduce(&whole, &[]);
-    assert!(line.contains("0 reused, 0 resumed, 14 trained"), "{line}");
+    assert!(
+        line.contains("0 reused, 0 resumed, 12 trained, 2 copied"),
+        "{line}"
+    );
 
     // Stop the same command once the first run is complete and the second is midway (it has a
     // checkpoint but is not finished).
@@ -108,7 +111,7 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
 
     let line = reproduce(&cut, &[]);
     assert!(
-        line.contains("1 reused, 1 resumed, 12 trained"),
+        line.contains("1 reused, 1 resumed, 10 trained, 2 copied"),
         "closing line: {line}"
     );
     // It resumed midway through its training episodes (checkpoints every 20 of 300), not
@@ -141,9 +144,15 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
 
     // Nothing left to do: everything is reused; --fresh trains everything again.
     let line = reproduce(&cut, &[]);
-    assert!(line.contains("14 reused, 0 resumed, 0 trained"), "{line}");
+    assert!(
+        line.contains("14 reused, 0 resumed, 0 trained, 0 copied"),
+        "{line}"
+    );
     let line = reproduce(&cut, &["--fresh"]);
-    assert!(line.contains("0 reused, 0 resumed, 14 trained"), "{line}");
+    assert!(
+        line.contains("0 reused, 0 resumed, 12 trained, 2 copied"),
+        "{line}"
+    );
     assert_eq!(
         std::fs::read(whole.join("summary.json")).unwrap(),
         std::fs::read(cut.join("summary.json")).unwrap()
