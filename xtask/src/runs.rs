@@ -189,6 +189,15 @@ impl RunSpec {
         fingerprint(&self.scenario, self.method, self.seed)
     }
 
+    /// The trainer's view of the run.
+    fn config(&self) -> RunConfig {
+        RunConfig {
+            scenario: self.scenario.clone(),
+            method: self.method,
+            seed: self.seed,
+        }
+    }
+
     /// What the run trains, when another method's run of the same scenario and seed can train
     /// exactly the same: the methods that pass their actions through the filter with fixed
     /// linear class-K functions (`linear`, `linear-max`, `linear-tuned`) differ only in their
@@ -197,16 +206,10 @@ impl RunSpec {
     /// committed picks). `None` for every other method. The scenario's `class_k.tuned_gains`
     /// is left out: only `linear-tuned` reads it, through its gains.
     pub(crate) fn twin_key(&self) -> anyhow::Result<Option<String>> {
-        let m = self.method;
-        if m == Method::Nominal || !m.filter_in_learner() || m.learns_class_k() {
+        if self.method == Method::Nominal || !self.method.filter_in_learner() {
             return Ok(None);
         }
-        let cfg = RunConfig {
-            scenario: self.scenario.clone(),
-            method: m,
-            seed: self.seed,
-        };
-        let Some(gains) = cfg.fixed_gains()? else {
+        let Some(gains) = self.config().fixed_gains()? else {
             return Ok(None);
         };
         let mut scenario = self.scenario.clone();
@@ -545,12 +548,7 @@ fn copy_twin(spec: &RunSpec, fp: &str, source: &RunSpec) -> anyhow::Result<(Reco
         &serde_json::to_string_pretty(&metrics)?,
     )?;
     let mut params: serde_json::Value = read_json(&source.dir.join("params.json"))?;
-    let cfg = RunConfig {
-        scenario: spec.scenario.clone(),
-        method: spec.method,
-        seed: spec.seed,
-    };
-    params["run"] = serde_json::json!(cfg.name());
+    params["run"] = serde_json::json!(spec.config().name());
     write_atomic(
         &spec.dir.join("params.json"),
         &serde_json::to_string(&params)?,

@@ -234,22 +234,27 @@ fn a_run_that_trains_as_another_is_copied_and_is_the_run_its_train_command_makes
         "--set",
         "class_k.tuned_gains=[2, 2]",
     ];
+    // `reproduce --quick` of feasibility, one seed, into `out`, with `extra` arguments.
+    let reproduce = |out: &Path, extra: &[&str]| {
+        ok(Command::new(bin())
+            .args([
+                "reproduce",
+                "--quick",
+                "--only",
+                "feasibility",
+                "--seeds",
+                "1",
+            ])
+            .args(extra)
+            .arg("--out")
+            .arg(out)
+            .args(same)
+            .output()
+            .unwrap())
+    };
     let dir = temp("twins");
     let whole = dir.join("whole");
-    let line = ok(Command::new(bin())
-        .args([
-            "reproduce",
-            "--quick",
-            "--only",
-            "feasibility",
-            "--seeds",
-            "1",
-            "--out",
-        ])
-        .arg(&whole)
-        .args(same)
-        .output()
-        .unwrap());
+    let line = reproduce(&whole, &[]);
     assert!(line.contains("1 copied"), "{line}");
     let timings = json(&whole.join("timings.json"));
     let outcome = |m: &str| {
@@ -268,21 +273,7 @@ fn a_run_that_trains_as_another_is_copied_and_is_the_run_its_train_command_makes
 
     // The copy is byte for byte what its own train command (from the plan) makes.
     let planned = dir.join("planned");
-    let plan = ok(Command::new(bin())
-        .args([
-            "reproduce",
-            "--quick",
-            "--only",
-            "feasibility",
-            "--seeds",
-            "1",
-            "--plan",
-            "--out",
-        ])
-        .arg(&planned)
-        .args(same)
-        .output()
-        .unwrap());
+    let plan = reproduce(&planned, &["--plan"]);
     let command = plan
         .lines()
         .find(|l| l.contains("--method linear-tuned"))

@@ -1,4 +1,4 @@
-use amcbf_tape::{CustomOp, MatRef, Tape, Var};
+use amcbf_tape::{product_f64, sigmoid, CustomOp, MatRef, Tape, Var};
 use faer::Mat;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -468,28 +468,11 @@ impl ClassK for ClassKNet {
     }
 }
 
-/// `a b` as the tape's products compute it in `f64` (faer, on this thread).
+/// `a b` as the tape's products compute it in `f64`.
 fn product(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
     let mut out = Mat::zeros(a.nrows(), b.ncols());
-    faer::linalg::matmul::matmul(
-        out.as_mut(),
-        faer::Accum::Replace,
-        a.as_ref(),
-        b.as_ref(),
-        1.0,
-        faer::Par::Seq,
-    );
+    product_f64(out.as_mut(), a.as_ref(), b.as_ref());
     out
-}
-
-/// The tape's sigmoid.
-fn sigmoid(x: f64) -> f64 {
-    if x >= 0.0 {
-        1.0 / (1.0 + (-x).exp())
-    } else {
-        let e = x.exp();
-        e / (1.0 + e)
-    }
 }
 
 /// [`SoftplusGivenSigmoid`]'s value.

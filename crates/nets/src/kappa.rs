@@ -183,9 +183,20 @@ impl Kappa {
     pub fn value(&self, i: usize, z: &[f64]) -> Vec<f64> {
         match self {
             Kappa::Linear(f) => z.iter().map(|z| z * f[i].gain).collect(),
-            Kappa::Network(f) => plain_or_tape(&f[i], z),
-            Kappa::Discrete(f) => f[i].values(z),
-            Kappa::Contextual { networks, .. } => plain_or_tape(&networks[i], z),
+            _ => match self.monotone(i).and_then(|f| f.plain(z, false)) {
+                Some((k, _)) => k,
+                None => self.get(i).values(z),
+            },
+        }
+    }
+
+    /// Function `i` when it is a monotone network (of a plain or contextual set), which has a
+    /// path without a tape ([`ClassKNet::plain`]).
+    fn monotone(&self, i: usize) -> Option<&ClassKNet> {
+        match self {
+            Kappa::Network(f) => Some(&f[i]),
+            Kappa::Contextual { networks, .. } => Some(&networks[i]),
+            Kappa::Linear(_) | Kappa::Discrete(_) => None,
         }
     }
 
@@ -203,20 +214,12 @@ impl Kappa {
 
     /// `(kappa_i(z), kappa_i'(z))` at plain values.
     pub fn eval(&self, i: usize, z: &[f64]) -> (Vec<f64>, Vec<f64>) {
-        match self {
+        if let Kappa::Linear(f) = self {
             // What the tape computes for `k z`, without one.
-            Kappa::Linear(f) => return (self.value(i, z), vec![f[i].gain; z.len()]),
-            Kappa::Network(f) => {
-                if let Some((k, Some(d))) = f[i].plain(z, true) {
-                    return (k, d);
-                }
-            }
-            Kappa::Contextual { networks, .. } => {
-                if let Some((k, Some(d))) = networks[i].plain(z, true) {
-                    return (k, d);
-                }
-            }
-            Kappa::Discrete(_) => {}
+            return (self.value(i, z), vec![f[i].gain; z.len()]);
+        }
+        if let Some((k, Some(d))) = self.monotone(i).and_then(|f| f.plain(z, true)) {
+            return (k, d);
         }
         Tape::with_inference(|tape| {
             let f = self.get(i);
@@ -230,15 +233,6 @@ impl Kappa {
             };
             (row(k), row(d))
         })
-    }
-}
-
-/// `kappa(z)` of a monotone network without a tape where it has a plain path
-/// ([`ClassKNet::plain`]), on the tape otherwise: the same values.
-fn plain_or_tape(f: &ClassKNet, z: &[f64]) -> Vec<f64> {
-    match f.plain(z, false) {
-        Some((k, _)) => k,
-        None => f.values(z),
     }
 }
 

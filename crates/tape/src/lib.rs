@@ -45,5 +45,7 @@ pub use faer::{Mat, MatMut, MatRef};
 pub use gradcheck::{check_gradients, GradCheck, InputCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
+pub use ops::matmul::product_f64;
+pub use ops::unary::sigmoid;
 pub use products::{Products, F32_MIN_MACS};
 pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};

@@ -35,9 +35,18 @@ pub(crate) fn product(tape: &Tape, a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Ma
 fn gemm(tape: &Tape, dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
     let macs = a.nrows() * a.ncols() * b.ncols();
     match tape.products() {
-        Products::F32 if macs >= F32_MIN_MACS => tape.scratch32.product(dst, a, b),
-        _ => matmul(dst, Accum::Replace, a, b, 1.0, Par::Seq),
+        Products::F32 if macs >= F32_MIN_MACS => {
+            tape.scratch32.product(dst, a, b);
+            crate::vector_state::after_product();
+        }
+        _ => product_f64(dst, a, b),
     }
+}
+
+/// `dst = a b` as a tape's `f64` products compute it (faer, on this thread), for code that must
+/// give a tape's values without one.
+pub fn product_f64(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    matmul(dst, Accum::Replace, a, b, 1.0, Par::Seq);
     crate::vector_state::after_product();
 }
 

@@ -24,7 +24,9 @@ pub(crate) enum Unary {
     Clamp(f64, f64),
 }
 
-fn sigmoid(x: f64) -> f64 {
+/// `1 / (1 + e^-x)` as the tape computes it (without overflow), for code that must give a
+/// tape's values without one.
+pub fn sigmoid(x: f64) -> f64 {
     if x >= 0.0 {
         1.0 / (1.0 + (-x).exp())
     } else {
