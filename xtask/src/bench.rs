@@ -11,7 +11,7 @@ use amcbf_ddpg::{Method, Phase, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
 use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
-use amcbf_tape::{Mat, Tape};
+use amcbf_tape::{log_products, Mat, ProductReplay, ProductShape, Tape};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
 use rand::rngs::StdRng;
@@ -232,6 +232,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
             }
         });
         update_breakdown(b, &mut t, name);
+        product_floor(b, &mut t, name, cycle);
     }
     trained_in_rows(b)?;
     for (s, method, name) in [
@@ -269,6 +270,7 @@ fn trained_in_rows(b: &mut Bench) -> anyhow::Result<()> {
                 }
             });
             update_breakdown(b, &mut t, &name);
+            product_floor(b, &mut t, &name, cycle);
         }
     }
     Ok(())
@@ -311,6 +313,29 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
             steps_per_s: None,
         });
     }
+}
+
+/// The products of an update alone, as rows `<name>.products_f64` and `<name>.products_f32`:
+/// the matrix products of one policy cycle of `t`'s real updates (logged by shape and layout),
+/// replayed on faer's kernels without anything else, per update. No implementation that
+/// multiplies these matrices with these kernels updates faster: a floor for the update's time
+/// at that arithmetic.
+fn product_floor(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
+    let ((), shapes) = log_products(|| {
+        for _ in 0..cycle {
+            t.update();
+        }
+    });
+    let mut replay = ProductReplay::new(&shapes);
+    let macs: usize = shapes.iter().map(ProductShape::macs).sum();
+    b.row_per(&format!("{name}.products_f64"), cycle, || replay.run_f64());
+    b.row_per(&format!("{name}.products_f32"), cycle, || replay.run_f32());
+    println!(
+        "{:<40} ({:.1} products, {:.2} M multiply-adds per update)",
+        "",
+        shapes.len() as f64 / cycle as f64,
+        macs as f64 / cycle as f64 / 1e6
+    );
 }
 
 /// Environment steps per second of a real training loop with updates (one per step), after a

@@ -47,5 +47,5 @@ pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
 pub use ops::matmul::product_f64;
 pub use ops::unary::sigmoid;
-pub use products::{Products, F32_MIN_MACS};
+pub use products::{log_products, ProductReplay, ProductShape, Products, F32_MIN_MACS};
 pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};

@@ -126,3 +126,145 @@ fn padded_zeros32(nrows: usize, ncols: usize) -> Mat<f32> {
     m.truncate(nrows, ncols);
     m
 }
+
+/// One matrix product a tape computed: `m x k` times `k x n`, how each factor lay in memory
+/// (`true`: a transposed view of a column-major matrix, as the backward products pass them) and
+/// whether it ran in `f32`. What [`log_products`] collects.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ProductShape {
+    /// Rows of the product.
+    pub m: usize,
+    /// The inner dimension.
+    pub k: usize,
+    /// Columns of the product.
+    pub n: usize,
+    /// Whether the left factor was a transposed view.
+    pub lhs_transposed: bool,
+    /// Whether the right factor was a transposed view.
+    pub rhs_transposed: bool,
+    /// Whether it ran in `f32` ([`Products::F32`] at or above [`F32_MIN_MACS`]).
+    pub f32: bool,
+}
+
+impl ProductShape {
+    /// Multiply-adds: `m k n`.
+    pub fn macs(&self) -> usize {
+        self.m * self.k * self.n
+    }
+}
+
+thread_local! {
+    /// The products of this thread while [`log_products`] runs (`None` otherwise).
+    static LOG: RefCell<Option<Vec<ProductShape>>> = const { RefCell::new(None) };
+}
+
+/// Runs `f` and returns with its result every matrix product that tapes on this thread computed
+/// meanwhile (their own, [`crate::product_f64`] and the `f32` ones), in order: what an update
+/// costs in products, to replay with [`ProductReplay`] (nested calls: the inner one takes the
+/// products of its `f`).
+pub fn log_products<R>(f: impl FnOnce() -> R) -> (R, Vec<ProductShape>) {
+    let outer = LOG.with(|log| log.borrow_mut().replace(Vec::new()));
+    let out = f();
+    let shapes = LOG.with(|log| std::mem::replace(&mut *log.borrow_mut(), outer));
+    (out, shapes.unwrap_or_default())
+}
+
+/// Notes the product `a b` when [`log_products`] is running on this thread.
+pub(crate) fn note(a: MatRef<'_, f64>, b: MatRef<'_, f64>, f32: bool) {
+    LOG.with(|log| {
+        if let Some(shapes) = log.borrow_mut().as_mut() {
+            shapes.push(ProductShape {
+                m: a.nrows(),
+                k: a.ncols(),
+                n: b.ncols(),
+                lhs_transposed: stored(a).1,
+                rhs_transposed: stored(b).1,
+                f32,
+            });
+        }
+    });
+}
+
+/// The products of a [`log_products`] record on matrices of their shapes and layouts, to time
+/// them alone: faer's kernels (one thread, `Accum::Replace`) on the shapes an update runs,
+/// without the tape, its elementwise work or anything else. In `f64`, or with every product in
+/// `f32` (the factors already `f32`: no rounding counted).
+pub struct ProductReplay {
+    f64s: Vec<[Mat<f64>; 3]>,
+    f32s: Vec<[Mat<f32>; 3]>,
+    shapes: Vec<ProductShape>,
+}
+
+impl ProductReplay {
+    /// Matrices for `shapes`, filled with small values (set up once, outside any timing).
+    pub fn new(shapes: &[ProductShape]) -> Self {
+        let fill = |r: usize, c: usize| {
+            Mat::from_fn(r, c, |i, j| ((i * 7 + j * 3) % 11) as f64 / 11.0 - 0.5)
+        };
+        let f64s: Vec<[Mat<f64>; 3]> = shapes
+            .iter()
+            .map(|s| {
+                // Each factor as it lay: a transposed factor is stored as its transpose.
+                let lhs = if s.lhs_transposed {
+                    fill(s.k, s.m)
+                } else {
+                    fill(s.m, s.k)
+                };
+                let rhs = if s.rhs_transposed {
+                    fill(s.n, s.k)
+                } else {
+                    fill(s.k, s.n)
+                };
+                [lhs, rhs, Mat::zeros(s.m, s.n)]
+            })
+            .collect();
+        let f32s = f64s
+            .iter()
+            .map(|mats| {
+                mats.each_ref()
+                    .map(|m| Mat::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] as f32))
+            })
+            .collect();
+        Self {
+            f64s,
+            f32s,
+            shapes: shapes.to_vec(),
+        }
+    }
+
+    /// Every product once in `f64`.
+    pub fn run_f64(&mut self) {
+        for (s, [lhs, rhs, out]) in self.shapes.iter().zip(&mut self.f64s) {
+            let a = if s.lhs_transposed {
+                lhs.transpose()
+            } else {
+                lhs.as_ref()
+            };
+            let b = if s.rhs_transposed {
+                rhs.transpose()
+            } else {
+                rhs.as_ref()
+            };
+            matmul(out.as_mut(), Accum::Replace, a, b, 1.0, Par::Seq);
+        }
+        crate::vector_state::after_product();
+    }
+
+    /// Every product once in `f32`.
+    pub fn run_f32(&mut self) {
+        for (s, [lhs, rhs, out]) in self.shapes.iter().zip(&mut self.f32s) {
+            let a = if s.lhs_transposed {
+                lhs.transpose()
+            } else {
+                lhs.as_ref()
+            };
+            let b = if s.rhs_transposed {
+                rhs.transpose()
+            } else {
+                rhs.as_ref()
+            };
+            matmul(out.as_mut(), Accum::Replace, a, b, 1.0f32, Par::Seq);
+        }
+        crate::vector_state::after_product();
+    }
+}

@@ -106,3 +106,53 @@ fn f32_products_give_the_same_bits_on_a_recycled_tape() {
         }
     }
 }
+
+#[test]
+fn the_product_log_holds_each_product_with_its_shape_layout_and_precision() {
+    use amcbf_tape::{log_products, ProductReplay, ProductShape};
+    let mut rng = StdRng::seed_from_u64(4);
+    let (w, x, b) = (
+        random(&mut rng, 128, 64),
+        random(&mut rng, 64, 64),
+        random(&mut rng, 128, 1),
+    );
+    let shape = |m, k, n, lhs_transposed, rhs_transposed, f32| ProductShape {
+        m,
+        k,
+        n,
+        lhs_transposed,
+        rhs_transposed,
+        f32,
+    };
+    // Forward W x and r y; backward d(r) = dz y^T (1x64 by 64x128), d(y) = r^T dz,
+    // dW = g x^T, dx = W^T g: in the order the tape computes them.
+    let (_, f64s) = log_products(|| layer(Products::F64, &w, &x, &b));
+    let expected = |big_f32| {
+        vec![
+            shape(128, 64, 64, false, false, big_f32),
+            shape(1, 128, 64, false, false, false),
+            shape(128, 1, 64, true, false, false),
+            shape(128, 64, 64, false, true, big_f32),
+            shape(64, 128, 64, true, false, big_f32),
+        ]
+    };
+    assert_eq!(f64s, expected(false));
+    // In f32, the three large ones are the f32 ones; nothing is logged outside the call.
+    let (_, f32s) = log_products(|| layer(Products::F32, &w, &x, &b));
+    assert_eq!(f32s, expected(true));
+    let _ = layer(Products::F64, &w, &x, &b);
+    let (_, nested) = log_products(|| {
+        let (_, inner) = log_products(|| layer(Products::F64, &w, &x, &b));
+        assert_eq!(inner.len(), 5);
+        layer(Products::F64, &w, &x, &b)
+    });
+    assert_eq!(nested.len(), 5, "the inner call takes its own products");
+    assert_eq!(
+        f64s.iter().map(ProductShape::macs).sum::<usize>(),
+        3 * 128 * 64 * 64 + 2 * 128 * 64
+    );
+    // The replay runs the same products on matrices of those shapes.
+    let mut replay = ProductReplay::new(&f64s);
+    replay.run_f64();
+    replay.run_f32();
+}

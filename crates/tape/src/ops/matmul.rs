@@ -36,6 +36,7 @@ fn gemm(tape: &Tape, dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64
     let macs = a.nrows() * a.ncols() * b.ncols();
     match tape.products() {
         Products::F32 if macs >= F32_MIN_MACS => {
+            crate::products::note(a, b, true);
             tape.scratch32.product(dst, a, b);
             crate::vector_state::after_product();
         }
@@ -46,6 +47,7 @@ fn gemm(tape: &Tape, dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64
 /// `dst = a b` as a tape's `f64` products compute it (faer, on this thread), for code that must
 /// give a tape's values without one.
 pub fn product_f64(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    crate::products::note(a, b, false);
     matmul(dst, Accum::Replace, a, b, 1.0, Par::Seq);
     crate::vector_state::after_product();
 }
