@@ -305,6 +305,10 @@ fn more_obstacles_than_the_fast_path_takes_train_through_the_clarabel_fallback()
         [0.0, 3.5],
         [-1.0, 1.5],
         [1.5, -1.0],
+        [3.5, 3.5],
+        [-2.5, 3.5],
+        [3.5, -2.5],
+        [-2.5, -2.0],
         [0.5, 0.5],
     ];
     s.obstacles = centres
@@ -314,7 +318,7 @@ fn more_obstacles_than_the_fast_path_takes_train_through_the_clarabel_fallback()
             radius: if center == [0.5, 0.5] { 0.5 } else { 0.2 },
         })
         .collect();
-    // 9 obstacle rows and 4 wall rows: beyond the exact fast path, so every filter QP (acting,
+    // 13 obstacle rows and 4 wall rows: beyond the exact fast path, so every filter QP (acting,
     // TD targets, the J_H rollout) is solved by Clarabel.
     assert!(s.obstacles.len() + 4 > amcbf_qp::FAST_MAX_ROWS);
     let text = toml::to_string(&s).unwrap();

@@ -12,6 +12,11 @@
 //! least-norm point of the active rows, so `||u||^2 = ||w||^2 + ||P q||^2 / (c + mu)^2` and `mu`
 //! has a closed form; iterating "solve the projection, update `mu` from its active set" (kept
 //! inside a bisection bracket) stops when the active set repeats, at the exact solution.
+//!
+//! A relaxed problem ([`crate::Relaxation`]) bounds the norm of its first `bounded` variables
+//! only, the slacks being free of it: then the metric is `(c + mu)` on that block and `c` on the
+//! rest, each `mu` a projection in rescaled variables, and a bracketed secant finds the `mu`
+//! where the bound holds with equality ([`find_mu_partial`]).
 
 use crate::dense::lu_solve;
 use crate::problem::QpProblem;
@@ -80,8 +85,7 @@ fn dot(x: &[f64], y: &[f64]) -> f64 {
 
 /// Whether an instance is in the fast path's scope; its scale `c` when it is.
 pub(crate) fn in_scope(p: &QpProblem) -> Option<f64> {
-    let norm_ok = p.norm_bound.is_none() || p.bounded == p.n();
-    if p.n() > FAST_MAX_VARS || p.m() > FAST_MAX_ROWS || !norm_ok {
+    if p.n() > FAST_MAX_VARS || p.m() > FAST_MAX_ROWS {
         return None;
     }
     p.scaled_identity()
@@ -238,7 +242,20 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
         Projection::Failed => return false,
     }
     let mut mu = 0.0;
-    if let Some(r) = p.norm_bound {
+    // The projection's multipliers are those of the original problem times `lam_scale`.
+    let mut lam_scale = c;
+    let b = p.bounded;
+    if let Some(r) = p.norm_bound.filter(|_| b < n) {
+        // The norm bound on the first `b` variables only (the relaxed problem's slacks are
+        // free of it): a metric that differs between the two blocks.
+        if dot(&u[..b], &u[..b]).sqrt() > r {
+            let Some(found) = find_mu_partial(p, &rows, c, r, &mut u, &mut lam, &mut active) else {
+                return false;
+            };
+            mu = found;
+            lam_scale = 1.0;
+        }
+    } else if let Some(r) = p.norm_bound {
         if dot(&u[..n], &u[..n]).sqrt() > r {
             // Is the ball reachable at all? The least-norm point of the polyhedron decides.
             let mut w = [0.0; FAST_MAX_VARS];
@@ -257,10 +274,12 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
                 return false;
             };
             mu = found;
+            lam_scale = c + mu;
         }
     }
-    // Multipliers of the original problem: the projection's scaled by c + mu.
-    let s = c + mu;
+    // Multipliers of the original problem: the projection's scaled by c + mu (by nothing after
+    // the two-block metric, whose projection gives them as they are).
+    let s = lam_scale;
     for i in 0..rows.count {
         sol.lambda[i] = if active.contains(&i) {
             s * lam[i].max(0.0)
@@ -353,6 +372,112 @@ fn find_mu(
         if hi.is_finite() && hi - lo <= 1e-15 * (c + hi) {
             return Some(mu);
         }
+    }
+    None
+}
+
+/// The norm multiplier when the bound `||u_{..b}|| <= r` covers only the first `b` of the `n`
+/// variables: the stationarity `D u + q + A^T lam = 0` with `D = diag((c + mu) I_b, c I_{n-b})`.
+/// At a given `mu` the problem is a projection in the variables `y = D^(1/2) u` (rows
+/// `a D^(-1/2)`, centre `-D^(-1/2) q`), whose multipliers are the original ones; `||u_{..b}||`
+/// falls as `mu` grows, and `1 / ||u_{..b}||` is linear in `mu` when no row couples the blocks,
+/// so a bracketed secant on `1 / ||u_{..b}|| - 1 / r` (bisection where it leaves the bracket)
+/// finds the `mu` with `||u_{..b}|| = r`. Writes `u`, the multipliers and the active rows at it.
+/// `None` when a projection fails or no `mu` brings the bound within reach (the caller falls
+/// back to Clarabel, which tells an unreachable ball).
+fn find_mu_partial(
+    p: &QpProblem,
+    rows: &Rows,
+    c: f64,
+    r: f64,
+    u: &mut Row,
+    lam: &mut [f64; MAX_ROWS],
+    active: &mut Active,
+) -> Option<f64> {
+    let (n, b) = (rows.n, p.bounded);
+    let mut scaled = Rows {
+        n,
+        count: rows.count,
+        a: rows.a,
+        b: rows.b,
+    };
+    let (mut y, mut u0) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);
+    // The projection at `mu`: `u`, `lam`, `active` there, and `||u_{..b}||`.
+    let mut at = |mu: f64, u: &mut Row, lam: &mut [f64; MAX_ROWS], active: &mut Active| {
+        let (sb, sc) = ((c + mu).sqrt(), c.sqrt());
+        let root = |j: usize| if j < b { sb } else { sc };
+        for i in 0..rows.count {
+            for j in 0..n {
+                scaled.a[i][j] = rows.a[i][j] / root(j);
+            }
+        }
+        for j in 0..n {
+            u0[j] = -p.q[j] / root(j);
+        }
+        if !matches!(project(&scaled, &u0, &mut y, lam, active), Projection::Done) {
+            return None;
+        }
+        for j in 0..n {
+            u[j] = y[j] / root(j);
+        }
+        Some(dot(&u[..b], &u[..b]).sqrt())
+    };
+    // psi(mu) = 1 / ||u_{..b}(mu)|| - 1 / r rises with mu; psi(0) < 0 (the bound is violated).
+    let psi = |norm: f64| 1.0 / norm - 1.0 / r;
+    let nu0 = dot(&u[..b], &u[..b]).sqrt();
+    let (mut lo, mut psi_lo) = (0.0f64, psi(nu0));
+    let (mut hi, mut psi_hi) = (f64::INFINITY, f64::NAN);
+    // Where psi would cross zero without rows: ||u_{..b}|| = nu0 c / (c + mu).
+    let mut mu = c * (nu0 / r - 1.0);
+    let mut side = 0i8;
+    let mut short = false;
+    for _ in 0..200 {
+        if !(mu > lo && mu < hi) {
+            mu = if hi.is_finite() {
+                0.5 * (lo + hi)
+            } else {
+                4.0 * (c + lo) - c
+            };
+        }
+        if mu > 1e16 * c {
+            return None;
+        }
+        let nu = at(mu, u, lam, active)?;
+        if (nu - r).abs() <= 1e-13 * r {
+            return Some(mu);
+        }
+        let v = psi(nu);
+        if v < 0.0 {
+            (lo, psi_lo) = (mu, v);
+            // Illinois: halve the weight of an end kept twice in a row.
+            if side == -1 && hi.is_finite() {
+                psi_hi *= 0.5;
+            }
+            side = -1;
+        } else {
+            (hi, psi_hi) = (mu, v);
+            if side == 1 {
+                psi_lo *= 0.5;
+            }
+            side = 1;
+        }
+        if hi.is_finite() && hi - lo <= 1e-15 * (c + hi) {
+            return Some(mu);
+        }
+        // The secant through the bracket's ends; unbracketed, the zero of the line through lo
+        // with the rows-free slope, but at least four times `c + lo` once that fell short
+        // (rows that hold `u` against the bound move it slowly).
+        mu = if hi.is_finite() {
+            lo - psi_lo * (hi - lo) / (psi_hi - psi_lo)
+        } else {
+            let line = lo - psi_lo * r * (c + lo) / (1.0 + psi_lo * r);
+            if short {
+                line.max(4.0 * (c + lo) - c)
+            } else {
+                line
+            }
+        };
+        short = !hi.is_finite();
     }
     None
 }

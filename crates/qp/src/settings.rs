@@ -5,7 +5,8 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// The fast exact path where the instance is in its scope (`Q = c I`, `n <= 8`, at most
-    /// [`FAST_MAX_ROWS`] rows of `G`), Clarabel otherwise or when the fast path fails.
+    /// [`FAST_MAX_ROWS`] rows of `G`; relaxed problems too), Clarabel otherwise or when the fast
+    /// path fails.
     #[default]
     Auto,
     /// Always Clarabel.
@@ -27,7 +28,7 @@ pub enum Polish {
 }
 
 /// Largest number of `G` rows the fast path takes.
-pub const FAST_MAX_ROWS: usize = 8;
+pub const FAST_MAX_ROWS: usize = 16;
 /// Largest number of variables the fast path takes.
 pub const FAST_MAX_VARS: usize = 8;
 

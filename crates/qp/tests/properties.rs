@@ -191,3 +191,104 @@ fn fast_path_gradient_equals_clarabel_path_gradient() {
         }
     }
 }
+
+/// A random infeasible filter instance in the relaxed fast path's scope: `Q = 2 I` (the default
+/// relaxation's quadratic penalty, so the relaxed problem keeps `Q = c I`), a norm bound (with
+/// a box in half of them) and some rows that no point of the ball satisfies.
+fn infeasible_instance(rng: &mut StdRng) -> QpProblem {
+    let n = rng.random_range(2..=3);
+    let m = rng.random_range(1..=5);
+    let r = rng.random_range(0.3..1.5);
+    let q = (0..n).map(|_| rng.random_range(-6.0..6.0)).collect();
+    let g = Mat::from_fn(m, n, |_, _| rng.random_range(-2.0..2.0));
+    let h = (0..m)
+        .map(|i| {
+            let norm = (0..n).map(|j| g[(i, j)] * g[(i, j)]).sum::<f64>().sqrt();
+            // Row 0 misses the ball; the others may or may not.
+            let reach = if i == 0 { -1.0 } else { 1.0 };
+            reach * norm * r * rng.random_range(1.05..2.0) * f64::from(i == 0)
+                + rng.random_range(-0.5..1.0) * f64::from(i != 0)
+        })
+        .collect();
+    let mut p = QpProblem::new(
+        Mat::from_fn(n, n, |i, j| if i == j { 2.0 } else { 0.0 }),
+        q,
+        g,
+        h,
+    )
+    .unwrap()
+    .with_norm_bound(r)
+    .unwrap();
+    if rng.random_bool(0.5) {
+        p = p.with_box(vec![-1.0; n], vec![1.0; n]).unwrap();
+    }
+    p
+}
+
+#[test]
+fn relaxed_solves_with_a_norm_bound_take_the_fast_path_and_agree_with_clarabel() {
+    use amcbf_qp::Relaxation;
+    let mut rng = StdRng::seed_from_u64(20261222);
+    let relax = Relaxation::default();
+    let mut fast = QpLayer::new(QpSettings::default());
+    let mut clarabel = QpLayer::new(settings_clarabel());
+    let (mut worst_u, mut worst_dq, mut checked) = (0.0f64, 0.0f64, 0);
+    for k in 0..3_000 {
+        let p = infeasible_instance(&mut rng);
+        assert_eq!(fast.solve(&p).status, QpStatus::Infeasible, "instance {k}");
+        let (a, b) = (
+            fast.solve_relaxed(&p, &relax),
+            clarabel.solve_relaxed(&p, &relax),
+        );
+        assert_eq!(
+            a.solved_by,
+            SolvedBy::Fast,
+            "instance {k}: fell back: {p:?}"
+        );
+        assert_eq!(
+            (a.status, b.status),
+            (QpStatus::Solved, QpStatus::Solved),
+            "instance {k}"
+        );
+        let gap = |x: &[f64], y: &[f64]| {
+            x.iter()
+                .zip(y)
+                .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+        };
+        let d = gap(&a.u, &b.u).max(gap(&a.relax_slack, &b.relax_slack));
+        worst_u = worst_u.max(d);
+        assert!(
+            d < 1e-7,
+            "instance {k}: u or slack differ by {d}: fast {:?} {:?} mu {}, Clarabel {:?} {:?} mu {}: {p:?}",
+            a.u, a.relax_slack, a.mu, b.u, b.relax_slack, b.mu
+        );
+        assert!(
+            (a.mu - b.mu).abs() < 1e-6 * (1.0 + b.mu),
+            "instance {k}: mu {} vs {}",
+            a.mu,
+            b.mu
+        );
+        // The gradient through the relaxed solution, where no row is weakly active.
+        let weak = (0..a.lambda.len()).any(|i| a.lambda[i] < 1e-6 && a.slack[i] < 1e-6)
+            || a.relax_slack.iter().any(|&s| s > 0.0 && s < 1e-6)
+            || (a.mu < 1e-6 && a.norm_active);
+        if weak {
+            continue;
+        }
+        let w: Vec<f64> = (0..p.n()).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (ga, gb) = (fast.backward(&p, &a, &w), clarabel.backward(&p, &b, &w));
+        let dq = gap(&ga.q, &gb.q).max(gap(&ga.h, &gb.h));
+        worst_dq = worst_dq.max(dq);
+        assert!(
+            dq < 1e-5,
+            "instance {k}: dq/dh {:?} {:?} vs {:?} {:?}",
+            ga.q,
+            ga.h,
+            gb.q,
+            gb.h
+        );
+        checked += 1;
+    }
+    assert!(checked > 1_000, "only {checked} gradients compared");
+    eprintln!("relaxed, norm-bounded: largest |fast - Clarabel| u/slack {worst_u:e}, dq/dh {worst_dq:e} ({checked} gradients)");
+}
