@@ -2,7 +2,8 @@
 # Training throughput against the peer, measured side by side in one sitting: SBX's TD3
 # (stable-baselines3 on JAX) on the Python mirror of `scenarios/optimality.toml`, and
 # `xtask train` for `linear` and `amcbf` on the scenario itself, same seed, one thread each,
-# interleaved, REPS times; prints each run's env steps per second, the medians and the ratios.
+# interleaved, REPS times; prints each run's env steps per second, the medians and the ratios,
+# then what 10x SBX allows per env step against the products of one update alone (the floor).
 # Ours runs twice per method: as committed (f64) and with the learner's large products in f32
 # (`training.products=f32`, the mixed-precision setting).
 #
@@ -76,12 +77,21 @@ for rep in $(seq 1 "$reps"); do
   echo "sitting $rep: SBX ${S[-1]} steps/s, linear ${L[-1]}, amcbf ${A[-1]}, linear-f32 ${L32[-1]}, amcbf-f32 ${A32[-1]}"
 done
 
-python3 - "${S[*]}" "${L[*]}" "${A[*]}" "${L32[*]}" "${A32[*]}" <<'PY'
-import statistics as st, sys
+# The floor: the matrix products of one real `linear` update alone, replayed on faer's kernels
+# (`train.update_linear.products_f64` / `_f32`), against the time per env step that 10x SBX allows.
+"$xtask" bench --quick --only train.update_linear --json "$work/bench.json" >/dev/null
+
+python3 - "${S[*]}" "${L[*]}" "${A[*]}" "${L32[*]}" "${A32[*]}" "$work/bench.json" <<'PY'
+import json, statistics as st, sys
 s, l, a, l32, a32 = ([float(x) for x in arg.split()] for arg in sys.argv[1:6])
+rows = {r["name"]: r["median_us"] for r in json.load(open(sys.argv[6]))["rows"]}
 ms, ml, ma, ml32, ma32 = (st.median(v) for v in (s, l, a, l32, a32))
 print(f"medians (env steps/s): SBX {ms:.0f}, linear {ml:.0f}, amcbf {ma:.0f}, linear-f32 {ml32:.0f}, amcbf-f32 {ma32:.0f}")
 print(f"linear / SBX = {ml / ms:.2f}x; amcbf / SBX = {ma / ms:.2f}x; amcbf / linear = {ma / ml:.2f}")
 print(f"f32 products: linear / SBX = {ml32 / ms:.2f}x; amcbf / SBX = {ma32 / ms:.2f}x; amcbf / linear = {ma32 / ml32:.2f}")
+budget = 1e6 / (10 * ms)
+p64, p32 = rows["train.update_linear.products_f64"], rows["train.update_linear.products_f32"]
+print(f"10x SBX = {10 * ms:.0f} env steps/s = {budget:.0f} us per step, update and all; the products of one "
+      f"linear update alone take {p64:.0f} us in f64 ({p64 / budget:.2f}x that), {p32:.0f} us in f32 ({p32 / budget:.2f}x)")
 PY
 echo "after: $(uptime)"
