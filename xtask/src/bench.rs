@@ -10,7 +10,7 @@ use std::time::Instant;
 use amcbf_ddpg::{Method, Phase, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
-use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings};
+use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings, Relaxation};
 use amcbf_tape::{log_products, Mat, ProductReplay, ProductShape, Tape};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
@@ -99,6 +99,22 @@ fn filter_problem() -> QpProblem {
     let g = Mat::from_fn(1, 3, |_, j| if j < 2 { -1.0 } else { 0.0 });
     QpProblem::filter(&[0.5, 0.2, -0.1], g, vec![-1.2])
         .and_then(|p| p.with_box(vec![-1.0; 3], vec![1.0; 3]))
+        .expect("static instance is valid")
+}
+
+/// An infeasible CBF-QP of the second-order car's kind: `||u|| <= 1`, an obstacle row that
+/// asks for more than the ball holds, four wall rows with room.
+fn infeasible_problem() -> QpProblem {
+    let g = Mat::from_fn(5, 3, |i, j| match (i, j) {
+        (0, 0) => -1.5,
+        (0, 1) => -1.0,
+        (1, 0) | (3, 1) => 1.0,
+        (2, 0) | (4, 1) => -1.0,
+        (_, 2) => 0.1 * i as f64,
+        _ => 0.0,
+    });
+    QpProblem::filter(&[0.5, 0.2, -0.1], g, vec![-4.7, 2.0, 2.0, 2.0, 2.0])
+        .and_then(|p| p.with_norm_bound(1.0))
         .expect("static instance is valid")
 }
 
@@ -398,6 +414,21 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
         let s = fast.solve(black_box(&problem));
         black_box(fast.backward(&problem, &s, &grad));
     });
+    // An infeasible step of the second-order car's filter: the norm-bounded input, one CBF row
+    // it cannot meet and four wall rows; its relaxed problem (a slack on every row), solved
+    // and differentiated on the fast path and by Clarabel.
+    let infeasible = infeasible_problem();
+    let relax = Relaxation::default();
+    let mut relaxed = QpLayer::new(QpSettings::default());
+    for (layer, name) in [
+        (&mut relaxed, "qp.relaxed_norm_forward_backward_fast"),
+        (&mut clarabel, "qp.relaxed_norm_forward_backward_clarabel"),
+    ] {
+        b.row(name, || {
+            let s = layer.solve_relaxed(black_box(&infeasible), &relax);
+            black_box(layer.backward(&infeasible, &s, &grad));
+        });
+    }
     // As the crate's README calls it: build and validate the problem, solve, differentiate.
     let mut user = QpLayer::new(QpSettings::default());
     b.row("qp.api_construct_solve_backward", || {
