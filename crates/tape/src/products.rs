@@ -37,43 +37,168 @@ enum Role {
     Out,
 }
 
-/// The `f32` matrices of [`Products::F32`], kept by role and shape, so that a loop that records
-/// the same computation allocates nothing after its first round. Each is allocated with zero
-/// padding (see [`crate::padded_zeros`]: stale subnormal padding slows the kernels).
+/// Whose values a factor of a product views, so that its `f32` copy can serve again.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub(crate) enum Source {
+    /// The whole value of the tape's node with this index: fixed until the tape is cleared.
+    Node(usize),
+    /// The gradient that both backward products of one node multiply, kept for that pair only
+    /// ([`Scratch32::forget_grad`]).
+    Grad,
+}
+
+/// A factor of a product: the matrix, and whose values it is when they can be narrowed once
+/// for several products.
+#[derive(Clone, Copy)]
+pub(crate) struct Factor<'a> {
+    pub(crate) m: MatRef<'a, f64>,
+    pub(crate) source: Option<Source>,
+}
+
+impl<'a> Factor<'a> {
+    /// A factor narrowed anew for its product.
+    pub(crate) fn plain(m: MatRef<'a, f64>) -> Self {
+        Self { m, source: None }
+    }
+
+    /// A factor with known values.
+    pub(crate) fn of(m: MatRef<'a, f64>, source: Source) -> Self {
+        Self {
+            m,
+            source: Some(source),
+        }
+    }
+}
+
+/// The `f32` copy of a factor as it lies in memory: whose values and its stored shape (a
+/// product may take it or its transpose).
+type Key = (Source, usize, usize);
+
+/// Spare `f32` matrices by shape.
+type Shelves = HashMap<(usize, usize), Vec<Mat<f32>>>;
+
+/// Where a taken scratch matrix goes back.
+enum Held {
+    Role(Role),
+    Kept(Key),
+}
+
+/// The `f32` matrices of [`Products::F32`]: scratch kept by role and shape, so that a loop that
+/// records the same computation allocates nothing after its first round, and the `f32` copies
+/// of the recording's node values and of a backward pair's gradient, so that a value multiplied
+/// several times (a weight in every step of a rollout and in the backward products, a layer's
+/// input in its forward and its weight gradient) is rounded once. The copies are exactly what
+/// rounding anew gives: the products' bits do not depend on them. Each matrix is allocated with
+/// zero padding (see [`crate::padded_zeros`]: stale subnormal padding slows the kernels).
 #[derive(Default)]
 pub(crate) struct Scratch32 {
     mats: RefCell<HashMap<(Role, usize, usize), Mat<f32>>>,
+    kept: RefCell<HashMap<Key, Mat<f32>>>,
+    /// Copies of cleared recordings, by shape, for the next.
+    free: RefCell<Shelves>,
 }
 
 impl Scratch32 {
     /// `dst = a b` with both factors rounded to `f32`.
-    pub(crate) fn product(&self, mut dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
-        let mut mats = self.mats.borrow_mut();
-        // Take the three scratch matrices out of the map (put back below), so that they can be
-        // borrowed at once.
-        let mut take = |role, r, c| {
-            mats.remove(&(role, r, c))
-                .unwrap_or_else(|| padded_zeros32(r, c))
-        };
-        let ((ta, a_t), (tb, b_t)) = (stored(a), stored(b));
-        let (mut sa, mut sb) = (
-            take(Role::Lhs, ta.nrows(), ta.ncols()),
-            take(Role::Rhs, tb.nrows(), tb.ncols()),
-        );
-        let mut out = take(Role::Out, dst.nrows(), dst.ncols());
-        narrow(sa.as_mut(), ta);
-        narrow(sb.as_mut(), tb);
+    pub(crate) fn product(&self, mut dst: MatMut<'_, f64>, a: Factor<'_>, b: Factor<'_>) {
+        let (sa, a_t, ha) = self.take(a, Role::Lhs);
+        let (sb, b_t, hb) = self.take(b, Role::Rhs);
+        let mut out = self.take_role(Role::Out, dst.nrows(), dst.ncols());
         // The stored matrix or its transpose, as the factor was given.
         let (fa, fb) = (as_given(sa.as_ref(), a_t), as_given(sb.as_ref(), b_t));
         matmul(out.as_mut(), Accum::Replace, fa, fb, 1.0f32, Par::Seq);
         for j in 0..dst.ncols() {
             let src = out.col_as_slice(j);
-            for (d, s) in dst.as_mut().col_mut(j).iter_mut().zip(src) {
-                *d = f64::from(*s);
+            match dst.as_mut().col_mut(j).try_as_col_major_mut() {
+                Some(d) => {
+                    for (d, s) in d.as_slice_mut().iter_mut().zip(src) {
+                        *d = f64::from(*s);
+                    }
+                }
+                None => {
+                    for (d, s) in dst.as_mut().col_mut(j).iter_mut().zip(src) {
+                        *d = f64::from(*s);
+                    }
+                }
             }
         }
-        for (role, m) in [(Role::Lhs, sa), (Role::Rhs, sb), (Role::Out, out)] {
-            mats.insert((role, m.nrows(), m.ncols()), m);
+        self.put(sa, ha);
+        self.put(sb, hb);
+        self.put(out, Held::Role(Role::Out));
+    }
+
+    /// Forgets the copies of the node values (when the tape is cleared), keeping their memory.
+    pub(crate) fn clear(&mut self) {
+        let (kept, free) = (self.kept.get_mut(), self.free.get_mut());
+        for (_, m) in kept.drain() {
+            free.entry((m.nrows(), m.ncols())).or_default().push(m);
+        }
+    }
+
+    /// Forgets the copy of a backward pair's gradient.
+    pub(crate) fn forget_grad(&self) {
+        let mut kept = self.kept.borrow_mut();
+        let keys: Vec<Key> = kept
+            .keys()
+            .filter(|k| k.0 == Source::Grad)
+            .copied()
+            .collect();
+        let mut free = self.free.borrow_mut();
+        for k in keys {
+            if let Some(m) = kept.remove(&k) {
+                free.entry((m.nrows(), m.ncols())).or_default().push(m);
+            }
+        }
+    }
+
+    /// The `f32` copy of `f` as stored, whether the product takes its transpose, and where it
+    /// goes back: a kept copy when there is one, else scratch rounded now.
+    fn take(&self, f: Factor<'_>, role: Role) -> (Mat<f32>, bool, Held) {
+        let (m, transposed) = stored(f.m);
+        let Some(source) = f.source else {
+            let mut s = self.take_role(role, m.nrows(), m.ncols());
+            narrow(s.as_mut(), m);
+            return (s, transposed, Held::Role(role));
+        };
+        let key = (source, m.nrows(), m.ncols());
+        if let Some(s) = self.kept.borrow_mut().remove(&key) {
+            return (s, transposed, Held::Kept(key));
+        }
+        let reused = self
+            .free
+            .borrow_mut()
+            .get_mut(&(m.nrows(), m.ncols()))
+            .and_then(Vec::pop);
+        let mut s = reused.unwrap_or_else(|| padded_zeros32(m.nrows(), m.ncols()));
+        narrow(s.as_mut(), m);
+        (s, transposed, Held::Kept(key))
+    }
+
+    /// Scratch of `role` and shape, taken out of the map (put back after the product).
+    fn take_role(&self, role: Role, r: usize, c: usize) -> Mat<f32> {
+        self.mats
+            .borrow_mut()
+            .remove(&(role, r, c))
+            .unwrap_or_else(|| padded_zeros32(r, c))
+    }
+
+    fn put(&self, m: Mat<f32>, held: Held) {
+        match held {
+            Held::Role(role) => {
+                self.mats
+                    .borrow_mut()
+                    .insert((role, m.nrows(), m.ncols()), m);
+            }
+            Held::Kept(key) => {
+                // A product of a value with itself takes two copies; the second stays spare.
+                if let Some(spare) = self.kept.borrow_mut().insert(key, m) {
+                    self.free
+                        .borrow_mut()
+                        .entry((spare.nrows(), spare.ncols()))
+                        .or_default()
+                        .push(spare);
+                }
+            }
         }
     }
 }

@@ -208,6 +208,7 @@ impl Tape {
 
     /// Forgets every recorded value, keeping the matrices for the next recording.
     pub fn clear(&mut self) {
+        self.scratch32.clear();
         let pool = self.pool.get_mut();
         for node in self.nodes.drain(..) {
             pool.give(node.value);

@@ -156,3 +156,90 @@ fn the_product_log_holds_each_product_with_its_shape_layout_and_precision() {
     replay.run_f64();
     replay.run_f32();
 }
+
+/// A three-step rollout `x_{k+1} = tanh(W x_k + b)` and the gradients of its sum with respect to
+/// `W`, `x_0` and `b`, on an `f32` tape: `W` shared by every step (one node), or a fresh copy of
+/// it recorded for each step (a node of its own), and the same values for `new`'s weights after
+/// a first recording with `old`'s on the same tape.
+fn rollout(
+    tape: &mut Tape,
+    shared: bool,
+    w: &Mat<f64>,
+    x: &Mat<f64>,
+    b: &Mat<f64>,
+) -> Vec<Mat<f64>> {
+    tape.clear();
+    let (vw, vx, vb) = (
+        tape.leaf_from(w.as_ref()),
+        tape.leaf_from(x.as_ref()),
+        tape.leaf_from(b.as_ref()),
+    );
+    let mut h = vx;
+    let mut copies = Vec::new();
+    for _ in 0..3 {
+        let wk = if shared {
+            vw
+        } else {
+            let c = tape.leaf_from(w.as_ref());
+            copies.push(c);
+            c
+        };
+        h = tape.affine(wk, h, vb, Activation::Tanh);
+    }
+    let loss = tape.sum(h);
+    let g = tape.backward(loss);
+    let gw = if shared {
+        g.wrt(vw).to_owned()
+    } else {
+        let mut sum = g.wrt(copies[0]).to_owned();
+        for c in &copies[1..] {
+            sum += g.wrt(*c);
+        }
+        sum
+    };
+    vec![
+        tape.value(h).to_owned(),
+        gw,
+        g.wrt(vx).to_owned(),
+        g.wrt(vb).to_owned(),
+    ]
+}
+
+#[test]
+fn an_f32_factor_used_by_several_products_is_rounded_as_each_alone_would_round_it() {
+    let mut rng = StdRng::seed_from_u64(9);
+    let (w, x, b) = (
+        random(&mut rng, 64, 64),
+        random(&mut rng, 64, 64),
+        random(&mut rng, 64, 1),
+    );
+    const { assert!(64 * 64 * 64 >= F32_MIN_MACS) };
+    let mut tape = Tape::new().with_products(Products::F32);
+    // The shared weight's copy serves three forward and three backward products; the copies
+    // each serve one of each. Same bits (the gradients of the copies summed in the order the
+    // shared node's accumulate: last step first).
+    let shared = rollout(&mut tape, true, &w, &x, &b);
+    let mut fresh = Tape::new().with_products(Products::F32);
+    let apart = rollout(&mut fresh, false, &w, &x, &b);
+    assert_eq!(shared[0], apart[0], "values");
+    assert_eq!(shared[2], apart[2], "gradient wrt x_0");
+    assert_eq!(shared[3], apart[3], "gradient wrt b");
+    let (gap, scale) = largest_gap(&shared[1], &apart[1]);
+    assert!(gap <= 1e-15 * scale.max(1.0), "gradient wrt W: {gap}");
+    // And far from f64: the products did run in f32.
+    let mut exact = Tape::new();
+    let f64s = rollout(&mut exact, true, &w, &x, &b);
+    assert_ne!(shared[0], f64s[0]);
+    // A later recording on the same tape, other weights at the same node indices, gives what a
+    // fresh tape gives: no rounded copy outlives its recording.
+    let w2 = random(&mut rng, 64, 64);
+    let again = rollout(&mut tape, true, &w2, &x, &b);
+    let fresh2 = rollout(
+        &mut Tape::new().with_products(Products::F32),
+        true,
+        &w2,
+        &x,
+        &b,
+    );
+    assert_eq!(again, fresh2);
+}

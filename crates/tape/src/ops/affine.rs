@@ -6,6 +6,7 @@ use faer::{Mat, MatRef};
 
 use crate::ops::unary::Unary;
 use crate::ops::{broadcast, grad_times, matmul, Op};
+use crate::products::{Factor, Source};
 use crate::tape::{accumulate, Tape, Var};
 
 /// The activation of [`Tape::affine`].
@@ -55,7 +56,12 @@ impl Tape {
             self.nodes[x.0].value.as_ref(),
             self.nodes[b.0].value.as_ref(),
         );
-        let (out, pre) = self.layer(vw, vx, vb, act);
+        let (out, pre) = self.layer(
+            Factor::of(vw, Source::Node(w.0)),
+            Factor::of(vx, Source::Node(x.0)),
+            vb,
+            act,
+        );
         let act = act.unary();
         self.push(out, Op::Affine(Affine { w, x, b, act, pre }))
     }
@@ -77,7 +83,8 @@ impl Tape {
             let (w, b) = (self.constant_from(w), self.constant_from(b));
             return self.affine(w, x, b, act);
         }
-        let (out, pre) = self.layer(w, self.nodes[x.0].value.as_ref(), b, act);
+        let vx = Factor::of(self.nodes[x.0].value.as_ref(), Source::Node(x.0));
+        let (out, pre) = self.layer(Factor::plain(w), vx, b, act);
         self.give(pre);
         self.constant(out)
     }
@@ -86,11 +93,12 @@ impl Tape {
     #[track_caller]
     fn layer(
         &self,
-        vw: MatRef<'_, f64>,
-        vx: MatRef<'_, f64>,
+        w: Factor<'_>,
+        x: Factor<'_>,
         vb: MatRef<'_, f64>,
         act: Activation,
     ) -> (Mat<f64>, Mat<f64>) {
+        let (vw, vx) = (w.m, x.m);
         assert!(
             vw.ncols() == vx.nrows() && vb.nrows() == vw.nrows() && vb.ncols() == 1,
             "affine: W is {}x{}, x is {}x{} and b is {}x{} (want W out x in, x in x batch, b out x 1)",
@@ -102,7 +110,7 @@ impl Tape {
             vb.ncols()
         );
         let (r, c) = (vw.nrows(), vx.ncols());
-        let mut pre = matmul::product(self, vw, vx);
+        let mut pre = matmul::product(self, w, x);
         let strided;
         let bias = match vb.col(0).try_as_col_major() {
             Some(bias) => bias.as_slice(),
