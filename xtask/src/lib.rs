@@ -200,6 +200,11 @@ enum Command {
         /// `linear-tuned.toml`).
         #[arg(long)]
         picks: Option<PathBuf>,
+        /// Scenario override `key=value` for every tuning run (repeatable), validated like the
+        /// file, e.g. `--set training.products=f32`; recorded with the picks. The tuning split
+        /// and the candidate gains come after it.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Measures each experiment's training budget by the study's plateau rule: `amcbf`,
     /// `linear-tuned` and `shielded` at a long budget on the tuning split, and the episode from
@@ -459,6 +464,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             quick,
             out,
             picks,
+            set,
         } => {
             tune::run(&tune::Options {
                 seeds,
@@ -467,6 +473,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 quick,
                 out,
                 picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
+                overrides: set,
             })?;
             Ok(true)
         }

@@ -51,6 +51,10 @@ pub(crate) struct Pick {
     pub(crate) seeds: u64,
     /// The commit the tuning runs were made at.
     pub(crate) commit: String,
+    /// The scenario overrides the tuning runs had (`tune --set`), none for the scenario files
+    /// as they are.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub(crate) overrides: Vec<String>,
     /// Every candidate with its score (mean over seeds) and its runs' scores, in gain order.
     pub(crate) candidates: Vec<Scored>,
 }
@@ -170,6 +174,18 @@ pub(crate) fn learning_curves(
     curves.into_iter().collect()
 }
 
+/// The table's sentence on `tune --set` (empty without overrides).
+fn overrides_line(overrides: &[String]) -> String {
+    if overrides.is_empty() {
+        return String::new();
+    }
+    let list: Vec<String> = overrides.iter().map(|o| format!("`{o}`")).collect();
+    format!(
+        "Every run with the scenario overrides {} (`--set`). ",
+        list.join(", ")
+    )
+}
+
 /// What `tune` was asked for.
 pub(crate) struct Options {
     pub(crate) seeds: u64,
@@ -180,6 +196,9 @@ pub(crate) struct Options {
     pub(crate) out: PathBuf,
     /// Where the picks go (the project's [`PICK_FILE`] by default).
     pub(crate) picks: PathBuf,
+    /// Scenario overrides `key=value` for every tuning run (before the tuning split and the
+    /// candidate gains, which they cannot change).
+    pub(crate) overrides: Vec<String>,
 }
 
 /// Runs the sweep and writes the picks (merged into those of experiments not swept) and a table.
@@ -194,7 +213,8 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let mut scenarios = Vec::new();
     for e in experiment::chosen(opts.only.as_deref()) {
         let path = root.join(e.scenario_file());
-        let mut overrides = vec![crate::TUNING_SPLIT.to_string()];
+        let mut overrides = opts.overrides.clone();
+        overrides.push(crate::TUNING_SPLIT.to_string());
         if opts.quick {
             overrides.extend(crate::runs::quick_overrides(&path)?);
         }
@@ -233,10 +253,11 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
          over seeds (per seed after it). `plateau`: the episode at which each seed's success \
          curve levelled off for good by the study's plateau rule (its last-5 mean moving by less \
          than {} per 100 episodes against the 5 before, from then on), `-` where it had not by the end of the budget. \
-         Commit {commit}; wall time {:.0} s on {} jobs.\n\n\
+         {}Commit {commit}; wall time {:.0} s on {} jobs.\n\n\
          | experiment | metric | gains | score | per seed | plateau | picked |\n| --- | --- | --- | --- | --- | --- | --- |\n",
         opts.seeds - 1,
         PLATEAU_PER_100,
+        overrides_line(&opts.overrides),
         t0.elapsed().as_secs_f64(),
         opts.jobs
     );
@@ -302,6 +323,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                 metric: metric.to_string(),
                 seeds: opts.seeds,
                 commit: commit.clone(),
+                overrides: opts.overrides.clone(),
                 candidates: mine
                     .iter()
                     .enumerate()

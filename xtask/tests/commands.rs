@@ -595,3 +595,59 @@ fn reproduce_with_the_contextual_method_adds_its_runs_and_rows() {
     }
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// `tune --set` reaches every tuning run's scenario and is recorded with the picks: a smaller
+/// slope bound makes it a candidate of its own (the sweep adds the bound); a bad value is refused
+/// naming it, and nothing is written.
+#[test]
+fn tune_set_reaches_the_runs_and_is_recorded_with_the_picks() {
+    let dir = temp("tune-set");
+    let picks = dir.join("picks.toml");
+    let o = xtask()
+        .args(["tune", "--quick", "--seeds", "1", "--only", "optimality"])
+        .args(["--set", "class_k.max_slope=4", "--picks"])
+        .arg(&picks)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "tune failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = std::fs::read_to_string(&picks).unwrap();
+    let value: toml::Value = toml::from_str(&text).unwrap();
+    let pick = &value["optimality"];
+    assert_eq!(
+        pick["overrides"].as_array().unwrap(),
+        &vec![toml::Value::String("class_k.max_slope=4".into())]
+    );
+    let tried: Vec<f64> = pick["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["gains"][0].as_float().unwrap())
+        .collect();
+    assert_eq!(tried, vec![0.3, 1.0, 2.0, 3.0, 4.0, 5.0]);
+    let table = std::fs::read_to_string(dir.join("tune.md")).unwrap();
+    assert!(table.contains("`class_k.max_slope=4`"), "{table}");
+
+    let bad = dir.join("bad.toml");
+    let o = xtask()
+        .args(["tune", "--quick", "--seeds", "1", "--only", "optimality"])
+        .args(["--set", "training.products=f16", "--picks"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(dir.join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("optimality.toml") && err.contains("f16"),
+        "{err}"
+    );
+    assert!(!bad.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
