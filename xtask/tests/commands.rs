@@ -602,15 +602,27 @@ fn reproduce_with_the_contextual_method_adds_its_runs_and_rows() {
 #[test]
 fn tune_set_reaches_the_runs_and_is_recorded_with_the_picks() {
     let dir = temp("tune-set");
+    let tune = |set: &str, picks: &Path, out: &Path| {
+        xtask()
+            .args([
+                "tune",
+                "--quick",
+                "--seeds",
+                "1",
+                "--only",
+                "optimality",
+                "--set",
+                set,
+            ])
+            .arg("--picks")
+            .arg(picks)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
     let picks = dir.join("picks.toml");
-    let o = xtask()
-        .args(["tune", "--quick", "--seeds", "1", "--only", "optimality"])
-        .args(["--set", "class_k.max_slope=4", "--picks"])
-        .arg(&picks)
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .unwrap();
+    let o = tune("class_k.max_slope=4", &picks, &dir);
     assert!(
         o.status.success(),
         "tune failed: {}",
@@ -634,14 +646,7 @@ fn tune_set_reaches_the_runs_and_is_recorded_with_the_picks() {
     assert!(table.contains("`class_k.max_slope=4`"), "{table}");
 
     let bad = dir.join("bad.toml");
-    let o = xtask()
-        .args(["tune", "--quick", "--seeds", "1", "--only", "optimality"])
-        .args(["--set", "training.products=f16", "--picks"])
-        .arg(&bad)
-        .arg("--out")
-        .arg(dir.join("bad"))
-        .output()
-        .unwrap();
+    let o = tune("training.products=f16", &bad, &dir.join("bad"));
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(

@@ -131,23 +131,15 @@ impl Scratch32 {
     pub(crate) fn clear(&mut self) {
         let (kept, free) = (self.kept.get_mut(), self.free.get_mut());
         for (_, m) in kept.drain() {
-            free.entry((m.nrows(), m.ncols())).or_default().push(m);
+            shelve(free, m);
         }
     }
 
-    /// Forgets the copy of a backward pair's gradient.
-    pub(crate) fn forget_grad(&self) {
-        let mut kept = self.kept.borrow_mut();
-        let keys: Vec<Key> = kept
-            .keys()
-            .filter(|k| k.0 == Source::Grad)
-            .copied()
-            .collect();
-        let mut free = self.free.borrow_mut();
-        for k in keys {
-            if let Some(m) = kept.remove(&k) {
-                free.entry((m.nrows(), m.ncols())).or_default().push(m);
-            }
+    /// Forgets the copy of a backward pair's gradient `grad` (a tape buffer, stored as it is).
+    pub(crate) fn forget_grad(&self, grad: MatRef<'_, f64>) {
+        let key = (Source::Grad, grad.nrows(), grad.ncols());
+        if let Some(m) = self.kept.borrow_mut().remove(&key) {
+            shelve(&mut self.free.borrow_mut(), m);
         }
     }
 
@@ -192,15 +184,16 @@ impl Scratch32 {
             Held::Kept(key) => {
                 // A product of a value with itself takes two copies; the second stays spare.
                 if let Some(spare) = self.kept.borrow_mut().insert(key, m) {
-                    self.free
-                        .borrow_mut()
-                        .entry((spare.nrows(), spare.ncols()))
-                        .or_default()
-                        .push(spare);
+                    shelve(&mut self.free.borrow_mut(), spare);
                 }
             }
         }
     }
+}
+
+/// Keeps `m` for a later copy of its shape.
+fn shelve(free: &mut Shelves, m: Mat<f32>) {
+    free.entry((m.nrows(), m.ncols())).or_default().push(m);
 }
 
 /// The matrix as it lies in memory and whether `m` is its transpose: `m` itself when stored

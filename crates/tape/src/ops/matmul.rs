@@ -80,6 +80,6 @@ pub(crate) fn backward(
         accumulate(tape, grads, b, gb);
     }
     if tape.products() == Products::F32 {
-        tape.scratch32.forget_grad();
+        tape.scratch32.forget_grad(grad.as_ref());
     }
 }
