@@ -109,12 +109,16 @@ fn gram_solve(rows: &Rows, active: &[usize], rhs: &[f64]) -> Option<Row> {
 
 enum Projection {
     Done,
+    /// No point meets the rows; `lam` then holds the Farkas multipliers found (see [`certifies`]).
     Infeasible,
     Failed,
 }
 
 /// Goldfarb-Idnani for `min 1/2 ||u - u0||^2 s.t. rows`: writes `u`, the multipliers `lam`
-/// (indexed by row) and the active rows.
+/// (indexed by row) and the active rows. On [`Projection::Infeasible`] `lam` holds instead the
+/// multipliers `y >= 0` of the dependence found: the row being added is a combination of the
+/// active ones with coefficients `r <= 0`, so `y = (1 on it, -r on them)` has `A^T y = 0` up to
+/// rounding.
 fn project(
     rows: &Rows,
     u0: &[f64],
@@ -182,6 +186,11 @@ fn project(
                 }
             }
             if !t1.is_finite() && !t2.is_finite() {
+                lam.fill(0.0);
+                lam[p] = 1.0;
+                for (idx, &j) in active.iter().enumerate() {
+                    lam[j] = (-r[idx]).max(0.0);
+                }
                 return Projection::Infeasible;
             }
             let t = t1.min(t2);
@@ -206,9 +215,10 @@ fn project(
     Projection::Failed
 }
 
-/// Solves `p` (in scope, scale `c`) exactly into `sol`. Returns `false` when the method could not
-/// finish (the caller falls back to Clarabel).
-pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
+/// Solves `p` (in scope, scale `c`) exactly into `sol`. Returns `None` when the method could not
+/// finish (the caller falls back to Clarabel), else whether the verdict is certain: always for a
+/// solution, and for an infeasibility verdict when its Farkas multipliers pass [`certifies`].
+pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool> {
     let n = p.n();
     let mut rows = Rows {
         n,
@@ -237,9 +247,9 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
         Projection::Infeasible => {
             sol.status = QpStatus::Infeasible;
             sol.solved_by = SolvedBy::Fast;
-            return true;
+            return Some(certifies(p, &rows, &lam));
         }
-        Projection::Failed => return false,
+        Projection::Failed => return None,
     }
     let mut mu = 0.0;
     // The projection's multipliers are those of the original problem times `lam_scale`.
@@ -250,7 +260,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
         // free of it): a metric that differs between the two blocks.
         if dot(&u[..b], &u[..b]).sqrt() > r {
             let Some(found) = find_mu_partial(p, &rows, c, r, &mut u, &mut lam, &mut active) else {
-                return false;
+                return None;
             };
             mu = found;
             lam_scale = 1.0;
@@ -263,15 +273,16 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
             let mut aw = Active::new();
             match project(&rows, &[0.0; FAST_MAX_VARS], &mut w, &mut lw, &mut aw) {
                 Projection::Done => {}
-                _ => return false,
+                _ => return None,
             }
             if dot(&w[..n], &w[..n]).sqrt() > r * (1.0 + 1e-9) {
+                // The least-norm point's multipliers `lw` are the certificate: `w = -A^T lw`.
                 sol.status = QpStatus::Infeasible;
                 sol.solved_by = SolvedBy::Fast;
-                return true;
+                return Some(certifies(p, &rows, &lw));
             }
             let Some(found) = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active) else {
-                return false;
+                return None;
             };
             mu = found;
             lam_scale = c + mu;
@@ -300,8 +311,56 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> bool {
     sol.solved_by = SolvedBy::Fast;
     sol.iterations = 0;
     sol.polished = true;
-    true
+    Some(true)
 }
+
+/// Whether the multipliers `y >= 0` (indexed by row) prove that no `u` meets the rows of `p`
+/// together with its box and norm bound (a Farkas certificate). Every feasible `u` has
+/// `g . u <= beta` with `g = A^T y` and `beta = y^T b`; the proof holds when the least `g . u`
+/// over the box, or over the ball of a norm bound on every variable, exceeds `beta` by
+/// [`CERTAIN`] of the terms summed: far beyond rounding, and beyond what Clarabel's tolerances
+/// would accept as feasible, so that a certified verdict is the one Clarabel would give. A proof
+/// that does not hold leaves the verdict uncertain, and `Auto` asks Clarabel.
+fn certifies(p: &QpProblem, rows: &Rows, y: &[f64; MAX_ROWS]) -> bool {
+    let n = rows.n;
+    // g, beta, and the sizes of the terms summed into beta and into g.
+    let mut g = [0.0; FAST_MAX_VARS];
+    let (mut beta, mut b_size, mut a_size) = (0.0, 0.0, 0.0);
+    for i in 0..rows.count {
+        let yi = y[i].max(0.0);
+        if yi == 0.0 {
+            continue;
+        }
+        for k in 0..n {
+            g[k] += yi * rows.a[i][k];
+        }
+        beta += yi * rows.b[i];
+        b_size += yi * rows.b[i].abs();
+        a_size += yi * rows.a[i][..n].iter().map(|a| a.abs()).sum::<f64>();
+    }
+    // The least g . u over each set known to hold every feasible point (the largest is kept),
+    // and how far from the origin that set reaches.
+    let (mut least, mut reach) = (f64::NEG_INFINITY, f64::INFINITY);
+    if let Some((lower, upper)) = p.bounds() {
+        if p.bounded == n {
+            let boxed: f64 = (0..n)
+                .map(|k| (g[k] * lower[k]).min(g[k] * upper[k]))
+                .sum();
+            least = least.max(boxed);
+            reach = (0..n).fold(0.0f64, |a, k| a.max(lower[k].abs()).max(upper[k].abs()));
+        }
+    }
+    if let Some(r) = p.norm_bound.filter(|_| p.bounded == n) {
+        least = least.max(-r * dot(&g[..n], &g[..n]).sqrt());
+        reach = reach.min(r);
+    }
+    let size = b_size + a_size * reach + least.abs();
+    least.is_finite() && size.is_finite() && least - beta > CERTAIN * size
+}
+
+/// The margin of a certified infeasibility verdict, relative to the terms of its proof (1000
+/// times Clarabel's default tolerance: a point it would accept violates the rows by less).
+const CERTAIN: f64 = 1e-6;
 
 /// The norm multiplier: iterate the closed form of the current active set inside a bracket.
 fn find_mu(

@@ -51,9 +51,10 @@ impl QpLayer {
         }
         if self.settings.backend != Backend::Clarabel {
             if let Some(c) = fast::in_scope(p) {
-                if fast::solve(p, c, sol) {
-                    // Auto confirms an infeasibility verdict with Clarabel; Fast trusts it.
-                    if sol.status == QpStatus::Solved || self.settings.backend == Backend::Fast {
+                if let Some(certain) = fast::solve(p, c, sol) {
+                    // Auto confirms an infeasibility verdict with Clarabel unless its Farkas
+                    // certificate holds; Fast trusts it.
+                    if certain || self.settings.backend == Backend::Fast {
                         return;
                     }
                 }

@@ -5,8 +5,9 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// The fast exact path where the instance is in its scope (`Q = c I`, `n <= 8`, at most
-    /// [`FAST_MAX_ROWS`] rows of `G`; relaxed problems too), Clarabel otherwise or when the fast
-    /// path fails.
+    /// [`FAST_MAX_ROWS`] rows of `G`; relaxed problems too), Clarabel otherwise, when the fast
+    /// path fails, or to confirm an infeasibility verdict whose Farkas certificate (the fast
+    /// path's multipliers of the rows it found dependent) does not check with a margin.
     #[default]
     Auto,
     /// Always Clarabel.

@@ -292,3 +292,82 @@ fn relaxed_solves_with_a_norm_bound_take_the_fast_path_and_agree_with_clarabel()
     assert!(checked > 1_000, "only {checked} gradients compared");
     eprintln!("relaxed, norm-bounded: largest |fast - Clarabel| u/slack {worst_u:e}, dq/dh {worst_dq:e} ({checked} gradients)");
 }
+
+/// A random filter instance near the edge of feasibility: `Q = 2 I`, a box and/or a norm bound,
+/// and rows whose right-hand sides put the polyhedron just inside or just outside the box or ball
+/// (`edge` scales how far: 0 makes some rows meet the set at one point).
+fn edge_instance(rng: &mut StdRng, edge: f64) -> QpProblem {
+    let n = rng.random_range(2..=3);
+    let m = rng.random_range(1..=5);
+    let q = (0..n).map(|_| rng.random_range(-6.0..6.0)).collect();
+    let g: Mat<f64> = Mat::from_fn(m, n, |_, _| rng.random_range(-2.0..2.0));
+    let with_norm = rng.random_bool(0.5);
+    let r = rng.random_range(0.3..1.5);
+    // The least a . u over the set: the ball's -r ||a||, else the box [-1, 1]^n's -||a||_1.
+    let h = (0..m)
+        .map(|i| {
+            let least = if with_norm {
+                -r * (0..n).map(|j| g[(i, j)].powi(2)).sum::<f64>().sqrt()
+            } else {
+                -(0..n).map(|j| g[(i, j)].abs()).sum::<f64>()
+            };
+            least + edge * rng.random_range(-1.0..1.0) + rng.random_range(0.0..1.0) * f64::from(i > 0)
+        })
+        .collect();
+    let p = QpProblem::new(
+        Mat::from_fn(n, n, |i, j| if i == j { 2.0 } else { 0.0 }),
+        q,
+        g,
+        h,
+    )
+    .unwrap();
+    if with_norm {
+        p.with_norm_bound(r).unwrap()
+    } else {
+        p.with_box(vec![-1.0; n], vec![1.0; n]).unwrap()
+    }
+}
+
+#[test]
+fn certified_infeasibility_verdicts_agree_with_clarabel_and_uncertain_ones_go_to_it() {
+    let mut rng = StdRng::seed_from_u64(20261223);
+    let mut auto = QpLayer::new(QpSettings::default());
+    let mut clarabel = QpLayer::new(settings_clarabel());
+    // Far from the edge every infeasible verdict is certified by its multipliers alone.
+    let (mut infeasible, mut certified) = (0, 0);
+    for k in 0..3_000 {
+        let p = infeasible_instance(&mut rng);
+        let a = auto.solve(&p);
+        assert_eq!(a.status, QpStatus::Infeasible, "instance {k}");
+        infeasible += 1;
+        certified += usize::from(a.solved_by == SolvedBy::Fast);
+    }
+    assert_eq!(certified, infeasible, "every clearly infeasible verdict is certified");
+    // Near the edge: a certified verdict is always Clarabel's too, and those it cannot certify
+    // are Clarabel's to decide.
+    let (mut at_edge, mut by_clarabel, mut unsure) = (0, 0, 0);
+    for &edge in &[1e-3, 1e-7, 1e-11, 0.0] {
+        for k in 0..2_000 {
+            let p = edge_instance(&mut rng, edge);
+            let a = auto.solve(&p);
+            let b = clarabel.solve(&p);
+            if a.status == QpStatus::Infeasible && a.solved_by == SolvedBy::Fast {
+                // Clarabel may stop short of a verdict this close (its iteration limit); it
+                // must never find a point.
+                assert!(
+                    !b.status.has_solution(),
+                    "edge {edge:e}, instance {k}: certified infeasible, Clarabel says {:?} at {:?}: {p:?}",
+                    b.status,
+                    b.u
+                );
+                unsure += usize::from(b.status != QpStatus::Infeasible);
+                at_edge += 1;
+            } else if a.solved_by == SolvedBy::Clarabel {
+                by_clarabel += 1;
+            }
+        }
+    }
+    assert!(at_edge > 500, "only {at_edge} certified verdicts near the edge");
+    assert!(by_clarabel > 0, "no verdict near the edge was left to Clarabel");
+    eprintln!("certified near the edge: {at_edge} ({unsure} where Clarabel gave no verdict); left to Clarabel: {by_clarabel}");
+}
