@@ -106,6 +106,13 @@ fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measu
         let base = load(&path, &overrides)?;
         let episodes = opts.episodes.unwrap_or(2 * base.training.episodes);
         overrides.push(format!("training.episodes={episodes}"));
+        // The plateau rule reads every checkpoint of the curve: all evaluate every episode.
+        if base.evaluation.curve_episodes.is_some() {
+            overrides.push(format!(
+                "evaluation.curve_episodes={}",
+                base.evaluation.episodes
+            ));
+        }
         plans.push((e, load(&path, &overrides)?));
     }
     let runs: Vec<(&Scenario, Method, u64, String)> = plans

@@ -131,6 +131,19 @@ impl RunSpec {
         let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
         let scenario =
             Scenario::load_with_overrides(file, overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
+        // A run's score and its plateau check read the last 2 x LAST_CHECKPOINTS checkpoints:
+        // those must evaluate every episode.
+        let need = 2 * crate::summary::LAST_CHECKPOINTS;
+        if let Some(full) = scenario
+            .evaluation
+            .curve_full
+            .filter(|&f| f < need && scenario.evaluation.curve_episodes.is_some())
+        {
+            anyhow::bail!(
+                "{}: evaluation.curve_full = {full}: a run's score and plateau check read its last {need} checkpoints, so at least {need} must evaluate every episode",
+                file.display()
+            );
+        }
         let mut variants = variant_files(file)?
             .into_iter()
             .map(|f| {

@@ -382,6 +382,7 @@ mod tests {
                 min_barrier: 0.0,
                 final_distance: 0.0,
             },
+            episodes: 100,
         }
     }
 

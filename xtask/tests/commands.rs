@@ -470,6 +470,42 @@ fn the_ablation_study_writes_every_row() {
     std::fs::remove_dir_all(&out).unwrap();
 }
 
+/// A run's score and plateau check read its last 10 checkpoints: a scenario whose curve
+/// evaluates only a few episodes at fewer of its last checkpoints is refused, naming the file
+/// and the key; 10 is accepted.
+#[test]
+fn a_curve_whose_scored_checkpoints_are_short_is_refused() {
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--plan",
+            "--only",
+            "stability",
+            "--set",
+            "evaluation.curve_full=5",
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("stability.toml") && err.contains("evaluation.curve_full = 5"),
+        "{err}"
+    );
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--plan",
+            "--only",
+            "stability",
+            "--set",
+            "evaluation.curve_full=10",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 /// `--only` takes the experiments' names; another is refused, naming it and the known ones.
 #[test]
 fn an_unknown_experiment_is_refused_with_the_known_ones() {

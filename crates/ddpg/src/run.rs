@@ -128,6 +128,11 @@ pub struct CurvePoint {
     pub episode: usize,
     /// The evaluation metrics then.
     pub eval: EvalMetrics,
+    /// How many evaluation episodes they are over (the first of the run's; see
+    /// `evaluation.curve_episodes`). 0 in files written before it was recorded, when it was
+    /// every one.
+    #[serde(default)]
+    pub episodes: usize,
 }
 
 /// What the command line hears after each episode.

@@ -3,8 +3,8 @@
 //! objective, and target copies of actor, critic and class-K.
 
 use amcbf_envs::{
-    evaluate, nominal_action, CriticKind, Env, EpisodeEnd, EpisodeRecord, EvalMetrics, Kappa,
-    SafetyFilter, Scenario, GOAL_DIM,
+    evaluate, evaluate_first, nominal_action, CriticKind, Env, EpisodeEnd, EpisodeRecord,
+    EvalMetrics, Kappa, SafetyFilter, Scenario, GOAL_DIM,
 };
 use amcbf_nets::{ActionLimits, Actor, Adam, Critic};
 use rand::{Rng, SeedableRng};
@@ -196,10 +196,16 @@ impl Trainer {
             self.episode += 1;
             let every = self.cfg.scenario.training.eval_every;
             if every > 0 && self.episode % every == 0 {
-                let (eval, _) = self.evaluate();
+                let episodes =
+                    self.cfg
+                        .scenario
+                        .evaluation
+                        .curve_episodes_at(self.episode, end, every);
+                let (eval, _) = self.evaluate_first(episodes);
                 self.curve.push(CurvePoint {
                     episode: self.episode,
                     eval,
+                    episodes,
                 });
             }
             let every = self.cfg.scenario.training.checkpoint_every;
@@ -287,13 +293,18 @@ impl Trainer {
 
     /// The deterministic policy (no noise) on the scenario's evaluation episodes.
     pub fn evaluate(&self) -> (EvalMetrics, Vec<EpisodeRecord>) {
+        self.evaluate_first(self.cfg.scenario.evaluation.episodes)
+    }
+
+    /// [`Trainer::evaluate`] on the first `episodes` of the evaluation episodes.
+    pub fn evaluate_first(&self, episodes: usize) -> (EvalMetrics, Vec<EpisodeRecord>) {
         let s = &self.cfg.scenario;
         if self.cfg.method == Method::Nominal {
-            return evaluate(s, &self.policy.kappa, &mut |state, _| {
+            return evaluate_first(s, episodes, &self.policy.kappa, &mut |state, _| {
                 nominal_action(s, state)
             });
         }
-        evaluate(s, &self.policy.kappa, &mut |_, obs| {
+        evaluate_first(s, episodes, &self.policy.kappa, &mut |_, obs| {
             self.policy.actor.act(obs)
         })
     }

@@ -524,3 +524,39 @@ fn the_contextual_gate_learns_deterministically_and_resumes_exactly() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// With `evaluation.curve_episodes`, the learning curve's earlier checkpoints evaluate the first
+/// few evaluation episodes and its last `curve_full` all of them: those last points, the final
+/// evaluation and the training itself are the same, bit for bit, as with every checkpoint
+/// evaluated in full, and an earlier point is the metrics of the first episodes alone.
+#[test]
+fn the_curve_evaluates_few_episodes_early_and_all_in_its_last_checkpoints() {
+    let mut s = tiny("optimality");
+    s.training.eval_every = 1;
+    s.evaluation.episodes = 4;
+    let mut few = s.clone();
+    few.evaluation.curve_episodes = Some(2);
+    few.evaluation.curve_full = Some(3);
+    let (mut a, mut b) = (
+        trainer(&s, Method::Linear, 5),
+        trainer(&few, Method::Linear, 5),
+    );
+    let (full, short) = (a.run(Some(6), &mut |_| {}), b.run(Some(6), &mut |_| {}));
+    assert!(short.updates > 100, "{} updates", short.updates);
+    let counts: Vec<usize> = short.curve.iter().map(|p| p.episodes).collect();
+    assert_eq!(counts, [2, 2, 2, 4, 4, 4]);
+    assert!(full.curve.iter().all(|p| p.episodes == 4));
+    for k in 3..6 {
+        assert_eq!(full.curve[k].eval, short.curve[k].eval, "checkpoint {k}");
+    }
+    assert_eq!(full.eval, short.eval);
+    assert_eq!(full.episodes, short.episodes);
+    assert_eq!(
+        serde_json::to_string(&a.params_json()).unwrap(),
+        serde_json::to_string(&b.params_json()).unwrap()
+    );
+    // The last early point is the first two episodes of the policy after episode 3.
+    let mut c = trainer(&s, Method::Linear, 5);
+    c.train(3, &mut |_| {});
+    assert_eq!(c.evaluate_first(2).0, short.curve[2].eval);
+}

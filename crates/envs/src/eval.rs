@@ -172,10 +172,21 @@ pub fn evaluate(
     kappa: &Kappa,
     policy: &mut dyn FnMut(&EnvState, &[f64]) -> Vec<f64>,
 ) -> (EvalMetrics, Vec<EpisodeRecord>) {
+    evaluate_first(scenario, scenario.evaluation.episodes, kappa, policy)
+}
+
+/// [`evaluate`] on the first `episodes` of the scenario's evaluation episodes only (the same
+/// episodes, so a prefix of what [`evaluate`] runs).
+pub fn evaluate_first(
+    scenario: &Scenario,
+    episodes: usize,
+    kappa: &Kappa,
+    policy: &mut dyn FnMut(&EnvState, &[f64]) -> Vec<f64>,
+) -> (EvalMetrics, Vec<EpisodeRecord>) {
     let mut env = Env::new(scenario);
     let mut filter = SafetyFilter::new(scenario);
     let gamma = scenario.training.gamma;
-    let records: Vec<EpisodeRecord> = (0..scenario.evaluation.episodes as u64)
+    let records: Vec<EpisodeRecord> = (0..episodes as u64)
         .map(|k| {
             run_episode(
                 &mut env,

@@ -32,7 +32,7 @@ pub use amcbf_nets::Kappa;
 pub use car::Car;
 pub use cbf::terms_per_obstacle;
 pub use env::{Env, EnvState, EpisodeEnd, Step};
-pub use eval::{evaluate, metrics, run_episode, EpisodeRecord, EvalMetrics};
+pub use eval::{evaluate, evaluate_first, metrics, run_episode, EpisodeRecord, EvalMetrics};
 pub use features::{wrap_angle, Features, RAYS};
 pub use filter::{Filtered, Rows, SafetyFilter};
 pub use kappa::GATE_START;

@@ -300,6 +300,43 @@ fn tuning_and_reported_runs_share_no_evaluation_episode() {
     assert!(err.contains("evaluation.tuning_seed"), "{err}");
 }
 
+/// `evaluation.curve_episodes` comes with `evaluation.curve_full` and both are at least 1; the
+/// error names the key. The checkpoints' episode counts follow the rule.
+#[test]
+fn a_curve_of_few_episodes_needs_its_full_last_checkpoints() {
+    let path = root().join("scenarios/stability.toml");
+    let load = |o: &[&str]| {
+        Scenario::load_with_overrides(&path, &o.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+    };
+    for (o, key) in [
+        (
+            &["evaluation.curve_episodes=0"][..],
+            "evaluation.curve_episodes",
+        ),
+        (&["evaluation.curve_full=0"][..], "evaluation.curve_full"),
+    ] {
+        let err = load(o).unwrap_err().to_string();
+        assert!(err.contains(key), "{o:?}: {err}");
+    }
+    let s = load(&[
+        "evaluation.curve_episodes=20",
+        "evaluation.curve_full=10",
+        "evaluation.episodes=100",
+    ])
+    .unwrap();
+    let e = &s.evaluation;
+    // A run of 600 episodes with a checkpoint every 20: the last 10 are 420..=600.
+    assert_eq!(e.curve_episodes_at(400, 600, 20), 20);
+    assert_eq!(e.curve_episodes_at(420, 600, 20), 100);
+    assert_eq!(e.curve_episodes_at(600, 600, 20), 100);
+    // More than the evaluation's episodes means all of them.
+    let s = load(&["evaluation.curve_episodes=500", "evaluation.curve_full=10"]).unwrap();
+    assert_eq!(
+        s.evaluation.curve_episodes_at(20, 600, 20),
+        s.evaluation.episodes
+    );
+}
+
 /// With `episode.goal_speed`, the second-order car reaches the goal only at rest: the same
 /// position is the goal at rest and not at speed; without the setting, at any speed. The
 /// first-order car, which has no speed state, refuses the setting.

@@ -343,9 +343,7 @@ fn certifies(p: &QpProblem, rows: &Rows, y: &[f64; MAX_ROWS]) -> bool {
     let (mut least, mut reach) = (f64::NEG_INFINITY, f64::INFINITY);
     if let Some((lower, upper)) = p.bounds() {
         if p.bounded == n {
-            let boxed: f64 = (0..n)
-                .map(|k| (g[k] * lower[k]).min(g[k] * upper[k]))
-                .sum();
+            let boxed: f64 = (0..n).map(|k| (g[k] * lower[k]).min(g[k] * upper[k])).sum();
             least = least.max(boxed);
             reach = (0..n).fold(0.0f64, |a, k| a.max(lower[k].abs()).max(upper[k].abs()));
         }

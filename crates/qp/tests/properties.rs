@@ -311,7 +311,9 @@ fn edge_instance(rng: &mut StdRng, edge: f64) -> QpProblem {
             } else {
                 -(0..n).map(|j| g[(i, j)].abs()).sum::<f64>()
             };
-            least + edge * rng.random_range(-1.0..1.0) + rng.random_range(0.0..1.0) * f64::from(i > 0)
+            least
+                + edge * rng.random_range(-1.0..1.0)
+                + rng.random_range(0.0..1.0) * f64::from(i > 0)
         })
         .collect();
     let p = QpProblem::new(
@@ -342,7 +344,10 @@ fn certified_infeasibility_verdicts_agree_with_clarabel_and_uncertain_ones_go_to
         infeasible += 1;
         certified += usize::from(a.solved_by == SolvedBy::Fast);
     }
-    assert_eq!(certified, infeasible, "every clearly infeasible verdict is certified");
+    assert_eq!(
+        certified, infeasible,
+        "every clearly infeasible verdict is certified"
+    );
     // Near the edge: a certified verdict is always Clarabel's too, and those it cannot certify
     // are Clarabel's to decide.
     let (mut at_edge, mut by_clarabel, mut unsure) = (0, 0, 0);
@@ -367,7 +372,13 @@ fn certified_infeasibility_verdicts_agree_with_clarabel_and_uncertain_ones_go_to
             }
         }
     }
-    assert!(at_edge > 500, "only {at_edge} certified verdicts near the edge");
-    assert!(by_clarabel > 0, "no verdict near the edge was left to Clarabel");
+    assert!(
+        at_edge > 500,
+        "only {at_edge} certified verdicts near the edge"
+    );
+    assert!(
+        by_clarabel > 0,
+        "no verdict near the edge was left to Clarabel"
+    );
     eprintln!("certified near the edge: {at_edge} ({unsure} where Clarabel gave no verdict); left to Clarabel: {by_clarabel}");
 }

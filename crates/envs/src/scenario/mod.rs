@@ -484,6 +484,16 @@ pub struct Evaluation {
     /// (`cargo xtask reproduce --tuning`).
     #[serde(default, skip_serializing_if = "EvalSplit::is_report")]
     pub split: EvalSplit,
+    /// Evaluation episodes at the learning curve's earlier checkpoints: the first
+    /// `curve_episodes` of the run's episodes at every checkpoint but the last `curve_full`,
+    /// which (like the final evaluation) run them all. Unset (or more than `episodes`): all of
+    /// them at every checkpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curve_episodes: Option<usize>,
+    /// How many of the learning curve's last checkpoints evaluate every episode; set with
+    /// `curve_episodes` (and only with it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub curve_full: Option<usize>,
 }
 
 /// Which of a scenario's evaluation episodes a run uses.
@@ -504,6 +514,17 @@ impl EvalSplit {
 }
 
 impl Evaluation {
+    /// The evaluation episodes behind the learning curve's checkpoint at training episode
+    /// `episode` of a run trained to `end` with a checkpoint every `every` episodes: all of them
+    /// within the last `curve_full` checkpoints (or without `curve_episodes`), else the first
+    /// `curve_episodes`.
+    pub fn curve_episodes_at(&self, episode: usize, end: usize, every: usize) -> usize {
+        match (self.curve_episodes, self.curve_full) {
+            (Some(few), Some(full)) if episode + full * every <= end => few.min(self.episodes),
+            _ => self.episodes,
+        }
+    }
+
     /// The reset seed of evaluation episode `k` of this run's split.
     pub fn episode_seed(&self, k: u64) -> u64 {
         match (self.split, self.tuning_seed) {

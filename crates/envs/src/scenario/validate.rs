@@ -572,6 +572,25 @@ impl Scenario {
                 format!("{} + episodes overflows", e.seed),
             );
         }
+        match (e.curve_episodes, e.curve_full) {
+            (Some(0), _) => bad(
+                "evaluation.curve_episodes",
+                "must be at least 1 (more than evaluation.episodes means all of them)".to_string(),
+            ),
+            (Some(_), None) => bad(
+                "evaluation.curve_full",
+                "is missing: evaluation.curve_episodes needs the number of last checkpoints that evaluate every episode".to_string(),
+            ),
+            (Some(_), Some(0)) => bad(
+                "evaluation.curve_full",
+                "must be at least 1 (the last checkpoint evaluates every episode)".to_string(),
+            ),
+            (None, Some(_)) => bad(
+                "evaluation.curve_full",
+                "is set without evaluation.curve_episodes".to_string(),
+            ),
+            _ => {}
+        }
     }
 
     /// Ranges and relations of the nominal section.
