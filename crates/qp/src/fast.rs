@@ -259,10 +259,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
         // The norm bound on the first `b` variables only (the relaxed problem's slacks are
         // free of it): a metric that differs between the two blocks.
         if dot(&u[..b], &u[..b]).sqrt() > r {
-            let Some(found) = find_mu_partial(p, &rows, c, r, &mut u, &mut lam, &mut active) else {
-                return None;
-            };
-            mu = found;
+            mu = find_mu_partial(p, &rows, c, r, &mut u, &mut lam, &mut active)?;
             lam_scale = 1.0;
         }
     } else if let Some(r) = p.norm_bound {
@@ -281,10 +278,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
                 sol.solved_by = SolvedBy::Fast;
                 return Some(certifies(p, &rows, &lw));
             }
-            let Some(found) = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active) else {
-                return None;
-            };
-            mu = found;
+            mu = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active)?;
             lam_scale = c + mu;
         }
     }
