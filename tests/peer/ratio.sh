@@ -4,8 +4,8 @@
 # `xtask train` for `linear` and `amcbf` on the scenario itself, same seed, one thread each,
 # interleaved, REPS times; prints each run's env steps per second, the medians and the ratios,
 # then what 10x SBX allows per env step against the products of one update alone (the floor).
-# Ours runs twice per method: as committed (f64) and with the learner's large products in f32
-# (`training.products=f32`, the mixed-precision setting).
+# Ours runs twice per method: in f64 and with the learner's large products in f32
+# (`training.products=f32`, the scenarios' default since 2026-12-22); both set explicitly.
 #
 #   bash tests/peer/ratio.sh PEER_DIR [PYTHON] [REPS]
 #

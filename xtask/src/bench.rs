@@ -213,8 +213,10 @@ fn nets_rows(b: &mut Bench) {
 /// The safety filter and the trainer's update on the optimality scenario.
 fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     let path = crate::workspace::project_root().join("scenarios/optimality.toml");
-    let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
-    // The same scenario with the learner's products in f32 (`training.products = "f32"`).
+    // The rows without a suffix multiply in f64 (the scenarios' own setting is f32 since
+    // 2026-12-22); the `_f32` rows take the same scenario with `training.products = "f32"`.
+    let mut s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    s.training.products = amcbf_envs::Products::F64;
     let mut s32 = s.clone();
     s32.training.products = amcbf_envs::Products::F32;
     let mut filter = SafetyFilter::new(&s);
@@ -276,7 +278,9 @@ fn trained_in_rows(b: &mut Bench) -> anyhow::Result<()> {
             }
             let path =
                 crate::workspace::project_root().join(format!("scenarios/{experiment}.toml"));
-            let s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
+            // In f64, as every row without an `_f32` suffix (the product floor rows give f32).
+            let mut s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
+            s.training.products = amcbf_envs::Products::F64;
             let mut t = trainer(&s, method, s.training.warmup_steps)?;
             t.train(if b.quick { 8 } else { 30 }, &mut |_| {});
             let cycle = s.training.policy_delay;
