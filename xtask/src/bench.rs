@@ -210,13 +210,20 @@ fn nets_rows(b: &mut Bench) {
     });
 }
 
-/// The safety filter and the trainer's update on the optimality scenario.
-fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
-    let path = crate::workspace::project_root().join("scenarios/optimality.toml");
-    // The rows without a suffix multiply in f64 (the scenarios' own setting is f32 since
-    // 2026-12-22); the `_f32` rows take the same scenario with `training.products = "f32"`.
+/// The committed scenario `scenarios/{name}.toml` with its learner's products in `f64`: every
+/// row without an `_f32` suffix multiplies in `f64` (the scenarios themselves are `f32` since
+/// 2026-12-22), so that the rows stay comparable across sittings.
+fn scenario_f64(name: &str) -> anyhow::Result<Scenario> {
+    let path = crate::workspace::project_root().join(format!("scenarios/{name}.toml"));
     let mut s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
     s.training.products = amcbf_envs::Products::F64;
+    Ok(s)
+}
+
+/// The safety filter and the trainer's update on the optimality scenario.
+fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
+    // The `_f32` rows take the same scenario with `training.products = "f32"`.
+    let s = scenario_f64("optimality")?;
     let mut s32 = s.clone();
     s32.training.products = amcbf_envs::Products::F32;
     let mut filter = SafetyFilter::new(&s);
@@ -276,11 +283,7 @@ fn trained_in_rows(b: &mut Bench) -> anyhow::Result<()> {
             if !name.starts_with(b.only) {
                 continue;
             }
-            let path =
-                crate::workspace::project_root().join(format!("scenarios/{experiment}.toml"));
-            // In f64, as every row without an `_f32` suffix (the product floor rows give f32).
-            let mut s = Scenario::load(&path).map_err(|e| anyhow::anyhow!("{e}"))?;
-            s.training.products = amcbf_envs::Products::F64;
+            let s = scenario_f64(experiment)?;
             let mut t = trainer(&s, method, s.training.warmup_steps)?;
             t.train(if b.quick { 8 } else { 30 }, &mut |_| {});
             let cycle = s.training.policy_delay;

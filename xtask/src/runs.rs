@@ -132,13 +132,10 @@ impl RunSpec {
         let scenario =
             Scenario::load_with_overrides(file, overrides).map_err(|e| anyhow::anyhow!("{e}"))?;
         // A run's score and its plateau check read the last 2 x LAST_CHECKPOINTS checkpoints:
-        // those must evaluate every episode.
+        // those must evaluate every episode (validation allows `curve_full` only with
+        // `curve_episodes`).
         let need = 2 * crate::summary::LAST_CHECKPOINTS;
-        if let Some(full) = scenario
-            .evaluation
-            .curve_full
-            .filter(|&f| f < need && scenario.evaluation.curve_episodes.is_some())
-        {
+        if let Some(full) = scenario.evaluation.curve_full.filter(|&f| f < need) {
             anyhow::bail!(
                 "{}: evaluation.curve_full = {full}: a run's score and plateau check read its last {need} checkpoints, so at least {need} must evaluate every episode",
                 file.display()

@@ -475,34 +475,21 @@ fn the_ablation_study_writes_every_row() {
 /// and the key; 10 is accepted.
 #[test]
 fn a_curve_whose_scored_checkpoints_are_short_is_refused() {
-    let o = xtask()
-        .args([
-            "reproduce",
-            "--plan",
-            "--only",
-            "stability",
-            "--set",
-            "evaluation.curve_full=5",
-        ])
-        .output()
-        .unwrap();
+    let plan = |full: usize| {
+        xtask()
+            .args(["reproduce", "--plan", "--only", "stability", "--set"])
+            .arg(format!("evaluation.curve_full={full}"))
+            .output()
+            .unwrap()
+    };
+    let o = plan(5);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("stability.toml") && err.contains("evaluation.curve_full = 5"),
         "{err}"
     );
-    let o = xtask()
-        .args([
-            "reproduce",
-            "--plan",
-            "--only",
-            "stability",
-            "--set",
-            "evaluation.curve_full=10",
-        ])
-        .output()
-        .unwrap();
+    let o = plan(10);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
