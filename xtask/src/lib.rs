@@ -2,28 +2,15 @@
 //! line is a library too, so that the workspace's end-to-end tests drive the very same parser
 //! and commands in process: [`main_with`].
 
-mod ablations;
 mod bench;
-mod budgets;
-mod check_scenario;
-mod claims;
 mod commands;
-mod evaluate;
-mod experiment;
-mod figures;
-mod metric;
 mod output;
 mod report;
-mod reproduce;
-mod runs;
 mod study;
-mod summary;
-mod thresholds;
-mod train;
-mod tune;
-mod verdict;
 mod workspace;
 
+use commands::{ablations, budgets, check_scenario, reproduce, tune};
+use study::{experiment, runs};
 use workspace::project_root;
 
 use std::path::{Path, PathBuf};
@@ -179,7 +166,7 @@ enum Command {
         tuning: bool,
     },
     /// Picks the gains of the `linear-tuned` baseline: trains it at every candidate gain on the
-    /// tuning split and writes the best to `linear-tuned.toml` (xtask/src/tune.rs).
+    /// tuning split and writes the best to `linear-tuned.toml` (xtask/src/commands/tune.rs).
     Tune {
         /// Tuning seeds per candidate (seeds 0..N of the tuning split).
         #[arg(long, default_value_t = 3)]
@@ -208,7 +195,7 @@ enum Command {
     },
     /// Measures each experiment's training budget by the study's plateau rule: `amcbf`,
     /// `linear-tuned` and `shielded` at a long budget on the tuning split, and the episode from
-    /// which each success curve stayed levelled off (xtask/src/budgets.rs).
+    /// which each success curve stayed levelled off (xtask/src/commands/budgets.rs).
     Budgets {
         /// Tuning seeds per method (seeds 0..N of the tuning split).
         #[arg(long, default_value_t = 3)]
@@ -385,7 +372,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             seed,
             out,
         } => {
-            let (eval, out) = commands::evaluate(&commands::EvaluateOptions {
+            let (eval, out) = commands::train::evaluate(&commands::train::EvaluateOptions {
                 run,
                 scenario,
                 episodes,
@@ -434,7 +421,8 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 set.insert(0, tune::tuned_override(&name)?);
             }
             let t0 = std::time::Instant::now();
-            let (record, outcome) = commands::train(&scenario, &set, method, seed, &out, fresh)?;
+            let (record, outcome) =
+                commands::train::train(&scenario, &set, method, seed, &out, fresh)?;
             let r = record.result();
             println!("{}", serde_json::to_string_pretty(&r.eval)?);
             let how = match outcome {

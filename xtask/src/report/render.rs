@@ -5,10 +5,10 @@ use std::path::{Path, PathBuf};
 
 use amcbf_ddpg::Method;
 
-use crate::metric::Metric;
 use crate::output::relative;
+use crate::study::metric::Metric;
+use crate::study::summary::Summary;
 use crate::study::{Provenance, Study};
-use crate::summary::Summary;
 
 /// The Markdown report.
 pub(crate) fn render(
@@ -124,7 +124,7 @@ pub(crate) fn render(
                     m.name(),
                     end.success_last_checkpoints.cell(),
                     end.plateaued.len(),
-                    crate::summary::plateau_cell(&end.plateau_episode)
+                    crate::study::summary::plateau_cell(&end.plateau_episode)
                 )
             })
             .collect();
@@ -132,9 +132,9 @@ pub(crate) fn render(
             &mut r,
             &format!(
                 "\nSuccess over the last {} evaluation checkpoints (the final snapshot above can swing with one checkpoint): {}. A curve has levelled off when the mean of its last {0} checkpoints moved by less than {} per 100 episodes.",
-                crate::summary::LAST_CHECKPOINTS,
+                crate::study::summary::LAST_CHECKPOINTS,
                 ends.join("; "),
-                crate::summary::PLATEAU_PER_100
+                crate::study::summary::PLATEAU_PER_100
             ),
         );
         push(&mut r, "\n| claim | verdict | evidence |");

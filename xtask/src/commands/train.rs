@@ -8,12 +8,12 @@ use amcbf_envs::{EvalMetrics, Scenario};
 use anyhow::Context;
 use serde_json::json;
 
-use crate::evaluate::{compatible, evaluate_params, hybrid};
 use crate::output::write_atomic;
-use crate::runs::{execute, Outcome, Record, RunSpec};
+use crate::study::evaluate::{compatible, evaluate_params, hybrid};
+use crate::study::runs::{execute, Outcome, Record, RunSpec};
 use crate::Refused;
 
-/// The `train` command: one run folder (see [`crate::runs`]). A complete folder of the same
+/// The `train` command: one run folder (see [`crate::study::runs`]). A complete folder of the same
 /// settings is kept and an interrupted one resumes, unless `fresh`.
 pub(crate) fn train(
     scenario_path: &Path,
@@ -57,8 +57,8 @@ pub(crate) struct EvaluateOptions {
 
 /// The `evaluate` command; returns the metrics and where they were written.
 pub(crate) fn evaluate(opts: &EvaluateOptions) -> anyhow::Result<(EvalMetrics, PathBuf)> {
-    let record =
-        crate::runs::load(&opts.run).with_context(|| format!("--run {}", opts.run.display()))?;
+    let record = crate::study::runs::load(&opts.run)
+        .with_context(|| format!("--run {}", opts.run.display()))?;
     let m = &record.manifest;
     let mut target = Scenario::load(&opts.scenario).map_err(|e| Refused(e.to_string()))?;
     if let Some(n) = opts.episodes {
@@ -106,7 +106,7 @@ pub(crate) fn evaluate(opts: &EvaluateOptions) -> anyhow::Result<(EvalMetrics, P
         &serde_json::to_string(&episodes)?,
     )?;
     let world = hybrid(&m.scenario, &target);
-    crate::figures::trajectories_of(
+    crate::report::figures::trajectories_of(
         &out.join("trajectories.svg"),
         &format!(
             "{} on {}: evaluation trajectories (seed {})",

@@ -16,11 +16,11 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde_json::json;
 
-use crate::experiment::{self, Experiment};
-use crate::metric::Metric;
 use crate::output::write_atomic;
-use crate::summary::{bootstrap_ci95, Shape};
-use crate::train::{train, Checkpointing};
+use crate::study::experiment::{self, Experiment};
+use crate::study::metric::Metric;
+use crate::study::summary::{bootstrap_ci95, Shape};
+use crate::study::train::{train, Checkpointing};
 
 /// One row of the study: a name, what it changes, and the methods it trains; on the
 /// second-order car (feasibility, HOCBF with two class-K functions) its own plan or none.
@@ -355,7 +355,7 @@ pub(crate) fn run(
             overrides.extend(plan.overrides.iter().map(|s| s.to_string()));
             if quick {
                 // Last, so that the budgets of a smoke run win over a row's.
-                overrides.extend(crate::runs::quick_overrides(&path)?);
+                overrides.extend(crate::study::runs::quick_overrides(&path)?);
             }
             let s = Scenario::load_with_overrides(&path, &overrides)
                 .map_err(|err| anyhow::anyhow!("ablation {}: {err}", row.name))?;

@@ -14,14 +14,14 @@ use anyhow::{bail, Context};
 use indicatif::{MultiProgress, ProgressBar};
 use serde_json::json;
 
-use crate::experiment::{self, Experiment};
-use crate::metric::Metric;
 use crate::output::write_atomic;
-use crate::runs::{execute, quick_overrides, Outcome, RunSpec};
+use crate::study::experiment::{self, Experiment};
+use crate::study::metric::Metric;
+use crate::study::runs::{execute, quick_overrides, Outcome, RunSpec};
+use crate::study::summary::Summary;
+use crate::study::thresholds::Thresholds;
+use crate::study::verdict::Verdict;
 use crate::study::{Provenance, Study};
-use crate::summary::Summary;
-use crate::thresholds::Thresholds;
-use crate::verdict::Verdict;
 
 /// The K-th (1-based) of N deterministic slices of the plan: runs `K-1, K-1+N, K-1+2N, ...`
 /// (interleaved, so each slice gets a share of every experiment and method).
@@ -119,7 +119,7 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
         {
             base.clone()
         } else {
-            let mut with = vec![crate::tune::tuned_override(&base.scenario.name)?];
+            let mut with = vec![crate::commands::tune::tuned_override(&base.scenario.name)?];
             with.extend(overrides.iter().cloned());
             RunSpec::new(&file, &with, Method::Nominal, 0, opts.out.clone())?
         };
@@ -347,7 +347,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     }
     let records = all
         .iter()
-        .map(|spec| crate::runs::load(&spec.dir))
+        .map(|spec| crate::study::runs::load(&spec.dir))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let study = Study::new(records)?;
     let timings = json!({
@@ -441,7 +441,7 @@ pub(crate) fn write_all(
         &summary_csv(&summary, &study.experiments),
     )?;
     let figures: Vec<(String, PathBuf)> =
-        crate::figures::draw_all(&out.join("figures"), study, &summary)?;
+        crate::report::figures::draw_all(&out.join("figures"), study, &summary)?;
     let report = crate::report::render(study, &summary, &figures, out, provenance);
     write_atomic(&out.join("report.md"), &report)?;
     Ok(study

@@ -7,9 +7,9 @@ use amcbf_ddpg::Method;
 use amcbf_envs::EvalMetrics;
 use serde::{Deserialize, Serialize};
 
-use crate::metric::Metric;
-use crate::thresholds::ThresholdsSource;
-use crate::verdict::{Paired, Verdict};
+use crate::study::metric::Metric;
+use crate::study::thresholds::ThresholdsSource;
+use crate::study::verdict::{Paired, Verdict};
 
 /// One metric over seeds: `{ci95, mean, per_seed, std}` (`None` where undefined, e.g. the path
 /// length of a method that never reached the goal; the statistics are then over the seeds where
@@ -40,7 +40,7 @@ pub(crate) struct MethodSummary {
     /// The end of the learning curve: each seed's success averaged over its last
     /// [`LAST_CHECKPOINTS`] evaluation checkpoints (reported beside the final snapshot in
     /// `eval`, which one checkpoint can swing), and whether its curve had levelled off by the
-    /// plateau rule ([`crate::verdict::plateaued`]).
+    /// plateau rule ([`crate::study::verdict::plateaued`]).
     pub(crate) curve_end: CurveEnd,
     pub(crate) learning_curve: Vec<LearningCurve>,
     /// `[seed][episode]`.
@@ -55,9 +55,9 @@ pub(crate) const LAST_CHECKPOINTS: usize = 5;
 pub(crate) const PLATEAU_PER_100: f64 = 0.05;
 
 /// The study's plateau rule on one success curve (evaluation every `eval_every` episodes): the
-/// episode from which it stayed levelled off ([`crate::verdict::plateau_episode`]).
+/// episode from which it stayed levelled off ([`crate::study::verdict::plateau_episode`]).
 pub(crate) fn plateau_from(success: &[f64], eval_every: usize) -> Option<usize> {
-    crate::verdict::plateau_episode(success, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
+    crate::study::verdict::plateau_episode(success, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
 }
 
 /// The mean of a curve's last [`LAST_CHECKPOINTS`] points; `None` for an empty curve.
@@ -82,7 +82,7 @@ pub(crate) struct CurveEnd {
     /// Per seed: `None` when the run has fewer than two windows of checkpoints.
     pub(crate) plateaued: Vec<Option<bool>>,
     /// Per seed: the episode from which its curve stayed levelled off
-    /// ([`crate::verdict::plateau_episode`]; what a budget must reach), `None` when it had not
+    /// ([`crate::study::verdict::plateau_episode`]; what a budget must reach), `None` when it had not
     /// by the end.
     #[serde(default)]
     pub(crate) plateau_episode: Vec<Option<usize>>,
@@ -227,7 +227,7 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
 /// The 95 % percentile-bootstrap interval of the mean over seeds, from a generator with a fixed
 /// seed (so `summary.json` is reproducible). One seed gives the point itself.
 pub(crate) fn bootstrap_ci95(xs: &[f64]) -> [f64; 2] {
-    crate::verdict::bootstrap(xs, 0x5eed_c195, crate::verdict::mean)
+    crate::study::verdict::bootstrap(xs, 0x5eed_c195, crate::study::verdict::mean)
 }
 
 /// One metric over seeds.

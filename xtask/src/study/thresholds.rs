@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 
-/// The thresholds of [`crate::claims`].
+/// The thresholds of [`crate::study::claims`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(crate) struct Thresholds {
@@ -55,7 +55,7 @@ impl Thresholds {
             );
         }
         Ok(ThresholdsSource {
-            file_hash: crate::runs::fnv1a(&bytes),
+            file_hash: crate::study::runs::fnv1a(&bytes),
             commit: commit(path.parent().unwrap_or(Path::new("."))),
             thresholds: t,
         })

@@ -4,7 +4,7 @@
 //! The learners a budget must serve ([`METHODS`]) train on the tuning split (random streams
 //! and evaluation episodes of their own, never the reported ones) at a long budget
 //! (`--episodes`, by default twice the scenario's). Each run's success curve gives the episode
-//! from which it stayed levelled off ([`crate::verdict::plateau_episode`]: the mean of its last
+//! from which it stayed levelled off ([`crate::study::verdict::plateau_episode`]: the mean of its last
 //! [`LAST_CHECKPOINTS`] checkpoints moving by less than [`PLATEAU_PER_100`] per 100 episodes).
 //! The suggested budget is the smallest multiple of 100 at or above the latest of those
 //! episodes ([`suggested`]); runs that never levelled off are counted beside it, since no
@@ -20,9 +20,9 @@ use amcbf_envs::Scenario;
 use anyhow::Context;
 use serde_json::json;
 
-use crate::experiment::{self, Experiment};
 use crate::output::write_atomic;
-use crate::summary::{
+use crate::study::experiment::{self, Experiment};
+use crate::study::summary::{
     last_checkpoints_mean, plateau_cell, plateau_from, LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
 
@@ -98,10 +98,10 @@ fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measu
         let name = load(&path, &[])?.name;
         let mut overrides = vec![
             crate::TUNING_SPLIT.to_string(),
-            crate::tune::tuned_override(&name)?,
+            crate::commands::tune::tuned_override(&name)?,
         ];
         if opts.quick {
-            overrides.extend(crate::runs::quick_overrides(&path)?);
+            overrides.extend(crate::study::runs::quick_overrides(&path)?);
         }
         let base = load(&path, &overrides)?;
         let episodes = opts.episodes.unwrap_or(2 * base.training.episodes);
@@ -124,7 +124,7 @@ fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measu
             })
         })
         .collect();
-    let curves = crate::tune::learning_curves("budgets", opts.jobs, &runs)?;
+    let curves = crate::commands::tune::learning_curves("budgets", opts.jobs, &runs)?;
     Ok(runs
         .iter()
         .zip(curves)
@@ -186,7 +186,7 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
     }
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
-    let commit = crate::thresholds::commit(&root);
+    let commit = crate::study::thresholds::commit(&root);
     let runs = match from {
         Some(dirs) => read_all(opts, dirs)?,
         None => train_all(opts, &root)?,

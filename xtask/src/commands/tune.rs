@@ -18,11 +18,11 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::{self, Experiment};
-use crate::metric::Metric;
 use crate::output::write_atomic;
-use crate::summary::{LAST_CHECKPOINTS, PLATEAU_PER_100};
-use crate::train::{train, Checkpointing};
+use crate::study::experiment::{self, Experiment};
+use crate::study::metric::Metric;
+use crate::study::summary::{LAST_CHECKPOINTS, PLATEAU_PER_100};
+use crate::study::train::{train, Checkpointing};
 
 /// Where the picks live, relative to the project root.
 pub(crate) const PICK_FILE: &str = "linear-tuned.toml";
@@ -208,7 +208,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let mut picks = read_picks(&opts.picks)?;
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
-    let commit = crate::thresholds::commit(&root);
+    let commit = crate::study::thresholds::commit(&root);
     let mut cells = Vec::new();
     let mut scenarios = Vec::new();
     for e in experiment::chosen(opts.only.as_deref()) {
@@ -216,7 +216,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         let mut overrides = opts.overrides.clone();
         overrides.push(crate::TUNING_SPLIT.to_string());
         if opts.quick {
-            overrides.extend(crate::runs::quick_overrides(&path)?);
+            overrides.extend(crate::study::runs::quick_overrides(&path)?);
         }
         let base = Scenario::load_with_overrides(&path, &overrides)
             .map_err(|err| anyhow::anyhow!("{err}"))?;
@@ -286,10 +286,13 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
                     .filter(|((cc, _), _)| *cc == c)
                     .map(|(_, curve)| {
                         let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
-                        crate::summary::plateau_from(&success, scenarios[c].2.training.eval_every)
+                        crate::study::summary::plateau_from(
+                            &success,
+                            scenarios[c].2.training.eval_every,
+                        )
                     })
                     .collect();
-                crate::summary::plateau_cell(&at)
+                crate::study::summary::plateau_cell(&at)
             })
             .collect();
         let means: Vec<Option<f64>> = per_seed
@@ -338,8 +341,8 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     }
     let header =
         "# The gains of the `linear-tuned` baseline, picked on the tuning split by `cargo \
-                  xtask tune`\n# (which rewrites this file; xtask/src/tune.rs gives the rule). \
-                  `reproduce` and `train` read it\n# for `linear-tuned` runs.\n\n";
+                  xtask tune`\n# (which rewrites this file; xtask/src/commands/tune.rs gives \
+                  the rule). `reproduce` and\n# `train` read it for `linear-tuned` runs.\n\n";
     write_atomic(
         &opts.picks,
         &(header.to_string() + &toml::to_string(&picks)?),

@@ -156,7 +156,7 @@ fn batch(n: usize) -> Vec<QpProblem> {
 
 /// The tape's MLP round, shared with `crates/tape/examples/mlp_bench.rs` (which runs it under
 /// the system allocator).
-#[path = "../../crates/tape/examples/mlp_bench.rs"]
+#[path = "../../../crates/tape/examples/mlp_bench.rs"]
 mod mlp_bench;
 
 /// Actor, critic and class-K forward+backward on a batch of 64 (the paper's sizes).

@@ -10,15 +10,15 @@ use amcbf_ddpg::Method;
 use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
 use anyhow::{bail, Context};
 
-use crate::experiment::Experiment;
-use crate::metric::Metric;
-use crate::runs::{Record, RunResult};
-use crate::summary::{
+use crate::study::experiment::Experiment;
+use crate::study::metric::Metric;
+use crate::study::runs::{Record, RunResult};
+use crate::study::summary::{
     aggregate, aggregate_evals, last_checkpoints_mean, plateau_from, ClassKSummary, CurveEnd,
     ExperimentSummary, Generalisation, LearningCurve, MethodSummary, Methods, Shape, Summary,
     LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
-use crate::thresholds::ThresholdsSource;
+use crate::study::thresholds::ThresholdsSource;
 
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
 pub(crate) struct Study {
@@ -169,8 +169,9 @@ impl Study {
         for r in runs.iter().filter(|r| r.manifest.method.contextual()) {
             let m = &r.manifest;
             let params = r.dir.join("params.json");
-            let g = crate::evaluate::gate_samples(&m.scenario, m.method, m.seed, &params, &grid)
-                .with_context(|| format!("the context gate of {}", r.dir.display()))?;
+            let g =
+                crate::study::evaluate::gate_samples(&m.scenario, m.method, m.seed, &params, &grid)
+                    .with_context(|| format!("the context gate of {}", r.dir.display()))?;
             context_gates
                 .entry(m.experiment.clone())
                 .or_default()
@@ -301,7 +302,7 @@ impl Study {
             );
             let mut claims = Vec::new();
             if let Some(experiment) = Experiment::of_name(e) {
-                claims = crate::claims::evaluate(
+                claims = crate::study::claims::evaluate(
                     experiment,
                     &methods,
                     &learned,
@@ -309,7 +310,7 @@ impl Study {
                     &z,
                     &thresholds.thresholds,
                 );
-                claims.extend(crate::claims::adaptation(
+                claims.extend(crate::study::claims::adaptation(
                     experiment,
                     &methods,
                     &generalisation,
@@ -349,7 +350,7 @@ impl Study {
     }
 }
 
-/// The end of every seed's learning curve (see [`crate::summary::MethodSummary::curve_end`]).
+/// The end of every seed's learning curve (see [`crate::study::summary::MethodSummary::curve_end`]).
 fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
     let success: Vec<Vec<f64>> = runs
         .iter()
@@ -359,7 +360,9 @@ fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
     CurveEnd {
         plateaued: success
             .iter()
-            .map(|c| crate::verdict::plateaued(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100))
+            .map(|c| {
+                crate::study::verdict::plateaued(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
+            })
             .collect(),
         plateau_episode: success
             .iter()
@@ -398,7 +401,7 @@ pub(crate) fn collect(roots: &[PathBuf]) -> anyhow::Result<Vec<Record>> {
                 })
             });
             if run_like {
-                records.push(crate::runs::load(&dir)?);
+                records.push(crate::study::runs::load(&dir)?);
             } else {
                 stack.extend(entries.into_iter().filter(|p| p.is_dir()));
             }

@@ -11,8 +11,8 @@ use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use crate::study::summary::Summary;
 use crate::study::Study;
-use crate::summary::Summary;
 
 /// One colour per method of [`Method::every`], in its order.
 const COLORS: [RGBColor; 8] = [

@@ -19,7 +19,7 @@ use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
 use crate::output::write_atomic;
-use crate::train::{train, write_run, Checkpointing};
+use crate::study::train::{train, write_run, Checkpointing};
 
 /// Version of the run-folder layout; a folder of another version is redone.
 const RUN_FORMAT: u32 = 1;
@@ -134,7 +134,7 @@ impl RunSpec {
         // A run's score and its plateau check read the last 2 x LAST_CHECKPOINTS checkpoints:
         // those must evaluate every episode (validation allows `curve_full` only with
         // `curve_episodes`).
-        let need = 2 * crate::summary::LAST_CHECKPOINTS;
+        let need = 2 * crate::study::summary::LAST_CHECKPOINTS;
         if let Some(full) = scenario.evaluation.curve_full.filter(|&f| f < need) {
             anyhow::bail!(
                 "{}: evaluation.curve_full = {full}: a run's score and plateau check read its last {need} checkpoints, so at least {need} must evaluate every episode",
@@ -169,7 +169,7 @@ impl RunSpec {
             );
         }
         for v in &variants {
-            crate::evaluate::compatible(&scenario, &v.scenario, &v.file)?;
+            crate::study::evaluate::compatible(&scenario, &v.scenario, &v.file)?;
         }
         Ok(Self {
             experiment: stem(file),
@@ -630,7 +630,7 @@ fn write_variants(spec: &RunSpec) -> anyhow::Result<(Vec<VariantEval>, Option<Ev
         .variants
         .iter()
         .map(|v| {
-            let (eval, _) = crate::evaluate::evaluate_params(
+            let (eval, _) = crate::study::evaluate::evaluate_params(
                 &spec.scenario,
                 spec.method,
                 spec.seed,
@@ -646,7 +646,7 @@ fn write_variants(spec: &RunSpec) -> anyhow::Result<(Vec<VariantEval>, Option<Ev
         .collect::<anyhow::Result<Vec<_>>>()?;
     let filter_alone = (spec.method != Method::Nominal)
         .then(|| {
-            crate::evaluate::evaluate_filter_alone(
+            crate::study::evaluate::evaluate_filter_alone(
                 &spec.scenario,
                 spec.method,
                 spec.seed,

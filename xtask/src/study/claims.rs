@@ -1,7 +1,7 @@
 //! The paper's claims, each decided from the numbers of `summary.json` (never asserted), by
 //! intervals: a claim **holds** when its 95 % bootstrap interval clears its threshold, is
 //! **inconclusive** when the interval straddles it, and **does not hold** otherwise
-//! ([`Verdict`]). Comparisons of two methods are paired by seed ([`crate::verdict::paired`]);
+//! ([`Verdict`]). Comparisons of two methods are paired by seed ([`crate::study::verdict::paired`]);
 //! levels of one method use the interquartile mean over seeds.
 
 use std::collections::BTreeMap;
@@ -10,11 +10,11 @@ use amcbf_ddpg::Method::{
     self, Amcbf, AmcbfCtx, AmcbfH0, Linear, LinearMax, LinearTuned, Nominal, Shielded,
 };
 
-use crate::experiment::Experiment;
-use crate::metric::Metric;
-use crate::summary::{Claim, Generalisation, Methods, Metrics, Shape};
-use crate::thresholds::Thresholds;
-use crate::verdict::{iqm_with_interval, paired, Paired, Verdict};
+use crate::study::experiment::Experiment;
+use crate::study::metric::Metric;
+use crate::study::summary::{Claim, Generalisation, Methods, Metrics, Shape};
+use crate::study::thresholds::Thresholds;
+use crate::study::verdict::{iqm_with_interval, paired, Paired, Verdict};
 
 impl Claim {
     fn new(
