@@ -107,6 +107,26 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Decides the declared claims (`claims.toml`) on a `summary.json` and prints the answers
+    /// as tables; with `--readme`, rewrites the README's answers table from the summary its
+    /// marker names instead.
+    Answers {
+        /// The summary to decide (default: the one the README's marker names).
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Rewrite the README's table (between its `<!-- answers from FILE -->` and
+        /// `<!-- end of answers -->` markers).
+        #[arg(long, conflicts_with = "summary")]
+        readme: bool,
+        /// Print the decided claims as JSON (`{"alpha": .., "experiments": {name: [claim]}}`,
+        /// each claim with the keys summary.json gives it) instead of the tables.
+        #[arg(long, conflicts_with = "readme")]
+        json: bool,
+        /// The seed of the effect intervals' bootstrap (descriptive: no verdict or p-value
+        /// depends on it).
+        #[arg(long, default_value_t = crate::study::claims::BOOTSTRAP_SEED)]
+        bootstrap_seed: u64,
+    },
     /// Evaluates a trained run (a folder written by `train` or `reproduce`) on another
     /// scenario, with that scenario's filter: `metrics.json`, `eval_episodes.json` and
     /// `trajectories.svg`. Exit status 2 when the scenario does not fit the run's policy.
@@ -359,6 +379,29 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 shard,
                 fresh,
             })?;
+            Ok(true)
+        }
+        Command::Answers {
+            summary,
+            readme,
+            json,
+            bootstrap_seed,
+        } => {
+            let root = project_root();
+            if readme {
+                report::answers::rewrite_readme(&root)?;
+                println!("wrote {}", root.join("README.md").display());
+                return Ok(true);
+            }
+            let path = match summary {
+                Some(p) => p,
+                None => report::answers::readme_summary(&root)?,
+            };
+            if json {
+                println!("{}", report::answers::json(&path, bootstrap_seed)?);
+            } else {
+                print!("{}", report::answers::tables(&path, bootstrap_seed)?);
+            }
             Ok(true)
         }
         Command::Report { from, out } => {

@@ -1,6 +1,6 @@
 //! Where the workspace is, and the grid on which class-K functions are sampled.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The workspace root, found from this crate's manifest directory.
 pub(crate) fn project_root() -> PathBuf {
@@ -20,4 +20,16 @@ pub(crate) fn class_k_grid() -> Vec<f64> {
 /// range of the cars' speeds.
 pub(crate) fn context_grid() -> Vec<f64> {
     (0..=12).map(|k| -1.5 + 0.25 * k as f64).collect()
+}
+
+/// `git describe --always --dirty` in `dir`, or `unknown`.
+pub(crate) fn commit(dir: &Path) -> String {
+    std::process::Command::new("git")
+        .args(["describe", "--always", "--dirty"])
+        .current_dir(dir)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map_or_else(|| "unknown".to_string(), |s| s.trim().to_string())
 }

@@ -38,7 +38,7 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
     let (a, b) = (temp("repro-a"), temp("repro-b"));
     let line = reproduce(&a, "2");
     assert!(
-        line.contains("hold,") && line.contains("inconclusive") && line.contains("claims"),
+        line.contains("primary claims:") && line.contains("hold,") && line.contains("undecided"),
         "summary line: {line}"
     );
     for f in ["report.md", "summary.json", "summary.csv", "timings.json"] {
@@ -100,20 +100,34 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
         let claims = summary["experiments"][e]["claims"].as_array().unwrap();
         assert!(!claims.is_empty());
         for c in claims {
-            assert!(
-                ["holds", "inconclusive", "does_not_hold"]
-                    .contains(&c["verdict"].as_str().unwrap_or("")),
-                "{c}"
-            );
-            // A comparison is a paired difference with its interval and P(improvement).
-            for (_, p) in c["comparisons"].as_object().unwrap() {
-                let (lo, hi) = (
-                    p["interval"][0].as_f64().unwrap(),
-                    p["interval"][1].as_f64().unwrap(),
+            // The keys an outside tool checks a claim by.
+            let family = c["family"].as_str().unwrap();
+            assert!(["primary", "exploratory"].contains(&family), "{c}");
+            let per_seed = c["per_seed"].as_array().unwrap();
+            if c["kind"] != "shape" {
+                assert!(
+                    ["greater", "less"].contains(&c["direction"].as_str().unwrap()),
+                    "{c}"
                 );
-                assert!(lo <= hi, "{c}");
-                let pi = p["probability_of_improvement"].as_f64().unwrap();
-                assert!((0.0..=1.0).contains(&pi), "{c}");
+                if !per_seed.is_empty() {
+                    let p = c["p_value"].as_f64().unwrap();
+                    assert!(p > 0.0 && p <= 1.0, "{c}");
+                    let (lo, hi) = (
+                        c["interval"][0].as_f64().unwrap(),
+                        c["interval"][1].as_f64().unwrap(),
+                    );
+                    assert!(lo <= hi, "{c}");
+                }
+            }
+            if family == "primary" {
+                assert!(
+                    ["holds", "worse", "equivalent", "undecided"]
+                        .contains(&c["verdict"].as_str().unwrap_or("")),
+                    "{c}"
+                );
+                assert!(c["p_adjusted"].as_f64().unwrap() >= c["p_value"].as_f64().unwrap());
+            } else {
+                assert!(c["verdict"].is_null(), "{c}");
             }
             assert!(c["id"].is_string() && c["statement"].is_string());
             assert!(c["evidence"].as_str().is_some_and(|s| !s.is_empty()), "{c}");
@@ -148,7 +162,7 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
         );
     }
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
-    assert!(report.contains("| claim | verdict | evidence |") && report.contains("figures/"));
+    assert!(report.contains("| experiment | claim | effect | 95 % interval | p | adjusted p | seeds that differ | verdict |") && report.contains("figures/"));
     // The same command again, and with one job, gives the same summary.json bytes.
     reproduce(&b, "1");
     assert_eq!(

@@ -4,7 +4,7 @@
 //! The learners a budget must serve ([`METHODS`]) train on the tuning split (random streams
 //! and evaluation episodes of their own, never the reported ones) at a long budget
 //! (`--episodes`, by default twice the scenario's). Each run's success curve gives the episode
-//! from which it stayed levelled off ([`crate::study::verdict::plateau_episode`]: the mean of its last
+//! from which it stayed levelled off ([`crate::study::stats::plateau_episode`]: the mean of its last
 //! [`LAST_CHECKPOINTS`] checkpoints moving by less than [`PLATEAU_PER_100`] per 100 episodes).
 //! The suggested budget is the smallest multiple of 100 at or above the latest of those
 //! episodes ([`suggested`]); runs that never levelled off are counted beside it, since no
@@ -186,7 +186,7 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
     }
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
-    let commit = crate::study::thresholds::commit(&root);
+    let commit = crate::workspace::commit(&root);
     let runs = match from {
         Some(dirs) => read_all(opts, dirs)?,
         None => train_all(opts, &root)?,

@@ -15,12 +15,12 @@ use indicatif::{MultiProgress, ProgressBar};
 use serde_json::json;
 
 use crate::output::write_atomic;
+use crate::study::claims::{Claim, Verdict};
+use crate::study::declared::{Declaration, Family};
 use crate::study::experiment::{self, Experiment};
 use crate::study::metric::Metric;
 use crate::study::runs::{execute, quick_overrides, Outcome, RunSpec};
 use crate::study::summary::Summary;
-use crate::study::thresholds::Thresholds;
-use crate::study::verdict::Verdict;
 use crate::study::{Provenance, Study};
 
 /// The K-th (1-based) of N deterministic slices of the plan: runs `K-1, K-1+N, K-1+2N, ...`
@@ -243,6 +243,8 @@ fn longest_first<T: Send>(
 pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
+    // The claims are read now, so that a bad declaration stops the study before it trains.
+    declaration()?;
     let all = plan(opts)?;
     let chosen: Vec<&RunSpec> = all
         .iter()
@@ -379,15 +381,14 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             wall: Some((wall, jobs)),
         },
     )?;
-    let held = tally(&claims);
     println!(
-        "reproduce: {} runs ({} experiments x {} methods x {} seeds; {}) in {wall:.1} s on {jobs} jobs; {held} of {} claims; report: {}",
+        "reproduce: {} runs ({} experiments x {} methods x {} seeds; {}) in {wall:.1} s on {jobs} jobs; {}; report: {}",
         all.len(),
         study.experiments.len(),
         study.methods.len(),
         opts.seeds,
         counts.line(),
-        claims.len(),
+        tally(&claims),
         opts.out.join("report.md").display()
     );
     Ok(())
@@ -410,28 +411,31 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
             wall: None,
         },
     )?;
-    let held = tally(&claims);
     println!(
-        "report: {} runs ({} experiments x {} methods x {} seeds); {held} of {} claims; report: {}",
+        "report: {} runs ({} experiments x {} methods x {} seeds); {}; report: {}",
         study.runs.len(),
         study.experiments.len(),
         study.methods.len(),
         study.seeds,
-        claims.len(),
+        tally(&claims),
         out.join("report.md").display()
     );
     Ok(())
 }
 
+/// The declared claims, `claims.toml` at the workspace root.
+pub(crate) fn declaration() -> anyhow::Result<Declaration> {
+    Declaration::load(&crate::workspace::project_root().join("claims.toml"))
+}
+
 /// Writes `summary.json`, `summary.csv`, the figures and `report.md` into `out`; returns the
-/// claims as `(id, verdict)`.
+/// decided claims.
 pub(crate) fn write_all(
     study: &Study,
     out: &Path,
     provenance: &Provenance,
-) -> anyhow::Result<Vec<(String, Verdict)>> {
-    let thresholds = Thresholds::load(&crate::workspace::project_root().join("claims.toml"))?;
-    let summary = study.summary(&thresholds);
+) -> anyhow::Result<Vec<Claim>> {
+    let summary = study.summary(&declaration()?)?;
     write_atomic(
         &out.join("summary.json"),
         &serde_json::to_string_pretty(&summary)?,
@@ -447,8 +451,7 @@ pub(crate) fn write_all(
     Ok(study
         .experiments
         .iter()
-        .flat_map(|e| &summary.experiments[e].claims)
-        .map(|c| (c.id.clone(), c.verdict))
+        .flat_map(|e| summary.experiments[e].claims.clone())
         .collect())
 }
 
@@ -473,13 +476,30 @@ fn summary_csv(summary: &Summary, experiments: &[String]) -> String {
     csv
 }
 
-/// `H hold, I inconclusive, N do not hold` of the claims' verdicts.
-fn tally(claims: &[(String, Verdict)]) -> String {
-    let count = |v: Verdict| claims.iter().filter(|c| c.1 == v).count();
+/// `primary: H hold, W worse, E equivalent, U undecided of P; X exploratory` of the claims.
+pub(crate) fn tally(claims: &[Claim]) -> String {
+    let primary: Vec<&Claim> = claims
+        .iter()
+        .filter(|c| c.family == Family::Primary)
+        .collect();
+    let counts: Vec<String> = Verdict::ALL
+        .iter()
+        .map(|v| {
+            let n = primary.iter().filter(|c| c.verdict == Some(*v)).count();
+            format!(
+                "{n} {}",
+                if *v == Verdict::Holds {
+                    "hold"
+                } else {
+                    v.label()
+                }
+            )
+        })
+        .collect();
     format!(
-        "{} hold, {} inconclusive, {} do not hold",
-        count(Verdict::Holds),
-        count(Verdict::Inconclusive),
-        count(Verdict::DoesNotHold)
+        "primary claims: {} of {}; {} exploratory",
+        counts.join(", "),
+        primary.len(),
+        claims.len() - primary.len()
     )
 }

@@ -208,7 +208,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let mut picks = read_picks(&opts.picks)?;
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
-    let commit = crate::study::thresholds::commit(&root);
+    let commit = crate::workspace::commit(&root);
     let mut cells = Vec::new();
     let mut scenarios = Vec::new();
     for e in experiment::chosen(opts.only.as_deref()) {

@@ -40,13 +40,18 @@ pub(crate) fn render(
             study.seeds,
         ),
     );
-    let t = &summary.thresholds;
+    let t = &summary.claims_file;
     push(
         &mut r,
         &format!(
-            "Claims decided against `claims.toml` (FNV-1a {}) at commit `{}`; a claim holds when its 95 % bootstrap interval clears its threshold, is inconclusive when the interval straddles it, and does not hold otherwise.\n",
-            t.file_hash, t.commit
+            "Claims declared in `claims.toml` (FNV-1a {}) and decided at commit `{}` by exact one-sided sign-flip tests on their per-seed values; the primary family under Holm's correction at alpha {}: **holds** (decided in the claimed direction), **worse** (in the opposite one), **equivalent** (within the claim's margin, by two one-sided tests) or undecided. Exploratory claims get their p-value and no verdict. The 95 % intervals are percentile bootstraps that describe the effect; where an interval and a test seem to disagree, the test decides.\n",
+            t.file_hash, t.commit, t.alpha
         ),
+    );
+    push(&mut r, "## Answers\n");
+    push(
+        &mut r,
+        &super::answers::primary_table(summary, &study.experiments),
     );
     let overrides = &study.runs[0].manifest.overrides;
     if !overrides.is_empty() {
@@ -137,14 +142,11 @@ pub(crate) fn render(
                 crate::study::summary::PLATEAU_PER_100
             ),
         );
-        push(&mut r, "\n| claim | verdict | evidence |");
-        push(&mut r, "| --- | --- | --- |");
+        push(&mut r, "\nExploratory claims (a p-value, no verdict):\n");
+        push(&mut r, &super::answers::exploratory_table(summary, e));
+        push(&mut r, "| claim | evidence |\n| --- | --- |");
         for c in &summary.experiments[e].claims {
-            let verdict = format!("**{}**", c.verdict.label());
-            push(
-                &mut r,
-                &format!("| {} | {verdict} | {} |", c.statement, c.evidence),
-            );
+            push(&mut r, &format!("| `{}` | {} |", c.id, c.evidence));
         }
         push(&mut r, "");
         filter_alone(&mut r, e, summary);

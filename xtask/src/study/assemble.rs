@@ -10,6 +10,7 @@ use amcbf_ddpg::Method;
 use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
 use anyhow::{bail, Context};
 
+use crate::study::declared::Declaration;
 use crate::study::experiment::Experiment;
 use crate::study::metric::Metric;
 use crate::study::runs::{Record, RunResult};
@@ -18,7 +19,6 @@ use crate::study::summary::{
     ExperimentSummary, Generalisation, LearningCurve, MethodSummary, Methods, Shape, Summary,
     LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
-use crate::study::thresholds::ThresholdsSource;
 
 /// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
 pub(crate) struct Study {
@@ -205,7 +205,7 @@ impl Study {
 
     /// `summary.json`: no times or dates, so it is identical for repeated runs, any `--jobs`,
     /// any sharding, and folders reused or resumed.
-    pub(crate) fn summary(&self, thresholds: &ThresholdsSource) -> Summary {
+    pub(crate) fn summary(&self, declaration: &Declaration) -> anyhow::Result<Summary> {
         let z = crate::workspace::class_k_grid();
         let mut experiments = BTreeMap::new();
         let mut class_k = ClassKSummary {
@@ -300,23 +300,6 @@ impl Study {
                 e.clone(),
                 learned.iter().map(|fns| fns[0].clone()).collect(),
             );
-            let mut claims = Vec::new();
-            if let Some(experiment) = Experiment::of_name(e) {
-                claims = crate::study::claims::evaluate(
-                    experiment,
-                    &methods,
-                    &learned,
-                    gains,
-                    &z,
-                    &thresholds.thresholds,
-                );
-                claims.extend(crate::study::claims::adaptation(
-                    experiment,
-                    &methods,
-                    &generalisation,
-                    &thresholds.thresholds,
-                ));
-            }
             class_k.shape.insert(
                 e.clone(),
                 learned
@@ -328,7 +311,7 @@ impl Study {
             experiments.insert(
                 e.clone(),
                 ExperimentSummary {
-                    claims,
+                    claims: Vec::new(),
                     filter_alone,
                     generalisation,
                     methods,
@@ -340,13 +323,19 @@ impl Study {
             .first()
             .map_or(1.0, |e| self.scenarios[e].class_k.linear_gains[0]);
         class_k.linear = z.iter().map(|v| first_gain * v).collect();
-        Summary {
+        let mut summary = Summary {
             class_k,
+            claims_file: declaration.source.clone(),
             experiments,
             methods: self.methods.clone(),
             seeds: self.seeds,
-            thresholds: thresholds.clone(),
-        }
+        };
+        crate::study::claims::decide(
+            &mut summary,
+            declaration,
+            crate::study::claims::BOOTSTRAP_SEED,
+        )?;
+        Ok(summary)
     }
 }
 
@@ -361,7 +350,7 @@ fn curve_end(runs: &[&RunResult], eval_every: usize) -> CurveEnd {
         plateaued: success
             .iter()
             .map(|c| {
-                crate::study::verdict::plateaued(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
+                crate::study::stats::plateaued(c, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
             })
             .collect(),
         plateau_episode: success

@@ -1,139 +1,443 @@
-//! The paper's claims, each decided from the numbers of `summary.json` (never asserted), by
-//! intervals: a claim **holds** when its 95 % bootstrap interval clears its threshold, is
-//! **inconclusive** when the interval straddles it, and **does not hold** otherwise
-//! ([`Verdict`]). Comparisons of two methods are paired by seed ([`crate::study::verdict::paired`]);
-//! levels of one method use the interquartile mean over seeds.
+//! The declared claims ([`crate::study::declared`]) decided on a study's `summary.json`, never
+//! asserted. Each paired or level claim is decided by exact sign-flip tests on its per-seed
+//! values ([`crate::study::exact`]): its direction, the opposite one and, with a margin,
+//! equivalence. Over the primary family every one of those tests goes into one Holm correction
+//! at the declared `alpha`; a primary claim `holds`, is `worse`, `equivalent` or `undecided`.
+//! Exploratory claims get their p-values and no verdict. The bootstrap interval describes the
+//! effect and decides nothing, so no verdict depends on a random draw.
 
-use std::collections::BTreeMap;
+use amcbf_ddpg::Method;
+use anyhow::{bail, Context};
+use serde::{Deserialize, Serialize};
 
-use amcbf_ddpg::Method::{
-    self, Amcbf, AmcbfCtx, AmcbfH0, Linear, LinearMax, LinearTuned, Nominal, Shielded,
-};
+use crate::study::declared::{Arm, Declaration, Declared, Family, Test};
+use crate::study::exact::{equivalence, holm, sign_flip, Direction};
+use crate::study::stats::{bootstrap, mean};
+use crate::study::summary::{Metrics, Shape, Summary};
 
-use crate::study::experiment::Experiment;
-use crate::study::metric::Metric;
-use crate::study::summary::{Claim, Generalisation, Methods, Metrics, Shape};
-use crate::study::thresholds::Thresholds;
-use crate::study::verdict::{iqm_with_interval, paired, Paired, Verdict};
+/// The seed of the effect intervals' bootstrap (descriptive only).
+pub(crate) const BOOTSTRAP_SEED: u64 = 0x5eed_1a7e;
 
-impl Claim {
-    fn new(
-        id: impl Into<String>,
-        statement: &str,
-        verdict: Verdict,
-        evidence: String,
-        comparisons: Vec<(String, Paired)>,
-    ) -> Self {
-        Self {
-            comparisons: comparisons.into_iter().collect(),
-            evidence,
-            id: id.into(),
-            statement: statement.to_string(),
-            verdict,
+/// A primary claim's verdict.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub(crate) enum Verdict {
+    /// Decided in the claimed direction.
+    Holds,
+    /// Decided in the opposite direction.
+    Worse,
+    /// Decided to be within the claim's margin of no difference.
+    Equivalent,
+    /// Not decided either way by these seeds.
+    Undecided,
+}
+
+impl Verdict {
+    /// How the report writes it.
+    pub(crate) fn label(self) -> &'static str {
+        match self {
+            Verdict::Holds => "holds",
+            Verdict::Worse => "worse",
+            Verdict::Equivalent => "equivalent",
+            Verdict::Undecided => "undecided",
         }
+    }
+
+    /// Every verdict, in tally order.
+    pub(crate) const ALL: [Verdict; 4] = [
+        Verdict::Holds,
+        Verdict::Worse,
+        Verdict::Equivalent,
+        Verdict::Undecided,
+    ];
+}
+
+/// One claim as decided, as `summary.json` holds it (keys in alphabetical order).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub(crate) struct Claim {
+    /// The method tested (`method` or `method@variant`); `None` for a shape claim.
+    pub(crate) a: Option<String>,
+    /// The method(s) compared with: one set of runs (empty for a level or shape claim).
+    pub(crate) b: Vec<String>,
+    /// Seeds whose value differs from the threshold (for a paired claim at threshold 0: the
+    /// seeds where the two methods differ).
+    pub(crate) differing_seeds: usize,
+    /// The sign the claim expects of `per_seed - threshold`.
+    pub(crate) direction: Option<Direction>,
+    /// The mean of `per_seed`.
+    pub(crate) effect: Option<f64>,
+    /// The numbers in words.
+    pub(crate) evidence: String,
+    pub(crate) family: Family,
+    pub(crate) id: String,
+    /// The 95 % percentile-bootstrap interval of `effect` (a description; the tests decide).
+    pub(crate) interval: Option<[f64; 2]>,
+    pub(crate) kind: String,
+    pub(crate) margin: Option<f64>,
+    /// The metric, or metrics summed (`a + b`).
+    pub(crate) metric: Option<String>,
+    /// The Monte Carlo error of the p-values where they were estimated (above
+    /// [`crate::study::exact::EXACT_UP_TO`] seeds).
+    pub(crate) monte_carlo_error: Option<f64>,
+    /// Holm-adjusted over the primary family (primary claims only).
+    pub(crate) p_adjusted: Option<f64>,
+    /// The equivalence test's p (with a margin).
+    pub(crate) p_equivalence: Option<f64>,
+    pub(crate) p_equivalence_adjusted: Option<f64>,
+    /// The one-sided p against the claim's direction.
+    pub(crate) p_opposite: Option<f64>,
+    pub(crate) p_opposite_adjusted: Option<f64>,
+    /// The one-sided p in the claim's direction.
+    pub(crate) p_value: Option<f64>,
+    /// `A - B` (paired) or `A` (level) per seed, in seed order, over the seeds where defined;
+    /// for a shape claim each seed's least non-linearity.
+    pub(crate) per_seed: Vec<f64>,
+    /// The seeds of `per_seed` (indices into the study's seeds).
+    pub(crate) seeds: Vec<usize>,
+    pub(crate) statement: String,
+    pub(crate) threshold: f64,
+    /// Primary claims only.
+    pub(crate) verdict: Option<Verdict>,
+}
+
+/// Decides every declared claim of the summary's experiments into `summary` (each
+/// experiment's `claims`, in declaration order), the effect intervals bootstrapped from
+/// `bootstrap_seed`. Claims of experiments not in the study, or on a method or variant that was
+/// not run (e.g. `amcbf-ctx` without `--with`), are left out. A claim on a metric the summary
+/// does not hold for that arm is an error naming the claim.
+pub(crate) fn decide(
+    summary: &mut Summary,
+    declaration: &Declaration,
+    bootstrap_seed: u64,
+) -> anyhow::Result<()> {
+    let mut decided: Vec<(String, Claim)> = Vec::new();
+    for d in &declaration.claims {
+        let e = d.experiment.name();
+        if !summary.experiments.contains_key(e) {
+            continue;
+        }
+        let claim = describe(summary, d, bootstrap_seed)
+            .with_context(|| format!("claims.toml: claim `{}`", d.id))?;
+        decided.extend(claim.map(|c| (e.to_string(), c)));
+    }
+    adjust(&mut decided, declaration.source.alpha);
+    summary.claims_file = declaration.source.clone();
+    for x in summary.experiments.values_mut() {
+        x.claims.clear();
+    }
+    for (e, c) in decided {
+        summary
+            .experiments
+            .get_mut(&e)
+            .expect("kept above")
+            .claims
+            .push(c);
+    }
+    Ok(())
+}
+
+/// Holm's correction over every test of the primary claims, and their verdicts.
+fn adjust(decided: &mut [(String, Claim)], alpha: f64) {
+    let mut family = Vec::new();
+    for (_, c) in decided.iter().filter(|(_, c)| c.family == Family::Primary) {
+        family.extend(c.p_value);
+        family.extend(c.p_opposite);
+        family.extend(c.p_equivalence);
+    }
+    let adjusted = holm(&family);
+    let mut next = adjusted.into_iter();
+    for (_, c) in decided
+        .iter_mut()
+        .filter(|(_, c)| c.family == Family::Primary)
+    {
+        let mut take = |p: Option<f64>| p.map(|_| next.next().expect("one per test"));
+        c.p_adjusted = take(c.p_value);
+        c.p_opposite_adjusted = take(c.p_opposite);
+        c.p_equivalence_adjusted = take(c.p_equivalence);
+        let below = |p: Option<f64>| p.is_some_and(|p| p < alpha);
+        c.verdict = Some(if below(c.p_adjusted) {
+            Verdict::Holds
+        } else if below(c.p_opposite_adjusted) {
+            Verdict::Worse
+        } else if below(c.p_equivalence_adjusted) {
+            Verdict::Equivalent
+        } else {
+            Verdict::Undecided
+        });
     }
 }
 
-/// The per-seed values of `metric` for `method` in `metrics` (`None` where undefined).
-fn per_seed(metrics: &BTreeMap<Method, Metrics>, method: Method, metric: Metric) -> &[Option<f64>] {
-    &metrics[&method][&metric].per_seed
+/// The metrics of `arm` on experiment `e`: `None` when its method or variant was not run.
+fn arm_metrics<'s>(summary: &'s Summary, e: &str, arm: &Arm) -> Option<&'s Metrics> {
+    let x = &summary.experiments[e];
+    match &arm.variant {
+        None => x.methods.get(&arm.method).map(|m| &m.eval),
+        Some(v) => x.generalisation.get(v)?.get(&arm.method),
+    }
 }
 
-/// `a - b` paired by seed on `metric`, over the seeds where both are defined.
-fn compare(
-    metrics: &BTreeMap<Method, Metrics>,
-    a: Method,
-    b: Method,
-    metric: Metric,
-    higher_is_better: bool,
-) -> Option<Paired> {
-    let (xs, ys) = both_defined(per_seed(metrics, a, metric), per_seed(metrics, b, metric));
-    paired(&xs, &ys, higher_is_better)
-}
-
-/// The seeds where both `a` and `b` are defined: their values, in seed order.
-fn both_defined(a: &[Option<f64>], b: &[Option<f64>]) -> (Vec<f64>, Vec<f64>) {
-    a.iter()
-        .zip(b)
-        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-        .unzip()
-}
-
-/// The verdict of "`a - b` on `metric` is above `threshold`" (or below it), and the comparison.
-fn difference(
-    metrics: &BTreeMap<Method, Metrics>,
-    (a, b): (Method, Method),
-    metric: Metric,
-    above: bool,
-    threshold: f64,
-) -> (Verdict, Option<Paired>) {
-    let p = compare(metrics, a, b, metric, above);
-    let v = match &p {
-        Some(p) if above => Verdict::above(p.interval, threshold),
-        Some(p) => Verdict::below(p.interval, threshold),
-        None => Verdict::Inconclusive,
+/// Per seed, the sum of `metrics` of `arm` (`None` where any is undefined); `Ok(None)` when the
+/// arm was not run.
+fn values(
+    summary: &Summary,
+    e: &str,
+    arm: &Arm,
+    metrics: &[crate::study::metric::Metric],
+) -> anyhow::Result<Option<Vec<Option<f64>>>> {
+    let Some(m) = arm_metrics(summary, e, arm) else {
+        return Ok(None);
     };
-    (v, p)
-}
-
-/// The IQM of `method`'s `metric` over seeds with its interval, and the verdict of "above
-/// `threshold`" (or below it).
-fn level(
-    metrics: &BTreeMap<Method, Metrics>,
-    method: Method,
-    metric: Metric,
-    above: bool,
-    threshold: f64,
-) -> (Verdict, String) {
-    let xs: Vec<f64> = per_seed(metrics, method, metric)
-        .iter()
-        .flatten()
-        .copied()
-        .collect();
-    match iqm_with_interval(&xs) {
-        Some((m, ci)) => {
-            let v = if above {
-                Verdict::above(ci, threshold)
-            } else {
-                Verdict::below(ci, threshold)
+    let mut sum = vec![Some(0.0); summary.seeds as usize];
+    for metric in metrics {
+        let Some(agg) = m.get(metric) else {
+            bail!(
+                "{} on {e}{} has no metric `{metric}`",
+                arm.method.name(),
+                arm.variant
+                    .as_ref()
+                    .map_or(String::new(), |v| format!(" (variant {v})"))
+            );
+        };
+        for (s, v) in sum.iter_mut().zip(&agg.per_seed) {
+            *s = match (*s, v) {
+                (Some(a), Some(b)) => Some(a + b),
+                _ => None,
             };
-            (
-                v,
-                format!("{} IQM {m:.3} [{:.3}, {:.3}]", method.name(), ci[0], ci[1]),
-            )
         }
-        None => (Verdict::Inconclusive, format!("{} n/a", method.name())),
+    }
+    Ok(Some(sum))
+}
+
+/// Seeds where every series is defined: their indices and the series' values there.
+fn defined(series: &[&[Option<f64>]]) -> (Vec<usize>, Vec<Vec<f64>>) {
+    let n = series.first().map_or(0, |s| s.len());
+    let seeds: Vec<usize> = (0..n)
+        .filter(|&i| series.iter().all(|s| s[i].is_some()))
+        .collect();
+    let vals = series
+        .iter()
+        .map(|s| seeds.iter().map(|&i| s[i].expect("defined")).collect())
+        .collect();
+    (seeds, vals)
+}
+
+/// One claim with its tests (not yet adjusted); `Ok(None)` when an arm was not run.
+fn describe(summary: &Summary, d: &Declared, bootstrap_seed: u64) -> anyhow::Result<Option<Claim>> {
+    let e = d.experiment.name();
+    let base = Claim {
+        a: None,
+        b: Vec::new(),
+        differing_seeds: 0,
+        direction: None,
+        effect: None,
+        evidence: String::new(),
+        family: d.family,
+        id: d.id.clone(),
+        interval: None,
+        kind: String::new(),
+        margin: None,
+        metric: None,
+        monte_carlo_error: None,
+        p_adjusted: None,
+        p_equivalence: None,
+        p_equivalence_adjusted: None,
+        p_opposite: None,
+        p_opposite_adjusted: None,
+        p_value: None,
+        per_seed: Vec::new(),
+        seeds: Vec::new(),
+        statement: d.statement.clone(),
+        threshold: 0.0,
+        verdict: None,
+    };
+    match &d.test {
+        Test::Shape { threshold } => Ok(Some(shape(summary, e, *threshold, base))),
+        Test::Level {
+            metric,
+            a,
+            direction,
+            threshold,
+        } => {
+            let Some(va) = values(summary, e, a, metric)? else {
+                return Ok(None);
+            };
+            let (seeds, v) = defined(&[&va]);
+            let claim = Claim {
+                a: Some(a.label()),
+                kind: "level".to_string(),
+                metric: Some(metric_label(metric)),
+                ..base
+            };
+            Ok(Some(tested(
+                claim,
+                seeds,
+                v[0].clone(),
+                *direction,
+                *threshold,
+                None,
+                bootstrap_seed,
+            )))
+        }
+        Test::Paired {
+            metric,
+            a,
+            b,
+            direction,
+            threshold,
+            margin,
+        } => {
+            let Some(va) = values(summary, e, a, metric)? else {
+                return Ok(None);
+            };
+            let mut bs = Vec::new();
+            for arm in b {
+                match values(summary, e, arm, metric)? {
+                    Some(v) => bs.push((arm, v)),
+                    None => return Ok(None),
+                }
+            }
+            // Several `b` are declared one set of runs: where they differ, the first decides
+            // and the evidence says so.
+            let (first, vb) = &bs[0];
+            let differ: Vec<String> = bs[1..]
+                .iter()
+                .filter(|(_, v)| v != vb)
+                .map(|(arm, _)| arm.label())
+                .collect();
+            let (seeds, v) = defined(&[&va, vb]);
+            let diff: Vec<f64> = v[0].iter().zip(&v[1]).map(|(x, y)| x - y).collect();
+            let claim = Claim {
+                a: Some(a.label()),
+                b: if differ.is_empty() {
+                    b.iter().map(Arm::label).collect()
+                } else {
+                    vec![first.label()]
+                },
+                kind: "paired".to_string(),
+                metric: Some(metric_label(metric)),
+                evidence: if differ.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        "declared the same runs as {}, but they differ here: decided against {} alone; ",
+                        differ.join(", "),
+                        first.label()
+                    )
+                },
+                ..base
+            };
+            Ok(Some(tested(
+                claim,
+                seeds,
+                diff,
+                *direction,
+                *threshold,
+                *margin,
+                bootstrap_seed,
+            )))
+        }
     }
 }
 
-/// Several verdicts that must all hold: any that does not hold decides; otherwise any
-/// inconclusive one does.
-fn all(verdicts: &[Verdict]) -> Verdict {
-    if verdicts.contains(&Verdict::DoesNotHold) {
-        Verdict::DoesNotHold
-    } else if verdicts.contains(&Verdict::Inconclusive) {
-        Verdict::Inconclusive
-    } else {
-        Verdict::Holds
-    }
+/// `metric` or `a + b`.
+fn metric_label(metrics: &[crate::study::metric::Metric]) -> String {
+    metrics
+        .iter()
+        .map(|m| m.name())
+        .collect::<Vec<_>>()
+        .join(" + ")
 }
 
-/// `name: mean difference [lo, hi], P(improvement)` of a comparison.
-fn describe(name: &str, p: &Option<Paired>) -> String {
-    match p {
-        Some(p) => format!(
-            "{name}: {:+.3} [{:+.3}, {:+.3}], P(improvement) {:.2}",
-            p.mean_difference, p.interval[0], p.interval[1], p.probability_of_improvement
+/// `claim` with its per-seed values and its tests.
+fn tested(
+    claim: Claim,
+    seeds: Vec<usize>,
+    per_seed: Vec<f64>,
+    direction: Direction,
+    threshold: f64,
+    margin: Option<f64>,
+    bootstrap_seed: u64,
+) -> Claim {
+    let shifted: Vec<f64> = per_seed.iter().map(|x| x - threshold).collect();
+    let n = per_seed.len();
+    if n == 0 {
+        return Claim {
+            direction: Some(direction),
+            threshold,
+            margin,
+            evidence: format!("{}no seed where it is defined", claim.evidence),
+            ..claim
+        };
+    }
+    let effect = mean(&per_seed);
+    let interval = bootstrap(&per_seed, bootstrap_seed, mean);
+    let p = sign_flip(&shifted, direction);
+    let q = sign_flip(&shifted, direction.opposite());
+    let eq = margin.map(|m| equivalence(&shifted, m));
+    let differing = shifted.iter().filter(|x| **x != 0.0).count();
+    let mc = [Some(p), Some(q), eq]
+        .into_iter()
+        .flatten()
+        .filter_map(|p| p.monte_carlo_error)
+        .fold(None, |acc: Option<f64>, e| {
+            Some(acc.map_or(e, |a| a.max(e)))
+        });
+    let what = match claim.kind.as_str() {
+        "level" => format!(
+            "{} {}",
+            claim.a.as_deref().unwrap_or(""),
+            claim.metric.as_deref().unwrap_or("")
         ),
-        None => format!("{name}: n/a"),
+        _ => format!(
+            "{} {} - {}",
+            claim.metric.as_deref().unwrap_or(""),
+            claim.a.as_deref().unwrap_or(""),
+            claim.b.first().map_or("", |s| s.as_str())
+        ),
+    };
+    let evidence = format!(
+        "{}{what}: {effect:+.3} [{:+.3}, {:+.3}] over {n} seeds, {differing} differing from {threshold}; p {} ({}), {} against{}",
+        claim.evidence,
+        interval[0],
+        interval[1],
+        fmt_p(p.p),
+        direction_word(direction),
+        fmt_p(q.p),
+        eq.map_or(String::new(), |e| format!(", equivalence within {} p {}", margin.unwrap_or(0.0), fmt_p(e.p))),
+    );
+    Claim {
+        differing_seeds: differing,
+        direction: Some(direction),
+        effect: Some(effect),
+        evidence,
+        interval: Some(interval),
+        margin,
+        monte_carlo_error: mc,
+        p_equivalence: eq.map(|e| e.p),
+        p_opposite: Some(q.p),
+        p_value: Some(p.p),
+        per_seed,
+        seeds,
+        threshold,
+        ..claim
     }
 }
 
-/// The comparisons that were defined, by name.
-fn named(list: Vec<(&str, Option<Paired>)>) -> Vec<(String, Paired)> {
-    list.into_iter()
-        .filter_map(|(n, p)| Some((n.to_string(), p?)))
-        .collect()
+/// `greater` or `less`.
+fn direction_word(d: Direction) -> &'static str {
+    match d {
+        Direction::Greater => "greater",
+        Direction::Less => "less",
+    }
+}
+
+/// A p-value as the report writes it: three significant figures.
+pub(crate) fn fmt_p(p: f64) -> String {
+    if p >= 0.001 {
+        format!("{p:.3}")
+    } else {
+        format!("{p:.2e}")
+    }
 }
 
 /// Whether sampled values increase strictly and vanish at `z = 0`.
@@ -146,292 +450,179 @@ fn is_class_k(z: &[f64], k: &[f64]) -> bool {
     increasing && zero
 }
 
-/// "AM-CBF's `metric` is above `other`'s, paired by seed": the claim `{e}.{id}`, its statement
-/// opening with `idea`.
-fn amcbf_above(
-    e: Experiment,
-    m: &Methods,
-    metric: Metric,
-    other: Method,
-    id: &str,
-    idea: &str,
-) -> Claim {
-    let evals = eval_map(m);
-    let (v, p) = difference(&evals, (Amcbf, other), metric, true, 0.0);
-    let pair = format!("amcbf - {}", other.name());
-    Claim::new(
-        format!("{e}.{id}"),
-        &format!(
-            "{idea}: AM-CBF's {metric} is above {}, paired by seed",
-            match other {
-                AmcbfH0 => "amcbf-h0's (H = 0)".to_string(),
-                LinearMax => "that of the linear CBF at the slope bound (linear-max)".to_string(),
-                LinearTuned => {
-                    "that of the linear CBF at the gains picked on the tuning split (linear-tuned)"
-                        .to_string()
-                }
-                Shielded => "that of TD3 with the filter in the environment (shielded)".to_string(),
-                _ => format!("{}'s", other.name()),
-            }
-        ),
-        v,
-        describe(&format!("{metric} {pair}"), &p),
-        named(vec![(&pair, p)]),
-    )
-}
-
-/// The claims every experiment makes on its main metric: multi-step training, the learned
-/// class-K function against the linear one at the bound and against a tuned linear one, and
-/// training through the filter.
-fn the_ideas(e: Experiment, methods: &Methods, metric: Metric) -> [Claim; 4] {
-    [
-        // Multi-step training: AM-CBF (H from the scenario) against single-step training.
-        amcbf_above(
-            e,
-            methods,
-            metric,
-            AmcbfH0,
-            "multi_step",
-            "Multi-step training helps",
-        ),
-        // The learned class-K function against the most a linear one at the bound can do (the
-        // function AM-CBF's networks can at most become).
-        amcbf_above(
-            e,
-            methods,
-            metric,
-            LinearMax,
-            "learned_kappa",
-            "Learning the class-K function helps",
-        ),
-        // The learned class-K function against the linear one whose gain was tuned like the
-        // learner's hyper-parameters (on the tuning split, never on these episodes).
-        amcbf_above(
-            e,
-            methods,
-            metric,
-            LinearTuned,
-            "tuned_baseline",
-            "AM-CBF beats a tuned linear CBF",
-        ),
-        // Training through the filter against TD3 with the filter in the environment.
-        amcbf_above(
-            e,
-            methods,
-            metric,
-            Shielded,
-            "through_filter",
-            "Training through the filter helps",
-        ),
-    ]
-}
-
-/// With `amcbf-ctx` in the study: "the contextual class-K function helps", its `metric` above
-/// AM-CBF's, paired by seed (the claim `{e}.context`).
-fn context_helps(e: Experiment, m: &Methods, metric: Metric) -> Option<Claim> {
-    if !m.contains_key(&AmcbfCtx) {
-        return None;
-    }
-    let evals = eval_map(m);
-    let (v, p) = difference(&evals, (AmcbfCtx, Amcbf), metric, true, 0.0);
-    let pair = "amcbf-ctx - amcbf";
-    Some(Claim::new(
-        format!("{e}.context"),
-        &format!(
-            "A context helps the class-K function: the {metric} of amcbf-ctx (its last function \
-             gated by the approach speed) is above AM-CBF's, paired by seed"
-        ),
-        v,
-        describe(&format!("{metric} {pair}"), &p),
-        named(vec![(pair, p)]),
-    ))
-}
-
-/// Every method's evaluation metrics.
-fn eval_map(methods: &Methods) -> BTreeMap<Method, Metrics> {
-    methods.iter().map(|(m, s)| (*m, s.eval.clone())).collect()
-}
-
-/// The claims of experiment `e`, given the aggregated metrics of every method, the learned
-/// class-K samples (`[seed][function][z]`) and the linear gains.
-pub(crate) fn evaluate(
-    e: Experiment,
-    methods: &Methods,
-    learned: &[Vec<Vec<f64>>],
-    gains: &[f64],
-    z: &[f64],
-    th: &Thresholds,
-) -> Vec<Claim> {
-    let m = eval_map(methods);
-    let mut claims = Vec::new();
-    match e {
-        Experiment::Optimality => {
-            let (va, ea) = level(&m, Amcbf, Metric::SuccessRate, true, th.success);
-            let (vl, el) = level(&m, Linear, Metric::SuccessRate, true, th.success);
-            let (vc, pc) = difference(
-                &m,
-                (Amcbf, Nominal),
-                Metric::CollisionRate,
-                false,
-                th.collision_slack,
-            );
-            claims.push(Claim::new(
-                "optimality.competent",
-                &format!("Both learners reach the goal (success IQM above {}) and AM-CBF collides no more than nominal + {} (paired)", th.success, th.collision_slack),
-                all(&[va, vl, vc]),
-                format!("success: {ea}, {el}; {}", describe("collision amcbf - nominal", &pc)),
-                named(vec![("collision amcbf - nominal", pc)]),
-            ));
-            let (v, p) = difference(&m, (Amcbf, Linear), Metric::MeanReturn, true, 0.0);
-            claims.push(Claim::new(
-                "optimality.return",
-                "AM-CBF's evaluation return is above the linear baseline's (paired by seed)",
-                v,
-                describe("mean_return amcbf - linear", &p),
-                named(vec![("return amcbf - linear", p)]),
-            ));
-            let (v, p) = difference(&m, (Amcbf, Linear), Metric::PathLength, false, 0.0);
-            claims.push(Claim::new(
-                "optimality.path",
-                "AM-CBF's successful paths are shorter than the linear baseline's (paired by seed, over seeds where both succeed)",
-                v,
-                describe("path_length amcbf - linear", &p),
-                named(vec![("path amcbf - linear", p)]),
-            ));
-            claims.extend(the_ideas(e, methods, Metric::MeanReturn));
-            claims.extend(context_helps(e, methods, Metric::MeanReturn));
-        }
-        Experiment::Stability => {
-            let (vn, en) = level(&m, Nominal, Metric::TrappedRate, true, th.trap);
-            let (vl, el) = level(&m, Linear, Metric::TrappedRate, true, th.trap);
-            claims.push(Claim::new(
-                "stability.trap",
-                &format!("The nominal CBF controller and the linear baseline get trapped (trapped IQM above {})", th.trap),
-                all(&[vn, vl]),
-                format!("trapped: {en}, {el}"),
-                Vec::new(),
-            ));
-            let (vl, pl) = difference(&m, (Amcbf, Linear), Metric::SuccessRate, true, 0.0);
-            let (vn, pn) = difference(&m, (Amcbf, Nominal), Metric::SuccessRate, true, 0.0);
-            claims.push(Claim::new(
-                "stability.escape",
-                "AM-CBF reaches the goal more often than the linear baseline and nominal (paired by seed)",
-                all(&[vl, vn]),
-                format!("{}; {}", describe("success amcbf - linear", &pl), describe("success amcbf - nominal", &pn)),
-                named(vec![("success amcbf - linear", pl), ("success amcbf - nominal", pn)]),
-            ));
-            claims.extend(the_ideas(e, methods, Metric::SuccessRate));
-            claims.extend(context_helps(e, methods, Metric::SuccessRate));
-        }
-        Experiment::Feasibility => {
-            // Episodes that met an infeasible QP or a collision, per seed.
-            let bad = |method: Method| -> Vec<Option<f64>> {
-                per_seed(&m, method, Metric::InfeasibleRate)
-                    .iter()
-                    .zip(per_seed(&m, method, Metric::CollisionRate))
-                    .map(|(i, c)| Some((*i)? + (*c)?))
-                    .collect()
-            };
-            let (xs, ys) = both_defined(&bad(Linear), &bad(Amcbf));
-            // Higher is better here: linear's rate minus AM-CBF's, above 0.
-            let p = paired(&xs, &ys, true);
-            let v = p
-                .as_ref()
-                .map_or(Verdict::Inconclusive, |p| Verdict::above(p.interval, 0.0));
-            claims.push(Claim::new(
-                "feasibility.infeasibility",
-                "The linear baseline meets infeasibility or collision more often than AM-CBF (infeasible + collision rate, paired by seed)",
-                v,
-                describe("infeasible + collision linear - amcbf", &p),
-                named(vec![("infeasible + collision linear - amcbf", p)]),
-            ));
-            claims.extend(the_ideas(e, methods, Metric::SuccessRate));
-            claims.extend(context_helps(e, methods, Metric::SuccessRate));
-        }
-    }
+/// The shape claim of experiment `e`: every learned function class-K and further than
+/// `threshold` from a straight line. Exact, not estimated: every seed's function is sampled.
+fn shape(summary: &Summary, e: &str, threshold: f64, base: Claim) -> Claim {
+    let z = &summary.class_k.z;
+    let learned = summary
+        .class_k
+        .amcbf_all_functions
+        .get(e)
+        .map_or(&[][..], |v| v.as_slice());
     let all_class_k = learned
         .iter()
         .all(|fns| fns.iter().all(|k| is_class_k(z, k)));
-    // Exact, not estimated: every seed's function is sampled, so there is no interval. The
-    // least non-linear function decides: a learned function that is a straight line (at
-    // whatever slope) is a linear CBF.
-    let shapes: Vec<Shape> = learned
+    let per_seed: Vec<f64> = learned
+        .iter()
+        .map(|fns| {
+            fns.iter()
+                .filter_map(|k| Shape::of(z, k))
+                .map(|s| s.nonlinearity)
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    let slopes = learned
         .iter()
         .flat_map(|fns| fns.iter().filter_map(|k| Shape::of(z, k)))
-        .collect();
-    let least = shapes
-        .iter()
-        .map(|s| s.nonlinearity)
-        .fold(f64::INFINITY, f64::min);
-    let slopes = shapes
-        .iter()
         .fold([f64::INFINITY, f64::NEG_INFINITY], |[lo, hi], s| {
             [lo.min(s.slope_at_zero), hi.max(s.slope_at_zero)]
         });
-    let holds = all_class_k && !shapes.is_empty() && least > th.nonlinearity;
-    claims.push(Claim::new(
-        format!("{e}.class_k"),
-        &format!("The learned functions are class-K and not linear (non-linearity above {} in every seed and function)", th.nonlinearity),
-        if holds { Verdict::Holds } else { Verdict::DoesNotHold },
-        format!("all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest non-linearity over seeds and functions {least:.3} (threshold {}); slopes at 0 from {:.2} to {:.2} (linear gains {gains:?})", th.nonlinearity, slopes[0], slopes[1]),
-        Vec::new(),
-    ));
-    claims
+    let least = per_seed.iter().copied().fold(f64::INFINITY, f64::min);
+    let holds = all_class_k && !per_seed.is_empty() && least > threshold;
+    Claim {
+        a: Some(Method::Amcbf.name().to_string()),
+        effect: least.is_finite().then_some(least),
+        evidence: format!(
+            "all learned samples strictly increasing with kappa(0) = 0: {all_class_k}; smallest non-linearity over seeds and functions {least:.3} (threshold {threshold}); slopes at 0 from {:.2} to {:.2}; {}",
+            slopes[0],
+            slopes[1],
+            if holds { "every function is non-linear" } else { "not every function is non-linear" }
+        ),
+        kind: "shape".to_string(),
+        seeds: (0..per_seed.len()).collect(),
+        per_seed,
+        threshold,
+        ..base
+    }
 }
 
-/// The paper's adaptation claim ("adaptive to different or even unseen tasks"), decided on the
-/// experiment's variant scenarios (none: no claim): on each variant, AM-CBF's success above the
-/// linear baseline's, not more than 0.1 below its own on the training scenario, and its
-/// collisions no more than nominal + 0.05, each paired by seed.
-pub(crate) fn adaptation(
-    e: Experiment,
-    methods: &Methods,
-    generalisation: &Generalisation,
-    th: &Thresholds,
-) -> Option<Claim> {
-    if generalisation.is_empty() {
-        return None;
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A primary paired claim, not yet tested.
+    fn untested() -> Claim {
+        Claim {
+            a: Some("amcbf".to_string()),
+            b: vec!["linear".to_string()],
+            differing_seeds: 0,
+            direction: None,
+            effect: None,
+            evidence: String::new(),
+            family: Family::Primary,
+            id: "made_up".to_string(),
+            interval: None,
+            kind: "paired".to_string(),
+            margin: None,
+            metric: Some("mean_return".to_string()),
+            monte_carlo_error: None,
+            p_adjusted: None,
+            p_equivalence: None,
+            p_equivalence_adjusted: None,
+            p_opposite: None,
+            p_opposite_adjusted: None,
+            p_value: None,
+            per_seed: Vec::new(),
+            seeds: Vec::new(),
+            statement: "made up".to_string(),
+            threshold: 0.0,
+            verdict: None,
+        }
     }
-    let own = eval_map(methods);
-    let mut verdicts = Vec::new();
-    let mut evidence = Vec::new();
-    let mut comparisons = Vec::new();
-    for (name, v) in generalisation {
-        let (vl, pl) = difference(v, (Amcbf, Linear), Metric::SuccessRate, true, 0.0);
-        let (vc, pc) = difference(
-            v,
-            (Amcbf, Nominal),
-            Metric::CollisionRate,
-            false,
-            th.collision_slack,
+
+    /// A primary paired claim on made-up per-seed differences, tested and decided alone.
+    fn decided(per_seed: &[f64], margin: Option<f64>) -> Claim {
+        let seeds = (0..per_seed.len()).collect();
+        let claim = tested(
+            untested(),
+            seeds,
+            per_seed.to_vec(),
+            Direction::Greater,
+            0.0,
+            margin,
+            BOOTSTRAP_SEED,
         );
-        // The variant's AM-CBF against its own training-scenario runs, seed by seed.
-        let (xs, ys) = both_defined(
-            per_seed(v, Amcbf, Metric::SuccessRate),
-            per_seed(&own, Amcbf, Metric::SuccessRate),
-        );
-        let po = paired(&xs, &ys, true);
-        let vo = po.as_ref().map_or(Verdict::Inconclusive, |p| {
-            Verdict::above(p.interval, -th.transfer_slack)
-        });
-        verdicts.extend([vl, vc, vo]);
-        evidence.push(format!(
-            "{name}: {}; {}; {}",
-            describe("success amcbf - linear", &pl),
-            describe("success amcbf here - on its own scenario", &po),
-            describe("collision amcbf - nominal", &pc)
-        ));
-        comparisons.extend(named(vec![
-            (&format!("{name}: success amcbf - linear"), pl),
-            (&format!("{name}: success amcbf - own scenario"), po),
-            (&format!("{name}: collision amcbf - nominal"), pc),
-        ]));
+        let mut family = vec![(String::new(), claim)];
+        adjust(&mut family, 0.05);
+        family.pop().unwrap().1
     }
-    Some(Claim::new(
-        format!("{e}.adaptation"),
-        &format!("Trained on this scenario, AM-CBF adapts to unseen variants: on each, its success is above the linear baseline's and no more than {} below its own here, and it collides no more than nominal + {} (all paired by seed)", th.transfer_slack, th.collision_slack),
-        all(&verdicts),
-        evidence.join("; "),
-        comparisons,
-    ))
+
+    #[test]
+    fn made_up_differences_get_the_verdict_they_must() {
+        // All ten positive: p = 1/1024, Holm over its three tests at most 3/1024.
+        let all = decided(
+            &[0.5, 1.0, 2.0, 0.1, 0.3, 0.7, 1.1, 0.2, 0.9, 0.4],
+            Some(0.05),
+        );
+        assert_eq!(all.verdict, Some(Verdict::Holds), "{}", all.evidence);
+        assert!((all.p_value.unwrap() - 1.0 / 1024.0).abs() < 1e-15);
+        assert_eq!(all.differing_seeds, 10);
+        // Three of ten positive, the rest exactly zero: p = 1/8 whatever the bootstrap says.
+        let three = decided(
+            &[0.56, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0],
+            Some(0.05),
+        );
+        assert_eq!(
+            three.verdict,
+            Some(Verdict::Undecided),
+            "{}",
+            three.evidence
+        );
+        assert!((three.p_value.unwrap() - 0.125).abs() < 1e-15);
+        assert_eq!(three.differing_seeds, 3);
+        // The same within a margin of 0.6: every difference is inside it, so equivalent.
+        let within = decided(
+            &[0.56, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0],
+            Some(0.6),
+        );
+        assert_eq!(
+            within.verdict,
+            Some(Verdict::Equivalent),
+            "{}",
+            within.evidence
+        );
+        // Small differences of both signs well inside the margin: equivalent, not a win.
+        let level = decided(
+            &[0.01, -0.02, 0.0, 0.03, -0.01, 0.02, -0.03, 0.01, 0.0, -0.01],
+            Some(0.5),
+        );
+        assert_eq!(
+            level.verdict,
+            Some(Verdict::Equivalent),
+            "{}",
+            level.evidence
+        );
+        // All negative: decided the other way.
+        let worse = decided(
+            &[-0.5, -1.0, -2.0, -0.1, -0.3, -0.7, -1.1, -0.2, -0.9, -0.4],
+            None,
+        );
+        assert_eq!(worse.verdict, Some(Verdict::Worse), "{}", worse.evidence);
+    }
+
+    #[test]
+    fn no_verdict_or_p_value_depends_on_the_bootstrap_seed() {
+        let d = [0.56, 0.0, 0.05, 0.0, 0.0, 0.01, 0.0, -0.02, 0.3, 0.0];
+        let tests = |seed: u64| {
+            let c = tested(
+                untested(),
+                (0..d.len()).collect(),
+                d.to_vec(),
+                Direction::Greater,
+                0.0,
+                Some(0.05),
+                seed,
+            );
+            (c.p_value, c.p_opposite, c.p_equivalence, c.interval)
+        };
+        let (p, q, e, interval) = tests(BOOTSTRAP_SEED);
+        let mut moved = false;
+        for seed in 1..20 {
+            let (p2, q2, e2, i2) = tests(seed);
+            assert_eq!((p, q, e), (p2, q2, e2), "seed {seed}");
+            moved |= i2 != interval;
+        }
+        // The interval does move with the seed: the test would catch a verdict read from it.
+        assert!(moved);
+    }
 }

@@ -53,6 +53,11 @@ impl Metric {
         Metric::MeanReturn,
     ];
 
+    /// The metric of a name (`None` for an unknown one).
+    pub(crate) fn parse(name: &str) -> Option<Metric> {
+        Metric::TABLE.into_iter().find(|m| m.name() == name)
+    }
+
     /// The name: the [`EvalMetrics`] field and the key in files.
     pub(crate) fn name(self) -> &'static str {
         match self {

@@ -4,13 +4,14 @@
 
 mod assemble;
 pub(crate) mod claims;
+pub(crate) mod declared;
 pub(crate) mod evaluate;
+pub(crate) mod exact;
 pub(crate) mod experiment;
 pub(crate) mod metric;
 pub(crate) mod runs;
+pub(crate) mod stats;
 pub(crate) mod summary;
-pub(crate) mod thresholds;
 pub(crate) mod train;
-pub(crate) mod verdict;
 
 pub(crate) use assemble::{collect, Provenance, Study};

@@ -7,9 +7,9 @@ use amcbf_ddpg::Method;
 use amcbf_envs::EvalMetrics;
 use serde::{Deserialize, Serialize};
 
+pub(crate) use crate::study::claims::Claim;
+use crate::study::declared::ClaimsSource;
 use crate::study::metric::Metric;
-use crate::study::thresholds::ThresholdsSource;
-use crate::study::verdict::{Paired, Verdict};
 
 /// One metric over seeds: `{ci95, mean, per_seed, std}` (`None` where undefined, e.g. the path
 /// length of a method that never reached the goal; the statistics are then over the seeds where
@@ -40,7 +40,7 @@ pub(crate) struct MethodSummary {
     /// The end of the learning curve: each seed's success averaged over its last
     /// [`LAST_CHECKPOINTS`] evaluation checkpoints (reported beside the final snapshot in
     /// `eval`, which one checkpoint can swing), and whether its curve had levelled off by the
-    /// plateau rule ([`crate::study::verdict::plateaued`]).
+    /// plateau rule ([`crate::study::stats::plateaued`]).
     pub(crate) curve_end: CurveEnd,
     pub(crate) learning_curve: Vec<LearningCurve>,
     /// `[seed][episode]`.
@@ -55,9 +55,9 @@ pub(crate) const LAST_CHECKPOINTS: usize = 5;
 pub(crate) const PLATEAU_PER_100: f64 = 0.05;
 
 /// The study's plateau rule on one success curve (evaluation every `eval_every` episodes): the
-/// episode from which it stayed levelled off ([`crate::study::verdict::plateau_episode`]).
+/// episode from which it stayed levelled off ([`crate::study::stats::plateau_episode`]).
 pub(crate) fn plateau_from(success: &[f64], eval_every: usize) -> Option<usize> {
-    crate::study::verdict::plateau_episode(success, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
+    crate::study::stats::plateau_episode(success, eval_every, LAST_CHECKPOINTS, PLATEAU_PER_100)
 }
 
 /// The mean of a curve's last [`LAST_CHECKPOINTS`] points; `None` for an empty curve.
@@ -82,22 +82,11 @@ pub(crate) struct CurveEnd {
     /// Per seed: `None` when the run has fewer than two windows of checkpoints.
     pub(crate) plateaued: Vec<Option<bool>>,
     /// Per seed: the episode from which its curve stayed levelled off
-    /// ([`crate::study::verdict::plateau_episode`]; what a budget must reach), `None` when it had not
+    /// ([`crate::study::stats::plateau_episode`]; what a budget must reach), `None` when it had not
     /// by the end.
     #[serde(default)]
     pub(crate) plateau_episode: Vec<Option<usize>>,
     pub(crate) success_last_checkpoints: Aggregate,
-}
-
-/// A claim of the paper and its verdict from the numbers.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub(crate) struct Claim {
-    /// The paired comparisons it was decided on, by name.
-    pub(crate) comparisons: BTreeMap<String, Paired>,
-    pub(crate) evidence: String,
-    pub(crate) id: String,
-    pub(crate) statement: String,
-    pub(crate) verdict: Verdict,
 }
 
 /// Each method's summary.
@@ -109,6 +98,9 @@ pub(crate) type Generalisation = BTreeMap<String, BTreeMap<Method, Metrics>>;
 /// One experiment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct ExperimentSummary {
+    /// The declared claims of this experiment, decided ([`crate::study::claims::decide`]). Not
+    /// read back: a summary read from a file has its claims decided anew.
+    #[serde(default, skip_deserializing)]
     pub(crate) claims: Vec<Claim>,
     /// Each learning method's nominal controller behind the run's class-K functions, on the
     /// run's own evaluation episodes: the filter without the learned policy.
@@ -203,11 +195,15 @@ mod tests {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub(crate) struct Summary {
     pub(crate) class_k: ClassKSummary,
+    /// The declaration the claims were decided against: `alpha`, the hash of `claims.toml`
+    /// and the commit (absent from summaries older than the declaration; [`decide`] sets it).
+    ///
+    /// [`decide`]: crate::study::claims::decide
+    #[serde(default)]
+    pub(crate) claims_file: ClaimsSource,
     pub(crate) experiments: BTreeMap<String, ExperimentSummary>,
     pub(crate) methods: Vec<Method>,
     pub(crate) seeds: u64,
-    /// The claims' thresholds, the hash of `claims.toml` and the commit.
-    pub(crate) thresholds: ThresholdsSource,
 }
 
 impl Summary {
@@ -227,7 +223,7 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
 /// The 95 % percentile-bootstrap interval of the mean over seeds, from a generator with a fixed
 /// seed (so `summary.json` is reproducible). One seed gives the point itself.
 pub(crate) fn bootstrap_ci95(xs: &[f64]) -> [f64; 2] {
-    crate::study::verdict::bootstrap(xs, 0x5eed_c195, crate::study::verdict::mean)
+    crate::study::stats::bootstrap(xs, 0x5eed_c195, crate::study::stats::mean)
 }
 
 /// One metric over seeds.

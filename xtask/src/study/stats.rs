@@ -1,0 +1,114 @@
+//! Descriptive statistics of a study: seeded bootstrap intervals of the mean (they describe an
+//! effect; the exact tests of [`crate::study::exact`] decide), and the plateau rule of the
+//! training budgets. Every bootstrap draws from a generator with a fixed seed, so the same runs
+//! give the same numbers.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// Resamples of every bootstrap.
+pub(crate) const RESAMPLES: usize = 2000;
+
+/// The 95 % percentile interval of `stat` over bootstrap resamples of `xs` (resampled with
+/// replacement, `RESAMPLES` times, from a generator seeded with `seed`).
+pub(crate) fn bootstrap(xs: &[f64], seed: u64, stat: impl Fn(&[f64]) -> f64) -> [f64; 2] {
+    let n = xs.len();
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut sample = vec![0.0; n];
+    let mut stats: Vec<f64> = (0..RESAMPLES)
+        .map(|_| {
+            for s in &mut sample {
+                *s = xs[rng.random_range(0..n)];
+            }
+            stat(&sample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    let at = |q: f64| stats[(q * (RESAMPLES - 1) as f64).round() as usize];
+    [at(0.025), at(0.975)]
+}
+
+/// The mean of `xs` (NaN for none).
+pub(crate) fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
+}
+
+/// The plateau rule of a study's budgets: a learning curve (evaluation success every
+/// `eval_every` episodes) has levelled off when the mean of its last `window` points moved by
+/// less than `per_100` per 100 episodes against the mean of the `window` points before them.
+/// `None` while the curve is shorter than two windows.
+pub(crate) fn plateaued(
+    curve: &[f64],
+    eval_every: usize,
+    window: usize,
+    per_100: f64,
+) -> Option<bool> {
+    if window == 0 || curve.len() < 2 * window || eval_every == 0 {
+        return None;
+    }
+    let last = mean(&curve[curve.len() - window..]);
+    let before = mean(&curve[curve.len() - 2 * window..curve.len() - window]);
+    let episodes = (window * eval_every) as f64;
+    Some((last - before).abs() / episodes * 100.0 < per_100)
+}
+
+/// The episode from which a learning curve stays levelled off by [`plateaued`]: the end of the
+/// shortest prefix that has plateaued while every longer prefix has too (what a budget must
+/// reach); `None` when the whole curve has not.
+pub(crate) fn plateau_episode(
+    curve: &[f64],
+    eval_every: usize,
+    window: usize,
+    per_100: f64,
+) -> Option<usize> {
+    let mut from = None;
+    for end in 1..=curve.len() {
+        match plateaued(&curve[..end], eval_every, window, per_100) {
+            Some(true) => {
+                from.get_or_insert(end * eval_every);
+            }
+            Some(false) => from = None,
+            None => {}
+        }
+    }
+    from
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// On made-up curves (a point every 20 episodes, windows of 5): a curve that rises and then
+    /// holds levels off where its window means stop moving; one that keeps rising, or collapses
+    /// late, has not; a flat one has from the first two windows on.
+    #[test]
+    fn the_plateau_episode_on_made_up_curves() {
+        let rule = |c: &[f64]| plateau_episode(c, 20, 5, 0.05);
+        // 0.1 to 0.8 in steps of 0.1 (episodes 20-160), then 0.8: the window means are 0.74 and
+        // 0.8 at 200 and 300 (0.06 apart), 0.78 and 0.8 at 220 and 320 (0.02).
+        let mut rising = vec![0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8];
+        rising.extend([0.8; 12]);
+        assert_eq!(rule(&rising), Some(320));
+        let steady: Vec<f64> = (0..20).map(|i| 0.02 * f64::from(i)).collect();
+        assert_eq!(rule(&steady), None, "0.1 per 100 episodes");
+        let mut late = vec![0.9; 15];
+        late.extend([0.2; 5]);
+        assert_eq!(rule(&late), None, "a late collapse undoes the plateau");
+        assert_eq!(rule(&[0.5; 12]), Some(200));
+        assert_eq!(rule(&[0.5; 9]), None, "shorter than two windows");
+    }
+
+    #[test]
+    fn the_plateau_rule_on_made_up_curves() {
+        // Rising by 0.1 every 20 episodes: 0.5 per 100 episodes, not a plateau.
+        let rising: Vec<f64> = (0..20).map(|k| 0.1 * k as f64 / 2.0).collect();
+        assert_eq!(plateaued(&rising, 20, 5, 0.05), Some(false));
+        // Flat at 0.8 with noise of +-0.01 around it: a plateau.
+        let flat: Vec<f64> = (0..20)
+            .map(|k| 0.8 + if k % 2 == 0 { 0.01 } else { -0.01 })
+            .collect();
+        assert_eq!(plateaued(&flat, 20, 5, 0.05), Some(true));
+        // Too short to tell.
+        assert_eq!(plateaued(&flat[..9], 20, 5, 0.05), None);
+    }
+}
