@@ -22,7 +22,7 @@ pub(crate) fn jobs_or_cores(jobs: Option<usize>) -> usize {
 }
 
 /// Seeds per method of the default study (issue 22's protocol).
-const STUDY_SEEDS: u64 = 10;
+pub(crate) const STUDY_SEEDS: u64 = 10;
 /// Seeds per method of `reproduce --quick` (tiny budgets: a check of the pipeline, not a study).
 const QUICK_SEEDS: u64 = 5;
 /// Seeds per row of `reproduce --study ablations`.
@@ -48,8 +48,9 @@ enum Command {
         #[arg(long)]
         quick: bool,
         /// Seeds per experiment and method (seeds 0..N; tuning runs have streams of their own).
-        /// Default: 10 (the study protocol); 5 with `--quick`, whose tiny budgets only check the
-        /// pipeline; 3 with `--study ablations`.
+        /// Default: each experiment's `evaluation.seeds` (picked by `cargo xtask seeds`'s power
+        /// rule), 10 where its scenario has none; 5 with `--quick`, whose tiny budgets only check
+        /// the pipeline; 3 with `--study ablations`.
         #[arg(long)]
         seeds: Option<u64>,
         /// Only these experiments (comma-separated: optimality, stability, feasibility).
@@ -240,6 +241,30 @@ enum Command {
         #[arg(long)]
         from: Vec<PathBuf>,
     },
+    /// Picks each experiment's number of seeds by a power rule on a tuning pilot
+    /// (xtask/src/commands/seeds.rs): per primary claim, the fewest seeds at which resamples of
+    /// the pilot's per-seed differences are decided with the asked power; `seeds.md` and
+    /// `seeds.json` in `--out`.
+    Seeds {
+        /// The pilot: a study on the tuning split (`reproduce --tuning --seeds N --out DIR`).
+        #[arg(long, default_value = "results/pilot")]
+        from: PathBuf,
+        /// The most seeds an experiment may be given.
+        #[arg(long, default_value_t = 30)]
+        cap: u64,
+        /// The power a claim's count must reach.
+        #[arg(long, default_value_t = 0.8)]
+        power: f64,
+        /// Resamples per claim and count.
+        #[arg(long, default_value_t = 400)]
+        draws: usize,
+        /// Write each experiment's count into its scenario (`evaluation.seeds`, with a comment).
+        #[arg(long)]
+        write: bool,
+        /// Folder of the table.
+        #[arg(long, default_value = "results/seeds")]
+        out: PathBuf,
+    },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
         /// Fewer repetitions, for a quick look.
@@ -348,12 +373,8 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                     out = PathBuf::from("results/tuning");
                 }
             }
-            let seeds = seeds.unwrap_or(match (study, quick) {
-                (Study::Ablations, _) => ABLATION_SEEDS,
-                (Study::Main, true) => QUICK_SEEDS,
-                (Study::Main, false) => STUDY_SEEDS,
-            });
             if study == Study::Ablations {
+                let seeds = seeds.unwrap_or(ABLATION_SEEDS);
                 let jobs = jobs_or_cores(jobs);
                 anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
                 ablations::run(
@@ -367,6 +388,8 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 )?;
                 return Ok(true);
             }
+            // The default study: each experiment at its scenario's `evaluation.seeds`.
+            let seeds = seeds.or(quick.then_some(QUICK_SEEDS));
             reproduce::run(&reproduce::Options {
                 quick,
                 seeds,
@@ -505,6 +528,24 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 out,
                 picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
                 overrides: set,
+            })?;
+            Ok(true)
+        }
+        Command::Seeds {
+            from,
+            cap,
+            power,
+            draws,
+            write,
+            out,
+        } => {
+            crate::commands::seeds::run(&crate::commands::seeds::Options {
+                from,
+                cap,
+                power,
+                draws,
+                write,
+                out,
             })?;
             Ok(true)
         }

@@ -693,3 +693,62 @@ fn tune_set_reaches_the_runs_and_is_recorded_with_the_picks() {
     assert!(!bad.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn seeds_picks_counts_from_a_tuning_pilot_and_refuses_a_reported_study() {
+    let (pilot, out) = (temp("seeds-pilot"), temp("seeds-out"));
+    let o = xtask()
+        .args([
+            "reproduce",
+            "--quick",
+            "--tuning",
+            "--only",
+            "optimality",
+            "--jobs",
+            "2",
+            "--out",
+        ])
+        .arg(&pilot)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = xtask()
+        .args(["seeds", "--draws", "50", "--from"])
+        .arg(&pilot)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let picks: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("seeds.json")).unwrap()).unwrap();
+    assert_eq!(picks["family_tests"], 39);
+    let p = &picks["picks"][0];
+    assert_eq!(p["experiment"], "optimality");
+    let seeds = p["seeds"].as_u64().unwrap();
+    assert!((10..=30).contains(&seeds), "{p}");
+    let claims = p["claims"].as_array().unwrap();
+    assert_eq!(claims.len(), 4);
+    for c in claims {
+        assert_eq!(c["pilot"].as_array().unwrap().len(), 5, "{c}");
+        // The curve starts at the fewest seeds that can decide and stops at the count.
+        assert_eq!(c["curve"][0][0], 10);
+        if let Some(n) = c["needed"].as_u64() {
+            let last = c["curve"].as_array().unwrap().last().unwrap();
+            assert_eq!(last[0].as_u64(), Some(n));
+            assert!(last[1].as_f64().unwrap() >= 0.8);
+        }
+    }
+    // A study on the reported episodes is no pilot.
+    let reported = temp("seeds-reported");
+    reproduce(&reported, "2");
+    let o = xtask()
+        .args(["seeds", "--from"])
+        .arg(&reported)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("reported episodes"));
+}

@@ -121,6 +121,17 @@ fn overrides_apply_and_are_validated_like_the_file() {
     assert!(matches!(s.training.noise, amcbf_envs::Noise::Ou { .. }));
     // No override: the file itself.
     assert_eq!(set(&[]).unwrap(), Scenario::load(&path).unwrap());
+    // The study's seed count survives other overrides, can be replaced or unset, and is not
+    // part of a run's serialized settings.
+    let seeds = set(&["evaluation.seeds=12"]).unwrap();
+    assert_eq!(seeds.evaluation.seeds, Some(12));
+    let file = Scenario::load(&path).unwrap().evaluation.seeds;
+    assert_eq!(set(&["training.tau=0.01"]).unwrap().evaluation.seeds, file);
+    assert_eq!(
+        set(&["evaluation.seeds=none"]).unwrap().evaluation.seeds,
+        None
+    );
+    assert!(!toml::to_string(&seeds).unwrap().contains("\nseeds ="));
     for (bad, names) in [
         ("training.reward_scale=nan", "training.reward_scale"),
         ("training.reward_scale=inf", "training.reward_scale"),
@@ -132,6 +143,8 @@ fn overrides_apply_and_are_validated_like_the_file() {
         ("class_k.tuned_gains=[1.0, 2.0]", "class_k.tuned_gains"),
         ("class_k.tuned_gains=[0.0]", "class_k.tuned_gains"),
         ("filter.margin=-1.0", "filter.margin"),
+        ("evaluation.seeds=0", "evaluation.seeds"),
+        ("evaluation.seeds=100000", "evaluation.seeds"),
     ] {
         let err = set(&[bad]).expect_err(bad).to_string();
         assert!(err.contains(names), "{bad}: {err}");

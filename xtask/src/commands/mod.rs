@@ -5,5 +5,6 @@ pub(crate) mod ablations;
 pub(crate) mod budgets;
 pub(crate) mod check_scenario;
 pub(crate) mod reproduce;
+pub(crate) mod seeds;
 pub(crate) mod train;
 pub(crate) mod tune;

@@ -56,7 +56,9 @@ impl Shard {
 /// Options of the command.
 pub(crate) struct Options {
     pub(crate) quick: bool,
-    pub(crate) seeds: u64,
+    /// Seeds of every experiment (`--seeds`); `None`: each experiment's `evaluation.seeds`, or
+    /// [`crate::STUDY_SEEDS`] where its scenario has none.
+    pub(crate) seeds: Option<u64>,
     pub(crate) only: Option<Vec<Experiment>>,
     /// Methods of [`Method::EXTRA`] run beside [`Method::ALL`].
     pub(crate) with: Vec<Method>,
@@ -78,7 +80,9 @@ impl Options {
         if self.quick {
             c.push_str(" --quick");
         }
-        c.push_str(&format!(" --seeds {}", self.seeds));
+        if let Some(seeds) = self.seeds {
+            c.push_str(&format!(" --seeds {seeds}"));
+        }
         if let Some(only) = &self.only {
             let names: Vec<&str> = only.iter().map(|e| e.name()).collect();
             c.push_str(&format!(" --only {}", names.join(",")));
@@ -96,7 +100,7 @@ impl Options {
 
 /// Every run of the options, in a fixed order (experiment, method, seed), with its folder.
 pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
-    if opts.seeds == 0 {
+    if opts.seeds == Some(0) {
         bail!("--seeds must be at least 1");
     }
     let root = crate::workspace::project_root();
@@ -129,7 +133,10 @@ pub(crate) fn plan(opts: &Options) -> anyhow::Result<Vec<RunSpec>> {
             } else {
                 &base
             };
-            for seed in 0..opts.seeds {
+            let seeds = opts
+                .seeds
+                .unwrap_or_else(|| base.scenario.evaluation.seeds.unwrap_or(crate::STUDY_SEEDS));
+            for seed in 0..seeds {
                 let dir = opts
                     .out
                     .join(format!("runs/{e}/{}/seed-{seed}", method.name()));
@@ -382,11 +389,11 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         },
     )?;
     println!(
-        "reproduce: {} runs ({} experiments x {} methods x {} seeds; {}) in {wall:.1} s on {jobs} jobs; {}; report: {}",
+        "reproduce: {} runs ({} experiments x {} methods x {}; {}) in {wall:.1} s on {jobs} jobs; {}; report: {}",
         all.len(),
         study.experiments.len(),
         study.methods.len(),
-        opts.seeds,
+        study.seeds_label(),
         counts.line(),
         tally(&claims),
         opts.out.join("report.md").display()
@@ -412,11 +419,11 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
         },
     )?;
     println!(
-        "report: {} runs ({} experiments x {} methods x {} seeds); {}; report: {}",
+        "report: {} runs ({} experiments x {} methods x {}); {}; report: {}",
         study.runs.len(),
         study.experiments.len(),
         study.methods.len(),
-        study.seeds,
+        study.seeds_label(),
         tally(&claims),
         out.join("report.md").display()
     );

@@ -32,12 +32,12 @@ pub(crate) fn render(
     push(
         &mut r,
         &format!(
-            "Produced by `{}` (amcbf {}): {} experiments x {} methods x {} seeds{wall}.\n",
+            "Produced by `{}` (amcbf {}): {} experiments x {} methods x {}{wall}.\n",
             provenance.command,
             env!("CARGO_PKG_VERSION"),
             experiments.len(),
             study.methods.len(),
-            study.seeds,
+            study.seeds_label(),
         ),
     );
     let t = &summary.claims_file;

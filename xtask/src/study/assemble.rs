@@ -20,13 +20,15 @@ use crate::study::summary::{
     LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
 
-/// Every run of a study: experiments in order, each with every method and seeds `0..seeds`.
+/// Every run of a study: experiments in order, each with every method and its seeds
+/// `0..seeds[experiment]`.
 pub(crate) struct Study {
     pub(crate) experiments: Vec<String>,
     /// [`Method::ALL`], and the methods of [`Method::EXTRA`] the runs hold (every experiment
     /// must then have them).
     pub(crate) methods: Vec<Method>,
-    pub(crate) seeds: u64,
+    /// Experiment to its seed count (experiments may differ: `evaluation.seeds`).
+    pub(crate) seeds: BTreeMap<String, u64>,
     /// With `amcbf-ctx`: experiment to `[seed][c]`, its trained context gate on
     /// [`crate::workspace::context_grid`] (read from each run's `params.json`).
     pub(crate) context_gates: BTreeMap<String, Vec<Vec<f64>>>,
@@ -86,7 +88,18 @@ impl Study {
         let mut experiments: Vec<String> =
             runs.iter().map(|r| r.manifest.experiment.clone()).collect();
         experiments.dedup();
-        let seeds = runs.iter().map(|r| r.manifest.seed).max().unwrap_or(0) + 1;
+        let seeds: BTreeMap<String, u64> = experiments
+            .iter()
+            .map(|e| {
+                let last = runs
+                    .iter()
+                    .filter(|r| &r.manifest.experiment == e)
+                    .map(|r| r.manifest.seed)
+                    .max()
+                    .unwrap_or(0);
+                (e.clone(), last + 1)
+            })
+            .collect();
         let methods: Vec<Method> = Method::every()
             .filter(|m| Method::ALL.contains(m) || runs.iter().any(|r| r.manifest.method == *m))
             .collect();
@@ -99,16 +112,16 @@ impl Study {
                 .expect("an experiment has runs");
             let names: Vec<String> = first.variants.iter().map(|v| v.name.clone()).collect();
             for &m in &methods {
-                for seed in 0..seeds {
+                for seed in 0..seeds[e] {
                     let Some(r) = runs.iter().find(|r| {
                         &r.manifest.experiment == e
                             && r.manifest.method == m
                             && r.manifest.seed == seed
                     }) else {
                         bail!(
-                            "missing run {e}/{}/seed-{seed}: the other runs have seeds 0 to {} and every method",
+                            "missing run {e}/{}/seed-{seed}: the other runs of {e} have seeds 0 to {} and every method",
                             m.name(),
-                            seeds - 1
+                            seeds[e] - 1
                         );
                     };
                     // Every run of an experiment has the same settings but the tuned gains,
@@ -188,6 +201,21 @@ impl Study {
         })
     }
 
+    /// `10 seeds`, or with counts that differ by experiment `12, 30, 20 seeds (optimality,
+    /// stability, feasibility)`.
+    pub(crate) fn seeds_label(&self) -> String {
+        let counts: Vec<u64> = self.experiments.iter().map(|e| self.seeds[e]).collect();
+        if counts.windows(2).all(|w| w[0] == w[1]) {
+            return format!("{} seeds", counts.first().copied().unwrap_or(0));
+        }
+        let counts: Vec<String> = counts.iter().map(u64::to_string).collect();
+        format!(
+            "{} seeds ({})",
+            counts.join(", "),
+            self.experiments.join(", ")
+        )
+    }
+
     /// The run of `e`, `m`, `seed` (present: the study is complete).
     pub(crate) fn run(&self, e: &str, m: Method, seed: u64) -> &Record {
         self.runs
@@ -222,8 +250,8 @@ impl Study {
                 crate::workspace::context_grid()
             },
         };
-        let seeds = 0..self.seeds;
         for e in &self.experiments {
+            let seeds = 0..self.seeds[e];
             let mut methods = Methods::new();
             for &m in &self.methods {
                 let runs: Vec<&RunResult> =
@@ -315,6 +343,7 @@ impl Study {
                     filter_alone,
                     generalisation,
                     methods,
+                    seeds: self.seeds[e],
                 },
             );
         }
@@ -328,7 +357,7 @@ impl Study {
             claims_file: declaration.source.clone(),
             experiments,
             methods: self.methods.clone(),
-            seeds: self.seeds,
+            seeds: self.seeds.values().copied().max().unwrap_or(0),
         };
         crate::study::claims::decide(
             &mut summary,

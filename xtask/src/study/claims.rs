@@ -187,7 +187,9 @@ fn values(
     let Some(m) = arm_metrics(summary, e, arm) else {
         return Ok(None);
     };
-    let mut sum = vec![Some(0.0); summary.seeds as usize];
+    let x = &summary.experiments[e];
+    let seeds = if x.seeds > 0 { x.seeds } else { summary.seeds };
+    let mut sum = vec![Some(0.0); seeds as usize];
     for metric in metrics {
         let Some(agg) = m.get(metric) else {
             bail!(

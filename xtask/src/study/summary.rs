@@ -108,6 +108,12 @@ pub(crate) struct ExperimentSummary {
     pub(crate) filter_alone: BTreeMap<Method, Metrics>,
     pub(crate) generalisation: Generalisation,
     pub(crate) methods: Methods,
+    /// The seeds this experiment ran (`0..seeds`; each experiment may have its own count,
+    /// `evaluation.seeds`). Absent from older summaries, whose experiments all ran
+    /// [`Summary::seeds`].
+    #[serde(default)]
+    /// The most seeds any experiment ran.
+    pub(crate) seeds: u64,
 }
 
 /// The class-K functions on the grid `z`.
@@ -203,6 +209,7 @@ pub(crate) struct Summary {
     pub(crate) claims_file: ClaimsSource,
     pub(crate) experiments: BTreeMap<String, ExperimentSummary>,
     pub(crate) methods: Vec<Method>,
+    /// The most seeds any experiment ran.
     pub(crate) seeds: u64,
 }
 

@@ -87,6 +87,13 @@ impl Scenario {
         let one = |key: &str, message: String| ScenarioError::one(path, key, message);
         let mut table = toml::Table::try_from(&base)
             .map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
+        // `evaluation.seeds` is not serialized (it belongs to the study, not the run): put it
+        // back into the table so that the overrides see it, and may replace or unset it.
+        if let (Some(seeds), Some(toml::Value::Table(evaluation))) =
+            (base.evaluation.seeds, table.get_mut("evaluation"))
+        {
+            evaluation.insert("seeds".to_string(), toml::Value::Integer(seeds as i64));
+        }
         for o in overrides {
             let Some((key, raw)) = o.split_once('=') else {
                 return Err(one(o, "an override is key=value".into()));

@@ -494,6 +494,11 @@ pub struct Evaluation {
     /// `curve_episodes` (and only with it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub curve_full: Option<usize>,
+    /// Training seeds a study runs this experiment at (`cargo xtask seeds` picks it by a power
+    /// rule on the tuning split); unset, the study's default. A property of the study, not of
+    /// a run: it is not serialized, so a run's settings (and its fingerprint) do not carry it.
+    #[serde(default, skip_serializing)]
+    pub seeds: Option<u64>,
 }
 
 /// Which of a scenario's evaluation episodes a run uses.

@@ -3,6 +3,9 @@
 
 use super::{ClassKForm, ClassKInit, EvalSplit, Noise, Scenario, SystemKind};
 
+/// The most training seeds a scenario may ask a study for (`evaluation.seeds`).
+pub const MAX_STUDY_SEEDS: u64 = 1000;
+
 fn positive(v: f64) -> bool {
     v.is_finite() && v > 0.0
 }
@@ -565,6 +568,14 @@ impl Scenario {
                 "is \"tuning\" but the scenario has no evaluation.tuning_seed".to_string(),
             ),
             _ => {}
+        }
+        if let Some(seeds) = e.seeds {
+            if seeds == 0 || seeds > MAX_STUDY_SEEDS {
+                bad(
+                    "evaluation.seeds",
+                    format!("must be in 1..={MAX_STUDY_SEEDS}, got {seeds}"),
+                );
+            }
         }
         if e.seed.checked_add(n).is_none() {
             bad(
