@@ -161,6 +161,21 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
             f.display()
         );
     }
+    // The figures that carry the answers: every primary claim a row with its verdict; a copied
+    // method drawn once, under both names.
+    for e in ["optimality", "stability", "feasibility"] {
+        let svg = std::fs::read_to_string(a.join(format!("figures/{e}_answers.svg"))).unwrap();
+        for c in summary["experiments"][e]["claims"].as_array().unwrap() {
+            if c["family"] == "primary" {
+                let id = c["id"].as_str().unwrap();
+                assert!(svg.contains(id), "{e}_answers.svg has no row {id}");
+            }
+        }
+        assert!(svg.contains("adjusted p"));
+    }
+    let learning = std::fs::read_to_string(a.join("figures/optimality_learning.svg")).unwrap();
+    assert!(learning.contains("linear-max = linear-tuned"), "the copy is not merged");
+    assert!(learning.contains("IQM"));
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
     assert!(report.contains("| experiment | claim | effect | 95 % interval | p | adjusted p | seeds that differ | verdict |") && report.contains("figures/"));
     // The same command again, and with one job, gives the same summary.json bytes.

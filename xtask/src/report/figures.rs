@@ -11,6 +11,8 @@ use anyhow::Context;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use crate::study::claims::BOOTSTRAP_SEED;
+use crate::study::stats::{bootstrap, iqm};
 use crate::study::summary::Summary;
 use crate::study::Study;
 
@@ -308,15 +310,34 @@ fn returns(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
     area.present().map_err(err)
 }
 
-/// Evaluation success rate against training episodes (the learning curve): mean over seeds and
-/// min..max band, per learning method.
-fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
-    let area = SVGBackend::new(path, (800, 480)).into_drawing_area();
-    area.fill(&WHITE).map_err(err)?;
-    let mut curves = Vec::new();
-    let mut last = 1.0f64;
+/// The learners of experiment `e`, copies merged: methods whose runs are the same run (such as
+/// `linear-tuned` at `linear-max`'s gain, trained once and copied) have the same training
+/// returns, curves and evaluation to the last bit. Each group's methods, first the one drawn.
+fn distinct_learners(summary: &Summary, e: &str) -> Vec<Vec<Method>> {
+    let mut groups: Vec<Vec<Method>> = Vec::new();
     for m in learners(summary) {
-        let per_seed = &summary.method(e, m).learning_curve;
+        let this = summary.method(e, m);
+        match groups.iter_mut().find(|g| summary.method(e, g[0]) == this) {
+            Some(g) => g.push(m),
+            None => groups.push(vec![m]),
+        }
+    }
+    groups
+}
+
+/// `linear-max = linear-tuned` for a group of identical methods.
+fn group_label(g: &[Method]) -> String {
+    g.iter().map(|m| m.name()).collect::<Vec<_>>().join(" = ")
+}
+
+/// Evaluation success against training episodes (the learning curve), one panel per distinct
+/// learner: the interquartile mean over seeds with its 95 % bootstrap band, the other learners'
+/// IQM in grey behind it.
+fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
+    let mut curves: Vec<(Vec<Method>, Vec<Point>)> = Vec::new();
+    let mut last = 1.0f64;
+    for g in distinct_learners(summary, e) {
+        let per_seed = &summary.method(e, g[0]).learning_curve;
         let episodes: Vec<f64> = per_seed
             .first()
             .map(|c| c.episode.iter().map(|&k| k as f64).collect())
@@ -332,29 +353,177 @@ fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
             continue;
         }
         last = last.max(episodes[len - 1]);
-        let stats: Vec<Point> = (0..len).map(|k| spread(episodes[k], &rates, k)).collect();
-        curves.push((m, stats));
+        let stats: Vec<Point> = (0..len)
+            .map(|k| {
+                let v: Vec<f64> = rates.iter().map(|s| s[k]).collect();
+                let [lo, hi] = bootstrap(&v, BOOTSTRAP_SEED, iqm);
+                (episodes[k], iqm(&v), lo, hi)
+            })
+            .collect();
+        curves.push((g, stats));
     }
-    let mut chart = ChartBuilder::on(&area)
-        .caption(
-            format!("{e}: evaluation success against training episodes (mean, band = min..max over seeds)"),
+    let cols = 3usize;
+    let rows = curves.len().div_ceil(cols).max(1);
+    let area = SVGBackend::new(path, (1080, 40 + 300 * rows as u32)).into_drawing_area();
+    area.fill(&WHITE).map_err(err)?;
+    let (title, body) = area.split_vertically(40);
+    title
+        .titled(
+            &format!("{e}: evaluation success against training episodes (IQM over seeds, band = its 95 % bootstrap interval)"),
             ("sans-serif", 16),
         )
-        .margin(12)
+        .map_err(err)?;
+    let panels = body.split_evenly((rows, cols));
+    for (i, (g, stats)) in curves.iter().enumerate() {
+        let mut chart = ChartBuilder::on(&panels[i])
+            .caption(group_label(g), ("sans-serif", 14))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(36)
+            .build_cartesian_2d(0f64..last, 0f64..1.05)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("training episodes")
+            .y_desc("success")
+            .x_labels(5)
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .draw()
+            .map_err(err)?;
+        for (h, others) in curves.iter() {
+            if h != g {
+                chart
+                    .draw_series(LineSeries::new(
+                        others.iter().map(|s| (s.0, s.1)),
+                        RGBColor(170, 170, 170).stroke_width(1),
+                    ))
+                    .map_err(err)?;
+            }
+        }
+        let c = color(g[0]);
+        let mut band: Vec<(f64, f64)> = stats.iter().map(|s| (s.0, s.3)).collect();
+        band.extend(stats.iter().rev().map(|s| (s.0, s.2)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.25).filled())))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(
+                stats.iter().map(|s| (s.0, s.1)),
+                c.stroke_width(2),
+            ))
+            .map_err(err)?;
+    }
+    area.present().map_err(err)
+}
+
+/// The primary claims of experiment `e` as rows: each seed's value (`A - B` minus the
+/// threshold) as a dot, the effect's 95 % interval as a bar, the equivalence margin as a grey
+/// band, zero as a line, and the verdict beside.
+fn answers(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
+    let claims: Vec<&crate::study::claims::Claim> = summary.experiments[e]
+        .claims
+        .iter()
+        .filter(|c| c.family == crate::study::declared::Family::Primary)
+        .collect();
+    // Right of zero is the claim's direction.
+    let sign = |c: &crate::study::claims::Claim| match c.direction {
+        Some(crate::study::exact::Direction::Less) => -1.0,
+        _ => 1.0,
+    };
+    let shifted = |c: &crate::study::claims::Claim| -> Vec<f64> {
+        c.per_seed
+            .iter()
+            .map(|v| sign(c) * (v - c.threshold))
+            .collect()
+    };
+    let reach = claims
+        .iter()
+        .flat_map(|c| {
+            let mut v = shifted(c);
+            v.extend(c.interval.into_iter().flatten().map(|x| x - c.threshold));
+            v.extend(c.margin);
+            v
+        })
+        .fold(0.0f64, |a, x| a.max(x.abs()))
+        .max(1e-3)
+        * 1.1;
+    let rows = claims.len().max(1);
+    let area = SVGBackend::new(path, (1000, 80 + 60 * rows as u32)).into_drawing_area();
+    area.fill(&WHITE).map_err(err)?;
+    let (plot, side) = area.split_horizontally(720);
+    let mut chart = ChartBuilder::on(&plot)
+        .caption(
+            format!("{e}: primary claims, per seed (dots), 95 % interval (bar), margin (grey)"),
+            ("sans-serif", 15),
+        )
+        .margin(10)
         .x_label_area_size(30)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0f64..last, 0f64..1.05)
+        .y_label_area_size(10)
+        .build_cartesian_2d(-reach..reach, -0.5f64..rows as f64 - 0.5)
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("training episodes")
-        .y_desc("success rate")
+        .disable_y_mesh()
+        .y_labels(0)
+        .x_desc("A - B per seed in the claim's metric, signed so that right of 0 is the claim's direction")
         .draw()
         .map_err(err)?;
-    for (m, stats) in &curves {
-        banded(&mut chart, *m, stats, 0.15)?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(0.0, -0.5), (0.0, rows as f64 - 0.5)],
+            BLACK.mix(0.6),
+        )))
+        .map_err(err)?;
+    for (i, c) in claims.iter().enumerate() {
+        let y = (rows - 1 - i) as f64;
+        if let Some(m) = c.margin {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(-m, y - 0.35), (m, y + 0.35)],
+                    RGBColor(200, 200, 200).mix(0.6).filled(),
+                )))
+                .map_err(err)?;
+        }
+        let n = c.per_seed.len().max(1) as f64;
+        chart
+            .draw_series(shifted(c).into_iter().enumerate().map(|(k, v)| {
+                // Spread the seeds over the row so that equal values stay visible.
+                let dy = (k as f64 + 0.5) / n * 0.5 - 0.25;
+                Circle::new((v, y + dy), 3, RGBColor(31, 119, 180).filled())
+            }))
+            .map_err(err)?;
+        if let Some([lo, hi]) = c.interval {
+            let (lo, hi) = (sign(c) * (lo - c.threshold), sign(c) * (hi - c.threshold));
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(lo, y - 0.32), (hi, y - 0.32)],
+                    BLACK.stroke_width(3),
+                )))
+                .map_err(err)?;
+        }
     }
-    legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    let side = side.margin(38, 30, 4, 4);
+    let step = (side.dim_in_pixel().1 as f64 / rows as f64).max(1.0);
+    for (i, c) in claims.iter().enumerate() {
+        let verdict = c.verdict.map_or("-", |v| v.label());
+        let y = (step * (i as f64 + 0.5)) as i32 - 10;
+        side.draw(&Text::new(
+            c.id.clone(),
+            (4, y),
+            ("sans-serif", 13).into_font(),
+        ))
+        .map_err(err)?;
+        side.draw(&Text::new(
+            format!(
+                "{verdict}, adjusted p {}",
+                c.p_adjusted
+                    .map_or("n/a".to_string(), crate::study::claims::fmt_p)
+            ),
+            (4, y + 14),
+            ("sans-serif", 13).into_font(),
+        ))
+        .map_err(err)?;
+    }
     area.present().map_err(err)
 }
 
@@ -490,7 +659,13 @@ pub(crate) fn draw_all(
         let p = dir.join(format!("{e}_learning.svg"));
         learning(&p, e, summary)?;
         out.push((
-            format!("{e}: evaluation success against training episodes"),
+            format!("{e}: evaluation success against training episodes (IQM over seeds)"),
+            p,
+        ));
+        let p = dir.join(format!("{e}_answers.svg"));
+        answers(&p, e, summary)?;
+        out.push((
+            format!("{e}: the primary claims, seed by seed, with their verdicts"),
             p,
         ));
     }

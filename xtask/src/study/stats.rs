@@ -28,6 +28,30 @@ pub(crate) fn bootstrap(xs: &[f64], seed: u64, stat: impl Fn(&[f64]) -> f64) -> 
     [at(0.025), at(0.975)]
 }
 
+/// The interquartile mean of `xs`: the mean of its middle half, a quarter of the sorted values
+/// (fractionally, as a trimmed mean) cut from each end (Agarwal et al. 2021, "Deep RL at the
+/// edge of the statistical precipice"). Less moved by one outlying seed than the mean, less
+/// wasteful than the median. NaN for none.
+pub(crate) fn iqm(xs: &[f64]) -> f64 {
+    let n = xs.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let (lo, hi) = (n as f64 * 0.25, n as f64 * 0.75);
+    // Each value's share of the middle half [lo, hi) of the ranks [0, n).
+    let (mut sum, mut weight) = (0.0, 0.0);
+    for (i, x) in v.iter().enumerate() {
+        let w = ((i + 1) as f64).min(hi) - (i as f64).max(lo);
+        if w > 0.0 {
+            sum += w * x;
+            weight += w;
+        }
+    }
+    sum / weight
+}
+
 /// The mean of `xs` (NaN for none).
 pub(crate) fn mean(xs: &[f64]) -> f64 {
     xs.iter().sum::<f64>() / xs.len() as f64
@@ -110,5 +134,16 @@ mod tests {
         assert_eq!(plateaued(&flat, 20, 5, 0.05), Some(true));
         // Too short to tell.
         assert_eq!(plateaued(&flat[..9], 20, 5, 0.05), None);
+    }
+
+    #[test]
+    fn the_interquartile_mean_is_the_mean_of_the_middle_half() {
+        // Eight values: the middle four.
+        assert_eq!(iqm(&[100.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, -100.0]), 3.5);
+        // Ten values: ranks 2.5..7.5, so half of the third and eighth values.
+        let ten: Vec<f64> = (0..10).map(f64::from).collect();
+        assert!((iqm(&ten) - 4.5).abs() < 1e-12);
+        assert_eq!(iqm(&[7.0]), 7.0);
+        assert!(iqm(&[]).is_nan());
     }
 }
