@@ -11,6 +11,9 @@ use crate::method::Method;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum TrainError {
+    /// The scenario has a setting out of range (every problem, each naming its key).
+    #[error(transparent)]
+    Scenario(#[from] amcbf_envs::ScenarioError),
     /// A network could not be built or restored.
     #[error(transparent)]
     Nets(#[from] NetsError),

@@ -81,6 +81,7 @@ fn action_limits(s: &Scenario) -> ActionLimits {
 impl Trainer {
     /// A fresh run.
     pub fn new(cfg: RunConfig) -> Result<Self, TrainError> {
+        cfg.scenario.validate()?;
         let s = &cfg.scenario;
         let t = &s.training;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.stream_seed());

@@ -560,3 +560,28 @@ fn the_curve_evaluates_few_episodes_early_and_all_in_its_last_checkpoints() {
     c.train(3, &mut |_| {});
     assert_eq!(c.evaluate_first(2).0, short.curve[2].eval);
 }
+
+#[test]
+fn a_scenario_out_of_range_is_refused_naming_its_setting_not_a_panic() {
+    for (what, change) in [
+        (
+            "training.policy_delay",
+            (|s: &mut Scenario| s.training.policy_delay = 0) as fn(&mut Scenario),
+        ),
+        ("training.buffer_capacity", |s| {
+            s.training.buffer_capacity = 1_000_000_000_000
+        }),
+        ("training.batch_size", |s| s.training.batch_size = 0),
+    ] {
+        let mut s = tiny("optimality");
+        change(&mut s);
+        let err = Trainer::new(RunConfig {
+            scenario: s,
+            method: Method::Amcbf,
+            seed: 0,
+        })
+        .err()
+        .unwrap_or_else(|| panic!("{what}: accepted"));
+        assert!(err.to_string().contains(what), "{what}: {err}");
+    }
+}

@@ -144,6 +144,7 @@ fn overrides_apply_and_are_validated_like_the_file() {
         ("class_k.tuned_gains=[0.0]", "class_k.tuned_gains"),
         ("filter.margin=-1.0", "filter.margin"),
         ("evaluation.seeds=0", "evaluation.seeds"),
+        ("training.buffer_capacity=1000000000000", "at most 10000000"),
         ("evaluation.seeds=100000", "evaluation.seeds"),
     ] {
         let err = set(&[bad]).expect_err(bad).to_string();

@@ -163,6 +163,17 @@ impl Scenario {
         scenario.validated(file, |key| (key.to_string(), locate(text, key)))
     }
 
+    /// Every semantic problem of a scenario built or changed in code (as the file loaders check
+    /// it): `Ok` when there is none. `Trainer::new` calls it, so a crate user's scenario is
+    /// refused with the setting named, never a panic.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        self.clone()
+            .validated(Path::new("(scenario in memory)"), |key| {
+                (key.to_string(), None)
+            })
+            .map(|_| ())
+    }
+
     /// The scenario itself, or every semantic problem of it as an issue of `file`; `name` gives
     /// each problem's key as shown and its location.
     fn validated(

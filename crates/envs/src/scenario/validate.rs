@@ -3,6 +3,10 @@
 
 use super::{ClassKForm, ClassKInit, EvalSplit, Noise, Scenario, SystemKind};
 
+/// The most transitions a replay buffer may hold (`training.buffer_capacity`): about 3 GB at
+/// the scenarios' sizes; a larger number is more likely a typo than a plan.
+pub const MAX_BUFFER_CAPACITY: usize = 10_000_000;
+
 /// The most training seeds a scenario may ask a study for (`evaluation.seeds`).
 pub const MAX_STUDY_SEEDS: u64 = 1000;
 
@@ -456,6 +460,14 @@ impl Scenario {
             bad(
                 "training.buffer_capacity",
                 format!("must be at least the batch size, got {}", t.buffer_capacity),
+            );
+        } else if t.buffer_capacity > MAX_BUFFER_CAPACITY {
+            bad(
+                "training.buffer_capacity",
+                format!(
+                    "must be at most {MAX_BUFFER_CAPACITY} transitions (a few GB of memory), got {}",
+                    t.buffer_capacity
+                ),
             );
         }
         if !(t.gamma.is_finite() && t.gamma > 0.0 && t.gamma <= 1.0) {
