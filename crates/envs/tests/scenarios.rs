@@ -208,8 +208,10 @@ fn every_float_key_of_every_scenario_file_refuses_non_finite_values_with_a_locat
         let doc: toml::Value = toml::from_str(&text).unwrap();
         let mut keys = Vec::new();
         float_keys(&doc, "", &mut keys);
+        // A variant sets only what differs from its base (`extends`).
+        let variant = text.contains("extends = ");
         assert!(
-            keys.len() > 20,
+            keys.len() >= if variant { 3 } else { 20 },
             "{}: {} float keys",
             file.display(),
             keys.len()
@@ -432,4 +434,98 @@ fn the_discrete_form_is_built_for_the_first_order_car_only() {
         err.contains("class_k.linear_gains") && err.contains("1/dt"),
         "{err}"
     );
+}
+
+#[test]
+fn a_variant_is_its_base_with_only_the_world_and_the_evaluation_episodes_changed() {
+    for e in ["optimality", "stability", "feasibility"] {
+        let base = Scenario::load(&root().join(format!("scenarios/{e}.toml"))).unwrap();
+        for v in ["moved", "rotated"] {
+            let path = root().join(format!("scenarios/variants/{e}-{v}.toml"));
+            let text = std::fs::read_to_string(&path).unwrap();
+            assert!(text.contains(&format!("extends = \"../{e}.toml\"")), "{v}");
+            let mut var = Scenario::load(&path).unwrap();
+            assert_eq!(var.name, format!("{e}-{v}"));
+            assert_ne!(
+                var.evaluation.seed, base.evaluation.seed,
+                "held-out episodes"
+            );
+            // Put back what a variant may change: the rest is the base's.
+            var.name = base.name.clone();
+            var.obstacles = base.obstacles.clone();
+            var.start = base.start.clone();
+            var.goal = base.goal.clone();
+            var.evaluation.seed = base.evaluation.seed;
+            var.evaluation.tuning_seed = base.evaluation.tuning_seed;
+            assert_eq!(var, base, "{e}-{v}");
+        }
+    }
+}
+
+#[test]
+fn extends_refuses_a_missing_base_a_cycle_and_a_bad_key_naming_the_file() {
+    let dir = std::env::temp_dir().join(format!("amcbf-extends-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let base = root().join("scenarios/optimality.toml");
+    let missing = write(
+        "missing.toml",
+        "extends = \"no-such-base.toml\"\nname = \"m\"\n",
+    );
+    let err = Scenario::load(&missing).unwrap_err().to_string();
+    assert!(
+        err.contains("missing.toml:1:") && err.contains("no-such-base.toml"),
+        "{err}"
+    );
+    write("a.toml", "extends = \"b.toml\"\nname = \"a\"\n");
+    let b = write("b.toml", "extends = \"a.toml\"\nname = \"b\"\n");
+    let err = Scenario::load(&b).unwrap_err().to_string();
+    assert!(err.contains("cycle") && err.contains("a.toml"), "{err}");
+    let own = write("own.toml", "extends = \"own.toml\"\n");
+    assert!(Scenario::load(&own)
+        .unwrap_err()
+        .to_string()
+        .contains("cycle"));
+    let not_a_path = write("n.toml", "extends = 3\n");
+    assert!(Scenario::load(&not_a_path)
+        .unwrap_err()
+        .to_string()
+        .contains("extends: must be the path"));
+    // A bad value set by the child is its file's, located on its line; an unknown key too.
+    let rel = base.display().to_string();
+    let bad = write(
+        "bad.toml",
+        &format!("extends = {rel:?}\nname = \"bad\"\n\n[training]\ntau = -1.0\n"),
+    );
+    let err = Scenario::load(&bad).unwrap_err();
+    let issue = &err.issues[0];
+    assert!(
+        issue.file.ends_with("bad.toml") && issue.key == "training.tau",
+        "{err}"
+    );
+    assert_eq!(issue.location.map(|l| l.line), Some(5), "{err}");
+    let unknown = write(
+        "unknown.toml",
+        &format!("extends = {rel:?}\n\n[training]\nno_such_key = 1\n"),
+    );
+    let err = Scenario::load(&unknown).unwrap_err().to_string();
+    assert!(
+        err.contains("unknown.toml") && err.contains("no_such_key"),
+        "{err}"
+    );
+    // A child that changes one number gets exactly that.
+    let ok = write(
+        "ok.toml",
+        &format!("extends = {rel:?}\nname = \"ok\"\n\n[training]\ntau = 0.01\n"),
+    );
+    let s = Scenario::load(&ok).unwrap();
+    let mut want = Scenario::load(&base).unwrap();
+    want.name = "ok".to_string();
+    want.training.tau = 0.01;
+    assert_eq!(s, want);
+    std::fs::remove_dir_all(dir).unwrap();
 }

@@ -58,19 +58,7 @@ pub const MAX_FILE_BYTES: usize = 1 << 20;
 impl Scenario {
     /// Reads, parses and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let one = |key: &str, message: String| ScenarioError::one(path, key, message);
-        let bytes = std::fs::read(path).map_err(|e| one("(file)", e.to_string()))?;
-        if bytes.len() > MAX_FILE_BYTES {
-            return Err(one(
-                "(file)",
-                format!(
-                    "{} bytes, larger than the {MAX_FILE_BYTES}-byte limit",
-                    bytes.len()
-                ),
-            ));
-        }
-        let text =
-            String::from_utf8(bytes).map_err(|e| one("(file)", format!("not UTF-8 text: {e}")))?;
+        let text = read_capped(path).map_err(|m| ScenarioError::one(path, "(file)", m))?;
         Self::parse(&text, path)
     }
 
@@ -137,29 +125,99 @@ impl Scenario {
         scenario.validated(path, |key| (format!("{key} (after --set)"), None))
     }
 
-    /// Parses and validates scenario text; `file` names it in errors.
+    /// Parses and validates scenario text; `file` names it in errors. A top-level
+    /// `extends = "PATH"` (relative to `file`'s folder) takes that scenario file as the base:
+    /// this text's tables are merged into the base's key by key, and any other value (arrays
+    /// such as `obstacles` included) replaces the base's. A base that cannot be read, or a
+    /// chain of `extends` that comes back to a file, is refused naming the file.
     pub fn parse(text: &str, file: &Path) -> Result<Self, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| {
-            let location = e.span().map(|s| Location::at_offset(text, s.start));
-            let key = e.span().map_or_else(
-                || "(document)".to_string(),
-                |s| crate::locate::key_at(text, s.start),
-            );
-            let message = e
-                .message()
-                .lines()
-                .next()
-                .unwrap_or("invalid TOML")
-                .to_string();
-            ScenarioError {
-                issues: vec![ScenarioIssue {
-                    file: file.to_path_buf(),
-                    key,
-                    message,
-                    location,
-                }],
-            }
+        Self::parse_in_chain(text, file, &mut Vec::new())
+    }
+
+    /// [`Scenario::parse`], with the files of the `extends` chain that led here.
+    fn parse_in_chain(
+        text: &str,
+        file: &Path,
+        chain: &mut Vec<PathBuf>,
+    ) -> Result<Self, ScenarioError> {
+        if !text.contains("extends") {
+            return Self::parse_one(text, file);
+        }
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| syntax(text, file, &e))?;
+        let Some(base) = table.remove("extends") else {
+            return Self::parse_one(text, file);
+        };
+        let at = |message: String| ScenarioError {
+            issues: vec![ScenarioIssue {
+                file: file.to_path_buf(),
+                key: "extends".to_string(),
+                message,
+                location: locate(text, "extends"),
+            }],
+        };
+        let toml::Value::String(rel) = base else {
+            return Err(at("must be the path of the base scenario file".to_string()));
+        };
+        let here = file.canonicalize().unwrap_or_else(|_| file.to_path_buf());
+        chain.push(here);
+        let base_path = file.parent().unwrap_or(Path::new(".")).join(&rel);
+        let base_text = read_capped(&base_path).map_err(|m| {
+            at(format!(
+                "the base {} cannot be read: {m}",
+                base_path.display()
+            ))
         })?;
+        let canonical = base_path
+            .canonicalize()
+            .unwrap_or_else(|_| base_path.clone());
+        if chain.contains(&canonical) {
+            let names: Vec<String> = chain
+                .iter()
+                .chain(std::iter::once(&canonical))
+                .map(|p| p.display().to_string())
+                .collect();
+            return Err(at(format!(
+                "{} extends back into the chain, a cycle: {}",
+                base_path.display(),
+                names.join(" -> ")
+            )));
+        }
+        // The base must stand as a scenario of its own; its problems are its file's.
+        let base = Self::parse_in_chain(&base_text, &base_path, chain)?;
+        let mut merged = toml::Table::try_from(&base)
+            .map_err(|e| at(format!("cannot re-encode the base: {e}")))?;
+        if let (Some(seeds), Some(toml::Value::Table(evaluation))) =
+            (base.evaluation.seeds, merged.get_mut("evaluation"))
+        {
+            evaluation.insert("seeds".to_string(), toml::Value::Integer(seeds as i64));
+        }
+        merge(&mut merged, table);
+        let merged_text =
+            toml::to_string(&merged).map_err(|e| at(format!("cannot encode: {e}")))?;
+        // Problems of the merged scenario are located in this file where it sets the key, else
+        // in the base's.
+        Self::parse_one(&merged_text, file).map_err(|e| ScenarioError {
+            issues: e
+                .issues
+                .into_iter()
+                .map(|i| match locate(text, &i.key) {
+                    Some(l) => ScenarioIssue {
+                        location: Some(l),
+                        ..i
+                    },
+                    None => ScenarioIssue {
+                        location: locate(&base_text, &i.key),
+                        file: base_path.clone(),
+                        ..i
+                    },
+                })
+                .collect(),
+        })
+    }
+
+    /// Parses and validates the text of one file (no `extends`).
+    fn parse_one(text: &str, file: &Path) -> Result<Self, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| syntax(text, file, &e))?;
         scenario.validated(file, |key| (key.to_string(), locate(text, key)))
     }
 
@@ -198,5 +256,49 @@ impl Scenario {
             })
             .collect();
         Err(ScenarioError { issues })
+    }
+}
+
+/// The text of a scenario file, refusing one over [`MAX_FILE_BYTES`] or not UTF-8.
+fn read_capped(path: &Path) -> Result<String, String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    if bytes.len() > MAX_FILE_BYTES {
+        return Err(format!(
+            "{} bytes, larger than the {MAX_FILE_BYTES}-byte limit",
+            bytes.len()
+        ));
+    }
+    String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text: {e}"))
+}
+
+/// A TOML syntax error of `text`, located.
+fn syntax(text: &str, file: &Path, e: &toml::de::Error) -> ScenarioError {
+    ScenarioError {
+        issues: vec![ScenarioIssue {
+            file: file.to_path_buf(),
+            key: e.span().map_or_else(
+                || "(document)".to_string(),
+                |s| crate::locate::key_at(text, s.start),
+            ),
+            message: e
+                .message()
+                .lines()
+                .next()
+                .unwrap_or("invalid TOML")
+                .to_string(),
+            location: e.span().map(|s| Location::at_offset(text, s.start)),
+        }],
+    }
+}
+
+/// Merges `over` into `base`: tables key by key, every other value replaced.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
     }
 }
