@@ -174,7 +174,10 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
         assert!(svg.contains("adjusted p"));
     }
     let learning = std::fs::read_to_string(a.join("figures/optimality_learning.svg")).unwrap();
-    assert!(learning.contains("linear-max = linear-tuned"), "the copy is not merged");
+    assert!(
+        learning.contains("linear-max = linear-tuned"),
+        "the copy is not merged"
+    );
     assert!(learning.contains("IQM"));
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
     assert!(report.contains("| experiment | claim | effect | 95 % interval | p | adjusted p | seeds that differ | verdict |") && report.contains("figures/"));
