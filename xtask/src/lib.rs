@@ -21,7 +21,7 @@ pub(crate) fn jobs_or_cores(jobs: Option<usize>) -> usize {
         .max(1)
 }
 
-/// Seeds per method of the default study (issue 22's protocol).
+/// Seeds per method of the default study (the study protocol).
 pub(crate) const STUDY_SEEDS: u64 = 10;
 /// Seeds per method of `reproduce --quick` (tiny budgets: a check of the pipeline, not a study).
 const QUICK_SEEDS: u64 = 5;

@@ -1,4 +1,4 @@
-//! An interrupted `reproduce` picks up where it stopped (issue 14), and a changed setting makes
+//! An interrupted `reproduce` picks up where it stopped, and a changed setting makes
 //! its runs train again.
 
 use std::path::{Path, PathBuf};

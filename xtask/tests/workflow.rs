@@ -1,4 +1,4 @@
-//! The research workflow through the real binary (issue 12): `evaluate` on another scenario,
+//! The research workflow through the real binary: `evaluate` on another scenario,
 //! `reproduce --plan`, and the Slurm script of `docs/cluster.md` run with its array variables
 //! set by hand, merged with `report --from`.
 

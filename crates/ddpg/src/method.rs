@@ -10,7 +10,7 @@ pub enum Method {
     #[serde(rename = "amcbf")]
     #[cfg_attr(feature = "clap", value(name = "amcbf"))]
     Amcbf,
-    /// AM-CBF with a contextual class-K function (beyond the paper, issue 23): the last function
+    /// AM-CBF with a contextual class-K function (beyond the paper): the last function
     /// is `g(c) k(h)`, `g` in `(0, 1)` a learned gate of the obstacle's approach speed `c`;
     /// otherwise as `amcbf`. Not in [`Method::ALL`]: a study runs it when asked
     /// (`reproduce --with amcbf-ctx`).

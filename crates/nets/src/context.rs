@@ -1,4 +1,4 @@
-//! The gate of a contextual class-K function (`amcbf-ctx`, issue 23):
+//! The gate of a contextual class-K function (`amcbf-ctx`, beyond the paper):
 //! `kappa(z; c) = g(c) k(z)` with `g(c) = sigmoid(n(c))` in `(0, 1)` and `k` a class-K network.
 //! For every context `c`, `kappa(.; c)` is strictly increasing with `kappa(0; c) = 0`, and its
 //! slope is at most `k`'s (so `k`'s slope bound holds), by construction: the gate only scales.
