@@ -15,17 +15,16 @@
 //!
 //! It also checks that the bootstrap seed moves no p-value and no verdict.
 
-use std::path::Path;
-use std::process::Command;
-
 use serde_json::Value;
 
 /// Ties within this fraction of `sum |x|` count as reaching the observed sum.
 const TIE: f64 = 1e-9;
 
+mod common;
+
 fn answers(bootstrap_seed: u64) -> Value {
-    let o = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+    let o = common::xtask()
+        .current_dir(common::root())
         .args(["answers", "--json", "--bootstrap-seed"])
         .arg(bootstrap_seed.to_string())
         .output()

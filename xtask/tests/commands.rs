@@ -1,22 +1,14 @@
 //! The real entry points with tiny budgets: `reproduce --quick`, `train`, `check-scenario`.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use serde_json::Value;
 
-fn xtask() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_xtask"))
-}
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod common;
+use common::{root, xtask};
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("amcbf-xtask-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::temp("xtask", name)
 }
 
 fn reproduce(out: &Path, jobs: &str) -> String {

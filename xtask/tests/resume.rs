@@ -2,19 +2,16 @@
 //! its runs train again.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn xtask() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_xtask"))
-}
+mod common;
+use common::xtask;
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("amcbf-resume-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::temp("resume", name)
 }
 
 /// Long enough per run (a few hundred episodes) to be stopped midway, with frequent checkpoints.

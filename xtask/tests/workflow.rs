@@ -11,14 +11,11 @@ fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_xtask")
 }
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod common;
+use common::root;
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("amcbf-workflow-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::temp("workflow", name)
 }
 
 fn ok(o: Output) -> String {

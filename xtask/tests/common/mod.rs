@@ -1,0 +1,23 @@
+//! Helpers shared by the xtask tests: the binary under test, the workspace root and a fresh
+//! temporary folder. Each test file uses some of them.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The `xtask` binary built for these tests.
+pub fn xtask() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_xtask"))
+}
+
+/// The workspace root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// An empty folder of this test process, `amcbf-<suite>-<name>-<pid>` under the temp dir.
+pub fn temp(suite: &str, name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("amcbf-{suite}-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
