@@ -208,3 +208,38 @@ fn a_changed_setting_trains_again_and_a_damaged_folder_is_redone() {
     assert!(line.contains("eval_episodes.json"), "{line}");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn two_reproduce_processes_into_one_folder_both_finish_with_one_summary() {
+    let (shared, alone) = (temp("shared"), temp("alone"));
+    let args = |out: &Path| {
+        let mut c = xtask();
+        c.args(["reproduce", "--quick", "--jobs", "1", "--out"])
+            .arg(out);
+        c
+    };
+    // Two at once into the same folder, as a Slurm array launched twice would.
+    let (a, b) = (
+        args(&shared)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+        args(&shared)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    for child in [a, b] {
+        let o = child.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let o = args(&alone).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The same bytes as one process alone: no run was written by both at once.
+    assert_eq!(
+        std::fs::read(shared.join("summary.json")).unwrap(),
+        std::fs::read(alone.join("summary.json")).unwrap()
+    );
+}

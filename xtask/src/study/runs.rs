@@ -455,7 +455,65 @@ const RUN_FILES: [&str; 8] = [
 /// same fingerprint is kept, an interrupted one resumes from its checkpoint, anything else is
 /// trained again (`fresh` ignores what is there), or, with `twin` (a finished run that trains
 /// the same, [`RunSpec::twin_key`]), copied from it. Returns the folder read back.
+///
+/// The run folder is locked for the call (and a twin's folder while it is copied), so two
+/// processes given the same `--out` never write one run at once: the second waits, then finds
+/// the run complete and reuses it.
 pub(crate) fn execute(
+    spec: &RunSpec,
+    twin: Option<&RunSpec>,
+    fresh: bool,
+    progress: &mut dyn FnMut(&Progress),
+) -> anyhow::Result<(Record, Outcome)> {
+    // Always the run's own lock first, then its source's: no two processes wait on each other.
+    let _own = RunLock::acquire(&spec.dir)?;
+    let _source = twin.map(|t| RunLock::acquire(&t.dir)).transpose()?;
+    execute_locked(spec, twin, fresh, progress)
+}
+
+/// An exclusive lock on a run folder: the file `.<folder>.lock` beside it, locked for as long as
+/// this value lives (the system releases it if the process dies).
+pub(crate) struct RunLock {
+    _file: std::fs::File,
+}
+
+impl RunLock {
+    /// Locks the run folder `dir`, waiting (and saying so on stderr) while another process holds
+    /// it.
+    pub(crate) fn acquire(dir: &Path) -> anyhow::Result<Self> {
+        let name = dir
+            .file_name()
+            .with_context(|| format!("{}: not a run folder", dir.display()))?;
+        let parent = dir.parent().unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+        let path = parent.join(format!(".{}.lock", name.to_string_lossy()));
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("opening the lock {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                eprintln!(
+                    "{}: another process is writing this run; waiting for it",
+                    dir.display()
+                );
+                file.lock()
+                    .with_context(|| format!("locking {}", path.display()))?;
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("locking {}", path.display()));
+            }
+        }
+        Ok(Self { _file: file })
+    }
+}
+
+/// [`execute`] with the run folder locked.
+fn execute_locked(
     spec: &RunSpec,
     twin: Option<&RunSpec>,
     fresh: bool,
