@@ -121,7 +121,7 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no resume episode in: {line}"));
     assert!(
-        at > 0 && at < 300 && at % 20 == 0,
+        at > 0 && at < 300 && at.is_multiple_of(20),
         "resumed at episode {at}"
     );
     assert_eq!(

@@ -196,7 +196,7 @@ impl Trainer {
             self.episodes.push(log.clone());
             self.episode += 1;
             let every = self.cfg.scenario.training.eval_every;
-            if every > 0 && self.episode % every == 0 {
+            if every > 0 && self.episode.is_multiple_of(every) {
                 let episodes =
                     self.cfg
                         .scenario
@@ -210,7 +210,7 @@ impl Trainer {
                 });
             }
             let every = self.cfg.scenario.training.checkpoint_every;
-            if every > 0 && self.episode % every == 0 && self.episode < end {
+            if every > 0 && self.episode.is_multiple_of(every) && self.episode < end {
                 self.checkpoint_now();
             }
             progress(&Progress {
@@ -264,7 +264,7 @@ impl Trainer {
             self.total_steps += 1;
             // Sample a minibatch; update critic, then actor and class-K; then the targets.
             let ready = self.total_steps >= t.warmup_steps && self.replay.len() >= t.batch_size;
-            if ready && self.total_steps % t.update_every == 0 {
+            if ready && self.total_steps.is_multiple_of(t.update_every) {
                 self.update();
             }
             obs = step.obs;

@@ -45,7 +45,7 @@ impl Trainer {
         };
         // The delayed policy step: -J_H through actor, filter and dynamics, for the actor and
         // the class-K functions, with the first critic as it was before this update.
-        let policy_grads = (self.updates % t.policy_delay == 0).then(|| {
+        let policy_grads = self.updates.is_multiple_of(t.policy_delay).then(|| {
             let first = &mut self.critics.nets[0];
             let objective = {
                 let _phase = clock.phase(Phase::ObjectiveForward);

@@ -255,7 +255,7 @@ impl Tape {
     pub fn fold_row(&mut self, x: Var, rows: usize) -> Var {
         let v = &self.nodes[x.0].value;
         assert!(
-            v.nrows() == 1 && rows > 0 && v.ncols() % rows == 0,
+            v.nrows() == 1 && rows > 0 && v.ncols().is_multiple_of(rows),
             "fold_row: a {}x{} matrix into {rows} rows",
             v.nrows(),
             v.ncols()
