@@ -762,3 +762,41 @@ fn seeds_picks_counts_from_a_tuning_pilot_and_refuses_a_reported_study() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("reported episodes"));
 }
+
+#[test]
+fn the_default_plan_runs_each_experiment_at_its_scenarios_seed_count() {
+    let count = |e: &str| -> usize {
+        let text = std::fs::read_to_string(root().join(format!("scenarios/{e}.toml"))).unwrap();
+        let doc: toml::Value = toml::from_str(&text).unwrap();
+        doc["evaluation"]["seeds"]
+            .as_integer()
+            .map_or(10, |n| n as usize)
+    };
+    let o = xtask()
+        .args(["reproduce", "--plan", "--out"])
+        .arg(temp("default-plan"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let plan = String::from_utf8_lossy(&o.stdout);
+    let methods = amcbf_ddpg::Method::ALL.len();
+    for e in ["optimality", "stability", "feasibility"] {
+        let runs = plan
+            .lines()
+            .filter(|l| l.contains(&format!("runs/{e}/")))
+            .count();
+        assert_eq!(runs, methods * count(e), "{e}");
+        // Seeds 0 to count - 1, each once per method.
+        let key = format!("runs/{e}/amcbf/seed-");
+        let mut seeds: Vec<usize> = plan
+            .lines()
+            .filter_map(|l| {
+                let at = l.find(&key)? + key.len();
+                let digits: String = l[at..].chars().take_while(char::is_ascii_digit).collect();
+                digits.parse().ok()
+            })
+            .collect();
+        seeds.sort_unstable();
+        assert_eq!(seeds, (0..count(e)).collect::<Vec<_>>(), "{e}");
+    }
+}
