@@ -142,7 +142,11 @@ fn train_then_evaluate_then_report() {
     assert!(variants.contains_key("stability-moved") && variants.contains_key("stability-rotated"));
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
     assert!(md.contains("Generalisation"));
-    assert!(md.contains("adapts to unseen variants"));
+    // The adaptation sub-tests, one exploratory claim per variant.
+    assert!(
+        md.contains("stability.moved.beats_linear"),
+        "no adaptation claim"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
