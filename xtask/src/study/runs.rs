@@ -141,10 +141,13 @@ impl RunSpec {
                 file.display()
             );
         }
+        // A variant is one task: it inherits its base's family (`extends`), never draws from it.
+        let mut single = overrides.to_vec();
+        single.push("tasks.enabled=false".to_string());
         let mut variants = variant_files(file)?
             .into_iter()
             .map(|f| {
-                let scenario = Scenario::load_with_overrides(&f, overrides)
+                let scenario = Scenario::load_with_overrides(&f, &single)
                     .map_err(|e| anyhow::anyhow!("{e}"))?;
                 Ok(Variant {
                     name: stem(&f),
