@@ -73,15 +73,8 @@ impl Scenario {
             return Ok(base);
         }
         let one = |key: &str, message: String| ScenarioError::one(path, key, message);
-        let mut table = toml::Table::try_from(&base)
-            .map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
-        // `evaluation.seeds` is not serialized (it belongs to the study, not the run): put it
-        // back into the table so that the overrides see it, and may replace or unset it.
-        if let (Some(seeds), Some(toml::Value::Table(evaluation))) =
-            (base.evaluation.seeds, table.get_mut("evaluation"))
-        {
-            evaluation.insert("seeds".to_string(), toml::Value::Integer(seeds as i64));
-        }
+        let mut table =
+            table_of(&base).map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
         for o in overrides {
             let Some((key, raw)) = o.split_once('=') else {
                 return Err(one(o, "an override is key=value".into()));
@@ -184,13 +177,8 @@ impl Scenario {
         }
         // The base must stand as a scenario of its own; its problems are its file's.
         let base = Self::parse_in_chain(&base_text, &base_path, chain)?;
-        let mut merged = toml::Table::try_from(&base)
-            .map_err(|e| at(format!("cannot re-encode the base: {e}")))?;
-        if let (Some(seeds), Some(toml::Value::Table(evaluation))) =
-            (base.evaluation.seeds, merged.get_mut("evaluation"))
-        {
-            evaluation.insert("seeds".to_string(), toml::Value::Integer(seeds as i64));
-        }
+        let mut merged =
+            table_of(&base).map_err(|e| at(format!("cannot re-encode the base: {e}")))?;
         merge(&mut merged, table);
         let merged_text =
             toml::to_string(&merged).map_err(|e| at(format!("cannot encode: {e}")))?;
@@ -289,6 +277,19 @@ fn syntax(text: &str, file: &Path, e: &toml::de::Error) -> ScenarioError {
             location: e.span().map(|s| Location::at_offset(text, s.start)),
         }],
     }
+}
+
+/// `scenario` as a TOML table to change and parse again: its serialized form, with
+/// `evaluation.seeds` put back (it is not serialized, belonging to the study rather than the
+/// run), so that overrides and `extends` children see it and may replace or unset it.
+fn table_of(scenario: &Scenario) -> Result<toml::Table, toml::ser::Error> {
+    let mut table = toml::Table::try_from(scenario)?;
+    if let (Some(seeds), Some(toml::Value::Table(evaluation))) =
+        (scenario.evaluation.seeds, table.get_mut("evaluation"))
+    {
+        evaluation.insert("seeds".to_string(), toml::Value::Integer(seeds as i64));
+    }
+    Ok(table)
 }
 
 /// Merges `over` into `base`: tables key by key, every other value replaced.
