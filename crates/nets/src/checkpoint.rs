@@ -126,16 +126,27 @@ impl Checkpoint {
 /// Writes `bytes` to `path` so that an interruption never leaves a half-written file: to a
 /// hidden temporary file beside it, then a rename (atomic on one file system). Creates the
 /// parent folder. Used for every file the workspace writes (checkpoints, run folders, reports).
+///
+/// The temporary name holds the process id and a per-process counter, so two processes (or
+/// threads) writing the same file never share one; the last rename wins and each reader sees
+/// one whole file. On a failed write (a full disk) the temporary file is removed and `path` is
+/// left as it was.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
     let name = path
         .file_name()
         .map_or_else(|| "out".into(), |n| n.to_string_lossy());
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
+    let unique = NEXT.fetch_add(1, Ordering::Relaxed);
+    let tmp = path.with_file_name(format!(".{name}.{}.{unique}.tmp", std::process::id()));
+    let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 /// Writes a checkpoint of `params` to `path` atomically (see [`write_atomic`]).

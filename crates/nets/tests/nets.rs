@@ -2,8 +2,8 @@
 //! and checkpoints.
 
 use amcbf_nets::{
-    load_params, polyak_update, save_params, ActionLimits, Actor, Adam, Checkpoint, ClassK,
-    ClassKNet, Critic, Kappa, LinearClassK, MonotoneActivation, NetsError, Params,
+    load_params, polyak_update, save_params, write_atomic, ActionLimits, Actor, Adam, Checkpoint,
+    ClassK, ClassKNet, Critic, Kappa, LinearClassK, MonotoneActivation, NetsError, Params,
 };
 use amcbf_tape::{check_gradients, Mat, Tape};
 use proptest::prelude::*;
@@ -470,6 +470,28 @@ fn checkpoints_round_trip_bit_exactly_and_refuse_bad_files() {
         before.as_slice(),
         "a refused file changes nothing"
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn writers_of_one_file_at_once_all_succeed_and_leave_one_whole_file() {
+    let dir = std::env::temp_dir().join(format!("amcbf-nets-atomic-{}", std::process::id()));
+    let path = dir.join("shared.txt");
+    let texts: Vec<Vec<u8>> = (0..8u8).map(|i| vec![b'a' + i; 1 << 16]).collect();
+    std::thread::scope(|s| {
+        for text in &texts {
+            let path = &path;
+            s.spawn(move || {
+                for _ in 0..20 {
+                    write_atomic(path, text).expect("every writer succeeds");
+                }
+            });
+        }
+    });
+    let last = std::fs::read(&path).unwrap();
+    assert!(texts.contains(&last), "the file is one writer's whole text");
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
+    assert_eq!(left.len(), 1, "no temporary file is left: {left:?}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

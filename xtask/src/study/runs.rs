@@ -443,7 +443,7 @@ pub(crate) fn load(dir: &Path) -> anyhow::Result<Record> {
 }
 
 /// The files a run writes (removed before a run is redone).
-const RUN_FILES: [&str; 8] = [
+const RUN_FILES: [&str; 7] = [
     "run.json",
     "metrics.json",
     "returns.csv",
@@ -451,7 +451,6 @@ const RUN_FILES: [&str; 8] = [
     "eval_episodes.json",
     "variants.json",
     "checkpoint.json",
-    ".checkpoint.json.tmp",
 ];
 
 /// Does the run of `spec` in its folder, or reuses what is there: a complete folder with the
@@ -642,10 +641,20 @@ fn copy_twin(spec: &RunSpec, fp: &str, source: &RunSpec) -> anyhow::Result<(Reco
     ))
 }
 
-/// Removes the files of an earlier run from `dir` (nothing else).
+/// Removes the files of an earlier run from `dir`, and the temporary files an interrupted
+/// write left (`.<name>.<pid>.<n>.tmp`), nothing else.
 fn clear(dir: &Path) -> anyhow::Result<()> {
-    for f in RUN_FILES {
-        let p = dir.join(f);
+    let leftovers = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                n.ends_with(".tmp") && RUN_FILES.iter().any(|f| n.starts_with(&format!(".{f}.")))
+            })
+        });
+    for p in RUN_FILES.iter().map(|f| dir.join(f)).chain(leftovers) {
         if p.exists() {
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
         }
