@@ -169,7 +169,7 @@ enum Command {
         #[arg(long)]
         episodes: Option<usize>,
         /// Output folder (default: `results/train/<scenario>/<method>/seed-<seed>`); the run's
-        /// checkpoint is written there as checkpoint.json. A complete folder of the same
+        /// checkpoint is written there as checkpoint.safetensors. A complete folder of the same
         /// settings is kept; an interrupted one resumes from its checkpoint.
         #[arg(long)]
         out: Option<PathBuf>,

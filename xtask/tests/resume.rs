@@ -83,7 +83,7 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
     let t0 = Instant::now();
     loop {
         let midway = status(&second).as_deref() == Some("started")
-            && second.join("checkpoint.json").is_file();
+            && second.join("checkpoint.safetensors").is_file();
         if status(&first).as_deref() == Some("complete") && midway {
             break;
         }
@@ -242,4 +242,123 @@ fn two_reproduce_processes_into_one_folder_both_finish_with_one_summary() {
         std::fs::read(shared.join("summary.json")).unwrap(),
         std::fs::read(alone.join("summary.json")).unwrap()
     );
+}
+
+/// Copies the folder `from` to `to` (files and sub-folders).
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_tree(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+/// Every kind of bad checkpoint in a run that stopped midway: `reproduce` names the file and
+/// the fault, trains that run again from its start, and gives the summary of an uninterrupted
+/// study; a good checkpoint is resumed.
+#[test]
+fn a_bad_checkpoint_is_named_and_its_run_trained_again_to_the_same_summary() {
+    let args = ["--only", "optimality", "--seeds", "1", "--jobs", "1"];
+    let root = temp("bad-checkpoint");
+    let whole = root.join("whole");
+    let quick = |out: &Path| {
+        let o = xtask()
+            .args(["reproduce", "--quick"])
+            .args(args)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stderr),
+            String::from_utf8_lossy(&o.stdout)
+        );
+        assert!(o.status.success(), "reproduce failed: {text}");
+        text
+    };
+    quick(&whole);
+    let run = Path::new("runs/optimality/amcbf/seed-0");
+    let checkpoint = run.join("checkpoint.safetensors");
+    let good = std::fs::read(whole.join(&checkpoint)).unwrap();
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x04;
+    let other = std::fs::read(whole.join("runs/optimality/amcbf-h0/seed-0/checkpoint.safetensors"))
+        .unwrap();
+    let cases: [(&str, Option<Vec<u8>>, &str); 6] = [
+        (
+            "good",
+            Some(good.clone()),
+            "resumed from its checkpoint at episode",
+        ),
+        (
+            "truncated",
+            Some(good[..good.len() / 3].to_vec()),
+            "not a whole safetensors file",
+        ),
+        ("flipped", Some(flipped), "does not match the recorded"),
+        ("version", None, "format_version 7 (this build reads"),
+        (
+            "other-method",
+            Some(other),
+            "a checkpoint of run optimality/amcbf-h0/seed-0",
+        ),
+        (
+            "old-json",
+            None,
+            "is a JSON checkpoint of an earlier version",
+        ),
+    ];
+    for (name, bytes, expected) in cases {
+        let out = root.join(name);
+        copy_tree(&whole, &out);
+        // The run as it stands midway: its manifest says started.
+        let manifest = out.join(run).join("run.json");
+        let mut m: Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+        m["status"] = "started".into();
+        m["result"] = Value::Null;
+        std::fs::write(&manifest, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+        let file = out.join(&checkpoint);
+        match (name, bytes) {
+            (_, Some(b)) => std::fs::write(&file, b).unwrap(),
+            ("version", None) => {
+                let pattern = format!(r#"\"format_version\":{}"#, amcbf_ddpg::RUN_STATE_VERSION);
+                let at = good
+                    .windows(pattern.len())
+                    .position(|w| w == pattern.as_bytes())
+                    .unwrap();
+                let mut b = good.clone();
+                b[at + pattern.len() - 1] = b'7';
+                std::fs::write(&file, b).unwrap();
+            }
+            _ => {
+                std::fs::remove_file(&file).unwrap();
+                std::fs::write(file.with_extension("json"), br#"{"format_version":2}"#).unwrap();
+            }
+        }
+        let line = quick(&out);
+        assert!(line.contains(expected), "{name}: {line}");
+        if name != "good" {
+            assert!(
+                line.contains("optimality/amcbf/seed-0: redone, because"),
+                "{name}: {line}"
+            );
+        }
+        assert_eq!(
+            line.contains(" 1 resumed"),
+            name == "good",
+            "{name}: {line}"
+        );
+        assert_eq!(
+            std::fs::read(whole.join("summary.json")).unwrap(),
+            std::fs::read(out.join("summary.json")).unwrap(),
+            "{name}: summary.json differs from the uninterrupted study's"
+        );
+    }
+    std::fs::remove_dir_all(root).unwrap();
 }

@@ -1,15 +1,14 @@
 //! A minibatch stacked for the networks: states, tasks, applied actions and next states as
 //! columns, and the rewards and terminal flags.
 
-use amcbf_envs::{task_dim, GOAL_DIM, OBSTACLE_ROWS};
 use amcbf_tape::Mat;
 
-use crate::replay::Transition;
+use crate::replay::ReplayBuffer;
 
 /// A minibatch as the update needs it: states, tasks (goal and obstacles, see
 /// [`amcbf_envs::task_rows`]), applied actions and next states, stacked (`n x B`,
 /// `task_dim x B`, `m x B`, `n x B`), and the rewards and terminal flags.
-pub(crate) struct Minibatch {
+pub struct Minibatch {
     pub(crate) x: Mat<f64>,
     pub(crate) task: Mat<f64>,
     pub(crate) u: Mat<f64>,
@@ -18,25 +17,47 @@ pub(crate) struct Minibatch {
     pub(crate) done: Vec<bool>,
 }
 
+/// Which actions a minibatch's critics score.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scored {
+    /// The applied (filtered) actions `u_R`.
+    Applied,
+    /// The actor's proposals `u_RL` (for methods whose learner does not see the filter).
+    Proposed,
+}
+
 impl Minibatch {
-    /// The transitions `batch`, stacked, with the applied actions `u_R` (or, with `proposed`,
-    /// the actor's proposals `u_RL`) as the actions the critics score.
-    pub(crate) fn of(batch: &[&Transition], proposed: bool) -> Self {
-        let (x, task) = stack_states(batch, false);
+    /// The transitions at `indices` of `replay`, gathered straight from its arrays into the
+    /// minibatch's matrices, with the `scored` actions as those the critics score.
+    pub fn gather(replay: &ReplayBuffer, indices: &[usize], scored: Scored) -> Self {
+        let w = replay
+            .widths()
+            .expect("a minibatch from a non-empty buffer");
+        let c = replay.columns();
+        let stack = |values: &[f64], width: usize| {
+            let mut m = Mat::zeros(width, indices.len());
+            for (j, &i) in indices.iter().enumerate() {
+                m.col_as_slice_mut(j)
+                    .copy_from_slice(&values[i * width..(i + 1) * width]);
+            }
+            m
+        };
         Self {
-            x,
-            task,
-            u: if proposed {
-                Mat::from_fn(batch[0].u_rl.len(), batch.len(), |i, j| batch[j].u_rl[i])
-            } else {
-                stack_actions(batch)
+            x: stack(&c.x, w.state),
+            task: stack(&c.task, w.task),
+            u: match scored {
+                Scored::Applied => stack(&c.u_r, w.action),
+                Scored::Proposed => stack(&c.u_rl, w.action),
             },
-            x_next: Mat::from_fn(batch[0].x_next.len(), batch.len(), |i, j| {
-                batch[j].x_next[i]
-            }),
-            r: batch.iter().map(|t| t.r).collect(),
-            done: batch.iter().map(|t| t.done).collect(),
+            x_next: stack(&c.x_next, w.state),
+            r: indices.iter().map(|&i| c.r[i]).collect(),
+            done: indices.iter().map(|&i| c.done[i] == 1).collect(),
         }
+    }
+
+    /// Every transition of `replay`, in storage order (see [`Minibatch::gather`]).
+    pub fn all_of(replay: &ReplayBuffer, scored: Scored) -> Self {
+        Self::gather(replay, &(0..replay.len()).collect::<Vec<_>>(), scored)
     }
 
     /// The TD targets `r + gamma (1 - done) qmin` (`1 x B`), for the minimum `qmin` of the
@@ -47,32 +68,4 @@ impl Minibatch {
             reward_scale * self.r[j] + bootstrap
         })
     }
-}
-
-/// States (`n x B`) and tasks (`task_dim x B`: goal, then obstacles) of a minibatch: the states
-/// before the step, or after it with `next`.
-pub fn stack_states(batch: &[&Transition], next: bool) -> (Mat<f64>, Mat<f64>) {
-    let n = batch[0].x.len();
-    let x = Mat::from_fn(n, batch.len(), |i, j| {
-        if next {
-            batch[j].x_next[i]
-        } else {
-            batch[j].x[i]
-        }
-    });
-    let rows = task_dim(batch[0].obstacles.len() / OBSTACLE_ROWS);
-    let task = Mat::from_fn(rows, batch.len(), |i, j| {
-        let t = batch[j];
-        if i < GOAL_DIM {
-            t.goal[i]
-        } else {
-            t.obstacles[i - GOAL_DIM]
-        }
-    });
-    (x, task)
-}
-
-/// The applied actions (`m x B`) of a minibatch.
-pub(crate) fn stack_actions(batch: &[&Transition]) -> Mat<f64> {
-    Mat::from_fn(batch[0].u_r.len(), batch.len(), |i, j| batch[j].u_r[i])
 }

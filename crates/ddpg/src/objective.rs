@@ -22,8 +22,7 @@ use amcbf_envs::{
 use amcbf_nets::{Actor, Bound, Critic};
 use amcbf_tape::{Mat, MatRef, Tape, Var};
 
-use crate::batch::{stack_actions, stack_states, Minibatch};
-use crate::replay::Transition;
+use crate::batch::Minibatch;
 
 /// What the objectives need from the world: the environment's model (car, step, observation and
 /// reward), the safety filter and the batched QP layer.
@@ -187,10 +186,9 @@ pub fn td_targets(
     actor_t: &Actor,
     kappa_t: &Kappa,
     critics_t: &[&Critic],
-    batch: &[&Transition],
+    batch: &Minibatch,
     noise: Option<&Mat<f64>>,
 ) -> Mat<f64> {
-    let batch = Minibatch::of(batch, !world.filtered);
     let (o1, u_r) = target_action(
         tape,
         world,
@@ -264,20 +262,8 @@ pub(crate) fn fold_min(qmin: &mut [f64], q: MatRef<'_, f64>) {
 }
 
 /// Records the inputs of the critic loss: the observations (`obs x B`) and the applied actions
-/// (`3 x B`) of a minibatch, as constants shared by every critic.
-pub fn critic_inputs(tape: &mut Tape, world: &World<'_>, batch: &[&Transition]) -> (Var, Var) {
-    let (x, task) = stack_states(batch, false);
-    let u = stack_actions(batch);
-    critic_inputs_from(
-        tape,
-        world.env.features(),
-        x.as_ref(),
-        task.as_ref(),
-        u.as_ref(),
-    )
-}
-
-/// [`critic_inputs`] from the stacked states, tasks and applied actions.
+/// (`3 x B`) of a minibatch, from its stacked states, tasks and actions, as constants shared by
+/// every critic.
 pub(crate) fn critic_inputs_from(
     tape: &mut Tape,
     features: &Features,
@@ -291,19 +277,7 @@ pub(crate) fn critic_inputs_from(
 }
 
 /// Records the critic loss `mean((Q(o, u) - y)^2)` for critic variables `cv`, on the inputs of
-/// [`critic_inputs`] and the targets `y` (`1 x B`, a constant on the tape).
-pub fn critic_loss(
-    tape: &mut Tape,
-    critic: &Critic,
-    cv: &[Var],
-    (o, u): (Var, Var),
-    y: Var,
-) -> Var {
-    let q = critic.forward(tape, cv, o, u);
-    td_loss(tape, q, y)
-}
-
-/// `mean((q - y)^2)`: the rest of [`critic_loss`] once the critic's values `q` are recorded.
+/// `mean((q - y)^2)`, the critic loss, once the critic's values `q` are recorded.
 pub(crate) fn td_loss(tape: &mut Tape, q: Var, y: Var) -> Var {
     let e = tape.sub(q, y);
     let e2 = tape.square(e);

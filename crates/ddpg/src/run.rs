@@ -60,6 +60,18 @@ impl RunConfig {
         )
     }
 
+    /// The fingerprint of what the run trains: FNV-1a of its scenario (every setting, after
+    /// overrides), method and seed as JSON. A checkpoint records it, and resumes only a run with
+    /// the same one.
+    pub fn fingerprint(&self) -> String {
+        let v = serde_json::json!({
+            "scenario": self.scenario,
+            "method": self.method.name(),
+            "seed": self.seed,
+        });
+        amcbf_nets::Fnv1a::of(v.to_string().as_bytes())
+    }
+
     /// The gains of the run's fixed linear class-K functions: the scenario's
     /// `class_k.linear_gains` (`linear`, `shielded`, `nominal`), the slope bound (`linear-max`)
     /// or the tuned pick `class_k.tuned_gains` (`linear-tuned`); `None` for the methods that

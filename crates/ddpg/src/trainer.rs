@@ -129,11 +129,12 @@ impl Trainer {
         self
     }
 
-    pub(crate) fn checkpoint_now(&self) {
-        if let Some(path) = &self.checkpoint {
-            if let Err(e) = self.save_checkpoint(path) {
-                tracing::warn!(run = %self.cfg.name(), error = %e, "checkpoint not written");
-            }
+    /// Writes the checkpoint, when one is asked for. A failed write (a full disk) stops the run
+    /// with the error: the file is left as it was, so a rerun resumes from the checkpoint before.
+    pub(crate) fn checkpoint_now(&self) -> Result<(), TrainError> {
+        match &self.checkpoint {
+            Some(path) => self.save_checkpoint(path),
+            None => Ok(()),
         }
     }
 
@@ -177,10 +178,15 @@ impl Trainer {
         1_000_000_000 + self.cfg.stream_seed() * 1_000_000 + k as u64
     }
 
-    /// Trains `episodes` more episodes (or none for `nominal`), calling `progress` after each.
-    pub fn train(&mut self, episodes: usize, progress: &mut dyn FnMut(&Progress)) {
+    /// Trains `episodes` more episodes (or none for `nominal`), calling `progress` after each;
+    /// stops at a checkpoint that cannot be written (see [`Trainer::with_checkpoints`]).
+    pub fn train(
+        &mut self,
+        episodes: usize,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<(), TrainError> {
         if self.cfg.method == Method::Nominal {
-            return;
+            return Ok(());
         }
         let end = self.episode + episodes;
         while self.episode < end {
@@ -211,7 +217,7 @@ impl Trainer {
             }
             let every = self.cfg.scenario.training.checkpoint_every;
             if every > 0 && self.episode.is_multiple_of(every) && self.episode < end {
-                self.checkpoint_now();
+                self.checkpoint_now()?;
             }
             progress(&Progress {
                 done: self.episode,
@@ -219,6 +225,7 @@ impl Trainer {
                 last: log,
             });
         }
+        Ok(())
     }
 
     /// One episode of Algorithm 1.
@@ -320,16 +327,17 @@ impl Trainer {
         })
     }
 
-    /// Trains the scenario's episodes (or `episodes`) and evaluates.
+    /// Trains the scenario's episodes (or `episodes`), writes the final checkpoint (when asked
+    /// for) and evaluates; an error when a checkpoint cannot be written.
     pub fn run(
         &mut self,
         episodes: Option<usize>,
         progress: &mut dyn FnMut(&Progress),
-    ) -> RunOutput {
+    ) -> Result<RunOutput, TrainError> {
         let total = episodes.unwrap_or(self.cfg.scenario.training.episodes);
-        self.train(total.saturating_sub(self.episode), progress);
-        self.checkpoint_now();
-        self.output()
+        self.train(total.saturating_sub(self.episode), progress)?;
+        self.checkpoint_now()?;
+        Ok(self.output())
     }
 
     /// The evaluation and the logs of the run so far.

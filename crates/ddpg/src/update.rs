@@ -3,7 +3,7 @@
 //! then every `policy_delay` updates the actor and the class-K functions through `J_H`, then
 //! Polyak.
 
-use crate::batch::Minibatch;
+use crate::batch::{Minibatch, Scored};
 use crate::objective::World;
 use crate::timing::{Phase, UpdateTimes};
 use crate::trainer::Trainer;
@@ -23,8 +23,13 @@ impl Trainer {
         // Sample a minibatch; y = r + gamma (1 - done) min_i Q'_i(s', filter(mu'(s') + eps, kappa')).
         let (batch, y) = {
             let _phase = clock.phase(Phase::Targets);
-            let sample = self.replay.sample(t.batch_size, &mut self.rng);
-            let batch = Minibatch::of(&sample, !world.filtered);
+            let sample = self.replay.sample_indices(t.batch_size, &mut self.rng);
+            let scored = if world.filtered {
+                Scored::Applied
+            } else {
+                Scored::Proposed
+            };
+            let batch = Minibatch::gather(&self.replay, &sample, scored);
             let smoothing = (t.target_noise, t.target_noise_clip);
             let eps = self
                 .policy

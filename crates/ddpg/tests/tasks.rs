@@ -5,7 +5,9 @@
 
 use std::path::Path;
 
-use amcbf_ddpg::{multi_step_objective, td_targets, Transition, World};
+use amcbf_ddpg::{
+    multi_step_objective, td_targets, Minibatch, ReplayBuffer, Scored, Transition, World,
+};
 use amcbf_envs::{observe_on_tape, ClassKInit, Env, Kappa, Obstacle, SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, Bound, Critic};
 use amcbf_tape::{Mat, Tape};
@@ -149,19 +151,20 @@ fn pass(s: &Scenario, n: &Nets, x: &Mat<f64>, task: &Mat<f64>) -> Pass {
 
     // Transitions from these states: the next state is the state itself (what matters is that
     // both passes see the same one), with each column's task.
-    let transitions: Vec<Transition> = (0..x.ncols())
-        .map(|c| Transition {
-            x: (0..x.nrows()).map(|i| x[(i, c)]).collect(),
-            goal: (0..3).map(|i| task[(i, c)]).collect(),
-            obstacles: (3..task.nrows()).map(|i| task[(i, c)]).collect(),
-            u_rl: vec![0.1, 0.0, 0.0],
-            u_r: vec![0.1, 0.0, 0.0],
-            r: -1.0,
-            x_next: (0..x.nrows()).map(|i| x[(i, c)]).collect(),
-            done: false,
-        })
-        .collect();
-    let refs: Vec<&Transition> = transitions.iter().collect();
+    let mut replay = ReplayBuffer::new(x.ncols());
+    for t in (0..x.ncols()).map(|c| Transition {
+        x: (0..x.nrows()).map(|i| x[(i, c)]).collect(),
+        goal: (0..3).map(|i| task[(i, c)]).collect(),
+        obstacles: (3..task.nrows()).map(|i| task[(i, c)]).collect(),
+        u_rl: vec![0.1, 0.0, 0.0],
+        u_r: vec![0.1, 0.0, 0.0],
+        r: -1.0,
+        x_next: (0..x.nrows()).map(|i| x[(i, c)]).collect(),
+        done: false,
+    }) {
+        replay.push(t);
+    }
+    let batch = Minibatch::all_of(&replay, Scored::Applied);
     let mut t = Tape::new();
     let targets = td_targets(
         &mut t,
@@ -169,7 +172,7 @@ fn pass(s: &Scenario, n: &Nets, x: &Mat<f64>, task: &Mat<f64>) -> Pass {
         &n.actor,
         &n.kappa,
         &[&n.critic],
-        &refs,
+        &batch,
         None,
     );
     Pass {

@@ -6,6 +6,7 @@ use std::path::Path;
 use amcbf_ddpg::{Method, RunConfig, Trainer, Transition};
 use amcbf_envs::Scenario;
 use amcbf_nets::Params;
+use rand::{Rng, SeedableRng};
 
 fn tiny(name: &str) -> Scenario {
     let mut s = Scenario::load(
@@ -34,7 +35,7 @@ fn a_short_run_improves_the_evaluation_return() {
     let s = tiny("optimality");
     let mut t = trainer(&s, Method::Amcbf, 1);
     let before = t.evaluate().0.mean_return;
-    let out = t.run(Some(12), &mut |_| {});
+    let out = t.run(Some(12), &mut |_| {}).unwrap();
     let after = out.eval.mean_return;
     eprintln!(
         "untrained return {before:.1}, after 12 episodes {after:.1} ({} updates)",
@@ -56,7 +57,7 @@ fn same_seed_gives_identical_results() {
     let initial = serde_json::to_string(&trainer(&s, Method::Amcbf, 3).params_json()).unwrap();
     let run = || {
         let mut t = trainer(&s, Method::Amcbf, 3);
-        let out = t.run(Some(2), &mut |_| {});
+        let out = t.run(Some(2), &mut |_| {}).unwrap();
         assert!(out.updates >= 20, "{} updates", out.updates);
         (
             serde_json::to_string(&t.params_json()).unwrap(),
@@ -75,12 +76,12 @@ fn same_seed_gives_identical_results() {
 fn a_resumed_run_ends_identical_to_the_uninterrupted_one() {
     let s = tiny("optimality");
     let mut straight = trainer(&s, Method::Amcbf, 5);
-    straight.train(6, &mut |_| {});
+    straight.train(6, &mut |_| {}).unwrap();
     let dir = std::env::temp_dir().join(format!("amcbf-ddpg-resume-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let ck = dir.join("run.json");
     let mut first = trainer(&s, Method::Amcbf, 5);
-    first.train(3, &mut |_| {});
+    first.train(3, &mut |_| {}).unwrap();
     first.save_checkpoint(&ck).unwrap();
     drop(first);
     let mut resumed = Trainer::resume(
@@ -93,7 +94,7 @@ fn a_resumed_run_ends_identical_to_the_uninterrupted_one() {
     )
     .unwrap();
     assert_eq!(resumed.episodes_done(), 3);
-    resumed.train(3, &mut |_| {});
+    resumed.train(3, &mut |_| {}).unwrap();
     assert_eq!(
         serde_json::to_string(&resumed.params_json()).unwrap(),
         serde_json::to_string(&straight.params_json()).unwrap()
@@ -121,18 +122,20 @@ fn checkpoints_are_written_during_training_and_resume_exactly() {
     s.training.checkpoint_every = 2;
     let dir = std::env::temp_dir().join(format!("amcbf-ddpg-every-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let ck = dir.join("checkpoint.json");
+    let ck = dir.join("checkpoint.safetensors");
     let mut written = Vec::new();
     let mut killed = trainer(&s, Method::Amcbf, 8).with_checkpoints(ck.clone());
-    killed.train(5, &mut |p| {
-        if ck.is_file() {
-            written.push(p.done);
-        }
-        let _ = std::fs::remove_file(&ck);
-    });
+    killed
+        .train(5, &mut |p| {
+            if ck.is_file() {
+                written.push(p.done);
+            }
+            let _ = std::fs::remove_file(&ck);
+        })
+        .unwrap();
     assert_eq!(written, [2, 4], "checkpoints seen after these episodes");
     let mut killed = trainer(&s, Method::Amcbf, 8).with_checkpoints(ck.clone());
-    killed.train(5, &mut |_| {});
+    killed.train(5, &mut |_| {}).unwrap();
     drop(killed);
     let cfg = RunConfig {
         scenario: s.clone(),
@@ -141,9 +144,9 @@ fn checkpoints_are_written_during_training_and_resume_exactly() {
     };
     let mut resumed = Trainer::resume(cfg, &ck).unwrap();
     assert_eq!(resumed.episodes_done(), 4);
-    resumed.train(2, &mut |_| {});
+    resumed.train(2, &mut |_| {}).unwrap();
     let mut straight = trainer(&s, Method::Amcbf, 8);
-    straight.train(6, &mut |_| {});
+    straight.train(6, &mut |_| {}).unwrap();
     assert!(straight.output().updates > 100);
     assert_eq!(
         serde_json::to_string(&resumed.params_json()).unwrap(),
@@ -158,7 +161,7 @@ fn linear_leaves_the_class_k_unchanged() {
     let s = tiny("optimality");
     let mut t = trainer(&s, Method::Linear, 2);
     let before = t.kappa().clone();
-    let out = t.run(Some(4), &mut |_| {});
+    let out = t.run(Some(4), &mut |_| {}).unwrap();
     assert!(out.updates > 0);
     assert_eq!(t.kappa(), &before);
     assert_eq!(t.kappa(), &s.linear_class_k().unwrap());
@@ -168,7 +171,7 @@ fn linear_leaves_the_class_k_unchanged() {
 fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
     let s = tiny("optimality");
     let mut t = trainer(&s, Method::Amcbf, 4);
-    t.train(1, &mut |_| {});
+    t.train(1, &mut |_| {}).unwrap();
     let poisoned = Transition {
         x: vec![0.0; 3],
         goal: vec![2.0, 2.0, 0.7],
@@ -237,7 +240,7 @@ fn a_short_linear_run_reaches_the_goal_on_a_small_scenario() {
     for seed in [8, 9] {
         let mut t = trainer(&s, Method::Linear, seed);
         let before = t.evaluate().0;
-        let out = t.run(Some(60), &mut |_| {});
+        let out = t.run(Some(60), &mut |_| {}).unwrap();
         eprintln!(
             "seed {seed}: success {:.2} -> {:.2}, final distance {:.2} -> {:.2} ({} updates)",
             before.success_rate,
@@ -263,7 +266,7 @@ fn a_trained_class_k_keeps_one_filtered_step_safe() {
     let s = tiny("optimality");
     let mut t = trainer(&s, Method::Amcbf, 8);
     let initial = t.kappa().clone();
-    t.run(Some(8), &mut |_| {});
+    t.run(Some(8), &mut |_| {}).unwrap();
     let kappa = t.kappa().clone();
     assert_ne!(kappa, initial, "training should move the class-K functions");
     let mut env = Env::new(&s);
@@ -324,7 +327,7 @@ fn more_obstacles_than_the_fast_path_takes_train_through_the_clarabel_fallback()
     let text = toml::to_string(&s).unwrap();
     let s = Scenario::parse(&text, Path::new("nine-obstacles.toml")).expect("no obstacle cap");
     let mut t = trainer(&s, Method::Amcbf, 5);
-    let out = t.run(Some(2), &mut |_| {});
+    let out = t.run(Some(2), &mut |_| {}).unwrap();
     assert!(out.updates > 0, "{} updates", out.updates);
     assert_eq!(out.skipped_updates, 0);
     assert_eq!(out.eval.collision_rate, 0.0);
@@ -415,7 +418,7 @@ fn a_shielded_run_trains_with_the_filter_in_the_environment() {
     let s = tiny("optimality");
     let run = |method| {
         let mut t = trainer(&s, method, 4);
-        let out = t.run(Some(3), &mut |_| {});
+        let out = t.run(Some(3), &mut |_| {}).unwrap();
         assert!(out.updates > 100, "{method:?}: {} updates", out.updates);
         (t.actor().params().to_vec(), t.kappa().clone())
     };
@@ -442,7 +445,7 @@ fn f32_products_change_the_learner_deterministically() {
         let mut t = trainer(&s, Method::Linear, 2);
         // A few updates: enough to move the weights, few enough that the rounding has not yet
         // sent the two runs apart.
-        t.train(1, &mut |_| {});
+        t.train(1, &mut |_| {}).unwrap();
         for _ in 0..5 {
             t.update();
         }
@@ -492,7 +495,7 @@ fn the_contextual_gate_learns_deterministically_and_resumes_exactly() {
         let gate = |t: &Trainer| t.kappa().gate().expect("a gate").params().to_vec();
         let gate0 = gate(&start);
         let mut straight = trainer(&s, Method::AmcbfCtx, 7);
-        straight.train(4, &mut |_| {});
+        straight.train(4, &mut |_| {}).unwrap();
         assert!(
             straight.output().updates > 50,
             "{name}: {}",
@@ -501,7 +504,7 @@ fn the_contextual_gate_learns_deterministically_and_resumes_exactly() {
         assert_ne!(gate(&straight), gate0, "{name}: the gate did not move");
         let ck = dir.join(format!("{name}.json"));
         let mut first = trainer(&s, Method::AmcbfCtx, 7);
-        first.train(2, &mut |_| {});
+        first.train(2, &mut |_| {}).unwrap();
         first.save_checkpoint(&ck).unwrap();
         drop(first);
         let cfg = RunConfig {
@@ -510,7 +513,7 @@ fn the_contextual_gate_learns_deterministically_and_resumes_exactly() {
             seed: 7,
         };
         let mut resumed = Trainer::resume(cfg, &ck).unwrap();
-        resumed.train(2, &mut |_| {});
+        resumed.train(2, &mut |_| {}).unwrap();
         assert_eq!(
             serde_json::to_string(&resumed.params_json()).unwrap(),
             serde_json::to_string(&straight.params_json()).unwrap(),
@@ -541,7 +544,10 @@ fn the_curve_evaluates_few_episodes_early_and_all_in_its_last_checkpoints() {
         trainer(&s, Method::Linear, 5),
         trainer(&few, Method::Linear, 5),
     );
-    let (full, short) = (a.run(Some(6), &mut |_| {}), b.run(Some(6), &mut |_| {}));
+    let (full, short) = (
+        a.run(Some(6), &mut |_| {}).unwrap(),
+        b.run(Some(6), &mut |_| {}).unwrap(),
+    );
     assert!(short.updates > 100, "{} updates", short.updates);
     let counts: Vec<usize> = short.curve.iter().map(|p| p.episodes).collect();
     assert_eq!(counts, [2, 2, 2, 4, 4, 4]);
@@ -557,7 +563,7 @@ fn the_curve_evaluates_few_episodes_early_and_all_in_its_last_checkpoints() {
     );
     // The last early point is the first two episodes of the policy after episode 3.
     let mut c = trainer(&s, Method::Linear, 5);
-    c.train(3, &mut |_| {});
+    c.train(3, &mut |_| {}).unwrap();
     assert_eq!(c.evaluate_first(2).0, short.curve[2].eval);
 }
 
@@ -584,4 +590,120 @@ fn a_scenario_out_of_range_is_refused_naming_its_setting_not_a_panic() {
         .unwrap_or_else(|| panic!("{what}: accepted"));
         assert!(err.to_string().contains(what), "{what}: {err}");
     }
+}
+
+/// The error of resuming `cfg` from the file `bytes` (written to `path`), as text.
+fn refusal(cfg: &RunConfig, path: &Path, bytes: &[u8]) -> String {
+    std::fs::write(path, bytes).unwrap();
+    match Trainer::resume(cfg.clone(), path) {
+        Ok(_) => panic!("a bad checkpoint was resumed"),
+        Err(e) => e.to_string(),
+    }
+}
+
+/// Every way a checkpoint can be bad is refused with the file and what is wrong: truncated, a
+/// byte flipped in the header or the tensors, an unknown format version, another run's or other
+/// settings', an old JSON checkpoint, and any single flipped byte at all. The good file resumes.
+#[test]
+fn a_bad_checkpoint_is_refused_naming_the_file_and_the_fault() {
+    let s = tiny("optimality");
+    let cfg = RunConfig {
+        scenario: s.clone(),
+        method: Method::Amcbf,
+        seed: 3,
+    };
+    let dir = std::env::temp_dir().join(format!("amcbf-ddpg-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let good_path = dir.join("good.safetensors");
+    let mut t = Trainer::new(cfg.clone()).unwrap();
+    t.train(3, &mut |_| {}).unwrap();
+    assert!(
+        t.output().updates > 0,
+        "the optimisers have moments to check"
+    );
+    t.save_checkpoint(&good_path).unwrap();
+    let good = std::fs::read(&good_path).unwrap();
+    let path = dir.join("bad.safetensors");
+    let named = |m: &str| assert!(m.contains("bad.safetensors"), "no file named: {m}");
+
+    let m = refusal(&cfg, &path, &good[..good.len() / 2]);
+    named(&m);
+    assert!(m.contains("not a whole safetensors file"), "{m}");
+    let m = refusal(&cfg, &path, &[]);
+    assert!(m.contains("not a whole safetensors file"), "{m}");
+
+    // A digit of the episode count in the header, and a byte in the middle of the tensors.
+    let find = |pattern: &[u8]| good.windows(pattern.len()).position(|w| w == pattern);
+    let at = find(br#"\"episode\":3"#).expect("the header's episode") + 12;
+    let mut flipped = good.clone();
+    flipped[at] = b'2';
+    let m = refusal(&cfg, &path, &flipped);
+    assert!(m.contains("checksum"), "{m}");
+    let header_end = 8 + u64::from_le_bytes(good[..8].try_into().unwrap()) as usize;
+    let mut flipped = good.clone();
+    flipped[(header_end + good.len()) / 2] ^= 0x10;
+    let m = refusal(&cfg, &path, &flipped);
+    named(&m);
+    assert!(
+        m.contains("checksum") && m.contains("changed or damaged"),
+        "{m}"
+    );
+
+    let version = format!(r#"\"format_version\":{}"#, amcbf_ddpg::RUN_STATE_VERSION);
+    let at = find(version.as_bytes()).expect("the header's version") + version.len() - 1;
+    let mut other = good.clone();
+    other[at] = b'9';
+    let m = refusal(&cfg, &path, &other);
+    assert!(
+        m.contains("format_version 9")
+            && m.contains(&format!("reads {}", amcbf_ddpg::RUN_STATE_VERSION)),
+        "{m}"
+    );
+
+    let m = refusal(
+        &cfg,
+        &path,
+        br#"{"format_version":2,"name":"optimality/amcbf/seed-3"}"#,
+    );
+    assert!(m.contains("JSON checkpoint of an earlier version"), "{m}");
+
+    // Another method, seed or setting: the same file, refused for the run it is given to.
+    for other in [
+        RunConfig {
+            method: Method::AmcbfH0,
+            ..cfg.clone()
+        },
+        RunConfig {
+            seed: 4,
+            ..cfg.clone()
+        },
+        RunConfig {
+            scenario: {
+                let mut s = s.clone();
+                s.training.gamma = 0.95;
+                s
+            },
+            ..cfg.clone()
+        },
+    ] {
+        let m = refusal(&other, &path, &good);
+        assert!(
+            m.contains("a checkpoint of run optimality/amcbf/seed-3"),
+            "{m}"
+        );
+    }
+
+    // Any one flipped byte anywhere: refused, never a panic, never a resume.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for _ in 0..200 {
+        let mut flipped = good.clone();
+        let i = rng.random_range(0..flipped.len());
+        flipped[i] ^= 1 << rng.random_range(0..8);
+        let m = refusal(&cfg, &path, &flipped);
+        named(&m);
+    }
+
+    let resumed = Trainer::resume(cfg, &good_path).unwrap();
+    assert_eq!(resumed.episodes_done(), 3);
+    std::fs::remove_dir_all(&dir).unwrap();
 }

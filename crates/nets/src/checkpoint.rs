@@ -172,3 +172,36 @@ pub fn load_params(path: &Path, kind: &str, params: &mut [Mat<f64>]) -> Result<(
     })?;
     ck.restore(path, kind, params)
 }
+
+/// The 64-bit FNV-1a hash (Fowler, Noll, Vo): `h = (h ^ byte) * 0x100000001b3` from
+/// `h = 0xcbf29ce484222325`, fed in pieces. A stable fingerprint of settings and a check of a
+/// file's integrity against accidents (a flipped byte, a truncated copy), not against forgery.
+#[derive(Clone, Copy, Debug)]
+pub struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv1a {
+    /// Hashes `bytes` on.
+    pub fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+
+    /// The hash so far, as 16 hexadecimal digits.
+    pub fn hex(&self) -> String {
+        format!("{:016x}", self.0)
+    }
+
+    /// The hash of `bytes` alone, as 16 hexadecimal digits.
+    pub fn of(bytes: &[u8]) -> String {
+        let mut h = Self::default();
+        h.write(bytes);
+        h.hex()
+    }
+}

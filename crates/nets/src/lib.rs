@@ -40,7 +40,7 @@ mod params;
 mod tensor;
 
 pub use actor::{ActionLimits, Actor, Critic, OBS_CLIP};
-pub use checkpoint::{load_params, save_params, write_atomic, Checkpoint, FORMAT_VERSION};
+pub use checkpoint::{load_params, save_params, write_atomic, Checkpoint, Fnv1a, FORMAT_VERSION};
 pub use class_k::{ClassK, ClassKNet, LinearClassK, MonotoneActivation};
 pub use context::ContextGate;
 pub use discrete::DiscreteClassK;

@@ -47,6 +47,58 @@ impl Adam {
         self.t
     }
 
+    /// The first and second moments, one tensor per parameter (empty before the first step).
+    pub fn moments(&self) -> (&[Tensor], &[Tensor]) {
+        (&self.m, &self.v)
+    }
+
+    /// This optimiser with `steps` taken and the moments `m`, `v` (as [`Adam::moments`] gave
+    /// them, for a resume), checked against the parameters' shapes `shapes` (rows, columns):
+    /// both empty with no step taken, or one finite tensor per parameter of its shape. The
+    /// error names the first tensor that does not fit.
+    pub fn with_moments(
+        mut self,
+        steps: u64,
+        (m, v): (Vec<Tensor>, Vec<Tensor>),
+        shapes: &[(usize, usize)],
+    ) -> Result<Self, String> {
+        if m.is_empty() && v.is_empty() {
+            if steps > 0 {
+                return Err(format!("{steps} steps taken but no moments"));
+            }
+        } else {
+            for (name, moments) in [("m", &m), ("v", &v)] {
+                if moments.len() != shapes.len() {
+                    return Err(format!(
+                        "{} {name} tensors for {} parameters",
+                        moments.len(),
+                        shapes.len()
+                    ));
+                }
+                for (k, (t, &(rows, cols))) in moments.iter().zip(shapes).enumerate() {
+                    if (t.rows, t.cols) != (rows, cols) || t.data.len() != rows * cols {
+                        return Err(format!(
+                            "{name}[{k}] is {}x{} with {} entries, the parameter is {rows}x{cols}",
+                            t.rows,
+                            t.cols,
+                            t.data.len()
+                        ));
+                    }
+                    if let Some(e) = t.data.iter().position(|x| !x.is_finite()) {
+                        return Err(format!("{name}[{k}] holds a non-finite value at entry {e}"));
+                    }
+                }
+            }
+            if let Some(e) = v.iter().flat_map(|t| &t.data).position(|x| *x < 0.0) {
+                return Err(format!("a second moment is negative (entry {e} of v)"));
+            }
+        }
+        self.t = steps;
+        self.m = m;
+        self.v = v;
+        Ok(self)
+    }
+
     /// One descent step `params -= lr * m_hat / (sqrt(v_hat) + eps)` for `grads = dL/dparams`.
     ///
     /// # Panics

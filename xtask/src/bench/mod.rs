@@ -249,7 +249,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         // Fill the replay buffer without updating, then time whole policy cycles (the critics
         // update every call, the policy every `policy_delay` calls), per update.
         let mut t = trainer(s, method, usize::MAX / 2)?;
-        t.train(2, &mut |_| {});
+        t.train(2, &mut |_| {}).unwrap();
         let cycle = s.training.policy_delay;
         b.row_per(name, cycle, || {
             for _ in 0..cycle {
@@ -285,7 +285,7 @@ fn trained_in_rows(b: &mut Bench) -> anyhow::Result<()> {
             }
             let s = scenario_f64(experiment)?;
             let mut t = trainer(&s, method, s.training.warmup_steps)?;
-            t.train(if b.quick { 8 } else { 30 }, &mut |_| {});
+            t.train(if b.quick { 8 } else { 30 }, &mut |_| {}).unwrap();
             let cycle = s.training.policy_delay;
             b.row_per(&name, cycle, || {
                 for _ in 0..cycle {
@@ -365,13 +365,13 @@ fn product_floor(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
 /// warm-up of whole episodes: the median over several episodes.
 fn throughput(b: &mut Bench, s: &Scenario, method: Method, name: &str) -> anyhow::Result<()> {
     let mut t = trainer(s, method, 64)?;
-    t.train(1, &mut |_| {});
+    t.train(1, &mut |_| {}).unwrap();
     let episodes = if b.quick { 2 } else { 5 };
     let per_step: Vec<f64> = (0..episodes)
         .map(|_| {
             let t0 = Instant::now();
             let mut steps = 0;
-            t.train(1, &mut |p| steps += p.last.steps);
+            t.train(1, &mut |p| steps += p.last.steps).unwrap();
             t0.elapsed().as_secs_f64() * 1e6 / steps.max(1) as f64
         })
         .collect();

@@ -415,7 +415,13 @@ pub(crate) fn collect(roots: &[PathBuf]) -> anyhow::Result<Vec<Record>> {
             entries.sort();
             let run_like = entries.iter().any(|p| {
                 p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
-                    ["run.json", "returns.csv", "params.json", "checkpoint.json"].contains(&n)
+                    [
+                        "run.json",
+                        "returns.csv",
+                        "params.json",
+                        "checkpoint.safetensors",
+                    ]
+                    .contains(&n)
                 })
             });
             if run_like {

@@ -4,7 +4,7 @@
 //! A run folder holds `run.json` (the manifest: what the run was made from, its fingerprint, its
 //! status and, once complete, its results), `metrics.json`, `returns.csv`, `params.json`,
 //! `eval_episodes.json`, `variants.json` (its evaluation on the experiment's variant scenarios)
-//! and, for learners, `checkpoint.json` (not for a run copied from its twin, see
+//! and, for learners, `checkpoint.safetensors` (not for a run copied from its twin, see
 //! [`RunSpec::twin_key`]: that one is complete). `run.json` is written first with status `started` and
 //! last with status `complete`, so a folder whose manifest says `complete` has every file.
 //! Everything `reproduce` and `report` summarise is read back from these folders, so a summary
@@ -27,12 +27,7 @@ const RUN_FORMAT: u32 = 1;
 /// FNV-1a, 64 bits: a stable fingerprint of settings (not a cryptographic hash; it guards
 /// against stale folders, not against forgery).
 pub(crate) fn fnv1a(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    amcbf_nets::Fnv1a::of(bytes)
 }
 
 /// The budgets of `--quick` as scenario overrides (so that they are recorded, fingerprinted and
@@ -443,15 +438,19 @@ pub(crate) fn load(dir: &Path) -> anyhow::Result<Record> {
 }
 
 /// The files a run writes (removed before a run is redone).
-const RUN_FILES: [&str; 7] = [
+const RUN_FILES: [&str; 8] = [
     "run.json",
     "metrics.json",
     "returns.csv",
     "params.json",
     "eval_episodes.json",
     "variants.json",
-    "checkpoint.json",
+    "checkpoint.safetensors",
+    LEGACY_CHECKPOINT,
 ];
+
+/// The JSON checkpoint of builds before safetensors: never resumed, the run is trained again.
+const LEGACY_CHECKPOINT: &str = "checkpoint.json";
 
 /// Does the run of `spec` in its folder, or reuses what is there: a complete folder with the
 /// same fingerprint is kept, an interrupted one resumes from its checkpoint, anything else is
@@ -523,7 +522,7 @@ fn execute_locked(
 ) -> anyhow::Result<(Record, Outcome)> {
     let dir = &spec.dir;
     let fp = spec.fingerprint();
-    let checkpoint = dir.join("checkpoint.json");
+    let checkpoint = dir.join("checkpoint.safetensors");
     let mut resume = None;
     let why = if fresh {
         None
@@ -538,6 +537,10 @@ fn execute_locked(
                 resume = Some(checkpoint.clone());
                 None
             }
+            Ok(Some(_)) if dir.join(LEGACY_CHECKPOINT).is_file() => Some(format!(
+                "its {} is a JSON checkpoint of an earlier version, which this build does not resume",
+                dir.join(LEGACY_CHECKPOINT).display()
+            )),
             Ok(Some(_)) => Some("it stopped before its first checkpoint".to_string()),
             Ok(None) if dir.join("metrics.json").exists() => Some("it has no run.json".to_string()),
             Ok(None) => None,

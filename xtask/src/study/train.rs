@@ -59,7 +59,7 @@ pub(crate) fn train(
     if let Some(path) = &ck.path {
         trainer = trainer.with_checkpoints(path.clone());
     }
-    let output = trainer.run(None, progress);
+    let output = trainer.run(None, progress)?;
     let z = crate::workspace::class_k_grid();
     let class_k_samples = (0..trainer.kappa().len())
         .map(|i| trainer.kappa().get(i).values(&z))
