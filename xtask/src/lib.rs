@@ -265,6 +265,26 @@ enum Command {
         #[arg(long, default_value = "results/seeds")]
         out: PathBuf,
     },
+    /// Fuzzes the inputs users and files give the crates (scenario files, checkpoints,
+    /// params.json, QP problems) with AFL++ (needs `cargo install cargo-afl`), each harness from
+    /// its corpus in fuzz/corpus/; crashes are kept in fuzz/regressions/ and fail the command.
+    Fuzz {
+        /// Minutes per harness.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Only this harness (scenario, checkpoint, params, qp).
+        #[arg(long)]
+        only: Option<String>,
+        /// Harnesses fuzzed at once (default: the machine's cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Write the seed corpora into fuzz/corpus/ instead (after a format changes).
+        #[arg(long)]
+        write_corpus: bool,
+        /// Folder of the record (record.md).
+        #[arg(long, default_value = "results/fuzz")]
+        out: PathBuf,
+    },
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench {
         /// Fewer repetitions, for a quick look.
@@ -570,6 +590,22 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
                 },
                 from.as_deref(),
             )?;
+            Ok(true)
+        }
+        Command::Fuzz {
+            minutes,
+            only,
+            jobs,
+            write_corpus,
+            out,
+        } => {
+            commands::fuzz::run(&commands::fuzz::Options {
+                minutes,
+                only,
+                jobs: jobs_or_cores(jobs),
+                write_corpus,
+                out,
+            })?;
             Ok(true)
         }
         Command::Bench { quick, json, only } => {

@@ -4,6 +4,7 @@
 pub(crate) mod ablations;
 pub(crate) mod budgets;
 pub(crate) mod check_scenario;
+pub(crate) mod fuzz;
 pub(crate) mod reproduce;
 pub(crate) mod seeds;
 pub(crate) mod train;
