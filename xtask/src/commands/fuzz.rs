@@ -126,6 +126,8 @@ fn fuzz_one(name: &str, corpus: &Path, target: &Path, minutes: f64) -> anyhow::R
     if out.exists() {
         std::fs::remove_dir_all(&out).with_context(|| format!("clearing {}", out.display()))?;
     }
+    std::fs::create_dir_all(target.join("out"))
+        .with_context(|| format!("creating {}", target.join("out").display()))?;
     let seconds = (minutes * 60.0).round().max(1.0) as u64;
     let t0 = Instant::now();
     let o = Command::new("cargo")
