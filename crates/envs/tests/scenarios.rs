@@ -145,12 +145,30 @@ fn overrides_apply_and_are_validated_like_the_file() {
         ("filter.margin=-1.0", "filter.margin"),
         ("evaluation.seeds=0", "evaluation.seeds"),
         ("training.buffer_capacity=1000000000000", "at most 10000000"),
+        ("training.episodes=100000000000", "at most 10000000"),
+        ("training.hidden=[4096, 4096, 4096]", "33554432 weights"),
+        (
+            "training.hidden=[8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8, 8]",
+            "at most 16 layers",
+        ),
         ("evaluation.seeds=100000", "evaluation.seeds"),
     ] {
         let err = set(&[bad]).expect_err(bad).to_string();
         assert!(err.contains(names), "{bad}: {err}");
         assert!(err.contains("optimality.toml"), "{bad}: {err}");
     }
+    // A batch, network and horizon each allowed, but together more memory than an update may
+    // take: refused with the number and the limit.
+    let big = [
+        "training.batch_size=4096",
+        "training.horizon=50",
+        "training.hidden=[1024, 1024]",
+    ];
+    let err = set(&big).expect_err("too many activations").to_string();
+    assert!(
+        err.contains("427819008 activations per update, at most 268435456"),
+        "{err}"
+    );
 }
 
 /// Every float leaf of a TOML document, as key paths (`obstacles[0].center[1]`).

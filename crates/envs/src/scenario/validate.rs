@@ -7,6 +7,18 @@ use super::{ClassKForm, ClassKInit, EvalSplit, Noise, Scenario, SystemKind};
 /// the scenarios' sizes; a larger number is more likely a typo than a plan.
 pub const MAX_BUFFER_CAPACITY: usize = 10_000_000;
 
+/// The most training episodes a run may ask for (`training.episodes`).
+pub const MAX_TRAINING_EPISODES: usize = 10_000_000;
+
+/// The most weights of one hidden stack (`training.hidden`: the sum of the products of
+/// neighbouring sizes). Each network is kept six times (itself, its target, two Adam moments,
+/// gradients, a checkpoint copy), so this bounds a run's networks to a few GB.
+pub const MAX_HIDDEN_WEIGHTS: usize = 16 * 1024 * 1024;
+
+/// The most activations one update records (`training.batch_size` x the sum of
+/// `training.hidden` x the `training.horizon + 1` steps of `J_H`): 2 GiB in `f64`.
+pub const MAX_UPDATE_ACTIVATIONS: usize = 256 * 1024 * 1024;
+
 /// The most training seeds a scenario may ask a study for (`evaluation.seeds`).
 pub const MAX_STUDY_SEEDS: u64 = 1000;
 
@@ -499,6 +511,43 @@ impl Scenario {
             bad(
                 "training.hidden",
                 format!("needs sizes in 1..=4096, got {:?}", t.hidden),
+            );
+        }
+        let weights: usize = t
+            .hidden
+            .windows(2)
+            .map(|w| w[0].saturating_mul(w[1]))
+            .fold(0, usize::saturating_add);
+        if t.hidden.len() > 16 || weights > MAX_HIDDEN_WEIGHTS {
+            bad(
+                "training.hidden",
+                format!(
+                    "{:?} is {} layers of {weights} weights between them; at most 16 layers and {MAX_HIDDEN_WEIGHTS} weights (memory)",
+                    t.hidden,
+                    t.hidden.len()
+                ),
+            );
+        }
+        let activations = t
+            .batch_size
+            .saturating_mul(t.hidden.iter().fold(0, |a: usize, &h| a.saturating_add(h)))
+            .saturating_mul(t.horizon.saturating_add(1));
+        if activations > MAX_UPDATE_ACTIVATIONS {
+            bad(
+                "training.batch_size",
+                format!(
+                    "{} x hidden {:?} x (horizon {} + 1) is {activations} activations per update, at most {MAX_UPDATE_ACTIVATIONS} (2 GiB): a smaller batch, network or horizon",
+                    t.batch_size, t.hidden, t.horizon
+                ),
+            );
+        }
+        if t.episodes > MAX_TRAINING_EPISODES {
+            bad(
+                "training.episodes",
+                format!(
+                    "must be at most {MAX_TRAINING_EPISODES}, got {}",
+                    t.episodes
+                ),
             );
         }
         if t.update_every == 0 {
