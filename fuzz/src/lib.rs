@@ -18,11 +18,14 @@ use std::sync::OnceLock;
 
 use amcbf_ddpg::{Method, RunConfig, Trainer};
 use amcbf_envs::Scenario;
-use amcbf_qp::{QpLayer, QpProblem, QpSettings};
+use amcbf_qp::{QpLayer, QpProblem};
 use faer::Mat;
 
+/// A harness body: returns for every input.
+pub type Harness = fn(&[u8]);
+
 /// The harnesses by name, as `cargo xtask fuzz --only <name>` takes them.
-pub const HARNESSES: [(&str, fn(&[u8])); 4] = [
+pub const HARNESSES: [(&str, Harness); 4] = [
     ("scenario", scenario),
     ("checkpoint", checkpoint),
     ("params", params),
@@ -150,7 +153,7 @@ pub fn qp(data: &[u8]) {
     let Ok(mut p) = QpProblem::from_parts(q_mat, q, g, h, lower, upper, norm) else {
         return;
     };
-    let mut layer = QpLayer::new(QpSettings::default());
+    let mut layer = QpLayer::default();
     let solve = |layer: &mut QpLayer, p: &QpProblem| {
         let sol = layer.solve(p);
         if sol.status.has_solution() {

@@ -69,7 +69,7 @@ fn a_batch_of_filter_instances_and_its_gradient_match_the_closed_form() {
         }
     }
     // The same batch on one thread, instance by instance, gives the same bits.
-    let mut layer = QpLayer::new(QpSettings::default());
+    let mut layer = QpLayer::default();
     for (p, sol) in problems.iter().zip(&solutions) {
         assert_eq!(layer.solve(p).u, sol.u);
     }
@@ -84,7 +84,7 @@ fn an_infeasible_instance_is_a_status_and_can_be_relaxed() {
         _ => 0.0,
     });
     let problem = QpProblem::filter(&[0.0, 0.5, 0.0], g, vec![-1.0, -1.0]).unwrap();
-    let batch = BatchLayer::serial(QpSettings::default());
+    let batch = BatchLayer::default();
     let hard = batch.solve(std::slice::from_ref(&problem), None);
     assert_eq!(hard[0].status, QpStatus::Infeasible);
     let relaxed = batch.solve(std::slice::from_ref(&problem), Some(&Relaxation::default()));

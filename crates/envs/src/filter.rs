@@ -2,8 +2,7 @@ use std::sync::Arc;
 
 use amcbf_dynamics::{CircularBarrier, ControlAffine};
 use amcbf_qp::{
-    qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSettings, QpSpec, QpStatus,
-    Relaxation,
+    qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSpec, QpStatus, Relaxation,
 };
 use amcbf_tape::{Mat, Tape, Var};
 
@@ -110,8 +109,8 @@ impl SafetyFilter {
                 .map(|b| (b.lower.clone(), b.upper.clone())),
             norm: limits.norm,
             controls: Car(scenario.system.kind).control_dim(),
-            layer: QpLayer::new(QpSettings::default()),
-            batch: Arc::new(BatchLayer::serial(QpSettings::default())),
+            layer: QpLayer::default(),
+            batch: Arc::new(BatchLayer::default()),
             relax: Relaxation::default(),
         }
     }

@@ -58,7 +58,8 @@ fn run(path: &str, backend: Backend) -> Result<Value, String> {
     let mut layer = QpLayer::new(QpSettings {
         backend,
         ..QpSettings::default()
-    });
+    })
+    .map_err(|e| e.to_string())?;
     let mut results = Vec::new();
     for (k, inst) in file.instances.into_iter().enumerate() {
         let at = format!("{path}: instance {k} ({})", inst.name);

@@ -1,7 +1,7 @@
 use std::sync::Mutex;
 
 use crate::adjoint::{self, QpGradient, Sink};
-use crate::error::ThreadPoolError;
+use crate::error::{LayerError, SettingsError, ThreadPoolError};
 use crate::layer::QpLayer;
 use crate::problem::QpProblem;
 use crate::relax::Relaxation;
@@ -74,20 +74,30 @@ pub(crate) const CLARABEL_SOLVE_US: f64 = 18.0;
 /// Estimated time of one backward pass (microseconds), for [`PARALLEL_MIN_WORK_US`].
 pub(crate) const BACKWARD_US: f64 = 0.7;
 
+impl Default for BatchLayer {
+    /// A serial layer with the default settings.
+    fn default() -> Self {
+        Self::serial(QpSettings::default()).expect("the default settings pass their check")
+    }
+}
+
 impl BatchLayer {
-    /// A layer that solves every batch on the calling thread (no pool, so it cannot fail).
-    pub fn serial(settings: QpSettings) -> Self {
-        Self {
-            layers: vec![Mutex::new(QpLayer::new(settings.clone()))],
+    /// A layer that solves every batch on the calling thread (no pool), once the settings pass
+    /// [`QpSettings::check`].
+    pub fn serial(settings: QpSettings) -> Result<Self, SettingsError> {
+        Ok(Self {
+            layers: vec![Mutex::new(QpLayer::new(settings.clone())?)],
             settings,
             pool: None,
             spare_problems: Spares::default(),
             spare_solutions: Spares::default(),
-        }
+        })
     }
 
-    /// A batch layer on `threads` threads (`1` runs on the caller's thread).
-    pub fn new(settings: QpSettings, threads: usize) -> Result<Self, ThreadPoolError> {
+    /// A batch layer on `threads` threads (`1` runs on the caller's thread), once the settings
+    /// pass [`QpSettings::check`].
+    pub fn new(settings: QpSettings, threads: usize) -> Result<Self, LayerError> {
+        settings.check()?;
         let threads = threads.max(1);
         let pool = if threads > 1 {
             // The caller works too: the pool holds the other threads.
@@ -103,8 +113,8 @@ impl BatchLayer {
             None
         };
         let layers = (0..threads)
-            .map(|_| Mutex::new(QpLayer::new(settings.clone())))
-            .collect();
+            .map(|_| QpLayer::new(settings.clone()).map(Mutex::new))
+            .collect::<Result<_, _>>()?;
         Ok(Self {
             settings,
             layers,

@@ -41,7 +41,8 @@ pub(crate) struct ClarabelSolver {
     b: Vec<f64>,
 }
 
-fn clarabel_settings(s: &QpSettings) -> DefaultSettings<f64> {
+/// Clarabel's settings for `s`, or Clarabel's refusal.
+pub(crate) fn try_settings(s: &QpSettings) -> Result<DefaultSettings<f64>, String> {
     DefaultSettingsBuilder::default()
         .verbose(false)
         .presolve_enable(false)
@@ -52,7 +53,13 @@ fn clarabel_settings(s: &QpSettings) -> DefaultSettings<f64> {
         .tol_gap_rel(s.tolerance)
         .tol_feas(s.tolerance)
         .build()
-        .expect("static Clarabel settings are valid")
+        .map_err(|e| e.to_string())
+}
+
+/// Clarabel's settings for the layer's settings, which [`QpSettings::check`] passed when the
+/// layer was built (a layer's settings cannot change after).
+fn clarabel_settings(s: &QpSettings) -> DefaultSettings<f64> {
+    try_settings(s).expect("a layer's settings passed QpSettings::check")
 }
 
 /// The conic form: `P` (upper triangle of `Q`), `A`, `b` and the cones. `A`'s rows are `G`, the

@@ -87,3 +87,27 @@ pub struct ThreadPoolError {
     /// Why it failed.
     pub reason: String,
 }
+
+/// A layer setting out of its range (or refused by Clarabel), named with its value.
+#[derive(Clone, Debug, Error, PartialEq)]
+#[error("QP setting {name} = {value}: {need}")]
+pub struct SettingsError {
+    /// The setting (`QpSettings` field).
+    pub name: &'static str,
+    /// Its value.
+    pub value: String,
+    /// What it must be.
+    pub need: String,
+}
+
+/// Why a [`crate::BatchLayer`] could not be built.
+#[derive(Clone, Debug, Error)]
+#[non_exhaustive]
+pub enum LayerError {
+    /// A setting is out of range.
+    #[error(transparent)]
+    Settings(#[from] SettingsError),
+    /// The thread pool could not be built.
+    #[error(transparent)]
+    ThreadPool(#[from] ThreadPoolError),
+}

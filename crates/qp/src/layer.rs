@@ -3,6 +3,7 @@ use faer::{Mat, Side};
 
 use crate::adjoint::{self, QpGradient};
 use crate::clarabel_backend::{ClarabelSolver, ShapeKey};
+use crate::error::SettingsError;
 use crate::fast;
 use crate::polish::polish;
 use crate::problem::QpProblem;
@@ -21,13 +22,25 @@ pub struct QpLayer {
     solvers: Vec<ClarabelSolver>,
 }
 
-impl QpLayer {
-    /// A layer with these settings.
-    pub fn new(settings: QpSettings) -> Self {
+impl Default for QpLayer {
+    /// A layer with the default settings.
+    fn default() -> Self {
         Self {
-            settings,
+            settings: QpSettings::default(),
             solvers: Vec::new(),
         }
+    }
+}
+
+impl QpLayer {
+    /// A layer with these settings, once they pass [`QpSettings::check`]; the error names the
+    /// setting and its value.
+    pub fn new(settings: QpSettings) -> Result<Self, SettingsError> {
+        settings.check()?;
+        Ok(Self {
+            settings,
+            solvers: Vec::new(),
+        })
     }
 
     /// The layer's settings.

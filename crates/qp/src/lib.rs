@@ -37,7 +37,7 @@
 //!     .unwrap()
 //!     .with_box(vec![-1.0; 2], vec![1.0; 2])
 //!     .unwrap();
-//! let mut layer = QpLayer::new(QpSettings::default());
+//! let mut layer = QpLayer::default();
 //! let sol = layer.solve(&problem);
 //! assert_eq!(sol.status, QpStatus::Solved);
 //! assert!((sol.u[0] - 0.75).abs() < 1e-12 && (sol.u[1] - 0.45).abs() < 1e-12);
@@ -64,7 +64,7 @@ mod tape_op;
 
 pub use adjoint::QpGradient;
 pub use batch::{BatchGradients, BatchLayer};
-pub use error::{ProblemError, RelaxationError, ThreadPoolError};
+pub use error::{LayerError, ProblemError, RelaxationError, SettingsError, ThreadPoolError};
 pub use layer::QpLayer;
 pub use problem::QpProblem;
 pub use relax::{RelaxRows, Relaxation};

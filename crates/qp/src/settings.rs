@@ -1,5 +1,7 @@
 use serde::{Deserialize, Serialize};
 
+use crate::error::SettingsError;
+
 /// Which forward solver runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -50,6 +52,49 @@ pub struct QpSettings {
     /// whose multiplier and slack are both below it is weakly active and treated as inactive:
     /// the gradient is then the one-sided derivative in which the row stays slack.
     pub active_tol: f64,
+}
+
+impl QpSettings {
+    /// Checks every setting's range (and that Clarabel takes them): `max_iter` in
+    /// `1..=1_000_000`, `tolerance` finite in `(0, 1)`, `active_tol` finite in `[0, 1)`. A layer
+    /// is only built from checked settings ([`crate::QpLayer::new`]).
+    pub fn check(&self) -> Result<(), SettingsError> {
+        let bad = |name, value: String, need: &str| SettingsError {
+            name,
+            value,
+            need: need.to_string(),
+        };
+        if !(1..=1_000_000).contains(&self.max_iter) {
+            return Err(bad(
+                "max_iter",
+                self.max_iter.to_string(),
+                "must be in 1..=1000000",
+            ));
+        }
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0 && self.tolerance < 1.0) {
+            return Err(bad(
+                "tolerance",
+                self.tolerance.to_string(),
+                "must be finite in (0, 1)",
+            ));
+        }
+        if !(self.active_tol.is_finite() && (0.0..1.0).contains(&self.active_tol)) {
+            return Err(bad(
+                "active_tol",
+                self.active_tol.to_string(),
+                "must be finite in [0, 1)",
+            ));
+        }
+        crate::clarabel_backend::try_settings(self)
+            .map(|_| ())
+            .map_err(|e| {
+                bad(
+                    "tolerance",
+                    self.tolerance.to_string(),
+                    &format!("Clarabel refuses it: {e}"),
+                )
+            })
+    }
 }
 
 impl Default for QpSettings {

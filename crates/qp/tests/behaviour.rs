@@ -34,7 +34,8 @@ fn infeasible_is_a_status_and_the_relaxed_solve_has_positive_slack() {
         let mut layer = QpLayer::new(QpSettings {
             backend,
             ..QpSettings::default()
-        });
+        })
+        .unwrap();
         let p = infeasible();
         assert_eq!(layer.solve(&p).status, QpStatus::Infeasible, "{backend:?}");
         let r = layer.solve_relaxed(&p, &Relaxation::default());
@@ -53,7 +54,7 @@ fn infeasible_is_a_status_and_the_relaxed_solve_has_positive_slack() {
     .unwrap()
     .with_norm_bound(1.0)
     .unwrap();
-    let mut layer = QpLayer::new(QpSettings::default());
+    let mut layer = QpLayer::default();
     assert_eq!(layer.solve(&p).status, QpStatus::Infeasible);
     let r = layer.solve_relaxed(&p, &Relaxation::default());
     assert!(r.relax_slack[0] > 0.9);
@@ -73,7 +74,7 @@ fn relaxed_solve_is_differentiable() {
         .with_box(vec![-1.0; 2], vec![1.0; 2])
         .unwrap()
     };
-    let mut layer = QpLayer::new(QpSettings::default());
+    let mut layer = QpLayer::default();
     let w = [0.7, -0.4];
     let value = |layer: &mut QpLayer, u_rl: &[f64], h: f64| {
         let s = layer.solve_relaxed(&build(u_rl, h), &relax);
@@ -311,7 +312,7 @@ fn one_active_row() -> QpProblem {
 
 #[test]
 fn a_non_finite_upstream_gradient_or_an_unsolved_instance_gives_a_zero_gradient() {
-    let mut layer = QpLayer::new(QpSettings::default());
+    let mut layer = QpLayer::default();
     let p = one_active_row();
     let sol = layer.solve(&p);
     assert_eq!(sol.status, QpStatus::Solved);
@@ -350,7 +351,8 @@ fn dependent_active_rows_give_the_gradient_of_one_row() {
     let mut layer = QpLayer::new(QpSettings {
         backend: Backend::Clarabel,
         ..QpSettings::default()
-    });
+    })
+    .unwrap();
     let single = one_active_row();
     let double = QpProblem::filter(
         &[1.0, 0.5],
@@ -633,4 +635,47 @@ fn set_parts_refills_a_problem_and_leaves_it_unchanged_on_bad_parts() {
         )
         .is_err());
     assert_eq!(p.Q(), before.Q());
+}
+
+/// Settings out of range are refused once, when the layer is built, naming the setting and its
+/// value; the defaults pass.
+#[test]
+fn bad_settings_are_refused_when_the_layer_is_built_naming_the_setting() {
+    assert!(QpSettings::default().check().is_ok());
+    for (settings, words) in [
+        (
+            QpSettings {
+                max_iter: 0,
+                ..QpSettings::default()
+            },
+            "QP setting max_iter = 0",
+        ),
+        (
+            QpSettings {
+                tolerance: f64::NAN,
+                ..QpSettings::default()
+            },
+            "QP setting tolerance = NaN",
+        ),
+        (
+            QpSettings {
+                tolerance: -1e-9,
+                ..QpSettings::default()
+            },
+            "tolerance = -0.000000001: must be finite in (0, 1)",
+        ),
+        (
+            QpSettings {
+                active_tol: 2.0,
+                ..QpSettings::default()
+            },
+            "QP setting active_tol = 2",
+        ),
+    ] {
+        let e = QpLayer::new(settings.clone()).err().expect("refused");
+        assert!(e.to_string().contains(words), "{e}");
+        let e = BatchLayer::new(settings.clone(), 2).err().expect("refused");
+        assert!(e.to_string().contains(words), "{e}");
+        assert!(BatchLayer::serial(settings).is_err());
+    }
 }

@@ -42,7 +42,7 @@ proptest! {
         let parts = random_feasible(&mut rng, n, m, with_box, with_norm);
         let p = parts.problem();
         for settings in [settings_clarabel(), QpSettings::default()] {
-            let sol = QpLayer::new(settings).solve(&p);
+            let sol = QpLayer::new(settings).unwrap().solve(&p);
             prop_assert_eq!(sol.status, QpStatus::Solved);
             let res = kkt_residual(&p, &sol);
             prop_assert!(res < 1e-7, "KKT residual {} ({:?})", res, sol.solved_by);
@@ -54,7 +54,7 @@ proptest! {
         let mut rng = StdRng::seed_from_u64(seed);
         let parts = random_feasible(&mut rng, n, m, with_box, with_norm);
         let p = parts.problem();
-        let mut layer = QpLayer::new(settings_clarabel());
+        let mut layer = QpLayer::new(settings_clarabel()).unwrap();
         let sol = layer.solve(&p);
         prop_assert_eq!(sol.status, QpStatus::Solved);
         // Away from degenerate points: every row clearly active or clearly slack.
@@ -131,8 +131,9 @@ fn fast_path_agrees_with_clarabel_on_10000_filter_instances() {
     let mut fast = QpLayer::new(QpSettings {
         backend: Backend::Fast,
         ..QpSettings::default()
-    });
-    let mut clarabel = QpLayer::new(settings_clarabel());
+    })
+    .unwrap();
+    let mut clarabel = QpLayer::new(settings_clarabel()).unwrap();
     let mut worst = 0.0f64;
     for k in 0..10_000 {
         let p = filter_instance(&mut rng);
@@ -170,8 +171,8 @@ fn fast_path_agrees_with_clarabel_on_10000_filter_instances() {
 #[test]
 fn fast_path_gradient_equals_clarabel_path_gradient() {
     let mut rng = StdRng::seed_from_u64(99);
-    let mut fast = QpLayer::new(QpSettings::default());
-    let mut clarabel = QpLayer::new(settings_clarabel());
+    let mut fast = QpLayer::default();
+    let mut clarabel = QpLayer::new(settings_clarabel()).unwrap();
     for _ in 0..500 {
         let p = filter_instance(&mut rng);
         let (a, b) = (fast.solve(&p), clarabel.solve(&p));
@@ -230,8 +231,8 @@ fn relaxed_solves_with_a_norm_bound_take_the_fast_path_and_agree_with_clarabel()
     use amcbf_qp::Relaxation;
     let mut rng = StdRng::seed_from_u64(20261222);
     let relax = Relaxation::default();
-    let mut fast = QpLayer::new(QpSettings::default());
-    let mut clarabel = QpLayer::new(settings_clarabel());
+    let mut fast = QpLayer::default();
+    let mut clarabel = QpLayer::new(settings_clarabel()).unwrap();
     let (mut worst_u, mut worst_dq, mut checked) = (0.0f64, 0.0f64, 0);
     for k in 0..3_000 {
         let p = infeasible_instance(&mut rng);
@@ -333,8 +334,8 @@ fn edge_instance(rng: &mut StdRng, edge: f64) -> QpProblem {
 #[test]
 fn certified_infeasibility_verdicts_agree_with_clarabel_and_uncertain_ones_go_to_it() {
     let mut rng = StdRng::seed_from_u64(20261223);
-    let mut auto = QpLayer::new(QpSettings::default());
-    let mut clarabel = QpLayer::new(settings_clarabel());
+    let mut auto = QpLayer::default();
+    let mut clarabel = QpLayer::new(settings_clarabel()).unwrap();
     // Far from the edge every infeasible verdict is certified by its multipliers alone.
     let (mut infeasible, mut certified) = (0, 0);
     for k in 0..3_000 {

@@ -34,7 +34,8 @@ fn agrees_with_cvxpylayers_on_both_backends() {
         let mut layer = QpLayer::new(QpSettings {
             backend,
             ..QpSettings::default()
-        });
+        })
+        .unwrap();
         for inst in instances {
             let name = inst["name"].as_str().unwrap();
             let p = QpProblem::from_parts(

@@ -51,7 +51,7 @@ fn tape_operation_differentiates_through_the_layer() {
 
 #[test]
 fn invalid_instances_give_nan_columns_and_no_gradient() {
-    let batch = Arc::new(BatchLayer::serial(QpSettings::default()));
+    let batch = Arc::new(BatchLayer::default());
     let run = |q_shared: Mat<f64>, h_first: f64| {
         let spec = QpSpec {
             Q: q_shared,
@@ -169,9 +169,9 @@ fn a_batch_layer_reusing_earlier_problems_and_solutions_gives_the_same_bits() {
         }
         bits
     };
-    let shared = Arc::new(BatchLayer::serial(QpSettings::default()));
+    let shared = Arc::new(BatchLayer::default());
     for seed in [1, 2, 3] {
-        let fresh = Arc::new(BatchLayer::serial(QpSettings::default()));
+        let fresh = Arc::new(BatchLayer::default());
         assert_eq!(run(&shared, seed), run(&fresh, seed), "seed {seed}");
     }
 }

@@ -402,7 +402,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     let mut clarabel = QpLayer::new(QpSettings {
         backend: Backend::Clarabel,
         ..QpSettings::default()
-    });
+    })?;
     b.row("qp.layer_forward_clarabel", || {
         black_box(clarabel.solve(black_box(&problem)));
     });
@@ -413,7 +413,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     let mut fast = QpLayer::new(QpSettings {
         backend: Backend::Fast,
         ..QpSettings::default()
-    });
+    })?;
     b.row("qp.layer_forward_fast", || {
         black_box(fast.solve(black_box(&problem)));
     });
@@ -426,7 +426,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
     // and differentiated on the fast path and by Clarabel.
     let infeasible = infeasible_problem();
     let relax = Relaxation::default();
-    let mut relaxed = QpLayer::new(QpSettings::default());
+    let mut relaxed = QpLayer::default();
     for (layer, name) in [
         (&mut relaxed, "qp.relaxed_norm_forward_backward_fast"),
         (&mut clarabel, "qp.relaxed_norm_forward_backward_clarabel"),
@@ -437,7 +437,7 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
         });
     }
     // As the crate's README calls it: build and validate the problem, solve, differentiate.
-    let mut user = QpLayer::new(QpSettings::default());
+    let mut user = QpLayer::default();
     b.row("qp.api_construct_solve_backward", || {
         let p = filter_problem();
         let s = user.solve(black_box(&p));
