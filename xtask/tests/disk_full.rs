@@ -127,7 +127,7 @@ fn a_full_disk_stops_the_run_naming_the_file_and_a_rerun_with_space_resumes() {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("not resumed: {stdout}"));
     assert!(
-        at >= 20 && at < 200 && at.is_multiple_of(20),
+        (20..200).contains(&at) && at.is_multiple_of(20),
         "resumed at {at}"
     );
     let whole = common::temp("faults", "whole");
