@@ -57,6 +57,7 @@ mod layer;
 mod polish;
 mod problem;
 mod relax;
+mod replay;
 mod settings;
 mod solution;
 #[cfg(feature = "tape")]
@@ -68,6 +69,7 @@ pub use error::{LayerError, ProblemError, RelaxationError, SettingsError, Thread
 pub use layer::QpLayer;
 pub use problem::QpProblem;
 pub use relax::{RelaxRows, Relaxation};
+pub use replay::{log_qp, QpLog, QpReplay};
 pub use settings::{Backend, Polish, QpSettings, FAST_MAX_ROWS, FAST_MAX_VARS};
 pub use solution::{QpSolution, QpStatus, SolvedBy};
 #[cfg(feature = "tape")]

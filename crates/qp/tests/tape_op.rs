@@ -175,3 +175,33 @@ fn a_batch_layer_reusing_earlier_problems_and_solutions_gives_the_same_bits() {
         assert_eq!(run(&shared, seed), run(&fresh, seed), "seed {seed}");
     }
 }
+
+/// `log_qp` collects every batch solve and backward pass of the layer on the tape, with their
+/// data, and `QpReplay` does that work again alone.
+#[test]
+fn the_qp_work_of_a_forward_and_backward_is_logged_and_replayed() {
+    let batch = Arc::new(BatchLayer::default());
+    let spec = QpSpec {
+        Q: eye(3, 2.0),
+        norm_bound: None,
+        relax: None,
+    };
+    let b = 4;
+    let ((), log) = amcbf_qp::log_qp(|| {
+        let mut t = Tape::new();
+        let q = t.leaf(Mat::from_fn(3, b, |i, j| (i + j) as f64 * 0.3 - 1.0));
+        let g = t.constant(Mat::from_fn(3, b, |i, _| if i == 0 { 1.0 } else { 0.0 }));
+        let h = t.constant(Mat::from_fn(1, b, |_, _| 0.2));
+        let inputs = in_unit_box(&mut t, [q, g, h], b);
+        let (u, _) = qp_layer(&mut t, &batch, &spec, inputs);
+        let loss = t.sum(u);
+        t.backward(loss);
+    });
+    assert_eq!((log.batches(), log.instances(), log.backwards()), (1, b, b));
+    // Outside `log_qp` nothing is collected.
+    let ((), empty) = amcbf_qp::log_qp(|| ());
+    assert_eq!(empty.instances(), 0);
+    let mut replay = amcbf_qp::QpReplay::new(log, QpSettings::default()).unwrap();
+    replay.run();
+    replay.run();
+}

@@ -1,6 +1,7 @@
 //! `cargo xtask bench`: medians of the real code paths, printed as a table and written as
 //! `{"rows": [{"name", "median_us", "min_us", "max_us", "runs"}]}` (the throughput rows add
-//! `steps_per_s`; the `train.update_amcbf.<phase>` rows are means, with min = max = mean).
+//! `steps_per_s`; the `train.update_amcbf.<phase>` rows are means, with min = max = mean; the
+//! `<update>.floor_ratio` rows add `ratio`, the environment step over `<update>.floor_f32`).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -10,7 +11,7 @@ use std::time::Instant;
 use amcbf_ddpg::{Method, Phase, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
-use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpSettings, Relaxation};
+use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpReplay, QpSettings, Relaxation};
 use amcbf_tape::{log_products, Mat, ProductReplay, ProductShape, Tape};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
@@ -28,6 +29,9 @@ struct Row {
     /// For the throughput rows: environment steps per second at the median.
     #[serde(skip_serializing_if = "Option::is_none")]
     steps_per_s: Option<f64>,
+    /// For the `floor_ratio` rows: the environment step's median time over the update's floor.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ratio: Option<f64>,
 }
 
 struct Bench<'a> {
@@ -61,6 +65,7 @@ impl Row {
             max_us: samples[runs - 1],
             runs,
             steps_per_s: None,
+            ratio: None,
         };
         println!(
             "{:<40} {:>12.3} {:>12.3} {:>12.3}",
@@ -257,7 +262,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
             }
         });
         update_breakdown(b, &mut t, name);
-        product_floor(b, &mut t, name, cycle);
+        floor_rows(b, &mut t, name, cycle);
     }
     trained_in_rows(b)?;
     for (s, method, name) in [
@@ -269,6 +274,10 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
         if name.starts_with(b.only) {
             throughput(b, s, method, name)?;
         }
+    }
+    for tag in ["linear", "amcbf"] {
+        let update = format!("train.update_{tag}_f32");
+        floor_ratio(b, &update, &format!("train.env_steps_per_s_{tag}_f32"));
     }
     Ok(())
 }
@@ -293,7 +302,7 @@ fn trained_in_rows(b: &mut Bench) -> anyhow::Result<()> {
                 }
             });
             update_breakdown(b, &mut t, &name);
-            product_floor(b, &mut t, &name, cycle);
+            floor_rows(b, &mut t, &name, cycle);
         }
     }
     Ok(())
@@ -334,16 +343,18 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
             max_us: mean,
             runs: n,
             steps_per_s: None,
+            ratio: None,
         });
     }
 }
 
-/// The products of an update alone, as rows `<name>.products_f64` and `<name>.products_f32`:
-/// the matrix products of one policy cycle of `t`'s real updates (logged by shape and layout),
-/// replayed on faer's kernels without anything else, per update. No implementation that
-/// multiplies these matrices with these kernels updates faster: a floor for the update's time
-/// at that arithmetic.
-fn product_floor(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
+/// The arithmetic an update cannot avoid, alone, per update: rows `<name>.products_f64` and
+/// `<name>.products_f32` (the matrix products of one policy cycle of `t`'s real updates, logged
+/// by shape and layout, replayed on faer's kernels without anything else), `<name>.qp_alone`
+/// (every QP solve and backward pass of a cycle, logged with their data and replayed on the
+/// layer) and `<name>.floor_f32`, the sum of the `f32` products and the QP work. No
+/// implementation that does this arithmetic with these kernels updates faster.
+fn floor_rows(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
     let ((), shapes) = log_products(|| {
         for _ in 0..cycle {
             t.update();
@@ -359,6 +370,67 @@ fn product_floor(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
         shapes.len() as f64 / cycle as f64,
         macs as f64 / cycle as f64 / 1e6
     );
+    // The QP work of the same kind of cycle (every batch solve and backward pass), alone.
+    let ((), log) = amcbf_qp::log_qp(|| {
+        for _ in 0..cycle {
+            t.update();
+        }
+    });
+    let (instances, backwards) = (log.instances(), log.backwards());
+    let mut qp = QpReplay::new(log, QpSettings::default()).expect("the default settings");
+    b.row_per(&format!("{name}.qp_alone"), cycle, || qp.run());
+    println!(
+        "{:<40} ({:.0} QP solves, {:.0} backward passes per update)",
+        "",
+        instances as f64 / cycle as f64,
+        backwards as f64 / cycle as f64
+    );
+    let find = |rows: &[Row], suffix: &str| {
+        rows.iter()
+            .find(|r| r.name == format!("{name}.{suffix}"))
+            .map(|r| (r.median_us, r.min_us, r.max_us, r.runs))
+    };
+    if let (Some(p), Some(q)) = (find(&b.rows, "products_f32"), find(&b.rows, "qp_alone")) {
+        let row = Row {
+            name: format!("{name}.floor_f32"),
+            median_us: p.0 + q.0,
+            min_us: p.1 + q.1,
+            max_us: p.2 + q.2,
+            runs: p.3.min(q.3),
+            steps_per_s: None,
+            ratio: None,
+        };
+        println!(
+            "{:<40} {:>12.3} {:>12.3} {:>12.3}",
+            row.name, row.median_us, row.min_us, row.max_us
+        );
+        b.rows.push(row);
+    }
+}
+
+/// `<update>.floor_ratio`: the whole environment step's median time (`steps`, a throughput
+/// row) over the update's floor (`<update>.floor_f32`: its products in `f32` and its QP work,
+/// each alone), for the updates whose scenario has one update per environment step.
+fn floor_ratio(b: &mut Bench, update: &str, steps: &str) {
+    let median = |name: &str| b.rows.iter().find(|r| r.name == name).map(|r| r.median_us);
+    let (Some(step), Some(floor)) = (median(steps), median(&format!("{update}.floor_f32"))) else {
+        return;
+    };
+    let row = Row {
+        name: format!("{update}.floor_ratio"),
+        median_us: step,
+        min_us: step,
+        max_us: step,
+        runs: 1,
+        steps_per_s: None,
+        ratio: Some(step / floor),
+    };
+    println!(
+        "{:<40} {:>12.2}x ({step:.1} us per env step over a floor of {floor:.1} us)",
+        row.name,
+        step / floor
+    );
+    b.rows.push(row);
 }
 
 /// Environment steps per second of a real training loop with updates (one per step), after a
