@@ -107,7 +107,7 @@ fn power_at(c: &Claim, n: u64, draws: usize, level: f64) -> f64 {
     if shifted.is_empty() {
         return 0.0;
     }
-    let seed = u64::from_str_radix(&crate::study::runs::fnv1a(c.id.as_bytes()), 16).unwrap_or(0);
+    let seed = u64::from_str_radix(&amcbf_nets::Fnv1a::of(c.id.as_bytes()), 16).unwrap_or(0);
     let hits = (0..draws)
         .into_par_iter()
         .filter(|&k| {

@@ -192,7 +192,7 @@ impl Declaration {
             source: ClaimsSource {
                 alpha: file.alpha,
                 commit: crate::workspace::commit(path.parent().unwrap_or(Path::new("."))),
-                file_hash: crate::study::runs::fnv1a(&bytes),
+                file_hash: amcbf_nets::Fnv1a::of(&bytes),
             },
         })
     }

@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use amcbf_ddpg::{CurvePoint, EpisodeLog, Method, Progress, RunConfig};
 use amcbf_envs::{EpisodeRecord, EvalMetrics, Scenario};
+use amcbf_nets::Fnv1a;
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
@@ -23,12 +24,6 @@ use crate::study::train::{train, write_run, Checkpointing};
 
 /// Version of the run-folder layout; a folder of another version is redone.
 const RUN_FORMAT: u32 = 1;
-
-/// FNV-1a, 64 bits: a stable fingerprint of settings (not a cryptographic hash; it guards
-/// against stale folders, not against forgery).
-pub(crate) fn fnv1a(bytes: &[u8]) -> String {
-    amcbf_nets::Fnv1a::of(bytes)
-}
 
 /// The budgets of `--quick` as scenario overrides (so that they are recorded, fingerprinted and
 /// printable as `--set` arguments): a smoke run of the whole pipeline in about a second.
@@ -111,7 +106,7 @@ fn fingerprint(scenario: &Scenario, method: Method, seed: u64) -> String {
         "method": method.name(),
         "seed": seed,
     });
-    fnv1a(v.to_string().as_bytes())
+    Fnv1a::of(v.to_string().as_bytes())
 }
 
 impl RunSpec {
@@ -178,7 +173,7 @@ impl RunSpec {
             method,
             seed,
             dir,
-            file_hash: fnv1a(&bytes),
+            file_hash: Fnv1a::of(&bytes),
         })
     }
 
@@ -228,7 +223,7 @@ impl RunSpec {
             "gains": gains,
             "seed": self.seed,
         });
-        Ok(Some(fnv1a(v.to_string().as_bytes())))
+        Ok(Some(Fnv1a::of(v.to_string().as_bytes())))
     }
 
     /// The fingerprint of the variant evaluations (their scenarios after overrides).
@@ -239,7 +234,7 @@ impl RunSpec {
             .map(|v| serde_json::json!({ "name": v.name, "scenario": v.scenario }))
             .collect();
         let v = serde_json::json!({ "variants": v, "filter_alone": true });
-        fnv1a(v.to_string().as_bytes())
+        Fnv1a::of(v.to_string().as_bytes())
     }
 
     /// The run as one `xtask train` command line (paths relative to `root` where they are
