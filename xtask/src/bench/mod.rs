@@ -1,7 +1,7 @@
 //! `cargo xtask bench`: medians of the real code paths, printed as a table and written as
 //! `{"rows": [{"name", "median_us", "min_us", "max_us", "runs"}]}` (the throughput rows add
 //! `steps_per_s`; the `train.update_amcbf.<phase>` rows are means, with min = max = mean; the
-//! `<update>.floor_ratio` rows add `ratio`, the environment step over `<update>.floor_f32`).
+//! `<update>.floor_ratio` rows add `ratio`, the environment step over the update's floor).
 
 use std::hint::black_box;
 use std::path::Path;
@@ -275,9 +275,8 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
             throughput(b, s, method, name)?;
         }
     }
-    for tag in ["linear", "amcbf"] {
-        let update = format!("train.update_{tag}_f32");
-        floor_ratio(b, &update, &format!("train.env_steps_per_s_{tag}_f32"));
+    for (method, tag) in [(Method::Linear, "linear"), (Method::Amcbf, "amcbf")] {
+        floor_ratio(b, &s32, method, &format!("train.update_{tag}_f32"))?;
     }
     Ok(())
 }
@@ -408,29 +407,58 @@ fn floor_rows(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
     }
 }
 
-/// `<update>.floor_ratio`: the whole environment step's median time (`steps`, a throughput
-/// row) over the update's floor (`<update>.floor_f32`: its products in `f32` and its QP work,
-/// each alone), for the updates whose scenario has one update per environment step.
-fn floor_ratio(b: &mut Bench, update: &str, steps: &str) {
-    let median = |name: &str| b.rows.iter().find(|r| r.name == name).map(|r| r.median_us);
-    let (Some(step), Some(floor)) = (median(steps), median(&format!("{update}.floor_f32"))) else {
-        return;
+/// `<update>.floor_ratio`: a whole environment step of a real training loop (one update per
+/// step) over its floor, measured in alternation so that both see the same machine: rounds of
+/// one training episode (time per step), then the floor of that trainer's own updates (their
+/// `f32` products and QP work, logged from a policy cycle and replayed alone) for about as long.
+/// The row's `ratio` is the median of the rounds' ratios; `median_us` is the step's median time.
+fn floor_ratio(b: &mut Bench, s: &Scenario, method: Method, update: &str) -> anyhow::Result<()> {
+    let name = format!("{update}.floor_ratio");
+    if !name.starts_with(b.only) {
+        return Ok(());
+    }
+    let mut t = trainer(s, method, 64)?;
+    t.train(1, &mut |_| {})?;
+    let cycle = s.training.policy_delay;
+    let cycle_of_updates = |t: &mut Trainer| {
+        for _ in 0..cycle {
+            t.update();
+        }
     };
-    let row = Row {
-        name: format!("{update}.floor_ratio"),
-        median_us: step,
-        min_us: step,
-        max_us: step,
-        runs: 1,
-        steps_per_s: None,
-        ratio: Some(step / floor),
-    };
+    let ((), shapes) = log_products(|| cycle_of_updates(&mut t));
+    let ((), log) = amcbf_qp::log_qp(|| cycle_of_updates(&mut t));
+    let mut products = ProductReplay::new(&shapes);
+    let mut qp = QpReplay::new(log, QpSettings::default())?;
+    let rounds = if b.quick { 3 } else { 9 };
+    let (mut steps_us, mut ratios) = (Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        let (t0, mut steps) = (Instant::now(), 0);
+        t.train(1, &mut |p| steps += p.last.steps)?;
+        let elapsed = t0.elapsed().as_secs_f64();
+        let step_us = elapsed * 1e6 / steps.max(1) as f64;
+        let (t0, mut cycles) = (Instant::now(), 0);
+        while t0.elapsed().as_secs_f64() < elapsed.min(0.5) || cycles < 3 {
+            products.run_f32();
+            qp.run();
+            cycles += 1;
+        }
+        let floor_us = t0.elapsed().as_secs_f64() * 1e6 / (cycles * cycle) as f64;
+        steps_us.push(step_us);
+        ratios.push(step_us / floor_us);
+    }
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    let mut row = Row::from_samples(&name, steps_us);
+    row.ratio = Some(sorted[sorted.len() / 2]);
     println!(
-        "{:<40} {:>12.2}x ({step:.1} us per env step over a floor of {floor:.1} us)",
-        row.name,
-        step / floor
+        "{:<40} ({:.2}x the floor, {:.2}x..{:.2}x over {rounds} alternating rounds)",
+        "",
+        sorted[sorted.len() / 2],
+        sorted[0],
+        sorted[sorted.len() - 1]
     );
     b.rows.push(row);
+    Ok(())
 }
 
 /// Environment steps per second of a real training loop with updates (one per step), after a
