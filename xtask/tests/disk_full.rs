@@ -5,7 +5,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 mod common;
 use common::xtask;
@@ -77,18 +76,12 @@ fn a_full_disk_stops_the_run_naming_the_file_and_a_rerun_with_space_resumes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let t0 = Instant::now();
-    while !checkpoint.is_file() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "no first checkpoint"
-        );
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "the run ended before its first checkpoint"
-        );
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    common::wait_until(
+        &mut child,
+        "no first checkpoint",
+        "the run ended before its first checkpoint",
+        || checkpoint.is_file(),
+    );
     let filler = disk.join("filler");
     let _ = Command::new("dd")
         .args(["if=/dev/zero", "bs=64k"])

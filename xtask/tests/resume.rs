@@ -3,7 +3,6 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
-use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
@@ -80,23 +79,16 @@ fn an_interrupted_reproduce_resumes_and_gives_the_same_summary() {
         .unwrap();
     let first = cut.join("runs/optimality/amcbf/seed-0");
     let second = cut.join("runs/optimality/amcbf/seed-1");
-    let t0 = Instant::now();
-    loop {
-        let midway = status(&second).as_deref() == Some("started")
-            && second.join("checkpoint.safetensors").is_file();
-        if status(&first).as_deref() == Some("complete") && midway {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "the run never reached the point to stop at"
-        );
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "reproduce finished before it could be stopped"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    common::wait_until(
+        &mut child,
+        "the run never reached the point to stop at",
+        "reproduce finished before it could be stopped",
+        || {
+            let midway = status(&second).as_deref() == Some("started")
+                && second.join("checkpoint.safetensors").is_file();
+            status(&first).as_deref() == Some("complete") && midway
+        },
+    );
     child.kill().unwrap();
     child.wait().unwrap();
     assert_eq!(status(&second).as_deref(), Some("started"));

@@ -21,3 +21,22 @@ pub fn temp(suite: &str, name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     d
 }
+
+/// Polls `done` every 2 ms until it holds, failing with `never` after two minutes and with
+/// `ended` if `child` exits first (the point to stop it at must come while it runs).
+pub fn wait_until(
+    child: &mut std::process::Child,
+    never: &str,
+    ended: &str,
+    mut done: impl FnMut() -> bool,
+) {
+    let t0 = std::time::Instant::now();
+    while !done() {
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(120),
+            "{never}"
+        );
+        assert!(child.try_wait().unwrap().is_none(), "{ended}");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+}
