@@ -347,6 +347,45 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
     }
 }
 
+/// The arithmetic of one policy cycle of a trainer's real updates, logged to be replayed alone:
+/// its matrix products (one cycle) and its QP solves and backward passes (the next cycle).
+struct Floor {
+    products: ProductReplay,
+    qp: QpReplay,
+    counts: FloorCounts,
+}
+
+/// What a [`Floor`] holds, per cycle.
+struct FloorCounts {
+    products: usize,
+    macs: usize,
+    solves: usize,
+    backwards: usize,
+}
+
+impl Floor {
+    fn log(t: &mut Trainer, cycle: usize) -> Self {
+        let mut cycle_of_updates = || {
+            for _ in 0..cycle {
+                t.update();
+            }
+        };
+        let ((), shapes) = log_products(&mut cycle_of_updates);
+        let ((), log) = amcbf_qp::log_qp(&mut cycle_of_updates);
+        let counts = FloorCounts {
+            products: shapes.len(),
+            macs: shapes.iter().map(ProductShape::macs).sum(),
+            solves: log.instances(),
+            backwards: log.backwards(),
+        };
+        Self {
+            products: ProductReplay::new(&shapes),
+            qp: QpReplay::new(log, QpSettings::default()).expect("the default settings"),
+            counts,
+        }
+    }
+}
+
 /// The arithmetic an update cannot avoid, alone, per update: rows `<name>.products_f64` and
 /// `<name>.products_f32` (the matrix products of one policy cycle of `t`'s real updates, logged
 /// by shape and layout, replayed on faer's kernels without anything else), `<name>.qp_alone`
@@ -354,35 +393,30 @@ fn update_breakdown(b: &mut Bench, t: &mut Trainer, name: &str) {
 /// layer) and `<name>.floor_f32`, the sum of the `f32` products and the QP work. No
 /// implementation that does this arithmetic with these kernels updates faster.
 fn floor_rows(b: &mut Bench, t: &mut Trainer, name: &str, cycle: usize) {
-    let ((), shapes) = log_products(|| {
-        for _ in 0..cycle {
-            t.update();
-        }
+    let Floor {
+        mut products,
+        mut qp,
+        counts,
+    } = Floor::log(t, cycle);
+    b.row_per(&format!("{name}.products_f64"), cycle, || {
+        products.run_f64()
     });
-    let mut replay = ProductReplay::new(&shapes);
-    let macs: usize = shapes.iter().map(ProductShape::macs).sum();
-    b.row_per(&format!("{name}.products_f64"), cycle, || replay.run_f64());
-    b.row_per(&format!("{name}.products_f32"), cycle, || replay.run_f32());
+    b.row_per(&format!("{name}.products_f32"), cycle, || {
+        products.run_f32()
+    });
+    let per_update = |n: usize| n as f64 / cycle as f64;
     println!(
         "{:<40} ({:.1} products, {:.2} M multiply-adds per update)",
         "",
-        shapes.len() as f64 / cycle as f64,
-        macs as f64 / cycle as f64 / 1e6
+        per_update(counts.products),
+        per_update(counts.macs) / 1e6
     );
-    // The QP work of the same kind of cycle (every batch solve and backward pass), alone.
-    let ((), log) = amcbf_qp::log_qp(|| {
-        for _ in 0..cycle {
-            t.update();
-        }
-    });
-    let (instances, backwards) = (log.instances(), log.backwards());
-    let mut qp = QpReplay::new(log, QpSettings::default()).expect("the default settings");
     b.row_per(&format!("{name}.qp_alone"), cycle, || qp.run());
     println!(
         "{:<40} ({:.0} QP solves, {:.0} backward passes per update)",
         "",
-        instances as f64 / cycle as f64,
-        backwards as f64 / cycle as f64
+        per_update(counts.solves),
+        per_update(counts.backwards)
     );
     let find = |rows: &[Row], suffix: &str| {
         rows.iter()
@@ -420,15 +454,11 @@ fn floor_ratio(b: &mut Bench, s: &Scenario, method: Method, update: &str) -> any
     let mut t = trainer(s, method, 64)?;
     t.train(1, &mut |_| {})?;
     let cycle = s.training.policy_delay;
-    let cycle_of_updates = |t: &mut Trainer| {
-        for _ in 0..cycle {
-            t.update();
-        }
-    };
-    let ((), shapes) = log_products(|| cycle_of_updates(&mut t));
-    let ((), log) = amcbf_qp::log_qp(|| cycle_of_updates(&mut t));
-    let mut products = ProductReplay::new(&shapes);
-    let mut qp = QpReplay::new(log, QpSettings::default())?;
+    let Floor {
+        mut products,
+        mut qp,
+        ..
+    } = Floor::log(&mut t, cycle);
     let rounds = if b.quick { 3 } else { 9 };
     let (mut steps_us, mut ratios) = (Vec::new(), Vec::new());
     for _ in 0..rounds {
