@@ -188,8 +188,8 @@ impl ReplayBuffer {
                 "replay holds {len} transitions, more than its capacity {capacity}"
             ));
         }
-        let expected_next = if len < capacity { len % capacity } else { next };
-        if next >= capacity || next != expected_next {
+        // Until the buffer is full, the next slot is the end; after, any slot.
+        if next >= capacity || (len < capacity && next != len) {
             return Err(format!(
                 "replay's next slot {next} does not fit {len} transitions in a capacity of {capacity}"
             ));

@@ -83,13 +83,18 @@ impl View for &Blob {
 }
 
 impl Blob {
-    /// `rows x cols` values stored row by row.
-    fn rows(values: &[f64], rows: usize, cols: usize) -> Self {
+    /// `values` as an `F64` tensor of `shape` (row-major).
+    fn f64s(values: &[f64], shape: Vec<usize>) -> Self {
         Self {
             dtype: Dtype::F64,
-            shape: vec![rows, cols],
+            shape,
             bytes: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
         }
+    }
+
+    /// `rows x cols` values stored row by row.
+    fn rows(values: &[f64], rows: usize, cols: usize) -> Self {
+        Self::f64s(values, vec![rows, cols])
     }
 
     /// A tensor (column-major) written row-major, as numpy reads it.
@@ -192,14 +197,7 @@ impl Trainer {
         ] {
             blobs.push((format!("replay.{field}"), Blob::rows(values, n, width)));
         }
-        blobs.push((
-            "replay.r".to_string(),
-            Blob {
-                dtype: Dtype::F64,
-                shape: vec![n],
-                bytes: c.r.iter().flat_map(|v| v.to_le_bytes()).collect(),
-            },
-        ));
+        blobs.push(("replay.r".to_string(), Blob::f64s(&c.r, vec![n])));
         blobs.push((
             "replay.done".to_string(),
             Blob {
@@ -263,10 +261,10 @@ impl Trainer {
             .as_ref()
             .and_then(|m| m.get(KEY))
             .ok_or_else(|| bad(format!("no '{KEY}' entry in the header's __metadata__")))?;
-        let header = read_header(text).map_err(bad)?;
-        let mut unsigned = serde_json::from_str::<Header>(text).map_err(|e| bad(e.to_string()))?;
-        unsigned.checksum = String::new();
-        let unsigned = serde_json::to_string(&unsigned).map_err(|e| bad(e.to_string()))?;
+        let mut header = read_header(text).map_err(bad)?;
+        let recorded = std::mem::take(&mut header.checksum);
+        let unsigned = serde_json::to_string(&header).map_err(|e| bad(e.to_string()))?;
+        header.checksum = recorded;
         let views = st.tensors();
         let sum = checksum(
             &unsigned,
@@ -280,16 +278,14 @@ impl Trainer {
                 header.checksum
             )));
         }
-        let mut tr = Self::new(cfg)?;
-        if header.run != tr.cfg.name() || header.fingerprint != tr.cfg.fingerprint() {
+        let (name, fingerprint) = (cfg.name(), cfg.fingerprint());
+        if header.run != name || header.fingerprint != fingerprint {
             return Err(bad(format!(
-                "a checkpoint of run {} with settings {}, not of run {} with settings {} (another scenario, method, seed or setting)",
-                header.run,
-                header.fingerprint,
-                tr.cfg.name(),
-                tr.cfg.fingerprint()
+                "a checkpoint of run {} with settings {}, not of run {name} with settings {fingerprint} (another scenario, method, seed or setting)",
+                header.run, header.fingerprint,
             )));
         }
+        let mut tr = Self::new(cfg)?;
         restore(&mut tr, &st, header).map_err(bad)?;
         Ok(tr)
     }
