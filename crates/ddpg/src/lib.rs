@@ -24,6 +24,7 @@ mod trainer;
 mod update;
 
 pub use batch::{Minibatch, Scored};
+pub use checkpoint::TrainedPolicy;
 pub use method::Method;
 pub use noise::Exploration;
 pub use objective::{multi_step_objective, td_targets, World};
@@ -31,4 +32,4 @@ pub use replay::{Columns, ReplayBuffer, Transition, Widths};
 pub use run::{CurvePoint, EpisodeLog, Progress, RunConfig, RunOutput, TrainError, TUNING_STREAM};
 pub use state::RUN_STATE_VERSION;
 pub use timing::{Phase, UpdateTimes};
-pub use trainer::Trainer;
+pub use trainer::{action_limits, Trainer};

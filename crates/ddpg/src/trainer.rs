@@ -60,8 +60,8 @@ impl Tapes {
 }
 
 /// The actor's limits from the scenario: the box when there is one (a norm bound is enforced by
-/// the filter), else the ball.
-fn action_limits(s: &Scenario) -> ActionLimits {
+/// the filter), else the ball (of radius 1 without a norm bound).
+pub fn action_limits(s: &Scenario) -> ActionLimits {
     match (&s.system.limits.bounds, s.system.limits.norm) {
         (Some(b), _) => ActionLimits::Box {
             lower: b.lower.clone(),

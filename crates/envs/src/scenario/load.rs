@@ -68,13 +68,18 @@ impl Scenario {
     /// names a key that must exist in the schema; `key=none` unsets an optional key. Errors name
     /// the override.
     pub fn load_with_overrides(path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
-        let base = Self::load(path)?;
+        Self::load(path)?.with_overrides(path, overrides)
+    }
+
+    /// This scenario with overrides `key=value` applied as [`Scenario::load_with_overrides`]
+    /// applies them, validated again; `path` names the scenario's file in errors.
+    pub fn with_overrides(self, path: &Path, overrides: &[String]) -> Result<Self, ScenarioError> {
         if overrides.is_empty() {
-            return Ok(base);
+            return Ok(self);
         }
         let one = |key: &str, message: String| ScenarioError::one(path, key, message);
         let mut table =
-            table_of(&base).map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
+            table_of(&self).map_err(|e| one("(document)", format!("cannot re-encode: {e}")))?;
         for o in overrides {
             let Some((key, raw)) = o.split_once('=') else {
                 return Err(one(o, "an override is key=value".into()));

@@ -1,11 +1,11 @@
-"""``amcbf_qp`` as a differentiable PyTorch function (``torch.autograd.Function``).
+"""``amcbf.qp`` as a differentiable PyTorch function (``torch.autograd.Function``).
 
 ``qp(Q, q, G, h, lower=None, upper=None, norm_bound=None)`` returns ``u*`` as a tensor whose
 backward gives the gradient of every tensor argument. The objective depends on ``Q``'s
 symmetric part only, so ``Q`` is symmetrised first and its gradient is that of every entry.
 Leading dimensions make a batch (an argument without them is shared, and gets the sum of the
 instances' gradients). Computed in float64 on the CPU; the result has ``q``'s dtype and device.
-An instance without a solution raises ``amcbf_qp.QpError``, unless ``relax`` asks for the relaxed
+An instance without a solution raises ``amcbf.qp.QpError``, unless ``relax`` asks for the relaxed
 problem.
 """
 

@@ -6,8 +6,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-import amcbf_qp  # noqa: E402
-from amcbf_qp.torch import qp  # noqa: E402
+import amcbf.qp  # noqa: E402
+from amcbf.qp.torch import qp  # noqa: E402
 from conftest import random_instance, well_posed_instances  # noqa: E402
 
 PARTS = ("Q", "q", "G", "h", "lower", "upper", "norm_bound")
@@ -44,6 +44,6 @@ def test_an_infeasible_instance_raises():
     Q, q = torch.eye(2, dtype=torch.float64) * 2, torch.zeros(2, dtype=torch.float64)
     G, h = torch.tensor([[-1.0, 0.0]], dtype=torch.float64), torch.tensor([-2.0], dtype=torch.float64)
     box = (-torch.ones(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64))
-    with pytest.raises(amcbf_qp.QpError, match="status infeasible"):
+    with pytest.raises(amcbf.qp.QpError, match="status infeasible"):
         qp(Q, q, G, h, *box)
     assert abs(float(qp(Q, q, G, h, *box, relax=True)[0]) - 1.0) < 1e-9

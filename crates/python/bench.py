@@ -1,4 +1,4 @@
-"""amcbf_qp against cvxpylayers, in one run, on the same CBF-QP instances.
+"""amcbf.qp against cvxpylayers, in one run, on the same CBF-QP instances.
 
     python bench.py [--repeats 15]
 
@@ -28,7 +28,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-import amcbf_qp  # noqa: E402
+import amcbf.qp  # noqa: E402
 
 DATA = Path(__file__).resolve().parent.parent / "qp" / "tests" / "data" / "cbf_qp_cvxpylayers.json"
 BATCH = 64
@@ -69,7 +69,7 @@ def batch_of(inst, rng):
 
 def finite_difference_q(Q, q, G, h, lo, up, r, w, eps=1e-6):
     """d(w^T u*)/dq by central differences of this package's solve."""
-    f = lambda q: w @ amcbf_qp.solve(Q, q, G, h, lo, up, r)[0]  # noqa: E731
+    f = lambda q: w @ amcbf.qp.solve(Q, q, G, h, lo, up, r)[0]  # noqa: E731
     return np.array([(f(q + eps * e) - f(q - eps * e)) / (2 * eps) for e in np.eye(len(q))])
 
 
@@ -96,7 +96,7 @@ def main():
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    from amcbf_qp.jax import qp
+    from amcbf.qp.jax import qp
 
     rng = np.random.default_rng(0)
     cases = []
@@ -114,17 +114,17 @@ def main():
     numpy_us = {}
     for inst, Q, G, q, h, lo, up, r, w, qb, hb, wb in cases:
         numpy_us[inst["name"]] = (
-            best_us(lambda: amcbf_qp.vjp(Q, q, G, h, lo, up, r, w), args.repeats),
-            best_us(lambda: amcbf_qp.vjp(Q, qb, G, hb, lo, up, r, wb), args.repeats) / BATCH,
+            best_us(lambda: amcbf.qp.vjp(Q, q, G, h, lo, up, r, w), args.repeats),
+            best_us(lambda: amcbf.qp.vjp(Q, qb, G, hb, lo, up, r, wb), args.repeats) / BATCH,
         )
 
     rows, agreement = [], []
     for inst, Q, G, q, h, lo, up, r, w, qb, hb, wb in cases:
         def ours_numpy():
-            return amcbf_qp.vjp(Q, q, G, h, lo, up, r, w)
+            return amcbf.qp.vjp(Q, q, G, h, lo, up, r, w)
 
         def ours_numpy_batch():
-            return amcbf_qp.vjp(Q, qb, G, hb, lo, up, r, wb)
+            return amcbf.qp.vjp(Q, qb, G, hb, lo, up, r, wb)
 
         jl, ju = (None, None) if lo is None else (jnp.asarray(lo), jnp.asarray(up))
         ours_jax = jax.jit(jax.value_and_grad(
@@ -158,11 +158,11 @@ def main():
 
         block = lambda out: jax.block_until_ready(out)  # noqa: E731
         t = {
-            "amcbf_qp numpy, one": numpy_us[inst["name"]][0],
-            "amcbf_qp jax, one": best_us(lambda: block(ours_jax(q, G, h)), args.repeats),
+            "amcbf.qp numpy, one": numpy_us[inst["name"]][0],
+            "amcbf.qp jax, one": best_us(lambda: block(ours_jax(q, G, h)), args.repeats),
             "cvxpylayers, one": best_us(lambda: block(peer(q, G, h)), args.repeats, 2.0),
-            "amcbf_qp numpy, batch": numpy_us[inst["name"]][1],
-            "amcbf_qp jax, batch": best_us(lambda: block(ours_jax_batch(qb, G, hb)),
+            "amcbf.qp numpy, batch": numpy_us[inst["name"]][1],
+            "amcbf.qp jax, batch": best_us(lambda: block(ours_jax_batch(qb, G, hb)),
                                              args.repeats) / BATCH,
             "cvxpylayers, batch": best_us(lambda: block(peer_batch(qb, Gb, hb)), args.repeats,
                                             4.0) / BATCH,
@@ -175,11 +175,11 @@ def main():
           f"{'ratio numpy':>13}{'ratio jax':>11}")
     for name, t in rows:
         for path in ("one", "batch"):
-            n, j, p = (t[f"amcbf_qp numpy, {path}"], t[f"amcbf_qp jax, {path}"],
+            n, j, p = (t[f"amcbf.qp numpy, {path}"], t[f"amcbf.qp jax, {path}"],
                        t[f"cvxpylayers, {path}"])
             print(f"{name:<14}{path:<8}{n:>10.2f}{j:>10.2f}{p:>13.0f}{p / n:>12.0f}x{p / j:>10.0f}x")
-    print(f"\nagreement on the batches of {BATCH}, dL/dq: largest |amcbf_qp - cvxpylayers|, "
-          "instances apart by more than 1e-3, largest |amcbf_qp - finite differences|")
+    print(f"\nagreement on the batches of {BATCH}, dL/dq: largest |amcbf.qp - cvxpylayers|, "
+          "instances apart by more than 1e-3, largest |amcbf.qp - finite differences|")
     for name, gap, apart, fd_gap in agreement:
         print(f"{name:<14}{gap:>12.2e}{apart:>6d}{fd_gap:>12.2e}")
 

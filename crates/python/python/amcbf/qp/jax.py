@@ -1,10 +1,10 @@
-"""``amcbf_qp`` as a differentiable JAX function (``jax.custom_vjp`` over ``jax.pure_callback``).
+"""``amcbf.qp`` as a differentiable JAX function (``jax.custom_vjp`` over ``jax.pure_callback``).
 
 ``qp(Q, q, G, h, lower=None, upper=None, norm_bound=None)`` returns ``u*``; ``jax.grad``,
 ``jax.vjp``, ``jax.jit`` and ``jax.vmap`` work through it (``vmap`` hands the Rust layer the whole
 batch at once). The objective depends on ``Q``'s symmetric part only, so ``Q`` is symmetrised
 first and its gradient is that of every entry. Computed in float64 (enable ``jax_enable_x64``
-to keep float64 outside it); an instance without a solution raises ``amcbf_qp.QpError``, unless
+to keep float64 outside it); an instance without a solution raises ``amcbf.qp.QpError``, unless
 ``relax`` asks for the relaxed problem.
 """
 

@@ -41,11 +41,11 @@ def well_posed(parts, u):
 def well_posed_instances(rng, kind, tries):
     """Of ``tries`` random instances of ``kind``, those on which a finite difference stays on one
     active set (``well_posed`` at their solution)."""
-    import amcbf_qp
+    import amcbf.qp
 
     for _ in range(tries):
         parts = random_instance(rng, kind=kind)
-        u, _ = amcbf_qp.solve(*(parts[k] for k in ("Q", "q", "G", "h", "lower", "upper",
+        u, _ = amcbf.qp.solve(*(parts[k] for k in ("Q", "q", "G", "h", "lower", "upper",
                                                    "norm_bound")))
         if well_posed(parts, u):
             yield parts

@@ -8,7 +8,7 @@ One instance, in the layer's standard form::
 ``solve`` returns ``(u, status)``; ``vjp`` returns the gradient of ``grad_u^T u*`` with respect
 to every parameter, as a dict with the keys of the Rust crate's ``qp_json`` example. A leading
 batch dimension on any argument makes a batch; arguments without it are shared by every
-instance. ``amcbf_qp.jax`` and ``amcbf_qp.torch`` wrap the same two calls as differentiable
+instance. ``amcbf.qp.jax`` and ``amcbf.qp.torch`` wrap the same two calls as differentiable
 functions.
 """
 
@@ -18,8 +18,8 @@ import os
 
 import numpy as np
 
-from . import _core
-from ._core import QpError
+from .. import _core
+from .._core import QpError
 
 __all__ = ["solve", "vjp", "QpError", "STATUSES"]
 

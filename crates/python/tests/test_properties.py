@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 from hypothesis.extra import numpy as hnp
 
-import amcbf_qp
+import amcbf.qp
 
 SETTINGS = settings(max_examples=300, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -47,12 +47,12 @@ def refused_or_answered(call):
 @given(Q=argument, q=argument, G=argument, h=argument, lower=argument, upper=argument,
        norm_bound=argument, backend=st.sampled_from(["auto", "clarabel", "fast"]))
 def test_solve_answers_or_refuses_any_arguments(Q, q, G, h, lower, upper, norm_bound, backend):
-    out = refused_or_answered(lambda: amcbf_qp.solve(Q, q, G, h, lower, upper, norm_bound,
+    out = refused_or_answered(lambda: amcbf.qp.solve(Q, q, G, h, lower, upper, norm_bound,
                                                      backend=backend, threads=1))
     if out is not None:
         u, status = out
         statuses = [status] if isinstance(status, str) else status
-        assert all(s in amcbf_qp.STATUSES for s in statuses)
+        assert all(s in amcbf.qp.STATUSES for s in statuses)
         assert np.asarray(u).dtype == np.float64
 
 
@@ -60,11 +60,11 @@ def test_solve_answers_or_refuses_any_arguments(Q, q, G, h, lower, upper, norm_b
 @given(q=argument, G=argument, h=argument, grad_u=argument)
 def test_vjp_answers_or_refuses_any_arguments(q, G, h, grad_u):
     Q = 2.0 * np.eye(2)
-    out = refused_or_answered(lambda: amcbf_qp.vjp(Q, q, G, h, None, None, None, grad_u,
+    out = refused_or_answered(lambda: amcbf.qp.vjp(Q, q, G, h, None, None, None, grad_u,
                                                    threads=1))
     if out is not None:
-        assert out["status"] in amcbf_qp.STATUSES or all(
-            s in amcbf_qp.STATUSES for s in out["status"])
+        assert out["status"] in amcbf.qp.STATUSES or all(
+            s in amcbf.qp.STATUSES for s in out["status"])
 
 
 # Eighths in [-2, 2]: well-scaled rows (see test_a_badly_scaled_row_is_a_status).
@@ -89,8 +89,8 @@ def test_a_badly_scaled_row_is_a_status_not_a_crash():
     # The answer is that status and NaN, as documented, not a wrong point or a crash.
     Q = np.diag([0.5, 1.5, 0.5])
     G = np.array([[5.96046448e-08, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    u, status = amcbf_qp.solve(Q, -np.ones(3), G, np.zeros(2), threads=1)
-    assert status in amcbf_qp.STATUSES
+    u, status = amcbf.qp.solve(Q, -np.ones(3), G, np.zeros(2), threads=1)
+    assert status in amcbf.qp.STATUSES
     if status in ("solved", "inaccurate"):
         assert np.all(G @ u <= 1e-6)
     else:
@@ -101,10 +101,10 @@ def test_a_badly_scaled_row_is_a_status_not_a_crash():
 @given(problem=valid_problem())
 def test_a_valid_problem_is_solved_to_a_feasible_point(problem):
     Q, q, G, h = problem
-    u, status = amcbf_qp.solve(Q, q, G, h, threads=1)
+    u, status = amcbf.qp.solve(Q, q, G, h, threads=1)
     assert status in ("solved", "inaccurate"), status
     assert np.all(G @ u <= h + 1e-6)
-    grads = amcbf_qp.vjp(Q, q, G, h, None, None, None, np.ones(len(q)), threads=1)
+    grads = amcbf.qp.vjp(Q, q, G, h, None, None, None, np.ones(len(q)), threads=1)
     assert all(np.all(np.isfinite(grads[k])) for k in ("Q", "q", "G", "h"))
 
 
@@ -115,4 +115,4 @@ def test_a_non_finite_entry_anywhere_is_named(bad):
                          ("G", (Q, q, G.copy(), h)), ("h", (Q, q, G, h.copy()))):
         arrays[("Q", "q", "G", "h").index(name)].flat[0] = bad
         with pytest.raises(ValueError, match=name):
-            amcbf_qp.solve(*arrays)
+            amcbf.qp.solve(*arrays)

@@ -1,6 +1,4 @@
-#![doc = include_str!("../README.md")]
-//!
-//! The compiled core of the Python package `amcbf_qp` (`amcbf_qp._core`). It takes float64
+//! The QP layer's compiled core (`amcbf._core.solve`, `amcbf._core.vjp`): it takes float64
 //! numpy arrays (the package's Python side converts anything else first), checks their shapes,
 //! builds the [`QpProblem`]s of one instance or a batch (an argument with a leading batch
 //! dimension has one part per instance, one without it is shared), solves and differentiates
@@ -367,7 +365,7 @@ fn minimisers(solutions: &[QpSolution], n: usize) -> Vec<f64> {
 #[pyfunction]
 #[pyo3(signature = (Q, q, G, h, lower, upper, norm_bound, relax, backend, threads))]
 #[allow(clippy::too_many_arguments, non_snake_case)]
-fn solve<'py>(
+pub(crate) fn solve<'py>(
     py: Python<'py>,
     Q: Option<Array<'py>>,
     q: Option<Array<'py>>,
@@ -418,7 +416,7 @@ fn solve<'py>(
 #[pyfunction]
 #[pyo3(signature = (Q, q, G, h, lower, upper, norm_bound, grad_u, relax, backend, threads))]
 #[allow(clippy::too_many_arguments, non_snake_case)]
-fn vjp<'py>(
+pub(crate) fn vjp<'py>(
     py: Python<'py>,
     Q: Option<Array<'py>>,
     q: Option<Array<'py>>,
@@ -512,13 +510,4 @@ fn vjp<'py>(
     .give();
     out.set_item("status", statuses?)?;
     Ok(out)
-}
-
-/// The module `amcbf_qp._core`.
-#[pymodule]
-fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_function(wrap_pyfunction!(solve, m)?)?;
-    m.add_function(wrap_pyfunction!(vjp, m)?)?;
-    m.add("QpError", m.py().get_type::<QpError>())?;
-    Ok(())
 }

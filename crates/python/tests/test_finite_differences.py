@@ -4,7 +4,7 @@ batches (shared and per-instance arguments)."""
 import numpy as np
 import pytest
 
-import amcbf_qp
+import amcbf.qp
 from conftest import random_instance, well_posed
 
 EPS = 1e-6
@@ -12,7 +12,7 @@ PARTS = ("Q", "q", "G", "h", "lower", "upper", "norm_bound")
 
 
 def loss(parts, w):
-    u, status = amcbf_qp.solve(*(parts[k] for k in PARTS))
+    u, status = amcbf.qp.solve(*(parts[k] for k in PARTS))
     assert status == "solved"
     return float(w @ u)
 
@@ -42,10 +42,10 @@ def test_every_gradient_matches_finite_differences(rng, kind):
     for _ in range(40):
         parts = random_instance(rng, kind=kind)
         w = rng.normal(size=3)
-        u, _ = amcbf_qp.solve(*(parts[k] for k in PARTS))
+        u, _ = amcbf.qp.solve(*(parts[k] for k in PARTS))
         if not well_posed(parts, u):
             continue
-        out = amcbf_qp.vjp(*(parts[k] for k in PARTS), w)
+        out = amcbf.qp.vjp(*(parts[k] for k in PARTS), w)
         np.testing.assert_array_equal(out["u"], u)
         active += int(np.any(np.abs(out["h"]) > 1e-6))
         for key, grad_key in [("q", "q"), ("G", "G"), ("h", "h"), ("Q", "Q_sym"),
@@ -67,11 +67,11 @@ def test_a_batch_is_its_instances_one_by_one(rng):
     stack = {k: np.stack([p[k] for p in insts]) for k in ("Q", "q", "G", "h")}
     lower, upper = insts[0]["lower"], insts[0]["upper"]  # shared by the batch
     w = rng.normal(size=(b, 3))
-    out = amcbf_qp.vjp(stack["Q"], stack["q"], stack["G"], stack["h"], lower, upper, None, w)
+    out = amcbf.qp.vjp(stack["Q"], stack["q"], stack["G"], stack["h"], lower, upper, None, w)
     assert out["u"].shape == (b, 3) and out["G"].shape == (b, 2, 3)
     assert out["lower"].shape == (b, 3), "shared arguments get one gradient per instance"
     for k, p in enumerate(insts):
-        one = amcbf_qp.vjp(*(p[key] for key in PARTS), w[k])
+        one = amcbf.qp.vjp(*(p[key] for key in PARTS), w[k])
         for key in ("u", "q", "G", "h", "Q", "Q_sym", "lower", "upper"):
             np.testing.assert_array_equal(out[key][k], one[key], err_msg=f"{key}[{k}]")
         assert out["status"][k] == one["status"]
@@ -85,10 +85,10 @@ def test_batch_gradients_match_finite_differences(rng):
     G = np.stack([p["G"] for p in insts])
     h = np.stack([p["h"] for p in insts])
     w = rng.normal(size=(b, 3))
-    out = amcbf_qp.vjp(Q, q, G, h, None, None, 0.9, w)
+    out = amcbf.qp.vjp(Q, q, G, h, None, None, 0.9, w)
 
     def total(q, h):
-        u, status = amcbf_qp.solve(Q, q, G, h, norm_bound=0.9)
+        u, status = amcbf.qp.solve(Q, q, G, h, norm_bound=0.9)
         assert status == ["solved"] * b
         return float(np.sum(w * u))
 
@@ -110,8 +110,8 @@ def test_threads_do_not_change_the_bits(rng):
     insts = [random_instance(rng, kind="box") for _ in range(b)]
     stack = [np.stack([p[k] for p in insts]) for k in ("Q", "q", "G", "h", "lower", "upper")]
     w = rng.normal(size=(b, 3))
-    one = amcbf_qp.vjp(*stack, None, w, threads=1)
-    two = amcbf_qp.vjp(*stack, None, w, threads=2)
+    one = amcbf.qp.vjp(*stack, None, w, threads=1)
+    two = amcbf.qp.vjp(*stack, None, w, threads=2)
     for key in ("u", "q", "G", "h", "Q", "lower", "upper"):
         np.testing.assert_array_equal(one[key], two[key], err_msg=key)
 
@@ -124,16 +124,16 @@ def test_a_call_after_calls_of_other_shapes_and_a_refused_batch_gives_the_same_b
     w = rng.normal(size=(8, 3))
 
     def batch_call():
-        return amcbf_qp.vjp(*(stack[k] for k in PARTS), grad_u=w)
+        return amcbf.qp.vjp(*(stack[k] for k in PARTS), grad_u=w)
 
     before = batch_call()
     for kind, n, m in [("norm", 2, 1), ("plain", 5, 4), ("box", 3, 2)]:
         p = random_instance(rng, n=n, m=m, kind=kind)
-        amcbf_qp.vjp(*(p[k] for k in PARTS), grad_u=np.ones(n))
+        amcbf.qp.vjp(*(p[k] for k in PARTS), grad_u=np.ones(n))
     refused = dict(stack, q=stack["q"].copy())
     refused["q"][5, 1] = np.nan
     with pytest.raises(ValueError, match="instance 5"):
-        amcbf_qp.vjp(*(refused[k] for k in PARTS), grad_u=w)
+        amcbf.qp.vjp(*(refused[k] for k in PARTS), grad_u=w)
     after = batch_call()
     for key, value in before.items():
         if isinstance(value, np.ndarray):

@@ -4,7 +4,7 @@ status (or relaxed, or an exception in the adapters), never a crash."""
 import numpy as np
 import pytest
 
-import amcbf_qp
+import amcbf.qp
 
 Q, q, G, h = 2 * np.eye(2), np.array([-1.0, 0.0]), np.array([[1.0, 0.0]]), np.array([0.0])
 
@@ -27,35 +27,35 @@ Q, q, G, h = 2 * np.eye(2), np.array([-1.0, 0.0]), np.array([[1.0, 0.0]]), np.ar
 ])
 def test_bad_data_names_the_argument(args, error, words):
     with pytest.raises(error) as e:
-        amcbf_qp.solve(*args)
+        amcbf.qp.solve(*args)
     assert words in str(e.value)
 
 
 def test_bad_options_and_bounds_are_refused():
     with pytest.raises(ValueError, match="lower\\[0\\] = 1 exceeds upper\\[0\\] = 0"):
-        amcbf_qp.solve(Q, q, G, h, [1.0, 0.0], [0.0, 1.0])
+        amcbf.qp.solve(Q, q, G, h, [1.0, 0.0], [0.0, 1.0])
     with pytest.raises(ValueError, match="a box needs both lower and upper"):
-        amcbf_qp.solve(Q, q, G, h, lower=[-1.0, -1.0])
+        amcbf.qp.solve(Q, q, G, h, lower=[-1.0, -1.0])
     with pytest.raises(ValueError, match="norm_bound must be positive"):
-        amcbf_qp.solve(Q, q, G, h, norm_bound=-1.0)
+        amcbf.qp.solve(Q, q, G, h, norm_bound=-1.0)
     with pytest.raises(ValueError, match="norm_bound has shape \\(2, 2\\), expected \\(\\) or \\(batch,\\)"):
-        amcbf_qp.solve(Q, q, G, h, norm_bound=np.ones((2, 2)))
+        amcbf.qp.solve(Q, q, G, h, norm_bound=np.ones((2, 2)))
     with pytest.raises(ValueError, match="backend must be 'auto', 'clarabel' or 'fast'"):
-        amcbf_qp.solve(Q, q, G, h, backend="osqp")
+        amcbf.qp.solve(Q, q, G, h, backend="osqp")
     with pytest.raises(ValueError, match="threads must be at least 1"):
-        amcbf_qp.solve(Q, q, G, h, threads=0)
+        amcbf.qp.solve(Q, q, G, h, threads=0)
     with pytest.raises(ValueError, match="unknown key"):
-        amcbf_qp.solve(Q, q, G, h, relax={"weight": 1.0})
+        amcbf.qp.solve(Q, q, G, h, relax={"weight": 1.0})
     with pytest.raises(ValueError, match="quadratic_penalty must be positive"):
-        amcbf_qp.solve(Q, q, G, h, relax={"quadratic_penalty": 0.0})
+        amcbf.qp.solve(Q, q, G, h, relax={"quadratic_penalty": 0.0})
     with pytest.raises(ValueError, match="row 3 does not exist"):
-        amcbf_qp.solve(Q, q, G, h, relax={"rows": [3]})
+        amcbf.qp.solve(Q, q, G, h, relax={"rows": [3]})
     with pytest.raises(ValueError, match="grad_u holds a non-finite value"):
-        amcbf_qp.vjp(Q, q, G, h, None, None, None, [np.nan, 1.0])
+        amcbf.qp.vjp(Q, q, G, h, None, None, None, [np.nan, 1.0])
     with pytest.raises(ValueError, match="grad_u has shape \\(3,\\)"):
-        amcbf_qp.vjp(Q, q, G, h, None, None, None, [1.0, 1.0, 1.0])
+        amcbf.qp.vjp(Q, q, G, h, None, None, None, [1.0, 1.0, 1.0])
     with pytest.raises(ValueError, match="instance 1: Q is not positive definite"):
-        amcbf_qp.solve(np.stack([Q, -Q]), q, G, h)
+        amcbf.qp.solve(np.stack([Q, -Q]), q, G, h)
 
 
 # u_0 >= 2 inside the box [-1, 1]^2.
@@ -64,24 +64,24 @@ INFEASIBLE = (2 * np.eye(2), np.zeros(2), np.array([[-1.0, 0.0]]), np.array([-2.
 
 
 def test_an_infeasible_instance_is_a_status_or_relaxed():
-    u, status = amcbf_qp.solve(*INFEASIBLE)
+    u, status = amcbf.qp.solve(*INFEASIBLE)
     assert status == "infeasible" and np.all(np.isnan(u))
-    out = amcbf_qp.vjp(*INFEASIBLE, None, [1.0, 1.0])
+    out = amcbf.qp.vjp(*INFEASIBLE, None, [1.0, 1.0])
     assert out["status"] == "infeasible"
     assert all(np.all(out[k] == 0) for k in ("q", "G", "h", "Q", "lower", "upper"))
-    u, status = amcbf_qp.solve(*INFEASIBLE, relax=True)
+    u, status = amcbf.qp.solve(*INFEASIBLE, relax=True)
     assert status == "relaxed"
     np.testing.assert_allclose(u, [1.0, 0.0], atol=1e-9)  # the box stays hard
     # In a batch, only the infeasible instance is flagged.
     upper = np.stack([np.ones(2), 3 * np.ones(2)])
-    u, status = amcbf_qp.solve(*INFEASIBLE[:5], upper)
+    u, status = amcbf.qp.solve(*INFEASIBLE[:5], upper)
     assert status == ["infeasible", "solved"]
     assert np.all(np.isnan(u[0])) and np.all(np.isfinite(u[1]))
 
 
 def test_the_jax_adapter_raises_on_an_infeasible_instance():
     jnp = pytest.importorskip("jax.numpy")
-    from amcbf_qp.jax import qp
+    from amcbf.qp.jax import qp
     with pytest.raises(Exception, match="instance 0 has no solution \\(status infeasible\\)"):
         qp(*map(jnp.asarray, INFEASIBLE)).block_until_ready()
     u = qp(*map(jnp.asarray, INFEASIBLE), relax=True)

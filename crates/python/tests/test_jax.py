@@ -8,8 +8,8 @@ jax = pytest.importorskip("jax")
 import jax.numpy as jnp  # noqa: E402
 from jax.test_util import check_grads  # noqa: E402
 
-import amcbf_qp  # noqa: E402
-from amcbf_qp.jax import qp  # noqa: E402
+import amcbf.qp  # noqa: E402
+from amcbf.qp.jax import qp  # noqa: E402
 from conftest import random_instance, well_posed_instances  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -41,7 +41,7 @@ def test_vmap_and_jit_are_the_numpy_batch(rng):
     h = np.stack([p["h"] for p in insts])
     Q, lower, upper = insts[0]["Q"], insts[0]["lower"], insts[0]["upper"]
     w = rng.normal(size=(b, 3))
-    want = amcbf_qp.vjp(Q, q, G, h, lower, upper, None, w)
+    want = amcbf.qp.vjp(Q, q, G, h, lower, upper, None, w)
 
     def loss(q, G, h, Q):
         u = jax.vmap(lambda q, G, h: qp(Q, q, G, h, lower, upper))(q, G, h)

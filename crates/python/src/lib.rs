@@ -1,0 +1,27 @@
+#![doc = include_str!("../README.md")]
+//!
+//! The compiled core of the Python package `amcbf` (`amcbf._core`): the QP layer ([`qp`]) and
+//! the scenario environments with their safety filter ([`envs`]).
+
+mod envs;
+mod qp;
+mod session;
+
+use pyo3::prelude::*;
+
+use qp::{solve, vjp, QpError};
+
+/// The module `amcbf._core`.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(solve, m)?)?;
+    m.add_function(wrap_pyfunction!(vjp, m)?)?;
+    m.add("QpError", m.py().get_type::<QpError>())?;
+    m.add_class::<envs::CoreEnv>()?;
+    m.add_class::<envs::CoreVecEnv>()?;
+    m.add("ResetNeeded", m.py().get_type::<envs::ResetNeeded>())?;
+    m.add("FilterFailure", m.py().get_type::<envs::FilterFailure>())?;
+    m.add("OUTCOMES", envs::outcome_names())?;
+    m.add("SCENARIOS", session::builtin_names())?;
+    Ok(())
+}
