@@ -193,12 +193,11 @@ impl CoreEnv {
         bool,
         Bound<'py, PyDict>,
     )> {
-        let stepped = self.session.step(action.as_slice()?).map_err(py_err)?;
+        let mut stepped = self.session.step(action.as_slice()?).map_err(py_err)?;
         let (reward, end) = (stepped.reward, stepped.end);
+        let obs = std::mem::take(&mut stepped.obs);
         let info = PyDict::new(py);
         step_info(py, &self.session, stepped, &info)?;
-        let mut obs = vec![0.0; self.session.env.obs_dim()];
-        self.session.observe_into(&mut obs);
         let terminated = end.is_some_and(|e| e.is_terminal());
         let truncated = end.is_some_and(|e| !e.is_terminal());
         Ok((
@@ -440,11 +439,9 @@ fn prefix(i: usize, e: EnvError) -> EnvError {
 
 /// One environment's step (or its autoreset with `seed`).
 fn row(s: &mut Session, decision: Option<crate::session::Decision>, seed: Option<u64>) -> Row {
-    let d = s.env.obs_dim();
-    let mut obs = vec![0.0; d];
     match (decision, seed) {
         (_, Some(seed)) => {
-            obs = s.reset(seed);
+            let obs = s.reset(seed);
             Row {
                 obs,
                 reward: 0.0,
@@ -455,8 +452,8 @@ fn row(s: &mut Session, decision: Option<crate::session::Decision>, seed: Option
             }
         }
         (Some(decision), None) => {
-            let stepped = s.apply(decision);
-            s.observe_into(&mut obs);
+            let mut stepped = s.apply(decision);
+            let obs = std::mem::take(&mut stepped.obs);
             let episode = stepped.end.map(|end| {
                 let t = s.totals.as_ref().expect("an episode ran");
                 let code = OUTCOMES.iter().position(|&e| e == end).expect("every end") as i8;

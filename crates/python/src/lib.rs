@@ -9,6 +9,12 @@ mod session;
 
 use pyo3::prelude::*;
 
+/// The filter and the environments allocate small vectors on every step (rows, problems,
+/// observations); mimalloc serves them from thread-local pages (the QP layer's Python calls and
+/// the environments' steps alike).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use qp::{solve, vjp, QpError};
 
 /// The module `amcbf._core`.

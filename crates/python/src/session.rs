@@ -171,6 +171,8 @@ pub(crate) struct Totals {
 
 /// What one step did.
 pub(crate) struct Stepped {
+    /// The observation after the step.
+    pub(crate) obs: Vec<f64>,
     pub(crate) reward: f64,
     pub(crate) end: Option<EpisodeEnd>,
     /// The action the filter was asked to make safe (after the nominal residual and the
@@ -357,6 +359,7 @@ impl Session {
             Some(EpisodeEnd::Collision | EpisodeEnd::OutOfArena)
         );
         Stepped {
+            obs: step.obs,
             reward: step.reward,
             end: step.end,
             proposed: d.proposed,
@@ -379,12 +382,6 @@ impl Session {
     pub(crate) fn barriers(&self) -> Vec<f64> {
         let x = &self.env.state().x;
         self.env.obstacles().iter().map(|b| b.h(x)).collect()
-    }
-
-    /// The observation of the current state.
-    pub(crate) fn observe_into(&self, out: &mut [f64]) {
-        let s = self.env.state();
-        self.env.features().observe(&s.x, &s.goal, out, None);
     }
 }
 
