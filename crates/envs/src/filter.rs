@@ -2,7 +2,8 @@ use std::sync::Arc;
 
 use amcbf_dynamics::{CircularBarrier, ControlAffine};
 use amcbf_qp::{
-    qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSpec, QpStatus, Relaxation,
+    qp_layer, BatchLayer, Outcome, QpInputs, QpLayer, QpProblem, QpSolution, QpSpec, QpStatus,
+    Relaxation,
 };
 use amcbf_tape::{Mat, Tape, Var};
 
@@ -44,9 +45,41 @@ pub struct SafetyFilter {
     /// Number of controls (the QP's variables).
     controls: usize,
     layer: QpLayer,
+    /// The problem and solution [`SafetyFilter::filter`] refills.
+    scratch: Scratch,
     /// The layer of [`SafetyFilter::filter_on_tape`] (shared by clones).
     batch: Arc<BatchLayer>,
     relax: Relaxation,
+}
+
+/// What [`SafetyFilter::filter`] keeps from one call to the next: the barrier terms, the rows
+/// `G`, the objective (`Q = 2 I`, `q = -2 u_rl`), the problem and its solution.
+struct Scratch {
+    terms: Vec<f64>,
+    g: Mat<f64>,
+    two_i: Mat<f64>,
+    q: Vec<f64>,
+    problem: Option<QpProblem>,
+    sol: Option<QpSolution>,
+}
+
+impl Scratch {
+    fn new(controls: usize) -> Self {
+        Self {
+            terms: Vec::new(),
+            g: Mat::new(),
+            two_i: Mat::from_fn(controls, controls, |i, j| if i == j { 2.0 } else { 0.0 }),
+            q: Vec::new(),
+            problem: None,
+            sol: None,
+        }
+    }
+}
+
+impl Default for Scratch {
+    fn default() -> Self {
+        Self::new(0)
+    }
 }
 
 /// The smallest barrier-gradient norm an approach speed divides by (the gradient vanishes only
@@ -110,6 +143,7 @@ impl SafetyFilter {
             norm: limits.norm,
             controls: Car(scenario.system.kind).control_dim(),
             layer: QpLayer::default(),
+            scratch: Scratch::new(Car(scenario.system.kind).control_dim()),
             batch: Arc::new(BatchLayer::default()),
             relax: Relaxation::default(),
         }
@@ -137,20 +171,43 @@ impl SafetyFilter {
     /// functions ([`Kappa::Contextual`]) see each obstacle's approach speed (see
     /// [`SafetyFilter::filter`]), which on the first-order car is that of the proposed `u_rl`.
     pub fn rows(&self, x: &[f64], u_rl: &[f64], kappa: &Kappa) -> Rows {
+        let (mut terms, mut g) = (Vec::new(), Mat::new());
+        let h = self.rows_into(x, u_rl, kappa, &mut terms, &mut g);
+        Rows { G: g, h }
+    }
+
+    /// [`SafetyFilter::rows`] into `g` (resized when its shape differs) with `terms` as scratch;
+    /// returns `h`.
+    fn rows_into(
+        &self,
+        x: &[f64],
+        u_rl: &[f64],
+        kappa: &Kappa,
+        terms: &mut Vec<f64>,
+        g: &mut Mat<f64>,
+    ) -> Vec<f64> {
         let (k, nw) = (self.barriers.len(), self.walls.len());
         let per = terms_per_obstacle(self.kind);
-        let mut terms = vec![0.0; per * (k + nw)];
+        terms.clear();
+        terms.resize(per * (k + nw), 0.0);
         let (obstacle_terms, wall_terms) = terms.split_at_mut(per * k);
         obstacle_terms_of_all(&self.barriers, self.kind, self.car, x, obstacle_terms, None);
         Wall::terms_of_all(&self.walls, &self.car, self.kind, x, wall_terms, None);
         let off = control_offset(self.kind);
-        let g = Mat::from_fn(k + nw, self.controls, |r, j| -terms[r * per + off + j]);
+        if g.nrows() != k + nw || g.ncols() != self.controls {
+            *g = Mat::zeros(k + nw, self.controls);
+        }
+        for r in 0..k + nw {
+            for j in 0..self.controls {
+                g[(r, j)] = -terms[r * per + off + j];
+            }
+        }
         let context = kappa
             .gate()
             .map(|_| self.approach_speeds(&terms[..per * k], u_rl));
         let mut h = rhs(
             &mut Plain(kappa),
-            plain_terms(self.kind, &terms, k),
+            plain_terms(self.kind, terms, k),
             context.as_ref(),
         );
         h.extend(rhs(
@@ -158,7 +215,7 @@ impl SafetyFilter {
             plain_terms(self.kind, &terms[per * k..], nw),
             None,
         ));
-        Rows { G: g, h }
+        h
     }
 
     /// Each obstacle's approach speed along its barrier's normal, from its terms (`per` a
@@ -223,30 +280,74 @@ impl SafetyFilter {
         tape.mul(closing, inv)
     }
 
-    fn problem(&self, u_rl: &[f64], rows: Rows) -> Option<QpProblem> {
-        let mut p = QpProblem::filter(u_rl, rows.G, rows.h).ok()?;
-        if let Some((l, u)) = &self.bounds {
-            p = p.with_box(l.clone(), u.clone()).ok()?;
-        }
-        if let Some(r) = self.norm {
-            p = p.with_norm_bound(r).ok()?;
-        }
-        Some(p)
+    /// Filters one action at state `x`. A state or action that makes the problem invalid
+    /// (non-finite values) gives the zero action with status `numerical_error`. The problem and
+    /// its solution are refilled in place from one call to the next.
+    pub fn filter(&mut self, x: &[f64], u_rl: &[f64], kappa: &Kappa) -> Filtered {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let h = self.rows_into(x, u_rl, kappa, &mut scratch.terms, &mut scratch.g);
+        let filtered = self.solve_in(&mut scratch, u_rl, &h);
+        self.scratch = scratch;
+        filtered
     }
 
-    /// Filters one action at state `x`. A state or action that makes the problem invalid
-    /// (non-finite values) gives the zero action with status `numerical_error`.
-    pub fn filter(&mut self, x: &[f64], u_rl: &[f64], kappa: &Kappa) -> Filtered {
-        let rows = self.rows(x, u_rl, kappa);
-        let Some(p) = self.problem(u_rl, rows) else {
-            return Filtered {
-                u: vec![0.0; self.controls],
-                infeasible: false,
-                status: QpStatus::NumericalError,
-                max_slack: 0.0,
-            };
+    /// The filter's QP with rows `scratch.g`, `h`, solved into the scratch's solution.
+    fn solve_in(&mut self, scratch: &mut Scratch, u_rl: &[f64], h: &[f64]) -> Filtered {
+        let failed = |controls| Filtered {
+            u: vec![0.0; controls],
+            infeasible: false,
+            status: QpStatus::NumericalError,
+            max_slack: 0.0,
         };
-        let sol = self.layer.solve_or_relax(&p, &self.relax);
+        if u_rl.len() != self.controls {
+            return failed(self.controls);
+        }
+        scratch.q.clear();
+        scratch.q.extend(u_rl.iter().map(|v| -2.0 * v));
+        let (lower, upper) = match &self.bounds {
+            Some((l, u)) => (Some(l.as_slice()), Some(u.as_slice())),
+            None => (None, None),
+        };
+        let set = match &mut scratch.problem {
+            Some(p) => p
+                .set_parts(
+                    scratch.two_i.as_ref(),
+                    &scratch.q,
+                    scratch.g.as_ref(),
+                    h,
+                    lower,
+                    upper,
+                    self.norm,
+                )
+                .is_ok(),
+            None => match QpProblem::from_parts(
+                scratch.two_i.clone(),
+                scratch.q.clone(),
+                scratch.g.clone(),
+                h.to_vec(),
+                lower.map(<[f64]>::to_vec),
+                upper.map(<[f64]>::to_vec),
+                self.norm,
+            ) {
+                Ok(p) => {
+                    scratch.problem = Some(p);
+                    true
+                }
+                Err(_) => false,
+            },
+        };
+        let Some(p) = scratch.problem.as_ref().filter(|_| set) else {
+            return failed(self.controls);
+        };
+        let sol = match &mut scratch.sol {
+            Some(sol) => {
+                self.layer.solve_or_relax_into(p, &self.relax, sol);
+                sol
+            }
+            None => scratch
+                .sol
+                .insert(self.layer.solve_or_relax(p, &self.relax)),
+        };
         let usable = sol.status.has_solution();
         Filtered {
             u: if usable {

@@ -141,12 +141,7 @@ impl QpLayer {
     }
 
     /// [`QpLayer::solve_or_relax`] into `sol`, reusing its allocations on a hard solve.
-    pub(crate) fn solve_or_relax_into(
-        &mut self,
-        p: &QpProblem,
-        relax: &Relaxation,
-        sol: &mut QpSolution,
-    ) {
+    pub fn solve_or_relax_into(&mut self, p: &QpProblem, relax: &Relaxation, sol: &mut QpSolution) {
         self.solve_into(p, sol);
         if sol.status == QpStatus::Infeasible {
             *sol = self.solve_relaxed(p, relax);
