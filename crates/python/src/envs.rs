@@ -277,6 +277,9 @@ struct Batch {
     episode_seed: Vec<u64>,
 }
 
+/// The smallest vector env stepped on the thread pool.
+const PARALLEL_FROM: usize = 32;
+
 /// The episode ends in the order of the vector env's `end` codes.
 const OUTCOMES: [amcbf_envs::EpisodeEnd; 6] = {
     use amcbf_envs::EpisodeEnd as E;
@@ -388,36 +391,35 @@ impl CoreVecEnv {
         let pending = &self.pending;
         let streams = &mut self.streams;
         let sessions = &mut self.sessions;
+        // Below PARALLEL_FROM environments the pool's wake-up costs more than it saves.
+        let parallel = n >= PARALLEL_FROM;
         let rows: Result<Vec<Row>, EnvError> = py.detach(|| {
-            let decided: Vec<_> = sessions
-                .par_iter_mut()
-                .enumerate()
-                .with_min_len(8)
-                .map(|(i, s)| {
-                    if pending[i] {
-                        None
-                    } else {
-                        Some(
-                            s.decide(&actions[i * m..(i + 1) * m])
-                                .map_err(|e| prefix(i, e)),
-                        )
-                    }
+            let decide = |(i, s): (usize, &mut Session)| {
+                (!pending[i]).then(|| {
+                    s.decide(&actions[i * m..(i + 1) * m])
+                        .map_err(|e| prefix(i, e))
                 })
-                .collect();
-            let mut decisions = Vec::with_capacity(n);
-            for d in decided {
-                decisions.push(d.transpose()?);
+            };
+            let decided: Vec<_> = if parallel {
+                sessions
+                    .par_iter_mut()
+                    .enumerate()
+                    .with_min_len(8)
+                    .map(decide)
+                    .collect()
+            } else {
+                sessions.iter_mut().enumerate().map(decide).collect()
+            };
+            let mut jobs = Vec::with_capacity(n);
+            for ((i, s), d) in sessions.iter_mut().enumerate().zip(decided) {
+                jobs.push((s, d.transpose()?, pending[i].then(|| streams[i].next_u64())));
             }
-            let seeds: Vec<Option<u64>> = (0..n)
-                .map(|i| pending[i].then(|| streams[i].next_u64()))
-                .collect();
-            Ok(sessions
-                .par_iter_mut()
-                .zip(decisions)
-                .zip(seeds)
-                .with_min_len(8)
-                .map(|((s, decision), seed)| row(s, decision, seed))
-                .collect())
+            let step = |(s, decision, seed): (&mut Session, _, _)| row(s, decision, seed);
+            Ok(if parallel {
+                jobs.into_par_iter().with_min_len(8).map(step).collect()
+            } else {
+                jobs.into_iter().map(step).collect()
+            })
         });
         let rows = rows.map_err(py_err)?;
         for (p, r) in self.pending.iter_mut().zip(&rows) {
@@ -567,22 +569,25 @@ fn batch_dict<'py>(
     out.set_item("relaxed", PyArray1::from_vec(py, b.relaxed))?;
     out.set_item("barriers", array2(py, b.barriers, n, k))?;
     out.set_item("min_barrier", PyArray1::from_vec(py, b.min_barrier))?;
-    out.set_item("end", PyArray1::from_vec(py, b.end))?;
-    out.set_item("episode_return", PyArray1::from_vec(py, b.episode_return))?;
-    out.set_item(
-        "episode_discounted_return",
-        PyArray1::from_vec(py, b.episode_discounted_return),
-    )?;
-    out.set_item("episode_length", PyArray1::from_vec(py, b.episode_length))?;
-    out.set_item(
-        "episode_min_barrier",
-        PyArray1::from_vec(py, b.episode_min_barrier),
-    )?;
-    out.set_item(
-        "episode_infeasible_steps",
-        PyArray1::from_vec(py, b.episode_infeasible_steps),
-    )?;
-    out.set_item("episode_seed", PyArray1::from_vec(py, b.episode_seed))?;
+    // The episodes' arrays only when one ended: most steps end none.
+    if b.end.iter().any(|&c| c >= 0) {
+        out.set_item("end", PyArray1::from_vec(py, b.end))?;
+        out.set_item("episode_return", PyArray1::from_vec(py, b.episode_return))?;
+        out.set_item(
+            "episode_discounted_return",
+            PyArray1::from_vec(py, b.episode_discounted_return),
+        )?;
+        out.set_item("episode_length", PyArray1::from_vec(py, b.episode_length))?;
+        out.set_item(
+            "episode_min_barrier",
+            PyArray1::from_vec(py, b.episode_min_barrier),
+        )?;
+        out.set_item(
+            "episode_infeasible_steps",
+            PyArray1::from_vec(py, b.episode_infeasible_steps),
+        )?;
+        out.set_item("episode_seed", PyArray1::from_vec(py, b.episode_seed))?;
+    }
     Ok(out)
 }
 

@@ -1,7 +1,7 @@
 #![doc = include_str!("../README.md")]
 //!
-//! The compiled core of the Python package `amcbf` (`amcbf._core`): the QP layer ([`qp`]) and
-//! the scenario environments with their safety filter ([`envs`]).
+//! The compiled core of the Python package `amcbf` (`amcbf._core`): the QP layer (module `qp`)
+//! and the scenario environments with their safety filter (modules `envs` and `session`).
 
 mod envs;
 mod qp;

@@ -241,6 +241,28 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     b.row("filter.step_learned_kappa", || {
         black_box(filter.filter(&x, &u, &learned));
     });
+    // One environment step as the Python environments take it (`amcbf.envs`, filter `linear`):
+    // the filter, then the world's step, on random actions, episodes reset as they end.
+    let mut env = amcbf_envs::Env::new(&s);
+    let mut rng = StdRng::seed_from_u64(0);
+    let actions: Vec<[f64; 3]> = (0..1024)
+        .map(|_| std::array::from_fn(|_| rand::Rng::random_range(&mut rng, -1.0..1.0)))
+        .collect();
+    let (mut episode, mut at) = (1000, 0);
+    env.reset(episode);
+    filter.set_obstacles(env.obstacles());
+    b.row_per("envs.filtered_step", actions.len(), || {
+        for a in &actions {
+            let f = filter.filter(&env.state().x, a, &linear);
+            if env.step(&f.u).end.is_some() {
+                episode += 1;
+                env.reset(episode);
+                filter.set_obstacles(env.obstacles());
+            }
+            at += 1;
+        }
+    });
+    black_box(at);
     for (s, method, name) in [
         (&s, Method::Amcbf, "train.update_amcbf"),
         (&s, Method::Linear, "train.update_linear"),

@@ -198,6 +198,8 @@ class AmcbfVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._shape = self.action_space.shape
+        self._all = np.ones(self.num_envs, bool)
+        self._all.flags.writeable = False
         self._seeded = False
 
     def reset(self, *, seed=None, options=None):
@@ -225,14 +227,14 @@ class AmcbfVectorEnv(VectorEnv):
     def step(self, actions):
         out = self._core.step(_actions(actions, self._shape))
         moved = ~out["reset"]
-        ended = out["end"] >= 0
         info = {}
         for key in self._STEP:
             info[key], info["_" + key] = out[key], moved
-        info["barriers"], info["_barriers"] = out["barriers"], np.ones(self.num_envs, bool)
-        info["min_barrier"], info["_min_barrier"] = out["min_barrier"], info["_barriers"]
-        info["reset"], info["_reset"] = out["reset"], info["_barriers"]
-        if ended.any():
+        info["barriers"], info["_barriers"] = out["barriers"], self._all
+        info["min_barrier"], info["_min_barrier"] = out["min_barrier"], self._all
+        info["reset"], info["_reset"] = out["reset"], self._all
+        if "end" in out:
+            ended = out["end"] >= 0
             for key in self._EPISODE:
                 info[key], info["_" + key] = out[key], ended
             names = np.array([OUTCOMES[c] if c >= 0 else "" for c in out["end"]], dtype=object)
