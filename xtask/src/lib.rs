@@ -43,61 +43,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Reproduces the paper's three experiments across seeds, with figures and a report.
-    Reproduce {
-        /// Tiny budgets: the whole pipeline in well under a minute.
-        #[arg(long)]
-        quick: bool,
-        /// Seeds per experiment and method (seeds 0..N; tuning runs have streams of their own).
-        /// Default: each experiment's `evaluation.seeds` (picked by `cargo xtask seeds`'s power
-        /// rule), 10 where its scenario has none; 5 with `--quick`, whose tiny budgets only check
-        /// the pipeline; 3 with `--study ablations`.
-        #[arg(long)]
-        seeds: Option<u64>,
-        /// Only these experiments (comma-separated: optimality, stability, feasibility).
-        #[arg(long, value_delimiter = ',', value_enum)]
-        only: Option<Vec<experiment::Experiment>>,
-        /// Methods beyond the study's seven to run beside them (comma-separated; today
-        /// `amcbf-ctx`, the contextual class-K function), with their rows in the report.
-        #[arg(long, value_delimiter = ',', value_parser = extra_method)]
-        with: Vec<amcbf_ddpg::Method>,
-        /// Parallel runs (default: all cores).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Output folder.
-        #[arg(long, default_value = "results")]
-        out: PathBuf,
-        /// Scenario override `key=value` applied to every experiment (repeatable), validated
-        /// like the file, e.g. `--set training.critic=single`.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// `main` (the three experiments, every method) or `ablations` (each change switched
-        /// off, the paper-exact learner, the linear-gain, slope-bound and horizon sweeps, on
-        /// optimality and stability, and with `--only feasibility` the two sweeps on the
-        /// second-order car; `ablations.md` and `ablations.json` in the output folder).
-        #[arg(long, value_enum, default_value = "main")]
-        study: Study,
-        /// With `--study ablations`: only these rows (comma-separated names, e.g.
-        /// `default,no-walls`).
-        #[arg(long, value_delimiter = ',')]
-        rows: Option<Vec<String>>,
-        /// Print the runs, one `cargo xtask train` command line each (with its output folder),
-        /// and exit.
-        #[arg(long)]
-        plan: bool,
-        /// Run only the K-th of N deterministic slices of the plan (e.g. `2/4`); merge the
-        /// slices' folders with `cargo xtask report --from`.
-        #[arg(long, value_name = "K/N")]
-        shard: Option<reproduce::Shard>,
-        /// Train every run again, ignoring complete or interrupted run folders in `--out`.
-        #[arg(long)]
-        fresh: bool,
-        /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
-        /// never on the reported ones (default output folder
-        /// `results/tuning`), with random streams of its own (the run seed plus
-        /// 1,000,000); the same as `--set evaluation.split=tuning`.
-        #[arg(long)]
-        tuning: bool,
-    },
+    Reproduce(ReproduceArgs),
     /// Assembles `summary.json`, `summary.csv`, the figures and `report.md` from run folders
     /// made anywhere (shards of `reproduce`, or `train` commands of its `--plan`).
     Report {
@@ -111,23 +57,7 @@ enum Command {
     /// Decides the declared claims (`claims.toml`) on a `summary.json` and prints the answers
     /// as tables; with `--readme`, rewrites the README's answers table from the summary its
     /// marker names instead.
-    Answers {
-        /// The summary to decide (default: the one the README's marker names).
-        #[arg(long)]
-        summary: Option<PathBuf>,
-        /// Rewrite the README's table (between its `<!-- answers from FILE -->` and
-        /// `<!-- end of answers -->` markers).
-        #[arg(long, conflicts_with = "summary")]
-        readme: bool,
-        /// Print the decided claims as JSON (`{"alpha": .., "experiments": {name: [claim]}}`,
-        /// each claim with the keys summary.json gives it) instead of the tables.
-        #[arg(long, conflicts_with = "readme")]
-        json: bool,
-        /// The seed of the effect intervals' bootstrap (descriptive: no verdict or p-value
-        /// depends on it).
-        #[arg(long, default_value_t = crate::study::claims::BOOTSTRAP_SEED)]
-        bootstrap_seed: u64,
-    },
+    Answers(AnswersArgs),
     /// Evaluates a trained run (a folder written by `train` or `reproduce`) on another
     /// scenario, with that scenario's filter: `metrics.json`, `eval_episodes.json` and
     /// `trajectories.svg`. Exit status 2 when the scenario does not fit the run's policy.
@@ -155,37 +85,7 @@ enum Command {
         files: Vec<PathBuf>,
     },
     /// Trains (or, for `nominal`, only evaluates) one run and writes its files.
-    Train {
-        /// Scenario file.
-        #[arg(long)]
-        scenario: PathBuf,
-        /// Method.
-        #[arg(long, value_enum)]
-        method: amcbf_ddpg::Method,
-        /// Run seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Training episodes (default: the scenario's).
-        #[arg(long)]
-        episodes: Option<usize>,
-        /// Output folder (default: `results/train/<scenario>/<method>/seed-<seed>`); the run's
-        /// checkpoint is written there as checkpoint.safetensors. A complete folder of the same
-        /// settings is kept; an interrupted one resumes from its checkpoint.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Train again from the start, ignoring what is in the output folder.
-        #[arg(long)]
-        fresh: bool,
-        /// Scenario override `key=value` (repeatable), validated like the file, e.g.
-        /// `--set training.critic=single`.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
-        /// never on the reported ones, with random streams of its own (the run seed plus
-        /// 1,000,000); the same as `--set evaluation.split=tuning`.
-        #[arg(long)]
-        tuning: bool,
-    },
+    Train(TrainArgs),
     /// Picks the gains of the `linear-tuned` baseline: trains it at every candidate gain on the
     /// tuning split and writes the best to `linear-tuned.toml` (xtask/src/commands/tune.rs).
     Tune {
@@ -299,6 +199,118 @@ enum Command {
     },
 }
 
+/// The arguments of `reproduce`.
+#[derive(clap::Args)]
+struct ReproduceArgs {
+    /// Tiny budgets: the whole pipeline in well under a minute.
+    #[arg(long)]
+    quick: bool,
+    /// Seeds per experiment and method (seeds 0..N; tuning runs have streams of their own).
+    /// Default: each experiment's `evaluation.seeds` (picked by `cargo xtask seeds`'s power
+    /// rule), 10 where its scenario has none; 5 with `--quick`, whose tiny budgets only check
+    /// the pipeline; 3 with `--study ablations`.
+    #[arg(long)]
+    seeds: Option<u64>,
+    /// Only these experiments (comma-separated: optimality, stability, feasibility).
+    #[arg(long, value_delimiter = ',', value_enum)]
+    only: Option<Vec<experiment::Experiment>>,
+    /// Methods beyond the study's seven to run beside them (comma-separated; today
+    /// `amcbf-ctx`, the contextual class-K function), with their rows in the report.
+    #[arg(long, value_delimiter = ',', value_parser = extra_method)]
+    with: Vec<amcbf_ddpg::Method>,
+    /// Parallel runs (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
+    /// Scenario override `key=value` applied to every experiment (repeatable), validated
+    /// like the file, e.g. `--set training.critic=single`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// `main` (the three experiments, every method) or `ablations` (each change switched
+    /// off, the paper-exact learner, the linear-gain, slope-bound and horizon sweeps, on
+    /// optimality and stability, and with `--only feasibility` the two sweeps on the
+    /// second-order car; `ablations.md` and `ablations.json` in the output folder).
+    #[arg(long, value_enum, default_value = "main")]
+    study: Study,
+    /// With `--study ablations`: only these rows (comma-separated names, e.g.
+    /// `default,no-walls`).
+    #[arg(long, value_delimiter = ',')]
+    rows: Option<Vec<String>>,
+    /// Print the runs, one `cargo xtask train` command line each (with its output folder),
+    /// and exit.
+    #[arg(long)]
+    plan: bool,
+    /// Run only the K-th of N deterministic slices of the plan (e.g. `2/4`); merge the
+    /// slices' folders with `cargo xtask report --from`.
+    #[arg(long, value_name = "K/N")]
+    shard: Option<reproduce::Shard>,
+    /// Train every run again, ignoring complete or interrupted run folders in `--out`.
+    #[arg(long)]
+    fresh: bool,
+    /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
+    /// never on the reported ones (default output folder
+    /// `results/tuning`), with random streams of its own (the run seed plus
+    /// 1,000,000); the same as `--set evaluation.split=tuning`.
+    #[arg(long)]
+    tuning: bool,
+}
+
+/// The arguments of `answers`.
+#[derive(clap::Args)]
+struct AnswersArgs {
+    /// The summary to decide (default: the one the README's marker names).
+    #[arg(long)]
+    summary: Option<PathBuf>,
+    /// Rewrite the README's table (between its `<!-- answers from FILE -->` and
+    /// `<!-- end of answers -->` markers).
+    #[arg(long, conflicts_with = "summary")]
+    readme: bool,
+    /// Print the decided claims as JSON (`{"alpha": .., "experiments": {name: [claim]}}`,
+    /// each claim with the keys summary.json gives it) instead of the tables.
+    #[arg(long, conflicts_with = "readme")]
+    json: bool,
+    /// The seed of the effect intervals' bootstrap (descriptive: no verdict or p-value
+    /// depends on it).
+    #[arg(long, default_value_t = crate::study::claims::BOOTSTRAP_SEED)]
+    bootstrap_seed: u64,
+}
+
+/// The arguments of `train`.
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Scenario file.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Method.
+    #[arg(long, value_enum)]
+    method: amcbf_ddpg::Method,
+    /// Run seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Training episodes (default: the scenario's).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Output folder (default: `results/train/<scenario>/<method>/seed-<seed>`); the run's
+    /// checkpoint is written there as checkpoint.safetensors. A complete folder of the same
+    /// settings is kept; an interrupted one resumes from its checkpoint.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Train again from the start, ignoring what is in the output folder.
+    #[arg(long)]
+    fresh: bool,
+    /// Scenario override `key=value` (repeatable), validated like the file, e.g.
+    /// `--set training.critic=single`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
+    /// never on the reported ones, with random streams of its own (the run seed plus
+    /// 1,000,000); the same as `--set evaluation.split=tuning`.
+    #[arg(long)]
+    tuning: bool,
+}
+
 /// What `reproduce` runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum Study {
@@ -371,82 +383,8 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         .try_init();
     match cli.command {
         Command::CheckScenario { files } => Ok(check_scenario::run(&files)),
-        Command::Reproduce {
-            quick,
-            seeds,
-            only,
-            with,
-            jobs,
-            out,
-            set,
-            study,
-            rows,
-            plan,
-            shard,
-            fresh,
-            tuning,
-        } => {
-            let (mut set, mut out) = (set, out);
-            if tuning {
-                set.push(TUNING_SPLIT.to_string());
-                if out == Path::new("results") {
-                    out = PathBuf::from("results/tuning");
-                }
-            }
-            if study == Study::Ablations {
-                let seeds = seeds.unwrap_or(ABLATION_SEEDS);
-                let jobs = jobs_or_cores(jobs);
-                anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
-                ablations::run(
-                    seeds,
-                    jobs,
-                    &out,
-                    &set,
-                    only.as_deref(),
-                    rows.as_deref(),
-                    quick,
-                )?;
-                return Ok(true);
-            }
-            // The default study: each experiment at its scenario's `evaluation.seeds`.
-            let seeds = seeds.or(quick.then_some(QUICK_SEEDS));
-            reproduce::run(&reproduce::Options {
-                quick,
-                seeds,
-                only,
-                with,
-                jobs,
-                out,
-                overrides: set,
-                plan,
-                shard,
-                fresh,
-            })?;
-            Ok(true)
-        }
-        Command::Answers {
-            summary,
-            readme,
-            json,
-            bootstrap_seed,
-        } => {
-            let root = project_root();
-            if readme {
-                report::answers::rewrite_readme(&root)?;
-                println!("wrote {}", root.join("README.md").display());
-                return Ok(true);
-            }
-            let path = match summary {
-                Some(p) => p,
-                None => report::answers::readme_summary(&root)?,
-            };
-            if json {
-                println!("{}", report::answers::json(&path, bootstrap_seed)?);
-            } else {
-                print!("{}", report::answers::tables(&path, bootstrap_seed)?);
-            }
-            Ok(true)
-        }
+        Command::Reproduce(args) => reproduce_command(args),
+        Command::Answers(args) => answers_command(args),
         Command::Report { from, out } => {
             reproduce::report(&from, &out)?;
             Ok(true)
@@ -469,68 +407,7 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             println!("wrote {}", out.display());
             Ok(true)
         }
-        Command::Train {
-            scenario,
-            method,
-            seed,
-            episodes,
-            out,
-            fresh,
-            mut set,
-            tuning,
-        } => {
-            let stem = scenario
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .unwrap_or("scenario")
-                .to_string();
-            let out = out.unwrap_or_else(|| {
-                project_root().join(format!(
-                    "results/train/{stem}/{}/seed-{seed}",
-                    method.name()
-                ))
-            });
-            if tuning {
-                set.push(TUNING_SPLIT.to_string());
-            }
-            if let Some(e) = episodes {
-                // A budget is a setting like any other: recorded and fingerprinted.
-                set.push(format!("training.episodes={e}"));
-            }
-            if method == amcbf_ddpg::Method::LinearTuned
-                && !set.iter().any(|o| o.starts_with("class_k.tuned_gains"))
-            {
-                // The pick of `cargo xtask tune` for this scenario, before the user's settings.
-                let name = amcbf_envs::Scenario::load(&scenario)
-                    .map_err(|e| anyhow::anyhow!("{e}"))?
-                    .name;
-                set.insert(0, tune::tuned_override(&name)?);
-            }
-            let t0 = std::time::Instant::now();
-            let (record, outcome) =
-                commands::train::train(&scenario, &set, method, seed, &out, fresh)?;
-            let r = record.result();
-            println!("{}", serde_json::to_string_pretty(&r.eval)?);
-            let how = match outcome {
-                runs::Outcome::Reused => "reused the complete run folder".to_string(),
-                runs::Outcome::Resumed { from_episode } => {
-                    format!("resumed from episode {from_episode}")
-                }
-                runs::Outcome::Trained { why: Some(why) } => {
-                    format!("trained again, because {why}")
-                }
-                runs::Outcome::Trained { why: None } => "trained".to_string(),
-                runs::Outcome::Copied { from } => format!("copied from {}", from.name()),
-            };
-            println!(
-                "{how}; wall time {:.1} s, {} updates ({} skipped)",
-                t0.elapsed().as_secs_f64(),
-                r.updates,
-                r.skipped_updates
-            );
-            println!("wrote {}", out.display());
-            Ok(true)
-        }
+        Command::Train(args) => train_command(args),
         Command::Tune {
             seeds,
             only,
@@ -614,4 +491,150 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             Ok(true)
         }
     }
+}
+
+/// The `reproduce` command.
+fn reproduce_command(args: ReproduceArgs) -> anyhow::Result<bool> {
+    let ReproduceArgs {
+        quick,
+        seeds,
+        only,
+        with,
+        jobs,
+        out,
+        set,
+        study,
+        rows,
+        plan,
+        shard,
+        fresh,
+        tuning,
+    } = args;
+    let (mut set, mut out) = (set, out);
+    if tuning {
+        set.push(TUNING_SPLIT.to_string());
+        if out == Path::new("results") {
+            out = PathBuf::from("results/tuning");
+        }
+    }
+    if study == Study::Ablations {
+        let seeds = seeds.unwrap_or(ABLATION_SEEDS);
+        let jobs = jobs_or_cores(jobs);
+        anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
+        ablations::run(
+            seeds,
+            jobs,
+            &out,
+            &set,
+            only.as_deref(),
+            rows.as_deref(),
+            quick,
+        )?;
+        return Ok(true);
+    }
+    // The default study: each experiment at its scenario's `evaluation.seeds`.
+    let seeds = seeds.or(quick.then_some(QUICK_SEEDS));
+    reproduce::run(&reproduce::Options {
+        quick,
+        seeds,
+        only,
+        with,
+        jobs,
+        out,
+        overrides: set,
+        plan,
+        shard,
+        fresh,
+    })?;
+    Ok(true)
+}
+
+/// The `answers` command.
+fn answers_command(args: AnswersArgs) -> anyhow::Result<bool> {
+    let AnswersArgs {
+        summary,
+        readme,
+        json,
+        bootstrap_seed,
+    } = args;
+    let root = project_root();
+    if readme {
+        report::answers::rewrite_readme(&root)?;
+        println!("wrote {}", root.join("README.md").display());
+        return Ok(true);
+    }
+    let path = match summary {
+        Some(p) => p,
+        None => report::answers::readme_summary(&root)?,
+    };
+    if json {
+        println!("{}", report::answers::json(&path, bootstrap_seed)?);
+    } else {
+        print!("{}", report::answers::tables(&path, bootstrap_seed)?);
+    }
+    Ok(true)
+}
+
+/// The `train` command.
+fn train_command(args: TrainArgs) -> anyhow::Result<bool> {
+    let TrainArgs {
+        scenario,
+        method,
+        seed,
+        episodes,
+        out,
+        fresh,
+        mut set,
+        tuning,
+    } = args;
+    let stem = scenario
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("scenario")
+        .to_string();
+    let out = out.unwrap_or_else(|| {
+        project_root().join(format!(
+            "results/train/{stem}/{}/seed-{seed}",
+            method.name()
+        ))
+    });
+    if tuning {
+        set.push(TUNING_SPLIT.to_string());
+    }
+    if let Some(e) = episodes {
+        // A budget is a setting like any other: recorded and fingerprinted.
+        set.push(format!("training.episodes={e}"));
+    }
+    if method == amcbf_ddpg::Method::LinearTuned
+        && !set.iter().any(|o| o.starts_with("class_k.tuned_gains"))
+    {
+        // The pick of `cargo xtask tune` for this scenario, before the user's settings.
+        let name = amcbf_envs::Scenario::load(&scenario)
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .name;
+        set.insert(0, tune::tuned_override(&name)?);
+    }
+    let t0 = std::time::Instant::now();
+    let (record, outcome) = commands::train::train(&scenario, &set, method, seed, &out, fresh)?;
+    let r = record.result();
+    println!("{}", serde_json::to_string_pretty(&r.eval)?);
+    let how = match outcome {
+        runs::Outcome::Reused => "reused the complete run folder".to_string(),
+        runs::Outcome::Resumed { from_episode } => {
+            format!("resumed from episode {from_episode}")
+        }
+        runs::Outcome::Trained { why: Some(why) } => {
+            format!("trained again, because {why}")
+        }
+        runs::Outcome::Trained { why: None } => "trained".to_string(),
+        runs::Outcome::Copied { from } => format!("copied from {}", from.name()),
+    };
+    println!(
+        "{how}; wall time {:.1} s, {} updates ({} skipped)",
+        t0.elapsed().as_secs_f64(),
+        r.updates,
+        r.skipped_updates
+    );
+    println!("wrote {}", out.display());
+    Ok(true)
 }

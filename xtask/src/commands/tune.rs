@@ -209,29 +209,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
     let commit = crate::workspace::commit(&root);
-    let mut cells = Vec::new();
-    let mut scenarios = Vec::new();
-    for e in experiment::chosen(opts.only.as_deref()) {
-        let path = root.join(e.scenario_file());
-        let mut overrides = opts.overrides.clone();
-        overrides.push(crate::TUNING_SPLIT.to_string());
-        if opts.quick {
-            overrides.extend(crate::study::runs::quick_overrides(&path)?);
-        }
-        let base = Scenario::load_with_overrides(&path, &overrides)
-            .map_err(|err| anyhow::anyhow!("{err}"))?;
-        for gains in candidates(&base) {
-            let mut with = overrides.clone();
-            with.push(gains_override(&gains));
-            let s = Scenario::load_with_overrides(&path, &with)
-                .map_err(|err| anyhow::anyhow!("{err}"))?;
-            let c = scenarios.len();
-            scenarios.push((e, gains, s));
-            for seed in 0..opts.seeds {
-                cells.push((c, seed));
-            }
-        }
-    }
+    let (scenarios, cells) = grid(opts, &root)?;
     let runs: Vec<(&Scenario, Method, u64, String)> = cells
         .iter()
         .map(|&(c, seed)| {
@@ -262,82 +240,9 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         opts.jobs
     );
     for e in experiment::chosen(opts.only.as_deref()) {
-        let metric = metric_of(e);
-        let mine: Vec<usize> = (0..scenarios.len())
-            .filter(|&c| scenarios[c].0 == e)
-            .collect();
-        let per_seed: Vec<Vec<Option<f64>>> = mine
-            .iter()
-            .map(|&c| {
-                cells
-                    .iter()
-                    .zip(&curves)
-                    .filter(|((cc, _), _)| *cc == c)
-                    .map(|(_, curve)| score(curve, metric))
-                    .collect()
-            })
-            .collect();
-        let plateaus: Vec<String> = mine
-            .iter()
-            .map(|&c| {
-                let at: Vec<Option<usize>> = cells
-                    .iter()
-                    .zip(&curves)
-                    .filter(|((cc, _), _)| *cc == c)
-                    .map(|(_, curve)| {
-                        let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
-                        crate::study::summary::plateau_from(
-                            &success,
-                            scenarios[c].2.training.eval_every,
-                        )
-                    })
-                    .collect();
-                crate::study::summary::plateau_cell(&at)
-            })
-            .collect();
-        let means: Vec<Option<f64>> = per_seed
-            .iter()
-            .map(|xs| {
-                let ok: Vec<f64> = xs.iter().flatten().copied().collect();
-                (!ok.is_empty()).then(|| ok.iter().sum::<f64>() / ok.len() as f64)
-            })
-            .collect();
-        let Some(b) = best(&means) else {
-            anyhow::bail!("tune: no candidate of {e} has a score ({metric} undefined)");
-        };
-        for (i, &c) in mine.iter().enumerate() {
-            let seeds: Vec<String> = per_seed[i]
-                .iter()
-                .map(|x| x.map_or("-".to_string(), |x| format!("{x:.3}")))
-                .collect();
-            md.push_str(&format!(
-                "| {e} | {metric} | {} | {} | {} | {} | {} |\n",
-                label(&scenarios[c].1),
-                means[i].map_or("-".to_string(), |x| format!("{x:.3}")),
-                seeds.join(" "),
-                plateaus[i],
-                if i == b { "**yes**" } else { "" }
-            ));
-        }
-        picks.insert(
-            scenarios[mine[0]].2.name.clone(),
-            Pick {
-                gains: scenarios[mine[b]].1.clone(),
-                metric: metric.to_string(),
-                seeds: opts.seeds,
-                commit: commit.clone(),
-                overrides: opts.overrides.clone(),
-                candidates: mine
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &c)| Scored {
-                        gains: scenarios[c].1.clone(),
-                        score: means[i],
-                        per_seed: per_seed[i].iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
-                    })
-                    .collect(),
-            },
-        );
+        let (name, pick, rows) = pick(e, opts, &commit, &scenarios, &cells, &curves)?;
+        md.push_str(&rows);
+        picks.insert(name, pick);
     }
     let header =
         "# The gains of the `linear-tuned` baseline, picked on the tuning split by `cargo \
@@ -359,6 +264,126 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         opts.out.join("tune.md").display()
     );
     Ok(())
+}
+
+/// Every candidate run of the tuning grid: the scenario of each experiment and candidate gains
+/// (on the tuning split, after the overrides), and the (candidate, seed) cells.
+#[allow(clippy::type_complexity)]
+fn grid(
+    opts: &Options,
+    root: &std::path::Path,
+) -> anyhow::Result<(Vec<(Experiment, Vec<f64>, Scenario)>, Vec<(usize, u64)>)> {
+    let mut cells = Vec::new();
+    let mut scenarios = Vec::new();
+    for e in experiment::chosen(opts.only.as_deref()) {
+        let path = root.join(e.scenario_file());
+        let mut overrides = opts.overrides.clone();
+        overrides.push(crate::TUNING_SPLIT.to_string());
+        if opts.quick {
+            overrides.extend(crate::study::runs::quick_overrides(&path)?);
+        }
+        let base = Scenario::load_with_overrides(&path, &overrides)
+            .map_err(|err| anyhow::anyhow!("{err}"))?;
+        for gains in candidates(&base) {
+            let mut with = overrides.clone();
+            with.push(gains_override(&gains));
+            let s = Scenario::load_with_overrides(&path, &with)
+                .map_err(|err| anyhow::anyhow!("{err}"))?;
+            let c = scenarios.len();
+            scenarios.push((e, gains, s));
+            for seed in 0..opts.seeds {
+                cells.push((c, seed));
+            }
+        }
+    }
+    Ok((scenarios, cells))
+}
+
+/// Experiment `e`'s pick: each candidate's score (mean over its seeds), the best one, and the
+/// table rows; returns the scenario's name, the pick and the rows.
+fn pick(
+    e: Experiment,
+    opts: &Options,
+    commit: &str,
+    scenarios: &[(Experiment, Vec<f64>, Scenario)],
+    cells: &[(usize, u64)],
+    curves: &[Vec<CurvePoint>],
+) -> anyhow::Result<(String, Pick, String)> {
+    let metric = metric_of(e);
+    let mine: Vec<usize> = (0..scenarios.len())
+        .filter(|&c| scenarios[c].0 == e)
+        .collect();
+    let per_seed: Vec<Vec<Option<f64>>> = mine
+        .iter()
+        .map(|&c| {
+            cells
+                .iter()
+                .zip(curves)
+                .filter(|((cc, _), _)| *cc == c)
+                .map(|(_, curve)| score(curve, metric))
+                .collect()
+        })
+        .collect();
+    let plateaus: Vec<String> = mine
+        .iter()
+        .map(|&c| {
+            let at: Vec<Option<usize>> = cells
+                .iter()
+                .zip(curves)
+                .filter(|((cc, _), _)| *cc == c)
+                .map(|(_, curve)| {
+                    let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
+                    crate::study::summary::plateau_from(
+                        &success,
+                        scenarios[c].2.training.eval_every,
+                    )
+                })
+                .collect();
+            crate::study::summary::plateau_cell(&at)
+        })
+        .collect();
+    let means: Vec<Option<f64>> = per_seed
+        .iter()
+        .map(|xs| {
+            let ok: Vec<f64> = xs.iter().flatten().copied().collect();
+            (!ok.is_empty()).then(|| ok.iter().sum::<f64>() / ok.len() as f64)
+        })
+        .collect();
+    let Some(b) = best(&means) else {
+        anyhow::bail!("tune: no candidate of {e} has a score ({metric} undefined)");
+    };
+    let mut md = String::new();
+    for (i, &c) in mine.iter().enumerate() {
+        let seeds: Vec<String> = per_seed[i]
+            .iter()
+            .map(|x| x.map_or("-".to_string(), |x| format!("{x:.3}")))
+            .collect();
+        md.push_str(&format!(
+            "| {e} | {metric} | {} | {} | {} | {} | {} |\n",
+            label(&scenarios[c].1),
+            means[i].map_or("-".to_string(), |x| format!("{x:.3}")),
+            seeds.join(" "),
+            plateaus[i],
+            if i == b { "**yes**" } else { "" }
+        ));
+    }
+    let pick = Pick {
+        gains: scenarios[mine[b]].1.clone(),
+        metric: metric.to_string(),
+        seeds: opts.seeds,
+        commit: commit.to_string(),
+        overrides: opts.overrides.clone(),
+        candidates: mine
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| Scored {
+                gains: scenarios[c].1.clone(),
+                score: means[i],
+                per_seed: per_seed[i].iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
+            })
+            .collect(),
+    };
+    Ok((scenarios[mine[0]].2.name.clone(), pick, md))
 }
 
 #[cfg(test)]

@@ -18,62 +18,79 @@ pub(crate) fn render(
     out: &Path,
     provenance: &Provenance,
 ) -> String {
-    let experiments: Vec<&str> = study.experiments.iter().map(|e| e.as_str()).collect();
-    let scenarios = &study.scenarios;
     let mut r = String::new();
-    let push = |r: &mut String, s: &str| {
-        r.push_str(s);
-        r.push('\n');
-    };
-    push(&mut r, "# AM-CBF reproduction report\n");
+    header(&mut r, study, summary, provenance);
+    setup(&mut r, study);
+    for e in &study.experiments {
+        experiment(&mut r, e.as_str(), study, summary, figures, out);
+    }
+    class_k(&mut r, study, summary, figures, out);
+    push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are the mean over seeds with its 95 % bootstrap interval over seeds in brackets; `summary.json` holds the standard deviation and the per-seed values.");
+    r
+}
+
+/// Appends `s` and a newline.
+fn push(r: &mut String, s: &str) {
+    r.push_str(s);
+    r.push('\n');
+}
+
+/// The title, the provenance, the claims' decision rule and the answers table.
+fn header(r: &mut String, study: &Study, summary: &Summary, provenance: &Provenance) {
+    push(r, "# AM-CBF reproduction report\n");
     let wall = provenance.wall.map_or(String::new(), |(w, jobs)| {
         format!(", {jobs} jobs, {w:.1} s wall")
     });
     push(
-        &mut r,
+        r,
         &format!(
             "Produced by `{}` (amcbf {}): {} experiments x {} methods x {}{wall}.\n",
             provenance.command,
             env!("CARGO_PKG_VERSION"),
-            experiments.len(),
+            study.experiments.len(),
             study.methods.len(),
             study.seeds_label(),
         ),
     );
     let t = &summary.claims_file;
     push(
-        &mut r,
+        r,
         &format!(
             "Claims declared in `claims.toml` (FNV-1a {}) and decided at commit `{}` by exact one-sided sign-flip tests on their per-seed values; the primary family under Holm's correction at alpha {}: **holds** (decided in the claimed direction), **worse** (in the opposite one), **equivalent** (within the claim's margin, by two one-sided tests) or undecided. Exploratory claims get their p-value and no verdict. The 95 % intervals are percentile bootstraps that describe the effect; where an interval and a test seem to disagree, the test decides.\n",
             t.file_hash, t.commit, t.alpha
         ),
     );
-    push(&mut r, "## Answers\n");
+    push(r, "## Answers\n");
     push(
-        &mut r,
+        r,
         &super::answers::primary_table(summary, &study.experiments),
     );
     let overrides = &study.runs[0].manifest.overrides;
     if !overrides.is_empty() {
         push(
-            &mut r,
+            r,
             &format!(
                 "**Settings overridden** on every run (`--quick` budgets and `--set`; with `--quick` the numbers test the pipeline, not the paper): `{}`.\n",
                 overrides.join("`, `")
             ),
         );
     }
-    push(&mut r, "## Set-up\n");
-    push(&mut r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (TD3 through the filter with the fixed linear class-K at the scenario's gains), `linear-max` (the same with the linear class-K at the slope bound, the most AM-CBF's networks can become), `linear-tuned` (the same at the gains `cargo xtask tune` picked on the tuning split, `linear-tuned.toml`), `shielded` (TD3 with the filter as part of the environment: the critic scores the proposed action and nothing is differentiated through the QP; linear gains), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
+}
+
+/// The methods, the scenarios' settings and the departures from the paper.
+fn setup(r: &mut String, study: &Study) {
+    let scenarios = &study.scenarios;
+    push(r, "## Set-up\n");
+    push(r, "Methods: `amcbf` (learned class-K, multi-step training with the scenario's H), `amcbf-h0` (learned class-K, H = 0), `linear` (TD3 through the filter with the fixed linear class-K at the scenario's gains), `linear-max` (the same with the linear class-K at the slope bound, the most AM-CBF's networks can become), `linear-tuned` (the same at the gains `cargo xtask tune` picked on the tuning split, `linear-tuned.toml`), `shielded` (TD3 with the filter as part of the environment: the critic scores the proposed action and nothing is differentiated through the QP; linear gains), `nominal` (goal-seeking controller behind the linear CBF-QP, no learning). Evaluation: the deterministic policy on each scenario's fixed evaluation episodes (the same seeds for every method).\n");
     if study.methods.contains(&Method::AmcbfCtx) {
-        push(&mut r, "Beyond the paper, asked for with `--with amcbf-ctx`: `amcbf-ctx`, AM-CBF whose last class-K function (`kappa`, or `alpha_2` of the HOCBF) is `g(c) k(h)`, a learned gate `g` in (0, 1) of the obstacle's approach speed `c` along the barrier's normal (on the first-order car that of the proposed action, on the second-order car the car's own) times a class-K network; monotone in `h` with `kappa(0; c) = 0` for every `c` by construction.\n");
+        push(r, "Beyond the paper, asked for with `--with amcbf-ctx`: `amcbf-ctx`, AM-CBF whose last class-K function (`kappa`, or `alpha_2` of the HOCBF) is `g(c) k(h)`, a learned gate `g` in (0, 1) of the obstacle's approach speed `c` along the barrier's normal (on the first-order car that of the proposed action, on the second-order car the car's own) times a class-K network; monotone in `h` with `kappa(0; c) = 0` for every `c` by construction.\n");
     }
-    push(&mut r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | tuned gains | eval episodes |");
+    push(r, "| experiment | system | dt | limits | obstacles | episodes | H | batch | actor/critic/class-K lr | tau | gamma | reward scale | linear gains | tuned gains | eval episodes |");
     push(
-        &mut r,
+        r,
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     );
-    for &e in &experiments {
+    for e in study.experiments.iter().map(|e| e.as_str()) {
         let s = &scenarios[e];
         let t = &s.training;
         let limits = match (&s.system.limits.bounds, s.system.limits.norm) {
@@ -82,7 +99,7 @@ pub(crate) fn render(
             (Some(b), Some(n)) => format!("box {:?}..{:?}, norm <= {n}", b.lower, b.upper),
             (None, None) => "none".into(),
         };
-        push(&mut r, &format!(
+        push(r, &format!(
             "| {e} | {:?} | {} | {limits} | {} | {} | {} | {} | {}/{}/{} | {} | {} | {} | {:?} | {} | {} |",
             s.system.kind, s.system.dt, s.obstacles.len(), t.episodes, t.horizon, t.batch_size, t.actor_lr, t.critic_lr, t.class_k_lr,
             t.tau, t.gamma, t.reward_scale, s.class_k.linear_gains,
@@ -90,76 +107,95 @@ pub(crate) fn render(
             s.evaluation.episodes
         ));
     }
-    push(&mut r, "\nDeviations from the paper (each is also commented in its scenario file): twin critics with clipped double-Q, target policy smoothing and a policy delay of 2 (TD3) instead of DDPG's single critic, because the single critic overestimated (Q > 0 on most replay states although every reward is negative); the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged; Gaussian exploration noise of 0.1 of the action range instead of OU noise; observations in the car's frame, scaled; a `J_H` rollout that stops at the goal, a collision or an arena exit, with a differentiable safety term; class-K networks initialised at the linear gain and with a built-in slope bound; a filter margin on `h`; a constant crash cost; rewards scaled by the learner (`reward_scale`); episode rules, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
-    for &e in &experiments {
-        push(&mut r, &format!("## {e}\n"));
-        push(
-            &mut r,
-            &format!(
-                "| metric | {} |",
-                study
-                    .methods
-                    .iter()
-                    .map(|m| m.name())
-                    .collect::<Vec<_>>()
-                    .join(" | ")
-            ),
-        );
-        push(
-            &mut r,
-            &format!("| --- |{}", " --- |".repeat(study.methods.len())),
-        );
-        for metric in Metric::TABLE {
-            let row: Vec<String> = study
+    push(r, "\nDeviations from the paper (each is also commented in its scenario file): twin critics with clipped double-Q, target policy smoothing and a policy delay of 2 (TD3) instead of DDPG's single critic, because the single critic overestimated (Q > 0 on most replay states although every reward is negative); the critic learning rate (0.001 instead of 0.01) and the target rate (tau = 0.005 instead of 0.7), because with the paper's values DDPG diverged; Gaussian exploration noise of 0.1 of the action range instead of OU noise; observations in the car's frame, scaled; a `J_H` rollout that stops at the goal, a collision or an arena exit, with a differentiable safety term; class-K networks initialised at the linear gain and with a built-in slope bound; a filter margin on `h`; a constant crash cost; rewards scaled by the learner (`reward_scale`); episode rules, goal tolerance, obstacle geometry, linear gains and input limits chosen by us where the paper is silent.\n");
+}
+
+/// One experiment's metrics, curve ends, exploratory claims, probes and figures.
+fn experiment(
+    r: &mut String,
+    e: &str,
+    study: &Study,
+    summary: &Summary,
+    figures: &[(String, PathBuf)],
+    out: &Path,
+) {
+    push(r, &format!("## {e}\n"));
+    push(
+        r,
+        &format!(
+            "| metric | {} |",
+            study
                 .methods
                 .iter()
-                .map(|&m| summary.method(e, m).eval[&metric].cell())
-                .collect();
-            push(&mut r, &format!("| {metric} | {} |", row.join(" | ")));
-        }
-        let ends: Vec<String> = study
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(" | ")
+        ),
+    );
+    push(
+        r,
+        &format!("| --- |{}", " --- |".repeat(study.methods.len())),
+    );
+    for metric in Metric::TABLE {
+        let row: Vec<String> = study
             .methods
             .iter()
-            .filter(|&&m| m != Method::Nominal)
-            .map(|&m| {
-                let end = &summary.method(e, m).curve_end;
-                let flat = end.plateaued.iter().filter(|p| **p == Some(true)).count();
-                format!(
-                    "{} {} (levelled off in {flat} of {} seeds; for good from episode {})",
-                    m.name(),
-                    end.success_last_checkpoints.cell(),
-                    end.plateaued.len(),
-                    crate::study::summary::plateau_cell(&end.plateau_episode)
-                )
-            })
+            .map(|&m| summary.method(e, m).eval[&metric].cell())
             .collect();
-        push(
-            &mut r,
-            &format!(
-                "\nSuccess over the last {} evaluation checkpoints (the final snapshot above can swing with one checkpoint): {}. A curve has levelled off when the mean of its last {0} checkpoints moved by less than {} per 100 episodes.",
-                crate::study::summary::LAST_CHECKPOINTS,
-                ends.join("; "),
-                crate::study::summary::PLATEAU_PER_100
-            ),
-        );
-        push(&mut r, "\nExploratory claims (a p-value, no verdict):\n");
-        push(&mut r, &super::answers::exploratory_table(summary, e));
-        push(&mut r, "| claim | evidence |\n| --- | --- |");
-        for c in &summary.experiments[e].claims {
-            push(&mut r, &format!("| `{}` | {} |", c.id, c.evidence));
-        }
-        push(&mut r, "");
-        filter_alone(&mut r, e, summary);
-        generalisation(&mut r, e, study, summary);
-        for (title, path) in figures
-            .iter()
-            .filter(|(t, _)| t.starts_with(&format!("{e}:")))
-        {
-            push(&mut r, &format!("![{title}]({})\n", relative(path, out)));
-        }
+        push(r, &format!("| {metric} | {} |", row.join(" | ")));
     }
-    push(&mut r, "## Class-K functions\n");
-    push(&mut r, "What AM-CBF's class-K functions learned, per seed and function: the slope at 0, the range of the slope on z in [-1, 3], and the non-linearity (largest distance from the tangent at 0, relative to the tangent's largest value there; 0 is a straight line).\n");
+    let ends: Vec<String> = study
+        .methods
+        .iter()
+        .filter(|&&m| m != Method::Nominal)
+        .map(|&m| {
+            let end = &summary.method(e, m).curve_end;
+            let flat = end.plateaued.iter().filter(|p| **p == Some(true)).count();
+            format!(
+                "{} {} (levelled off in {flat} of {} seeds; for good from episode {})",
+                m.name(),
+                end.success_last_checkpoints.cell(),
+                end.plateaued.len(),
+                crate::study::summary::plateau_cell(&end.plateau_episode)
+            )
+        })
+        .collect();
+    push(
+        r,
+        &format!(
+            "\nSuccess over the last {} evaluation checkpoints (the final snapshot above can swing with one checkpoint): {}. A curve has levelled off when the mean of its last {0} checkpoints moved by less than {} per 100 episodes.",
+            crate::study::summary::LAST_CHECKPOINTS,
+            ends.join("; "),
+            crate::study::summary::PLATEAU_PER_100
+        ),
+    );
+    push(r, "\nExploratory claims (a p-value, no verdict):\n");
+    push(r, &super::answers::exploratory_table(summary, e));
+    push(r, "| claim | evidence |\n| --- | --- |");
+    for c in &summary.experiments[e].claims {
+        push(r, &format!("| `{}` | {} |", c.id, c.evidence));
+    }
+    push(r, "");
+    filter_alone(r, e, summary);
+    generalisation(r, e, study, summary);
+    for (title, path) in figures
+        .iter()
+        .filter(|(t, _)| t.starts_with(&format!("{e}:")))
+    {
+        push(r, &format!("![{title}]({})\n", relative(path, out)));
+    }
+}
+
+/// What the class-K functions and the context gates learned.
+fn class_k(
+    r: &mut String,
+    study: &Study,
+    summary: &Summary,
+    figures: &[(String, PathBuf)],
+    out: &Path,
+) {
+    push(r, "## Class-K functions\n");
+    push(r, "What AM-CBF's class-K functions learned, per seed and function: the slope at 0, the range of the slope on z in [-1, 3], and the non-linearity (largest distance from the tangent at 0, relative to the tangent's largest value there; 0 is a straight line).\n");
     for e in &study.experiments {
         let Some(shapes) = summary.class_k.shape.get(e) else {
             continue;
@@ -176,15 +212,13 @@ pub(crate) fn render(
                 })
             })
             .collect();
-        push(&mut r, &format!("- {e}: {}", cells.join("; ")));
+        push(r, &format!("- {e}: {}", cells.join("; ")));
     }
-    push(&mut r, "");
-    context_gates(&mut r, summary);
+    push(r, "");
+    context_gates(r, summary);
     for (title, path) in figures.iter().filter(|(t, _)| t.starts_with("learned")) {
-        push(&mut r, &format!("![{title}]({})\n", relative(path, out)));
+        push(r, &format!("![{title}]({})\n", relative(path, out)));
     }
-    push(&mut r, "Metrics: rates are fractions of evaluation episodes; `infeasible_steps` is per episode; `mean_return` is the discounted return; `path_length` and `time_to_goal` (s) are over successful episodes only (n/a when there were none); `min_barrier` is the smallest `h` seen. Values are the mean over seeds with its 95 % bootstrap interval over seeds in brackets; `summary.json` holds the standard deviation and the per-seed values.");
-    r
 }
 
 /// What `amcbf-ctx`'s context gates learned, when the study has it: per experiment and seed,
