@@ -308,6 +308,45 @@ pub(crate) fn run(
     rows: Option<&[String]>,
     quick: bool,
 ) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let experiments = experiments_of(only, rows)?;
+    let (scenarios, cells) = plan_cells(&experiments, seeds, base_overrides, rows, quick)?;
+    let (evals, shapes) = train_cells(&cells, &scenarios, jobs)?;
+    let wall = t0.elapsed().as_secs_f64();
+    let (md, rows_json) = table(
+        &experiments,
+        &cells,
+        &evals,
+        &shapes,
+        seeds,
+        rows,
+        jobs,
+        wall,
+    );
+    write_atomic(
+        &out.join("ablations.json"),
+        &serde_json::to_string_pretty(&json!({ "seeds": seeds, "rows": rows_json }))?,
+    )?;
+    write_atomic(&out.join("ablations.md"), &md)?;
+    println!(
+        "ablations: {} runs in {:.1} s on {jobs} jobs; table: {}",
+        cells.len(),
+        t0.elapsed().as_secs_f64(),
+        PathBuf::from(out).join("ablations.md").display()
+    );
+    Ok(())
+}
+
+/// One run of the study: row, experiment, method, seed.
+type Cell = (usize, Experiment, Method, u64);
+
+/// The experiments of the study, after `--rows` is checked: every named row exists and has a
+/// plan on each chosen experiment.
+fn experiments_of(
+    only: Option<&[Experiment]>,
+    rows: Option<&[String]>,
+) -> anyhow::Result<Vec<Experiment>> {
+    let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
     if let Some(list) = rows {
         for r in list {
             anyhow::ensure!(
@@ -320,8 +359,6 @@ pub(crate) fn run(
             );
         }
     }
-    let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
-    let t0 = Instant::now();
     let experiments: Vec<Experiment> = match only {
         Some(list) => experiment::chosen(Some(list)),
         None => DEFAULT_EXPERIMENTS.to_vec(),
@@ -344,11 +381,25 @@ pub(crate) fn run(
                 .join(", ")
         );
     }
+    Ok(experiments)
+}
+
+/// Each chosen row's scenario per experiment (its overrides after the base's, the quick
+/// budgets last) and the (row, experiment, method, seed) cells to train.
+#[allow(clippy::type_complexity)]
+fn plan_cells(
+    experiments: &[Experiment],
+    seeds: u64,
+    base_overrides: &[String],
+    rows: Option<&[String]>,
+    quick: bool,
+) -> anyhow::Result<(BTreeMap<(usize, Experiment), Scenario>, Vec<Cell>)> {
+    let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
     let root = crate::workspace::project_root();
     let mut cells = Vec::new();
     let mut scenarios: BTreeMap<(usize, Experiment), Scenario> = BTreeMap::new();
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
-        for &e in &experiments {
+        for &e in experiments {
             let Some(plan) = row.plan(e) else { continue };
             let path = root.join(e.scenario_file());
             let mut overrides: Vec<String> = base_overrides.to_vec();
@@ -367,6 +418,15 @@ pub(crate) fn run(
             }
         }
     }
+    Ok((scenarios, cells))
+}
+
+/// Trains every cell on `jobs` threads: its evaluation and its learned functions' shapes.
+fn train_cells(
+    cells: &[Cell],
+    scenarios: &BTreeMap<(usize, Experiment), Scenario>,
+    jobs: usize,
+) -> anyhow::Result<(Vec<EvalMetrics>, Vec<Vec<Shape>>)> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()
@@ -398,11 +458,27 @@ pub(crate) fn run(
             .collect()
     });
     bar.finish_and_clear();
-    let (evals, shapes): (Vec<EvalMetrics>, Vec<Vec<Shape>>) = results
+    Ok(results
         .into_iter()
         .collect::<anyhow::Result<Vec<_>>>()?
         .into_iter()
-        .unzip();
+        .unzip())
+}
+
+/// The table (`ablations.md`) and its JSON rows: per row, experiment and method, each metric's
+/// mean and interval over seeds and the learned functions' shapes.
+#[allow(clippy::too_many_arguments)]
+fn table(
+    experiments: &[Experiment],
+    cells: &[Cell],
+    evals: &[EvalMetrics],
+    shapes: &[Vec<Shape>],
+    seeds: u64,
+    rows: Option<&[String]>,
+    jobs: usize,
+    wall: f64,
+) -> (String, Vec<serde_json::Value>) {
+    let chosen = |name: &str| rows.is_none_or(|list| list.iter().any(|r| r == name));
     let mut rows_json = Vec::new();
     let mut md = format!(
         "# Ablations (as generated)\n\nProduced by `cargo xtask reproduce --study ablations`: each row switches one change off (plain `--set` overrides of the committed scenarios), on {}, seeds 0 to ",
@@ -411,12 +487,12 @@ pub(crate) fn run(
     md.push_str(&format!(
         "{}. Cells: mean over seeds [95 % bootstrap interval]. Wall time {:.0} s on {jobs} jobs.\n\n",
         seeds - 1,
-        t0.elapsed().as_secs_f64()
+        wall
     ));
     md.push_str("The last column gives, for a learned class-K function, its slope at 0 and its non-linearity (the largest `|kappa(z) - kappa'(0) z|` relative to the largest `|kappa'(0) z|` on the class-K grid), mean over seeds and functions [smallest, largest].\n\n");
     md.push_str("| row | what | experiment | method | success | collision | trapped | out of arena | return | learned kappa'(0); non-linearity |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for (r, row) in ROWS.iter().enumerate().filter(|(_, row)| chosen(row.name)) {
-        for &e in &experiments {
+        for &e in experiments {
             let Some(plan) = row.plan(e) else { continue };
             for &m in plan.methods {
                 let mine = |(cr, ce, cm, _): &&(usize, Experiment, Method, u64)| {
@@ -424,13 +500,13 @@ pub(crate) fn run(
                 };
                 let per: Vec<&EvalMetrics> = cells
                     .iter()
-                    .zip(&evals)
+                    .zip(evals)
                     .filter(|(c, _)| mine(c))
                     .map(|(_, v)| v)
                     .collect();
                 let learned: Vec<&Shape> = cells
                     .iter()
-                    .zip(&shapes)
+                    .zip(shapes)
                     .filter(|(c, _)| mine(c))
                     .flat_map(|(_, v)| v)
                     .collect();
@@ -457,16 +533,5 @@ pub(crate) fn run(
             }
         }
     }
-    write_atomic(
-        &out.join("ablations.json"),
-        &serde_json::to_string_pretty(&json!({ "seeds": seeds, "rows": rows_json }))?,
-    )?;
-    write_atomic(&out.join("ablations.md"), &md)?;
-    println!(
-        "ablations: {} runs in {:.1} s on {jobs} jobs; table: {}",
-        cells.len(),
-        t0.elapsed().as_secs_f64(),
-        PathBuf::from(out).join("ablations.md").display()
-    );
-    Ok(())
+    (md, rows_json)
 }

@@ -266,16 +266,69 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         return Ok(());
     }
     let jobs = crate::jobs_or_cores(opts.jobs);
+    let counts = Counts::default();
+    let done = train_chosen(opts, &chosen, jobs, &counts)?;
+    let wall = t0.elapsed().as_secs_f64();
+    if let Some(shard) = opts.shard {
+        println!(
+            "reproduce --shard {}/{}: {} of {} runs ({}) in {wall:.1} s on {jobs} jobs; merge the shards' folders with `cargo xtask report --from DIR... --out DIR`",
+            shard.k,
+            shard.n,
+            chosen.len(),
+            all.len(),
+            counts.line()
+        );
+        return Ok(());
+    }
+    let records = all
+        .iter()
+        .map(|spec| crate::study::runs::load(&spec.dir))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let study = Study::new(records)?;
+    let timings = timings(opts, &all, &done, &study, wall, jobs);
+    write_atomic(
+        &opts.out.join("timings.json"),
+        &serde_json::to_string_pretty(&timings)?,
+    )?;
+    let claims = write_all(
+        &study,
+        &opts.out,
+        &Provenance {
+            command: opts.command(),
+            wall: Some((wall, jobs)),
+        },
+    )?;
+    println!(
+        "reproduce: {} runs ({} experiments x {} methods x {}; {}) in {wall:.1} s on {jobs} jobs; {}; report: {}",
+        all.len(),
+        study.experiments.len(),
+        study.methods.len(),
+        study.seeds_label(),
+        counts.line(),
+        tally(&claims),
+        opts.out.join("report.md").display()
+    );
+    Ok(())
+}
+
+/// Trains (or reuses, resumes, copies) the chosen runs on `jobs` threads with progress bars,
+/// longest first; a run that trains exactly as an earlier one is copied after it. Each run's
+/// wall time and outcome, in `chosen`'s order.
+fn train_chosen(
+    opts: &Options,
+    chosen: &[&RunSpec],
+    jobs: usize,
+    counts: &Counts,
+) -> anyhow::Result<Vec<(f64, Outcome)>> {
     let multi = MultiProgress::new();
     let overall = multi.add(ProgressBar::new(chosen.len() as u64));
     overall.set_style(crate::output::bar_style(
         "overall [{bar:30}] {pos}/{len} runs, {elapsed} {msg}",
     ));
     let style = crate::output::bar_style("  {prefix:32} [{bar:20}] {pos}/{len} {msg}");
-    let counts = Counts::default();
     // A run that trains exactly as an earlier one of this command (`RunSpec::twin_key`) is
     // trained once and copied after it: `linear-tuned` at the gains of `linear` or `linear-max`.
-    let twin_of = twins(&chosen)?;
+    let twin_of = twins(chosen)?;
     let work = |spec: &RunSpec, twin: Option<&RunSpec>| -> anyhow::Result<(f64, Outcome)> {
         let name = format!(
             "{}/{}/seed-{}",
@@ -341,29 +394,23 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
         results.push(r);
     }
     overall.finish_and_clear();
-    let done: Vec<(f64, Outcome)> = results.into_iter().collect::<anyhow::Result<_>>()?;
-    let wall = t0.elapsed().as_secs_f64();
-    if let Some(shard) = opts.shard {
-        println!(
-            "reproduce --shard {}/{}: {} of {} runs ({}) in {wall:.1} s on {jobs} jobs; merge the shards' folders with `cargo xtask report --from DIR... --out DIR`",
-            shard.k,
-            shard.n,
-            chosen.len(),
-            all.len(),
-            counts.line()
-        );
-        return Ok(());
-    }
-    let records = all
-        .iter()
-        .map(|spec| crate::study::runs::load(&spec.dir))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let study = Study::new(records)?;
-    let timings = json!({
+    results.into_iter().collect()
+}
+
+/// `timings.json`: the study's wall time and each run's.
+fn timings(
+    opts: &Options,
+    all: &[RunSpec],
+    done: &[(f64, Outcome)],
+    study: &Study,
+    wall: f64,
+    jobs: usize,
+) -> serde_json::Value {
+    json!({
         "wall_seconds": wall,
         "jobs": jobs,
         "quick": opts.quick,
-        "runs": all.iter().zip(&done).zip(&study.runs).map(|((spec, (seconds, outcome)), rec)| json!({
+        "runs": all.iter().zip(done).zip(&study.runs).map(|((spec, (seconds, outcome)), rec)| json!({
             "experiment": spec.experiment, "method": spec.method.name(), "seed": spec.seed,
             "seconds": seconds,
             "training_seconds": rec.result().seconds,
@@ -375,30 +422,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             },
             "updates": rec.result().updates,
         })).collect::<Vec<_>>(),
-    });
-    write_atomic(
-        &opts.out.join("timings.json"),
-        &serde_json::to_string_pretty(&timings)?,
-    )?;
-    let claims = write_all(
-        &study,
-        &opts.out,
-        &Provenance {
-            command: opts.command(),
-            wall: Some((wall, jobs)),
-        },
-    )?;
-    println!(
-        "reproduce: {} runs ({} experiments x {} methods x {}; {}) in {wall:.1} s on {jobs} jobs; {}; report: {}",
-        all.len(),
-        study.experiments.len(),
-        study.methods.len(),
-        study.seeds_label(),
-        counts.line(),
-        tally(&claims),
-        opts.out.join("report.md").display()
-    );
-    Ok(())
+    })
 }
 
 /// The `report` command: the summary, figures and report of run folders made anywhere.
