@@ -61,23 +61,7 @@ enum Command {
     /// Evaluates a trained run (a folder written by `train` or `reproduce`) on another
     /// scenario, with that scenario's filter: `metrics.json`, `eval_episodes.json` and
     /// `trajectories.svg`. Exit status 2 when the scenario does not fit the run's policy.
-    Evaluate {
-        /// The run folder.
-        #[arg(long)]
-        run: PathBuf,
-        /// The scenario file to evaluate on.
-        #[arg(long)]
-        scenario: PathBuf,
-        /// Evaluation episodes (default: the scenario's).
-        #[arg(long)]
-        episodes: Option<usize>,
-        /// Seed of the evaluation episodes (default: the scenario's).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Output folder (default: `<run>/evaluate/<scenario stem>`).
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    Evaluate(EvaluateArgs),
     /// Validates scenario files: exit 0 when all are valid, else one line per problem.
     CheckScenario {
         /// Scenario files.
@@ -88,115 +72,155 @@ enum Command {
     Train(TrainArgs),
     /// Picks the gains of the `linear-tuned` baseline: trains it at every candidate gain on the
     /// tuning split and writes the best to `linear-tuned.toml` (xtask/src/commands/tune.rs).
-    Tune {
-        /// Tuning seeds per candidate (seeds 0..N of the tuning split).
-        #[arg(long, default_value_t = 3)]
-        seeds: u64,
-        /// Only these experiments (comma-separated); the others keep their picks.
-        #[arg(long, value_delimiter = ',', value_enum)]
-        only: Option<Vec<experiment::Experiment>>,
-        /// Parallel runs (default: all cores).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Tiny budgets (a smoke test of the command; its picks mean nothing).
-        #[arg(long)]
-        quick: bool,
-        /// Folder of the table of every candidate's scores.
-        #[arg(long, default_value = "results/tune")]
-        out: PathBuf,
-        /// The pick file to write, merged with the picks it holds (default: the project's
-        /// `linear-tuned.toml`).
-        #[arg(long)]
-        picks: Option<PathBuf>,
-        /// Scenario override `key=value` for every tuning run (repeatable), validated like the
-        /// file, e.g. `--set training.products=f32`; recorded with the picks. The tuning split
-        /// and the candidate gains come after it.
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-    },
+    Tune(TuneArgs),
     /// Measures each experiment's training budget by the study's plateau rule: `amcbf`,
     /// `linear-tuned` and `shielded` at a long budget on the tuning split, and the episode from
     /// which each success curve stayed levelled off (xtask/src/commands/budgets.rs).
-    Budgets {
-        /// Tuning seeds per method (seeds 0..N of the tuning split).
-        #[arg(long, default_value_t = 3)]
-        seeds: u64,
-        /// Only these experiments (comma-separated).
-        #[arg(long, value_delimiter = ',', value_enum)]
-        only: Option<Vec<experiment::Experiment>>,
-        /// Episodes every run trains (default: twice each scenario's budget).
-        #[arg(long)]
-        episodes: Option<usize>,
-        /// Parallel runs (default: all cores).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Tiny budgets (a smoke test of the command; its numbers mean nothing).
-        #[arg(long)]
-        quick: bool,
-        /// Folder of the table (`budgets.md`, `budgets.json`).
-        #[arg(long, default_value = "results/budgets")]
-        out: PathBuf,
-        /// Read the tuning runs in these folders (as `train --tuning` or `reproduce --tuning`
-        /// wrote them) instead of training (repeatable).
-        #[arg(long)]
-        from: Vec<PathBuf>,
-    },
+    Budgets(BudgetsArgs),
     /// Picks each experiment's number of seeds by a power rule on a tuning pilot
     /// (xtask/src/commands/seeds.rs): per primary claim, the fewest seeds at which resamples of
     /// the pilot's per-seed differences are decided with the asked power; `seeds.md` and
     /// `seeds.json` in `--out`.
-    Seeds {
-        /// The pilot: a study on the tuning split (`reproduce --tuning --seeds N --out DIR`).
-        #[arg(long, default_value = "results/pilot")]
-        from: PathBuf,
-        /// The most seeds an experiment may be given.
-        #[arg(long, default_value_t = 30)]
-        cap: u64,
-        /// The power a claim's count must reach.
-        #[arg(long, default_value_t = 0.8)]
-        power: f64,
-        /// Resamples per claim and count.
-        #[arg(long, default_value_t = 400)]
-        draws: usize,
-        /// Write each experiment's count into its scenario (`evaluation.seeds`, with a comment).
-        #[arg(long)]
-        write: bool,
-        /// Folder of the table.
-        #[arg(long, default_value = "results/seeds")]
-        out: PathBuf,
-    },
+    Seeds(SeedsArgs),
     /// Fuzzes the inputs users and files give the crates (scenario files, checkpoints,
     /// params.json, QP problems) with AFL++ (needs `cargo install cargo-afl`), each harness from
     /// its corpus in fuzz/corpus/; crashes are kept in fuzz/regressions/ and fail the command.
-    Fuzz {
-        /// Minutes per harness.
-        #[arg(long, default_value_t = 10.0)]
-        minutes: f64,
-        /// Only this harness (scenario, checkpoint, params, qp).
-        #[arg(long)]
-        only: Option<String>,
-        /// Harnesses fuzzed at once (default: the machine's cores).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Write the seed corpora into fuzz/corpus/ instead (after a format changes).
-        #[arg(long)]
-        write_corpus: bool,
-        /// Folder of the record (record.md).
-        #[arg(long, default_value = "results/fuzz")]
-        out: PathBuf,
-    },
+    Fuzz(FuzzArgs),
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
-    Bench {
-        /// Fewer repetitions, for a quick look.
-        #[arg(long)]
-        quick: bool,
-        /// Where to write the JSON table (default: results/bench.json).
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Only rows whose name starts with this prefix.
-        #[arg(long)]
-        only: Option<String>,
-    },
+    Bench(BenchArgs),
+}
+
+/// The arguments of `evaluate`.
+#[derive(clap::Args)]
+struct EvaluateArgs {
+    /// The run folder.
+    #[arg(long)]
+    run: PathBuf,
+    /// The scenario file to evaluate on.
+    #[arg(long)]
+    scenario: PathBuf,
+    /// Evaluation episodes (default: the scenario's).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Seed of the evaluation episodes (default: the scenario's).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Output folder (default: `<run>/evaluate/<scenario stem>`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// The arguments of `tune`.
+#[derive(clap::Args)]
+struct TuneArgs {
+    /// Tuning seeds per candidate (seeds 0..N of the tuning split).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Only these experiments (comma-separated); the others keep their picks.
+    #[arg(long, value_delimiter = ',', value_enum)]
+    only: Option<Vec<experiment::Experiment>>,
+    /// Parallel runs (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Tiny budgets (a smoke test of the command; its picks mean nothing).
+    #[arg(long)]
+    quick: bool,
+    /// Folder of the table of every candidate's scores.
+    #[arg(long, default_value = "results/tune")]
+    out: PathBuf,
+    /// The pick file to write, merged with the picks it holds (default: the project's
+    /// `linear-tuned.toml`).
+    #[arg(long)]
+    picks: Option<PathBuf>,
+    /// Scenario override `key=value` for every tuning run (repeatable), validated like the
+    /// file, e.g. `--set training.products=f32`; recorded with the picks. The tuning split
+    /// and the candidate gains come after it.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+}
+
+/// The arguments of `seeds`.
+#[derive(clap::Args)]
+struct SeedsArgs {
+    /// The pilot: a study on the tuning split (`reproduce --tuning --seeds N --out DIR`).
+    #[arg(long, default_value = "results/pilot")]
+    from: PathBuf,
+    /// The most seeds an experiment may be given.
+    #[arg(long, default_value_t = 30)]
+    cap: u64,
+    /// The power a claim's count must reach.
+    #[arg(long, default_value_t = 0.8)]
+    power: f64,
+    /// Resamples per claim and count.
+    #[arg(long, default_value_t = 400)]
+    draws: usize,
+    /// Write each experiment's count into its scenario (`evaluation.seeds`, with a comment).
+    #[arg(long)]
+    write: bool,
+    /// Folder of the table.
+    #[arg(long, default_value = "results/seeds")]
+    out: PathBuf,
+}
+
+/// The arguments of `budgets`.
+#[derive(clap::Args)]
+struct BudgetsArgs {
+    /// Tuning seeds per method (seeds 0..N of the tuning split).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Only these experiments (comma-separated).
+    #[arg(long, value_delimiter = ',', value_enum)]
+    only: Option<Vec<experiment::Experiment>>,
+    /// Episodes every run trains (default: twice each scenario's budget).
+    #[arg(long)]
+    episodes: Option<usize>,
+    /// Parallel runs (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Tiny budgets (a smoke test of the command; its numbers mean nothing).
+    #[arg(long)]
+    quick: bool,
+    /// Folder of the table (`budgets.md`, `budgets.json`).
+    #[arg(long, default_value = "results/budgets")]
+    out: PathBuf,
+    /// Read the tuning runs in these folders (as `train --tuning` or `reproduce --tuning`
+    /// wrote them) instead of training (repeatable).
+    #[arg(long)]
+    from: Vec<PathBuf>,
+}
+
+/// The arguments of `fuzz`.
+#[derive(clap::Args)]
+struct FuzzArgs {
+    /// Minutes per harness.
+    #[arg(long, default_value_t = 10.0)]
+    minutes: f64,
+    /// Only this harness (scenario, checkpoint, params, qp).
+    #[arg(long)]
+    only: Option<String>,
+    /// Harnesses fuzzed at once (default: the machine's cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Write the seed corpora into fuzz/corpus/ instead (after a format changes).
+    #[arg(long)]
+    write_corpus: bool,
+    /// Folder of the record (record.md).
+    #[arg(long, default_value = "results/fuzz")]
+    out: PathBuf,
+}
+
+/// The arguments of `bench`.
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Fewer repetitions, for a quick look.
+    #[arg(long)]
+    quick: bool,
+    /// Where to write the JSON table (default: results/bench.json).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Only rows whose name starts with this prefix.
+    #[arg(long)]
+    only: Option<String>,
 }
 
 /// The arguments of `reproduce`.
@@ -389,108 +413,132 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
             reproduce::report(&from, &out)?;
             Ok(true)
         }
-        Command::Evaluate {
-            run,
-            scenario,
-            episodes,
-            seed,
-            out,
-        } => {
-            let (eval, out) = commands::train::evaluate(&commands::train::EvaluateOptions {
-                run,
-                scenario,
-                episodes,
-                seed,
-                out,
-            })?;
-            println!("{}", serde_json::to_string_pretty(&eval)?);
-            println!("wrote {}", out.display());
-            Ok(true)
-        }
+        Command::Evaluate(args) => evaluate_command(args),
         Command::Train(args) => train_command(args),
-        Command::Tune {
-            seeds,
-            only,
-            jobs,
-            quick,
-            out,
-            picks,
-            set,
-        } => {
-            tune::run(&tune::Options {
-                seeds,
-                jobs: jobs_or_cores(jobs),
-                only,
-                quick,
-                out,
-                picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
-                overrides: set,
-            })?;
-            Ok(true)
-        }
-        Command::Seeds {
-            from,
-            cap,
-            power,
-            draws,
-            write,
-            out,
-        } => {
-            crate::commands::seeds::run(&crate::commands::seeds::Options {
-                from,
-                cap,
-                power,
-                draws,
-                write,
-                out,
-            })?;
-            Ok(true)
-        }
-        Command::Budgets {
-            seeds,
-            only,
-            episodes,
-            jobs,
-            quick,
-            out,
-            from,
-        } => {
-            let from = (!from.is_empty()).then_some(from);
-            budgets::run(
-                &budgets::Options {
-                    seeds,
-                    jobs: jobs_or_cores(jobs),
-                    only,
-                    quick,
-                    episodes,
-                    out,
-                },
-                from.as_deref(),
-            )?;
-            Ok(true)
-        }
-        Command::Fuzz {
-            minutes,
-            only,
-            jobs,
-            write_corpus,
-            out,
-        } => {
-            commands::fuzz::run(&commands::fuzz::Options {
-                minutes,
-                only,
-                jobs: jobs_or_cores(jobs),
-                write_corpus,
-                out,
-            })?;
-            Ok(true)
-        }
-        Command::Bench { quick, json, only } => {
-            let path = json.unwrap_or_else(|| project_root().join("results/bench.json"));
-            bench::run(quick, only.as_deref().unwrap_or(""), &path)?;
-            Ok(true)
-        }
+        Command::Tune(args) => tune_command(args),
+        Command::Seeds(args) => seeds_command(args),
+        Command::Budgets(args) => budgets_command(args),
+        Command::Fuzz(args) => fuzz_command(args),
+        Command::Bench(args) => bench_command(args),
     }
+}
+
+/// The `evaluate` command.
+fn evaluate_command(args: EvaluateArgs) -> anyhow::Result<bool> {
+    let EvaluateArgs {
+        run,
+        scenario,
+        episodes,
+        seed,
+        out,
+    } = args;
+    let (eval, out) = commands::train::evaluate(&commands::train::EvaluateOptions {
+        run,
+        scenario,
+        episodes,
+        seed,
+        out,
+    })?;
+    println!("{}", serde_json::to_string_pretty(&eval)?);
+    println!("wrote {}", out.display());
+    Ok(true)
+}
+
+/// The `tune` command.
+fn tune_command(args: TuneArgs) -> anyhow::Result<bool> {
+    let TuneArgs {
+        seeds,
+        only,
+        jobs,
+        quick,
+        out,
+        picks,
+        set,
+    } = args;
+    tune::run(&tune::Options {
+        seeds,
+        jobs: jobs_or_cores(jobs),
+        only,
+        quick,
+        out,
+        picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
+        overrides: set,
+    })?;
+    Ok(true)
+}
+
+/// The `seeds` command.
+fn seeds_command(args: SeedsArgs) -> anyhow::Result<bool> {
+    let SeedsArgs {
+        from,
+        cap,
+        power,
+        draws,
+        write,
+        out,
+    } = args;
+    crate::commands::seeds::run(&crate::commands::seeds::Options {
+        from,
+        cap,
+        power,
+        draws,
+        write,
+        out,
+    })?;
+    Ok(true)
+}
+
+/// The `budgets` command.
+fn budgets_command(args: BudgetsArgs) -> anyhow::Result<bool> {
+    let BudgetsArgs {
+        seeds,
+        only,
+        episodes,
+        jobs,
+        quick,
+        out,
+        from,
+    } = args;
+    let from = (!from.is_empty()).then_some(from);
+    budgets::run(
+        &budgets::Options {
+            seeds,
+            jobs: jobs_or_cores(jobs),
+            only,
+            quick,
+            episodes,
+            out,
+        },
+        from.as_deref(),
+    )?;
+    Ok(true)
+}
+
+/// The `fuzz` command.
+fn fuzz_command(args: FuzzArgs) -> anyhow::Result<bool> {
+    let FuzzArgs {
+        minutes,
+        only,
+        jobs,
+        write_corpus,
+        out,
+    } = args;
+    commands::fuzz::run(&commands::fuzz::Options {
+        minutes,
+        only,
+        jobs: jobs_or_cores(jobs),
+        write_corpus,
+        out,
+    })?;
+    Ok(true)
+}
+
+/// The `bench` command.
+fn bench_command(args: BenchArgs) -> anyhow::Result<bool> {
+    let BenchArgs { quick, json, only } = args;
+    let path = json.unwrap_or_else(|| project_root().join("results/bench.json"));
+    bench::run(quick, only.as_deref().unwrap_or(""), &path)?;
+    Ok(true)
 }
 
 /// The `reproduce` command.
