@@ -42,49 +42,11 @@ pub(crate) struct Study {
 impl Study {
     /// Checks that `runs` form a complete study and orders them; an error names the missing,
     /// conflicting or inconsistent run.
-    pub(crate) fn new(mut runs: Vec<Record>) -> anyhow::Result<Self> {
+    pub(crate) fn new(runs: Vec<Record>) -> anyhow::Result<Self> {
         if runs.is_empty() {
             bail!("no run folders found");
         }
-        // The paper's experiments in report order, then scenarios of one's own by name.
-        let order = |e: &str| Experiment::of_name(e).map_or(usize::MAX, |x| x as usize);
-        let method_order = |m: Method| Method::every().position(|x| x == m);
-        runs.sort_by(|a, b| {
-            let (a, b) = (&a.manifest, &b.manifest);
-            (
-                order(&a.experiment),
-                &a.experiment,
-                method_order(a.method),
-                a.seed,
-            )
-                .cmp(&(
-                    order(&b.experiment),
-                    &b.experiment,
-                    method_order(b.method),
-                    b.seed,
-                ))
-        });
-        let mut unique: Vec<Record> = Vec::new();
-        for r in runs {
-            if let Some(prev) = unique.last() {
-                let (p, m) = (&prev.manifest, &r.manifest);
-                if (&p.experiment, p.method, p.seed) == (&m.experiment, m.method, m.seed) {
-                    if p.fingerprint != m.fingerprint {
-                        bail!(
-                            "two different runs of {}/{}/seed-{}: {} and {}",
-                            m.experiment,
-                            m.method.name(),
-                            m.seed,
-                            prev.dir.display(),
-                            r.dir.display()
-                        );
-                    }
-                    continue;
-                }
-            }
-            unique.push(r);
-        }
-        let runs = unique;
+        let runs = sorted_unique(runs)?;
         let mut experiments: Vec<String> =
             runs.iter().map(|r| r.manifest.experiment.clone()).collect();
         experiments.dedup();
@@ -111,63 +73,7 @@ impl Study {
                 .find(|r| &r.manifest.experiment == e)
                 .expect("an experiment has runs");
             let names: Vec<String> = first.variants.iter().map(|v| v.name.clone()).collect();
-            for &m in &methods {
-                for seed in 0..seeds[e] {
-                    let Some(r) = runs.iter().find(|r| {
-                        &r.manifest.experiment == e
-                            && r.manifest.method == m
-                            && r.manifest.seed == seed
-                    }) else {
-                        bail!(
-                            "missing run {e}/{}/seed-{seed}: the other runs of {e} have seeds 0 to {} and every method",
-                            m.name(),
-                            seeds[e] - 1
-                        );
-                    };
-                    // Every run of an experiment has the same settings but the tuned gains,
-                    // which only `linear-tuned` reads; its runs share theirs. A task family
-                    // that draws nothing (off, or moving nothing) is the scenario's one task,
-                    // the same as no family.
-                    let one_task = |s: &Scenario| Scenario {
-                        tasks: s.tasks.clone().filter(|t| t.draws()),
-                        ..s.clone()
-                    };
-                    let shared = |s: &Scenario| Scenario {
-                        class_k: amcbf_envs::ClassKSettings {
-                            tuned_gains: None,
-                            ..s.class_k.clone()
-                        },
-                        ..one_task(s)
-                    };
-                    let first_of_method = runs
-                        .iter()
-                        .find(|x| &x.manifest.experiment == e && x.manifest.method == m)
-                        .expect("r is one");
-                    let other = if shared(&r.manifest.scenario) != shared(&first.manifest.scenario)
-                    {
-                        Some(first)
-                    } else {
-                        (one_task(&r.manifest.scenario)
-                            != one_task(&first_of_method.manifest.scenario))
-                        .then_some(first_of_method)
-                    };
-                    if let Some(other) = other {
-                        bail!(
-                            "{} and {} were made with different {e} settings",
-                            other.dir.display(),
-                            r.dir.display()
-                        );
-                    }
-                    let these: Vec<&String> = r.variants.iter().map(|v| &v.name).collect();
-                    if these != names.iter().collect::<Vec<_>>() {
-                        bail!(
-                            "{} and {} were evaluated on different variants",
-                            first.dir.display(),
-                            r.dir.display()
-                        );
-                    }
-                }
-            }
+            same_settings(&runs, e, first, &names, &methods, seeds[e])?;
             // The experiment's settings, with the gains its `linear-tuned` runs had.
             let mut settings = first.manifest.scenario.clone();
             settings.class_k.tuned_gains = runs
@@ -177,19 +83,7 @@ impl Study {
             scenarios.insert(e.clone(), settings);
             variants.insert(e.clone(), names);
         }
-        let mut context_gates: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
-        let grid = crate::workspace::context_grid();
-        for r in runs.iter().filter(|r| r.manifest.method.contextual()) {
-            let m = &r.manifest;
-            let params = r.dir.join("params.json");
-            let g =
-                crate::study::evaluate::gate_samples(&m.scenario, m.method, m.seed, &params, &grid)
-                    .with_context(|| format!("the context gate of {}", r.dir.display()))?;
-            context_gates
-                .entry(m.experiment.clone())
-                .or_default()
-                .extend(g);
-        }
+        let context_gates = context_gates(&runs)?;
         Ok(Self {
             experiments,
             methods,
@@ -366,6 +260,134 @@ impl Study {
         )?;
         Ok(summary)
     }
+}
+
+/// The runs in report order (the paper's experiments, then others by name; methods in
+/// [`Method::every`]'s order; seeds), one per experiment, method and seed: a second folder of
+/// the same run is dropped, one with another fingerprint refused.
+fn sorted_unique(mut runs: Vec<Record>) -> anyhow::Result<Vec<Record>> {
+    // The paper's experiments in report order, then scenarios of one's own by name.
+    let order = |e: &str| Experiment::of_name(e).map_or(usize::MAX, |x| x as usize);
+    let method_order = |m: Method| Method::every().position(|x| x == m);
+    runs.sort_by(|a, b| {
+        let (a, b) = (&a.manifest, &b.manifest);
+        (
+            order(&a.experiment),
+            &a.experiment,
+            method_order(a.method),
+            a.seed,
+        )
+            .cmp(&(
+                order(&b.experiment),
+                &b.experiment,
+                method_order(b.method),
+                b.seed,
+            ))
+    });
+    let mut unique: Vec<Record> = Vec::new();
+    for r in runs {
+        if let Some(prev) = unique.last() {
+            let (p, m) = (&prev.manifest, &r.manifest);
+            if (&p.experiment, p.method, p.seed) == (&m.experiment, m.method, m.seed) {
+                if p.fingerprint != m.fingerprint {
+                    bail!(
+                        "two different runs of {}/{}/seed-{}: {} and {}",
+                        m.experiment,
+                        m.method.name(),
+                        m.seed,
+                        prev.dir.display(),
+                        r.dir.display()
+                    );
+                }
+                continue;
+            }
+        }
+        unique.push(r);
+    }
+    Ok(unique)
+}
+
+/// Every method and seed of experiment `e` has its run, made with the experiment's settings
+/// (the tuned gains aside, which only `linear-tuned` reads) and evaluated on its variants.
+fn same_settings(
+    runs: &[Record],
+    e: &str,
+    first: &Record,
+    names: &[String],
+    methods: &[Method],
+    seeds: u64,
+) -> anyhow::Result<()> {
+    for &m in methods {
+        for seed in 0..seeds {
+            let Some(r) = runs.iter().find(|r| {
+                r.manifest.experiment == e && r.manifest.method == m && r.manifest.seed == seed
+            }) else {
+                bail!(
+                    "missing run {e}/{}/seed-{seed}: the other runs of {e} have seeds 0 to {} and every method",
+                    m.name(),
+                    seeds - 1
+                );
+            };
+            // Every run of an experiment has the same settings but the tuned gains,
+            // which only `linear-tuned` reads; its runs share theirs. A task family
+            // that draws nothing (off, or moving nothing) is the scenario's one task,
+            // the same as no family.
+            let one_task = |s: &Scenario| Scenario {
+                tasks: s.tasks.clone().filter(|t| t.draws()),
+                ..s.clone()
+            };
+            let shared = |s: &Scenario| Scenario {
+                class_k: amcbf_envs::ClassKSettings {
+                    tuned_gains: None,
+                    ..s.class_k.clone()
+                },
+                ..one_task(s)
+            };
+            let first_of_method = runs
+                .iter()
+                .find(|x| x.manifest.experiment == e && x.manifest.method == m)
+                .expect("r is one");
+            let other = if shared(&r.manifest.scenario) != shared(&first.manifest.scenario) {
+                Some(first)
+            } else {
+                (one_task(&r.manifest.scenario) != one_task(&first_of_method.manifest.scenario))
+                    .then_some(first_of_method)
+            };
+            if let Some(other) = other {
+                bail!(
+                    "{} and {} were made with different {e} settings",
+                    other.dir.display(),
+                    r.dir.display()
+                );
+            }
+            let these: Vec<&String> = r.variants.iter().map(|v| &v.name).collect();
+            if these != names.iter().collect::<Vec<_>>() {
+                bail!(
+                    "{} and {} were evaluated on different variants",
+                    first.dir.display(),
+                    r.dir.display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `amcbf-ctx`'s context gates sampled on the context grid, per experiment and run.
+fn context_gates(runs: &[Record]) -> anyhow::Result<BTreeMap<String, Vec<Vec<f64>>>> {
+    let mut context_gates: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
+    let grid = crate::workspace::context_grid();
+    for r in runs.iter().filter(|r| r.manifest.method.contextual()) {
+        let m = &r.manifest;
+        let params = r.dir.join("params.json");
+        let g = crate::study::evaluate::gate_samples(&m.scenario, m.method, m.seed, &params, &grid)
+            .with_context(|| format!("the context gate of {}", r.dir.display()))?;
+        context_gates
+            .entry(m.experiment.clone())
+            .or_default()
+            .extend(g);
+    }
+    Ok(context_gates)
 }
 
 /// The end of every seed's learning curve (see [`crate::study::summary::MethodSummary::curve_end`]).
