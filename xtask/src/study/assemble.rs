@@ -16,8 +16,8 @@ use crate::study::metric::Metric;
 use crate::study::runs::{Record, RunResult};
 use crate::study::summary::{
     aggregate, aggregate_evals, last_checkpoints_mean, plateau_from, ClassKSummary, CurveEnd,
-    ExperimentSummary, Generalisation, LearningCurve, MethodSummary, Methods, Shape, Summary,
-    LAST_CHECKPOINTS, PLATEAU_PER_100,
+    ExperimentSummary, Generalisation, LearningCurve, MethodSummary, Methods, Metrics, Shape,
+    Summary, LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
 
 /// Every run of a study: experiments in order, each with every method and its seeds
@@ -145,91 +145,10 @@ impl Study {
             },
         };
         for e in &self.experiments {
-            let seeds = 0..self.seeds[e];
-            let mut methods = Methods::new();
-            for &m in &self.methods {
-                let runs: Vec<&RunResult> =
-                    seeds.clone().map(|s| self.run(e, m, s).result()).collect();
-                let evals: Vec<&EvalMetrics> = runs.iter().map(|r| &r.eval).collect();
-                methods.insert(
-                    m,
-                    MethodSummary {
-                        eval: aggregate_evals(&evals, &Metric::TABLE),
-                        curve_end: curve_end(&runs, self.scenarios[e].training.eval_every),
-                        learning_curve: runs
-                            .iter()
-                            .map(|r| LearningCurve {
-                                collision_rate: r
-                                    .curve
-                                    .iter()
-                                    .map(|p| p.eval.collision_rate)
-                                    .collect(),
-                                episode: r.curve.iter().map(|p| p.episode).collect(),
-                                success_rate: r.curve.iter().map(|p| p.eval.success_rate).collect(),
-                            })
-                            .collect(),
-                        training_returns: runs
-                            .iter()
-                            .map(|r| r.episodes.iter().map(|l| l.ret).collect())
-                            .collect(),
-                    },
-                );
-            }
-            let mut generalisation = Generalisation::new();
-            for (k, v) in self.variants[e].iter().enumerate() {
-                let per_method = self
-                    .methods
-                    .iter()
-                    .map(|&m| {
-                        let evals: Vec<&EvalMetrics> = seeds
-                            .clone()
-                            .map(|s| &self.run(e, m, s).variants[k].eval)
-                            .collect();
-                        (m, aggregate_evals(&evals, &Metric::GENERALISATION))
-                    })
-                    .collect();
-                generalisation.insert(v.clone(), per_method);
-            }
-            let filter_alone = self
-                .methods
-                .iter()
-                .filter_map(|&m| {
-                    let evals: Option<Vec<&EvalMetrics>> = seeds
-                        .clone()
-                        .map(|s| self.run(e, m, s).filter_alone.as_ref())
-                        .collect();
-                    Some((m, aggregate_evals(&evals?, &Metric::GENERALISATION)))
-                })
-                .collect();
-            let gains = &self.scenarios[e].class_k.linear_gains;
-            class_k.linear_by_experiment.insert(
-                e.clone(),
-                gains
-                    .iter()
-                    .map(|g| z.iter().map(|v| g * v).collect())
-                    .collect(),
-            );
-            let learned: Vec<Vec<Vec<f64>>> = seeds
-                .clone()
-                .map(|sd| {
-                    self.run(e, Method::Amcbf, sd)
-                        .result()
-                        .class_k_samples
-                        .clone()
-                })
-                .collect();
-            class_k.amcbf.insert(
-                e.clone(),
-                learned.iter().map(|fns| fns[0].clone()).collect(),
-            );
-            class_k.shape.insert(
-                e.clone(),
-                learned
-                    .iter()
-                    .map(|fns| fns.iter().filter_map(|k| Shape::of(&z, k)).collect())
-                    .collect(),
-            );
-            class_k.amcbf_all_functions.insert(e.clone(), learned);
+            let methods = self.method_summaries(e);
+            let generalisation = self.generalisation(e);
+            let filter_alone = self.filter_alone(e);
+            self.add_class_k(e, &z, &mut class_k);
             experiments.insert(
                 e.clone(),
                 ExperimentSummary {
@@ -259,6 +178,109 @@ impl Study {
             crate::study::claims::BOOTSTRAP_SEED,
         )?;
         Ok(summary)
+    }
+
+    /// Each method's aggregated evaluation, curve ends, learning curves and training returns on
+    /// experiment `e`.
+    fn method_summaries(&self, e: &str) -> Methods {
+        let seeds = 0..self.seeds[e];
+        let mut methods = Methods::new();
+        for &m in &self.methods {
+            let runs: Vec<&RunResult> = seeds.clone().map(|s| self.run(e, m, s).result()).collect();
+            let evals: Vec<&EvalMetrics> = runs.iter().map(|r| &r.eval).collect();
+            methods.insert(
+                m,
+                MethodSummary {
+                    eval: aggregate_evals(&evals, &Metric::TABLE),
+                    curve_end: curve_end(&runs, self.scenarios[e].training.eval_every),
+                    learning_curve: runs
+                        .iter()
+                        .map(|r| LearningCurve {
+                            collision_rate: r.curve.iter().map(|p| p.eval.collision_rate).collect(),
+                            episode: r.curve.iter().map(|p| p.episode).collect(),
+                            success_rate: r.curve.iter().map(|p| p.eval.success_rate).collect(),
+                        })
+                        .collect(),
+                    training_returns: runs
+                        .iter()
+                        .map(|r| r.episodes.iter().map(|l| l.ret).collect())
+                        .collect(),
+                },
+            );
+        }
+        methods
+    }
+
+    /// Each variant's evaluation of every method on experiment `e`.
+    fn generalisation(&self, e: &str) -> Generalisation {
+        let seeds = 0..self.seeds[e];
+        let mut generalisation = Generalisation::new();
+        for (k, v) in self.variants[e].iter().enumerate() {
+            let per_method = self
+                .methods
+                .iter()
+                .map(|&m| {
+                    let evals: Vec<&EvalMetrics> = seeds
+                        .clone()
+                        .map(|s| &self.run(e, m, s).variants[k].eval)
+                        .collect();
+                    (m, aggregate_evals(&evals, &Metric::GENERALISATION))
+                })
+                .collect();
+            generalisation.insert(v.clone(), per_method);
+        }
+        generalisation
+    }
+
+    /// The nominal controller behind each method's class-K functions on experiment `e` (the
+    /// methods whose runs all have it).
+    fn filter_alone(&self, e: &str) -> BTreeMap<Method, Metrics> {
+        let seeds = 0..self.seeds[e];
+        self.methods
+            .iter()
+            .filter_map(|&m| {
+                let evals: Option<Vec<&EvalMetrics>> = seeds
+                    .clone()
+                    .map(|s| self.run(e, m, s).filter_alone.as_ref())
+                    .collect();
+                Some((m, aggregate_evals(&evals?, &Metric::GENERALISATION)))
+            })
+            .collect()
+    }
+
+    /// Experiment `e`'s class-K functions on the grid `z`: the linear ones, and the learned ones
+    /// of `amcbf` with their shapes.
+    fn add_class_k(&self, e: &str, z: &[f64], class_k: &mut ClassKSummary) {
+        let seeds = 0..self.seeds[e];
+        let gains = &self.scenarios[e].class_k.linear_gains;
+        class_k.linear_by_experiment.insert(
+            e.to_string(),
+            gains
+                .iter()
+                .map(|g| z.iter().map(|v| g * v).collect())
+                .collect(),
+        );
+        let learned: Vec<Vec<Vec<f64>>> = seeds
+            .clone()
+            .map(|sd| {
+                self.run(e, Method::Amcbf, sd)
+                    .result()
+                    .class_k_samples
+                    .clone()
+            })
+            .collect();
+        class_k.amcbf.insert(
+            e.to_string(),
+            learned.iter().map(|fns| fns[0].clone()).collect(),
+        );
+        class_k.shape.insert(
+            e.to_string(),
+            learned
+                .iter()
+                .map(|fns| fns.iter().filter_map(|k| Shape::of(z, k)).collect())
+                .collect(),
+        );
+        class_k.amcbf_all_functions.insert(e.to_string(), learned);
     }
 }
 
