@@ -220,78 +220,7 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
     );
     let mut table = Vec::new();
     for e in Experiment::ALL {
-        let mine: Vec<&Measured> = runs.iter().filter(|r| r.experiment == e).collect();
-        if mine.is_empty() {
-            continue;
-        }
-        let budget = load(&root.join(e.scenario_file()), &[])?.training.episodes;
-        let all: Vec<Option<usize>> = mine.iter().map(|r| r.plateau()).collect();
-        let pick = suggested(&all);
-        let never = all.iter().filter(|p| p.is_none()).count();
-        let mut trained: Vec<usize> = mine.iter().map(|r| r.episodes).collect();
-        trained.sort_unstable();
-        trained.dedup();
-        let trained = trained
-            .iter()
-            .map(|t| t.to_string())
-            .collect::<Vec<_>>()
-            .join(", ");
-        let pick_cell = match pick {
-            Some(p) if never == 0 => p.to_string(),
-            Some(p) => format!(
-                "at least {p} ({never} of {} runs never levelled off)",
-                all.len()
-            ),
-            None => format!("- (no run levelled off within {trained})"),
-        };
-        let mut first = true;
-        for m in METHODS {
-            let rows: Vec<&&Measured> = mine.iter().filter(|r| r.method == m).collect();
-            if rows.is_empty() {
-                continue;
-            }
-            let plateaus: Vec<Option<usize>> = rows.iter().map(|r| r.plateau()).collect();
-            let last: Vec<Option<f64>> = rows
-                .iter()
-                .map(|r| last_checkpoints_mean(&r.success))
-                .collect();
-            let seeds: Vec<String> = rows.iter().map(|r| r.seed.to_string()).collect();
-            md.push_str(&format!(
-                "| {e} | {trained} | {} | {} | {} | {} | {} | {} |\n",
-                m.name(),
-                seeds.join(" "),
-                plateau_cell(&plateaus),
-                last.iter()
-                    .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
-                    .collect::<Vec<String>>()
-                    .join(" "),
-                if first {
-                    budget.to_string()
-                } else {
-                    String::new()
-                },
-                if first {
-                    pick_cell.clone()
-                } else {
-                    String::new()
-                },
-            ));
-            first = false;
-            table.push(json!({
-                "experiment": e.to_string(),
-                "method": m.name(),
-                "episodes": rows.iter().map(|r| r.episodes).collect::<Vec<_>>(),
-                "seeds": rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
-                "plateau_episode": plateaus,
-                "last_checkpoints_success": last,
-            }));
-        }
-        table.push(json!({
-            "experiment": e.to_string(),
-            "scenario_budget": budget,
-            "suggested": pick,
-            "never_levelled": never,
-        }));
+        experiment_rows(e, &runs, &root, &mut md, &mut table)?;
     }
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
@@ -307,6 +236,90 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
         t0.elapsed().as_secs_f64(),
         opts.out.join("budgets.md").display()
     );
+    Ok(())
+}
+
+/// Experiment `e`'s rows of the table and of its JSON: per method the plateaus and last
+/// checkpoints of its runs, and the budget the latest plateau suggests.
+fn experiment_rows(
+    e: Experiment,
+    runs: &[Measured],
+    root: &std::path::Path,
+    md: &mut String,
+    table: &mut Vec<serde_json::Value>,
+) -> anyhow::Result<()> {
+    let mine: Vec<&Measured> = runs.iter().filter(|r| r.experiment == e).collect();
+    if mine.is_empty() {
+        return Ok(());
+    }
+    let budget = load(&root.join(e.scenario_file()), &[])?.training.episodes;
+    let all: Vec<Option<usize>> = mine.iter().map(|r| r.plateau()).collect();
+    let pick = suggested(&all);
+    let never = all.iter().filter(|p| p.is_none()).count();
+    let mut trained: Vec<usize> = mine.iter().map(|r| r.episodes).collect();
+    trained.sort_unstable();
+    trained.dedup();
+    let trained = trained
+        .iter()
+        .map(|t| t.to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let pick_cell = match pick {
+        Some(p) if never == 0 => p.to_string(),
+        Some(p) => format!(
+            "at least {p} ({never} of {} runs never levelled off)",
+            all.len()
+        ),
+        None => format!("- (no run levelled off within {trained})"),
+    };
+    let mut first = true;
+    for m in METHODS {
+        let rows: Vec<&&Measured> = mine.iter().filter(|r| r.method == m).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let plateaus: Vec<Option<usize>> = rows.iter().map(|r| r.plateau()).collect();
+        let last: Vec<Option<f64>> = rows
+            .iter()
+            .map(|r| last_checkpoints_mean(&r.success))
+            .collect();
+        let seeds: Vec<String> = rows.iter().map(|r| r.seed.to_string()).collect();
+        md.push_str(&format!(
+            "| {e} | {trained} | {} | {} | {} | {} | {} | {} |\n",
+            m.name(),
+            seeds.join(" "),
+            plateau_cell(&plateaus),
+            last.iter()
+                .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
+                .collect::<Vec<String>>()
+                .join(" "),
+            if first {
+                budget.to_string()
+            } else {
+                String::new()
+            },
+            if first {
+                pick_cell.clone()
+            } else {
+                String::new()
+            },
+        ));
+        first = false;
+        table.push(json!({
+            "experiment": e.to_string(),
+            "method": m.name(),
+            "episodes": rows.iter().map(|r| r.episodes).collect::<Vec<_>>(),
+            "seeds": rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
+            "plateau_episode": plateaus,
+            "last_checkpoints_success": last,
+        }));
+    }
+    table.push(json!({
+        "experiment": e.to_string(),
+        "scenario_budget": budget,
+        "suggested": pick,
+        "never_levelled": never,
+    }));
     Ok(())
 }
 
