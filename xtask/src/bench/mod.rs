@@ -548,6 +548,22 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
         only,
         rows: Vec::new(),
     };
+    qp_rows(&mut b)?;
+    batch_rows(&mut b)?;
+    tape_rows(&mut b);
+
+    nets_rows(&mut b);
+    train_rows(&mut b)?;
+
+    let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": b.rows }))?;
+    crate::output::write_atomic(path, &json)?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// The QP layer on one problem: Clarabel bare and through the layer, the fast path, the
+/// relaxed problem, and the crate's README call.
+fn qp_rows(b: &mut Bench) -> anyhow::Result<()> {
     let problem = filter_problem();
     let grad = [1.0, 1.0, 1.0];
     b.row("qp.clarabel_bare", clarabel_bare);
@@ -595,6 +611,12 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
         let s = user.solve(black_box(&p));
         black_box(user.backward(&p, &s, &grad));
     });
+    Ok(())
+}
+
+/// The QP layer on batches of 64 and 1,024 problems, on one and two threads.
+fn batch_rows(b: &mut Bench) -> anyhow::Result<()> {
+    let grad = [1.0, 1.0, 1.0];
     let problems = batch(64);
     let grads: Vec<Vec<f64>> = (0..64).map(|_| grad.to_vec()).collect();
     let clarabel_settings = QpSettings {
@@ -642,6 +664,11 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
             black_box(layer.backward(&large, &s, &large_grads));
         });
     }
+    Ok(())
+}
+
+/// The tape: an MLP's forward and backward pass, in f64 and with f32 products.
+fn tape_rows(b: &mut Bench) {
     let (params, x) = mlp_bench::inputs();
     let mut tape = Tape::new();
     let mut sink = 0.0;
@@ -653,12 +680,4 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
         mlp_bench::round(&mut tape32, &params, &x, &mut sink)
     });
     black_box(sink);
-
-    nets_rows(&mut b);
-    train_rows(&mut b)?;
-
-    let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": b.rows }))?;
-    crate::output::write_atomic(path, &json)?;
-    println!("wrote {}", path.display());
-    Ok(())
 }
