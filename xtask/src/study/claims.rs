@@ -226,32 +226,7 @@ fn defined(series: &[&[Option<f64>]]) -> (Vec<usize>, Vec<Vec<f64>>) {
 /// One claim with its tests (not yet adjusted); `Ok(None)` when an arm was not run.
 fn describe(summary: &Summary, d: &Declared, bootstrap_seed: u64) -> anyhow::Result<Option<Claim>> {
     let e = d.experiment.name();
-    let base = Claim {
-        a: None,
-        b: Vec::new(),
-        differing_seeds: 0,
-        direction: None,
-        effect: None,
-        evidence: String::new(),
-        family: d.family,
-        id: d.id.clone(),
-        interval: None,
-        kind: String::new(),
-        margin: None,
-        metric: None,
-        monte_carlo_error: None,
-        p_adjusted: None,
-        p_equivalence: None,
-        p_equivalence_adjusted: None,
-        p_opposite: None,
-        p_opposite_adjusted: None,
-        p_value: None,
-        per_seed: Vec::new(),
-        seeds: Vec::new(),
-        statement: d.statement.clone(),
-        threshold: 0.0,
-        verdict: None,
-    };
+    let base = blank(d);
     match &d.test {
         Test::Shape { threshold } => Ok(Some(shape(summary, e, *threshold, base))),
         Test::Level {
@@ -287,58 +262,109 @@ fn describe(summary: &Summary, d: &Declared, bootstrap_seed: u64) -> anyhow::Res
             direction,
             threshold,
             margin,
-        } => {
-            let Some(va) = values(summary, e, a, metric)? else {
-                return Ok(None);
-            };
-            let mut bs = Vec::new();
-            for arm in b {
-                match values(summary, e, arm, metric)? {
-                    Some(v) => bs.push((arm, v)),
-                    None => return Ok(None),
-                }
-            }
-            // Several `b` are declared one set of runs: where they differ, the first decides
-            // and the evidence says so.
-            let (first, vb) = &bs[0];
-            let differ: Vec<String> = bs[1..]
-                .iter()
-                .filter(|(_, v)| v != vb)
-                .map(|(arm, _)| arm.label())
-                .collect();
-            let (seeds, v) = defined(&[&va, vb]);
-            let diff: Vec<f64> = v[0].iter().zip(&v[1]).map(|(x, y)| x - y).collect();
-            let claim = Claim {
-                a: Some(a.label()),
-                b: if differ.is_empty() {
-                    b.iter().map(Arm::label).collect()
-                } else {
-                    vec![first.label()]
-                },
-                kind: "paired".to_string(),
-                metric: Some(metric_label(metric)),
-                evidence: if differ.is_empty() {
-                    String::new()
-                } else {
-                    format!(
-                        "declared the same runs as {}, but they differ here: decided against {} alone; ",
-                        differ.join(", "),
-                        first.label()
-                    )
-                },
-                ..base
-            };
-            Ok(Some(tested(
-                claim,
-                seeds,
-                diff,
-                *direction,
-                *threshold,
-                *margin,
-                bootstrap_seed,
-            )))
+        } => paired(
+            summary,
+            e,
+            (a, b),
+            metric,
+            (*direction, *threshold, *margin),
+            base,
+            bootstrap_seed,
+        ),
+    }
+}
+
+/// Claim `d` before its test: its id, family and statement, everything else empty.
+fn blank(d: &Declared) -> Claim {
+    Claim {
+        a: None,
+        b: Vec::new(),
+        differing_seeds: 0,
+        direction: None,
+        effect: None,
+        evidence: String::new(),
+        family: d.family,
+        id: d.id.clone(),
+        interval: None,
+        kind: String::new(),
+        margin: None,
+        metric: None,
+        monte_carlo_error: None,
+        p_adjusted: None,
+        p_equivalence: None,
+        p_equivalence_adjusted: None,
+        p_opposite: None,
+        p_opposite_adjusted: None,
+        p_value: None,
+        per_seed: Vec::new(),
+        seeds: Vec::new(),
+        statement: d.statement.clone(),
+        threshold: 0.0,
+        verdict: None,
+    }
+}
+
+/// A paired claim: `a` against the first of `b` (several `b` declared as one set of runs; where
+/// they differ, the first decides and the evidence says so), tested on the per-seed differences.
+#[allow(clippy::too_many_arguments)]
+fn paired(
+    summary: &Summary,
+    e: &str,
+    (a, b): (&Arm, &[Arm]),
+    metric: &[crate::study::metric::Metric],
+    (direction, threshold, margin): (Direction, f64, Option<f64>),
+    base: Claim,
+    bootstrap_seed: u64,
+) -> anyhow::Result<Option<Claim>> {
+    let Some(va) = values(summary, e, a, metric)? else {
+        return Ok(None);
+    };
+    let mut bs = Vec::new();
+    for arm in b {
+        match values(summary, e, arm, metric)? {
+            Some(v) => bs.push((arm, v)),
+            None => return Ok(None),
         }
     }
+    // Several `b` are declared one set of runs: where they differ, the first decides
+    // and the evidence says so.
+    let (first, vb) = &bs[0];
+    let differ: Vec<String> = bs[1..]
+        .iter()
+        .filter(|(_, v)| v != vb)
+        .map(|(arm, _)| arm.label())
+        .collect();
+    let (seeds, v) = defined(&[&va, vb]);
+    let diff: Vec<f64> = v[0].iter().zip(&v[1]).map(|(x, y)| x - y).collect();
+    let claim = Claim {
+        a: Some(a.label()),
+        b: if differ.is_empty() {
+            b.iter().map(Arm::label).collect()
+        } else {
+            vec![first.label()]
+        },
+        kind: "paired".to_string(),
+        metric: Some(metric_label(metric)),
+        evidence: if differ.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "declared the same runs as {}, but they differ here: decided against {} alone; ",
+                differ.join(", "),
+                first.label()
+            )
+        },
+        ..base
+    };
+    Ok(Some(tested(
+        claim,
+        seeds,
+        diff,
+        direction,
+        threshold,
+        margin,
+        bootstrap_seed,
+    )))
 }
 
 /// `metric` or `a + b`.
