@@ -216,27 +216,40 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     )?;
     print!("{md}");
     if opts.write {
-        let root = crate::workspace::project_root();
-        let commit = crate::workspace::commit(&root);
-        for p in &picks {
-            let Some(x) = Experiment::of_name(&p.experiment) else {
-                continue;
-            };
-            let path = root.join(x.scenario_file());
-            let comment = format!(
-                "# Seeds of the study: `cargo xtask seeds` (commit {commit}): the most any primary claim\n\
-                 # needs for {:.0} % power at alpha {alpha} / {k} tests, resampling a tuning pilot of\n\
-                 # {pilot_seeds}, cap {}; docs/reproduction.md has the table.",
-                opts.power * 100.0,
-                opts.cap
-            );
-            write_seeds(&path, p.seeds, &comment)?;
-            println!(
-                "wrote evaluation.seeds = {} into {}",
-                p.seeds,
-                path.display()
-            );
-        }
+        write_picks(&picks, opts, alpha, k, &pilot_seeds)?;
+    }
+    Ok(())
+}
+
+/// Writes each pick into its scenario file's `evaluation.seeds`, with a comment that says where
+/// it came from.
+fn write_picks(
+    picks: &[Pick],
+    opts: &Options,
+    alpha: f64,
+    k: usize,
+    pilot_seeds: &str,
+) -> anyhow::Result<()> {
+    let root = crate::workspace::project_root();
+    let commit = crate::workspace::commit(&root);
+    for p in picks {
+        let Some(x) = Experiment::of_name(&p.experiment) else {
+            continue;
+        };
+        let path = root.join(x.scenario_file());
+        let comment = format!(
+            "# Seeds of the study: `cargo xtask seeds` (commit {commit}): the most any primary claim\n\
+             # needs for {:.0} % power at alpha {alpha} / {k} tests, resampling a tuning pilot of\n\
+             # {pilot_seeds}, cap {}; docs/reproduction.md has the table.",
+            opts.power * 100.0,
+            opts.cap
+        );
+        write_seeds(&path, p.seeds, &comment)?;
+        println!(
+            "wrote evaluation.seeds = {} into {}",
+            p.seeds,
+            path.display()
+        );
     }
     Ok(())
 }
