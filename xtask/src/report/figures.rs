@@ -425,28 +425,7 @@ fn answers(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
         .iter()
         .filter(|c| c.family == crate::study::declared::Family::Primary)
         .collect();
-    // Right of zero is the claim's direction.
-    let sign = |c: &crate::study::claims::Claim| match c.direction {
-        Some(crate::study::exact::Direction::Less) => -1.0,
-        _ => 1.0,
-    };
-    let shifted = |c: &crate::study::claims::Claim| -> Vec<f64> {
-        c.per_seed
-            .iter()
-            .map(|v| sign(c) * (v - c.threshold))
-            .collect()
-    };
-    let reach = claims
-        .iter()
-        .flat_map(|c| {
-            let mut v = shifted(c);
-            v.extend(c.interval.into_iter().flatten().map(|x| x - c.threshold));
-            v.extend(c.margin);
-            v
-        })
-        .fold(0.0f64, |a, x| a.max(x.abs()))
-        .max(1e-3)
-        * 1.1;
+    let reach = reach(&claims);
     let rows = claims.len().max(1);
     let area = SVGBackend::new(path, (1000, 80 + 60 * rows as u32)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
@@ -502,6 +481,47 @@ fn answers(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
                 .map_err(err)?;
         }
     }
+    verdicts(&side, &claims)?;
+    area.present().map_err(err)
+}
+
+/// `+1`, or `-1` for a claim that `A` is less than `B`: right of zero is the claim's direction.
+fn sign(c: &crate::study::claims::Claim) -> f64 {
+    match c.direction {
+        Some(crate::study::exact::Direction::Less) => -1.0,
+        _ => 1.0,
+    }
+}
+
+/// Each seed's value minus the threshold, signed by [`sign`].
+fn shifted(c: &crate::study::claims::Claim) -> Vec<f64> {
+    c.per_seed
+        .iter()
+        .map(|v| sign(c) * (v - c.threshold))
+        .collect()
+}
+
+/// The half-width of the claims' axis: every seed, interval and margin inside, with room.
+fn reach(claims: &[&crate::study::claims::Claim]) -> f64 {
+    claims
+        .iter()
+        .flat_map(|c| {
+            let mut v = shifted(c);
+            v.extend(c.interval.into_iter().flatten().map(|x| x - c.threshold));
+            v.extend(c.margin);
+            v
+        })
+        .fold(0.0f64, |a, x| a.max(x.abs()))
+        .max(1e-3)
+        * 1.1
+}
+
+/// The verdict and adjusted p-value of each claim, one row each, in the side panel `side`.
+fn verdicts(
+    side: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
+    claims: &[&crate::study::claims::Claim],
+) -> anyhow::Result<()> {
+    let rows = claims.len().max(1);
     let side = side.margin(38, 30, 4, 4);
     let step = (side.dim_in_pixel().1 as f64 / rows as f64).max(1.0);
     for (i, c) in claims.iter().enumerate() {
@@ -524,7 +544,7 @@ fn answers(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
         ))
         .map_err(err)?;
     }
-    area.present().map_err(err)
+    Ok(())
 }
 
 /// Learned class-K functions (every experiment, every seed, every function) beside the linear ones.
