@@ -460,6 +460,13 @@ impl Scenario {
 
     /// Ranges and relations of the training section.
     fn check_training(&self, p: &mut Vec<(String, String)>) {
+        self.check_optimiser(p);
+        self.check_sizes(p);
+        self.check_exploration(p);
+    }
+
+    /// The batch, the buffer, the discount, the target rate and the learning rates.
+    fn check_optimiser(&self, p: &mut Vec<(String, String)>) {
         let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
         let t = &self.training;
         if t.batch_size == 0 || t.batch_size > 4096 {
@@ -501,6 +508,12 @@ impl Scenario {
                 bad(key, format!("must be positive and finite, got {v}"));
             }
         }
+    }
+
+    /// The horizon, the networks and what one update holds in memory, the episodes.
+    fn check_sizes(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let t = &self.training;
         if t.horizon > 50 {
             bad(
                 "training.horizon",
@@ -550,6 +563,13 @@ impl Scenario {
                 ),
             );
         }
+    }
+
+    /// The update rate, the reward scale, the target noise, the policy delay and the
+    /// exploration noise.
+    fn check_exploration(&self, p: &mut Vec<(String, String)>) {
+        let mut bad = |key: &str, msg: String| p.push((key.to_string(), msg));
+        let t = &self.training;
         if t.update_every == 0 {
             bad("training.update_every", "must be positive".into());
         }
