@@ -39,6 +39,19 @@ pub fn wrap_angle(a: f64) -> f64 {
     }
 }
 
+/// The body frame's quantities the observation's Jacobian reuses: the heading's cosine and
+/// sine, the inverse length scale, the goal offset in the body frame, the relative heading's
+/// sine and cosine, and the velocity in the body frame.
+#[derive(Clone, Copy)]
+struct BodyFrame {
+    c: f64,
+    s: f64,
+    inv: f64,
+    goal: (f64, f64),
+    heading: (f64, f64),
+    velocity: (f64, f64),
+}
+
 /// Range readings of the egocentric observation ([`Frame::Egocentric`]).
 pub const RAYS: usize = 8;
 
@@ -167,6 +180,36 @@ impl Features {
             }
         }
         let Some(jac) = jac else { return };
+        let frame = BodyFrame {
+            c,
+            s,
+            inv,
+            goal: (gx, gy),
+            heading: (hs, hc),
+            velocity: (vx, vy),
+        };
+        self.body_jacobian(jac, n, &frame, ego.then_some(&rays), own);
+    }
+
+    /// The rows of the body-frame observation's Jacobian that do not depend on the obstacles:
+    /// the goal offset, the relative heading, the rays (`rays`, egocentric) or the heading and
+    /// position, and the velocities (second order, from row `own`).
+    fn body_jacobian(
+        &self,
+        jac: &mut [f64],
+        n: usize,
+        frame: &BodyFrame,
+        rays: Option<&[(f64, [f64; 3]); RAYS]>,
+        own: usize,
+    ) {
+        let BodyFrame {
+            c,
+            s,
+            inv,
+            goal: (gx, gy),
+            heading: (hs, hc),
+            velocity: (vx, vy),
+        } = *frame;
         let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
         // Goal offset.
         set(0, 0, -c * inv);
@@ -178,7 +221,7 @@ impl Features {
         // Relative heading.
         set(2, 2, hs);
         set(3, 2, -hc);
-        if ego {
+        if let Some(rays) = rays {
             for (k, (_, d)) in rays.iter().enumerate() {
                 for (col, v) in d.iter().enumerate() {
                     set(4 + k, col, v * inv);
