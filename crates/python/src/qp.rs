@@ -97,6 +97,36 @@ struct Batch {
 
 type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
 
+/// One call's problem parts as the Python side passes them, in one tuple: `Q`, `q`, `G`, `h`,
+/// `lower`, `upper`, `norm_bound` (each an array or `None`).
+#[derive(FromPyObject)]
+#[allow(non_snake_case)]
+pub(crate) struct Parts<'py>(
+    Option<Array<'py>>,
+    Option<Array<'py>>,
+    Option<Array<'py>>,
+    Option<Array<'py>>,
+    Option<Array<'py>>,
+    Option<Array<'py>>,
+    Option<Array<'py>>,
+);
+
+impl<'py> Parts<'py> {
+    /// The parts with `grad_u` in [`PARTS`]'s order.
+    fn with<'a>(&'a self, grad_u: Option<&'a Array<'py>>) -> [Option<&'a Array<'py>>; 8] {
+        [
+            self.0.as_ref(),
+            self.1.as_ref(),
+            self.2.as_ref(),
+            self.3.as_ref(),
+            self.4.as_ref(),
+            self.5.as_ref(),
+            self.6.as_ref(),
+            grad_u,
+        ]
+    }
+}
+
 /// The parts of a call, in the order the Python functions take them.
 const PARTS: [&str; 8] = ["Q", "q", "G", "h", "lower", "upper", "norm_bound", "grad_u"];
 
@@ -363,31 +393,14 @@ fn minimisers(solutions: &[QpSolution], n: usize) -> Vec<f64> {
 /// Solves one instance or a batch: returns `(u, status)`, `u` `NaN` for an instance without a
 /// solution.
 #[pyfunction]
-#[pyo3(signature = (Q, q, G, h, lower, upper, norm_bound, relax, backend, threads))]
-#[allow(clippy::too_many_arguments, non_snake_case)]
 pub(crate) fn solve<'py>(
     py: Python<'py>,
-    Q: Option<Array<'py>>,
-    q: Option<Array<'py>>,
-    G: Option<Array<'py>>,
-    h: Option<Array<'py>>,
-    lower: Option<Array<'py>>,
-    upper: Option<Array<'py>>,
-    norm_bound: Option<Array<'py>>,
+    parts: Parts<'py>,
     relax: RelaxArg,
     backend: &str,
     threads: usize,
 ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let batch = Batch::read([
-        Q.as_ref(),
-        q.as_ref(),
-        G.as_ref(),
-        h.as_ref(),
-        lower.as_ref(),
-        upper.as_ref(),
-        norm_bound.as_ref(),
-        None,
-    ])?;
+    let batch = Batch::read(parts.with(None))?;
     let relax = relaxation(relax, batch.m)?;
     let layer = layer(backend, threads)?;
     let Spares {
@@ -408,38 +421,45 @@ pub(crate) fn solve<'py>(
     Ok((u, statuses?))
 }
 
+/// `dL/dQ = d_u u^T` per instance with `d_u = dL/dq` (every entry independent), and its
+/// symmetric part (a symmetric parametrisation); zero for an instance without a solution.
+fn q_matrix_gradients(solutions: &[QpSolution], dq: &[f64], n: usize) -> (Vec<f64>, Vec<f64>) {
+    let b = solutions.len();
+    let (mut dq_mat, mut dq_sym) = (vec![0.0; b * n * n], vec![0.0; b * n * n]);
+    for (k, sol) in solutions.iter().enumerate() {
+        if !sol.status.has_solution() {
+            continue;
+        }
+        let (d_u, at) = (&dq[k * n..(k + 1) * n], k * n * n);
+        for i in 0..n {
+            for j in 0..n {
+                dq_mat[at + i * n + j] = d_u[i] * sol.u[j];
+            }
+        }
+        for i in 0..n {
+            for j in 0..n {
+                dq_sym[at + i * n + j] = 0.5 * (dq_mat[at + i * n + j] + dq_mat[at + j * n + i]);
+            }
+        }
+    }
+    (dq_mat, dq_sym)
+}
+
 /// Solves one instance or a batch and differentiates `sum_k grad_u[k]^T u*_k`: returns a dict
 /// of gradients with the keys of the `qp_json` example (`Q` treating every entry as
 /// independent, `Q_sym` for a symmetric parametrisation, `q`, `G`, `h`, and `lower`, `upper`,
 /// `norm_bound`, `None` where the problem has no such part), plus `u` and `status`. An instance
 /// without a solution has a zero gradient.
 #[pyfunction]
-#[pyo3(signature = (Q, q, G, h, lower, upper, norm_bound, grad_u, relax, backend, threads))]
-#[allow(clippy::too_many_arguments, non_snake_case)]
 pub(crate) fn vjp<'py>(
     py: Python<'py>,
-    Q: Option<Array<'py>>,
-    q: Option<Array<'py>>,
-    G: Option<Array<'py>>,
-    h: Option<Array<'py>>,
-    lower: Option<Array<'py>>,
-    upper: Option<Array<'py>>,
-    norm_bound: Option<Array<'py>>,
+    parts: Parts<'py>,
     grad_u: Array<'py>,
     relax: RelaxArg,
     backend: &str,
     threads: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let batch = Batch::read([
-        Q.as_ref(),
-        q.as_ref(),
-        G.as_ref(),
-        h.as_ref(),
-        lower.as_ref(),
-        upper.as_ref(),
-        norm_bound.as_ref(),
-        Some(&grad_u),
-    ])?;
+    let batch = Batch::read(parts.with(Some(&grad_u)))?;
     let (b, n, m) = (batch.b, batch.n, batch.m);
     let g_u = batch.get("grad_u").expect("given");
     if let Some(i) = g_u.values.iter().position(|v| !v.is_finite()) {
@@ -474,24 +494,7 @@ pub(crate) fn vjp<'py>(
         layer.backward_into(&problems, &solutions, &grads_u, out);
         (problems, solutions)
     });
-    // dL/dQ = d_u u^T with d_u = dL/dq (zero for an instance without a solution).
-    let (mut dq_mat, mut dq_sym) = (vec![0.0; b * n * n], vec![0.0; b * n * n]);
-    for (k, sol) in solutions.iter().enumerate() {
-        if !sol.status.has_solution() {
-            continue;
-        }
-        let (d_u, at) = (&dq[k * n..(k + 1) * n], k * n * n);
-        for i in 0..n {
-            for j in 0..n {
-                dq_mat[at + i * n + j] = d_u[i] * sol.u[j];
-            }
-        }
-        for i in 0..n {
-            for j in 0..n {
-                dq_sym[at + i * n + j] = 0.5 * (dq_mat[at + i * n + j] + dq_mat[at + j * n + i]);
-            }
-        }
-    }
+    let (dq_mat, dq_sym) = q_matrix_gradients(&solutions, &dq, n);
     let out = PyDict::new(py);
     out.set_item("Q", batch.array(py, dq_mat, &[n, n]))?;
     out.set_item("Q_sym", batch.array(py, dq_sym, &[n, n]))?;

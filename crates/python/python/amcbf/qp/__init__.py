@@ -86,7 +86,7 @@ def solve(Q, q, G, h, lower=None, upper=None, norm_bound=None, *, relax=None, ba
     Invalid data (shapes, non-finite values, a ``Q`` that is not symmetric positive definite)
     raises ``ValueError`` or ``TypeError`` naming the argument.
     """
-    return _core.solve(*_arrays(Q, q, G, h, lower, upper, norm_bound), _relax(relax), backend,
+    return _core.solve(_arrays(Q, q, G, h, lower, upper, norm_bound), _relax(relax), backend,
                        _ALL_CORES if threads is None else threads)
 
 
@@ -103,5 +103,5 @@ def vjp(Q, q, G, h, lower, upper, norm_bound, grad_u, *, relax=None, backend="au
     """
     if not (type(grad_u) is np.ndarray and grad_u.dtype == np.float64):
         grad_u = _array("grad_u", grad_u)
-    return _core.vjp(*_arrays(Q, q, G, h, lower, upper, norm_bound), grad_u, _relax(relax),
+    return _core.vjp(_arrays(Q, q, G, h, lower, upper, norm_bound), grad_u, _relax(relax),
                      backend, _ALL_CORES if threads is None else threads)
