@@ -324,24 +324,7 @@ fn pick(
                 .collect()
         })
         .collect();
-    let plateaus: Vec<String> = mine
-        .iter()
-        .map(|&c| {
-            let at: Vec<Option<usize>> = cells
-                .iter()
-                .zip(curves)
-                .filter(|((cc, _), _)| *cc == c)
-                .map(|(_, curve)| {
-                    let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
-                    crate::study::summary::plateau_from(
-                        &success,
-                        scenarios[c].2.training.eval_every,
-                    )
-                })
-                .collect();
-            crate::study::summary::plateau_cell(&at)
-        })
-        .collect();
+    let plateaus = plateau_cells(&mine, scenarios, cells, curves);
     let means: Vec<Option<f64>> = per_seed
         .iter()
         .map(|xs| {
@@ -384,6 +367,33 @@ fn pick(
             .collect(),
     };
     Ok((scenarios[mine[0]].2.name.clone(), pick, md))
+}
+
+/// Each candidate's plateau cell: the episode from which each of its seeds' success curves
+/// levelled off for good.
+fn plateau_cells(
+    mine: &[usize],
+    scenarios: &[(Experiment, Vec<f64>, Scenario)],
+    cells: &[(usize, u64)],
+    curves: &[Vec<CurvePoint>],
+) -> Vec<String> {
+    mine.iter()
+        .map(|&c| {
+            let at: Vec<Option<usize>> = cells
+                .iter()
+                .zip(curves)
+                .filter(|((cc, _), _)| *cc == c)
+                .map(|(_, curve)| {
+                    let success: Vec<f64> = curve.iter().map(|p| p.eval.success_rate).collect();
+                    crate::study::summary::plateau_from(
+                        &success,
+                        scenarios[c].2.training.eval_every,
+                    )
+                })
+                .collect();
+            crate::study::summary::plateau_cell(&at)
+        })
+        .collect()
 }
 
 #[cfg(test)]
