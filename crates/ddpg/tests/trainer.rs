@@ -430,7 +430,7 @@ fn a_shielded_run_trains_with_the_filter_in_the_environment() {
 }
 
 /// `training.products = "f32"` reaches the learner: with layers wide enough for the `f32`
-/// products ([`amcbf_tape::F32_MIN_MACS`]) the parameters after real updates differ from the
+/// products ([`amcbf_tape::perf::F32_MIN_MACS`]) the parameters after real updates differ from the
 /// `f64` run's, stay within `f32` rounding's reach of them, and two `f32` runs agree bit for bit.
 #[test]
 fn f32_products_change_the_learner_deterministically() {

@@ -1,4 +1,5 @@
-use amcbf_tape::{product_f64, sigmoid, CustomOp, MatRef, Tape, Var};
+use amcbf_tape::perf::product_f64;
+use amcbf_tape::{sigmoid, CustomOp, MatRef, Tape, Var};
 use faer::Mat;
 use rand::Rng;
 use serde::{Deserialize, Serialize};

@@ -1,4 +1,5 @@
-use amcbf_tape::{padded_copy, padded_zeros, Tape, Var};
+use amcbf_tape::perf::{padded_copy, padded_zeros};
+use amcbf_tape::{Tape, Var};
 use faer::Mat;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -75,7 +76,7 @@ impl Activation {
 /// `[-1/sqrt(fan_in), 1/sqrt(fan_in)]` (PyTorch's default for linear layers); [`Mlp::with_final_scale`]
 /// redraws the last layer uniform in `[-s, s]` (DDPG's `3e-3`).
 ///
-/// Every parameter matrix has zero padding ([`amcbf_tape::padded_zeros`]), clones too: stale
+/// Every parameter matrix has zero padding ([`amcbf_tape::perf::padded_zeros`]), clones too: stale
 /// subnormal padding would slow every product the weights enter several times over.
 #[derive(Debug, PartialEq)]
 pub struct Mlp {

@@ -30,7 +30,7 @@ impl Tensor {
     /// entries.
     pub fn to_mat(&self) -> Option<Mat<f64>> {
         (self.data.len() == self.rows * self.cols).then(|| {
-            let mut m = amcbf_tape::padded_zeros(self.rows, self.cols);
+            let mut m = amcbf_tape::perf::padded_zeros(self.rows, self.cols);
             for j in 0..self.cols {
                 m.col_as_slice_mut(j)
                     .copy_from_slice(&self.data[j * self.rows..(j + 1) * self.rows]);

@@ -45,7 +45,15 @@ pub use faer::{Mat, MatMut, MatRef};
 pub use gradcheck::{check_gradients, GradCheck, InputCheck};
 pub use ops::affine::Activation;
 pub use ops::custom::CustomOp;
-pub use ops::matmul::product_f64;
 pub use ops::unary::sigmoid;
-pub use products::{log_products, ProductReplay, ProductShape, Products, F32_MIN_MACS};
-pub use tape::{padded_copy, padded_zeros, zero_padding, Gradients, Mode, Tape, Var};
+pub use products::Products;
+pub use tape::{Gradients, Mode, Tape, Var};
+
+/// The tape's performance internals, for crates that build on its kernels and for benchmarks:
+/// the padded matrices its SIMD loops expect, the bare f64 product, and the log and replay of a
+/// computation's matrix products (the floor rows of `cargo xtask bench`).
+pub mod perf {
+    pub use crate::ops::matmul::product_f64;
+    pub use crate::products::{log_products, ProductReplay, ProductShape, F32_MIN_MACS};
+    pub use crate::tape::{padded_copy, padded_zeros, zero_padding};
+}

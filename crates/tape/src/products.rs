@@ -89,7 +89,7 @@ enum Held {
 /// several times (a weight in every step of a rollout and in the backward products, a layer's
 /// input in its forward and its weight gradient) is rounded once. The copies are exactly what
 /// rounding anew gives: the products' bits do not depend on them. Each matrix is allocated with
-/// zero padding (see [`crate::padded_zeros`]: stale subnormal padding slows the kernels).
+/// zero padding (see [`crate::perf::padded_zeros`]: stale subnormal padding slows the kernels).
 #[derive(Default)]
 pub(crate) struct Scratch32 {
     mats: RefCell<HashMap<(Role, usize, usize), Mat<f32>>>,
@@ -277,7 +277,7 @@ thread_local! {
 }
 
 /// Runs `f` and returns with its result every matrix product that tapes on this thread computed
-/// meanwhile (their own, [`crate::product_f64`] and the `f32` ones), in order: what an update
+/// meanwhile (their own, [`crate::perf::product_f64`] and the `f32` ones), in order: what an update
 /// costs in products, to replay with [`ProductReplay`] (nested calls: the inner one takes the
 /// products of its `f`).
 pub fn log_products<R>(f: impl FnOnce() -> R) -> (R, Vec<ProductShape>) {

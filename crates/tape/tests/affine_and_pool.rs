@@ -260,14 +260,14 @@ fn clear_returning_hands_back_the_values_moved_onto_the_tape() {
 fn padded_matrices_keep_their_visible_entries() {
     let mut rng = StdRng::seed_from_u64(9);
     for (r, c) in [(1, 1), (3, 64), (7, 5), (8, 3), (11, 64), (0, 4), (5, 0)] {
-        let z = amcbf_tape::padded_zeros(r, c);
+        let z = amcbf_tape::perf::padded_zeros(r, c);
         assert_eq!((z.nrows(), z.ncols()), (r, c));
         assert!((0..c).all(|j| z.col_as_slice(j).iter().all(|&v| v == 0.0)));
         let m = random(&mut rng, r, c);
-        let copy = amcbf_tape::padded_copy(m.as_ref());
+        let copy = amcbf_tape::perf::padded_copy(m.as_ref());
         assert_eq!(bits(copy.as_ref()), bits(m.as_ref()), "{r}x{c}");
         let mut scrubbed = m.clone();
-        amcbf_tape::zero_padding(&mut scrubbed);
+        amcbf_tape::perf::zero_padding(&mut scrubbed);
         assert_eq!(bits(scrubbed.as_ref()), bits(m.as_ref()), "{r}x{c}");
     }
 }

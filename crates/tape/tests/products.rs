@@ -1,7 +1,8 @@
 //! `Products::F32`: large products in `f32` (within `f32`'s rounding of the `f64` result),
 //! small ones exactly `f64`, and the default exactly `f64`.
 
-use amcbf_tape::{Activation, Mat, Products, Tape, F32_MIN_MACS};
+use amcbf_tape::perf::F32_MIN_MACS;
+use amcbf_tape::{Activation, Mat, Products, Tape};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -109,7 +110,7 @@ fn f32_products_give_the_same_bits_on_a_recycled_tape() {
 
 #[test]
 fn the_product_log_holds_each_product_with_its_shape_layout_and_precision() {
-    use amcbf_tape::{log_products, ProductReplay, ProductShape};
+    use amcbf_tape::perf::{log_products, ProductReplay, ProductShape};
     let mut rng = StdRng::seed_from_u64(4);
     let (w, x, b) = (
         random(&mut rng, 128, 64),
