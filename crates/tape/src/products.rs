@@ -352,37 +352,33 @@ impl ProductReplay {
 
     /// Every product once in `f64`.
     pub fn run_f64(&mut self) {
-        for (s, [lhs, rhs, out]) in self.shapes.iter().zip(&mut self.f64s) {
-            let a = if s.lhs_transposed {
-                lhs.transpose()
-            } else {
-                lhs.as_ref()
-            };
-            let b = if s.rhs_transposed {
-                rhs.transpose()
-            } else {
-                rhs.as_ref()
-            };
-            matmul(out.as_mut(), Accum::Replace, a, b, 1.0, Par::Seq);
-        }
-        crate::vector_state::after_product();
+        run_all(&self.shapes, &mut self.f64s, 1.0);
     }
 
     /// Every product once in `f32`.
     pub fn run_f32(&mut self) {
-        for (s, [lhs, rhs, out]) in self.shapes.iter().zip(&mut self.f32s) {
-            let a = if s.lhs_transposed {
-                lhs.transpose()
-            } else {
-                lhs.as_ref()
-            };
-            let b = if s.rhs_transposed {
-                rhs.transpose()
-            } else {
-                rhs.as_ref()
-            };
-            matmul(out.as_mut(), Accum::Replace, a, b, 1.0f32, Par::Seq);
-        }
-        crate::vector_state::after_product();
+        run_all(&self.shapes, &mut self.f32s, 1.0f32);
     }
+}
+
+/// Every product of `shapes` once, on its `[lhs, rhs, out]` matrices, in one precision.
+fn run_all<T: faer::traits::ComplexField>(
+    shapes: &[ProductShape],
+    mats: &mut [[Mat<T>; 3]],
+    one: T,
+) {
+    for (s, [lhs, rhs, out]) in shapes.iter().zip(mats) {
+        let a = if s.lhs_transposed {
+            lhs.transpose()
+        } else {
+            lhs.as_ref()
+        };
+        let b = if s.rhs_transposed {
+            rhs.transpose()
+        } else {
+            rhs.as_ref()
+        };
+        matmul(out.as_mut(), Accum::Replace, a, b, one.clone(), Par::Seq);
+    }
+    crate::vector_state::after_product();
 }
