@@ -2,7 +2,7 @@
 //! instances on a `BatchLayer`, the gradient of a loss through them, and an infeasible instance
 //! as a status (and its relaxed solve).
 
-use amcbf_qp::{BatchLayer, QpLayer, QpProblem, QpSettings, QpStatus, Relaxation};
+use amcbf_qp::{BatchLayer, Par, QpLayer, QpProblem, QpSettings, QpStatus, Relaxation};
 use faer::Mat;
 
 /// `min ||u - u_rl||^2 s.t. a^T u >= b`: the problem and, with the half-plane active, its
@@ -33,7 +33,7 @@ fn a_batch_of_filter_instances_and_its_gradient_match_the_closed_form() {
         .iter()
         .map(|&(u, a, b)| half_plane(u, a, b))
         .unzip();
-    let batch = BatchLayer::new(QpSettings::default(), 2).unwrap();
+    let batch = BatchLayer::new(QpSettings::default(), Par::threads(2)).unwrap();
     let solutions = batch.solve(&problems, None);
     assert_eq!(solutions.len(), 64);
     let grads_u = vec![vec![1.0, 1.0, 1.0]; 64];

@@ -8,7 +8,8 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use amcbf_qp::{
-    Backend, BatchGradients, BatchLayer, QpProblem, QpSettings, QpSolution, RelaxRows, Relaxation,
+    Backend, BatchGradients, BatchLayer, Par, QpProblem, QpSettings, QpSolution, RelaxRows,
+    Relaxation,
 };
 use faer::MatRef;
 use numpy::ndarray::{ArrayD, IxDyn};
@@ -337,7 +338,8 @@ fn layer(backend: &str, threads: usize) -> PyResult<Arc<BatchLayer>> {
         ..QpSettings::default()
     };
     let l = Arc::new(
-        BatchLayer::new(settings, threads).map_err(|e| PyValueError::new_err(e.to_string()))?,
+        BatchLayer::new(settings, Par::threads(threads))
+            .map_err(|e| PyValueError::new_err(e.to_string()))?,
     );
     layers.insert((backend.to_owned(), threads), l.clone());
     Ok(l)

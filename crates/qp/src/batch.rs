@@ -21,6 +21,8 @@ pub struct BatchLayer {
     settings: QpSettings,
     layers: Vec<Mutex<QpLayer>>,
     pool: Option<rayon::ThreadPool>,
+    /// The estimated work (microseconds) from which a batch is split across the pool.
+    min_work_us: f64,
     /// Problems of finished tape operations, refilled in place by the next ones.
     #[cfg_attr(not(feature = "tape"), allow(dead_code))]
     pub(crate) spare_problems: Spares<QpProblem>,
@@ -60,10 +62,43 @@ impl<T> Spares<T> {
     }
 }
 
-/// Estimated serial work of one call (microseconds) from which a batch is split across the pool:
-/// about what handing a batch to the pool and back costs, so that below it the pool would lose
-/// time (the `qp.batch*` bench rows show where the crossing is on a machine).
-pub(crate) const PARALLEL_MIN_WORK_US: f64 = 200.0;
+/// Estimated serial work of one call (microseconds) from which a batch is split across the pool
+/// by default ([`Par::threads`]): about what handing a batch to the pool and back costs, so that
+/// below it the pool would lose time (the `qp.batch*` bench rows show where the crossing is on a
+/// machine).
+pub const PARALLEL_MIN_WORK_US: f64 = 200.0;
+
+/// How a [`BatchLayer`] runs its batches.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Par {
+    /// Every batch on the calling thread.
+    Serial,
+    /// On `threads` threads, the caller's included; a batch is split across them once its
+    /// estimated serial work reaches `min_work_us` microseconds (below, handing it to the pool
+    /// costs more than it saves), else it runs on the calling thread. Results never depend on
+    /// either.
+    Threads {
+        /// Threads, the caller's included (at least 1).
+        threads: usize,
+        /// Estimated work (microseconds) from which a batch is split.
+        min_work_us: f64,
+    },
+}
+
+impl Par {
+    /// `threads` threads with the default cut-off, [`PARALLEL_MIN_WORK_US`]; one thread is
+    /// [`Par::Serial`].
+    pub fn threads(threads: usize) -> Self {
+        if threads <= 1 {
+            Par::Serial
+        } else {
+            Par::Threads {
+                threads,
+                min_work_us: PARALLEL_MIN_WORK_US,
+            }
+        }
+    }
+}
 
 /// Estimated time of one fast-path solve (microseconds), for [`PARALLEL_MIN_WORK_US`].
 pub(crate) const FAST_SOLVE_US: f64 = 0.6;
@@ -89,16 +124,22 @@ impl BatchLayer {
             layers: vec![Mutex::new(QpLayer::new(settings.clone())?)],
             settings,
             pool: None,
+            min_work_us: PARALLEL_MIN_WORK_US,
             spare_problems: Spares::default(),
             spare_solutions: Spares::default(),
         })
     }
 
-    /// A batch layer on `threads` threads (`1` runs on the caller's thread), once the settings
-    /// pass [`QpSettings::check`].
-    pub fn new(settings: QpSettings, threads: usize) -> Result<Self, LayerError> {
+    /// A batch layer that runs as `par` says, once the settings pass [`QpSettings::check`].
+    pub fn new(settings: QpSettings, par: Par) -> Result<Self, LayerError> {
         settings.check()?;
-        let threads = threads.max(1);
+        let (threads, min_work_us) = match par {
+            Par::Serial => (1, PARALLEL_MIN_WORK_US),
+            Par::Threads {
+                threads,
+                min_work_us,
+            } => (threads.max(1), min_work_us),
+        };
         let pool = if threads > 1 {
             // The caller works too: the pool holds the other threads.
             let pool = rayon::ThreadPoolBuilder::new()
@@ -119,13 +160,14 @@ impl BatchLayer {
             settings,
             layers,
             pool,
+            min_work_us,
             spare_problems: Spares::default(),
             spare_solutions: Spares::default(),
         })
     }
 
     /// Runs `run(t)` for every thread index `t`, chunk 0 on the calling thread, and concatenates
-    /// the results in thread order; below [`PARALLEL_MIN_WORK_US`] of `work_us()` (estimated only
+    /// the results in thread order; below the layer's cut-off ([`Par::Threads`]) of `work_us()` (estimated only
     /// when there is a pool), every chunk on the calling thread.
     fn split<T: Send>(
         &self,
@@ -157,15 +199,13 @@ impl BatchLayer {
     }
 
     /// The pool to split a call across: there is one, and the call's estimated serial work
-    /// `work_us()` (estimated only then) reaches [`PARALLEL_MIN_WORK_US`].
+    /// `work_us()` (estimated only then) reaches the layer's cut-off.
     fn pool_for(&self, work_us: impl FnOnce() -> f64) -> Option<&rayon::ThreadPool> {
-        self.pool
-            .as_ref()
-            .filter(|_| work_us() >= PARALLEL_MIN_WORK_US)
+        self.pool.as_ref().filter(|_| work_us() >= self.min_work_us)
     }
 
     /// Runs `run` on the chunks of `0..len` that [`BatchLayer::solve`] gives each thread (in
-    /// parallel from [`PARALLEL_MIN_WORK_US`] of estimated work `work_us`), one result a chunk,
+    /// parallel from the layer's cut-off of estimated work `work_us`), one result a chunk,
     /// in order.
     #[cfg(feature = "tape")]
     pub(crate) fn for_chunks<T: Send>(

@@ -64,7 +64,7 @@ mod solution;
 mod tape_op;
 
 pub use adjoint::QpGradient;
-pub use batch::{BatchGradients, BatchLayer};
+pub use batch::{BatchGradients, BatchLayer, Par, PARALLEL_MIN_WORK_US};
 pub use error::{LayerError, ProblemError, RelaxationError, SettingsError, ThreadPoolError};
 pub use layer::QpLayer;
 pub use problem::QpProblem;

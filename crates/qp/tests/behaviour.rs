@@ -4,7 +4,7 @@
 mod common;
 
 use amcbf_qp::{
-    Backend, BatchLayer, ProblemError, QpLayer, QpProblem, QpSettings, QpStatus, RelaxRows,
+    Backend, BatchLayer, Par, ProblemError, QpLayer, QpProblem, QpSettings, QpStatus, RelaxRows,
     Relaxation, RelaxationError,
 };
 use common::random_feasible;
@@ -234,8 +234,8 @@ fn batch_results_are_identical_on_one_and_two_threads() {
             backend,
             ..QpSettings::default()
         };
-        let one = BatchLayer::new(settings.clone(), 1).unwrap();
-        let two = BatchLayer::new(settings, 2).unwrap();
+        let one = BatchLayer::new(settings.clone(), Par::Serial).unwrap();
+        let two = BatchLayer::new(settings, Par::threads(2)).unwrap();
         let (s1, s2) = (one.solve(&problems, None), two.solve(&problems, None));
         // Solve twice on the two-thread layer too: reuse must not change results.
         let s2b = two.solve(&problems, None);
@@ -263,7 +263,7 @@ fn batches_below_and_above_the_parallel_threshold_agree_on_every_thread_count() 
         };
         let layers: Vec<BatchLayer> = [1, 2, 3]
             .into_iter()
-            .map(|t| BatchLayer::new(settings.clone(), t).unwrap())
+            .map(|t| BatchLayer::new(settings.clone(), Par::threads(t)).unwrap())
             .collect();
         for n in sizes {
             let problems: Vec<QpProblem> = (0..n)
@@ -418,7 +418,7 @@ fn flat_batch_gradients_match_the_per_instance_ones_bit_for_bit() {
             backend,
             ..QpSettings::default()
         };
-        let layer = BatchLayer::new(settings, threads).unwrap();
+        let layer = BatchLayer::new(settings, Par::threads(threads)).unwrap();
         let solutions = layer.solve(&problems, relaxed);
         // Over the solutions of another batch (shorter, then longer): written over whole.
         let mut reused = layer.solve(&problems[..5], None);
@@ -674,7 +674,9 @@ fn bad_settings_are_refused_when_the_layer_is_built_naming_the_setting() {
     ] {
         let e = QpLayer::new(settings.clone()).err().expect("refused");
         assert!(e.to_string().contains(words), "{e}");
-        let e = BatchLayer::new(settings.clone(), 2).err().expect("refused");
+        let e = BatchLayer::new(settings.clone(), Par::threads(2))
+            .err()
+            .expect("refused");
         assert!(e.to_string().contains(words), "{e}");
         assert!(BatchLayer::serial(settings).is_err());
     }

@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use amcbf_qp::{qp_layer, BatchLayer, QpInputs, QpSettings, QpSpec, QpStatus, Relaxation};
+use amcbf_qp::{qp_layer, BatchLayer, Par, QpInputs, QpSettings, QpSpec, QpStatus, Relaxation};
 use amcbf_tape::{check_gradients, Tape};
 use faer::Mat;
 use rand::rngs::StdRng;
@@ -28,7 +28,7 @@ fn eye(n: usize, c: f64) -> Mat<f64> {
 fn tape_operation_differentiates_through_the_layer() {
     // Per column b: u_rl_b, a CBF row with G_b and h_b, inside the box [-1, 1]^3.
     // The loss is a nonlinear function of u* so every path is exercised.
-    let batch = Arc::new(BatchLayer::new(QpSettings::default(), 2).unwrap());
+    let batch = Arc::new(BatchLayer::new(QpSettings::default(), Par::threads(2)).unwrap());
     let spec = QpSpec {
         Q: eye(3, 2.0),
         norm_bound: None,
@@ -101,7 +101,8 @@ fn gradients_are_the_same_bits_on_one_thread_and_on_two() {
     let g = Mat::from_fn(3, b, |_, _| rng.random_range(-1.0..1.0));
     let h = Mat::from_fn(1, b, |_, _| rng.random_range(-0.8..0.3));
     let run = |threads: usize| {
-        let batch = Arc::new(BatchLayer::new(QpSettings::default(), threads).unwrap());
+        let batch =
+            Arc::new(BatchLayer::new(QpSettings::default(), Par::threads(threads)).unwrap());
         let mut t = Tape::new();
         let vars = [t.leaf(q.clone()), t.leaf(g.clone()), t.leaf(h.clone())];
         let inputs = in_unit_box(&mut t, vars, b);

@@ -11,7 +11,7 @@ use std::time::Instant;
 use amcbf_ddpg::{Method, Phase, RunConfig, Trainer};
 use amcbf_envs::{SafetyFilter, Scenario};
 use amcbf_nets::{ActionLimits, Actor, ClassK, ClassKNet, Critic, Params};
-use amcbf_qp::{Backend, BatchLayer, QpLayer, QpProblem, QpReplay, QpSettings, Relaxation};
+use amcbf_qp::{Backend, BatchLayer, Par, QpLayer, QpProblem, QpReplay, QpSettings, Relaxation};
 use amcbf_tape::perf::{log_products, ProductReplay, ProductShape};
 use amcbf_tape::{Mat, Tape};
 use clarabel::algebra::CscMatrix;
@@ -646,7 +646,7 @@ fn batch_rows(b: &mut Bench) -> anyhow::Result<()> {
             "qp.batch64_forward_backward_clarabel_2threads",
         ),
     ] {
-        let layer = Arc::new(BatchLayer::new(settings, threads)?);
+        let layer = Arc::new(BatchLayer::new(settings, Par::threads(threads))?);
         b.row(name, || {
             let s = layer.solve(&problems, None);
             black_box(layer.backward(&problems, &s, &grads));
@@ -659,7 +659,7 @@ fn batch_rows(b: &mut Bench) -> anyhow::Result<()> {
         (1, "qp.batch1024_forward_backward_1thread"),
         (2, "qp.batch1024_forward_backward_2threads"),
     ] {
-        let layer = BatchLayer::new(QpSettings::default(), threads)?;
+        let layer = BatchLayer::new(QpSettings::default(), Par::threads(threads))?;
         b.row(name, || {
             let s = layer.solve(&large, None);
             black_box(layer.backward(&large, &s, &large_grads));
