@@ -220,16 +220,7 @@ impl RawClaim {
         }
         let names = self.metric.map(OneOrMany::into_vec);
         let has_metric = names.is_some();
-        let metric = || -> Result<Vec<Metric>, String> {
-            let names = names.clone().unwrap_or_default();
-            if names.is_empty() {
-                return Err("metric: missing (a metric name, or a list to sum)".to_string());
-            }
-            names
-                .iter()
-                .map(|n| Metric::parse(n).ok_or_else(|| format!("metric: unknown `{n}`")))
-                .collect()
-        };
+        let metric = || metrics_of(names.as_deref());
         let a = || -> Result<Arm, String> {
             Arm::parse(self.a.as_deref().ok_or("a: missing (the method tested)")?)
                 .map_err(|e| format!("a: {e}"))
@@ -239,16 +230,7 @@ impl RawClaim {
             .ok_or_else(|| "direction: missing (`greater` or `less`)".to_string());
         let test = match self.kind {
             Kind::Paired => {
-                let b: Vec<Arm> = self
-                    .b
-                    .ok_or("b: missing (the method compared with)")?
-                    .into_vec()
-                    .iter()
-                    .map(|t| Arm::parse(t).map_err(|e| format!("b: {e}")))
-                    .collect::<Result<_, _>>()?;
-                if b.is_empty() {
-                    return Err("b: empty".to_string());
-                }
+                let b = arms_of(self.b)?;
                 Test::Paired {
                     metric: metric()?,
                     a: a()?,
@@ -287,6 +269,32 @@ impl RawClaim {
             test,
         })
     }
+}
+
+/// A claim's metric: one name, or a list of names to sum.
+fn metrics_of(names: Option<&[String]>) -> Result<Vec<Metric>, String> {
+    let names = names.unwrap_or_default();
+    if names.is_empty() {
+        return Err("metric: missing (a metric name, or a list to sum)".to_string());
+    }
+    names
+        .iter()
+        .map(|n| Metric::parse(n).ok_or_else(|| format!("metric: unknown `{n}`")))
+        .collect()
+}
+
+/// A paired claim's `b`: one method (or arm), or several declared as one set of runs.
+fn arms_of(b: Option<OneOrMany>) -> Result<Vec<Arm>, String> {
+    let b: Vec<Arm> = b
+        .ok_or("b: missing (the method compared with)")?
+        .into_vec()
+        .iter()
+        .map(|t| Arm::parse(t).map_err(|e| format!("b: {e}")))
+        .collect::<Result<_, _>>()?;
+    if b.is_empty() {
+        return Err("b: empty".to_string());
+    }
+    Ok(b)
 }
 
 #[cfg(test)]
