@@ -557,47 +557,8 @@ fn class_k(
     let z = &summary.class_k.z;
     let area = SVGBackend::new(path, (800, 560)).into_drawing_area();
     area.fill(&WHITE).map_err(err)?;
-    let mut lines: Vec<(String, RGBColor, bool, Vec<f64>)> = Vec::new();
-    for (i, e) in experiments.iter().enumerate() {
-        let c = COLORS[i % COLORS.len()];
-        let learned = &summary.class_k.amcbf_all_functions[*e];
-        for (seed, fns) in learned.iter().enumerate() {
-            for (f, k) in fns.iter().enumerate() {
-                let name = if fns.len() > 1 {
-                    format!("{e} alpha_{} (seed {seed})", f + 1)
-                } else {
-                    format!("{e} kappa (seed {seed})")
-                };
-                lines.push((name, c, false, k.clone()));
-            }
-        }
-        for (f, g) in scenarios[*e].class_k.linear_gains.iter().enumerate() {
-            let name = format!(
-                "{e} linear {g} z{}",
-                if scenarios[*e].class_k.linear_gains.len() > 1 {
-                    format!(" (alpha_{})", f + 1)
-                } else {
-                    String::new()
-                }
-            );
-            lines.push((name, c, true, z.iter().map(|v| g * v).collect()));
-        }
-    }
-    let lo = lines
-        .iter()
-        .flat_map(|l| l.3.iter().copied())
-        .fold(f64::INFINITY, f64::min)
-        .max(-50.0);
-    let hi = lines
-        .iter()
-        .flat_map(|l| l.3.iter().copied())
-        .fold(f64::NEG_INFINITY, f64::max)
-        .min(50.0);
-    let (lo, hi) = if lo.is_finite() && hi > lo {
-        (lo, hi)
-    } else {
-        (-1.0, 1.0)
-    };
+    let lines = class_k_lines(experiments, scenarios, summary);
+    let (lo, hi) = value_range(&lines);
     let (z0, z1) = (
         z.first().copied().unwrap_or(-1.0),
         z.last().copied().unwrap_or(1.0),
@@ -638,6 +599,65 @@ fn class_k(
     }
     legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     area.present().map_err(err)
+}
+
+/// One line of the class-K figure: its legend name, colour, whether it is dashed (a linear
+/// function), and its values on the grid.
+type KappaLine = (String, RGBColor, bool, Vec<f64>);
+
+/// Every learned function (per experiment, seed and function) and every linear one.
+fn class_k_lines(
+    experiments: &[&str],
+    scenarios: &BTreeMap<String, Scenario>,
+    summary: &Summary,
+) -> Vec<KappaLine> {
+    let z = &summary.class_k.z;
+    let mut lines: Vec<KappaLine> = Vec::new();
+    for (i, e) in experiments.iter().enumerate() {
+        let c = COLORS[i % COLORS.len()];
+        let learned = &summary.class_k.amcbf_all_functions[*e];
+        for (seed, fns) in learned.iter().enumerate() {
+            for (f, k) in fns.iter().enumerate() {
+                let name = if fns.len() > 1 {
+                    format!("{e} alpha_{} (seed {seed})", f + 1)
+                } else {
+                    format!("{e} kappa (seed {seed})")
+                };
+                lines.push((name, c, false, k.clone()));
+            }
+        }
+        for (f, g) in scenarios[*e].class_k.linear_gains.iter().enumerate() {
+            let name = format!(
+                "{e} linear {g} z{}",
+                if scenarios[*e].class_k.linear_gains.len() > 1 {
+                    format!(" (alpha_{})", f + 1)
+                } else {
+                    String::new()
+                }
+            );
+            lines.push((name, c, true, z.iter().map(|v| g * v).collect()));
+        }
+    }
+    lines
+}
+
+/// The lines' value range, clipped to [-50, 50] (or [-1, 1] when they have none).
+fn value_range(lines: &[KappaLine]) -> (f64, f64) {
+    let lo = lines
+        .iter()
+        .flat_map(|l| l.3.iter().copied())
+        .fold(f64::INFINITY, f64::min)
+        .max(-50.0);
+    let hi = lines
+        .iter()
+        .flat_map(|l| l.3.iter().copied())
+        .fold(f64::NEG_INFINITY, f64::max)
+        .min(50.0);
+    if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (-1.0, 1.0)
+    }
 }
 
 fn geometry(path: &Path, e: &str, s: &Scenario) -> anyhow::Result<()> {
