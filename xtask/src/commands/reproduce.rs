@@ -352,23 +352,7 @@ fn train_chosen(
             bar.set_message(format!("return {:.0}", p.last.ret));
         })
         .with_context(|| format!("run {name}"))?;
-        let counter = match &outcome {
-            Outcome::Reused => &counts.reused,
-            Outcome::Resumed { from_episode } => {
-                say(
-                    &multi,
-                    &format!("{name}: resumed from its checkpoint at episode {from_episode}"),
-                );
-                &counts.resumed
-            }
-            Outcome::Trained { why: Some(why) } => {
-                say(&multi, &format!("{name}: redone, because {why}"));
-                &counts.trained
-            }
-            Outcome::Trained { why: None } => &counts.trained,
-            Outcome::Copied { .. } => &counts.copied,
-        };
-        counter.fetch_add(1, Ordering::Relaxed);
+        tally_outcome(&outcome, counts, &multi, &name);
         bar.finish_and_clear();
         overall.inc(1);
         overall.set_message(counts.line());
@@ -395,6 +379,27 @@ fn train_chosen(
     }
     overall.finish_and_clear();
     results.into_iter().collect()
+}
+
+/// Counts a run's outcome and says, above the bars, when it resumed or was redone and why.
+fn tally_outcome(outcome: &Outcome, counts: &Counts, multi: &MultiProgress, name: &str) {
+    let counter = match outcome {
+        Outcome::Reused => &counts.reused,
+        Outcome::Resumed { from_episode } => {
+            say(
+                multi,
+                &format!("{name}: resumed from its checkpoint at episode {from_episode}"),
+            );
+            &counts.resumed
+        }
+        Outcome::Trained { why: Some(why) } => {
+            say(multi, &format!("{name}: redone, because {why}"));
+            &counts.trained
+        }
+        Outcome::Trained { why: None } => &counts.trained,
+        Outcome::Copied { .. } => &counts.copied,
+    };
+    counter.fetch_add(1, Ordering::Relaxed);
 }
 
 /// `timings.json`: the study's wall time and each run's.
