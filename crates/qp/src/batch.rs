@@ -261,7 +261,7 @@ impl BatchLayer {
         relax: Option<&Relaxation>,
         mut spares: Vec<QpSolution>,
     ) -> Vec<QpSolution> {
-        crate::replay::note_solve(problems, relax);
+        crate::qp_log::note_solve(problems, relax);
         let chunk = problems.len().div_ceil(self.threads()).max(1);
         let work = || -> f64 {
             let fast = |p: &QpProblem| {

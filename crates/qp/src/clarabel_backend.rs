@@ -3,12 +3,10 @@
 //! never depends on which problem built the solver).
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
-};
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
 use crate::problem::QpProblem;
-use crate::settings::QpSettings;
+use crate::settings::{try_settings, QpSettings};
 use crate::solution::{QpSolution, QpStatus, SolvedBy};
 
 /// What fixes the sparsity pattern of the conic form.
@@ -39,21 +37,6 @@ pub(crate) struct ClarabelSolver {
     p_vals: Vec<f64>,
     a_vals: Vec<f64>,
     b: Vec<f64>,
-}
-
-/// Clarabel's settings for `s`, or Clarabel's refusal.
-pub(crate) fn try_settings(s: &QpSettings) -> Result<DefaultSettings<f64>, String> {
-    DefaultSettingsBuilder::default()
-        .verbose(false)
-        .presolve_enable(false)
-        .input_sparse_dropzeros(false)
-        .equilibrate_enable(false)
-        .max_iter(s.max_iter)
-        .tol_gap_abs(s.tolerance)
-        .tol_gap_rel(s.tolerance)
-        .tol_feas(s.tolerance)
-        .build()
-        .map_err(|e| e.to_string())
 }
 
 /// Clarabel's settings for the layer's settings, which [`QpSettings::check`] passed when the

@@ -1,3 +1,4 @@
+use clarabel::solver::{DefaultSettings, DefaultSettingsBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::error::SettingsError;
@@ -85,15 +86,13 @@ impl QpSettings {
                 "must be finite in [0, 1)",
             ));
         }
-        crate::clarabel_backend::try_settings(self)
-            .map(|_| ())
-            .map_err(|e| {
-                bad(
-                    "tolerance",
-                    self.tolerance.to_string(),
-                    &format!("Clarabel refuses it: {e}"),
-                )
-            })
+        try_settings(self).map(|_| ()).map_err(|e| {
+            bad(
+                "tolerance",
+                self.tolerance.to_string(),
+                &format!("Clarabel refuses it: {e}"),
+            )
+        })
     }
 }
 
@@ -107,4 +106,19 @@ impl Default for QpSettings {
             active_tol: 1e-9,
         }
     }
+}
+
+/// Clarabel's settings for `s`, or Clarabel's refusal.
+pub(crate) fn try_settings(s: &QpSettings) -> Result<DefaultSettings<f64>, String> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .equilibrate_enable(false)
+        .max_iter(s.max_iter)
+        .tol_gap_abs(s.tolerance)
+        .tol_gap_rel(s.tolerance)
+        .tol_feas(s.tolerance)
+        .build()
+        .map_err(|e| e.to_string())
 }

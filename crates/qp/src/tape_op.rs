@@ -224,7 +224,7 @@ impl CustomOp for QpOp {
                     for (j, g) in grad_u.iter_mut().enumerate() {
                         *g = grad[(j, b)];
                     }
-                    crate::replay::note_backward(&self.problems[b], &self.solutions[b], &grad_u);
+                    crate::qp_log::note_backward(&self.problems[b], &self.solutions[b], &grad_u);
                     let [dq, dg, dh, dl, du] = &mut part;
                     let sink = Sink {
                         q: dq.col_as_slice_mut(k),

@@ -16,7 +16,7 @@ use serde_json::json;
 
 use crate::output::write_atomic;
 use crate::study::claims::{Claim, Verdict};
-use crate::study::declared::{Declaration, Family};
+use crate::study::declared::Family;
 use crate::study::experiment::{self, Experiment};
 use crate::study::metric::Metric;
 use crate::study::runs::{execute, quick_overrides, Outcome, RunSpec};
@@ -251,7 +251,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
     // The claims are read now, so that a bad declaration stops the study before it trains.
-    declaration()?;
+    crate::study::declared::project()?;
     let all = plan(opts)?;
     let chosen: Vec<&RunSpec> = all
         .iter()
@@ -459,11 +459,6 @@ pub(crate) fn report(from: &[PathBuf], out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The declared claims, `claims.toml` at the workspace root.
-pub(crate) fn declaration() -> anyhow::Result<Declaration> {
-    Declaration::load(&crate::workspace::project_root().join("claims.toml"))
-}
-
 /// Writes `summary.json`, `summary.csv`, the figures and `report.md` into `out`; returns the
 /// decided claims.
 pub(crate) fn write_all(
@@ -471,7 +466,7 @@ pub(crate) fn write_all(
     out: &Path,
     provenance: &Provenance,
 ) -> anyhow::Result<Vec<Claim>> {
-    let summary = study.summary(&declaration()?)?;
+    let summary = study.summary(&crate::study::declared::project()?)?;
     write_atomic(
         &out.join("summary.json"),
         &serde_json::to_string_pretty(&summary)?,

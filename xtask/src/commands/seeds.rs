@@ -163,7 +163,7 @@ pub(crate) fn run(opts: &Options) -> anyhow::Result<()> {
             );
         }
     }
-    let declaration = crate::commands::reproduce::declaration()?;
+    let declaration = crate::study::declared::project()?;
     let summary = study.summary(&declaration)?;
     let k = family_size(&declaration);
     let alpha = declaration.source.alpha;

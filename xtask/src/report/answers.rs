@@ -122,7 +122,7 @@ pub(crate) fn decided_summary(path: &Path, bootstrap_seed: u64) -> anyhow::Resul
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut summary: Summary =
         serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let declaration = crate::commands::reproduce::declaration()?;
+    let declaration = crate::study::declared::project()?;
     crate::study::claims::decide(&mut summary, &declaration, bootstrap_seed)?;
     Ok(summary)
 }

@@ -297,6 +297,11 @@ fn arms_of(b: Option<OneOrMany>) -> Result<Vec<Arm>, String> {
     Ok(b)
 }
 
+/// The project's declared claims, `claims.toml` at the workspace root.
+pub(crate) fn project() -> anyhow::Result<Declaration> {
+    Declaration::load(&crate::workspace::project_root().join("claims.toml"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
