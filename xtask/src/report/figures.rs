@@ -334,34 +334,7 @@ fn group_label(g: &[Method]) -> String {
 /// learner: the interquartile mean over seeds with its 95 % bootstrap band, the other learners'
 /// IQM in grey behind it.
 fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
-    let mut curves: Vec<(Vec<Method>, Vec<Point>)> = Vec::new();
-    let mut last = 1.0f64;
-    for g in distinct_learners(summary, e) {
-        let per_seed = &summary.method(e, g[0]).learning_curve;
-        let episodes: Vec<f64> = per_seed
-            .first()
-            .map(|c| c.episode.iter().map(|&k| k as f64).collect())
-            .unwrap_or_default();
-        let rates: Vec<Vec<f64>> = per_seed.iter().map(|c| c.success_rate.clone()).collect();
-        let len = rates
-            .iter()
-            .map(Vec::len)
-            .min()
-            .unwrap_or(0)
-            .min(episodes.len());
-        if len == 0 {
-            continue;
-        }
-        last = last.max(episodes[len - 1]);
-        let stats: Vec<Point> = (0..len)
-            .map(|k| {
-                let v: Vec<f64> = rates.iter().map(|s| s[k]).collect();
-                let [lo, hi] = bootstrap(&v, BOOTSTRAP_SEED, iqm);
-                (episodes[k], iqm(&v), lo, hi)
-            })
-            .collect();
-        curves.push((g, stats));
-    }
+    let (curves, last) = iqm_curves(e, summary);
     let cols = 3usize;
     let rows = curves.len().div_ceil(cols).max(1);
     let area = SVGBackend::new(path, (1080, 40 + 300 * rows as u32)).into_drawing_area();
@@ -414,6 +387,41 @@ fn learning(path: &Path, e: &str, summary: &Summary) -> anyhow::Result<()> {
             .map_err(err)?;
     }
     area.present().map_err(err)
+}
+
+/// Each distinct learner's success curve: its interquartile mean over seeds with the 95 %
+/// bootstrap band, per evaluation checkpoint; and the last checkpoint's episode of all of them.
+#[allow(clippy::type_complexity)]
+fn iqm_curves(e: &str, summary: &Summary) -> (Vec<(Vec<Method>, Vec<Point>)>, f64) {
+    let mut curves: Vec<(Vec<Method>, Vec<Point>)> = Vec::new();
+    let mut last = 1.0f64;
+    for g in distinct_learners(summary, e) {
+        let per_seed = &summary.method(e, g[0]).learning_curve;
+        let episodes: Vec<f64> = per_seed
+            .first()
+            .map(|c| c.episode.iter().map(|&k| k as f64).collect())
+            .unwrap_or_default();
+        let rates: Vec<Vec<f64>> = per_seed.iter().map(|c| c.success_rate.clone()).collect();
+        let len = rates
+            .iter()
+            .map(Vec::len)
+            .min()
+            .unwrap_or(0)
+            .min(episodes.len());
+        if len == 0 {
+            continue;
+        }
+        last = last.max(episodes[len - 1]);
+        let stats: Vec<Point> = (0..len)
+            .map(|k| {
+                let v: Vec<f64> = rates.iter().map(|s| s[k]).collect();
+                let [lo, hi] = bootstrap(&v, BOOTSTRAP_SEED, iqm);
+                (episodes[k], iqm(&v), lo, hi)
+            })
+            .collect();
+        curves.push((g, stats));
+    }
+    (curves, last)
 }
 
 /// The primary claims of experiment `e` as rows: each seed's value (`A - B` minus the

@@ -518,29 +518,10 @@ fn execute_locked(
     let dir = &spec.dir;
     let fp = spec.fingerprint();
     let checkpoint = dir.join("checkpoint.safetensors");
-    let mut resume = None;
-    let why = if fresh {
-        None
-    } else {
-        match manifest(dir) {
-            Ok(Some(m)) if m.fingerprint != fp => Some("its settings changed".to_string()),
-            Ok(Some(m)) if m.status == Status::Complete => match load(dir) {
-                Ok(rec) => return Ok((refresh_variants(spec, rec)?, Outcome::Reused)),
-                Err(e) => Some(format!("damaged ({e:#})")),
-            },
-            Ok(Some(_)) if spec.method != Method::Nominal && checkpoint.is_file() => {
-                resume = Some(checkpoint.clone());
-                None
-            }
-            Ok(Some(_)) if dir.join(LEGACY_CHECKPOINT).is_file() => Some(format!(
-                "its {} is a JSON checkpoint of an earlier version, which this build does not resume",
-                dir.join(LEGACY_CHECKPOINT).display()
-            )),
-            Ok(Some(_)) => Some("it stopped before its first checkpoint".to_string()),
-            Ok(None) if dir.join("metrics.json").exists() => Some("it has no run.json".to_string()),
-            Ok(None) => None,
-            Err(e) => Some(format!("damaged ({e:#})")),
-        }
+    let (resume, why) = match folder_state(spec, &fp, &checkpoint, fresh)? {
+        Folder::Complete(rec) => return Ok((refresh_variants(spec, *rec)?, Outcome::Reused)),
+        Folder::Resume => (Some(checkpoint.clone()), None),
+        Folder::Train(why) => (None, why),
     };
     if let Some(source) = twin {
         return copy_twin(spec, &fp, source);
@@ -590,6 +571,49 @@ fn execute_locked(
     };
     write_manifest(spec, &fp, Status::Complete, Some(result))?;
     Ok((load(dir)?, outcome))
+}
+
+/// What a run folder holds for its spec.
+enum Folder {
+    /// A complete run of the same settings: kept.
+    Complete(Box<Record>),
+    /// An interrupted run with a checkpoint: resumed.
+    Resume,
+    /// Nothing usable: trained from the start, with the reason when there was something.
+    Train(Option<String>),
+}
+
+/// The state of `spec`'s folder (fingerprint `fp`, checkpoint at `checkpoint`); with `fresh`,
+/// always [`Folder::Train`].
+fn folder_state(
+    spec: &RunSpec,
+    fp: &str,
+    checkpoint: &Path,
+    fresh: bool,
+) -> anyhow::Result<Folder> {
+    let dir = &spec.dir;
+    Ok(Folder::Train(if fresh {
+        None
+    } else {
+        match manifest(dir) {
+            Ok(Some(m)) if m.fingerprint != fp => Some("its settings changed".to_string()),
+            Ok(Some(m)) if m.status == Status::Complete => match load(dir) {
+                Ok(rec) => return Ok(Folder::Complete(Box::new(rec))),
+                Err(e) => Some(format!("damaged ({e:#})")),
+            },
+            Ok(Some(_)) if spec.method != Method::Nominal && checkpoint.is_file() => {
+                return Ok(Folder::Resume)
+            }
+            Ok(Some(_)) if dir.join(LEGACY_CHECKPOINT).is_file() => Some(format!(
+                "its {} is a JSON checkpoint of an earlier version, which this build does not resume",
+                dir.join(LEGACY_CHECKPOINT).display()
+            )),
+            Ok(Some(_)) => Some("it stopped before its first checkpoint".to_string()),
+            Ok(None) if dir.join("metrics.json").exists() => Some("it has no run.json".to_string()),
+            Ok(None) => None,
+            Err(e) => Some(format!("damaged ({e:#})")),
+        }
+    }))
 }
 
 /// The run of `spec` made from `source`'s finished folder (the same training under another
