@@ -61,29 +61,8 @@ pub(crate) fn run(o: &Options) -> anyhow::Result<()> {
     if !(o.minutes > 0.0 && o.minutes.is_finite()) {
         bail!("--minutes {}: a positive number of minutes", o.minutes);
     }
-    let afl = Command::new("cargo").args(["afl", "--version"]).output();
-    if !afl.is_ok_and(|out| out.status.success()) {
-        bail!("cargo-afl is not installed: cargo install cargo-afl --version 0.18.2 --locked");
-    }
     let target = root.join("target/fuzz");
-    let status = Command::new("cargo")
-        .current_dir(&root)
-        .env("CARGO_TARGET_DIR", &target)
-        .args([
-            "afl",
-            "build",
-            "--release",
-            "-p",
-            "amcbf-fuzz",
-            "--features",
-            "afl",
-            "--bins",
-        ])
-        .status()
-        .context("running cargo afl build")?;
-    if !status.success() {
-        bail!("cargo afl build failed ({status})");
-    }
+    build_harnesses(&root, &target)?;
     let records: Vec<anyhow::Result<Record>> = std::thread::scope(|s| {
         let mut records = Vec::new();
         for wave in chosen.chunks(o.jobs.max(1)) {
@@ -116,6 +95,33 @@ pub(crate) fn run(o: &Options) -> anyhow::Result<()> {
     write_atomic(&o.out.join("record.md"), &record)?;
     if found > 0 {
         bail!("{found} crash(es) or hang(s), kept under fuzz/regressions/: fix them, then `cargo test -p amcbf-fuzz` runs them");
+    }
+    Ok(())
+}
+
+/// Builds the AFL++ binaries of the harnesses into `target` (cargo-afl must be installed).
+fn build_harnesses(root: &Path, target: &Path) -> anyhow::Result<()> {
+    let afl = Command::new("cargo").args(["afl", "--version"]).output();
+    if !afl.is_ok_and(|out| out.status.success()) {
+        bail!("cargo-afl is not installed: cargo install cargo-afl --version 0.18.2 --locked");
+    }
+    let status = Command::new("cargo")
+        .current_dir(root)
+        .env("CARGO_TARGET_DIR", target)
+        .args([
+            "afl",
+            "build",
+            "--release",
+            "-p",
+            "amcbf-fuzz",
+            "--features",
+            "afl",
+            "--bins",
+        ])
+        .status()
+        .context("running cargo afl build")?;
+    if !status.success() {
+        bail!("cargo afl build failed ({status})");
     }
     Ok(())
 }
