@@ -264,14 +264,7 @@ fn experiment_rows(
         .map(|t| t.to_string())
         .collect::<Vec<_>>()
         .join(", ");
-    let pick_cell = match pick {
-        Some(p) if never == 0 => p.to_string(),
-        Some(p) => format!(
-            "at least {p} ({never} of {} runs never levelled off)",
-            all.len()
-        ),
-        None => format!("- (no run levelled off within {trained})"),
-    };
+    let pick_cell = suggested_cell(pick, never, all.len(), &trained);
     let mut first = true;
     for m in METHODS {
         let rows: Vec<&&Measured> = mine.iter().filter(|r| r.method == m).collect();
@@ -321,6 +314,16 @@ fn experiment_rows(
         "never_levelled": never,
     }));
     Ok(())
+}
+
+/// The suggested budget's cell: the pick, a lower bound while `never` of `runs` runs have not
+/// levelled off, or `-` when none did within the budgets `trained`.
+fn suggested_cell(pick: Option<usize>, never: usize, runs: usize, trained: &str) -> String {
+    match pick {
+        Some(p) if never == 0 => p.to_string(),
+        Some(p) => format!("at least {p} ({never} of {runs} runs never levelled off)"),
+        None => format!("- (no run levelled off within {trained})"),
+    }
 }
 
 #[cfg(test)]
