@@ -61,7 +61,7 @@ enum Command {
     /// Evaluates a trained run (a folder written by `train` or `reproduce`) on another
     /// scenario, with that scenario's filter: `metrics.json`, `eval_episodes.json` and
     /// `trajectories.svg`. Exit status 2 when the scenario does not fit the run's policy.
-    Evaluate(EvaluateArgs),
+    Evaluate(commands::train::EvaluateOptions),
     /// Validates scenario files: exit 0 when all are valid, else one line per problem.
     CheckScenario {
         /// Scenario files.
@@ -81,33 +81,13 @@ enum Command {
     /// (xtask/src/commands/seeds.rs): per primary claim, the fewest seeds at which resamples of
     /// the pilot's per-seed differences are decided with the asked power; `seeds.md` and
     /// `seeds.json` in `--out`.
-    Seeds(SeedsArgs),
+    Seeds(commands::seeds::Options),
     /// Fuzzes the inputs users and files give the crates (scenario files, checkpoints,
     /// params.json, QP problems) with AFL++ (needs `cargo install cargo-afl`), each harness from
     /// its corpus in fuzz/corpus/; crashes are kept in fuzz/regressions/ and fail the command.
     Fuzz(FuzzArgs),
     /// Measures the performance table (DESIGN section 5) and writes it as JSON.
     Bench(BenchArgs),
-}
-
-/// The arguments of `evaluate`.
-#[derive(clap::Args)]
-struct EvaluateArgs {
-    /// The run folder.
-    #[arg(long)]
-    run: PathBuf,
-    /// The scenario file to evaluate on.
-    #[arg(long)]
-    scenario: PathBuf,
-    /// Evaluation episodes (default: the scenario's).
-    #[arg(long)]
-    episodes: Option<usize>,
-    /// Seed of the evaluation episodes (default: the scenario's).
-    #[arg(long)]
-    seed: Option<u64>,
-    /// Output folder (default: `<run>/evaluate/<scenario stem>`).
-    #[arg(long)]
-    out: Option<PathBuf>,
 }
 
 /// The arguments of `tune`.
@@ -137,29 +117,6 @@ struct TuneArgs {
     /// and the candidate gains come after it.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-}
-
-/// The arguments of `seeds`.
-#[derive(clap::Args)]
-struct SeedsArgs {
-    /// The pilot: a study on the tuning split (`reproduce --tuning --seeds N --out DIR`).
-    #[arg(long, default_value = "results/pilot")]
-    from: PathBuf,
-    /// The most seeds an experiment may be given.
-    #[arg(long, default_value_t = 30)]
-    cap: u64,
-    /// The power a claim's count must reach.
-    #[arg(long, default_value_t = 0.8)]
-    power: f64,
-    /// Resamples per claim and count.
-    #[arg(long, default_value_t = 400)]
-    draws: usize,
-    /// Write each experiment's count into its scenario (`evaluation.seeds`, with a comment).
-    #[arg(long)]
-    write: bool,
-    /// Folder of the table.
-    #[arg(long, default_value = "results/seeds")]
-    out: PathBuf,
 }
 
 /// The arguments of `budgets`.
@@ -416,7 +373,10 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
         Command::Evaluate(args) => evaluate_command(args),
         Command::Train(args) => train_command(args),
         Command::Tune(args) => tune_command(args),
-        Command::Seeds(args) => seeds_command(args),
+        Command::Seeds(opts) => {
+            commands::seeds::run(&opts)?;
+            Ok(true)
+        }
         Command::Budgets(args) => budgets_command(args),
         Command::Fuzz(args) => fuzz_command(args),
         Command::Bench(args) => bench_command(args),
@@ -424,21 +384,8 @@ fn run(cli: Cli) -> anyhow::Result<bool> {
 }
 
 /// The `evaluate` command.
-fn evaluate_command(args: EvaluateArgs) -> anyhow::Result<bool> {
-    let EvaluateArgs {
-        run,
-        scenario,
-        episodes,
-        seed,
-        out,
-    } = args;
-    let (eval, out) = commands::train::evaluate(&commands::train::EvaluateOptions {
-        run,
-        scenario,
-        episodes,
-        seed,
-        out,
-    })?;
+fn evaluate_command(opts: commands::train::EvaluateOptions) -> anyhow::Result<bool> {
+    let (eval, out) = commands::train::evaluate(&opts)?;
     println!("{}", serde_json::to_string_pretty(&eval)?);
     println!("wrote {}", out.display());
     Ok(true)
@@ -446,98 +393,53 @@ fn evaluate_command(args: EvaluateArgs) -> anyhow::Result<bool> {
 
 /// The `tune` command.
 fn tune_command(args: TuneArgs) -> anyhow::Result<bool> {
-    let TuneArgs {
-        seeds,
-        only,
-        jobs,
-        quick,
-        out,
-        picks,
-        set,
-    } = args;
     tune::run(&tune::Options {
-        seeds,
-        jobs: jobs_or_cores(jobs),
-        only,
-        quick,
-        out,
-        picks: picks.unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
-        overrides: set,
-    })?;
-    Ok(true)
-}
-
-/// The `seeds` command.
-fn seeds_command(args: SeedsArgs) -> anyhow::Result<bool> {
-    let SeedsArgs {
-        from,
-        cap,
-        power,
-        draws,
-        write,
-        out,
-    } = args;
-    crate::commands::seeds::run(&crate::commands::seeds::Options {
-        from,
-        cap,
-        power,
-        draws,
-        write,
-        out,
+        seeds: args.seeds,
+        jobs: jobs_or_cores(args.jobs),
+        only: args.only,
+        quick: args.quick,
+        out: args.out,
+        picks: args
+            .picks
+            .unwrap_or_else(|| project_root().join(tune::PICK_FILE)),
+        overrides: args.set,
     })?;
     Ok(true)
 }
 
 /// The `budgets` command.
 fn budgets_command(args: BudgetsArgs) -> anyhow::Result<bool> {
-    let BudgetsArgs {
-        seeds,
-        only,
-        episodes,
-        jobs,
-        quick,
-        out,
-        from,
-    } = args;
-    let from = (!from.is_empty()).then_some(from);
-    budgets::run(
-        &budgets::Options {
-            seeds,
-            jobs: jobs_or_cores(jobs),
-            only,
-            quick,
-            episodes,
-            out,
-        },
-        from.as_deref(),
-    )?;
+    let from = (!args.from.is_empty()).then_some(args.from);
+    let opts = budgets::Options {
+        seeds: args.seeds,
+        jobs: jobs_or_cores(args.jobs),
+        only: args.only,
+        quick: args.quick,
+        episodes: args.episodes,
+        out: args.out,
+    };
+    budgets::run(&opts, from.as_deref())?;
     Ok(true)
 }
 
 /// The `fuzz` command.
 fn fuzz_command(args: FuzzArgs) -> anyhow::Result<bool> {
-    let FuzzArgs {
-        minutes,
-        only,
-        jobs,
-        write_corpus,
-        out,
-    } = args;
     commands::fuzz::run(&commands::fuzz::Options {
-        minutes,
-        only,
-        jobs: jobs_or_cores(jobs),
-        write_corpus,
-        out,
+        minutes: args.minutes,
+        only: args.only,
+        jobs: jobs_or_cores(args.jobs),
+        write_corpus: args.write_corpus,
+        out: args.out,
     })?;
     Ok(true)
 }
 
 /// The `bench` command.
 fn bench_command(args: BenchArgs) -> anyhow::Result<bool> {
-    let BenchArgs { quick, json, only } = args;
-    let path = json.unwrap_or_else(|| project_root().join("results/bench.json"));
-    bench::run(quick, only.as_deref().unwrap_or(""), &path)?;
+    let path = args
+        .json
+        .unwrap_or_else(|| project_root().join("results/bench.json"));
+    bench::run(args.quick, args.only.as_deref().unwrap_or(""), &path)?;
     Ok(true)
 }
 

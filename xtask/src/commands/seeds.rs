@@ -34,12 +34,25 @@ use crate::study::experiment::Experiment;
 use crate::study::Study;
 
 /// What `seeds` was asked for.
+#[derive(clap::Args)]
 pub(crate) struct Options {
+    /// The pilot: a study on the tuning split (`reproduce --tuning --seeds N --out DIR`).
+    #[arg(long, default_value = "results/pilot")]
     pub(crate) from: PathBuf,
+    /// The most seeds an experiment may be given.
+    #[arg(long, default_value_t = 30)]
     pub(crate) cap: u64,
+    /// The power a claim's count must reach.
+    #[arg(long, default_value_t = 0.8)]
     pub(crate) power: f64,
+    /// Resamples per claim and count.
+    #[arg(long, default_value_t = 400)]
     pub(crate) draws: usize,
+    /// Write each experiment's count into its scenario (`evaluation.seeds`, with a comment).
+    #[arg(long)]
     pub(crate) write: bool,
+    /// Folder of the table.
+    #[arg(long, default_value = "results/seeds")]
     pub(crate) out: PathBuf,
 }
 

@@ -47,11 +47,22 @@ pub(crate) fn train(
 }
 
 /// Options of the `evaluate` command.
+#[derive(clap::Args)]
 pub(crate) struct EvaluateOptions {
+    /// The run folder.
+    #[arg(long)]
     pub(crate) run: PathBuf,
+    /// The scenario file to evaluate on.
+    #[arg(long)]
     pub(crate) scenario: PathBuf,
+    /// Evaluation episodes (default: the scenario's).
+    #[arg(long)]
     pub(crate) episodes: Option<usize>,
+    /// Seed of the evaluation episodes (default: the scenario's).
+    #[arg(long)]
     pub(crate) seed: Option<u64>,
+    /// Output folder (default: `<run>/evaluate/<scenario stem>`).
+    #[arg(long)]
     pub(crate) out: Option<PathBuf>,
 }
 
