@@ -382,18 +382,13 @@ impl CoreVecEnv {
         }
         let actions = actions.as_array();
         let actions: Vec<f64> = actions.iter().copied().collect();
-        for (i, s) in self.sessions.iter().enumerate() {
-            if !self.pending[i] {
-                s.check_action(&actions[i * m..(i + 1) * m])
-                    .map_err(|e| py_err(prefix(i, e)))?;
-            }
-        }
         let pending = &self.pending;
         let streams = &mut self.streams;
         let sessions = &mut self.sessions;
         // Below PARALLEL_FROM environments the pool's wake-up costs more than it saves.
         let parallel = n >= PARALLEL_FROM;
         let rows: Result<Vec<Row>, EnvError> = py.detach(|| {
+            // Deciding changes nothing: every row is checked and filtered before any moves.
             let decide = |(i, s): (usize, &mut Session)| {
                 (!pending[i]).then(|| {
                     s.decide(&actions[i * m..(i + 1) * m])
@@ -411,10 +406,13 @@ impl CoreVecEnv {
                 sessions.iter_mut().enumerate().map(decide).collect()
             };
             let mut jobs = Vec::with_capacity(n);
-            for ((i, s), d) in sessions.iter_mut().enumerate().zip(decided) {
-                jobs.push((s, d.transpose()?, pending[i].then(|| streams[i].next_u64())));
+            for ((s, d), stream) in sessions.iter_mut().zip(decided).zip(streams.iter_mut()) {
+                jobs.push(match d {
+                    Some(d) => (s, Job::Step(d?)),
+                    None => (s, Job::Reset(stream.next_u64())),
+                });
             }
-            let step = |(s, decision, seed): (&mut Session, _, _)| row(s, decision, seed);
+            let step = |(s, job): (&mut Session, Job)| row(s, job);
             Ok(if parallel {
                 jobs.into_par_iter().with_min_len(8).map(step).collect()
             } else {
@@ -439,10 +437,18 @@ fn prefix(i: usize, e: EnvError) -> EnvError {
     }
 }
 
-/// One environment's step (or its autoreset with `seed`).
-fn row(s: &mut Session, decision: Option<crate::session::Decision>, seed: Option<u64>) -> Row {
-    match (decision, seed) {
-        (_, Some(seed)) => {
+/// What an environment does in a vector step.
+enum Job {
+    /// Its decided step.
+    Step(crate::session::Decision),
+    /// Its autoreset (its episode ended in the last step), from this reset seed.
+    Reset(u64),
+}
+
+/// One environment's step or autoreset.
+fn row(s: &mut Session, job: Job) -> Row {
+    match job {
+        Job::Reset(seed) => {
             let obs = s.reset(seed);
             Row {
                 obs,
@@ -453,7 +459,7 @@ fn row(s: &mut Session, decision: Option<crate::session::Decision>, seed: Option
                 episode: None,
             }
         }
-        (Some(decision), None) => {
+        Job::Step(decision) => {
             let mut stepped = s.apply(decision);
             let obs = std::mem::take(&mut stepped.obs);
             let episode = stepped.end.map(|end| {
@@ -478,7 +484,6 @@ fn row(s: &mut Session, decision: Option<crate::session::Decision>, seed: Option
                 episode,
             }
         }
-        (None, None) => unreachable!("an environment either steps or resets"),
     }
 }
 
