@@ -30,6 +30,28 @@ pub enum EpisodeEnd {
 }
 
 impl EpisodeEnd {
+    /// Every end, in declaration order.
+    pub const ALL: [EpisodeEnd; 6] = [
+        EpisodeEnd::Goal,
+        EpisodeEnd::Collision,
+        EpisodeEnd::OutOfArena,
+        EpisodeEnd::Trapped,
+        EpisodeEnd::Stalled,
+        EpisodeEnd::TimeLimit,
+    ];
+
+    /// The end's name, as files write it (its serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            EpisodeEnd::Goal => "goal",
+            EpisodeEnd::Collision => "collision",
+            EpisodeEnd::OutOfArena => "out_of_arena",
+            EpisodeEnd::Trapped => "trapped",
+            EpisodeEnd::Stalled => "stalled",
+            EpisodeEnd::TimeLimit => "time_limit",
+        }
+    }
+
     /// Whether the end is terminal (no bootstrap) rather than a truncation.
     pub fn is_terminal(self) -> bool {
         matches!(

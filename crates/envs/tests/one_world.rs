@@ -395,3 +395,12 @@ fn the_egocentric_observation_is_the_same_for_congruent_tasks() {
         }
     }
 }
+
+/// `EpisodeEnd::name` is the name files write (serde's), for every end.
+#[test]
+fn every_end_is_named_as_files_write_it() {
+    for end in amcbf_envs::EpisodeEnd::ALL {
+        let written = toml::Value::try_from(end).expect("a unit variant serialises");
+        assert_eq!(written.as_str(), Some(end.name()), "{end:?}");
+    }
+}

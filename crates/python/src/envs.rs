@@ -2,6 +2,7 @@
 //! worlds of `amcbf-envs` with their filter, stepped in Rust; `amcbf.envs` wraps them as
 //! Gymnasium environments.
 
+use amcbf_envs::EpisodeEnd;
 use numpy::ndarray::Array2;
 use numpy::{PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::create_exception;
@@ -12,7 +13,7 @@ use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::session::{end_name, load_scenario, EnvError, OnFailure, Session, Shield, Stepped};
+use crate::session::{load_scenario, EnvError, OnFailure, Session, Shield, Stepped};
 
 create_exception!(
     _core,
@@ -72,14 +73,10 @@ fn step_info<'py>(
 }
 
 /// The episode's outcome (the project's episode ends) and totals.
-fn episode_info(
-    session: &Session,
-    end: amcbf_envs::EpisodeEnd,
-    info: &Bound<'_, PyDict>,
-) -> PyResult<()> {
-    use amcbf_envs::EpisodeEnd as E;
+fn episode_info(session: &Session, end: EpisodeEnd, info: &Bound<'_, PyDict>) -> PyResult<()> {
+    use EpisodeEnd as E;
     let t = session.totals.as_ref().expect("an episode ran");
-    info.set_item("outcome", end_name(end))?;
+    info.set_item("outcome", end.name())?;
     info.set_item("success", end == E::Goal)?;
     info.set_item("collision", end == E::Collision)?;
     info.set_item("out_of_arena", end == E::OutOfArena)?;
@@ -267,7 +264,7 @@ struct Batch {
     relaxed: Vec<bool>,
     barriers: Vec<f64>,
     min_barrier: Vec<f64>,
-    /// Episode end code (`-1` none, else the index into `OUTCOMES`).
+    /// Episode end code (`-1` none, else the index into `EpisodeEnd::ALL`).
     end: Vec<i8>,
     episode_return: Vec<f64>,
     episode_discounted_return: Vec<f64>,
@@ -279,19 +276,6 @@ struct Batch {
 
 /// The smallest vector env stepped on the thread pool.
 const PARALLEL_FROM: usize = 32;
-
-/// The episode ends in the order of the vector env's `end` codes.
-const OUTCOMES: [amcbf_envs::EpisodeEnd; 6] = {
-    use amcbf_envs::EpisodeEnd as E;
-    [
-        E::Goal,
-        E::Collision,
-        E::OutOfArena,
-        E::Trapped,
-        E::Stalled,
-        E::TimeLimit,
-    ]
-};
 
 /// One environment's row of a batch.
 struct Row {
@@ -464,7 +448,10 @@ fn row(s: &mut Session, job: Job) -> Row {
             let obs = std::mem::take(&mut stepped.obs);
             let episode = stepped.end.map(|end| {
                 let t = s.totals.as_ref().expect("an episode ran");
-                let code = OUTCOMES.iter().position(|&e| e == end).expect("every end") as i8;
+                let code = EpisodeEnd::ALL
+                    .iter()
+                    .position(|&e| e == end)
+                    .expect("every end") as i8;
                 (
                     code,
                     t.ret,
@@ -596,7 +583,7 @@ fn batch_dict<'py>(
     Ok(out)
 }
 
-/// The names of the vector env's `end` codes, in code order.
+/// The names of the vector env's `end` codes ([`EpisodeEnd::ALL`]'s order).
 pub(crate) fn outcome_names() -> Vec<&'static str> {
-    OUTCOMES.iter().map(|&e| end_name(e)).collect()
+    EpisodeEnd::ALL.iter().map(|&e| e.name()).collect()
 }

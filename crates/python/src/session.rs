@@ -384,15 +384,3 @@ impl Session {
         self.env.obstacles().iter().map(|b| b.h(x)).collect()
     }
 }
-
-/// An episode end's name, as the project's files write it.
-pub(crate) fn end_name(end: EpisodeEnd) -> &'static str {
-    match end {
-        EpisodeEnd::Goal => "goal",
-        EpisodeEnd::Collision => "collision",
-        EpisodeEnd::OutOfArena => "out_of_arena",
-        EpisodeEnd::Trapped => "trapped",
-        EpisodeEnd::Stalled => "stalled",
-        EpisodeEnd::TimeLimit => "time_limit",
-    }
-}
