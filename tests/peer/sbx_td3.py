@@ -37,25 +37,23 @@ class Scaled(gym.Wrapper):
         return obs, r * self.scale, term, trunc, info
 
 
-class Episodes:
+def episode_budget(episodes):
     """An SB3 callback that stops after `episodes` training episodes and counts their ends."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    def __new__(cls, episodes):
-        from stable_baselines3.common.callbacks import BaseCallback
+    class Budget(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.done, self.ends = 0, {}
 
-        class Budget(BaseCallback):
-            def __init__(self):
-                super().__init__()
-                self.done, self.ends = 0, {}
+        def _on_step(self):
+            if self.locals["dones"][0]:
+                end = self.locals["infos"][0]["outcome"]
+                self.ends[end] = self.ends.get(end, 0) + 1
+                self.done += 1
+            return self.done < episodes
 
-            def _on_step(self):
-                if self.locals["dones"][0]:
-                    end = self.locals["infos"][0]["outcome"]
-                    self.ends[end] = self.ends.get(end, 0) + 1
-                    self.done += 1
-                return self.done < episodes
-
-        return Budget()
+    return Budget()
 
 
 def evaluate(model, scenario, episodes):
@@ -109,7 +107,7 @@ def main():
         target_noise_clip=t["target_noise_clip"] or 0.0,
         action_noise=NormalActionNoise(np.zeros_like(sigma), sigma),
         policy_kwargs=dict(net_arch=t["hidden"], optimizer_class=adam), seed=a.seed, verbose=0)
-    budget = Episodes(a.episodes)
+    budget = episode_budget(a.episodes)
     t0 = time.perf_counter()
     model.learn(total_timesteps=a.episodes * env.spec_info["max_steps"] + 1, callback=budget)
     wall = time.perf_counter() - t0

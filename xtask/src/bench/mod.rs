@@ -249,7 +249,7 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
     let actions: Vec<[f64; 3]> = (0..1024)
         .map(|_| std::array::from_fn(|_| rand::Rng::random_range(&mut rng, -1.0..1.0)))
         .collect();
-    let (mut episode, mut at) = (1000, 0);
+    let mut episode = 1000;
     env.reset(episode);
     filter.set_obstacles(env.obstacles());
     b.row_per("envs.filtered_step", actions.len(), || {
@@ -260,10 +260,8 @@ fn train_rows(b: &mut Bench) -> anyhow::Result<()> {
                 env.reset(episode);
                 filter.set_obstacles(env.obstacles());
             }
-            at += 1;
         }
     });
-    black_box(at);
     for (s, method, name) in [
         (&s, Method::Amcbf, "train.update_amcbf"),
         (&s, Method::Linear, "train.update_linear"),
