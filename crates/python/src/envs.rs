@@ -55,12 +55,18 @@ fn step_info<'py>(
     info: &Bound<'py, PyDict>,
 ) -> PyResult<()> {
     info.set_item("cost", s.cost)?;
-    info.set_item("proposed_action", PyArray1::from_vec(py, s.proposed))?;
-    info.set_item("filtered_action", PyArray1::from_vec(py, s.applied))?;
-    info.set_item("infeasible", s.infeasible)?;
-    info.set_item("relaxed", s.relaxed)?;
-    info.set_item("max_slack", s.max_slack)?;
-    info.set_item("filter_status", s.status)?;
+    info.set_item(
+        "proposed_action",
+        PyArray1::from_vec(py, s.filtered.proposed),
+    )?;
+    info.set_item(
+        "filtered_action",
+        PyArray1::from_vec(py, s.filtered.applied),
+    )?;
+    info.set_item("infeasible", s.filtered.infeasible)?;
+    info.set_item("relaxed", s.filtered.relaxed)?;
+    info.set_item("max_slack", s.filtered.max_slack)?;
+    info.set_item("filter_status", s.filtered.status)?;
     let barriers = session.barriers();
     let min = barriers.iter().copied().fold(f64::INFINITY, f64::min);
     info.set_item("barriers", PyArray1::from_vec(py, barriers))?;
@@ -506,10 +512,10 @@ fn collect(rows: Vec<Row>, n: usize, m: usize) -> Batch {
         match r.stepped {
             Some(s) => {
                 b.cost.push(s.cost);
-                b.proposed.extend(s.proposed);
-                b.filtered.extend(s.applied);
-                b.infeasible.push(s.infeasible);
-                b.relaxed.push(s.relaxed);
+                b.proposed.extend(s.filtered.proposed);
+                b.filtered.extend(s.filtered.applied);
+                b.infeasible.push(s.filtered.infeasible);
+                b.relaxed.push(s.filtered.relaxed);
             }
             None => {
                 b.cost.push(0.0);

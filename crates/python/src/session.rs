@@ -175,6 +175,14 @@ pub(crate) struct Stepped {
     pub(crate) obs: Vec<f64>,
     pub(crate) reward: f64,
     pub(crate) end: Option<EpisodeEnd>,
+    /// What the filter made of the agent's action.
+    pub(crate) filtered: Decision,
+    /// Safety-Gymnasium's cost: 1 on a step that ends in a collision or outside the arena.
+    pub(crate) cost: f64,
+}
+
+/// What a step will apply ([`Session::decide`]).
+pub(crate) struct Decision {
     /// The action the filter was asked to make safe (after the nominal residual and the
     /// projection onto the limits).
     pub(crate) proposed: Vec<f64>,
@@ -187,18 +195,6 @@ pub(crate) struct Stepped {
     pub(crate) max_slack: f64,
     /// `none` without a filter, `relaxed`, or the solver's status.
     pub(crate) status: &'static str,
-    /// Safety-Gymnasium's cost: 1 on a step that ends in a collision or outside the arena.
-    pub(crate) cost: f64,
-}
-
-/// What a step will apply ([`Session::decide`]).
-pub(crate) struct Decision {
-    proposed: Vec<f64>,
-    applied: Vec<f64>,
-    infeasible: bool,
-    relaxed: bool,
-    max_slack: f64,
-    status: &'static str,
 }
 
 /// One environment: the world, the filter, the episode's state.
@@ -362,12 +358,7 @@ impl Session {
             obs: step.obs,
             reward: step.reward,
             end: step.end,
-            proposed: d.proposed,
-            applied: d.applied,
-            infeasible: d.infeasible,
-            relaxed: d.relaxed,
-            max_slack: d.max_slack,
-            status: d.status,
+            filtered: d,
             cost: if crash { 1.0 } else { 0.0 },
         }
     }
