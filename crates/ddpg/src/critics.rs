@@ -2,11 +2,11 @@
 //! clipped double-Q TD targets, every critic's TD loss and gradient, Adam, Polyak.
 
 use amcbf_envs::Features;
-use amcbf_nets::{give_back, polyak, Adam, Bound, Critic, Params};
+use amcbf_nets::{polyak, with_all_lent, Adam, Critic, Lend};
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::batch::Minibatch;
-use crate::objective::{all_finite, critic_inputs_from, fold_targets, td_loss, World};
+use crate::objective::{all_finite, critic_inputs_from, td_loss};
 
 /// The critics with their targets and optimisers, in order (the first drives the actor).
 pub(crate) struct Critics {
@@ -31,24 +31,9 @@ impl Critics {
         }
     }
 
-    /// The TD targets `y = r + gamma (1 - done) min_i Q'_i(o1, u_r)` (`1 x B`), the minimum over
-    /// the target critics in order, at the next states' observations `o1` and the target
-    /// action `u_r` recorded on `tape` (an inference tape).
-    pub(crate) fn td_targets(
-        &self,
-        tape: &mut Tape,
-        world: &World<'_>,
-        (o1, u_r): (Var, Var),
-        batch: &Minibatch,
-    ) -> Mat<f64> {
-        let mut qmin = vec![f64::INFINITY; batch.r.len()];
-        fold_targets(tape, &self.targets, o1, u_r, &mut qmin);
-        batch.td_values(&qmin, world.gamma, world.reward_scale)
-    }
-
     /// Each critic's loss `mean((Q_i(o, u_R) - y)^2)` on the minibatch and its gradient, each
-    /// differentiated alone, on a cleared `tape` that the critics' parameters are lent to (moved,
-    /// not copied) and given back from before this returns.
+    /// differentiated alone, on a cleared `tape` that the critics' parameters are lent to
+    /// (moved, not copied) while they are recorded.
     pub(crate) fn gradients(
         &mut self,
         tape: &mut Tape,
@@ -64,36 +49,24 @@ impl Critics {
             batch.task.as_ref(),
             batch.u.as_ref(),
         );
-        let bound: Vec<(Var, Vec<Var>)> = self
-            .nets
-            .iter_mut()
-            .map(|critic| {
-                let vars = critic.lend(tape);
-                (critic.forward(tape, &vars, o, u), vars)
-            })
-            .collect();
-        let yv = tape.constant(y);
-        let mut grads = Vec::with_capacity(self.nets.len());
-        let mut finite = true;
-        let mut lent = Vec::with_capacity(self.nets.len());
-        for (critic, (q, vars)) in self.nets.iter().zip(bound) {
-            let loss = td_loss(tape, q, yv);
-            let bound = Bound {
-                model: critic,
-                vars,
-            };
-            let mut all = tape.backward(loss);
-            let g = bound.take_grads(&mut all);
-            tape.recycle(all);
-            finite &= tape.scalar(loss).is_finite() && all_finite(&g);
-            grads.push(g);
-            lent.push(bound.vars);
-        }
-        give_back(
-            tape,
-            self.nets.iter_mut().map(|c| c as &mut dyn Params).zip(lent),
-        );
-        CriticGrads { grads, finite }
+        with_all_lent(tape, &mut self.nets, Lend::Trained, |tape, critics| {
+            let qs: Vec<Var> = critics
+                .iter()
+                .map(|c| c.model.forward(tape, &c.vars, o, u))
+                .collect();
+            let yv = tape.constant(y);
+            let mut grads = Vec::with_capacity(critics.len());
+            let mut finite = true;
+            for (critic, q) in critics.iter().zip(qs) {
+                let loss = td_loss(tape, q, yv);
+                let mut all = tape.backward(loss);
+                let g = critic.take_grads(&mut all);
+                tape.recycle(all);
+                finite &= tape.scalar(loss).is_finite() && all_finite(&g);
+                grads.push(g);
+            }
+            CriticGrads { grads, finite }
+        })
     }
 
     /// Adam on every critic with its gradient; the gradients go back to `tape`'s pool.

@@ -183,8 +183,7 @@ fn step_mask(
 pub fn td_targets(
     tape: &mut Tape,
     world: &World<'_>,
-    actor_t: &Actor,
-    kappa_t: &Kappa,
+    (actor_t, kappa_t): (&Actor, &Kappa),
     critics_t: &[&Critic],
     batch: &Minibatch,
     noise: Option<&Mat<f64>>,
@@ -203,9 +202,9 @@ pub fn td_targets(
     batch.td_values(&qmin, world.gamma, world.reward_scale)
 }
 
-/// The first half of [`td_targets`], on a cleared `tape`: the observations at the next states
+/// [`td_targets`]' first half, on a cleared `tape`: the observations at the next states
 /// `x1` (`n x B`) and the filtered, smoothed target action there.
-pub(crate) fn target_action(
+fn target_action(
     tape: &mut Tape,
     world: &World<'_>,
     actor_t: &Actor,
@@ -240,7 +239,7 @@ pub(crate) fn target_action(
 
 /// Folds the values `Q'_i(o1, u_r)` (`1 x B`) of the target critics `targets`, in order, into
 /// the running minimum `qmin` (clipped double-Q).
-pub(crate) fn fold_targets<'c>(
+fn fold_targets<'c>(
     tape: &mut Tape,
     targets: impl IntoIterator<Item = &'c Critic>,
     o1: Var,
@@ -255,7 +254,7 @@ pub(crate) fn fold_targets<'c>(
 
 /// `qmin[j] = min(qmin[j], q[0, j])`: one target critic's values (`1 x B`) into the running
 /// minimum, critic by critic in order.
-pub(crate) fn fold_min(qmin: &mut [f64], q: MatRef<'_, f64>) {
+fn fold_min(qmin: &mut [f64], q: MatRef<'_, f64>) {
     for (j, m) in qmin.iter_mut().enumerate() {
         *m = m.min(q[(0, j)]);
     }

@@ -2,14 +2,15 @@
 //! policy step of an update: `J_H` through the filter, its gradients, Adam, Polyak.
 
 use amcbf_envs::Kappa;
-use amcbf_nets::{give_back, polyak, take_grads, ActionLimits, Actor, Adam, Bound, Critic, Params};
-use amcbf_tape::{Mat, Tape, Var};
+use amcbf_nets::{polyak, with_lent, ActionLimits, Actor, Adam, Critic, Lend};
+use amcbf_tape::{Mat, Tape};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::batch::Minibatch;
-use crate::objective::{all_finite, multi_step_objective, target_action, World};
+use crate::objective::{all_finite, multi_step_objective, World};
+use crate::timing::{Phase, PhaseClock};
 
 /// The actor and the class-K functions, their target copies and their optimisers.
 pub(crate) struct Policy {
@@ -19,15 +20,6 @@ pub(crate) struct Policy {
     pub(crate) kappa_target: Kappa,
     pub(crate) actor_opt: Adam,
     pub(crate) kappa_opt: Adam,
-}
-
-/// `J_H` recorded on a tape with the actor, the class-K functions and the first critic lent to
-/// it (the critic frozen), until [`Policy::gradients`] gives them back.
-pub(crate) struct Objective {
-    j: Var,
-    actor: Vec<Var>,
-    kappa: Vec<Var>,
-    critic: Vec<Var>,
 }
 
 /// The policy step's gradients of `-J_H`, and whether `J_H` and they are finite.
@@ -72,94 +64,52 @@ impl Policy {
         Some(n)
     }
 
-    /// The observations at the next states and the filtered, smoothed target action there,
-    /// `filter(mu'(o1) + noise, kappa', x1)`, on a cleared `tape`.
-    pub(crate) fn target_action(
-        &self,
-        tape: &mut Tape,
-        world: &World<'_>,
-        batch: &Minibatch,
-        noise: Option<&Mat<f64>>,
-    ) -> (Var, Var) {
-        target_action(
-            tape,
-            world,
-            &self.actor_target,
-            &self.kappa_target,
-            batch.x_next.as_ref(),
-            batch.task.as_ref(),
-            noise,
-        )
-    }
-
-    /// Records `J_H` from the minibatch's states over `horizon` steps on a cleared `tape`, with
-    /// `critic` (the first critic, before this update's critic step) frozen at its end.
-    pub(crate) fn record_objective(
-        &mut self,
-        tape: &mut Tape,
-        world: &World<'_>,
-        critic: &mut Critic,
-        batch: &Minibatch,
-        horizon: usize,
-    ) -> Objective {
-        tape.clear();
-        let actor = Bound {
-            vars: self.actor.lend(tape),
-            model: &self.actor,
-        };
-        let kappa = Bound {
-            vars: self.kappa.lend(tape),
-            model: &self.kappa,
-        };
-        let frozen = Bound {
-            vars: critic.lend_frozen(tape),
-            model: &*critic,
-        };
-        let (j, _) = multi_step_objective(
-            tape,
-            world,
-            &actor,
-            &kappa,
-            &frozen,
-            &batch.x,
-            &batch.task,
-            horizon,
-        );
-        Objective {
-            j,
-            actor: actor.vars,
-            kappa: kappa.vars,
-            critic: frozen.vars,
-        }
-    }
-
-    /// The gradients of `-J_H` for the actor and the class-K functions; gives the lent
-    /// parameters back (to `critic` its own) and clears `tape`.
+    /// The gradients of `-J_H` for the actor and the class-K functions: `J_H` recorded from
+    /// the minibatch's states over `horizon` steps on a cleared `tape`, with `critic` frozen at
+    /// its end, and differentiated; the parameters are lent to the tape meanwhile. `clock`
+    /// times the recording and the backward pass.
     pub(crate) fn gradients(
         &mut self,
         tape: &mut Tape,
+        world: &World<'_>,
         critic: &mut Critic,
-        rec: Objective,
+        (batch, horizon): (&Minibatch, usize),
+        clock: &PhaseClock,
     ) -> PolicyGrads {
-        let neg = tape.neg(rec.j);
-        let mut grads = tape.backward(neg);
-        let actor = take_grads(&mut grads, &rec.actor);
-        let kappa = take_grads(&mut grads, &rec.kappa);
-        tape.recycle(grads);
-        let finite = tape.scalar(rec.j).is_finite() && all_finite(&actor) && all_finite(&kappa);
-        give_back(
-            tape,
-            [
-                (&mut self.actor as &mut dyn Params, rec.actor),
-                (&mut self.kappa, rec.kappa),
-                (critic, rec.critic),
-            ],
-        );
-        PolicyGrads {
-            actor,
-            kappa,
-            finite,
-        }
+        tape.clear();
+        let Self { actor, kappa, .. } = self;
+        with_lent(tape, actor, Lend::Trained, |tape, actor| {
+            with_lent(tape, kappa, Lend::Trained, |tape, kappa| {
+                with_lent(tape, critic, Lend::Frozen, |tape, critic| {
+                    let (j, _) = {
+                        let _phase = clock.phase(Phase::ObjectiveForward);
+                        multi_step_objective(
+                            tape,
+                            world,
+                            actor,
+                            kappa,
+                            critic,
+                            &batch.x,
+                            &batch.task,
+                            horizon,
+                        )
+                    };
+                    let _phase = clock.phase(Phase::ObjectiveBackward);
+                    let neg = tape.neg(j);
+                    let mut grads = tape.backward(neg);
+                    let (actor, kappa) =
+                        (actor.take_grads(&mut grads), kappa.take_grads(&mut grads));
+                    tape.recycle(grads);
+                    let finite =
+                        tape.scalar(j).is_finite() && all_finite(&actor) && all_finite(&kappa);
+                    PolicyGrads {
+                        actor,
+                        kappa,
+                        finite,
+                    }
+                })
+            })
+        })
     }
 
     /// Adam on the actor and (when learned) the class-K functions; the gradients go back to

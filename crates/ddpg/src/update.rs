@@ -4,7 +4,9 @@
 //! Polyak.
 
 use crate::batch::{Minibatch, Scored};
-use crate::objective::World;
+use amcbf_nets::Critic;
+
+use crate::objective::{td_targets, World};
 use crate::timing::{Phase, UpdateTimes};
 use crate::trainer::Trainer;
 
@@ -34,12 +36,15 @@ impl Trainer {
             let eps = self
                 .policy
                 .target_noise(smoothing, &mut self.rng, batch.r.len());
-            let next =
-                self.policy
-                    .target_action(&mut tapes.inference, &world, &batch, eps.as_ref());
-            let y = self
-                .critics
-                .td_targets(&mut tapes.inference, &world, next, &batch);
+            let targets: Vec<&Critic> = self.critics.targets.iter().collect();
+            let y = td_targets(
+                &mut tapes.inference,
+                &world,
+                (&self.policy.actor_target, &self.policy.kappa_target),
+                &targets,
+                &batch,
+                eps.as_ref(),
+            );
             (batch, y)
         };
         // The critic step: every critic's (Q_i(s, u_R) - y)^2.
@@ -51,15 +56,10 @@ impl Trainer {
         // The delayed policy step: -J_H through actor, filter and dynamics, for the actor and
         // the class-K functions, with the first critic as it was before this update.
         let policy_grads = self.updates.is_multiple_of(t.policy_delay).then(|| {
+            let rollout = (&batch, self.cfg.horizon());
             let first = &mut self.critics.nets[0];
-            let objective = {
-                let _phase = clock.phase(Phase::ObjectiveForward);
-                let horizon = self.cfg.horizon();
-                self.policy
-                    .record_objective(&mut tapes.record, &world, first, &batch, horizon)
-            };
-            let _phase = clock.phase(Phase::ObjectiveBackward);
-            self.policy.gradients(&mut tapes.record, first, objective)
+            self.policy
+                .gradients(&mut tapes.record, &world, first, rollout, clock)
         });
         let (critic_ok, actor_ok) = (
             critic_grads.finite,

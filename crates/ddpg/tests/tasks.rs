@@ -169,8 +169,7 @@ fn pass(s: &Scenario, n: &Nets, x: &Mat<f64>, task: &Mat<f64>) -> Pass {
     let targets = td_targets(
         &mut t,
         &world,
-        &n.actor,
-        &n.kappa,
+        (&n.actor, &n.kappa),
         &[&n.critic],
         &batch,
         None,

@@ -31,27 +31,8 @@ pub trait Params {
             .collect()
     }
 
-    /// [`Params::bind`] without a copy: moves the parameters onto the tape as leaves. Until
-    /// [`Params::restore`] puts back what [`Tape::clear_returning`] hands back for these
-    /// variables, the model holds empty matrices: use it only through the variables (its
-    /// `forward` on them) meanwhile.
-    fn lend(&mut self, tape: &mut Tape) -> Vec<Var> {
-        self.tensors_mut()
-            .into_iter()
-            .map(|p| tape.leaf(std::mem::replace(p, Mat::new())))
-            .collect()
-    }
-
-    /// [`Params::lend`] as constants (no gradient is computed for them).
-    fn lend_frozen(&mut self, tape: &mut Tape) -> Vec<Var> {
-        self.tensors_mut()
-            .into_iter()
-            .map(|p| tape.constant(std::mem::replace(p, Mat::new())))
-            .collect()
-    }
-
-    /// Puts back parameters lent with [`Params::lend`] or [`Params::lend_frozen`], in their
-    /// order.
+    /// Replaces the parameters with `values`, in their order (e.g. those [`with_lent`] moved
+    /// onto a tape).
     ///
     /// # Panics
     /// When `values` does not hold one matrix per parameter (a programming error).
@@ -71,22 +52,70 @@ pub trait Params {
     }
 }
 
-/// Clears `tape` and gives each model back the parameters it lent to it ([`Params::lend`] or
-/// [`Params::lend_frozen`]; `vars` as they returned them), by [`Tape::clear_returning`].
+/// How a lent model's parameters go on the tape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Lend {
+    /// As leaves: the recording differentiates with respect to them.
+    Trained,
+    /// As constants: the model is used, not trained (no gradient is computed for it).
+    Frozen,
+}
+
+/// Runs `f` with `model`'s parameters moved onto `tape` (no copy) as [`Bound`] variables, and
+/// moves them back into the model when `f` returns: [`Params::bind`] without copying the
+/// parameters, and the model is whole again outside `f`. The tape keeps its recording, with
+/// the returned values emptied in it, until its next [`Tape::clear`]: read everything `f`
+/// needs (values, gradients) inside `f`.
 ///
-/// # Panics
-/// When a model's variables do not match its parameters (a programming error).
-#[track_caller]
-pub fn give_back<'m>(
+/// Calls nest, one per model: the inner one's parameters go back first.
+pub fn with_lent<M: Params, R>(
     tape: &mut Tape,
-    lent: impl IntoIterator<Item = (&'m mut dyn Params, Vec<Var>)>,
-) {
-    let lent: Vec<_> = lent.into_iter().collect();
-    let vars: Vec<Var> = lent.iter().flat_map(|(_, v)| v.iter().copied()).collect();
-    let mut values = tape.clear_returning(&vars).into_iter();
-    for (model, vars) in lent {
-        model.restore(values.by_ref().take(vars.len()).collect());
+    model: &mut M,
+    lend: Lend,
+    f: impl FnOnce(&mut Tape, &Bound<'_, M>) -> R,
+) -> R {
+    with_all_lent(tape, std::slice::from_mut(model), lend, |tape, bound| {
+        f(tape, &bound[0])
+    })
+}
+
+/// [`with_lent`] for several models of one kind at once (a run's critics): `f` gets one
+/// [`Bound`] per model, in order.
+pub fn with_all_lent<M: Params, R>(
+    tape: &mut Tape,
+    models: &mut [M],
+    lend: Lend,
+    f: impl FnOnce(&mut Tape, &[Bound<'_, M>]) -> R,
+) -> R {
+    let lent: Vec<Vec<Var>> = models
+        .iter_mut()
+        .map(|model| {
+            model
+                .tensors_mut()
+                .into_iter()
+                .map(|p| {
+                    let value = std::mem::replace(p, Mat::new());
+                    match lend {
+                        Lend::Trained => tape.leaf(value),
+                        Lend::Frozen => tape.constant(value),
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    let (out, lent) = {
+        let bound: Vec<Bound<'_, M>> = models
+            .iter()
+            .zip(lent)
+            .map(|(model, vars)| Bound { model, vars })
+            .collect();
+        let out = f(tape, &bound);
+        (out, bound.into_iter().map(|b| b.vars).collect::<Vec<_>>())
+    };
+    for (model, vars) in models.iter_mut().zip(lent) {
+        model.restore(tape.take_values(&vars));
     }
+    out
 }
 
 /// A model and its variables on one tape: what a recorded computation needs to use the model,
@@ -120,17 +149,11 @@ impl<'a, M: Params + ?Sized> Bound<'a, M> {
     /// a parameter the loss does not depend on. Hand them back with [`Tape::recycle_matrices`]
     /// once used.
     pub fn take_grads(&self, grads: &mut Gradients) -> Vec<Mat<f64>> {
-        take_grads(grads, &self.vars)
+        self.vars
+            .iter()
+            .map(|v| grads.take(*v).unwrap_or_else(|| grads.wrt(*v)))
+            .collect()
     }
-}
-
-/// The gradient with respect to each of `vars`, moved out of `grads` (no copy); zeros for a
-/// variable the loss does not depend on ([`Bound::take_grads`] for variables without their
-/// model, e.g. of a model lent to the tape).
-pub fn take_grads(grads: &mut Gradients, vars: &[Var]) -> Vec<Mat<f64>> {
-    vars.iter()
-        .map(|v| grads.take(*v).unwrap_or_else(|| grads.wrt(*v)))
-        .collect()
 }
 
 impl Adam {

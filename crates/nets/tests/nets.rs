@@ -2,8 +2,9 @@
 //! and checkpoints.
 
 use amcbf_nets::{
-    load_params, polyak_update, save_params, write_atomic, ActionLimits, Actor, Adam, Checkpoint,
-    ClassK, ClassKNet, Critic, Kappa, LinearClassK, MonotoneActivation, NetsError, Params,
+    load_params, polyak_update, save_params, with_all_lent, with_lent, write_atomic, ActionLimits,
+    Actor, Adam, Checkpoint, ClassK, ClassKNet, Critic, Kappa, Lend, LinearClassK,
+    MonotoneActivation, NetsError, Params,
 };
 use amcbf_tape::{check_gradients, Mat, Tape};
 use proptest::prelude::*;
@@ -311,18 +312,28 @@ fn lent_parameters_give_the_bound_ones_bits_and_come_back_unchanged() {
     let vars = original.bind(&mut tape);
     let bound = run(&mut tape, &original, &vars);
     let mut tape = Tape::new();
-    let vars = critic.lend(&mut tape);
-    let lent = run(&mut tape, &critic, &vars);
+    let lent = with_lent(&mut tape, &mut critic, Lend::Trained, |tape, c| {
+        run(tape, c.model, &c.vars)
+    });
     assert_eq!(lent, bound);
-    critic.restore(tape.clear_returning(&vars));
     assert_eq!(critic, original);
     // Frozen: the same value, and the parameters come back as well.
-    let vars = critic.lend_frozen(&mut tape);
-    let (o, a) = (tape.constant(obs.clone()), tape.constant(act.clone()));
-    let q = critic.forward(&mut tape, &vars, o, a);
-    assert_eq!(bits(tape.value(q)), bound[0]);
-    critic.restore(tape.clear_returning(&vars));
+    let mut tape = Tape::new();
+    let value = with_lent(&mut tape, &mut critic, Lend::Frozen, |tape, c| {
+        let (o, a) = (tape.constant(obs.clone()), tape.constant(act.clone()));
+        let q = c.model.forward(tape, &c.vars, o, a);
+        bits(tape.value(q))
+    });
+    assert_eq!(value, bound[0]);
     assert_eq!(critic, original);
+    // Several at once, each back in its place.
+    let mut pair = vec![critic.clone(), original.clone()];
+    let mut tape = Tape::new();
+    with_all_lent(&mut tape, &mut pair, Lend::Trained, |tape, cs| {
+        assert_eq!(cs.len(), 2);
+        assert_eq!(run(tape, cs[1].model, &cs[1].vars), bound);
+    });
+    assert_eq!(pair, vec![original.clone(), original]);
 }
 
 #[test]

@@ -227,12 +227,24 @@ impl Tape {
     /// an empty matrix the second time.
     #[track_caller]
     pub fn clear_returning(&mut self, vars: &[Var]) -> Vec<Mat<f64>> {
-        let values = vars
-            .iter()
-            .map(|v| std::mem::replace(&mut self.nodes[v.0].value, Mat::new()))
-            .collect();
+        let values = self.take_values(vars);
         self.clear();
         values
+    }
+
+    /// Hands back the values of `vars` (in their order), leaving empty matrices on the tape in
+    /// their place: [`Tape::clear_returning`] without the clear, for values moved onto the tape
+    /// that return to their owner before the tape's next [`Tape::clear`]. The recording must
+    /// not be read again until then.
+    ///
+    /// # Panics
+    /// When a variable is not on this tape (a programming error). A variable listed twice gets
+    /// an empty matrix the second time.
+    #[track_caller]
+    pub fn take_values(&mut self, vars: &[Var]) -> Vec<Mat<f64>> {
+        vars.iter()
+            .map(|v| std::mem::replace(&mut self.nodes[v.0].value, Mat::new()))
+            .collect()
     }
 
     /// Takes back the matrices of a backward pass (after their gradients have been read), for
