@@ -244,18 +244,19 @@ fn write_picks(
     pilot_seeds: &str,
 ) -> anyhow::Result<()> {
     let root = crate::workspace::project_root();
-    let commit = crate::workspace::commit(&root);
+    let table = opts.out.join("seeds.md");
     for p in picks {
         let Some(x) = Experiment::of_name(&p.experiment) else {
             continue;
         };
         let path = root.join(x.scenario_file());
         let comment = format!(
-            "# Seeds of the study: `cargo xtask seeds` (commit {commit}): the most any primary claim\n\
-             # needs for {:.0} % power at alpha {alpha} / {k} tests, resampling a tuning pilot of\n\
-             # {pilot_seeds}, cap {}; docs/reproduction.md has the table.",
+            "# Seeds of the study: `cargo xtask seeds`: the most any primary claim needs for\n\
+             # {:.0} % power at alpha {alpha} / {k} tests, resampling a tuning pilot of {pilot_seeds},\n\
+             # cap {}; the table is {}.",
             opts.power * 100.0,
-            opts.cap
+            opts.cap,
+            table.display()
         );
         write_seeds(&path, p.seeds, &comment)?;
         println!(
