@@ -78,6 +78,39 @@ pub struct Features {
     pub arena: [[f64; 2]; 2],
 }
 
+/// One obstacle's three rows of the body-frame observation at `x` (`(cos, sin)` of the heading and
+/// the inverse length scale given): its centre in the car's frame and its barrier distance
+/// `rho - radius`, scaled, into `out`; with `jac`, their rows of the Jacobian (`3 x n`, zero on
+/// entry).
+fn obstacle_rows(
+    x: &[f64],
+    (c, s, inv): (f64, f64, f64),
+    b: &CircularBarrier,
+    out: &mut [f64],
+    jac: Option<&mut [f64]>,
+) {
+    let (dx, dy) = (b.center[0] - x[0], b.center[1] - x[1]);
+    let (ox, oy) = (c * dx + s * dy, -s * dx + c * dy);
+    let (ex, ey) = (x[0] - b.center[0], x[1] - b.center[1]);
+    let rho = (ex * ex + ey * ey).sqrt().max(1e-12);
+    out[0] = ox * inv;
+    out[1] = oy * inv;
+    out[2] = (rho - b.radius) * inv;
+    if let Some(jac) = jac {
+        let n = jac.len() / 3;
+        let (nx, ny) = (ex / rho, ey / rho);
+        let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
+        set(0, 0, -c * inv);
+        set(0, 1, -s * inv);
+        set(0, 2, oy * inv);
+        set(1, 0, s * inv);
+        set(1, 1, -c * inv);
+        set(1, 2, -ox * inv);
+        set(2, 0, nx * inv);
+        set(2, 1, ny * inv);
+    }
+}
+
 impl Features {
     /// State dimension.
     pub fn state_dim(&self) -> usize {
@@ -157,27 +190,11 @@ impl Features {
             } else {
                 0
             };
+        debug_assert_eq!(row, first);
         for (o, b) in barriers.iter().enumerate() {
-            let (ox, oy) = rot(b.center[0] - x[0], b.center[1] - x[1]);
-            let (ex, ey) = (x[0] - b.center[0], x[1] - b.center[1]);
-            let rho = (ex * ex + ey * ey).sqrt().max(1e-12);
             let r = first + 3 * o;
-            put(ox * inv, out);
-            put(oy * inv, out);
-            put((rho - b.radius) * inv, out);
-            // This obstacle's rows of the Jacobian.
-            if let Some(jac) = jac.as_deref_mut() {
-                let (nx, ny) = (ex / rho, ey / rho);
-                let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
-                set(r, 0, -c * inv);
-                set(r, 1, -s * inv);
-                set(r, 2, oy * inv);
-                set(r + 1, 0, s * inv);
-                set(r + 1, 1, -c * inv);
-                set(r + 1, 2, -ox * inv);
-                set(r + 2, 0, nx * inv);
-                set(r + 2, 1, ny * inv);
-            }
+            let jac_rows = jac.as_deref_mut().map(|j| &mut j[r * n..(r + 3) * n]);
+            obstacle_rows(x, (c, s, inv), b, &mut out[r..r + 3], jac_rows);
         }
         let Some(jac) = jac else { return };
         let frame = BodyFrame {

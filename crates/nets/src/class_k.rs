@@ -286,54 +286,18 @@ impl ClassKNet {
             return None;
         }
         let params = self.mlp.params();
-        let layers = params.len() / 2;
         let abs_w: Vec<Mat<f64>> = params
             .iter()
             .step_by(2)
             .map(|w| Mat::from_fn(w.nrows(), w.ncols(), |i, j| w[(i, j)].abs()))
             .collect();
-        let bias = |k: usize| params[2 * k + 1].col(0);
-        // m at x (`1 x b`), with each hidden layer's sigmoid (softplus' slope).
-        let m = |x: Mat<f64>| {
-            let mut h = x;
-            let mut slopes = Vec::with_capacity(layers - 1);
-            for (k, w) in abs_w.iter().enumerate() {
-                let mut pre = product(w, &h);
-                let b = bias(k);
-                for j in 0..pre.ncols() {
-                    for i in 0..pre.nrows() {
-                        pre[(i, j)] += b[i];
-                    }
-                }
-                h = pre;
-                if k + 1 < layers {
-                    let s = Mat::from_fn(h.nrows(), h.ncols(), |i, j| sigmoid(h[(i, j)]));
-                    h = Mat::from_fn(h.nrows(), h.ncols(), |i, j| {
-                        softplus_given_sigmoid(h[(i, j)], s[(i, j)])
-                    });
-                    slopes.push(s);
-                }
-            }
-            (h, slopes)
-        };
-        let (m_z, slopes) = m(Mat::from_fn(1, z.len(), |_, j| z[j]));
-        let (m_0, _) = m(Mat::zeros(1, 1));
+        let biases: Vec<&Mat<f64>> = params.iter().skip(1).step_by(2).collect();
+        let (m_z, slopes) = plain_m(&abs_w, &biases, Mat::from_fn(1, z.len(), |_, j| z[j]));
+        let (m_0, _) = plain_m(&abs_w, &biases, Mat::zeros(1, 1));
         let neg_m0 = -m_0[(0, 0)];
-        // The slope scale: c / max(|W_L| ... |W_1|, c) (softplus' slope is at most 1).
-        let scale = self.max_slope.map(|limit| {
-            let mut lip = abs_w[0].clone();
-            for w in &abs_w[1..] {
-                lip = product(w, &lip);
-            }
-            let c = limit - self.eps;
-            let lip = 1.0_f64.powi(layers as i32 - 1) * lip[(0, 0)];
-            let floor = if lip.is_nan() {
-                0.0
-            } else {
-                lip.clamp(c, f64::INFINITY)
-            };
-            c * (1.0 / floor)
-        });
+        let scale = self
+            .max_slope
+            .map(|limit| plain_slope_scale(&abs_w, limit - self.eps));
         let kappa = (0..z.len())
             .map(|j| {
                 let mut shifted = m_z[(0, j)] + neg_m0;
@@ -344,18 +308,7 @@ impl ClassKNet {
             })
             .collect();
         let slope = derivative.then(|| {
-            // The chain rule of `input_slope`.
-            let w0 = &abs_w[0];
-            let mut d = Mat::from_fn(slopes[0].nrows(), z.len(), |i, j| {
-                slopes[0][(i, j)] * w0[(i, 0)]
-            });
-            for k in 1..layers - 1 {
-                let wd = product(&abs_w[k], &d);
-                d = Mat::from_fn(wd.nrows(), wd.ncols(), |i, j| {
-                    slopes[k][(i, j)] * wd[(i, j)]
-                });
-            }
-            let dm = product(&abs_w[layers - 1], &d);
+            let dm = plain_input_slope(&abs_w, &slopes, z.len());
             (0..z.len())
                 .map(|j| {
                     let mut v = dm[(0, j)];
@@ -517,4 +470,62 @@ impl CustomOp for SoftplusGivenSigmoid {
             None,
         ]
     }
+}
+
+/// The monotone network `m` of [`ClassKNet::plain`] at `x` (`1 x b`), from the layers' `|W_k|`
+/// and biases: its output and each hidden layer's sigmoid (softplus' slope).
+fn plain_m(abs_w: &[Mat<f64>], biases: &[&Mat<f64>], x: Mat<f64>) -> (Mat<f64>, Vec<Mat<f64>>) {
+    let layers = abs_w.len();
+    let mut h = x;
+    let mut slopes = Vec::with_capacity(layers - 1);
+    for (k, w) in abs_w.iter().enumerate() {
+        let mut pre = product(w, &h);
+        let b = biases[k].col(0);
+        for j in 0..pre.ncols() {
+            for i in 0..pre.nrows() {
+                pre[(i, j)] += b[i];
+            }
+        }
+        h = pre;
+        if k + 1 < layers {
+            let s = Mat::from_fn(h.nrows(), h.ncols(), |i, j| sigmoid(h[(i, j)]));
+            h = Mat::from_fn(h.nrows(), h.ncols(), |i, j| {
+                softplus_given_sigmoid(h[(i, j)], s[(i, j)])
+            });
+            slopes.push(s);
+        }
+    }
+    (h, slopes)
+}
+
+/// The slope scale `c / max(|W_L| ... |W_1|, c)` of [`ClassKNet::plain`] (softplus' slope is at
+/// most 1), for `c` the slope bound less `eps`.
+fn plain_slope_scale(abs_w: &[Mat<f64>], c: f64) -> f64 {
+    let layers = abs_w.len();
+    let mut lip = abs_w[0].clone();
+    for w in &abs_w[1..] {
+        lip = product(w, &lip);
+    }
+    let lip = 1.0_f64.powi(layers as i32 - 1) * lip[(0, 0)];
+    let floor = if lip.is_nan() {
+        0.0
+    } else {
+        lip.clamp(c, f64::INFINITY)
+    };
+    c * (1.0 / floor)
+}
+
+/// `dm/dz` (`1 x b`) of [`ClassKNet::plain`] by the chain rule of `input_slope`, from the hidden
+/// layers' sigmoids.
+fn plain_input_slope(abs_w: &[Mat<f64>], slopes: &[Mat<f64>], b: usize) -> Mat<f64> {
+    let layers = abs_w.len();
+    let w0 = &abs_w[0];
+    let mut d = Mat::from_fn(slopes[0].nrows(), b, |i, j| slopes[0][(i, j)] * w0[(i, 0)]);
+    for k in 1..layers - 1 {
+        let wd = product(&abs_w[k], &d);
+        d = Mat::from_fn(wd.nrows(), wd.ncols(), |i, j| {
+            slopes[k][(i, j)] * wd[(i, j)]
+        });
+    }
+    product(&abs_w[layers - 1], &d)
 }

@@ -34,6 +34,26 @@ struct Rows {
     b: [f64; MAX_ROWS],
 }
 
+impl Rows {
+    /// The stacked rows of `p` (its `G` rows, then the box's upper and lower rows).
+    fn of(p: &QpProblem) -> Self {
+        let n = p.n();
+        let mut rows = Rows {
+            n,
+            count: p.rows(),
+            a: [[0.0; FAST_MAX_VARS]; MAX_ROWS],
+            b: [0.0; MAX_ROWS],
+        };
+        for i in 0..rows.count {
+            for j in 0..n {
+                rows.a[i][j] = p.row_coef(i, j);
+            }
+            rows.b[i] = p.row_rhs(i);
+        }
+        rows
+    }
+}
+
 /// The active rows of the projection, in the order they became active, on the stack (at most
 /// `n <= FAST_MAX_VARS` of them: a row joins only when it is independent of those already in).
 #[derive(Clone, Copy)]
@@ -107,6 +127,29 @@ fn gram_solve(rows: &Rows, active: &[usize], rhs: &[f64]) -> Option<Row> {
     lu_solve(&mut g[..k * k], k, &mut y[..k]).then_some(y)
 }
 
+/// The inactive row that `u` violates most, by its distance `(a^T u - b) / |a|`, among those
+/// violated beyond rounding (`1e-13` of the point's and the row's scale); `None` when `u` meets
+/// every row.
+fn most_violated(rows: &Rows, u: &Row, active: &Active, scale: f64) -> Option<usize> {
+    let n = rows.n;
+    let mut worst = None;
+    let mut worst_v = 0.0;
+    for i in 0..rows.count {
+        if active.contains(&i) {
+            continue;
+        }
+        let v = dot(&rows.a[i][..n], &u[..n]) - rows.b[i];
+        let norm_a = dot(&rows.a[i][..n], &rows.a[i][..n]).sqrt();
+        if v > 1e-13 * (scale * (1.0 + norm_a) + rows.b[i].abs())
+            && v / norm_a.max(1e-300) > worst_v
+        {
+            worst_v = v / norm_a.max(1e-300);
+            worst = Some(i);
+        }
+    }
+    worst
+}
+
 enum Projection {
     Done,
     /// No point meets the rows; `lam` then holds the Farkas multipliers found (see [`certifies`]).
@@ -132,23 +175,7 @@ fn project(
     active.clear();
     let scale = 1.0 + u0[..n].iter().fold(0.0f64, |a, v| a.max(v.abs()));
     for _ in 0..4 * (rows.count + n) + 8 {
-        // The most violated row.
-        let mut worst = None;
-        let mut worst_v = 0.0;
-        for i in 0..rows.count {
-            if active.contains(&i) {
-                continue;
-            }
-            let v = dot(&rows.a[i][..n], &u[..n]) - rows.b[i];
-            let norm_a = dot(&rows.a[i][..n], &rows.a[i][..n]).sqrt();
-            if v > 1e-13 * (scale * (1.0 + norm_a) + rows.b[i].abs())
-                && v / norm_a.max(1e-300) > worst_v
-            {
-                worst_v = v / norm_a.max(1e-300);
-                worst = Some(i);
-            }
-        }
-        let Some(p) = worst else {
+        let Some(p) = most_violated(rows, u, active, scale) else {
             return Projection::Done;
         };
         let ap = rows.a[p];
@@ -220,18 +247,7 @@ fn project(
 /// solution, and for an infeasibility verdict when its Farkas multipliers pass [`certifies`].
 pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool> {
     let n = p.n();
-    let mut rows = Rows {
-        n,
-        count: p.rows(),
-        a: [[0.0; FAST_MAX_VARS]; MAX_ROWS],
-        b: [0.0; MAX_ROWS],
-    };
-    for i in 0..rows.count {
-        for j in 0..n {
-            rows.a[i][j] = p.row_coef(i, j);
-        }
-        rows.b[i] = p.row_rhs(i);
-    }
+    let rows = Rows::of(p);
     let mut u = [0.0; FAST_MAX_VARS];
     let mut lam = [0.0; MAX_ROWS];
     let mut active = Active::new();
@@ -284,10 +300,23 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
     }
     // Multipliers of the original problem: the projection's scaled by c + mu (by nothing after
     // the two-block metric, whose projection gives them as they are).
-    let s = lam_scale;
+    write_solution(&rows, (&u, &lam, &active), (lam_scale, mu), sol);
+    Some(true)
+}
+
+/// Writes the projection's point `u`, its multipliers `lam` (scaled by `lam_scale` into the
+/// original problem's) on its `active` rows, the rows' slacks and the norm multiplier `mu` into
+/// `sol`, as solved by the fast path.
+fn write_solution(
+    rows: &Rows,
+    (u, lam, active): (&Row, &[f64; MAX_ROWS], &Active),
+    (lam_scale, mu): (f64, f64),
+    sol: &mut QpSolution,
+) {
+    let n = rows.n;
     for i in 0..rows.count {
         sol.lambda[i] = if active.contains(&i) {
-            s * lam[i].max(0.0)
+            lam_scale * lam[i].max(0.0)
         } else {
             0.0
         };
@@ -305,7 +334,6 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
     sol.solved_by = SolvedBy::Fast;
     sol.iterations = 0;
     sol.polished = true;
-    Some(true)
 }
 
 /// Whether the multipliers `y >= 0` (indexed by row) prove that no `u` meets the rows of `p`
@@ -427,6 +455,37 @@ fn find_mu(
     None
 }
 
+/// The projection at `mu` in the two-block metric of [`find_mu_partial`] (`rows` rescaled into
+/// `scaled`): writes `u`, the multipliers and the active rows there, and returns `||u_{..b}||`;
+/// `None` when the projection fails.
+fn project_two_block(
+    p: &QpProblem,
+    rows: &Rows,
+    scaled: &mut Rows,
+    (c, mu): (f64, f64),
+    (u, lam, active): (&mut Row, &mut [f64; MAX_ROWS], &mut Active),
+) -> Option<f64> {
+    let (n, b) = (rows.n, p.bounded);
+    let (mut y, mut u0) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);
+    let (sb, sc) = ((c + mu).sqrt(), c.sqrt());
+    let root = |j: usize| if j < b { sb } else { sc };
+    for i in 0..rows.count {
+        for j in 0..n {
+            scaled.a[i][j] = rows.a[i][j] / root(j);
+        }
+    }
+    for j in 0..n {
+        u0[j] = -p.q[j] / root(j);
+    }
+    if !matches!(project(scaled, &u0, &mut y, lam, active), Projection::Done) {
+        return None;
+    }
+    for j in 0..n {
+        u[j] = y[j] / root(j);
+    }
+    Some(dot(&u[..b], &u[..b]).sqrt())
+}
+
 /// The norm multiplier when the bound `||u_{..b}|| <= r` covers only the first `b` of the `n`
 /// variables: the stationarity `D u + q + A^T lam = 0` with `D = diag((c + mu) I_b, c I_{n-b})`.
 /// At a given `mu` the problem is a projection in the variables `y = D^(1/2) u` (rows
@@ -445,33 +504,15 @@ fn find_mu_partial(
     lam: &mut [f64; MAX_ROWS],
     active: &mut Active,
 ) -> Option<f64> {
-    let (n, b) = (rows.n, p.bounded);
+    let b = p.bounded;
     let mut scaled = Rows {
-        n,
+        n: rows.n,
         count: rows.count,
         a: rows.a,
         b: rows.b,
     };
-    let (mut y, mut u0) = ([0.0; FAST_MAX_VARS], [0.0; FAST_MAX_VARS]);
-    // The projection at `mu`: `u`, `lam`, `active` there, and `||u_{..b}||`.
     let mut at = |mu: f64, u: &mut Row, lam: &mut [f64; MAX_ROWS], active: &mut Active| {
-        let (sb, sc) = ((c + mu).sqrt(), c.sqrt());
-        let root = |j: usize| if j < b { sb } else { sc };
-        for i in 0..rows.count {
-            for j in 0..n {
-                scaled.a[i][j] = rows.a[i][j] / root(j);
-            }
-        }
-        for j in 0..n {
-            u0[j] = -p.q[j] / root(j);
-        }
-        if !matches!(project(&scaled, &u0, &mut y, lam, active), Projection::Done) {
-            return None;
-        }
-        for j in 0..n {
-            u[j] = y[j] / root(j);
-        }
-        Some(dot(&u[..b], &u[..b]).sqrt())
+        project_two_block(p, rows, &mut scaled, (c, mu), (u, lam, active))
     };
     // psi(mu) = 1 / ||u_{..b}(mu)|| - 1 / r rises with mu; psi(0) < 0 (the bound is violated).
     let psi = |norm: f64| 1.0 / norm - 1.0 / r;

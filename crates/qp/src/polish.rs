@@ -60,10 +60,27 @@ pub(crate) fn polish_on(
     set: &ActiveSet,
     sol: &mut QpSolution,
 ) -> Result<(), Option<Fix>> {
-    let n = p.n();
-    if set.rows.len() + usize::from(set.norm) > n {
+    if set.rows.len() + usize::from(set.norm) > p.n() {
         return Err(None);
     }
+    let point = refine(p, set, sol).ok_or(None)?;
+    let slack = check_feasible(p, set, &point).map_err(Some)?;
+    write_polished(set, point, &slack, sol);
+    Ok(())
+}
+
+/// A point `u` with the multipliers `lam` of the rows of an active set (in its order) and `mu`
+/// of the norm bound.
+struct Point {
+    u: Vec<f64>,
+    lam: Vec<f64>,
+    mu: f64,
+}
+
+/// Newton's method on the KKT equations of `set`, from `sol`'s point: the refined point, or
+/// `None` when a step cannot be solved or the residual stays above `1e-11` of the data's scale.
+fn refine(p: &QpProblem, set: &ActiveSet, sol: &QpSolution) -> Option<Point> {
+    let n = p.n();
     let mut u = sol.u.clone();
     let mut lam: Vec<f64> = set.rows.iter().map(|&i| sol.lambda[i]).collect();
     let mut mu = if set.norm { sol.mu } else { 0.0 };
@@ -79,7 +96,7 @@ pub(crate) fn polish_on(
         }
         f.iter_mut().for_each(|v| *v = -*v);
         if !solve(p, set, &u, mu, 0.0, &f, &mut step) {
-            return Err(None);
+            return None;
         }
         for j in 0..n {
             u[j] += step[j];
@@ -95,9 +112,15 @@ pub(crate) fn polish_on(
         residual(p, set, &u, &lam, mu, &mut f);
         max_abs(&f) > 1e-11 * scale
     } {
-        return Err(None);
+        return None;
     }
-    // Primal feasibility of every row, dual feasibility of the active ones.
+    Some(Point { u, lam, mu })
+}
+
+/// Primal feasibility of every row and the norm bound, dual feasibility of the active ones: every
+/// stacked row's slack at the point, or how to correct the set.
+fn check_feasible(p: &QpProblem, set: &ActiveSet, pt: &Point) -> Result<Vec<f64>, Fix> {
+    let (n, u) = (p.n(), &pt.u);
     let slack: Vec<f64> = (0..p.rows())
         .map(|i| p.row_rhs(i) - (0..n).map(|j| p.row_coef(i, j) * u[j]).sum::<f64>())
         .collect();
@@ -108,38 +131,43 @@ pub(crate) fn polish_on(
         let nu = u[..p.bounded].iter().map(|x| x * x).sum::<f64>().sqrt();
         !set.norm && nu > r * (1.0 + FEAS_TOL)
     });
-    let dual_tol = FEAS_TOL * (1.0 + max_abs(&lam).max(mu.abs()));
+    let dual_tol = FEAS_TOL * (1.0 + max_abs(&pt.lam).max(pt.mu.abs()));
     let leave: Vec<usize> = set
         .rows
         .iter()
-        .zip(&lam)
+        .zip(&pt.lam)
         .filter(|(_, &l)| l < -dual_tol)
         .map(|(&r, _)| r)
         .collect();
-    let norm_leave = set.norm && mu < -dual_tol;
+    let norm_leave = set.norm && pt.mu < -dual_tol;
     if !join.is_empty() || norm_join || !leave.is_empty() || norm_leave {
-        return Err(Some(Fix {
+        return Err(Fix {
             leave,
             join,
             norm_leave,
             norm_join,
-        }));
+        });
     }
-    sol.u = u;
+    Ok(slack)
+}
+
+/// Writes the polished point into `sol`: its multipliers on the active rows, zero elsewhere, and
+/// the inactive rows' slacks.
+fn write_polished(set: &ActiveSet, pt: Point, slack: &[f64], sol: &mut QpSolution) {
+    sol.u = pt.u;
     sol.lambda.iter_mut().for_each(|l| *l = 0.0);
     sol.active.iter_mut().for_each(|a| *a = false);
     for (a, &row) in set.rows.iter().enumerate() {
-        sol.lambda[row] = lam[a].max(0.0);
+        sol.lambda[row] = pt.lam[a].max(0.0);
         sol.active[row] = true;
         sol.slack[row] = 0.0;
     }
-    for i in 0..p.rows() {
+    for (i, &s) in slack.iter().enumerate() {
         if !sol.active[i] {
-            sol.slack[i] = slack[i];
+            sol.slack[i] = s;
         }
     }
-    sol.mu = if set.norm { mu.max(0.0) } else { 0.0 };
+    sol.mu = if set.norm { pt.mu.max(0.0) } else { 0.0 };
     sol.norm_active = set.norm;
     sol.polished = true;
-    Ok(())
 }
