@@ -680,3 +680,26 @@ fn tape_rows(b: &mut Bench) {
     });
     black_box(sink);
 }
+
+/// The arguments of `bench`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Fewer repetitions, for a quick look.
+    #[arg(long)]
+    pub(crate) quick: bool,
+    /// Where to write the JSON table (default: results/bench.json).
+    #[arg(long)]
+    pub(crate) json: Option<std::path::PathBuf>,
+    /// Only rows whose name starts with this prefix.
+    #[arg(long)]
+    pub(crate) only: Option<String>,
+}
+
+/// The `bench` command.
+pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
+    let path = args
+        .json
+        .unwrap_or_else(|| crate::workspace::project_root().join("results/bench.json"));
+    run(args.quick, args.only.as_deref().unwrap_or(""), &path)?;
+    Ok(true)
+}

@@ -326,6 +326,48 @@ fn suggested_cell(pick: Option<usize>, never: usize, runs: usize, trained: &str)
     }
 }
 
+/// The arguments of `budgets`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Tuning seeds per method (seeds 0..N of the tuning split).
+    #[arg(long, default_value_t = 3)]
+    pub(crate) seeds: u64,
+    /// Only these experiments (comma-separated).
+    #[arg(long, value_delimiter = ',', value_enum)]
+    pub(crate) only: Option<Vec<crate::study::experiment::Experiment>>,
+    /// Episodes every run trains (default: twice each scenario's budget).
+    #[arg(long)]
+    pub(crate) episodes: Option<usize>,
+    /// Parallel runs (default: all cores).
+    #[arg(long)]
+    pub(crate) jobs: Option<usize>,
+    /// Tiny budgets (a smoke test of the command; its numbers mean nothing).
+    #[arg(long)]
+    pub(crate) quick: bool,
+    /// Folder of the table (`budgets.md`, `budgets.json`).
+    #[arg(long, default_value = "results/budgets")]
+    pub(crate) out: PathBuf,
+    /// Read the tuning runs in these folders (as `train --tuning` or `reproduce --tuning`
+    /// wrote them) instead of training (repeatable).
+    #[arg(long)]
+    pub(crate) from: Vec<PathBuf>,
+}
+
+/// The `budgets` command.
+pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
+    let from = (!args.from.is_empty()).then_some(args.from);
+    let opts = Options {
+        seeds: args.seeds,
+        jobs: crate::jobs_or_cores(args.jobs),
+        only: args.only,
+        quick: args.quick,
+        episodes: args.episodes,
+        out: args.out,
+    };
+    run(&opts, from.as_deref())?;
+    Ok(true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

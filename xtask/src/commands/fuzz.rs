@@ -234,3 +234,35 @@ fn afl_version() -> String {
         .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
         .unwrap_or_default()
 }
+
+/// The arguments of `fuzz`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Minutes per harness.
+    #[arg(long, default_value_t = 10.0)]
+    pub(crate) minutes: f64,
+    /// Only this harness (scenario, checkpoint, params, qp).
+    #[arg(long)]
+    pub(crate) only: Option<String>,
+    /// Harnesses fuzzed at once (default: the machine's cores).
+    #[arg(long)]
+    pub(crate) jobs: Option<usize>,
+    /// Write the seed corpora into fuzz/corpus/ instead (after a format changes).
+    #[arg(long)]
+    pub(crate) write_corpus: bool,
+    /// Folder of the record (record.md).
+    #[arg(long, default_value = "results/fuzz")]
+    pub(crate) out: PathBuf,
+}
+
+/// The `fuzz` command.
+pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
+    run(&Options {
+        minutes: args.minutes,
+        only: args.only,
+        jobs: crate::jobs_or_cores(args.jobs),
+        write_corpus: args.write_corpus,
+        out: args.out,
+    })?;
+    Ok(true)
+}

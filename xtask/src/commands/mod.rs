@@ -2,6 +2,7 @@
 //! `train.rs`; `report --from` is in `reproduce.rs`, beside the study it assembles).
 
 pub(crate) mod ablations;
+pub(crate) mod answers;
 pub(crate) mod budgets;
 pub(crate) mod check_scenario;
 pub(crate) mod fuzz;

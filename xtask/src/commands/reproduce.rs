@@ -534,3 +534,151 @@ pub(crate) fn tally(claims: &[Claim]) -> String {
         claims.len() - primary.len()
     )
 }
+
+/// The arguments of `reproduce`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Tiny budgets: the whole pipeline in well under a minute.
+    #[arg(long)]
+    pub(crate) quick: bool,
+    /// Seeds per experiment and method (seeds 0..N; tuning runs have streams of their own).
+    /// Default: each experiment's `evaluation.seeds` (picked by `cargo xtask seeds`'s power
+    /// rule), 10 where its scenario has none; 5 with `--quick`, whose tiny budgets only check
+    /// the pipeline; 3 with `--study ablations`.
+    #[arg(long)]
+    pub(crate) seeds: Option<u64>,
+    /// Only these experiments (comma-separated: optimality, stability, feasibility).
+    #[arg(long, value_delimiter = ',', value_enum)]
+    pub(crate) only: Option<Vec<crate::study::experiment::Experiment>>,
+    /// Methods beyond the study's seven to run beside them (comma-separated; today
+    /// `amcbf-ctx`, the contextual class-K function), with their rows in the report.
+    #[arg(long, value_delimiter = ',', value_parser = extra_method)]
+    pub(crate) with: Vec<amcbf_ddpg::Method>,
+    /// Parallel runs (default: all cores).
+    #[arg(long)]
+    pub(crate) jobs: Option<usize>,
+    /// Output folder.
+    #[arg(long, default_value = "results")]
+    pub(crate) out: PathBuf,
+    /// Scenario override `key=value` applied to every experiment (repeatable), validated
+    /// like the file, e.g. `--set training.critic=single`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub(crate) set: Vec<String>,
+    /// `main` (the three experiments, every method) or `ablations` (each change switched
+    /// off, the paper-exact learner, the linear-gain, slope-bound and horizon sweeps, on
+    /// optimality and stability, and with `--only feasibility` the two sweeps on the
+    /// second-order car; `ablations.md` and `ablations.json` in the output folder).
+    #[arg(long, value_enum, default_value = "main")]
+    pub(crate) study: StudyKind,
+    /// With `--study ablations`: only these rows (comma-separated names, e.g.
+    /// `default,no-walls`).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) rows: Option<Vec<String>>,
+    /// Print the runs, one `cargo xtask train` command line each (with its output folder),
+    /// and exit.
+    #[arg(long)]
+    pub(crate) plan: bool,
+    /// Run only the K-th of N deterministic slices of the plan (e.g. `2/4`); merge the
+    /// slices' folders with `cargo xtask report --from`.
+    #[arg(long, value_name = "K/N")]
+    pub(crate) shard: Option<Shard>,
+    /// Train every run again, ignoring complete or interrupted run folders in `--out`.
+    #[arg(long)]
+    pub(crate) fresh: bool,
+    /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
+    /// never on the reported ones (default output folder
+    /// `results/tuning`), with random streams of its own (the run seed plus
+    /// 1,000,000); the same as `--set evaluation.split=tuning`.
+    #[arg(long)]
+    pub(crate) tuning: bool,
+}
+
+/// The `reproduce` command.
+pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
+    let Args {
+        quick,
+        seeds,
+        only,
+        with,
+        jobs,
+        out,
+        set,
+        study,
+        rows,
+        plan,
+        shard,
+        fresh,
+        tuning,
+    } = args;
+    let (mut set, mut out) = (set, out);
+    if tuning {
+        set.push(crate::TUNING_SPLIT.to_string());
+        if out == Path::new("results") {
+            out = PathBuf::from("results/tuning");
+        }
+    }
+    if study == StudyKind::Ablations {
+        let seeds = seeds.unwrap_or(ABLATION_SEEDS);
+        let jobs = crate::jobs_or_cores(jobs);
+        anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
+        crate::commands::ablations::run(
+            seeds,
+            jobs,
+            &out,
+            &set,
+            only.as_deref(),
+            rows.as_deref(),
+            quick,
+        )?;
+        return Ok(true);
+    }
+    // The default study: each experiment at its scenario's `evaluation.seeds`.
+    let seeds = seeds.or(quick.then_some(QUICK_SEEDS));
+    run(&Options {
+        quick,
+        seeds,
+        only,
+        with,
+        jobs,
+        out,
+        overrides: set,
+        plan,
+        shard,
+        fresh,
+    })?;
+    Ok(true)
+}
+
+/// Seeds per method of `reproduce --quick` (tiny budgets: a check of the pipeline, not a study).
+const QUICK_SEEDS: u64 = 5;
+/// Seeds per row of `reproduce --study ablations`.
+const ABLATION_SEEDS: u64 = 3;
+
+/// What `reproduce` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum StudyKind {
+    /// The paper's three experiments.
+    Main,
+    /// The ablation study.
+    Ablations,
+}
+
+/// A method of [`amcbf_ddpg::Method::EXTRA`] by name (the value of `reproduce --with`).
+fn extra_method(name: &str) -> Result<amcbf_ddpg::Method, String> {
+    use amcbf_ddpg::Method;
+    let extra = || {
+        Method::EXTRA
+            .iter()
+            .map(|m| m.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match Method::parse(name) {
+        Some(m) if Method::EXTRA.contains(&m) => Ok(m),
+        Some(_) => Err(format!(
+            "`{name}` is one of the study's methods already; --with takes {}",
+            extra()
+        )),
+        None => Err(format!("unknown method `{name}`; --with takes {}", extra())),
+    }
+}

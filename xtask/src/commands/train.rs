@@ -130,3 +130,109 @@ pub(crate) fn evaluate(opts: &EvaluateOptions) -> anyhow::Result<(EvalMetrics, P
     )?;
     Ok((eval, out))
 }
+
+/// The arguments of `train`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Scenario file.
+    #[arg(long)]
+    pub(crate) scenario: PathBuf,
+    /// Method.
+    #[arg(long, value_enum)]
+    pub(crate) method: amcbf_ddpg::Method,
+    /// Run seed.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// Training episodes (default: the scenario's).
+    #[arg(long)]
+    pub(crate) episodes: Option<usize>,
+    /// Output folder (default: `results/train/<scenario>/<method>/seed-<seed>`); the run's
+    /// checkpoint is written there as checkpoint.safetensors. A complete folder of the same
+    /// settings is kept; an interrupted one resumes from its checkpoint.
+    #[arg(long)]
+    pub(crate) out: Option<PathBuf>,
+    /// Train again from the start, ignoring what is in the output folder.
+    #[arg(long)]
+    pub(crate) fresh: bool,
+    /// Scenario override `key=value` (repeatable), validated like the file, e.g.
+    /// `--set training.critic=single`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub(crate) set: Vec<String>,
+    /// A tuning run: evaluated on the scenarios' tuning episodes (`evaluation.tuning_seed`),
+    /// never on the reported ones, with random streams of its own (the run seed plus
+    /// 1,000,000); the same as `--set evaluation.split=tuning`.
+    #[arg(long)]
+    pub(crate) tuning: bool,
+}
+
+/// The `train` command.
+pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
+    let Args {
+        scenario,
+        method,
+        seed,
+        episodes,
+        out,
+        fresh,
+        mut set,
+        tuning,
+    } = args;
+    let stem = scenario
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("scenario")
+        .to_string();
+    let out = out.unwrap_or_else(|| {
+        crate::workspace::project_root().join(format!(
+            "results/train/{stem}/{}/seed-{seed}",
+            method.name()
+        ))
+    });
+    if tuning {
+        set.push(crate::TUNING_SPLIT.to_string());
+    }
+    if let Some(e) = episodes {
+        // A budget is a setting like any other: recorded and fingerprinted.
+        set.push(format!("training.episodes={e}"));
+    }
+    if method == amcbf_ddpg::Method::LinearTuned
+        && !set.iter().any(|o| o.starts_with("class_k.tuned_gains"))
+    {
+        // The pick of `cargo xtask tune` for this scenario, before the user's settings.
+        let name = amcbf_envs::Scenario::load(&scenario)
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .name;
+        set.insert(0, crate::commands::tune::tuned_override(&name)?);
+    }
+    let t0 = std::time::Instant::now();
+    let (record, outcome) = train(&scenario, &set, method, seed, &out, fresh)?;
+    let r = record.result();
+    println!("{}", serde_json::to_string_pretty(&r.eval)?);
+    let how = match outcome {
+        crate::study::runs::Outcome::Reused => "reused the complete run folder".to_string(),
+        crate::study::runs::Outcome::Resumed { from_episode } => {
+            format!("resumed from episode {from_episode}")
+        }
+        crate::study::runs::Outcome::Trained { why: Some(why) } => {
+            format!("trained again, because {why}")
+        }
+        crate::study::runs::Outcome::Trained { why: None } => "trained".to_string(),
+        crate::study::runs::Outcome::Copied { from } => format!("copied from {}", from.name()),
+    };
+    println!(
+        "{how}; wall time {:.1} s, {} updates ({} skipped)",
+        t0.elapsed().as_secs_f64(),
+        r.updates,
+        r.skipped_updates
+    );
+    println!("wrote {}", out.display());
+    Ok(true)
+}
+
+/// The `evaluate` command.
+pub(crate) fn evaluate_command(opts: EvaluateOptions) -> anyhow::Result<bool> {
+    let (eval, out) = evaluate(&opts)?;
+    println!("{}", serde_json::to_string_pretty(&eval)?);
+    println!("wrote {}", out.display());
+    Ok(true)
+}

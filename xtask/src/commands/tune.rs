@@ -396,6 +396,51 @@ fn plateau_cells(
         .collect()
 }
 
+/// The arguments of `tune`.
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Tuning seeds per candidate (seeds 0..N of the tuning split).
+    #[arg(long, default_value_t = 3)]
+    pub(crate) seeds: u64,
+    /// Only these experiments (comma-separated); the others keep their picks.
+    #[arg(long, value_delimiter = ',', value_enum)]
+    pub(crate) only: Option<Vec<crate::study::experiment::Experiment>>,
+    /// Parallel runs (default: all cores).
+    #[arg(long)]
+    pub(crate) jobs: Option<usize>,
+    /// Tiny budgets (a smoke test of the command; its picks mean nothing).
+    #[arg(long)]
+    pub(crate) quick: bool,
+    /// Folder of the table of every candidate's scores.
+    #[arg(long, default_value = "results/tune")]
+    pub(crate) out: PathBuf,
+    /// The pick file to write, merged with the picks it holds (default: the project's
+    /// `linear-tuned.toml`).
+    #[arg(long)]
+    pub(crate) picks: Option<PathBuf>,
+    /// Scenario override `key=value` for every tuning run (repeatable), validated like the
+    /// file, e.g. `--set training.products=f32`; recorded with the picks. The tuning split
+    /// and the candidate gains come after it.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub(crate) set: Vec<String>,
+}
+
+/// The `tune` command.
+pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
+    run(&Options {
+        seeds: args.seeds,
+        jobs: crate::jobs_or_cores(args.jobs),
+        only: args.only,
+        quick: args.quick,
+        out: args.out,
+        picks: args
+            .picks
+            .unwrap_or_else(|| crate::workspace::project_root().join(PICK_FILE)),
+        overrides: args.set,
+    })?;
+    Ok(true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
