@@ -1,20 +1,21 @@
 //! One gradient update of Algorithm 1 in TD3's form (Fujimoto et al. 2018; laid out as CleanRL's
-//! `td3_continuous_action.py`): the critics on clipped double-Q targets through the filter,
-//! then every `policy_delay` updates the actor and the class-K functions through `J_H`, then
-//! Polyak.
+//! `td3_continuous_action.py`): the critics step on clipped double-Q targets through the
+//! filter, then every `policy_delay` updates the actor and the class-K functions step through
+//! `J_H` with the first critic as just updated, then Polyak.
 
-use crate::batch::{Minibatch, Scored};
 use amcbf_nets::Critic;
 
+use crate::batch::{Minibatch, Scored};
 use crate::objective::{td_targets, World};
 use crate::timing::{Phase, UpdateTimes};
 use crate::trainer::Trainer;
 
 impl Trainer {
-    /// One gradient update: the critics every call; the actor, the class-K functions and every
-    /// target every `training.policy_delay` updates (TD3's delayed policy update; 1 is DDPG).
-    /// A non-finite loss or gradient skips the update (counted in
-    /// [`Trainer::skipped_updates`]) and never reaches the weights.
+    /// One gradient update: the critics every call; then the actor, the class-K functions and
+    /// every target every `training.policy_delay` updates (TD3's delayed policy update; 1 is
+    /// DDPG). A non-finite loss or gradient never reaches the weights: a critic's skips the
+    /// whole update, the policy's skips the policy step after the critics stepped (each
+    /// counted in [`Trainer::skipped_updates`]).
     pub fn update(&mut self) {
         let t = &self.cfg.scenario.training;
         let world = World {
@@ -53,32 +54,38 @@ impl Trainer {
             self.critics
                 .gradients(&mut tapes.record, self.env.features(), &batch, y)
         };
-        // The delayed policy step: -J_H through actor, filter and dynamics, for the actor and
-        // the class-K functions, with the first critic as it was before this update.
-        let policy_grads = self.updates.is_multiple_of(t.policy_delay).then(|| {
-            let rollout = (&batch, self.cfg.horizon());
-            let first = &mut self.critics.nets[0];
-            self.policy
-                .gradients(&mut tapes.record, &world, first, rollout, clock)
-        });
-        let (critic_ok, actor_ok) = (
-            critic_grads.finite,
-            policy_grads.as_ref().is_none_or(|g| g.finite),
-        );
-        if !(critic_ok && actor_ok) {
-            self.skipped_updates += 1;
-            tracing::warn!(run = %self.cfg.name(), critic_ok, actor_ok, "skipped a non-finite update");
+        if !critic_grads.finite {
+            self.skip("critic");
             return;
         }
-        // Adam; after a policy step, Polyak on every target.
-        let _phase = clock.phase(Phase::Optimiser);
-        self.critics.step(&tapes.record, critic_grads);
-        if let Some(grads) = policy_grads {
-            self.policy.step(&tapes.record, grads);
-            self.critics.soft_update(t.tau);
-            self.policy.soft_update(t.tau);
+        {
+            let _phase = clock.phase(Phase::Optimiser);
+            self.critics.step(&tapes.record, critic_grads);
+        }
+        // The delayed policy step: -J_H through actor, filter and dynamics, for the actor and
+        // the class-K functions, with the first critic as it now is; then Polyak on every target.
+        if self.updates.is_multiple_of(t.policy_delay) {
+            let rollout = (&batch, self.cfg.horizon());
+            let first = &mut self.critics.nets[0];
+            let grads = self
+                .policy
+                .gradients(&mut tapes.record, &world, first, rollout, clock);
+            if grads.finite {
+                let _phase = clock.phase(Phase::Optimiser);
+                self.policy.step(&tapes.record, grads);
+                self.critics.soft_update(t.tau);
+                self.policy.soft_update(t.tau);
+            } else {
+                self.skip("policy");
+            }
         }
         self.updates += 1;
+    }
+
+    /// Counts and reports a step skipped for a non-finite loss or gradient.
+    fn skip(&mut self, step: &str) {
+        self.skipped_updates += 1;
+        tracing::warn!(run = %self.cfg.name(), step, "skipped a non-finite step");
     }
 
     /// [`Trainer::update`], with the wall time of each of its phases (for benchmarks).
