@@ -35,22 +35,37 @@ struct Rows {
 }
 
 impl Rows {
-    /// The stacked rows of `p` (its `G` rows, then the box's upper and lower rows).
-    fn of(p: &QpProblem) -> Self {
+    /// Holds the stacked rows of `p` (its `G` rows, then the box's upper and lower rows) from
+    /// now on; the entries beyond them are left as they were, and never read.
+    fn fill(&mut self, p: &QpProblem) {
         let n = p.n();
-        let mut rows = Rows {
-            n,
-            count: p.rows(),
-            a: [[0.0; FAST_MAX_VARS]; MAX_ROWS],
-            b: [0.0; MAX_ROWS],
-        };
-        for i in 0..rows.count {
+        self.n = n;
+        self.count = p.rows();
+        for i in 0..self.count {
             for j in 0..n {
-                rows.a[i][j] = p.row_coef(i, j);
+                self.a[i][j] = p.row_coef(i, j);
             }
-            rows.b[i] = p.row_rhs(i);
+            self.b[i] = p.row_rhs(i);
         }
-        rows
+    }
+}
+
+/// What the fast path keeps between calls: its stacked rows, so that a call fills only the rows
+/// it has instead of zeroing the whole stack array.
+pub(crate) struct Scratch {
+    rows: Rows,
+}
+
+impl Default for Scratch {
+    fn default() -> Self {
+        Self {
+            rows: Rows {
+                n: 0,
+                count: 0,
+                a: [[0.0; FAST_MAX_VARS]; MAX_ROWS],
+                b: [0.0; MAX_ROWS],
+            },
+        }
     }
 }
 
@@ -171,7 +186,7 @@ fn project(
 ) -> Projection {
     let n = rows.n;
     u[..n].copy_from_slice(&u0[..n]);
-    lam.fill(0.0);
+    lam[..rows.count].fill(0.0);
     active.clear();
     let scale = 1.0 + u0[..n].iter().fold(0.0f64, |a, v| a.max(v.abs()));
     for _ in 0..4 * (rows.count + n) + 8 {
@@ -245,9 +260,15 @@ fn project(
 /// Solves `p` (in scope, scale `c`) exactly into `sol`. Returns `None` when the method could not
 /// finish (the caller falls back to Clarabel), else whether the verdict is certain: always for a
 /// solution, and for an infeasibility verdict when its Farkas multipliers pass [`certifies`].
-pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool> {
+pub(crate) fn solve(
+    p: &QpProblem,
+    c: f64,
+    sol: &mut QpSolution,
+    scratch: &mut Scratch,
+) -> Option<bool> {
     let n = p.n();
-    let rows = Rows::of(p);
+    scratch.rows.fill(p);
+    let rows = &scratch.rows;
     let mut u = [0.0; FAST_MAX_VARS];
     let mut lam = [0.0; MAX_ROWS];
     let mut active = Active::new();
@@ -258,12 +279,12 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
         }
     };
     at_scale(c, &mut u0);
-    match project(&rows, &u0, &mut u, &mut lam, &mut active) {
+    match project(rows, &u0, &mut u, &mut lam, &mut active) {
         Projection::Done => {}
         Projection::Infeasible => {
             sol.status = QpStatus::Infeasible;
             sol.solved_by = SolvedBy::Fast;
-            return Some(certifies(p, &rows, &lam));
+            return Some(certifies(p, rows, &lam));
         }
         Projection::Failed => return None,
     }
@@ -275,7 +296,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
         // The norm bound on the first `b` variables only (the relaxed problem's slacks are
         // free of it): a metric that differs between the two blocks.
         if dot(&u[..b], &u[..b]).sqrt() > r {
-            mu = find_mu_partial(p, &rows, c, r, &mut u, &mut lam, &mut active)?;
+            mu = find_mu_partial(p, rows, c, r, &mut u, &mut lam, &mut active)?;
             lam_scale = 1.0;
         }
     } else if let Some(r) = p.norm_bound {
@@ -284,7 +305,7 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
             let mut w = [0.0; FAST_MAX_VARS];
             let mut lw = [0.0; MAX_ROWS];
             let mut aw = Active::new();
-            match project(&rows, &[0.0; FAST_MAX_VARS], &mut w, &mut lw, &mut aw) {
+            match project(rows, &[0.0; FAST_MAX_VARS], &mut w, &mut lw, &mut aw) {
                 Projection::Done => {}
                 _ => return None,
             }
@@ -292,15 +313,15 @@ pub(crate) fn solve(p: &QpProblem, c: f64, sol: &mut QpSolution) -> Option<bool>
                 // The least-norm point's multipliers `lw` are the certificate: `w = -A^T lw`.
                 sol.status = QpStatus::Infeasible;
                 sol.solved_by = SolvedBy::Fast;
-                return Some(certifies(p, &rows, &lw));
+                return Some(certifies(p, rows, &lw));
             }
-            mu = find_mu(p, &rows, c, r, &mut u, &mut lam, &mut active)?;
+            mu = find_mu(p, rows, c, r, &mut u, &mut lam, &mut active)?;
             lam_scale = c + mu;
         }
     }
     // Multipliers of the original problem: the projection's scaled by c + mu (by nothing after
     // the two-block metric, whose projection gives them as they are).
-    write_solution(&rows, (&u, &lam, &active), (lam_scale, mu), sol);
+    write_solution(rows, (&u, &lam, &active), (lam_scale, mu), sol);
     Some(true)
 }
 

@@ -20,6 +20,7 @@ const CACHE: usize = 4;
 pub struct QpLayer {
     settings: QpSettings,
     solvers: Vec<ClarabelSolver>,
+    fast: Box<fast::Scratch>,
 }
 
 impl Default for QpLayer {
@@ -28,6 +29,7 @@ impl Default for QpLayer {
         Self {
             settings: QpSettings::default(),
             solvers: Vec::new(),
+            fast: Box::default(),
         }
     }
 }
@@ -40,6 +42,7 @@ impl QpLayer {
         Ok(Self {
             settings,
             solvers: Vec::new(),
+            fast: Box::default(),
         })
     }
 
@@ -64,7 +67,7 @@ impl QpLayer {
         }
         if self.settings.backend != Backend::Clarabel {
             if let Some(c) = fast::in_scope(p) {
-                if let Some(certain) = fast::solve(p, c, sol) {
+                if let Some(certain) = fast::solve(p, c, sol, &mut self.fast) {
                     // Auto confirms an infeasibility verdict with Clarabel unless its Farkas
                     // certificate holds; Fast trusts it.
                     if certain || self.settings.backend == Backend::Fast {
