@@ -15,7 +15,7 @@
 //!   ([`Kappa::Contextual`], the `amcbf-ctx` method).
 //! * [`Actor`] `o -> u` inside the input limits (box through a scaled `tanh`, ball through a radial
 //!   squashing) and [`Critic`] `(o, u) -> Q`, hidden (128, 64) in the paper.
-//! * [`Adam`] (bias-corrected, optional global-norm clipping) and [`polyak_update`].
+//! * [`Adam`] (bias-corrected, optional global-norm clipping) and [`polyak`] (Polyak target updates).
 //! * [`save_params`] / [`load_params`]: JSON checkpoints with a format version, checked on load.
 //!
 //! ```
@@ -47,6 +47,6 @@ pub use discrete::DiscreteClassK;
 pub use error::NetsError;
 pub use kappa::{Kappa, NetworkSpec};
 pub use mlp::{Activation, Mlp};
-pub use optim::{polyak_update, Adam};
+pub use optim::Adam;
 pub use params::{polyak, with_all_lent, with_lent, Bound, Lend, Params};
 pub use tensor::Tensor;

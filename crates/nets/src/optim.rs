@@ -236,31 +236,13 @@ fn adam_column(
     }
 }
 
-/// The Polyak (soft) target update `target <- tau * source + (1 - tau) * target`; `tau = 1`
+/// The Polyak (soft) target update `t <- tau * s + (1 - tau) * t` of one tensor; `tau = 1`
 /// copies exactly.
-///
-/// # Panics
-/// When the parameter lists differ in count or shapes (a programming error).
-#[track_caller]
-pub fn polyak_update(target: &mut [Mat<f64>], source: &[Mat<f64>], tau: f64) {
-    assert_eq!(
-        target.len(),
-        source.len(),
-        "polyak_update: {} targets, {} sources",
-        target.len(),
-        source.len()
-    );
-    for (t, s) in target.iter_mut().zip(source) {
-        polyak_one(t, s, tau);
-    }
-}
-
-/// `t <- tau * s + (1 - tau) * t` for one tensor.
 #[track_caller]
 pub(crate) fn polyak_one(t: &mut Mat<f64>, s: &Mat<f64>, tau: f64) {
     assert!(
         t.nrows() == s.nrows() && t.ncols() == s.ncols(),
-        "polyak_update: shapes differ"
+        "polyak: shapes differ"
     );
     if tau == 1.0 {
         t.copy_from(s);

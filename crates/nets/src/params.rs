@@ -168,8 +168,8 @@ impl Adam {
     }
 }
 
-/// The Polyak (soft) target update `target <- tau * source + (1 - tau) * target`, in place
-/// (see [`crate::polyak_update`]).
+/// The Polyak (soft) target update `target <- tau * source + (1 - tau) * target`, in place;
+/// `tau = 1` copies exactly.
 ///
 /// # Panics
 /// When the models' parameters differ in count or shapes (a programming error).

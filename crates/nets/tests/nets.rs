@@ -2,9 +2,9 @@
 //! and checkpoints.
 
 use amcbf_nets::{
-    load_params, polyak_update, save_params, with_all_lent, with_lent, write_atomic, ActionLimits,
-    Actor, Adam, Checkpoint, ClassK, ClassKNet, Critic, Kappa, Lend, LinearClassK,
-    MonotoneActivation, NetsError, Params,
+    load_params, polyak, save_params, with_all_lent, with_lent, write_atomic, ActionLimits, Actor,
+    Adam, Checkpoint, ClassK, ClassKNet, Critic, Kappa, Lend, LinearClassK, MonotoneActivation,
+    NetsError, Params,
 };
 use amcbf_tape::{check_gradients, Mat, Tape};
 use proptest::prelude::*;
@@ -394,15 +394,16 @@ fn adam_is_the_textbook_update_bit_for_bit_through_its_bias_corrections() {
 
 #[test]
 fn polyak_with_tau_one_copies_exactly() {
-    let src = vec![Mat::from_fn(2, 3, |i, j| {
-        0.1 + i as f64 / 3.0 + j as f64 * 1e-17
-    })];
-    let mut dst = vec![Mat::from_fn(2, 3, |_, _| 1e300)];
-    polyak_update(&mut dst, &src, 1.0);
+    let mut rng = StdRng::seed_from_u64(3);
+    let src = Critic::new(4, 2, &[5], &mut rng).unwrap();
+    let mut dst = Critic::new(4, 2, &[5], &mut rng).unwrap();
+    polyak(&mut dst, &src, 1.0);
     assert_eq!(dst, src);
-    let mut half = vec![Mat::zeros(2, 3)];
-    polyak_update(&mut half, &src, 0.5);
-    assert_eq!(half[0][(1, 2)], 0.5 * src[0][(1, 2)]);
+    let mut half = Critic::new(4, 2, &[5], &mut rng).unwrap();
+    let before = half.clone();
+    polyak(&mut half, &src, 0.5);
+    let (h, b, s) = (half.tensors()[0], before.tensors()[0], src.tensors()[0]);
+    assert_eq!(h[(1, 2)], 0.5 * s[(1, 2)] + 0.5 * b[(1, 2)]);
 }
 
 #[test]
