@@ -107,21 +107,10 @@ impl Scratch32 {
         // The stored matrix or its transpose, as the factor was given.
         let (fa, fb) = (as_given(sa.as_ref(), a_t), as_given(sb.as_ref(), b_t));
         matmul(out.as_mut(), Accum::Replace, fa, fb, 1.0f32, Par::Seq);
-        for j in 0..dst.ncols() {
-            let src = out.col_as_slice(j);
-            match dst.as_mut().col_mut(j).try_as_col_major_mut() {
-                Some(d) => {
-                    for (d, s) in d.as_slice_mut().iter_mut().zip(src) {
-                        *d = f64::from(*s);
-                    }
-                }
-                None => {
-                    for (d, s) in dst.as_mut().col_mut(j).iter_mut().zip(src) {
-                        *d = f64::from(*s);
-                    }
-                }
-            }
-        }
+        pulp::Arch::new().dispatch(Widen {
+            dst: dst.as_mut(),
+            src: out.as_ref(),
+        });
         self.put(sa, ha);
         self.put(sb, hb);
         self.put(out, Held::Role(Role::Out));
@@ -216,22 +205,74 @@ fn as_given(m: MatRef<'_, f32>, transposed: bool) -> MatRef<'_, f32> {
     }
 }
 
-/// `dst = src` rounded to `f32`, column by column.
-fn narrow(mut dst: MatMut<'_, f32>, src: MatRef<'_, f64>) {
-    for j in 0..src.ncols() {
-        let d = dst.as_mut().col_mut(j);
-        match src.col(j).try_as_col_major() {
-            Some(s) => {
-                let d = d
-                    .try_as_col_major_mut()
-                    .expect("scratch columns are contiguous");
-                for (d, s) in d.as_slice_mut().iter_mut().zip(s.as_slice()) {
-                    *d = *s as f32;
+/// `dst = src` rounded to `f32`, column by column, at the CPU's vector width (pulp's run-time
+/// dispatch; the conversion is IEEE's, so the bits are the plain loop's).
+fn narrow(dst: MatMut<'_, f32>, src: MatRef<'_, f64>) {
+    pulp::Arch::new().dispatch(Narrow { dst, src });
+}
+
+/// [`narrow`]'s loop as a [`pulp::WithSimd`] operation.
+struct Narrow<'a> {
+    dst: MatMut<'a, f32>,
+    src: MatRef<'a, f64>,
+}
+
+impl pulp::WithSimd for Narrow<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self { mut dst, src } = self;
+        for j in 0..src.ncols() {
+            let d = dst.as_mut().col_mut(j);
+            match src.col(j).try_as_col_major() {
+                Some(s) => {
+                    let d = d
+                        .try_as_col_major_mut()
+                        .expect("scratch columns are contiguous");
+                    for (d, s) in d.as_slice_mut().iter_mut().zip(s.as_slice()) {
+                        *d = *s as f32;
+                    }
+                }
+                None => {
+                    for (d, s) in d.iter_mut().zip(src.col(j).iter()) {
+                        *d = *s as f32;
+                    }
                 }
             }
-            None => {
-                for (d, s) in d.iter_mut().zip(src.col(j).iter()) {
-                    *d = *s as f32;
+        }
+    }
+}
+
+/// `dst = src` widened to `f64`, column by column (`src` is contiguous scratch), as a
+/// [`pulp::WithSimd`] operation: exact, at the CPU's vector width.
+struct Widen<'a> {
+    dst: MatMut<'a, f64>,
+    src: MatRef<'a, f32>,
+}
+
+impl pulp::WithSimd for Widen<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self { mut dst, src } = self;
+        for j in 0..dst.ncols() {
+            let s = src
+                .col(j)
+                .try_as_col_major()
+                .expect("scratch columns are contiguous")
+                .as_slice();
+            match dst.as_mut().col_mut(j).try_as_col_major_mut() {
+                Some(d) => {
+                    for (d, s) in d.as_slice_mut().iter_mut().zip(s) {
+                        *d = f64::from(*s);
+                    }
+                }
+                None => {
+                    for (d, s) in dst.as_mut().col_mut(j).iter_mut().zip(s) {
+                        *d = f64::from(*s);
+                    }
                 }
             }
         }
