@@ -2,7 +2,7 @@
 //! clipped double-Q TD targets, every critic's TD loss and gradient, Adam, Polyak.
 
 use amcbf_envs::Features;
-use amcbf_nets::{polyak, with_all_lent, Adam, Critic, Lend};
+use amcbf_nets::{gradients, polyak, with_all_lent, Adam, Critic, Lend};
 use amcbf_tape::{Mat, Tape, Var};
 
 use crate::batch::Minibatch;
@@ -59,9 +59,7 @@ impl Critics {
             let mut finite = true;
             for (critic, q) in critics.iter().zip(qs) {
                 let loss = td_loss(tape, q, yv);
-                let mut all = tape.backward(loss);
-                let g = critic.take_grads(&mut all);
-                tape.recycle(all);
+                let [g] = gradients(tape, loss, [&critic.vars]);
                 finite &= tape.scalar(loss).is_finite() && all_finite(&g);
                 grads.push(g);
             }

@@ -41,14 +41,21 @@ pub struct World<'a> {
 }
 
 impl<'a> World<'a> {
-    /// The world of `env` and `filter`, with the discount and reward scale of `training`.
-    pub fn new(env: &'a Env, filter: &'a SafetyFilter, training: &Training) -> Self {
+    /// The world `method`'s learner models: `env` and `filter`, the discount and reward scale of
+    /// `training`, and the filter in the model when the method puts it there
+    /// ([`crate::Method::filter_in_learner`]).
+    pub fn new(
+        env: &'a Env,
+        filter: &'a SafetyFilter,
+        training: &Training,
+        method: crate::Method,
+    ) -> Self {
         Self {
             env,
             filter,
             gamma: training.gamma,
             reward_scale: training.reward_scale,
-            filtered: true,
+            filtered: method.filter_in_learner(),
         }
     }
 

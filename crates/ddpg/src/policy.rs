@@ -2,7 +2,7 @@
 //! policy step of an update: `J_H` through the filter, its gradients, Adam, Polyak.
 
 use amcbf_envs::Kappa;
-use amcbf_nets::{polyak, with_lent, ActionLimits, Actor, Adam, Critic, Lend};
+use amcbf_nets::{gradients, polyak, with_lent, ActionLimits, Actor, Adam, Critic, Lend};
 use amcbf_tape::{Mat, Tape};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -96,10 +96,7 @@ impl Policy {
                     };
                     let _phase = clock.phase(Phase::ObjectiveBackward);
                     let neg = tape.neg(j);
-                    let mut grads = tape.backward(neg);
-                    let (actor, kappa) =
-                        (actor.take_grads(&mut grads), kappa.take_grads(&mut grads));
-                    tape.recycle(grads);
+                    let [actor, kappa] = gradients(tape, neg, [&actor.vars, &kappa.vars]);
                     let finite =
                         tape.scalar(j).is_finite() && all_finite(&actor) && all_finite(&kappa);
                     PolicyGrads {

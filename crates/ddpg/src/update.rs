@@ -18,10 +18,7 @@ impl Trainer {
     /// counted in [`Trainer::skipped_updates`]).
     pub fn update(&mut self) {
         let t = &self.cfg.scenario.training;
-        let world = World {
-            filtered: self.cfg.method.filter_in_learner(),
-            ..World::new(&self.env, &self.filter, t)
-        };
+        let world = World::new(&self.env, &self.filter, t, self.cfg.method);
         let (clock, tapes) = (&self.clock, &mut self.tapes);
         // Sample a minibatch; y = r + gamma (1 - done) min_i Q'_i(s', filter(mu'(s') + eps, kappa')).
         let (batch, y) = {

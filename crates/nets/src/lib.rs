@@ -48,5 +48,5 @@ pub use error::NetsError;
 pub use kappa::{Kappa, NetworkSpec};
 pub use mlp::{Activation, Mlp};
 pub use optim::Adam;
-pub use params::{polyak, with_all_lent, with_lent, Bound, Lend, Params};
+pub use params::{gradients, polyak, with_all_lent, with_lent, Bound, Lend, Params};
 pub use tensor::Tensor;

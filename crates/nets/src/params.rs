@@ -118,6 +118,25 @@ pub fn with_all_lent<M: Params, R>(
     out
 }
 
+/// The gradient of `loss` with respect to each variable of each group in `of` (e.g. the
+/// parameters of several models bound on `tape`): one backward pass, the gradients moved out of
+/// it (zeros where `loss` does not depend on a variable), and the pass's other matrices kept by
+/// the tape for its next one.
+pub fn gradients<const N: usize>(
+    tape: &mut Tape,
+    loss: Var,
+    of: [&[Var]; N],
+) -> [Vec<Mat<f64>>; N] {
+    let mut all = tape.backward(loss);
+    let out = of.map(|vars| {
+        vars.iter()
+            .map(|v| all.take(*v).unwrap_or_else(|| all.wrt(*v)))
+            .collect()
+    });
+    tape.recycle(all);
+    out
+}
+
 /// A model and its variables on one tape: what a recorded computation needs to use the model,
 /// and to read its gradients back.
 pub struct Bound<'a, M: ?Sized> {
