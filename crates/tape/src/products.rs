@@ -107,10 +107,7 @@ impl Scratch32 {
         // The stored matrix or its transpose, as the factor was given.
         let (fa, fb) = (as_given(sa.as_ref(), a_t), as_given(sb.as_ref(), b_t));
         matmul(out.as_mut(), Accum::Replace, fa, fb, 1.0f32, Par::Seq);
-        pulp::Arch::new().dispatch(Widen {
-            dst: dst.as_mut(),
-            src: out.as_ref(),
-        });
+        convert(dst.as_mut(), out.as_ref(), f64::from);
         self.put(sa, ha);
         self.put(sb, hb);
         self.put(out, Held::Role(Role::Out));
@@ -205,74 +202,43 @@ fn as_given(m: MatRef<'_, f32>, transposed: bool) -> MatRef<'_, f32> {
     }
 }
 
-/// `dst = src` rounded to `f32`, column by column, at the CPU's vector width (pulp's run-time
-/// dispatch; the conversion is IEEE's, so the bits are the plain loop's).
+/// `dst = src` rounded to `f32` (see [`convert`]).
 fn narrow(dst: MatMut<'_, f32>, src: MatRef<'_, f64>) {
-    pulp::Arch::new().dispatch(Narrow { dst, src });
+    convert(dst, src, |x| x as f32);
 }
 
-/// [`narrow`]'s loop as a [`pulp::WithSimd`] operation.
-struct Narrow<'a> {
-    dst: MatMut<'a, f32>,
-    src: MatRef<'a, f64>,
+/// `dst = f(src)` entry by entry, column by column, at the CPU's vector width (pulp's run-time
+/// dispatch; the conversions between `f64` and `f32` are IEEE's, so the bits are the plain
+/// loop's). Columns that are contiguous on both sides run as slices.
+fn convert<A: Copy, B>(dst: MatMut<'_, B>, src: MatRef<'_, A>, f: impl Fn(A) -> B) {
+    pulp::Arch::new().dispatch(Convert { dst, src, f });
 }
 
-impl pulp::WithSimd for Narrow<'_> {
+/// [`convert`]'s loop as a [`pulp::WithSimd`] operation.
+struct Convert<'a, A, B, F> {
+    dst: MatMut<'a, B>,
+    src: MatRef<'a, A>,
+    f: F,
+}
+
+impl<A: Copy, B, F: Fn(A) -> B> pulp::WithSimd for Convert<'_, A, B, F> {
     type Output = ();
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
-        let Self { mut dst, src } = self;
+        let Self { mut dst, src, f } = self;
+        let slices = dst.row_stride() == 1 && src.row_stride() == 1;
         for j in 0..src.ncols() {
-            let d = dst.as_mut().col_mut(j);
-            match src.col(j).try_as_col_major() {
-                Some(s) => {
-                    let d = d
-                        .try_as_col_major_mut()
-                        .expect("scratch columns are contiguous");
-                    for (d, s) in d.as_slice_mut().iter_mut().zip(s.as_slice()) {
-                        *d = *s as f32;
-                    }
+            let (d, s) = (dst.as_mut().col_mut(j), src.col(j));
+            if slices {
+                let d = d.try_as_col_major_mut().expect("unit row stride");
+                let s = s.try_as_col_major().expect("unit row stride");
+                for (d, s) in d.as_slice_mut().iter_mut().zip(s.as_slice()) {
+                    *d = f(*s);
                 }
-                None => {
-                    for (d, s) in d.iter_mut().zip(src.col(j).iter()) {
-                        *d = *s as f32;
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// `dst = src` widened to `f64`, column by column (`src` is contiguous scratch), as a
-/// [`pulp::WithSimd`] operation: exact, at the CPU's vector width.
-struct Widen<'a> {
-    dst: MatMut<'a, f64>,
-    src: MatRef<'a, f32>,
-}
-
-impl pulp::WithSimd for Widen<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
-        let Self { mut dst, src } = self;
-        for j in 0..dst.ncols() {
-            let s = src
-                .col(j)
-                .try_as_col_major()
-                .expect("scratch columns are contiguous")
-                .as_slice();
-            match dst.as_mut().col_mut(j).try_as_col_major_mut() {
-                Some(d) => {
-                    for (d, s) in d.as_slice_mut().iter_mut().zip(s) {
-                        *d = f64::from(*s);
-                    }
-                }
-                None => {
-                    for (d, s) in dst.as_mut().col_mut(j).iter_mut().zip(s) {
-                        *d = f64::from(*s);
-                    }
+            } else {
+                for (d, s) in d.iter_mut().zip(s.iter()) {
+                    *d = f(*s);
                 }
             }
         }
