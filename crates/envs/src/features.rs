@@ -78,6 +78,24 @@ pub struct Features {
     pub arena: [[f64; 2]; 2],
 }
 
+/// The two Jacobian rows, from `row` (of `n` columns), of a point's offset `(ox, oy) = R^T (q - p)`
+/// in the car's frame, scaled by `inv`: `d/dp = -R^T`, `d/dtheta = (oy, -ox)`.
+fn offset_rows(
+    jac: &mut [f64],
+    n: usize,
+    row: usize,
+    (c, s, inv): (f64, f64, f64),
+    (ox, oy): (f64, f64),
+) {
+    let mut set = |r: usize, col: usize, v: f64| jac[(row + r) * n + col] = v;
+    set(0, 0, -c * inv);
+    set(0, 1, -s * inv);
+    set(0, 2, oy * inv);
+    set(1, 0, s * inv);
+    set(1, 1, -c * inv);
+    set(1, 2, -ox * inv);
+}
+
 /// One obstacle's three rows of the body-frame observation at `x` (`(cos, sin)` of the heading and
 /// the inverse length scale given): its centre in the car's frame and its barrier distance
 /// `rho - radius`, scaled, into `out`; with `jac`, their rows of the Jacobian (`3 x n`, zero on
@@ -99,15 +117,9 @@ fn obstacle_rows(
     if let Some(jac) = jac {
         let n = jac.len() / 3;
         let (nx, ny) = (ex / rho, ey / rho);
-        let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
-        set(0, 0, -c * inv);
-        set(0, 1, -s * inv);
-        set(0, 2, oy * inv);
-        set(1, 0, s * inv);
-        set(1, 1, -c * inv);
-        set(1, 2, -ox * inv);
-        set(2, 0, nx * inv);
-        set(2, 1, ny * inv);
+        offset_rows(jac, n, 0, (c, s, inv), (ox, oy));
+        jac[2 * n] = nx * inv;
+        jac[2 * n + 1] = ny * inv;
     }
 }
 
@@ -227,14 +239,8 @@ impl Features {
             heading: (hs, hc),
             velocity: (vx, vy),
         } = *frame;
+        offset_rows(jac, n, 0, (c, s, inv), (gx, gy));
         let mut set = |row: usize, col: usize, v: f64| jac[row * n + col] = v;
-        // Goal offset.
-        set(0, 0, -c * inv);
-        set(0, 1, -s * inv);
-        set(0, 2, gy * inv);
-        set(1, 0, s * inv);
-        set(1, 1, -c * inv);
-        set(1, 2, -gx * inv);
         // Relative heading.
         set(2, 2, hs);
         set(3, 2, -hc);
