@@ -595,56 +595,39 @@ pub(crate) struct Args {
 
 /// The `reproduce` command.
 pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
-    let Args {
-        quick,
-        seeds,
-        only,
-        with,
-        jobs,
-        out,
-        set,
-        study,
-        rows,
-        plan,
-        shard,
-        fresh,
-        tuning,
-    } = args;
-    let (mut set, mut out) = (set, out);
-    if tuning {
+    let (mut set, mut out) = (args.set, args.out);
+    if args.tuning {
         set.push(crate::TUNING_SPLIT.to_string());
         if out == Path::new("results") {
             out = PathBuf::from("results/tuning");
         }
     }
-    if study == StudyKind::Ablations {
-        let seeds = seeds.unwrap_or(ABLATION_SEEDS);
-        let jobs = crate::jobs_or_cores(jobs);
+    if args.study == StudyKind::Ablations {
+        let seeds = args.seeds.unwrap_or(ABLATION_SEEDS);
         anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
         crate::commands::ablations::run(
             seeds,
-            jobs,
+            crate::jobs_or_cores(args.jobs),
             &out,
             &set,
-            only.as_deref(),
-            rows.as_deref(),
-            quick,
+            args.only.as_deref(),
+            args.rows.as_deref(),
+            args.quick,
         )?;
         return Ok(true);
     }
     // The default study: each experiment at its scenario's `evaluation.seeds`.
-    let seeds = seeds.or(quick.then_some(QUICK_SEEDS));
     run(&Options {
-        quick,
-        seeds,
-        only,
-        with,
-        jobs,
+        quick: args.quick,
+        seeds: args.seeds.or(args.quick.then_some(QUICK_SEEDS)),
+        only: args.only,
+        with: args.with,
+        jobs: args.jobs,
         out,
         overrides: set,
-        plan,
-        shard,
-        fresh,
+        plan: args.plan,
+        shard: args.shard,
+        fresh: args.fresh,
     })?;
     Ok(true)
 }

@@ -208,16 +208,13 @@ pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
     let (record, outcome) = train(&scenario, &set, method, seed, &out, fresh)?;
     let r = record.result();
     println!("{}", serde_json::to_string_pretty(&r.eval)?);
+    use crate::study::runs::Outcome;
     let how = match outcome {
-        crate::study::runs::Outcome::Reused => "reused the complete run folder".to_string(),
-        crate::study::runs::Outcome::Resumed { from_episode } => {
-            format!("resumed from episode {from_episode}")
-        }
-        crate::study::runs::Outcome::Trained { why: Some(why) } => {
-            format!("trained again, because {why}")
-        }
-        crate::study::runs::Outcome::Trained { why: None } => "trained".to_string(),
-        crate::study::runs::Outcome::Copied { from } => format!("copied from {}", from.name()),
+        Outcome::Reused => "reused the complete run folder".to_string(),
+        Outcome::Resumed { from_episode } => format!("resumed from episode {from_episode}"),
+        Outcome::Trained { why: Some(why) } => format!("trained again, because {why}"),
+        Outcome::Trained { why: None } => "trained".to_string(),
+        Outcome::Copied { from } => format!("copied from {}", from.name()),
     };
     println!(
         "{how}; wall time {:.1} s, {} updates ({} skipped)",
