@@ -1,4 +1,4 @@
-use crate::system::unit_control_jacobians;
+use crate::system::{add_input, unit_control_jacobians};
 use crate::ControlAffine;
 
 /// The planar rotation about z, `R(theta)`, as a row-major 3x3 matrix (last row and column identity).
@@ -48,6 +48,27 @@ fn dubins_fields<S: ControlAffine>(
     unit_control_jacobians(n, m, |u, jac| jacobian(&dr, u, jac), jf, jg);
 }
 
+/// The Dubins cars' [`ControlAffine::field_with_jacobians`] from one `sincos`: `g` as
+/// [`dubins_fields`] writes it, the field as the default `field` sums it, and `jacobian` the
+/// car's `J_F(x, u)` from `dR/dtheta`.
+fn dubins_field<S: ControlAffine>(
+    car: &S,
+    first: usize,
+    jacobian: JacobianWith,
+    (x, u): (&[f64], &[f64]),
+    [field, jac, g]: [&mut [f64]; 3],
+) {
+    let (n, m) = (car.state_dim(), car.control_dim());
+    let (r, dr) = rotation_and_derivative(x[2]);
+    car.drift(x, field);
+    g[..n * m].fill(0.0);
+    for i in 0..3 {
+        g[(first + i) * m..(first + i) * m + 3].copy_from_slice(&r[i]);
+    }
+    add_input(n, m, g, u, field);
+    jacobian(&dr, u, jac);
+}
+
 /// First-order Dubins car (paper eq. 10): `x = (p_x, p_y, theta)`, `u = (v_x, v_y, omega)` in the
 /// car's frame; `f = 0`, `g = R(theta)`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -81,6 +102,16 @@ impl ControlAffine for DubinsFirstOrder {
         jg: &mut [f64],
     ) {
         dubins_fields(self, 0, Self::jacobian_with, x, [f, g, jf, jg]);
+    }
+    fn field_with_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        field: &mut [f64],
+        jac: &mut [f64],
+        g: &mut [f64],
+    ) {
+        dubins_field(self, 0, Self::jacobian_with, (x, u), [field, jac, g]);
     }
 }
 
@@ -128,6 +159,16 @@ impl ControlAffine for DubinsSecondOrder {
         jg: &mut [f64],
     ) {
         dubins_fields(self, 3, Self::jacobian_with, x, [f, g, jf, jg]);
+    }
+    fn field_with_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        field: &mut [f64],
+        jac: &mut [f64],
+        g: &mut [f64],
+    ) {
+        dubins_field(self, 3, Self::jacobian_with, (x, u), [field, jac, g]);
     }
 }
 

@@ -35,24 +35,21 @@ fn matmul(a: &[f64], b: &[f64], r: usize, k: usize, c: usize, out: &mut [f64]) {
     }
 }
 
-/// One RK4 stage's sensitivities: given the stage point `x_s = x + w * k_prev`, returns
-/// `dk/dx = A (I + w dk_prev/dx)` and `dk/du = A w dk_prev/du + B`.
-#[allow(clippy::too_many_arguments)]
-fn stage_sensitivity<S: ControlAffine + ?Sized>(
+/// One RK4 stage: its slope `k = F(x_s, u)` at the stage point `x_s = x + w * k_prev` and its
+/// sensitivities `dk/dx = A (I + w dk_prev/dx)` and `dk/du = A w dk_prev/du + B`, with
+/// `A = J_F(x_s, u)` and `B = g(x_s)` evaluated together with `k`.
+fn stage<S: ControlAffine + ?Sized>(
     system: &S,
-    x_s: &[f64],
-    u: &[f64],
+    (x_s, u): (&[f64], &[f64]),
     w: f64,
-    dk_prev_dx: Option<(&[f64], &[f64])>,
-    dk_dx: &mut [f64],
-    dk_du: &mut [f64],
+    dk_prev: Option<(&[f64], &[f64])>,
+    [k, dk_dx, dk_du]: [&mut [f64]; 3],
 ) {
     let (n, m) = (system.state_dim(), system.control_dim());
     let mut a = [0.0; NN];
     let mut b = [0.0; NM];
-    system.field_jacobian_x(x_s, u, &mut a[..n * n]);
-    system.input_matrix(x_s, &mut b[..n * m]);
-    match dk_prev_dx {
+    system.field_with_jacobians(x_s, u, k, &mut a[..n * n], &mut b[..n * m]);
+    match dk_prev {
         None => {
             dk_dx[..n * n].copy_from_slice(&a[..n * n]);
             dk_du[..n * m].copy_from_slice(&b[..n * m]);
@@ -148,24 +145,20 @@ impl Stepper {
                 let mut dk_dx = [[0.0; NN]; 4];
                 let mut dk_du = [[0.0; NM]; 4];
                 let mut xs = [0.0; MAX_STATE_DIM];
-                xs[..n].copy_from_slice(&x[..n]);
-                system.field(x, u, &mut k[0][..n]);
-                stage_sensitivity(system, x, u, 0.0, None, &mut dk_dx[0], &mut dk_du[0]);
+                let first = [&mut k[0][..n], &mut dk_dx[0][..], &mut dk_du[0][..]];
+                stage(system, (x, u), 0.0, None, first);
                 for (s, w) in [(1, 0.5 * h), (2, 0.5 * h), (3, h)] {
                     for i in 0..n {
                         xs[i] = x[i] + w * k[s - 1][i];
                     }
-                    system.field(&xs[..n], u, &mut k[s][..n]);
                     let (px, nx) = dk_dx.split_at_mut(s);
                     let (pu, nu) = dk_du.split_at_mut(s);
-                    stage_sensitivity(
+                    stage(
                         system,
-                        &xs[..n],
-                        u,
+                        (&xs[..n], u),
                         w,
                         Some((&px[s - 1][..n * n], &pu[s - 1][..n * m])),
-                        &mut nx[0][..n * n],
-                        &mut nu[0][..n * m],
+                        [&mut k[s][..n], &mut nx[0][..n * n], &mut nu[0][..n * m]],
                     );
                 }
                 let c = [h / 6.0, h / 3.0, h / 3.0, h / 6.0];

@@ -45,9 +45,32 @@ pub trait ControlAffine: Send + Sync {
         let mut g = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
         self.drift(x, out);
         self.input_matrix(x, &mut g[..n * m]);
-        for i in 0..n {
-            out[i] += (0..m).map(|j| g[i * m + j] * u[j]).sum::<f64>();
-        }
+        add_input(n, m, &g, u, out);
+    }
+
+    /// What one stage of a differentiated integration step needs at once: the field
+    /// `F(x, u)` (length `n`, as [`ControlAffine::field`]), its Jacobian `J_F(x, u)` (row-major,
+    /// `n * n`, as [`ControlAffine::field_jacobian_x`]) and the input matrix `g(x)` (row-major,
+    /// `n * m`). The default evaluates the three; a system may share their work (the Dubins
+    /// cars evaluate one `sincos`), with the same values.
+    fn field_with_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        field: &mut [f64],
+        jac: &mut [f64],
+        g: &mut [f64],
+    ) {
+        self.field(x, u, field);
+        self.field_jacobian_x(x, u, jac);
+        self.input_matrix(x, g);
+    }
+}
+
+/// `out += g u` for the row-major input matrix `g` (`n x m`): the control's part of the field.
+pub(crate) fn add_input(n: usize, m: usize, g: &[f64], u: &[f64], out: &mut [f64]) {
+    for i in 0..n {
+        out[i] += (0..m).map(|j| g[i * m + j] * u[j]).sum::<f64>();
     }
 }
 

@@ -97,6 +97,18 @@ fn fields_bits(sys: &dyn ControlAffine, x: &[f64]) -> Vec<u64> {
         .collect()
 }
 
+/// `field_with_jacobians` of `sys` at `(x, u)`, as bit patterns.
+fn field_bits(sys: &dyn ControlAffine, x: &[f64], u: &[f64]) -> Vec<u64> {
+    let (n, m) = (sys.state_dim(), sys.control_dim());
+    let (mut f, mut jac, mut g) = (
+        vec![f64::NAN; n],
+        vec![f64::NAN; n * n],
+        vec![f64::NAN; n * m],
+    );
+    sys.field_with_jacobians(x, u, &mut f, &mut jac, &mut g);
+    [f, jac, g].concat().iter().map(|v| v.to_bits()).collect()
+}
+
 fn vec_in(n: usize, lim: f64) -> impl Strategy<Value = Vec<f64>> {
     prop::collection::vec(-lim..lim, n)
 }
@@ -111,6 +123,18 @@ proptest! {
         prop_assert_eq!(
             fields_bits(&DubinsSecondOrder, &x),
             fields_bits(&Plain(DubinsSecondOrder), &x)
+        );
+    }
+
+    #[test]
+    fn the_cars_stage_fields_are_the_defaults_bit_for_bit(x in vec_in(6, 4.0), u in vec_in(3, 2.0)) {
+        prop_assert_eq!(
+            field_bits(&DubinsFirstOrder, &x[..3], &u),
+            field_bits(&Plain(DubinsFirstOrder), &x[..3], &u)
+        );
+        prop_assert_eq!(
+            field_bits(&DubinsSecondOrder, &x, &u),
+            field_bits(&Plain(DubinsSecondOrder), &x, &u)
         );
     }
 

@@ -59,4 +59,17 @@ impl ControlAffine for Car {
             SystemKind::SecondOrder => DubinsSecondOrder.fields_with_jacobians(x, f, g, jf, jg),
         }
     }
+    fn field_with_jacobians(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        field: &mut [f64],
+        jac: &mut [f64],
+        g: &mut [f64],
+    ) {
+        match self.0 {
+            SystemKind::FirstOrder => DubinsFirstOrder.field_with_jacobians(x, u, field, jac, g),
+            SystemKind::SecondOrder => DubinsSecondOrder.field_with_jacobians(x, u, field, jac, g),
+        }
+    }
 }
