@@ -101,12 +101,18 @@ impl Trainer {
             critics.push(Critic::new(obs_dim, controls, &t.hidden, &mut rng)?);
         }
         let adam = |lr| Adam::new(lr).with_clip_norm(t.grad_clip);
+        // The networks' moments in f32 where their products are (the class-K functions' stay
+        // f64, as their values are).
+        let network_adam = |lr| match t.products.on_tape() {
+            amcbf_tape::Products::F32 => adam(lr).with_f32_state(),
+            amcbf_tape::Products::F64 => adam(lr),
+        };
         Ok(Self {
             filter: SafetyFilter::new(s),
             noise: Exploration::new(t.noise.clone(), half_range, s.system.dt),
             replay: ReplayBuffer::new(t.buffer_capacity),
-            policy: Policy::new(actor, kappa, adam(t.actor_lr), adam(t.class_k_lr)),
-            critics: Critics::new(critics, &adam(t.critic_lr)),
+            policy: Policy::new(actor, kappa, network_adam(t.actor_lr), adam(t.class_k_lr)),
+            critics: Critics::new(critics, &network_adam(t.critic_lr)),
             env,
             rng,
             episode: 0,

@@ -1,6 +1,6 @@
 use amcbf_tape::perf::{padded_copy, padded_zeros};
 use amcbf_tape::{Tape, Var};
-use faer::Mat;
+use faer::{Mat, MatRef};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -161,42 +161,32 @@ impl Mlp {
         &mut self.params
     }
 
-    /// The forward pass on bound parameters `vars` and input `x` (`in x batch`).
+    /// The forward pass on bound parameters `vars` and input `x` (`in x batch`): one node for
+    /// the network in `f32` on a wide batch with `f32` products, else one fused node a layer
+    /// ([`Tape::mlp`]).
     pub fn forward(&self, tape: &mut Tape, vars: &[Var], x: Var) -> Var {
-        // One fused node a layer (bit-identical to matmul, add_col and the activation apart).
-        self.layers(x, |k, h, act| {
-            tape.affine(vars[2 * k], h, vars[2 * k + 1], act)
-        })
+        tape.mlp(vars, x, self.activation.on_tape())
     }
 
     /// The forward pass with the parameters as constants read where they are, unbound
-    /// ([`Tape::affine_frozen`]): the values of [`Mlp::forward`] on frozen variables, and on an
+    /// ([`Tape::mlp_frozen`]): the values of [`Mlp::forward`] on frozen variables, and on an
     /// inference tape (or an input without a gradient) without copying a parameter.
     pub fn forward_frozen(&self, tape: &mut Tape, x: Var) -> Var {
-        self.layers(x, |k, h, act| {
-            let (w, b) = (&self.params[2 * k], &self.params[2 * k + 1]);
-            tape.affine_frozen(w.as_ref(), h, b.as_ref(), act)
-        })
-    }
-
-    /// `layer(k, h, act)` for every layer `k` in turn from `h = x`, with the hidden activation
-    /// on all layers but the last (linear).
-    fn layers(
-        &self,
-        x: Var,
-        mut layer: impl FnMut(usize, Var, amcbf_tape::Activation) -> Var,
-    ) -> Var {
-        let layers = self.sizes.len() - 1;
-        (0..layers).fold(x, |h, k| {
-            let act = if k + 1 < layers {
-                self.activation.on_tape()
-            } else {
-                amcbf_tape::Activation::Identity
-            };
-            layer(k, h, act)
-        })
+        let act = self.activation.on_tape();
+        let n = self.params.len();
+        if n <= FROZEN_REFS {
+            // On the stack: acting and evaluation call this for every step.
+            let refs: [MatRef<'_, f64>; FROZEN_REFS] =
+                std::array::from_fn(|k| self.params[k.min(n - 1)].as_ref());
+            return tape.mlp_frozen(&refs[..n], x, act);
+        }
+        let refs: Vec<MatRef<'_, f64>> = self.params.iter().map(|p| p.as_ref()).collect();
+        tape.mlp_frozen(&refs, x, act)
     }
 }
+
+/// The most parameters [`Mlp::forward_frozen`] lends from the stack (four layers).
+const FROZEN_REFS: usize = 8;
 
 impl Params for Mlp {
     fn tensors(&self) -> Vec<&Mat<f64>> {

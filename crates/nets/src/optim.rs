@@ -16,6 +16,9 @@ pub struct Adam {
     pub eps: f64,
     /// Largest global gradient norm; larger gradients are scaled down to it.
     pub clip_norm: Option<f64>,
+    /// Whether the moments and the step are computed in `f32` ([`Adam::with_f32_state`]).
+    #[serde(default)]
+    pub f32_state: bool,
     t: u64,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
@@ -30,6 +33,7 @@ impl Adam {
             beta2: 0.999,
             eps: 1e-8,
             clip_norm: None,
+            f32_state: false,
             t: 0,
             m: Vec::new(),
             v: Vec::new(),
@@ -39,6 +43,16 @@ impl Adam {
     /// With global-norm gradient clipping.
     pub fn with_clip_norm(mut self, clip: f64) -> Self {
         self.clip_norm = Some(clip);
+        self
+    }
+
+    /// With the moments and the step in `f32`, for networks whose values and gradients are
+    /// `f32`: each moment is kept as an `f32` value (stored widened, so a checkpoint holds it
+    /// exactly), and the update `lr m_hat / (sqrt(v_hat) + eps)` is computed in `f32` and
+    /// subtracted from the `f64` parameter. Twice the vector lanes for the square root and the
+    /// divisions, which are most of a step's time.
+    pub fn with_f32_state(mut self) -> Self {
+        self.f32_state = true;
         self
     }
 
@@ -146,6 +160,7 @@ impl Adam {
             params,
             grads,
             moments: (&mut self.m, &mut self.v),
+            f32_state: self.f32_state,
             scale,
             decays: (b1, b2),
             corrections: (c1, c2),
@@ -161,6 +176,7 @@ struct AdamLoops<'a, 'p> {
     params: &'a mut [&'p mut Mat<f64>],
     grads: &'a [Mat<f64>],
     moments: (&'a mut Vec<Tensor>, &'a mut Vec<Tensor>),
+    f32_state: bool,
     scale: f64,
     decays: (f64, f64),
     corrections: (f64, f64),
@@ -177,12 +193,20 @@ impl pulp::WithSimd for AdamLoops<'_, '_> {
             params,
             grads,
             moments: (m, v),
+            f32_state,
             scale,
             decays: (b1, b2),
             corrections: (c1, c2),
             lr,
             eps,
         } = self;
+        let step32 = Step32 {
+            scale: scale as f32,
+            decays: (b1 as f32, b2 as f32),
+            corrections: (c1 as f32, c2 as f32),
+            lr: lr as f32,
+            eps: eps as f32,
+        };
         for (k, (p, g)) in params.iter_mut().zip(grads).enumerate() {
             assert!(
                 p.nrows() == g.nrows() && p.ncols() == g.ncols(),
@@ -200,6 +224,10 @@ impl pulp::WithSimd for AdamLoops<'_, '_> {
                 // Once a bias correction has reached exactly 1 (after about 350 steps for
                 // beta1 = 0.9, 36,000 for beta2 = 0.999), dividing by it is the identity: the
                 // loops without it give the same bits for a fraction of the divisions.
+                if f32_state {
+                    step32.column(pc, gc, mc, vc);
+                    continue;
+                }
                 let decays = (scale, b1, b2);
                 match (c1 == 1.0, c2 == 1.0) {
                     (true, true) => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
@@ -219,6 +247,64 @@ impl pulp::WithSimd for AdamLoops<'_, '_> {
 
 /// Adam's moment updates on one column (`g` scaled by `scale`, decays `b1`, `b2`), then
 /// `p -= step(m, v)`.
+/// Adam's constants in `f32`, for [`Adam::with_f32_state`].
+#[derive(Clone, Copy)]
+struct Step32 {
+    scale: f32,
+    decays: (f32, f32),
+    corrections: (f32, f32),
+    lr: f32,
+    eps: f32,
+}
+
+impl Step32 {
+    /// One column's step in `f32`, as [`adam_column`] does it in `f64` (the divisions by a
+    /// bias correction that has reached exactly 1 left out, as there).
+    #[inline(always)]
+    fn column(self, p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64]) {
+        let Self {
+            corrections: (c1, c2),
+            lr,
+            eps,
+            ..
+        } = self;
+        match (c1 == 1.0, c2 == 1.0) {
+            (true, true) => {
+                adam_column32(p, g, m, v, self, |m: f32, v: f32| lr * m / (v.sqrt() + eps))
+            }
+            (true, false) => adam_column32(p, g, m, v, self, |m: f32, v: f32| {
+                lr * m / ((v / c2).sqrt() + eps)
+            }),
+            _ => adam_column32(p, g, m, v, self, |m: f32, v: f32| {
+                lr * (m / c1) / ((v / c2).sqrt() + eps)
+            }),
+        }
+    }
+}
+
+#[inline(always)]
+fn adam_column32(
+    p: &mut [f64],
+    g: &[f64],
+    m: &mut [f64],
+    v: &mut [f64],
+    Step32 {
+        scale,
+        decays: (b1, b2),
+        ..
+    }: Step32,
+    step: impl Fn(f32, f32) -> f32,
+) {
+    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
+        let gi = scale * *g as f32;
+        let mi = b1 * *m as f32 + (1.0 - b1) * gi;
+        let vi = b2 * *v as f32 + (1.0 - b2) * gi * gi;
+        *m = f64::from(mi);
+        *v = f64::from(vi);
+        *p -= f64::from(step(mi, vi));
+    }
+}
+
 #[inline(always)]
 fn adam_column(
     p: &mut [f64],

@@ -359,6 +359,44 @@ fn adam_reaches_the_minimum_of_a_convex_quadratic() {
 }
 
 #[test]
+fn adam_with_f32_state_is_the_textbook_update_in_f32_bit_for_bit() {
+    // The same update with the moments and the step in f32: every moment an f32 value, and the
+    // parameter moved by exactly the f32 step, through both bias corrections reaching 1 in f32.
+    let (lr, b1, b2, eps): (f32, f32, f32, f32) = (0.01, 0.9, 0.999, 1e-8);
+    let mut rng = StdRng::seed_from_u64(5);
+    let mut x = vec![Mat::from_fn(7, 3, |_, _| rng.random_range(-1.0..1.0))];
+    let mut reference = x[0].clone();
+    let (mut m, mut v) = (Mat::<f32>::zeros(7, 3), Mat::<f32>::zeros(7, 3));
+    let mut adam = Adam::new(f64::from(lr)).with_f32_state();
+    for t in 1..=20_000 {
+        let g = Mat::from_fn(7, 3, |i, j| (t as f64 * 0.37 + (i * 3 + j) as f64).sin());
+        adam.step(&mut x, std::slice::from_ref(&g));
+        let c1 = (1.0 - 0.9f64.powi(t)) as f32;
+        let c2 = (1.0 - 0.999f64.powi(t)) as f32;
+        for j in 0..3 {
+            for i in 0..7 {
+                let gi = 1.0f32 * g[(i, j)] as f32;
+                m[(i, j)] = b1 * m[(i, j)] + (1.0 - b1) * gi;
+                v[(i, j)] = b2 * v[(i, j)] + (1.0 - b2) * gi * gi;
+                let step = lr * (m[(i, j)] / c1) / ((v[(i, j)] / c2).sqrt() + eps);
+                reference[(i, j)] -= f64::from(step);
+            }
+        }
+        if matches!(t, 1 | 200 | 20_000) {
+            assert_eq!(x[0], reference, "step {t}");
+            let (moments, _) = adam.moments();
+            let exact = moments[0].data.iter().all(|v| f64::from(*v as f32) == *v);
+            assert!(exact, "the first moments are f32 values at step {t}");
+        }
+    }
+    assert_eq!(
+        (1.0 - 0.999f64.powi(20_000)) as f32,
+        1.0,
+        "the second correction reached 1"
+    );
+}
+
+#[test]
 fn adam_is_the_textbook_update_bit_for_bit_through_its_bias_corrections() {
     // Written out as Kingma and Ba give it, every step dividing by both bias corrections; the
     // optimiser skips a division once its correction is exactly 1, which must not change a bit,

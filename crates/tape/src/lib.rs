@@ -10,7 +10,8 @@
 //! Values are [`faer::Mat`]; by convention in this workspace features are rows and batch samples
 //! are columns, so a linear layer is `W x + b` with `b` broadcast across columns.
 //!
-//! Operations: [`Tape::matmul`], the fused layer [`Tape::affine`] (`act(W x + b)` as one node), [`Tape::add`], [`Tape::sub`], [`Tape::mul`], the broadcasts
+//! Operations: [`Tape::matmul`], the fused layer [`Tape::affine`] (`act(W x + b)` as one node), the
+//! network [`Tape::mlp`] (in `f32` as one node with `f32` products on a wide batch), [`Tape::add`], [`Tape::sub`], [`Tape::mul`], the broadcasts
 //! [`Tape::add_col`], [`Tape::add_row`], [`Tape::mul_col`], [`Tape::mul_row`], the elementwise
 //! [`Tape::scale`], [`Tape::offset`], [`Tape::neg`], [`Tape::relu`], [`Tape::tanh`], [`Tape::softplus`],
 //! [`Tape::sigmoid`], [`Tape::abs`], [`Tape::exp`], [`Tape::square`], [`Tape::sin`], [`Tape::cos`], [`Tape::sqrt`], [`Tape::recip`], [`Tape::ln`], [`Tape::clamp`],

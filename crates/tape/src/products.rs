@@ -1,17 +1,20 @@
 //! The precision of a tape's matrix products.
 //!
-//! Values, gradients and everything elementwise stay `f64`. With [`Products::F32`] each large
-//! product (forward and both backward products, at least [`F32_MIN_MACS`] multiply-adds) rounds
-//! its two factors to `f32`, multiplies them with faer's `f32` kernels, which hold twice as many
-//! lanes per vector, and widens the result back: a mixed-precision setting for the networks'
-//! wide layers, where the products are most of an update. Smaller products stay `f64`: rounding
-//! their factors costs more than the narrower kernel saves.
+//! The tape's values and gradients are `f64`. With [`Products::F32`] a network recorded with
+//! [`crate::Tape::mlp`] on a wide batch is one node computed in `f32` from its input to its
+//! output (see `ops::mlp`), and every other large product (forward and both backward products,
+//! at least [`F32_MIN_MACS`] multiply-adds) rounds its two factors to `f32`, multiplies them
+//! with faer's `f32` kernels, which hold twice as many lanes per vector, and widens the result
+//! back. Smaller products stay `f64`: rounding their factors costs more than the narrower kernel
+//! saves.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
+
+use crate::ops::mlp::Kept;
 
 /// The smallest product (`m k n` multiply-adds) that [`Products::F32`] computes in `f32`: a
 /// 64-wide batch through a 32 x 32 layer. Measured on a batch of 64, fewer multiply-adds
@@ -24,8 +27,9 @@ pub enum Products {
     /// In `f64` (the default: every value exactly as the tape's arithmetic gives it).
     #[default]
     F64,
-    /// Factors rounded to `f32`, multiplied in `f32`, the result widened to `f64`, for products
-    /// of at least [`F32_MIN_MACS`] multiply-adds; smaller ones in `f64`.
+    /// Networks ([`crate::Tape::mlp`]) in `f32` on a wide batch; other products of at least
+    /// [`F32_MIN_MACS`] multiply-adds with their factors rounded to `f32`, multiplied in `f32`,
+    /// the result widened to `f64`; smaller ones in `f64`.
     F32,
 }
 
@@ -96,6 +100,8 @@ pub(crate) struct Scratch32 {
     kept: RefCell<HashMap<Key, Mat<f32>>>,
     /// Copies of cleared recordings, by shape, for the next.
     free: RefCell<Shelves>,
+    /// The `f32` matrices of the recording's network nodes, by slot ([`Scratch32::hold`]).
+    networks: RefCell<Vec<Kept>>,
 }
 
 impl Scratch32 {
@@ -106,18 +112,45 @@ impl Scratch32 {
         let mut out = self.take_role(Role::Out, dst.nrows(), dst.ncols());
         // The stored matrix or its transpose, as the factor was given.
         let (fa, fb) = (as_given(sa.as_ref(), a_t), as_given(sb.as_ref(), b_t));
-        matmul(out.as_mut(), Accum::Replace, fa, fb, 1.0f32, Par::Seq);
+        product32(out.as_mut(), fa, fb);
         convert(dst.as_mut(), out.as_ref(), f64::from);
         self.put(sa, ha);
         self.put(sb, hb);
         self.put(out, Held::Role(Role::Out));
     }
 
-    /// Forgets the copies of the node values (when the tape is cleared), keeping their memory.
+    /// Forgets the copies of the node values and the network nodes' matrices (when the tape is
+    /// cleared), keeping their memory.
     pub(crate) fn clear(&mut self) {
         let (kept, free) = (self.kept.get_mut(), self.free.get_mut());
         for (_, m) in kept.drain() {
             shelve(free, m);
+        }
+        for mut net in self.networks.get_mut().drain(..) {
+            for m in net.take_all() {
+                shelve(free, m);
+            }
+        }
+    }
+
+    /// Holds a network node's `f32` matrices until the tape is cleared; returns their slot.
+    pub(crate) fn hold(&self, kept: Kept) -> usize {
+        let mut networks = self.networks.borrow_mut();
+        networks.push(kept);
+        networks.len() - 1
+    }
+
+    /// The matrices held in `slot`.
+    pub(crate) fn held(&self, slot: usize) -> std::cell::Ref<'_, Kept> {
+        std::cell::Ref::map(self.networks.borrow(), |n| &n[slot])
+    }
+
+    /// Gives the matrices held in `slot` back to the spare memory (a node not kept).
+    pub(crate) fn release(&self, slot: usize) {
+        let mut networks = self.networks.borrow_mut();
+        let mut free = self.free.borrow_mut();
+        for m in networks[slot].take_all() {
+            shelve(&mut free, m);
         }
     }
 
@@ -150,6 +183,33 @@ impl Scratch32 {
         let mut s = reused.unwrap_or_else(|| padded_zeros32(m.nrows(), m.ncols()));
         narrow(s.as_mut(), m);
         (s, transposed, Held::Kept(key))
+    }
+
+    /// `f` on the `f32` copy of `factor` as stored (transposed back when it was given
+    /// transposed): a kept copy of known values, else one rounded now.
+    pub(crate) fn with_f32<R>(
+        &self,
+        factor: Factor<'_>,
+        f: impl FnOnce(MatRef<'_, f32>) -> R,
+    ) -> R {
+        let (m, transposed, held) = self.take(factor, Role::Lhs);
+        let out = f(as_given(m.as_ref(), transposed));
+        self.put(m, held);
+        out
+    }
+
+    /// A spare `f32` matrix of shape `r x c` with unspecified entries (its padding zeros).
+    pub(crate) fn spare(&self, r: usize, c: usize) -> Mat<f32> {
+        self.free
+            .borrow_mut()
+            .get_mut(&(r, c))
+            .and_then(Vec::pop)
+            .unwrap_or_else(|| padded_zeros32(r, c))
+    }
+
+    /// Keeps `m` as spare `f32` memory for [`Scratch32::spare`].
+    pub(crate) fn keep_spare(&self, m: Mat<f32>) {
+        shelve(&mut self.free.borrow_mut(), m);
     }
 
     /// Scratch of `role` and shape, taken out of the map (put back after the product).
@@ -185,7 +245,7 @@ fn shelve(free: &mut Shelves, m: Mat<f32>) {
 /// The matrix as it lies in memory and whether `m` is its transpose: `m` itself when stored
 /// column by column (unit row stride), else its transpose (a transposed view of a column-major
 /// matrix, as the backward products pass them).
-fn stored(m: MatRef<'_, f64>) -> (MatRef<'_, f64>, bool) {
+fn stored<T>(m: MatRef<'_, T>) -> (MatRef<'_, T>, bool) {
     if m.row_stride() == 1 || m.nrows() <= 1 {
         (m, false)
     } else {
@@ -202,6 +262,101 @@ fn as_given(m: MatRef<'_, f32>, transposed: bool) -> MatRef<'_, f32> {
     }
 }
 
+/// `dst = a b` in `f32` on this thread: faer's kernels, except for a product of one row (a
+/// network's scalar output layer and its weight gradient), which faer's small-matrix kernels run
+/// on a single lane; there every entry is a dot product, or the row an `axpy` over `b`'s rows,
+/// at the CPU's vector width. The same routine for the tapes and for [`ProductReplay`].
+pub(crate) fn product32(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
+    let rows = b.row_stride() == 1 || b.col_stride() == 1;
+    let small = a.ncols() <= ROW_MAX && b.ncols() <= ROW_MAX;
+    if a.nrows() == 1 && a.ncols() >= 8 && rows && small {
+        pulp::Arch::new().dispatch(RowProduct { dst, a, b });
+    } else {
+        matmul(dst, Accum::Replace, a, b, 1.0f32, Par::Seq);
+    }
+}
+
+/// The longest row [`product32`]'s one-row product takes (its work arrays live on the stack).
+const ROW_MAX: usize = 256;
+
+/// [`product32`]'s one-row product as a [`pulp::WithSimd`] operation.
+struct RowProduct<'a> {
+    dst: MatMut<'a, f32>,
+    a: MatRef<'a, f32>,
+    b: MatRef<'a, f32>,
+}
+
+impl pulp::WithSimd for RowProduct<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let Self { mut dst, a, b } = self;
+        let mut row = [0.0f32; ROW_MAX];
+        for (r, v) in row.iter_mut().zip(a.row(0).iter()) {
+            *r = *v;
+        }
+        let a = &row[..a.ncols()];
+        if b.row_stride() == 1 {
+            let col = |j: usize| {
+                let c = b.col(j).try_as_col_major().expect("unit row stride");
+                c.as_slice()
+            };
+            // Four columns at a time: four independent chains of sums.
+            let blocks = b.ncols() / 4;
+            for q in 0..blocks {
+                let j = 4 * q;
+                let sums = dot4(a, [col(j), col(j + 1), col(j + 2), col(j + 3)]);
+                for (l, s) in sums.into_iter().enumerate() {
+                    dst[(0, j + l)] = s;
+                }
+            }
+            for j in 4 * blocks..b.ncols() {
+                dst[(0, j)] = dot4(a, [col(j); 4])[0];
+            }
+            return;
+        }
+        let mut sums = [0.0f32; ROW_MAX];
+        let acc = &mut sums[..b.ncols()];
+        for (i, ai) in a.iter().enumerate() {
+            let row = b.row(i).try_as_row_major().expect("unit column stride");
+            for (s, v) in acc.iter_mut().zip(row.as_slice()) {
+                *s += ai * v;
+            }
+        }
+        for (j, s) in acc.iter().enumerate() {
+            dst[(0, j)] = *s;
+        }
+    }
+}
+
+/// `sum_i a_i b_i` for four columns `b` at once, each in eight running sums (summed pairwise
+/// at the end), then the tail.
+#[inline(always)]
+fn dot4(a: &[f32], b: [&[f32]; 4]) -> [f32; 4] {
+    let mut acc = [[0.0f32; 8]; 4];
+    let whole = a.len() / 8 * 8;
+    for i in (0..whole).step_by(8) {
+        let x = &a[i..i + 8];
+        for (acc, col) in acc.iter_mut().zip(&b) {
+            let y = &col[i..i + 8];
+            for l in 0..8 {
+                acc[l] += x[l] * y[l];
+            }
+        }
+    }
+    let mut out = [0.0f32; 4];
+    for ((o, acc), col) in out.iter_mut().zip(&acc).zip(&b) {
+        let mut s =
+            ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+        for i in whole..a.len() {
+            s += a[i] * col[i];
+        }
+        *o = s;
+    }
+    out
+}
+
 /// `dst = src` rounded to `f32` (see [`convert`]).
 fn narrow(dst: MatMut<'_, f32>, src: MatRef<'_, f64>) {
     convert(dst, src, |x| x as f32);
@@ -210,7 +365,7 @@ fn narrow(dst: MatMut<'_, f32>, src: MatRef<'_, f64>) {
 /// `dst = f(src)` entry by entry, column by column, at the CPU's vector width (pulp's run-time
 /// dispatch; the conversions between `f64` and `f32` are IEEE's, so the bits are the plain
 /// loop's). Columns that are contiguous on both sides run as slices.
-fn convert<A: Copy, B>(dst: MatMut<'_, B>, src: MatRef<'_, A>, f: impl Fn(A) -> B) {
+pub(crate) fn convert<A: Copy, B>(dst: MatMut<'_, B>, src: MatRef<'_, A>, f: impl Fn(A) -> B) {
     pulp::Arch::new().dispatch(Convert { dst, src, f });
 }
 
@@ -294,26 +449,43 @@ pub fn log_products<R>(f: impl FnOnce() -> R) -> (R, Vec<ProductShape>) {
     (out, shapes.unwrap_or_default())
 }
 
-/// Notes the product `a b` when [`log_products`] is running on this thread.
-pub(crate) fn note(a: MatRef<'_, f64>, b: MatRef<'_, f64>, f32: bool) {
+/// Notes the `f32` product `a b` of `f32` factors when [`log_products`] is running.
+pub(crate) fn note_shape(a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
+    note_product(ProductShape {
+        m: a.nrows(),
+        k: a.ncols(),
+        n: b.ncols(),
+        lhs_transposed: stored(a).1,
+        rhs_transposed: stored(b).1,
+        f32: true,
+    });
+}
+
+/// Appends `shape` to this thread's record when [`log_products`] is running.
+fn note_product(shape: ProductShape) {
     LOG.with(|log| {
         if let Some(shapes) = log.borrow_mut().as_mut() {
-            shapes.push(ProductShape {
-                m: a.nrows(),
-                k: a.ncols(),
-                n: b.ncols(),
-                lhs_transposed: stored(a).1,
-                rhs_transposed: stored(b).1,
-                f32,
-            });
+            shapes.push(shape);
         }
+    });
+}
+
+/// Notes the product `a b` when [`log_products`] is running on this thread.
+pub(crate) fn note(a: MatRef<'_, f64>, b: MatRef<'_, f64>, f32: bool) {
+    note_product(ProductShape {
+        m: a.nrows(),
+        k: a.ncols(),
+        n: b.ncols(),
+        lhs_transposed: stored(a).1,
+        rhs_transposed: stored(b).1,
+        f32,
     });
 }
 
 /// The products of a [`log_products`] record on matrices of their shapes and layouts, to time
 /// them alone: faer's kernels (one thread, `Accum::Replace`) on the shapes an update runs,
 /// without the tape, its elementwise work or anything else. In `f64`, or with every product in
-/// `f32` (the factors already `f32`: no rounding counted).
+/// `f32` (the factors already `f32`: no rounding counted) by the tapes' own `f32` routine.
 pub struct ProductReplay {
     f64s: Vec<[Mat<f64>; 3]>,
     f32s: Vec<[Mat<f32>; 3]>,
@@ -359,20 +531,22 @@ impl ProductReplay {
 
     /// Every product once in `f64`.
     pub fn run_f64(&mut self) {
-        run_all(&self.shapes, &mut self.f64s, 1.0);
+        run_all(&self.shapes, &mut self.f64s, |out, a, b| {
+            matmul(out, Accum::Replace, a, b, 1.0, Par::Seq)
+        });
     }
 
     /// Every product once in `f32`.
     pub fn run_f32(&mut self) {
-        run_all(&self.shapes, &mut self.f32s, 1.0f32);
+        run_all(&self.shapes, &mut self.f32s, product32);
     }
 }
 
 /// Every product of `shapes` once, on its `[lhs, rhs, out]` matrices, in one precision.
-fn run_all<T: faer::traits::ComplexField>(
+fn run_all<T>(
     shapes: &[ProductShape],
     mats: &mut [[Mat<T>; 3]],
-    one: T,
+    product: impl Fn(MatMut<'_, T>, MatRef<'_, T>, MatRef<'_, T>),
 ) {
     for (s, [lhs, rhs, out]) in shapes.iter().zip(mats) {
         let a = if s.lhs_transposed {
@@ -385,7 +559,42 @@ fn run_all<T: faer::traits::ComplexField>(
         } else {
             rhs.as_ref()
         };
-        matmul(out.as_mut(), Accum::Replace, a, b, one.clone(), Par::Seq);
+        product(out.as_mut(), a, b);
     }
     crate::vector_state::after_product();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_one_row_product_is_faers_to_f32_precision_in_both_layouts() {
+        let fill = |r: usize, c: usize, s: usize| {
+            Mat::<f32>::from_fn(r, c, |i, j| ((i * 7 + j * 13 + s) % 17) as f32 / 17.0 - 0.5)
+        };
+        for (k, n) in [(64, 64), (13, 5), (130, 3), (8, 1)] {
+            let a = fill(1, k, 1);
+            let (cols, rows) = (fill(k, n, 2), fill(n, k, 3));
+            for b in [cols.as_ref(), rows.transpose()] {
+                let (mut ours, mut faers) = (Mat::<f32>::zeros(1, n), Mat::<f32>::zeros(1, n));
+                product32(ours.as_mut(), a.as_ref(), b);
+                matmul(
+                    faers.as_mut(),
+                    Accum::Replace,
+                    a.as_ref(),
+                    b,
+                    1.0f32,
+                    Par::Seq,
+                );
+                for j in 0..n {
+                    let (x, y) = (ours[(0, j)], faers[(0, j)]);
+                    assert!(
+                        (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                        "{k}x{n} column {j}: {x} {y}"
+                    );
+                }
+            }
+        }
+    }
 }

@@ -208,14 +208,14 @@ impl Tape {
 
     /// Forgets every recorded value, keeping the matrices for the next recording.
     pub fn clear(&mut self) {
-        self.scratch32.clear();
         let pool = self.pool.get_mut();
         for node in self.nodes.drain(..) {
             pool.give(node.value);
-            if let Some(m) = node.op.into_kept() {
+            if let Some(m) = node.op.into_kept(&self.scratch32) {
                 pool.give(m);
             }
         }
+        self.scratch32.clear();
     }
 
     /// Clears the tape as [`Tape::clear`] does, but hands back the values of `vars` (in their
@@ -418,7 +418,7 @@ impl Tape {
             op
         } else {
             // The op is not kept, but a matrix it holds goes back to the pool.
-            if let Some(m) = op.into_kept() {
+            if let Some(m) = op.into_kept(&self.scratch32) {
                 self.give(m);
             }
             Op::Leaf

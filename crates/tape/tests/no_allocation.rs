@@ -1,11 +1,12 @@
 //! A tape that records the same computation again allocates nothing after its first rounds: the
-//! MLP 8-128-64-3 forward and backward at batch 64 (the round of `examples/mlp_bench.rs`, and the
-//! same MLP recorded as separate nodes), counted by an instrumented system allocator. One test in
-//! this binary, so that no other test allocates meanwhile.
+//! MLP 8-128-64-3 forward and backward at batch 64 (the round of `examples/mlp_bench.rs`, the
+//! same MLP recorded as separate nodes, and as one `f32` network node), counted by an
+//! instrumented system allocator. One test in this binary, so that no other test allocates
+//! meanwhile.
 
 use std::alloc::System;
 
-use amcbf_tape::{Mat, Tape, Var};
+use amcbf_tape::{Activation, Mat, Products, Tape, Var};
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
 
 #[global_allocator]
@@ -36,19 +37,36 @@ fn unfused_round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, vars: &mut 
     tape.recycle(grads);
 }
 
+/// The MLP as one network node ([`Tape::mlp`], in `f32` on an `f32` tape).
+fn network_round(tape: &mut Tape, params: &[Mat<f64>], x: &Mat<f64>, vars: &mut Vec<Var>) {
+    tape.clear();
+    vars.clear();
+    for p in params {
+        vars.push(tape.leaf_from(p.as_ref()));
+    }
+    let h = tape.constant_from(x.as_ref());
+    let out = tape.mlp(vars, h, Activation::Relu);
+    let sq = tape.square(out);
+    let loss = tape.mean(sq);
+    let grads = tape.backward(loss);
+    assert!(grads.get(vars[0]).is_some());
+    tape.recycle(grads);
+}
+
 #[test]
 fn a_recycled_tape_allocates_nothing_after_warm_up() {
     let (params, x) = mlp_bench::inputs();
     let mut sink = 0.0;
-    for fused in [true, false] {
-        let mut tape = Tape::new();
+    for variant in ["fused", "unfused", "f32 network"] {
+        let mut tape = match variant {
+            "f32 network" => Tape::new().with_products(Products::F32),
+            _ => Tape::new(),
+        };
         let mut vars = Vec::with_capacity(params.len());
-        let mut round = |tape: &mut Tape| {
-            if fused {
-                mlp_bench::round(tape, &params, &x, &mut sink);
-            } else {
-                unfused_round(tape, &params, &x, &mut vars);
-            }
+        let mut round = |tape: &mut Tape| match variant {
+            "fused" => mlp_bench::round(tape, &params, &x, &mut sink),
+            "unfused" => unfused_round(tape, &params, &x, &mut vars),
+            _ => network_round(tape, &params, &x, &mut vars),
         };
         for _ in 0..3 {
             round(&mut tape);
@@ -72,7 +90,7 @@ fn a_recycled_tape_allocates_nothing_after_warm_up() {
         }
         assert!(
             windows.is_empty(),
-            "fused {fused}: every window of 10 rounds allocated (allocations, bytes): {windows:?}"
+            "{variant}: every window of 10 rounds allocated (allocations, bytes): {windows:?}"
         );
     }
 }

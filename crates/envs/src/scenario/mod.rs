@@ -416,9 +416,11 @@ pub struct Training {
     /// curve (0: only at the end).
     #[serde(default)]
     pub eval_every: usize,
-    /// The precision of the learner's matrix products: `f64` (the default) or `f32` (each
-    /// product's factors rounded to `f32`, the result widened back; values, gradients, Adam and
-    /// the filter stay `f64`). Acting and evaluation multiply in `f64` either way.
+    /// The precision of the learner's networks: `f64` (the default) or `f32` (on a minibatch,
+    /// the actor's and the critics' values, gradients and Adam moments in `f32`, each network one
+    /// `f32` node from its input to its output; the class-K functions, the filter and the
+    /// dynamics stay `f64`, and other wide products round their factors to `f32`). Acting and
+    /// evaluation multiply in `f64` either way.
     #[serde(default, skip_serializing_if = "Products::is_f64")]
     pub products: Products,
 }
@@ -430,7 +432,7 @@ pub enum Products {
     /// `f64`.
     #[default]
     F64,
-    /// Factors rounded to `f32`, products in `f32`.
+    /// The networks in `f32` on a minibatch (see [`Training::products`]).
     F32,
 }
 

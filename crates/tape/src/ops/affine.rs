@@ -25,7 +25,7 @@ pub enum Activation {
 }
 
 impl Activation {
-    fn unary(self) -> Option<Unary> {
+    pub(crate) fn unary(self) -> Option<Unary> {
         match self {
             Activation::Identity => None,
             Activation::Relu => Some(Unary::Relu),

@@ -6,6 +6,7 @@ pub(crate) mod binary;
 pub(crate) mod broadcast;
 pub(crate) mod custom;
 pub(crate) mod matmul;
+pub(crate) mod mlp;
 pub(crate) mod reduce;
 pub(crate) mod shape;
 pub(crate) mod unary;
@@ -25,14 +26,20 @@ pub(crate) enum Op {
     Shape(shape::Shape),
     Custom(Box<dyn custom::CustomOp>, Vec<Var>),
     Affine(affine::Affine),
+    Mlp(mlp::Network),
 }
 
 impl Op {
     /// A matrix the operation keeps for its backward pass (the fused layer's pre-activation),
-    /// to be recycled with the node's value.
-    pub(crate) fn into_kept(self) -> Option<Mat<f64>> {
+    /// to be recycled with the node's value; the `f32` matrices of a network go to `scratch`'s
+    /// spare `f32` memory.
+    pub(crate) fn into_kept(self, scratch: &crate::products::Scratch32) -> Option<Mat<f64>> {
         match self {
             Op::Affine(layer) => Some(layer.pre),
+            Op::Mlp(net) => {
+                scratch.release(net.slot());
+                None
+            }
             _ => None,
         }
     }
@@ -46,6 +53,7 @@ impl Op {
             Op::Shape(s) => s.any_input(f),
             Op::Custom(_, inputs) => inputs.iter().any(|v| f(*v)),
             Op::Affine(l) => f(l.w) || f(l.x) || f(l.b),
+            Op::Mlp(net) => net.any_input(f),
         }
     }
 
@@ -67,6 +75,7 @@ impl Op {
             Op::Shape(s) => s.backward(tape, grad, grads),
             Op::Custom(op, inputs) => custom::backward(tape, op.as_ref(), inputs, out, grad, grads),
             Op::Affine(l) => affine::backward(tape, l, out, grad, grads),
+            Op::Mlp(net) => mlp::backward(tape, net, grad, grads),
         }
     }
 }
