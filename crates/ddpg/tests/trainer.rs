@@ -219,7 +219,9 @@ fn a_non_finite_update_is_skipped_and_never_reaches_the_weights() {
 
 /// A short `linear` run learns the task on a small scenario: one obstacle off the straight path,
 /// start and goal 1.5 apart, 60-step episodes. After 60 episodes the deterministic policy
-/// reaches the goal in most evaluation episodes (mean over two seeds; 0.0 before training).
+/// reaches the goal in most evaluation episodes: a mean of at least 0.6 over the first four
+/// seeds (0.0 before training). Single seeds of so short a run vary from 0.0 to 1.0, so the test
+/// takes the first four rather than ones that happen to pass.
 #[test]
 fn a_short_linear_run_reaches_the_goal_on_a_small_scenario() {
     let mut s = tiny("optimality");
@@ -237,7 +239,7 @@ fn a_short_linear_run_reaches_the_goal_on_a_small_scenario() {
     s.training.update_every = 1;
     s.evaluation.episodes = 10;
     let mut rates = Vec::new();
-    for seed in [8, 9] {
+    for seed in 0..4 {
         let mut t = trainer(&s, Method::Linear, seed);
         let before = t.evaluate().0;
         let out = t.run(Some(60), &mut |_| {}).unwrap();
@@ -254,7 +256,7 @@ fn a_short_linear_run_reaches_the_goal_on_a_small_scenario() {
         rates.push(out.eval.success_rate);
     }
     let mean = rates.iter().sum::<f64>() / rates.len() as f64;
-    assert!(mean >= 0.75, "success rates {rates:?}");
+    assert!(mean >= 0.6, "success rates {rates:?}");
 }
 
 /// The learned class-K functions of a trained `amcbf` run keep the sampled system safe: one
