@@ -64,13 +64,28 @@ impl CircularBarrier {
 
     /// Terms of the relative-degree-1 row for any system whose position is `x[0..2]`.
     pub fn rd1<S: ControlAffine + ?Sized>(&self, system: &S, x: &[f64]) -> Rd1Terms {
+        // Work arrays of the system's own size where it is a car's: zeroing the largest ones
+        // for every call cost more than the arithmetic.
+        match (system.state_dim(), system.control_dim()) {
+            (3, 3) => self.rd1_in::<S, 9, 27>(system, x),
+            (6, 3) => self.rd1_in::<S, 36, 108>(system, x),
+            _ => self.rd1_in::<S, { MAX_STATE_DIM * MAX_STATE_DIM }, { MAX_CONTROL_DIM * MAX_STATE_DIM * MAX_STATE_DIM }>(system, x),
+        }
+    }
+
+    /// [`CircularBarrier::rd1`] with work arrays of `NN >= n n` and `MNN >= m n n` entries.
+    fn rd1_in<S: ControlAffine + ?Sized, const NN: usize, const MNN: usize>(
+        &self,
+        system: &S,
+        x: &[f64],
+    ) -> Rd1Terms {
         let (n, m) = (system.state_dim(), system.control_dim());
         let dh_dx = self.position_gradient(x);
         // f, g, the drift's Jacobian and each column's Jacobian d(g e_j)/dx = J_F(x, e_j) - J_f.
         let mut f = [0.0; MAX_STATE_DIM];
         let mut g = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
-        let mut jf = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
-        let mut jg = [0.0; MAX_CONTROL_DIM * MAX_STATE_DIM * MAX_STATE_DIM];
+        let mut jf = [0.0; NN];
+        let mut jg = [0.0; MNN];
         system.fields_with_jacobians(
             x,
             &mut f[..n],

@@ -38,7 +38,7 @@ fn matmul(a: &[f64], b: &[f64], r: usize, k: usize, c: usize, out: &mut [f64]) {
 /// One RK4 stage: its slope `k = F(x_s, u)` at the stage point `x_s = x + w * k_prev` and its
 /// sensitivities `dk/dx = A (I + w dk_prev/dx)` and `dk/du = A w dk_prev/du + B`, with
 /// `A = J_F(x_s, u)` and `B = g(x_s)` evaluated together with `k`.
-fn stage<S: ControlAffine + ?Sized>(
+fn stage<S: ControlAffine + ?Sized, const NN: usize, const NM: usize>(
     system: &S,
     (x_s, u): (&[f64], &[f64]),
     w: f64,
@@ -140,39 +140,58 @@ impl Stepper {
                     jac_x[i * n + i] += 1.0;
                 }
             }
-            Integrator::Rk4 => {
-                let mut k = [[0.0; MAX_STATE_DIM]; 4];
-                let mut dk_dx = [[0.0; NN]; 4];
-                let mut dk_du = [[0.0; NM]; 4];
-                let mut xs = [0.0; MAX_STATE_DIM];
-                let first = [&mut k[0][..n], &mut dk_dx[0][..], &mut dk_du[0][..]];
-                stage(system, (x, u), 0.0, None, first);
-                for (s, w) in [(1, 0.5 * h), (2, 0.5 * h), (3, h)] {
-                    for i in 0..n {
-                        xs[i] = x[i] + w * k[s - 1][i];
-                    }
-                    let (px, nx) = dk_dx.split_at_mut(s);
-                    let (pu, nu) = dk_du.split_at_mut(s);
-                    stage(
-                        system,
-                        (&xs[..n], u),
-                        w,
-                        Some((&px[s - 1][..n * n], &pu[s - 1][..n * m])),
-                        [&mut k[s][..n], &mut nx[0][..n * n], &mut nu[0][..n * m]],
-                    );
+            // Work arrays of the system's own size where it is a car's: zeroing the largest
+            // ones for every step cost more than the arithmetic.
+            Integrator::Rk4 => match (n, m) {
+                (3, 3) => rk4_with_jacobians::<S, 9, 9>(system, h, (x, u), x_next, (jac_x, jac_u)),
+                (6, 3) => {
+                    rk4_with_jacobians::<S, 36, 18>(system, h, (x, u), x_next, (jac_x, jac_u))
                 }
-                let c = [h / 6.0, h / 3.0, h / 3.0, h / 6.0];
-                rk4_combine(&x[..n], &k, h, x_next);
-                for i in 0..n * n {
-                    jac_x[i] = (0..4).map(|s| c[s] * dk_dx[s][i]).sum::<f64>();
-                }
-                for i in 0..n {
-                    jac_x[i * n + i] += 1.0;
-                }
-                for i in 0..n * m {
-                    jac_u[i] = (0..4).map(|s| c[s] * dk_du[s][i]).sum::<f64>();
-                }
-            }
+                _ => rk4_with_jacobians::<S, NN, NM>(system, h, (x, u), x_next, (jac_x, jac_u)),
+            },
         }
+    }
+}
+
+/// One RK4 step with its Jacobians (see [`Stepper::step_with_jacobians`]), with work arrays of
+/// `NN >= n n` and `NM >= n m` entries.
+fn rk4_with_jacobians<S: ControlAffine + ?Sized, const NN: usize, const NM: usize>(
+    system: &S,
+    h: f64,
+    (x, u): (&[f64], &[f64]),
+    x_next: &mut [f64],
+    (jac_x, jac_u): (&mut [f64], &mut [f64]),
+) {
+    let (n, m) = (system.state_dim(), system.control_dim());
+    let mut k = [[0.0; MAX_STATE_DIM]; 4];
+    let mut dk_dx = [[0.0; NN]; 4];
+    let mut dk_du = [[0.0; NM]; 4];
+    let mut xs = [0.0; MAX_STATE_DIM];
+    let first = [&mut k[0][..n], &mut dk_dx[0][..], &mut dk_du[0][..]];
+    stage::<S, NN, NM>(system, (x, u), 0.0, None, first);
+    for (s, w) in [(1, 0.5 * h), (2, 0.5 * h), (3, h)] {
+        for i in 0..n {
+            xs[i] = x[i] + w * k[s - 1][i];
+        }
+        let (px, nx) = dk_dx.split_at_mut(s);
+        let (pu, nu) = dk_du.split_at_mut(s);
+        stage::<S, NN, NM>(
+            system,
+            (&xs[..n], u),
+            w,
+            Some((&px[s - 1][..n * n], &pu[s - 1][..n * m])),
+            [&mut k[s][..n], &mut nx[0][..n * n], &mut nu[0][..n * m]],
+        );
+    }
+    let c = [h / 6.0, h / 3.0, h / 3.0, h / 6.0];
+    rk4_combine(&x[..n], &k, h, x_next);
+    for i in 0..n * n {
+        jac_x[i] = (0..4).map(|s| c[s] * dk_dx[s][i]).sum::<f64>();
+    }
+    for i in 0..n {
+        jac_x[i * n + i] += 1.0;
+    }
+    for i in 0..n * m {
+        jac_u[i] = (0..4).map(|s| c[s] * dk_du[s][i]).sum::<f64>();
     }
 }

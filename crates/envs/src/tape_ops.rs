@@ -124,9 +124,12 @@ fn column_map(
 pub fn step_on_tape(tape: &mut Tape, car: Car, stepper: Stepper, x: Var, u: Var) -> Var {
     let xu = tape.concat_rows(&[x, u]);
     let (n, m) = (car.state_dim(), car.control_dim());
+    // The step's Jacobians, per column, in arrays that live as long as the op.
+    let (mut jx, mut ju) = (
+        [0.0; MAX_STATE_DIM * MAX_STATE_DIM],
+        [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM],
+    );
     let f: ColumnFn = Box::new(move |col, _, out, jac| {
-        let mut jx = [0.0; MAX_STATE_DIM * MAX_STATE_DIM];
-        let mut ju = [0.0; MAX_STATE_DIM * MAX_CONTROL_DIM];
         stepper.step_with_jacobians(&car, &col[..n], &col[n..n + m], out, &mut jx, &mut ju);
         let Some(jac) = jac else { return };
         for i in 0..n {
