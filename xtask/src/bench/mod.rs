@@ -409,7 +409,7 @@ impl Floor {
 
 /// The arithmetic an update cannot avoid, alone, per update: rows `<name>.products_f64` and
 /// `<name>.products_f32` (the matrix products of one policy cycle of `t`'s real updates, logged
-/// by shape and layout, replayed on faer's kernels without anything else), `<name>.qp_alone`
+/// by shape and layout, replayed on the tapes' own kernels without anything else), `<name>.qp_alone`
 /// (every QP solve and backward pass of a cycle, logged with their data and replayed on the
 /// layer) and `<name>.floor_f32`, the sum of the `f32` products and the QP work. No
 /// implementation that does this arithmetic with these kernels updates faster.
