@@ -14,8 +14,6 @@ use std::collections::HashMap;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-use crate::ops::mlp::Kept;
-
 /// The smallest product (`m k n` multiply-adds) that [`Products::F32`] computes in `f32`: a
 /// 64-wide batch through a 32 x 32 layer. Measured on a batch of 64, fewer multiply-adds
 /// (a class-K network's 16-wide layers, an output row) ran slower in `f32` than in `f64`.
@@ -101,7 +99,7 @@ pub(crate) struct Scratch32 {
     /// Copies of cleared recordings, by shape, for the next.
     free: RefCell<Shelves>,
     /// The `f32` matrices of the recording's network nodes, by slot ([`Scratch32::hold`]).
-    networks: RefCell<Vec<Kept>>,
+    networks: RefCell<Vec<NetworkMats>>,
 }
 
 impl Scratch32 {
@@ -134,14 +132,14 @@ impl Scratch32 {
     }
 
     /// Holds a network node's `f32` matrices until the tape is cleared; returns their slot.
-    pub(crate) fn hold(&self, kept: Kept) -> usize {
+    pub(crate) fn hold(&self, kept: NetworkMats) -> usize {
         let mut networks = self.networks.borrow_mut();
         networks.push(kept);
         networks.len() - 1
     }
 
     /// The matrices held in `slot`.
-    pub(crate) fn held(&self, slot: usize) -> std::cell::Ref<'_, Kept> {
+    pub(crate) fn held(&self, slot: usize) -> std::cell::Ref<'_, NetworkMats> {
         std::cell::Ref::map(self.networks.borrow(), |n| &n[slot])
     }
 
@@ -235,6 +233,41 @@ impl Scratch32 {
             }
         }
     }
+}
+
+/// The most layers an `f32` network node holds (a deeper network is recorded layer by layer):
+/// its parameters and matrices live in arrays, so that recording it allocates nothing.
+pub(crate) const MAX_LAYERS: usize = 4;
+
+/// One matrix per layer (empty where a layer has none).
+pub(crate) type PerLayer = [Mat<f32>; MAX_LAYERS];
+
+/// The `f32` matrices a network node ([`crate::Tape::mlp`]) keeps for its backward pass, held
+/// by the tape ([`Scratch32::hold`]) so that the node stays small: each layer's input
+/// (`inputs[k]` enters layer `k`) and each hidden layer's pre-activation where the activation's
+/// derivative needs it (not for relu).
+pub(crate) struct NetworkMats {
+    pub(crate) inputs: PerLayer,
+    pub(crate) pres: PerLayer,
+}
+
+impl NetworkMats {
+    /// The matrices it holds, leaving it empty.
+    pub(crate) fn take_all(&mut self) -> impl Iterator<Item = Mat<f32>> + '_ {
+        let kept = |m: &Mat<f32>| m.nrows() * m.ncols() > 0;
+        let (inputs, pres) = (&mut self.inputs, &mut self.pres);
+        let take = |m: &mut Mat<f32>| std::mem::replace(m, Mat::new());
+        inputs
+            .iter_mut()
+            .chain(pres.iter_mut())
+            .map(take)
+            .filter(kept)
+    }
+}
+
+/// No matrix in any layer.
+pub(crate) fn per_layer() -> PerLayer {
+    std::array::from_fn(|_| Mat::new())
 }
 
 /// Keeps `m` for a later copy of its shape.

@@ -11,38 +11,9 @@ use faer::{Mat, MatMut, MatRef};
 use crate::ops::affine::Activation;
 use crate::ops::unary::Unary;
 use crate::ops::Op;
+use crate::products::{per_layer, NetworkMats, MAX_LAYERS};
 use crate::products::{Factor, Products, Source, F32_MIN_MACS};
 use crate::tape::{accumulate, Tape, Var};
-
-/// The most layers an `f32` network node holds (a deeper network is recorded layer by layer):
-/// its parameters and matrices live in arrays, so that recording it allocates nothing.
-const MAX_LAYERS: usize = 4;
-
-/// One matrix per layer (empty where a layer has none).
-pub(crate) type PerLayer = [Mat<f32>; MAX_LAYERS];
-
-/// The `f32` matrices a network node keeps for its backward pass, held by the tape
-/// ([`crate::products::Scratch32::hold`]) so that the node stays small: each layer's input
-/// (`inputs[k]` enters layer `k`) and each hidden layer's pre-activation where the activation's
-/// derivative needs it (not for relu).
-pub(crate) struct Kept {
-    pub(crate) inputs: PerLayer,
-    pub(crate) pres: PerLayer,
-}
-
-impl Kept {
-    /// The matrices it holds, leaving it empty.
-    pub(crate) fn take_all(&mut self) -> impl Iterator<Item = Mat<f32>> + '_ {
-        let kept = |m: &Mat<f32>| m.nrows() * m.ncols() > 0;
-        let (inputs, pres) = (&mut self.inputs, &mut self.pres);
-        let take = |m: &mut Mat<f32>| std::mem::replace(m, Mat::new());
-        inputs
-            .iter_mut()
-            .chain(pres.iter_mut())
-            .map(take)
-            .filter(kept)
-    }
-}
 
 /// What the backward pass of an `f32` network needs: its parameters (the first `2 * layers`),
 /// its input, the hidden activation, and where the tape holds its `f32` matrices.
@@ -67,11 +38,6 @@ impl Network {
                 .iter()
                 .any(|v| f(*v))
     }
-}
-
-/// No matrix in any layer.
-fn per_layer() -> PerLayer {
-    std::array::from_fn(|_| Mat::new())
 }
 
 impl Tape {
@@ -210,7 +176,7 @@ fn forward32<'a>(
     weights: impl Fn(usize) -> Factor<'a>,
     x: Var,
     act: Unary,
-) -> (Mat<f64>, Kept) {
+) -> (Mat<f64>, NetworkMats) {
     let layers = params.len() / 2;
     let vx = tape.value(x);
     let batch = vx.ncols();
@@ -230,7 +196,7 @@ fn forward32<'a>(
             let mut out = tape.buffer(z.nrows(), batch);
             widen_with_bias(&mut out, &z, bias);
             tape.scratch32.keep_spare(z);
-            return (out, Kept { inputs, pres });
+            return (out, NetworkMats { inputs, pres });
         }
         h = tape.scratch32.spare(z.nrows(), batch);
         bias_then(&mut z, bias, &mut h, act);
