@@ -122,6 +122,8 @@ impl Trainer {
 
     /// Loads parameters written by [`Trainer::params_json`] into this run's networks.
     pub fn load_params(&mut self, path: &Path) -> Result<(), TrainError> {
+        // New parameters: a kept evaluation is no longer this policy's.
+        self.full_eval = None;
         let v = read_params(path)?;
         let ck = |key: &str| param_checkpoint(&v, path, key);
         ck("actor")?.restore_params(path, "actor", &mut self.policy.actor)?;

@@ -39,7 +39,14 @@ pub struct Trainer {
     pub(crate) tapes: Tapes,
     /// Times the update's phases when asked ([`Trainer::update_timed`]).
     pub(crate) clock: PhaseClock,
+    /// The last learning-curve checkpoint that evaluated every evaluation episode, with the
+    /// episode and update count it was made at: the final evaluation when nothing has changed
+    /// since (a policy is evaluated the same way twice), instead of running it again.
+    pub(crate) full_eval: Option<FullEval>,
 }
+
+/// A full evaluation and when it was made: `(episode, updates, (metrics, episodes))`.
+pub(crate) type FullEval = (usize, usize, (EvalMetrics, Vec<EpisodeRecord>));
 
 /// The update's scratch tapes.
 pub(crate) struct Tapes {
@@ -124,6 +131,7 @@ impl Trainer {
             checkpoint: None,
             tapes: Tapes::new(t.products.on_tape()),
             clock: PhaseClock::default(),
+            full_eval: None,
             cfg,
         })
     }
@@ -214,7 +222,11 @@ impl Trainer {
                         .scenario
                         .evaluation
                         .curve_episodes_at(self.episode, end, every);
-                let (eval, _) = self.evaluate_first(episodes);
+                let (eval, records) = self.evaluate_first(episodes);
+                if episodes == self.cfg.scenario.evaluation.episodes {
+                    let full = (eval.clone(), records);
+                    self.full_eval = Some((self.episode, self.updates, full));
+                }
                 self.curve.push(CurvePoint {
                     episode: self.episode,
                     eval,
@@ -348,7 +360,14 @@ impl Trainer {
 
     /// The evaluation and the logs of the run so far.
     pub fn output(&self) -> RunOutput {
-        let (eval, eval_episodes) = self.evaluate();
+        let (eval, eval_episodes) = match &self.full_eval {
+            Some((episode, updates, full))
+                if (*episode, *updates) == (self.episode, self.updates) =>
+            {
+                full.clone()
+            }
+            _ => self.evaluate(),
+        };
         RunOutput {
             eval,
             eval_episodes,

@@ -569,6 +569,36 @@ fn the_curve_evaluates_few_episodes_early_and_all_in_its_last_checkpoints() {
     assert_eq!(c.evaluate_first(2).0, short.curve[2].eval);
 }
 
+/// The final evaluation of a run whose last learning-curve checkpoint evaluated every episode
+/// is that checkpoint's (not run again): the same metrics and episode records as evaluating the
+/// trained policy afresh, and loading other parameters evaluates again.
+#[test]
+fn the_final_evaluation_is_the_last_full_checkpoints_and_new_parameters_evaluate_again() {
+    let mut s = tiny("optimality");
+    s.training.eval_every = 2;
+    s.evaluation.episodes = 3;
+    let mut t = trainer(&s, Method::Linear, 6);
+    let out = t.run(Some(4), &mut |_| {}).unwrap();
+    assert_eq!(out.curve.last().map(|p| p.episodes), Some(3));
+    let (eval, records) = t.evaluate();
+    assert_eq!(out.eval, eval);
+    assert_eq!(
+        serde_json::to_string(&out.eval_episodes).unwrap(),
+        serde_json::to_string(&records).unwrap()
+    );
+    // Another run's parameters: the output evaluates them, not the kept checkpoint.
+    let dir = std::env::temp_dir().join(format!("amcbf-full-eval-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut other = trainer(&s, Method::Linear, 7);
+    other.run(Some(4), &mut |_| {}).unwrap();
+    let path = dir.join("params.json");
+    std::fs::write(&path, serde_json::to_string(&other.params_json()).unwrap()).unwrap();
+    t.load_params(&path).unwrap();
+    assert_eq!(t.output().eval, other.evaluate().0);
+    assert_ne!(t.output().eval, out.eval, "seeds 6 and 7 evaluate alike; pick others");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn a_scenario_out_of_range_is_refused_naming_its_setting_not_a_panic() {
     for (what, change) in [
