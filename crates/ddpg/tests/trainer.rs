@@ -595,7 +595,11 @@ fn the_final_evaluation_is_the_last_full_checkpoints_and_new_parameters_evaluate
     std::fs::write(&path, serde_json::to_string(&other.params_json()).unwrap()).unwrap();
     t.load_params(&path).unwrap();
     assert_eq!(t.output().eval, other.evaluate().0);
-    assert_ne!(t.output().eval, out.eval, "seeds 6 and 7 evaluate alike; pick others");
+    assert_ne!(
+        t.output().eval,
+        out.eval,
+        "seeds 6 and 7 evaluate alike; pick others"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
