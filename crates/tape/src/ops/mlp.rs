@@ -50,6 +50,7 @@ impl Tape {
     #[track_caller]
     pub fn mlp(&mut self, params: &[Var], x: Var, hidden: Activation) -> Var {
         let n = params.len();
+        check_count(n);
         let act = (n <= 2 * MAX_LAYERS)
             .then(|| {
                 let values: [MatRef<'_, f64>; 2 * MAX_LAYERS] =
@@ -85,6 +86,7 @@ impl Tape {
     #[track_caller]
     pub fn mlp_frozen(&mut self, params: &[MatRef<'_, f64>], x: Var, hidden: Activation) -> Var {
         let n = params.len();
+        check_count(n);
         if self.requires_grad(x) && n <= 2 * MAX_LAYERS {
             let mut vars = [x; 2 * MAX_LAYERS];
             for (v, p) in vars.iter_mut().zip(params) {
@@ -118,7 +120,12 @@ impl Tape {
             .map(|k| params[2 * k].nrows() * params[2 * k].ncols() * batch)
             .max()
             .unwrap_or(0);
-        let wide = self.products() == Products::F32 && widest >= F32_MIN_MACS;
+        // A bias given as a strided view (not a column of its own) takes the layer path.
+        let contiguous = (0..params.len() / 2).all(|k| {
+            let b = params[2 * k + 1];
+            b.col(0).try_as_col_major().is_some()
+        });
+        let wide = self.products() == Products::F32 && widest >= F32_MIN_MACS && contiguous;
         // Identity has no unary: a network without hidden activation has a placeholder.
         wide.then(|| hidden.unary().unwrap_or(Unary::Scale(1.0)))
     }
@@ -143,15 +150,20 @@ impl Tape {
     }
 }
 
+/// Panics unless there are `[W_1, b_1, ...]`: a positive, even count (a programming error).
+#[track_caller]
+fn check_count(n: usize) {
+    assert!(
+        n > 0 && n.is_multiple_of(2),
+        "mlp: want [W_1, b_1, ...], got {n} parameters"
+    );
+}
+
 /// Panics naming the mismatch when `params` are not `[W_1, b_1, ...]` chained from an input of
 /// `rows` rows: a programming error.
 #[track_caller]
 fn check_shapes(params: &[MatRef<'_, f64>], (rows, _): (usize, usize)) {
-    assert!(
-        !params.is_empty() && params.len().is_multiple_of(2),
-        "mlp: want [W_1, b_1, ...], got {} parameters",
-        params.len()
-    );
+    check_count(params.len());
     let mut width = rows;
     for (k, pair) in params.chunks(2).enumerate() {
         let (w, b) = (pair[0], pair[1]);
@@ -515,5 +527,45 @@ mod tests {
                 assert_eq!(a[(i, j)].to_bits(), b[(i, j)].to_bits());
             }
         }
+    }
+
+    #[test]
+    #[should_panic(expected = "mlp: want [W_1, b_1, ...], got 3 parameters")]
+    fn an_odd_parameter_list_is_refused_naming_its_count() {
+        let mut tape = Tape::new().with_products(Products::F32);
+        let ps = params(5);
+        let vars: Vec<Var> = ps[..3].iter().map(|p| tape.leaf_from(p.as_ref())).collect();
+        let x = tape.constant(filled(12, 64, 8));
+        tape.mlp(&vars, x, Activation::Relu);
+    }
+
+    #[test]
+    fn a_bias_given_as_a_strided_view_takes_the_layer_path_with_its_values() {
+        let ps = params(6);
+        let rows: Vec<Mat<f64>> = ps.iter().map(|p| p.transpose().to_owned()).collect();
+        let plain: Vec<MatRef<'_, f64>> = ps.iter().map(|p| p.as_ref()).collect();
+        // The biases as columns of transposed row matrices: not contiguous.
+        let strided: Vec<MatRef<'_, f64>> = (0..ps.len())
+            .map(|k| {
+                if k % 2 == 1 {
+                    rows[k].transpose()
+                } else {
+                    ps[k].as_ref()
+                }
+            })
+            .collect();
+        let mut tape = Tape::new().with_products(Products::F32);
+        let x = tape.constant(filled(12, 64, 9));
+        let fused = tape.mlp_frozen(&strided, x, Activation::Relu);
+        let mut h = x;
+        for k in 0..3 {
+            let act = if k < 2 {
+                Activation::Relu
+            } else {
+                Activation::Identity
+            };
+            h = tape.affine_frozen(plain[2 * k], h, plain[2 * k + 1], act);
+        }
+        assert_eq!(tape.value(fused).to_owned(), tape.value(h).to_owned());
     }
 }
