@@ -482,18 +482,6 @@ pub fn log_products<R>(f: impl FnOnce() -> R) -> (R, Vec<ProductShape>) {
     (out, shapes.unwrap_or_default())
 }
 
-/// Notes the `f32` product `a b` of `f32` factors when [`log_products`] is running.
-pub(crate) fn note_shape(a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
-    note_product(ProductShape {
-        m: a.nrows(),
-        k: a.ncols(),
-        n: b.ncols(),
-        lhs_transposed: stored(a).1,
-        rhs_transposed: stored(b).1,
-        f32: true,
-    });
-}
-
 /// Appends `shape` to this thread's record when [`log_products`] is running.
 fn note_product(shape: ProductShape) {
     LOG.with(|log| {
@@ -503,8 +491,9 @@ fn note_product(shape: ProductShape) {
     });
 }
 
-/// Notes the product `a b` when [`log_products`] is running on this thread.
-pub(crate) fn note(a: MatRef<'_, f64>, b: MatRef<'_, f64>, f32: bool) {
+/// Notes the product `a b` (of factors in either precision; `f32`: whether it ran in `f32`)
+/// when [`log_products`] is running on this thread.
+pub(crate) fn note<T>(a: MatRef<'_, T>, b: MatRef<'_, T>, f32: bool) {
     note_product(ProductShape {
         m: a.nrows(),
         k: a.ncols(),

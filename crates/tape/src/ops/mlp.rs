@@ -318,7 +318,7 @@ impl pulp::WithSimd for RowSums<'_> {
 
 /// `dst = a b` in `f32` (faer, on this thread), noted for [`crate::perf::log_products`].
 fn product32(dst: MatMut<'_, f32>, a: MatRef<'_, f32>, b: MatRef<'_, f32>) {
-    crate::products::note_shape(a, b);
+    crate::products::note(a, b, true);
     crate::products::product32(dst, a, b);
     crate::vector_state::after_product();
 }
