@@ -200,13 +200,6 @@ impl pulp::WithSimd for AdamLoops<'_, '_> {
             lr,
             eps,
         } = self;
-        let step32 = Step32 {
-            scale: scale as f32,
-            decays: (b1 as f32, b2 as f32),
-            corrections: (c1 as f32, c2 as f32),
-            lr: lr as f32,
-            eps: eps as f32,
-        };
         for (k, (p, g)) in params.iter_mut().zip(grads).enumerate() {
             assert!(
                 p.nrows() == g.nrows() && p.ncols() == g.ncols(),
@@ -221,45 +214,89 @@ impl pulp::WithSimd for AdamLoops<'_, '_> {
             for j in 0..p.ncols() {
                 let (pc, gc) = (p.col_as_slice_mut(j), g.col_as_slice(j));
                 let (mc, vc) = (&mut m[j * r..(j + 1) * r], &mut v[j * r..(j + 1) * r]);
-                // Once a bias correction has reached exactly 1 (after about 350 steps for
-                // beta1 = 0.9, 36,000 for beta2 = 0.999), dividing by it is the identity: the
-                // loops without it give the same bits for a fraction of the divisions.
+                let constants = (scale, (b1, b2), (c1, c2), lr, eps);
                 if f32_state {
-                    step32.column(pc, gc, mc, vc);
-                    continue;
-                }
-                let decays = (scale, b1, b2);
-                match (c1 == 1.0, c2 == 1.0) {
-                    (true, true) => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
-                        lr * m / (v.sqrt() + eps)
-                    }),
-                    (true, false) => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
-                        lr * m / ((v / c2).sqrt() + eps)
-                    }),
-                    _ => adam_column(pc, gc, mc, vc, decays, |m: f64, v: f64| {
-                        lr * (m / c1) / ((v / c2).sqrt() + eps)
-                    }),
+                    Constants::<f32>::of(constants).column(pc, gc, mc, vc);
+                } else {
+                    Constants::<f64>::of(constants).column(pc, gc, mc, vc);
                 }
             }
         }
     }
 }
 
-/// Adam's moment updates on one column (`g` scaled by `scale`, decays `b1`, `b2`), then
-/// `p -= step(m, v)`.
-/// Adam's constants in `f32`, for [`Adam::with_f32_state`].
-#[derive(Clone, Copy)]
-struct Step32 {
-    scale: f32,
-    decays: (f32, f32),
-    corrections: (f32, f32),
-    lr: f32,
-    eps: f32,
+/// The precision of Adam's arithmetic (its moments are stored as `f64` either way, holding
+/// values of this precision).
+trait Arith:
+    Copy
+    + PartialEq
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+{
+    const ONE: Self;
+    /// `v` rounded to this precision.
+    fn of(v: f64) -> Self;
+    /// The value as stored.
+    fn wide(self) -> f64;
+    fn sqrt(self) -> Self;
 }
 
-impl Step32 {
-    /// One column's step in `f32`, as [`adam_column`] does it in `f64` (the divisions by a
-    /// bias correction that has reached exactly 1 left out, as there).
+impl Arith for f64 {
+    const ONE: Self = 1.0;
+    fn of(v: f64) -> Self {
+        v
+    }
+    fn wide(self) -> f64 {
+        self
+    }
+    fn sqrt(self) -> Self {
+        f64::sqrt(self)
+    }
+}
+
+impl Arith for f32 {
+    const ONE: Self = 1.0;
+    fn of(v: f64) -> Self {
+        v as f32
+    }
+    fn wide(self) -> f64 {
+        f64::from(self)
+    }
+    fn sqrt(self) -> Self {
+        f32::sqrt(self)
+    }
+}
+
+/// Adam's constants of one step in the precision of its arithmetic: the gradient's scale, the
+/// decays, the bias corrections, the learning rate and `eps`.
+#[derive(Clone, Copy)]
+struct Constants<T> {
+    scale: T,
+    decays: (T, T),
+    corrections: (T, T),
+    lr: T,
+    eps: T,
+}
+
+impl<T: Arith> Constants<T> {
+    /// The constants `(scale, decays, corrections, lr, eps)`, each rounded to `T`.
+    #[inline(always)]
+    fn of((scale, (b1, b2), (c1, c2), lr, eps): (f64, (f64, f64), (f64, f64), f64, f64)) -> Self {
+        Self {
+            scale: T::of(scale),
+            decays: (T::of(b1), T::of(b2)),
+            corrections: (T::of(c1), T::of(c2)),
+            lr: T::of(lr),
+            eps: T::of(eps),
+        }
+    }
+
+    /// One column's step. Once a bias correction has reached exactly 1 (in `f64` after about
+    /// 350 steps for beta1 = 0.9 and 36,000 for beta2 = 0.999, sooner in `f32`), dividing by
+    /// it is the identity: the loops without it give the same bits for a fraction of the
+    /// divisions.
     #[inline(always)]
     fn column(self, p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64]) {
         let Self {
@@ -268,57 +305,40 @@ impl Step32 {
             eps,
             ..
         } = self;
-        match (c1 == 1.0, c2 == 1.0) {
-            (true, true) => {
-                adam_column32(p, g, m, v, self, |m: f32, v: f32| lr * m / (v.sqrt() + eps))
-            }
-            (true, false) => adam_column32(p, g, m, v, self, |m: f32, v: f32| {
+        match (c1 == T::ONE, c2 == T::ONE) {
+            (true, true) => adam_column(p, g, m, v, self, |m: T, v: T| lr * m / (v.sqrt() + eps)),
+            (true, false) => adam_column(p, g, m, v, self, |m: T, v: T| {
                 lr * m / ((v / c2).sqrt() + eps)
             }),
-            _ => adam_column32(p, g, m, v, self, |m: f32, v: f32| {
+            _ => adam_column(p, g, m, v, self, |m: T, v: T| {
                 lr * (m / c1) / ((v / c2).sqrt() + eps)
             }),
         }
     }
 }
 
+/// Adam's moment updates on one column in `T` (the gradient times `scale`, the decays), then
+/// `p -= step(m, v)`.
 #[inline(always)]
-fn adam_column32(
+fn adam_column<T: Arith>(
     p: &mut [f64],
     g: &[f64],
     m: &mut [f64],
     v: &mut [f64],
-    Step32 {
+    Constants {
         scale,
         decays: (b1, b2),
         ..
-    }: Step32,
-    step: impl Fn(f32, f32) -> f32,
+    }: Constants<T>,
+    step: impl Fn(T, T) -> T,
 ) {
     for (((p, g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
-        let gi = scale * *g as f32;
-        let mi = b1 * *m as f32 + (1.0 - b1) * gi;
-        let vi = b2 * *v as f32 + (1.0 - b2) * gi * gi;
-        *m = f64::from(mi);
-        *v = f64::from(vi);
-        *p -= f64::from(step(mi, vi));
-    }
-}
-
-#[inline(always)]
-fn adam_column(
-    p: &mut [f64],
-    g: &[f64],
-    m: &mut [f64],
-    v: &mut [f64],
-    (scale, b1, b2): (f64, f64, f64),
-    step: impl Fn(f64, f64) -> f64,
-) {
-    for (((p, g), m), v) in p.iter_mut().zip(g).zip(m).zip(v) {
-        let gi = scale * g;
-        *m = b1 * *m + (1.0 - b1) * gi;
-        *v = b2 * *v + (1.0 - b2) * gi * gi;
-        *p -= step(*m, *v);
+        let gi = scale * T::of(*g);
+        let mi = b1 * T::of(*m) + (T::ONE - b1) * gi;
+        let vi = b2 * T::of(*v) + (T::ONE - b2) * gi * gi;
+        *m = mi.wide();
+        *v = vi.wide();
+        *p -= step(mi, vi).wide();
     }
 }
 
