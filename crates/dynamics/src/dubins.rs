@@ -28,9 +28,27 @@ fn turned(dr: &[[f64; 3]; 3], u: &[f64], i: usize) -> f64 {
 /// A Dubins car's `J_F(x, u)` given `dR/dtheta` at `x`'s heading.
 type JacobianWith = fn(&[[f64; 3]; 3], &[f64], &mut [f64]);
 
-/// The Dubins cars' [`ControlAffine::fields_with_jacobians`] from one `sincos`: the controlled
-/// rows `first..first + 3` of `g` are `R(theta)`, and `jacobian` is the car's `J_F(x, u)` from
-/// `dR/dtheta`, the same expressions as its `field_jacobian_x`.
+/// The part of both shared evaluations below: the drift into `f` and `g` (its controlled rows
+/// `first..first + 3` are `R(theta)`, the rest zero) from one `sincos`; returns `dR/dtheta`.
+fn drift_and_input<S: ControlAffine>(
+    car: &S,
+    first: usize,
+    x: &[f64],
+    f: &mut [f64],
+    g: &mut [f64],
+) -> [[f64; 3]; 3] {
+    let (n, m) = (car.state_dim(), car.control_dim());
+    let (r, dr) = rotation_and_derivative(x[2]);
+    car.drift(x, f);
+    g[..n * m].fill(0.0);
+    for i in 0..3 {
+        g[(first + i) * m..(first + i) * m + 3].copy_from_slice(&r[i]);
+    }
+    dr
+}
+
+/// The Dubins cars' [`ControlAffine::fields_with_jacobians`] from one `sincos`; `jacobian` is
+/// the car's `J_F(x, u)` from `dR/dtheta`, the same expressions as its `field_jacobian_x`.
 fn dubins_fields<S: ControlAffine>(
     car: &S,
     first: usize,
@@ -39,18 +57,12 @@ fn dubins_fields<S: ControlAffine>(
     [f, g, jf, jg]: [&mut [f64]; 4],
 ) {
     let (n, m) = (car.state_dim(), car.control_dim());
-    let (r, dr) = rotation_and_derivative(x[2]);
-    car.drift(x, f);
-    g[..n * m].fill(0.0);
-    for i in 0..3 {
-        g[(first + i) * m..(first + i) * m + 3].copy_from_slice(&r[i]);
-    }
+    let dr = drift_and_input(car, first, x, f, g);
     unit_control_jacobians(n, m, |u, jac| jacobian(&dr, u, jac), jf, jg);
 }
 
-/// The Dubins cars' [`ControlAffine::field_with_jacobians`] from one `sincos`: `g` as
-/// [`dubins_fields`] writes it, the field as the default `field` sums it, and `jacobian` the
-/// car's `J_F(x, u)` from `dR/dtheta`.
+/// The Dubins cars' [`ControlAffine::field_with_jacobians`] from one `sincos`: the field as
+/// the default `field` sums it, and `jacobian` the car's `J_F(x, u)`.
 fn dubins_field<S: ControlAffine>(
     car: &S,
     first: usize,
@@ -59,12 +71,7 @@ fn dubins_field<S: ControlAffine>(
     [field, jac, g]: [&mut [f64]; 3],
 ) {
     let (n, m) = (car.state_dim(), car.control_dim());
-    let (r, dr) = rotation_and_derivative(x[2]);
-    car.drift(x, field);
-    g[..n * m].fill(0.0);
-    for i in 0..3 {
-        g[(first + i) * m..(first + i) * m + 3].copy_from_slice(&r[i]);
-    }
+    let dr = drift_and_input(car, first, x, field, g);
     add_input(n, m, g, u, field);
     jacobian(&dr, u, jac);
 }
