@@ -51,20 +51,15 @@ impl Tape {
     pub fn mlp(&mut self, params: &[Var], x: Var, hidden: Activation) -> Var {
         let n = params.len();
         check_count(n);
-        let act = (n <= 2 * MAX_LAYERS)
-            .then(|| {
-                let values: [MatRef<'_, f64>; 2 * MAX_LAYERS] =
-                    std::array::from_fn(|k| self.value(params[k.min(n - 1)]));
-                self.f32_network(&values[..n], x, hidden)
-            })
-            .flatten();
-        let Some(act) = act else {
+        // The parameters' values on the stack (a deeper network takes the layer path).
+        let values: Option<[MatRef<'_, f64>; 2 * MAX_LAYERS]> = (n <= 2 * MAX_LAYERS)
+            .then(|| std::array::from_fn(|k| self.value(params[k.min(n - 1)])));
+        let act = values.and_then(|v| self.f32_network(&v[..n], x, hidden));
+        let (Some(act), Some(values)) = (act, values) else {
             return self.layer_by_layer(n / 2, x, hidden, |tape, k, h, act| {
                 tape.affine(params[2 * k], h, params[2 * k + 1], act)
             });
         };
-        let values: [MatRef<'_, f64>; 2 * MAX_LAYERS] =
-            std::array::from_fn(|k| self.value(params[k.min(n - 1)]));
         let weights = |k: usize| Factor::of(values[2 * k], Source::Node(params[2 * k].0));
         let (out, kept) = forward32(self, &values[..n], weights, x, act);
         let mut vars = [x; 2 * MAX_LAYERS];
@@ -94,7 +89,7 @@ impl Tape {
             }
             return self.mlp(&vars[..n], x, hidden);
         }
-        let act = (n <= 2 * MAX_LAYERS && !self.requires_grad(x))
+        let act = (n <= 2 * MAX_LAYERS)
             .then(|| self.f32_network(params, x, hidden))
             .flatten();
         let Some(act) = act else {
@@ -163,7 +158,6 @@ fn check_count(n: usize) {
 /// `rows` rows: a programming error.
 #[track_caller]
 fn check_shapes(params: &[MatRef<'_, f64>], (rows, _): (usize, usize)) {
-    check_count(params.len());
     let mut width = rows;
     for (k, pair) in params.chunks(2).enumerate() {
         let (w, b) = (pair[0], pair[1]);
