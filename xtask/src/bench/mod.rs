@@ -164,6 +164,7 @@ fn batch(n: usize) -> Vec<QpProblem> {
 /// the system allocator).
 #[path = "../../../crates/tape/examples/mlp_bench.rs"]
 mod mlp_bench;
+mod study;
 
 /// Actor, critic and class-K forward+backward on a batch of 64 (the paper's sizes).
 fn nets_rows(b: &mut Bench) {
@@ -537,7 +538,7 @@ fn throughput(b: &mut Bench, s: &Scenario, method: Method, name: &str) -> anyhow
     Ok(())
 }
 
-pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
+pub(crate) fn run(quick: bool, only: &str, path: &Path, study: &Path) -> anyhow::Result<()> {
     println!(
         "{:<40} {:>12} {:>12} {:>12}",
         "name", "median_us", "min_us", "max_us"
@@ -553,6 +554,9 @@ pub(crate) fn run(quick: bool, only: &str, path: &Path) -> anyhow::Result<()> {
 
     nets_rows(&mut b);
     train_rows(&mut b)?;
+    if study::wanted(&b) {
+        study::study_rows(&mut b, study)?;
+    }
 
     let json = serde_json::to_string_pretty(&serde_json::json!({ "rows": b.rows }))?;
     crate::output::write_atomic(path, &json)?;
@@ -693,6 +697,10 @@ pub(crate) struct Args {
     /// Only rows whose name starts with this prefix.
     #[arg(long)]
     pub(crate) only: Option<String>,
+    /// The study whose `timings.json` the `study.` rows compare with the floor of its updates
+    /// (default: the committed default study, docs/results/default).
+    #[arg(long)]
+    pub(crate) study: Option<std::path::PathBuf>,
 }
 
 /// The `bench` command.
@@ -700,6 +708,15 @@ pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
     let path = args
         .json
         .unwrap_or_else(|| crate::workspace::project_root().join("results/bench.json"));
-    run(args.quick, args.only.as_deref().unwrap_or(""), &path)?;
+    let root = crate::workspace::project_root();
+    let study = args
+        .study
+        .unwrap_or_else(|| root.join("docs/results/default"));
+    run(
+        args.quick,
+        args.only.as_deref().unwrap_or(""),
+        &path,
+        &study,
+    )?;
     Ok(true)
 }

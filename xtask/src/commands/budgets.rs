@@ -305,6 +305,10 @@ fn experiment_rows(
             "seeds": rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
             "plateau_episode": plateaus,
             "last_checkpoints_success": last,
+            // Each seed's success curve (a checkpoint every `eval_every` episodes), so that a
+            // plateau can be checked by eye and by other rules.
+            "eval_every": rows.first().map(|r| r.eval_every),
+            "success": rows.iter().map(|r| &r.success).collect::<Vec<_>>(),
         }));
     }
     table.push(json!({

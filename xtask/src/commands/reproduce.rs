@@ -74,6 +74,27 @@ pub(crate) struct Options {
 }
 
 impl Options {
+    /// The default study's plan for one experiment, `method` beside the study's own methods
+    /// where it is not one of them (one seed, nothing run).
+    pub(crate) fn single(experiment: Experiment, method: Method) -> Self {
+        Self {
+            quick: false,
+            seeds: Some(1),
+            only: Some(vec![experiment]),
+            with: if Method::ALL.contains(&method) {
+                Vec::new()
+            } else {
+                vec![method]
+            },
+            jobs: None,
+            out: PathBuf::from("results"),
+            overrides: Vec::new(),
+            plan: true,
+            shard: None,
+            fresh: false,
+        }
+    }
+
     /// The command line that reproduces these options (for the report).
     fn command(&self) -> String {
         let mut c = String::from("cargo xtask reproduce");
