@@ -66,9 +66,9 @@ enum Command {
     /// Picks the gains of the `linear-tuned` baseline: trains it at every candidate gain on the
     /// tuning split and writes the best to `linear-tuned.toml` (xtask/src/commands/tune.rs).
     Tune(tune::Args),
-    /// Measures each experiment's training budget by the study's plateau rule: `amcbf`,
-    /// `linear-tuned` and `shielded` at a long budget on the tuning split, and the episode from
-    /// which each success curve stayed levelled off (xtask/src/commands/budgets.rs).
+    /// Measures each experiment's training budget by the study's level rule: `amcbf`,
+    /// `linear-tuned` and `shielded` at a long budget on the tuning split, and the episode at
+    /// which each run's curve reached the level of its second half (xtask/src/commands/budgets.rs).
     Budgets(budgets::Args),
     /// Picks each experiment's number of seeds by a power rule on a tuning pilot
     /// (xtask/src/commands/seeds.rs): per primary claim, the fewest seeds at which resamples of

@@ -301,14 +301,27 @@ fn budgets_measures_every_learner_on_every_chosen_experiment() {
             .iter()
             .find(|r| r["experiment"] == e && r.get("suggested").is_some())
             .unwrap();
-        // Four checkpoints (`--quick` evaluates after every episode) are fewer than the rule's
-        // two windows of five: no run can have levelled off.
-        assert_eq!(pick["never_levelled"], 6, "{pick}");
+        // Four checkpoints (`--quick` evaluates after every episode) are fewer than the level
+        // rule's four windows of five: no run has a level.
+        assert_eq!(pick["too_short"], 6, "{pick}");
         assert!(pick["suggested"].is_null(), "{pick}");
     }
     assert!(!rows.iter().any(|r| r["experiment"] == "feasibility"));
     let table = std::fs::read_to_string(out.join("budgets.md")).unwrap();
     assert!(table.contains("| stability | 4 | shielded |"), "{table}");
+    // `--curves` derives the same rows again from the curves the JSON keeps.
+    let o = xtask()
+        .args(["budgets", "--curves"])
+        .arg(out.join("budgets.json"))
+        .arg("--out")
+        .arg(out.join("curves"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let again: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("curves/budgets.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["rows"], json["rows"]);
     let o = xtask()
         .args(["budgets", "--quick", "--episodes", "0", "--out"])
         .arg(out.join("zero"))
@@ -349,7 +362,7 @@ fn budgets_measures_every_learner_on_every_chosen_experiment() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let table = std::fs::read_to_string(out.join("from/budgets.md")).unwrap();
     assert!(
-        table.contains("| optimality | 3 | shielded | 0 | - |"),
+        table.contains("| optimality | 3 | shielded | 0 | mean_return (3) | - | - | - | - |"),
         "{table}"
     );
     train(&runs.join("reported"), false);

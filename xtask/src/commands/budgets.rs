@@ -1,16 +1,20 @@
-//! `cargo xtask budgets`: each experiment's training budget from the study's plateau rule,
+//! `cargo xtask budgets`: each experiment's training budget from the study's level rule,
 //! measured on tuning seeds.
 //!
 //! The learners a budget must serve ([`METHODS`]) train on the tuning split (random streams
 //! and evaluation episodes of their own, never the reported ones) at a long budget
-//! (`--episodes`, by default twice the scenario's). Each run's success curve gives the episode
-//! from which it stayed levelled off ([`crate::study::stats::plateau_episode`]: the mean of its last
-//! [`LAST_CHECKPOINTS`] checkpoints moving by less than [`PLATEAU_PER_100`] per 100 episodes).
+//! (`--episodes`, by default twice the scenario's). Each run's curve of the metric its
+//! experiment's claims compare (the return on optimality, success elsewhere:
+//! [`crate::commands::tune::metric_of`]) gives the episode at which it first reached the level it
+//! holds over its second half, within the claims' margin ([`crate::study::stats::level_reached`]).
 //! The suggested budget is the smallest multiple of 100 at or above the latest of those
-//! episodes ([`suggested`]); runs that never levelled off are counted beside it, since no
-//! budget the runs reached can be said to serve them. The table goes to `budgets.md` and
-//! `budgets.json`; the scenario files are not rewritten (their `training.episodes` comments
-//! cite the measurement).
+//! episodes ([`suggested`]); runs still rising through their second half are counted beside it,
+//! since their level is an underestimate. Beside it the table keeps the earlier plateau rule
+//! (the episode from which the success curve stayed levelled off,
+//! [`crate::study::stats::plateau_episode`]), which a single late dip of a learned policy undoes.
+//! The table goes to `budgets.md` and `budgets.json` (with every run's curves, so that
+//! `--curves` can derive it again); the scenario files are not rewritten (their
+//! `training.episodes` comments cite the measurement).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -21,7 +25,10 @@ use anyhow::Context;
 use serde_json::json;
 
 use crate::output::write_atomic;
+use crate::study::declared::{Family, Test};
 use crate::study::experiment::{self, Experiment};
+use crate::study::metric::Metric;
+use crate::study::stats::{level_reached, Level};
 use crate::study::summary::{
     last_checkpoints_mean, plateau_cell, plateau_from, LAST_CHECKPOINTS, PLATEAU_PER_100,
 };
@@ -40,14 +47,37 @@ pub(crate) struct Options {
     pub(crate) out: PathBuf,
 }
 
-/// The budget the plateau episodes call for: the smallest multiple of 100 at or above the
-/// latest one; `None` when no run levelled off.
-pub(crate) fn suggested(plateaus: &[Option<usize>]) -> Option<usize> {
-    plateaus
+/// The budget the episodes at which the runs reached their levels call for: the smallest
+/// multiple of 100 at or above the latest one; `None` without any.
+pub(crate) fn suggested(reached: &[Option<usize>]) -> Option<usize> {
+    reached
         .iter()
         .flatten()
         .max()
         .map(|&p| p.div_ceil(100) * 100)
+}
+
+/// The margin of "no practical difference" that experiment `e`'s primary claims declare on the
+/// metric it compares (claims.toml): how close to its level a run must come.
+fn margin_of(e: Experiment) -> anyhow::Result<f64> {
+    let metric = crate::commands::tune::metric_of(e);
+    let declared = crate::study::declared::project()?;
+    declared
+        .claims
+        .iter()
+        .filter(|c| c.experiment == e && c.family == Family::Primary)
+        .find_map(|c| match &c.test {
+            Test::Paired {
+                metric: m, margin, ..
+            } if m.as_slice() == [metric] => *margin,
+            _ => None,
+        })
+        .with_context(|| {
+            format!(
+                "claims.toml: no primary claim of {e} on {} declares a margin, which the level rule needs",
+                metric.name()
+            )
+        })
 }
 
 fn load(path: &std::path::Path, overrides: &[String]) -> anyhow::Result<Scenario> {
@@ -63,6 +93,8 @@ struct Measured {
     episodes: usize,
     eval_every: usize,
     success: Vec<f64>,
+    /// The curve of the metric the experiment's claims compare ([`crate::commands::tune::metric_of`]).
+    values: Vec<f64>,
 }
 
 impl Measured {
@@ -73,20 +105,38 @@ impl Measured {
         seed: u64,
         s: &Scenario,
         curve: &[CurvePoint],
-    ) -> Self {
-        Self {
+    ) -> anyhow::Result<Self> {
+        let metric = crate::commands::tune::metric_of(experiment);
+        let values = curve
+            .iter()
+            .map(|p| metric.of(&p.eval))
+            .collect::<Option<Vec<f64>>>()
+            .with_context(|| {
+                format!(
+                    "{experiment} {} seed {seed}: a checkpoint without {}",
+                    method.name(),
+                    metric.name()
+                )
+            })?;
+        Ok(Self {
             experiment,
             method,
             seed,
             episodes: s.training.episodes,
             eval_every: s.training.eval_every,
             success: curve.iter().map(|p| p.eval.success_rate).collect(),
-        }
+            values,
+        })
     }
 
-    /// The episode from which its curve stayed levelled off.
+    /// The episode from which its success curve stayed levelled off (the earlier rule).
     fn plateau(&self) -> Option<usize> {
         plateau_from(&self.success, self.eval_every)
+    }
+
+    /// Where its metric's curve reached the level of its second half, within `margin`.
+    fn level(&self, margin: f64) -> Option<Level> {
+        level_reached(&self.values, self.eval_every, LAST_CHECKPOINTS, margin)
     }
 }
 
@@ -125,14 +175,90 @@ fn train_all(opts: &Options, root: &std::path::Path) -> anyhow::Result<Vec<Measu
         })
         .collect();
     let curves = crate::commands::tune::learning_curves("budgets", opts.jobs, &runs)?;
-    Ok(runs
-        .iter()
+    runs.iter()
         .zip(curves)
         .map(|((s, method, seed, _), curve)| {
             let e = Experiment::of_name(&s.name).expect("a committed experiment");
             Measured::new(e, *method, *seed, s, &curve)
         })
-        .collect())
+        .collect()
+}
+
+/// The runs' curves as an earlier `budgets.json` keeps them (`--curves`), for the experiments
+/// chosen.
+fn read_curves(opts: &Options, files: &[PathBuf]) -> anyhow::Result<Vec<Measured>> {
+    #[derive(serde::Deserialize)]
+    struct Row {
+        experiment: String,
+        method: Option<String>,
+        #[serde(default)]
+        seeds: Vec<u64>,
+        #[serde(default)]
+        episodes: Vec<usize>,
+        eval_every: Option<usize>,
+        #[serde(default)]
+        success: Vec<Vec<f64>>,
+        metric: Option<String>,
+        #[serde(default)]
+        values: Vec<Vec<f64>>,
+    }
+    #[derive(serde::Deserialize)]
+    struct File {
+        rows: Vec<Row>,
+    }
+    let mut out = Vec::new();
+    for file in files {
+        let text =
+            std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+        let doc: File =
+            serde_json::from_str(&text).with_context(|| format!("reading {}", file.display()))?;
+        for (i, row) in doc.rows.into_iter().enumerate() {
+            let at = format!("{}: rows[{i}]", file.display());
+            let Some(method) = row.method else {
+                continue; // an experiment's summary row
+            };
+            let e = Experiment::of_name(&row.experiment)
+                .with_context(|| format!("{at}: unknown experiment '{}'", row.experiment))?;
+            if !experiment::chosen(opts.only.as_deref()).contains(&e) {
+                continue;
+            }
+            let method = Method::parse(&method)
+                .with_context(|| format!("{at}: unknown method '{method}'"))?;
+            let eval_every = row.eval_every.with_context(|| {
+                format!("{at}: no eval_every (a budgets.json without curves; run budgets again)")
+            })?;
+            let metric = crate::commands::tune::metric_of(e);
+            let values = match row.metric.as_deref().map(Metric::parse) {
+                Some(Some(m)) if m == metric => row.values,
+                _ if metric == Metric::SuccessRate => row.success.clone(),
+                _ => anyhow::bail!(
+                    "{at}: no {} curves for {e} (this budgets.json keeps success only; run budgets again)",
+                    metric.name()
+                ),
+            };
+            let n = row.seeds.len();
+            anyhow::ensure!(
+                row.episodes.len() == n && row.success.len() == n && values.len() == n,
+                "{at}: seeds, episodes, success and values differ in length"
+            );
+            for (k, seed) in row.seeds.into_iter().enumerate() {
+                out.push(Measured {
+                    experiment: e,
+                    method,
+                    seed,
+                    episodes: row.episodes[k],
+                    eval_every,
+                    success: row.success[k].clone(),
+                    values: values[k].clone(),
+                });
+            }
+        }
+    }
+    anyhow::ensure!(
+        !out.is_empty(),
+        "budgets --curves: no run of the experiments chosen"
+    );
+    Ok(out)
 }
 
 /// The tuning runs of [`METHODS`] in the run folders under `from` (as `train --tuning` or
@@ -161,7 +287,7 @@ fn read_all(opts: &Options, from: &[PathBuf]) -> anyhow::Result<Vec<Measured>> {
             m.seed,
             &m.scenario,
             &r.result().curve,
-        ));
+        )?);
     }
     anyhow::ensure!(
         !out.is_empty(),
@@ -178,8 +304,18 @@ fn read_all(opts: &Options, from: &[PathBuf]) -> anyhow::Result<Vec<Measured>> {
     Ok(out)
 }
 
-/// Measures (or, with `from`, reads) the runs and writes the table.
-pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()> {
+/// Where `budgets` takes its runs from.
+pub(crate) enum Source<'a> {
+    /// It trains them.
+    Train,
+    /// The tuning run folders under these (`--from`).
+    Runs(&'a [PathBuf]),
+    /// The curves of earlier `budgets.json` files (`--curves`).
+    Curves(&'a [PathBuf]),
+}
+
+/// Measures (or reads) the runs and writes the table.
+pub(crate) fn run(opts: &Options, source: Source<'_>) -> anyhow::Result<()> {
     anyhow::ensure!(opts.seeds > 0, "--seeds must be at least 1");
     if let Some(n) = opts.episodes {
         anyhow::ensure!(n > 0, "--episodes must be at least 1");
@@ -187,36 +323,55 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
     let t0 = Instant::now();
     let root = crate::workspace::project_root();
     let commit = crate::workspace::commit(&root);
-    let runs = match from {
-        Some(dirs) => read_all(opts, dirs)?,
-        None => train_all(opts, &root)?,
+    let listed = |paths: &[PathBuf]| {
+        paths
+            .iter()
+            .map(|d| format!("`{}`", d.display()))
+            .collect::<Vec<_>>()
+            .join(", ")
     };
-    let source = match from {
-        Some(dirs) => format!(
-            "the tuning runs in {}",
-            dirs.iter()
-                .map(|d| format!("`{}`", d.display()))
-                .collect::<Vec<_>>()
-                .join(", ")
+    let trains = matches!(source, Source::Train);
+    let (runs, source) = match source {
+        Source::Train => (
+            train_all(opts, &root)?,
+            format!(
+                "tuning seeds 0 to {}, trained by this command",
+                opts.seeds - 1
+            ),
         ),
-        None => format!(
-            "tuning seeds 0 to {}, trained by this command",
-            opts.seeds - 1
+        Source::Runs(dirs) => (
+            read_all(opts, dirs)?,
+            format!("the tuning runs in {}", listed(dirs)),
         ),
+        Source::Curves(files) => (
+            read_curves(opts, files)?,
+            format!("the tuning runs' curves in {}", listed(files)),
+        ),
+    };
+    // Only a command that trained its runs has a wall time worth giving.
+    let wall = if trains {
+        format!("; wall time {:.0} s", t0.elapsed().as_secs_f64())
+    } else {
+        String::new()
     };
     let mut md = format!(
-        "# Training budgets from the plateau rule (as generated)\n\nProduced by `cargo xtask \
+        "# Training budgets from the level rule (as generated)\n\nProduced by `cargo xtask \
          budgets`: {} on {source} (the tuning split: random streams and evaluation episodes of \
-         their own), each at a long budget. `plateau from`: the episode from which each seed's \
-         success curve stayed levelled off (the mean of its last {LAST_CHECKPOINTS} checkpoints \
-         moving by less than {PLATEAU_PER_100} per 100 episodes against the {LAST_CHECKPOINTS} \
-         before), `-` where it never did. The suggested budget is the smallest multiple of 100 \
-         at or above the latest plateau of the experiment's runs. `scenario budget`: the \
-         committed file's `training.episodes`. Commit {commit}; wall time {:.0} s.\n\n\
-         | experiment | trained | method | seeds | plateau from | last-5 success | scenario budget | suggested |\n\
-         | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+         their own), each at a long budget. Each run's curve of the metric its experiment's \
+         claims compare (the return on optimality, success elsewhere) has a `level`, its mean \
+         over the second half of the run; `reached at`: the first episode at which the mean of \
+         its last {LAST_CHECKPOINTS} checkpoints came within the claims' margin of that level; \
+         `rising`: the runs whose last quarter is above their third by more than the margin \
+         (their level is an underestimate). The suggested budget is the smallest multiple of \
+         100 at or above the latest `reached at` of the experiment's runs. `plateau from`, the \
+         earlier rule, beside it: the episode from which the success curve stayed levelled off \
+         (the mean of its last {LAST_CHECKPOINTS} checkpoints moving by less than \
+         {PLATEAU_PER_100} per 100 episodes against the {LAST_CHECKPOINTS} before), `-` where it \
+         never did; one late dip of a learned policy undoes it. `scenario budget`: the committed \
+         file's `training.episodes`. Commit {commit}{wall}.\n\n\
+         | experiment | trained | method | seeds | metric (margin) | level | reached at | rising | plateau from | last-5 success | scenario budget | suggested |\n\
+         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
         METHODS.map(|m| format!("`{}`", m.name())).join(", "),
-        t0.elapsed().as_secs_f64(),
     );
     let mut table = Vec::new();
     for e in Experiment::ALL {
@@ -239,8 +394,9 @@ pub(crate) fn run(opts: &Options, from: Option<&[PathBuf]>) -> anyhow::Result<()
     Ok(())
 }
 
-/// Experiment `e`'s rows of the table and of its JSON: per method the plateaus and last
-/// checkpoints of its runs, and the budget the latest plateau suggests.
+/// Experiment `e`'s rows of the table and of its JSON: per method the levels, the episodes
+/// they were reached at, the earlier rule's plateaus and the last checkpoints of its runs, and
+/// the budget the latest reached level suggests.
 fn experiment_rows(
     e: Experiment,
     runs: &[Measured],
@@ -252,10 +408,18 @@ fn experiment_rows(
     if mine.is_empty() {
         return Ok(());
     }
+    let metric = crate::commands::tune::metric_of(e);
+    let margin = margin_of(e)?;
     let budget = load(&root.join(e.scenario_file()), &[])?.training.episodes;
-    let all: Vec<Option<usize>> = mine.iter().map(|r| r.plateau()).collect();
-    let pick = suggested(&all);
-    let never = all.iter().filter(|p| p.is_none()).count();
+    let levels: Vec<Option<Level>> = mine.iter().map(|r| r.level(margin)).collect();
+    let pick = suggested(
+        &levels
+            .iter()
+            .map(|l| l.map(|l| l.reached))
+            .collect::<Vec<_>>(),
+    );
+    let rising = levels.iter().flatten().filter(|l| l.rising).count();
+    let short = levels.iter().filter(|l| l.is_none()).count();
     let mut trained: Vec<usize> = mine.iter().map(|r| r.episodes).collect();
     trained.sort_unstable();
     trained.dedup();
@@ -264,7 +428,7 @@ fn experiment_rows(
         .map(|t| t.to_string())
         .collect::<Vec<_>>()
         .join(", ");
-    let pick_cell = suggested_cell(pick, never, all.len(), &trained);
+    let pick_cell = suggested_cell(pick, rising, short, levels.len());
     let mut first = true;
     for m in METHODS {
         let rows: Vec<&&Measured> = mine.iter().filter(|r| r.method == m).collect();
@@ -272,15 +436,32 @@ fn experiment_rows(
             continue;
         }
         let plateaus: Vec<Option<usize>> = rows.iter().map(|r| r.plateau()).collect();
+        let levels: Vec<Option<Level>> = rows.iter().map(|r| r.level(margin)).collect();
         let last: Vec<Option<f64>> = rows
             .iter()
             .map(|r| last_checkpoints_mean(&r.success))
             .collect();
         let seeds: Vec<String> = rows.iter().map(|r| r.seed.to_string()).collect();
+        let cells = |f: &dyn Fn(&Level) -> String| {
+            levels
+                .iter()
+                .map(|l| l.as_ref().map_or("-".to_string(), f))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let digits = if metric == Metric::SuccessRate { 3 } else { 1 };
         md.push_str(&format!(
-            "| {e} | {trained} | {} | {} | {} | {} | {} | {} |\n",
+            "| {e} | {trained} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             m.name(),
             seeds.join(" "),
+            if first {
+                format!("{} ({margin})", metric.name())
+            } else {
+                String::new()
+            },
+            cells(&|l| format!("{:.digits$}", l.level)),
+            cells(&|l| l.reached.to_string()),
+            cells(&|l| if l.rising { "yes" } else { "no" }.to_string()),
             plateau_cell(&plateaus),
             last.iter()
                 .map(|x| x.map_or("-".into(), |x| format!("{x:.3}")))
@@ -303,31 +484,47 @@ fn experiment_rows(
             "method": m.name(),
             "episodes": rows.iter().map(|r| r.episodes).collect::<Vec<_>>(),
             "seeds": rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
+            "metric": metric.name(),
+            "margin": margin,
+            "level": levels.iter().map(|l| l.map(|l| l.level)).collect::<Vec<_>>(),
+            "reached": levels.iter().map(|l| l.map(|l| l.reached)).collect::<Vec<_>>(),
+            "rising": levels.iter().map(|l| l.map(|l| l.rising)).collect::<Vec<_>>(),
             "plateau_episode": plateaus,
             "last_checkpoints_success": last,
-            // Each seed's success curve (a checkpoint every `eval_every` episodes), so that a
-            // plateau can be checked by eye and by other rules.
+            // Each seed's curves (a checkpoint every `eval_every` episodes), so that the table
+            // can be derived again (`--curves`) and checked by eye and by other rules.
             "eval_every": rows.first().map(|r| r.eval_every),
             "success": rows.iter().map(|r| &r.success).collect::<Vec<_>>(),
+            "values": rows.iter().map(|r| &r.values).collect::<Vec<_>>(),
         }));
     }
     table.push(json!({
         "experiment": e.to_string(),
         "scenario_budget": budget,
         "suggested": pick,
-        "never_levelled": never,
+        "rising": rising,
+        "too_short": short,
     }));
     Ok(())
 }
 
-/// The suggested budget's cell: the pick, a lower bound while `never` of `runs` runs have not
-/// levelled off, or `-` when none did within the budgets `trained`.
-fn suggested_cell(pick: Option<usize>, never: usize, runs: usize, trained: &str) -> String {
-    match pick {
-        Some(p) if never == 0 => p.to_string(),
-        Some(p) => format!("at least {p} ({never} of {runs} runs never levelled off)"),
-        None => format!("- (no run levelled off within {trained})"),
+/// The suggested budget's cell: the pick, a lower bound while `rising` of `runs` runs were
+/// still rising, or `-` when every run was too short for the rule (`short` of them).
+fn suggested_cell(pick: Option<usize>, rising: usize, short: usize, runs: usize) -> String {
+    let mut cell = match pick {
+        Some(p) if rising == 0 => p.to_string(),
+        Some(p) => format!("at least {p} ({rising} of {runs} runs still rising)"),
+        None => {
+            return format!(
+                "- (every run shorter than {} checkpoints)",
+                4 * LAST_CHECKPOINTS
+            )
+        }
+    };
+    if short > 0 {
+        cell.push_str(&format!(" ({short} of {runs} runs too short for the rule)"));
     }
+    cell
 }
 
 /// The arguments of `budgets`.
@@ -353,13 +550,16 @@ pub(crate) struct Args {
     pub(crate) out: PathBuf,
     /// Read the tuning runs in these folders (as `train --tuning` or `reproduce --tuning`
     /// wrote them) instead of training (repeatable).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "curves")]
     pub(crate) from: Vec<PathBuf>,
+    /// Derive the table again from the runs' curves in these `budgets.json` files (as this
+    /// command wrote them) instead of training (repeatable).
+    #[arg(long)]
+    pub(crate) curves: Vec<PathBuf>,
 }
 
 /// The `budgets` command.
 pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
-    let from = (!args.from.is_empty()).then_some(args.from);
     let opts = Options {
         seeds: args.seeds,
         jobs: crate::jobs_or_cores(args.jobs),
@@ -368,7 +568,14 @@ pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
         episodes: args.episodes,
         out: args.out,
     };
-    run(&opts, from.as_deref())?;
+    let source = if !args.from.is_empty() {
+        Source::Runs(&args.from)
+    } else if !args.curves.is_empty() {
+        Source::Curves(&args.curves)
+    } else {
+        Source::Train
+    };
+    run(&opts, source)?;
     Ok(true)
 }
 

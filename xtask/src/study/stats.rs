@@ -98,6 +98,50 @@ pub(crate) fn plateau_episode(
     from
 }
 
+/// What the level rule says of one learning curve ([`level_reached`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Level {
+    /// The curve's level: its mean over the second half of its points.
+    pub(crate) level: f64,
+    /// The first episode at which the mean of the `window` points ending there is at least the
+    /// level less the margin (what a budget must reach).
+    pub(crate) reached: usize,
+    /// Whether the curve was still rising: its last quarter's mean above its third quarter's
+    /// by more than the margin, so that its level is an underestimate.
+    pub(crate) rising: bool,
+}
+
+/// The level rule of a study's budgets: where a learning curve (a point every `eval_every`
+/// episodes, higher is better), trained to twice a budget, first reaches the level it holds over
+/// its second half, within `margin` (the margin its claims call no practical difference). A dip
+/// late in training lowers the level it is measured against rather than undoing the rule, so a
+/// run that has learned and then wavers does not read as one that never learned. `None` while the
+/// curve is shorter than four windows.
+pub(crate) fn level_reached(
+    curve: &[f64],
+    eval_every: usize,
+    window: usize,
+    margin: f64,
+) -> Option<Level> {
+    let n = curve.len();
+    if window == 0 || eval_every == 0 || n < 4 * window {
+        return None;
+    }
+    let half = n / 2;
+    let level = mean(&curve[half..]);
+    let three_quarters = half + (n - half) / 2;
+    let rising = mean(&curve[three_quarters..]) - mean(&curve[half..three_quarters]) > margin;
+    // The second half's windows average to about the level, so one of them reaches it.
+    let end = (window..=n)
+        .find(|&end| mean(&curve[end - window..end]) >= level - margin)
+        .unwrap_or(n);
+    Some(Level {
+        level,
+        reached: end * eval_every,
+        rising,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,5 +189,40 @@ mod tests {
         assert!((iqm(&ten) - 4.5).abs() < 1e-12);
         assert_eq!(iqm(&[7.0]), 7.0);
         assert!(iqm(&[]).is_nan());
+    }
+    /// On made-up curves (a point every 20 episodes, windows of 5, margin 0.05): a curve that
+    /// rises and holds reaches its level where its window mean comes within the margin; a late
+    /// dip does not undo that; one still rising says so; a flat one has reached at once.
+    #[test]
+    fn the_level_rule_on_made_up_curves() {
+        let rule = |c: &[f64]| level_reached(c, 20, 5, 0.05).unwrap();
+        // 0.1 .. 1.0 over episodes 20-200, then 1.0 to episode 800: the window ending at 200
+        // averages 0.8, at 220 0.88, at 240 0.94, at 260 0.98 (>= 1.0 - 0.05).
+        let mut rising: Vec<f64> = (1..=10).map(|i| 0.1 * f64::from(i)).collect();
+        rising.extend([1.0; 30]);
+        let l = rule(&rising);
+        assert_eq!((l.level, l.reached, l.rising), (1.0, 260, false));
+        // The same with a dip to 0.8 for three points near the end: the level is 0.97, reached a
+        // window earlier, where the earlier rule has the curve never level off.
+        let mut dip = rising.clone();
+        dip[36..39].copy_from_slice(&[0.8; 3]);
+        let l = rule(&dip);
+        assert!((l.level - 0.97).abs() < 1e-12, "{}", l.level);
+        assert_eq!((l.reached, l.rising), (240, false));
+        assert_eq!(plateau_episode(&dip, 20, 5, 0.05), None);
+        // Still climbing through the second half: 0.4 over its third quarter, 0.8 over its last.
+        let mut climbing = vec![0.0; 20];
+        climbing.extend([0.4; 10]);
+        climbing.extend([0.8; 10]);
+        let l = rule(&climbing);
+        assert!(l.rising);
+        assert_eq!(l.reached, 640, "the first window averaging 0.55 or more");
+        let flat = rule(&[0.5; 20]);
+        assert_eq!((flat.reached, flat.rising), (100, false));
+        assert_eq!(
+            level_reached(&[0.5; 19], 20, 5, 0.05),
+            None,
+            "shorter than four windows"
+        );
     }
 }
