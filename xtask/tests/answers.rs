@@ -37,16 +37,17 @@ fn answers(bootstrap_seed: u64) -> Value {
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
-/// The exact one-sided sign-flip p of `x` (`greater`: large sums are evidence).
+/// The exact one-sided sign-flip p of `x` (`greater`: large sums are evidence): every sign
+/// pattern's sum formed and compared, the patterns of the first [`LOW`] values' signs once, then
+/// each pattern of the rest's signs against all of those (so that no sum is built up step by
+/// step, and up to 32 seeds stay a second or so).
 fn sign_flip(x: &[f64], greater: bool) -> f64 {
     let n = x.len();
-    assert!(n <= 24, "{n} seeds: too many to enumerate here");
+    assert!(n <= 32, "{n} seeds: too many to enumerate here");
     let observed: f64 = x.iter().sum();
     let scale: f64 = x.iter().map(|v| v.abs()).sum();
-    let mut hits = 0u64;
-    for signs in 0u64..1 << n {
-        let s: f64 = x
-            .iter()
+    let signed = |part: &[f64], signs: u64| -> f64 {
+        part.iter()
             .enumerate()
             .map(|(i, v)| {
                 if signs >> i & 1 == 1 {
@@ -55,16 +56,26 @@ fn sign_flip(x: &[f64], greater: bool) -> f64 {
                     v.abs()
                 }
             })
-            .sum();
-        let reached = if greater {
-            s >= observed - TIE * scale
+            .sum()
+    };
+    let (low, high) = x.split_at(n.min(LOW));
+    let low_sums: Vec<f64> = (0u64..1 << low.len()).map(|s| signed(low, s)).collect();
+    let mut hits = 0u64;
+    for signs in 0u64..1 << high.len() {
+        let h = signed(high, signs);
+        hits += if greater {
+            let at_least = observed - TIE * scale - h;
+            low_sums.iter().filter(|&&l| l >= at_least).count()
         } else {
-            s <= observed + TIE * scale
-        };
-        hits += u64::from(reached);
+            let at_most = observed + TIE * scale - h;
+            low_sums.iter().filter(|&&l| l <= at_most).count()
+        } as u64;
     }
-    hits as f64 / (1u64 << n) as f64
+    hits as f64 / 2f64.powi(n as i32)
 }
+
+/// The values whose sign patterns [`sign_flip`] forms once.
+const LOW: usize = 16;
 
 fn holm(p: &[f64]) -> Vec<f64> {
     let k = p.len();
@@ -218,4 +229,45 @@ fn the_bootstrap_seed_moves_no_p_value_and_no_verdict() {
     }
     // The seed does reach the intervals: the comparison above is not vacuous.
     assert!(intervals_moved);
+}
+
+/// The second implementation's sign-flip test on differences with a known answer, and against
+/// a plain enumeration of every pattern where the split one crosses its [`LOW`] boundary.
+#[test]
+fn the_second_sign_flip_test_on_known_answers() {
+    assert_eq!(sign_flip(&[0.3; 10], true), 1.0 / 1024.0);
+    assert_eq!(sign_flip(&[0.3; 10], false), 1.0);
+    let mut three = vec![0.0; 10];
+    three[..3].copy_from_slice(&[0.56, 0.05, 0.01]);
+    assert_eq!(sign_flip(&three, true), 1.0 / 8.0);
+    assert_eq!(sign_flip(&[0.01; 30], true), 2f64.powi(-30));
+    let x: Vec<f64> = (0..18)
+        .map(|i| ((i * 7919) % 23) as f64 / 10.0 - 1.1)
+        .collect();
+    for greater in [true, false] {
+        let observed: f64 = x.iter().sum();
+        let scale: f64 = x.iter().map(|v| v.abs()).sum();
+        let plain = (0u64..1 << x.len())
+            .filter(|signs| {
+                let s: f64 = x
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| {
+                        if signs >> i & 1 == 1 {
+                            -v.abs()
+                        } else {
+                            v.abs()
+                        }
+                    })
+                    .sum();
+                if greater {
+                    s >= observed - TIE * scale
+                } else {
+                    s <= observed + TIE * scale
+                }
+            })
+            .count() as f64
+            / (1u64 << x.len()) as f64;
+        assert_eq!(sign_flip(&x, greater), plain, "greater = {greater}");
+    }
 }
