@@ -37,6 +37,20 @@ fn answers(bootstrap_seed: u64) -> Value {
     serde_json::from_slice(&o.stdout).unwrap()
 }
 
+/// `sum_i s_i |x_i|` with `s_i = -1` where bit `i` of `signs` is set, `+1` elsewhere.
+fn signed(x: &[f64], signs: u64) -> f64 {
+    x.iter()
+        .enumerate()
+        .map(|(i, v)| {
+            if signs >> i & 1 == 1 {
+                -v.abs()
+            } else {
+                v.abs()
+            }
+        })
+        .sum()
+}
+
 /// The exact one-sided sign-flip p of `x` (`greater`: large sums are evidence): every sign
 /// pattern's sum formed and compared, the patterns of the first [`LOW`] values' signs once, then
 /// each pattern of the rest's signs against all of those (so that no sum is built up step by
@@ -46,18 +60,6 @@ fn sign_flip(x: &[f64], greater: bool) -> f64 {
     assert!(n <= 32, "{n} seeds: too many to enumerate here");
     let observed: f64 = x.iter().sum();
     let scale: f64 = x.iter().map(|v| v.abs()).sum();
-    let signed = |part: &[f64], signs: u64| -> f64 {
-        part.iter()
-            .enumerate()
-            .map(|(i, v)| {
-                if signs >> i & 1 == 1 {
-                    -v.abs()
-                } else {
-                    v.abs()
-                }
-            })
-            .sum()
-    };
     let (low, high) = x.split_at(n.min(LOW));
     let low_sums: Vec<f64> = (0u64..1 << low.len()).map(|s| signed(low, s)).collect();
     let mut hits = 0u64;
@@ -248,18 +250,8 @@ fn the_second_sign_flip_test_on_known_answers() {
         let observed: f64 = x.iter().sum();
         let scale: f64 = x.iter().map(|v| v.abs()).sum();
         let plain = (0u64..1 << x.len())
-            .filter(|signs| {
-                let s: f64 = x
-                    .iter()
-                    .enumerate()
-                    .map(|(i, v)| {
-                        if signs >> i & 1 == 1 {
-                            -v.abs()
-                        } else {
-                            v.abs()
-                        }
-                    })
-                    .sum();
+            .filter(|&signs| {
+                let s = signed(&x, signs);
                 if greater {
                     s >= observed - TIE * scale
                 } else {

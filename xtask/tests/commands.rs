@@ -2,10 +2,8 @@
 
 use std::path::{Path, PathBuf};
 
-use serde_json::Value;
-
 mod common;
-use common::{root, xtask};
+use common::{json, root, xtask};
 
 fn temp(name: &str) -> PathBuf {
     common::temp("xtask", name)
@@ -36,8 +34,7 @@ fn reproduce_quick_writes_every_file_and_is_repeatable() {
     for f in ["report.md", "summary.json", "summary.csv", "timings.json"] {
         assert!(a.join(f).is_file(), "{f} missing");
     }
-    let summary: Value =
-        serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    let summary = json(&a.join("summary.json"));
     // Without `--with`, the study's seven methods and no context gate.
     assert_eq!(summary["methods"].as_array().unwrap().len(), 7);
     assert!(summary["class_k"].get("context_gate").is_none());
@@ -218,8 +215,7 @@ fn train_is_byte_identical_for_the_same_command() {
             "{f} differs"
         );
     }
-    let m: Value =
-        serde_json::from_str(&std::fs::read_to_string(a.join("metrics.json")).unwrap()).unwrap();
+    let m = json(&a.join("metrics.json"));
     for k in ["scenario", "method", "seed", "episodes", "eval"] {
         assert!(m.get(k).is_some(), "metrics.json lacks {k}");
     }
@@ -285,9 +281,8 @@ fn budgets_measures_every_learner_on_every_chosen_experiment() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let json: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("budgets.json")).unwrap()).unwrap();
-    let rows = json["rows"].as_array().unwrap();
+    let doc = json(&out.join("budgets.json"));
+    let rows = doc["rows"].as_array().unwrap();
     for e in ["optimality", "stability"] {
         for m in ["amcbf", "linear-tuned", "shielded"] {
             let row = rows
@@ -318,10 +313,8 @@ fn budgets_measures_every_learner_on_every_chosen_experiment() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let again: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("curves/budgets.json")).unwrap())
-            .unwrap();
-    assert_eq!(again["rows"], json["rows"]);
+    let again = json(&out.join("curves/budgets.json"));
+    assert_eq!(again["rows"], doc["rows"]);
     let o = xtask()
         .args(["budgets", "--quick", "--episodes", "0", "--out"])
         .arg(out.join("zero"))
@@ -400,10 +393,8 @@ fn the_ablation_study_writes_every_row() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let table = std::fs::read_to_string(out.join("ablations.md")).unwrap();
-    let json: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("ablations.json")).unwrap())
-            .unwrap();
-    let rows = json["rows"].as_array().unwrap();
+    let doc = json(&out.join("ablations.json"));
+    let rows = doc["rows"].as_array().unwrap();
     for name in [
         "default",
         "crash-time-to-go",
@@ -458,10 +449,8 @@ fn the_ablation_study_writes_every_row() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let json: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("ablations.json")).unwrap())
-            .unwrap();
-    let cells: Vec<(String, String)> = json["rows"]
+    let doc = json(&out.join("ablations.json"));
+    let cells: Vec<(String, String)> = doc["rows"]
         .as_array()
         .unwrap()
         .iter()
@@ -589,8 +578,7 @@ fn reproduce_with_the_contextual_method_adds_its_runs_and_rows() {
         let run = out.join(format!("runs/optimality/amcbf-ctx/seed-{seed}"));
         assert!(run.join("params.json").is_file(), "{}", run.display());
     }
-    let summary: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let summary = json(&out.join("summary.json"));
     let methods: Vec<&str> = summary["methods"]
         .as_array()
         .unwrap()
@@ -743,8 +731,7 @@ fn seeds_picks_counts_from_a_tuning_pilot_and_refuses_a_reported_study() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let picks: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("seeds.json")).unwrap()).unwrap();
+    let picks = json(&out.join("seeds.json"));
     assert_eq!(picks["family_tests"], 39);
     let p = &picks["picks"][0];
     assert_eq!(p["experiment"], "optimality");

@@ -12,7 +12,7 @@ fn bin() -> &'static str {
 }
 
 mod common;
-use common::root;
+use common::{json, root};
 
 fn temp(name: &str) -> PathBuf {
     common::temp("workflow", name)
@@ -25,10 +25,6 @@ fn ok(o: Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     );
     String::from_utf8_lossy(&o.stdout).to_string()
-}
-
-fn json(path: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 /// `xtask report --from FROM --out OUT`.
