@@ -705,10 +705,8 @@ pub(crate) struct Args {
 
 /// The `bench` command.
 pub(crate) fn command(args: Args) -> anyhow::Result<bool> {
-    let path = args
-        .json
-        .unwrap_or_else(|| crate::workspace::project_root().join("results/bench.json"));
     let root = crate::workspace::project_root();
+    let path = args.json.unwrap_or_else(|| root.join("results/bench.json"));
     let study = args
         .study
         .unwrap_or_else(|| root.join("docs/results/default"));

@@ -229,8 +229,8 @@ fn read_curves(opts: &Options, files: &[PathBuf]) -> anyhow::Result<Vec<Measured
             })?;
             let metric = crate::commands::tune::metric_of(e);
             let values = match row.metric.as_deref().map(Metric::parse) {
-                Some(Some(m)) if m == metric => row.values,
                 _ if metric == Metric::SuccessRate => row.success.clone(),
+                Some(Some(m)) if m == metric && !row.values.is_empty() => row.values,
                 _ => anyhow::bail!(
                     "{at}: no {} curves for {e} (this budgets.json keeps success only; run budgets again)",
                     metric.name()
@@ -479,7 +479,7 @@ fn experiment_rows(
             },
         ));
         first = false;
-        table.push(json!({
+        let mut row = json!({
             "experiment": e.to_string(),
             "method": m.name(),
             "episodes": rows.iter().map(|r| r.episodes).collect::<Vec<_>>(),
@@ -495,8 +495,12 @@ fn experiment_rows(
             // can be derived again (`--curves`) and checked by eye and by other rules.
             "eval_every": rows.first().map(|r| r.eval_every),
             "success": rows.iter().map(|r| &r.success).collect::<Vec<_>>(),
-            "values": rows.iter().map(|r| &r.values).collect::<Vec<_>>(),
-        }));
+        });
+        // The compared metric's curves, where they are not the success curves already there.
+        if metric != Metric::SuccessRate {
+            row["values"] = json!(rows.iter().map(|r| &r.values).collect::<Vec<_>>());
+        }
+        table.push(row);
     }
     table.push(json!({
         "experiment": e.to_string(),
